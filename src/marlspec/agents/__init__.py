@@ -1,0 +1,7 @@
+"""Reference agents."""
+
+from __future__ import annotations
+
+from .random import RandomAgent
+
+__all__ = ["RandomAgent"]

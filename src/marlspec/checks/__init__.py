@@ -1,0 +1,32 @@
+"""Checkers derived from the spec; each reports findings with clause IDs."""
+
+from __future__ import annotations
+
+from .compare import values_equal
+from .findings import Finding, FindingLog, Mode
+from .order import Automaton, EventOrderChecker, compile_grammar
+from .spaces import SpaceValidator
+from .transitions import (
+    TransitionValidator,
+    joint_action_findings,
+    outcome_findings,
+    reward_findings,
+)
+from .validators import EventOrderValidator, default_validators
+
+__all__ = [
+    "Automaton",
+    "EventOrderChecker",
+    "EventOrderValidator",
+    "Finding",
+    "FindingLog",
+    "Mode",
+    "SpaceValidator",
+    "TransitionValidator",
+    "compile_grammar",
+    "default_validators",
+    "joint_action_findings",
+    "outcome_findings",
+    "reward_findings",
+    "values_equal",
+]

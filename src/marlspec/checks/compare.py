@@ -1,0 +1,41 @@
+"""Structural equality of env values (arrays, dicts, tuples, scalars), NaN-aware."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+__all__ = ["values_equal"]
+
+
+def values_equal(a: Any, b: Any) -> bool:
+    """Whether two observations, actions or infos hold the same value.
+
+    Arrays must agree in dtype, shape and content (NaN equals NaN); mappings in keys and values;
+    sequences item by item. Unlike ``==`` this never raises on arrays and never returns an array.
+    """
+    if a is b:
+        return True
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
+            return False
+        if a.dtype != b.dtype or a.shape != b.shape:
+            return False
+        if a.dtype.kind in "fc":
+            return bool(np.array_equal(a, b, equal_nan=True))
+        if a.dtype.kind == "O":
+            return all(values_equal(x, y) for x, y in zip(a.flat, b.flat, strict=True))
+        return bool(np.array_equal(a, b))
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return a.keys() == b.keys() and all(values_equal(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(values_equal(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float | np.floating) and isinstance(b, float | np.floating):
+        return bool(a == b or (math.isnan(a) and math.isnan(b)))
+    try:
+        return bool(a == b)
+    except Exception:  # an exotic type whose == raises is simply "not comparable"
+        return False

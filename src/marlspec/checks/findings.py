@@ -1,0 +1,111 @@
+"""Findings: what a check reports, always with a stable clause ID."""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
+
+from marlspec.errors import ContractViolation
+from marlspec.spec.clauses import Clause, Level, clause
+
+__all__ = ["Finding", "FindingLog", "Mode"]
+
+
+@dataclass(frozen=True, slots=True)
+class Finding:
+    """One violation of one clause.
+
+    Attributes:
+        clause: the clause ID, such as ``"TC-2"``; tests and tools key on it, never on prose.
+        message: expected vs actual, and how to fix it.
+        episode: episode index where it was seen, if known.
+        step: step index where it was seen, if known.
+        agent: the agent concerned, if any.
+        line: 1-based line of a trace file, for findings about traces.
+    """
+
+    clause: str
+    message: str
+    episode: int | None = None
+    step: int | None = None
+    agent: str | None = None
+    line: int | None = None
+
+    def __post_init__(self) -> None:
+        clause(self.clause)  # unknown IDs are a bug in the check that made the finding
+
+    @property
+    def spec(self) -> Clause:
+        """The clause this finding is about."""
+        return clause(self.clause)
+
+    @property
+    def level(self) -> Level:
+        """MUST findings fail a run; SHOULD findings are warnings."""
+        return clause(self.clause).level
+
+    def where(self) -> str:
+        """A short location such as ``episode 2, step 7, agent 'a1'`` (empty if unknown)."""
+        parts = []
+        if self.line is not None:
+            parts.append(f"line {self.line}")
+        if self.episode is not None:
+            parts.append(f"episode {self.episode}")
+        if self.step is not None:
+            parts.append(f"step {self.step}")
+        if self.agent is not None:
+            parts.append(f"agent {self.agent!r}")
+        return ", ".join(parts)
+
+    def __str__(self) -> str:
+        where = self.where()
+        return (
+            f"{self.clause} [{where}] {self.message}" if where else f"{self.clause} {self.message}"
+        )
+
+
+class Mode(enum.StrEnum):
+    """What a validator does with a finding."""
+
+    STRICT = "strict"
+    """Raise :class:`~marlspec.errors.ContractViolation` on the first MUST finding."""
+    COLLECT = "collect"
+    """Record every finding and go on."""
+
+
+class FindingLog:
+    """Where validators put their findings; in strict mode a MUST finding raises."""
+
+    __slots__ = ("episode", "findings", "mode", "step")
+
+    def __init__(self, mode: Mode = Mode.STRICT) -> None:
+        self.mode = Mode(mode)
+        self.findings: list[Finding] = []
+        self.episode: int | None = None
+        self.step: int | None = None
+
+    def at(self, episode: int | None, step: int | None) -> None:
+        """Set the location given to findings that do not carry their own."""
+        self.episode = episode
+        self.step = step
+
+    def report(self, findings: Iterable[Finding]) -> None:
+        """Record ``findings``; raise ``ContractViolation`` for MUST ones in strict mode."""
+        batch = [
+            f
+            if f.episode is not None or self.episode is None
+            else replace(f, episode=self.episode, step=self.step if f.step is None else f.step)
+            for f in findings
+        ]
+        if not batch:
+            return
+        self.findings.extend(batch)
+        if self.mode is Mode.STRICT:
+            must = [f for f in batch if f.level is Level.MUST]
+            if must:
+                raise ContractViolation(must)
+
+    def clauses(self) -> list[str]:
+        """The clause IDs found so far, in order, without repeats."""
+        return list(dict.fromkeys(f.clause for f in self.findings))

@@ -1,0 +1,135 @@
+"""Spaces, dtypes, shapes and state (SP clauses)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.records import ResetData, StepData
+from marlspec.trainer.hooks import Callback
+
+from .findings import Finding, FindingLog
+
+__all__ = ["SpaceValidator", "describe_mismatch"]
+
+
+class _SpaceSource(Protocol):
+    def observation_space(self, agent: str) -> Any: ...
+    def action_space(self, agent: str) -> Any: ...
+
+
+def describe_mismatch(space: Any, value: Any) -> str:
+    """Why ``value`` is not in ``space``, in terms of dtype, shape or bounds where possible."""
+    dtype = getattr(space, "dtype", None)
+    shape = getattr(space, "shape", None)
+    if isinstance(value, np.ndarray) and dtype is not None and shape is not None:
+        if value.dtype != dtype:
+            return f"dtype {value.dtype} where the space has {dtype}"
+        if tuple(value.shape) != tuple(shape):
+            return f"shape {value.shape} where the space has {tuple(shape)}"
+        return f"a value outside the space's bounds ({space})"
+    text = repr(value)
+    if len(text) > 80:
+        text = text[:77] + "..."
+    return f"{type(value).__name__} {text}, not in {space}"
+
+
+def _contains(space: Any, value: Any) -> bool:
+    try:
+        return bool(space.contains(value))
+    except Exception:  # a space that cannot even look at the value: not contained
+        return False
+
+
+class SpaceValidator(Callback):
+    """Checks observations (SP-1), space stability (SP-2), state (SP-3) and actions (SP-4).
+
+    Args:
+        log: where findings go.
+        spec: the spaces read when the env was adapted; later answers must equal them.
+        env: asked for its spaces again at every reset and step (SP-2).
+    """
+
+    def __init__(self, log: FindingLog, spec: EnvSpec, env: _SpaceSource) -> None:
+        self.log = log
+        self.spec = spec
+        self.env = env
+        self._state_shape: tuple[tuple[int, ...], Any] | None = None
+
+    def _stable(self, agents: tuple[str, ...]) -> list[Finding]:
+        found = []
+        for agent in agents:
+            for kind, ask, first in (
+                ("observation", self.env.observation_space, self.spec.observation_spaces),
+                ("action", self.env.action_space, self.spec.action_spaces),
+            ):
+                now = ask(agent)
+                was = first.get(agent)
+                if now is not was and now != was:
+                    found.append(
+                        Finding(
+                            "SP-2",
+                            f"{kind}_space({agent!r}) changed from {was} "
+                            f"to {now}; spaces must not change",
+                            agent=agent,
+                        )
+                    )
+        return found
+
+    def _observations(self, observations: Mapping[str, Any]) -> list[Finding]:
+        found = []
+        for agent, obs in observations.items():
+            space = self.spec.observation_spaces.get(agent)
+            if space is not None and not _contains(space, obs):
+                found.append(
+                    Finding(
+                        "SP-1",
+                        f"observation of {agent!r} is {describe_mismatch(space, obs)}",
+                        agent=agent,
+                    )
+                )
+        return found
+
+    def _state(self, state: np.ndarray | None) -> list[Finding]:
+        if state is None:
+            return []
+        key = (tuple(state.shape), state.dtype)
+        if self._state_shape is None:
+            self._state_shape = key
+        elif key != self._state_shape:
+            return [
+                Finding(
+                    "SP-3",
+                    f"state() changed from shape {self._state_shape[0]} dtype "
+                    f"{self._state_shape[1]} to shape {key[0]} dtype {key[1]}",
+                )
+            ]
+        space = self.spec.state_space
+        if space is not None and not _contains(space, state):
+            return [Finding("SP-3", f"state() is {describe_mismatch(space, state)}")]
+        return []
+
+    def on_reset(self, data: ResetData) -> None:
+        found = self._stable(data.agents) + self._observations(data.observations)
+        found += self._state(data.state)
+        self.log.report(replace(f, episode=data.episode) for f in found)
+
+    def after_step(self, data: StepData) -> None:
+        found = self._stable(data.agents)
+        for agent, action in data.actions.items():
+            space = self.spec.action_spaces.get(agent)
+            if space is not None and not _contains(space, action):
+                found.append(
+                    Finding(
+                        "SP-4",
+                        f"the agent's action for {agent!r} is {describe_mismatch(space, action)}",
+                        agent=agent,
+                    )
+                )
+        found += self._observations(data.next_observations)
+        found += self._state(data.next_state)
+        self.log.report(replace(f, episode=data.episode, step=data.step) for f in found)

@@ -1,0 +1,171 @@
+"""Transition completeness and integrity (TC clauses).
+
+:func:`joint_action_findings` and :func:`outcome_findings` are what the trainer checks before it
+builds a ``StepData`` at all (a transition with holes cannot be built, so these always raise).
+:class:`TransitionValidator` checks, on every ``after_step``, what a well-formed ``StepData`` can
+still get wrong: done agents that stay (TC-3), broken continuity (TC-4), non-finite rewards
+(TC-5), and, for StepData built elsewhere, TC-1 and TC-2 again.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Collection, Mapping
+from dataclasses import replace
+from typing import Any
+
+from marlspec.contracts.records import ResetData, StepData
+from marlspec.trainer.hooks import Callback
+
+from .compare import values_equal
+from .findings import Finding, FindingLog
+
+__all__ = [
+    "TransitionValidator",
+    "joint_action_findings",
+    "outcome_findings",
+    "reward_findings",
+]
+
+_OUTCOME_PARTS = ("reward", "termination", "truncation", "info", "next observation")
+
+
+def joint_action_findings(active: Collection[Any], actions: Mapping[Any, Any]) -> list[Finding]:
+    """TC-1: exactly one action per active agent."""
+    missing = [a for a in active if a not in actions]
+    extra = [a for a in actions if a not in active]
+    found = []
+    if missing:
+        found.append(
+            Finding(
+                "TC-1",
+                f"no action for active agent(s) {missing!r}; the joint "
+                "action must cover every active agent",
+                agent=str(missing[0]),
+            )
+        )
+    if extra:
+        found.append(
+            Finding(
+                "TC-1",
+                f"actions for agent(s) {extra!r} that are not active; answer "
+                "only for request.agents",
+                agent=str(extra[0]),
+            )
+        )
+    return found
+
+
+def outcome_findings(
+    active: Collection[Any],
+    rewards: Mapping[Any, Any],
+    terminations: Mapping[Any, Any],
+    truncations: Mapping[Any, Any],
+    infos: Mapping[Any, Any],
+    next_observations: Mapping[Any, Any],
+) -> list[Finding]:
+    """TC-2: every active agent has reward, termination, truncation, info and next observation."""
+    parts = (rewards, terminations, truncations, infos, next_observations)
+    found = []
+    for agent in active:
+        absent = [name for name, d in zip(_OUTCOME_PARTS, parts, strict=True) if agent not in d]
+        if absent:
+            found.append(
+                Finding(
+                    "TC-2",
+                    f"the step returned no {', no '.join(absent)} for active agent {agent!r}",
+                    agent=str(agent),
+                )
+            )
+    return found
+
+
+def reward_findings(rewards: Mapping[Any, Any]) -> list[Finding]:
+    """TC-5: rewards are finite real numbers."""
+    found = []
+    for agent, reward in rewards.items():
+        if isinstance(reward, bool) or not isinstance(reward, numbers.Real):
+            found.append(
+                Finding(
+                    "TC-5",
+                    f"reward of {agent!r} must be a real number, got "
+                    f"{type(reward).__name__} {reward!r}",
+                    agent=str(agent),
+                )
+            )
+        elif not math.isfinite(reward):
+            found.append(
+                Finding(
+                    "TC-5",
+                    f"reward of {agent!r} is {reward!r}; rewards must be finite",
+                    agent=str(agent),
+                )
+            )
+    return found
+
+
+class TransitionValidator(Callback):
+    """Checks every transition for TC-1 to TC-5 and reports to ``log``."""
+
+    def __init__(self, log: FindingLog) -> None:
+        self.log = log
+        self._last: StepData | None = None
+
+    def on_reset(self, data: ResetData) -> None:
+        self._last = None
+
+    def after_step(self, data: StepData) -> None:
+        found = joint_action_findings(data.agents, data.actions)
+        found += outcome_findings(
+            data.agents,
+            data.rewards,
+            data.terminations,
+            data.truncations,
+            data.infos,
+            data.next_observations,
+        )
+        found += reward_findings({a: data.rewards[a] for a in data.agents if a in data.rewards})
+        next_live = set(data.next_agents)
+        for agent in data.agents:
+            if agent not in data.terminations or agent not in data.truncations:
+                continue
+            done = bool(data.terminations[agent] or data.truncations[agent])
+            if done and agent in next_live:
+                found.append(
+                    Finding(
+                        "TC-3",
+                        f"agent {agent!r} is done but still live after the "
+                        "step; remove it from env.agents",
+                        agent=str(agent),
+                    )
+                )
+            elif not done and agent not in next_live:
+                found.append(
+                    Finding(
+                        "TC-3",
+                        f"agent {agent!r} left without terminating or "
+                        "truncating; mark it done in the step it leaves",
+                        agent=str(agent),
+                    )
+                )
+        last = self._last
+        if last is not None and last.step + 1 == data.step:
+            for agent in data.agents:
+                if (
+                    agent in last.agents
+                    and agent in last.next_observations
+                    and not values_equal(
+                        last.next_observations[agent], data.observations.get(agent)
+                    )
+                ):
+                    found.append(
+                        Finding(
+                            "TC-4",
+                            f"the observation of {agent!r} at step {data.step} differs from "
+                            f"its next observation at step {last.step}",
+                            agent=str(agent),
+                        )
+                    )
+        self._last = data
+        self.log.report(replace(f, episode=data.episode, step=data.step) for f in found)

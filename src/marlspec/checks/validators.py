@@ -1,0 +1,65 @@
+"""The event-order validator, and the set of validators the trainer attaches."""
+
+from __future__ import annotations
+
+from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.records import (
+    EpisodeEnd,
+    EpisodeStart,
+    ExceptionInfo,
+    Flush,
+    ResetData,
+    StepData,
+    StepStart,
+    TrainEnd,
+    TrainStart,
+)
+from marlspec.trainer.hooks import Callback
+
+from .findings import FindingLog
+from .order import EventOrderChecker
+from .spaces import SpaceValidator, _SpaceSource
+from .transitions import TransitionValidator
+
+__all__ = ["EventOrderValidator", "default_validators"]
+
+_Record = (
+    TrainStart
+    | EpisodeStart
+    | ResetData
+    | StepStart
+    | StepData
+    | EpisodeEnd
+    | Flush
+    | TrainEnd
+    | ExceptionInfo
+)
+
+
+class EventOrderValidator(Callback):
+    """Feeds every event to an :class:`EventOrderChecker` (EV clauses)."""
+
+    def __init__(self, log: FindingLog) -> None:
+        self.log = log
+        self.checker = EventOrderChecker()
+
+    def _feed(self, data: _Record) -> None:
+        self.log.report(self.checker.feed(data.event, data.episode, data.step))
+
+    on_train_start = _feed
+    on_episode_start = _feed
+    on_reset = _feed
+    before_step = _feed
+    after_step = _feed
+    on_episode_end = _feed
+    on_flush = _feed
+    on_exception = _feed
+
+    def on_train_end(self, data: TrainEnd) -> None:
+        self._feed(data)
+        self.log.report(self.checker.finish())
+
+
+def default_validators(log: FindingLog, spec: EnvSpec, env: _SpaceSource) -> list[Callback]:
+    """Every runtime validator: event order, transitions, spaces."""
+    return [EventOrderValidator(log), TransitionValidator(log), SpaceValidator(log, spec, env)]

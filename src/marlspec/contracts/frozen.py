@@ -1,0 +1,82 @@
+"""Read-only views of the data that crosses the env boundary.
+
+The trainer freezes what an env returns once, at the edge, so no consumer can change a transition
+another consumer (or a replay buffer) already holds, and an env that reuses its buffers cannot
+rewrite history. Arrays are copied and marked read-only; mappings become :class:`ReadOnlyDict`
+(a ``dict`` subclass, so ``gymnasium`` space checks and user code that expects a ``dict`` still
+work); lists become tuples.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterable, Mapping
+from typing import Any, NoReturn, TypeVar
+
+import numpy as np
+
+__all__ = ["ReadOnlyDict", "freeze", "freeze_mapping"]
+
+K = TypeVar("K")
+V = TypeVar("V")
+
+_IMMUTABLE_SCALARS = (int, float, complex, str, bytes, bool, type(None), np.generic)
+
+
+class ReadOnlyDict(dict[K, V]):
+    """A ``dict`` whose mutating methods raise ``TypeError``.
+
+    Subclassing ``dict`` (rather than returning a ``MappingProxyType``) keeps ``isinstance(x,
+    dict)`` true, which ``gymnasium.spaces.Dict.contains`` and much user code rely on.
+    """
+
+    __slots__ = ()
+
+    def _refuse(self, *_args: object, **_kwargs: object) -> NoReturn:
+        raise TypeError("this mapping belongs to a marlspec contract and is read-only")
+
+    __setitem__ = _refuse
+    __delitem__ = _refuse
+    __ior__ = _refuse
+    clear = _refuse
+    pop = _refuse
+    popitem = _refuse
+    setdefault = _refuse
+    update = _refuse
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (ReadOnlyDict, (dict(self),))
+
+    def __copy__(self) -> ReadOnlyDict[K, V]:
+        return self
+
+    def __deepcopy__(self, memo: dict[int, object]) -> ReadOnlyDict[K, V]:
+        return self
+
+
+def freeze(value: Any) -> Any:
+    """Return an immutable equivalent of ``value``.
+
+    numpy arrays are copied and made read-only, dicts become :class:`ReadOnlyDict` with frozen
+    values, lists and tuples become tuples of frozen items, immutable scalars pass through, and
+    anything else is deep-copied (so later changes by its owner cannot reach the copy).
+    """
+    if isinstance(value, np.ndarray):
+        frozen = value.copy()
+        frozen.flags.writeable = False
+        return frozen
+    if isinstance(value, _IMMUTABLE_SCALARS):
+        return value
+    if isinstance(value, ReadOnlyDict):
+        return value
+    if isinstance(value, Mapping):
+        return ReadOnlyDict({k: freeze(v) for k, v in value.items()})
+    if isinstance(value, list | tuple):
+        return tuple(freeze(v) for v in value)
+    return copy.deepcopy(value)
+
+
+def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnlyDict[K, Any]:
+    """Freeze every value of a mapping (or of ``(key, value)`` pairs) into a ReadOnlyDict."""
+    pairs = items.items() if isinstance(items, Mapping) else items
+    return ReadOnlyDict({k: freeze(v) for k, v in pairs})

@@ -1,0 +1,60 @@
+"""Env adapters: one ParallelEnv-shaped face for PettingZoo Parallel, AEC and Gymnasium envs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from marlspec.checks.findings import FindingLog
+from marlspec.errors import LoadError
+
+from .aec import AecAdapter
+from .base import EnvAdapter, IntegrityProbe, ResetOutcome, StepOutcome
+from .gym import GYM_AGENT, GymAdapter
+from .parallel import ParallelAdapter
+
+__all__ = [
+    "GYM_AGENT",
+    "AecAdapter",
+    "EnvAdapter",
+    "GymAdapter",
+    "IntegrityProbe",
+    "ParallelAdapter",
+    "ResetOutcome",
+    "StepOutcome",
+    "adapt",
+    "env_kind",
+]
+
+
+def env_kind(env: Any) -> str:
+    """``"parallel"``, ``"aec"`` or ``"gymnasium"``.
+
+    Raises:
+        LoadError: for an object that is none of these.
+    """
+    import gymnasium
+    from pettingzoo.utils.env import AECEnv, ParallelEnv
+
+    if isinstance(env, ParallelEnv):
+        return "parallel"
+    if isinstance(env, AECEnv):
+        return "aec"
+    if isinstance(env, gymnasium.Env):
+        return "gymnasium"
+    if hasattr(env, "agent_selection") and hasattr(env, "observe"):
+        return "aec"
+    if hasattr(env, "possible_agents") and hasattr(env, "step") and hasattr(env, "reset"):
+        return "parallel"
+    raise LoadError(
+        f"{type(env).__name__} is not a PettingZoo ParallelEnv or AECEnv nor a gymnasium.Env"
+    )
+
+
+def adapt(env: Any, log: FindingLog, probe: IntegrityProbe | None = None) -> EnvAdapter:
+    """Wrap ``env`` in the adapter for its kind."""
+    kind = env_kind(env)
+    if kind == "aec":
+        return AecAdapter(env, log, probe)
+    if kind == "gymnasium":
+        return GymAdapter(env, log, probe)
+    return ParallelAdapter(env, log, probe)

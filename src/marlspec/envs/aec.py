@@ -1,0 +1,190 @@
+"""Adapter for PettingZoo ``AECEnv``: one trainer step is one turn.
+
+The active set is the agent on turn. A done agent's dead step (PettingZoo's protocol: it must
+step with ``None`` before it leaves) is taken by the adapter itself, so the trainer never asks an
+agent to act for a finished agent. A step's outcome holds the rewards, terminations and
+truncations the turn produced for every agent (the waiting player can be rewarded too), the
+acting agent's next observation, and the observation and info of the agent that acts next.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from marlspec.checks.findings import Finding, FindingLog
+from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.frozen import ReadOnlyDict, freeze_mapping
+from marlspec.contracts.records import AgentId
+
+from .base import (
+    IntegrityProbe,
+    ResetOutcome,
+    StepOutcome,
+    check_flags,
+    check_infos,
+    collect_extras,
+    offers_state,
+    read_state,
+    require_dict,
+    strangers,
+    violation,
+)
+
+__all__ = ["AecAdapter"]
+
+_MAX_DEAD_STEPS = 10_000
+
+
+class AecAdapter:
+    """A PettingZoo ``AECEnv`` seen through the parallel-shaped face."""
+
+    kind = "aec"
+
+    def __init__(self, env: Any, log: FindingLog, probe: IntegrityProbe | None = None) -> None:
+        self._env = env
+        self._log = log
+        self._probe = probe
+        possible = getattr(env, "possible_agents", None)
+        if not possible:
+            raise violation(
+                "API-1", "the env has no possible_agents (a non-empty list of agent ids)"
+            )
+        self._possible = tuple(possible)
+        self._possible_set = frozenset(self._possible)
+        self._spec = EnvSpec(
+            possible_agents=self._possible,
+            observation_spaces=ReadOnlyDict({a: env.observation_space(a) for a in self._possible}),
+            action_spaces=ReadOnlyDict({a: env.action_space(a) for a in self._possible}),
+            has_state=offers_state(env),
+            state_space=getattr(env, "state_space", None),
+            kind=self.kind,
+        )
+
+    @property
+    def spec(self) -> EnvSpec:
+        return self._spec
+
+    @property
+    def raw(self) -> Any:
+        return self._env
+
+    def observation_space(self, agent: AgentId) -> Any:
+        return self._env.observation_space(agent)
+
+    def action_space(self, agent: AgentId) -> Any:
+        return self._env.action_space(agent)
+
+    def _dicts(
+        self,
+    ) -> tuple[Mapping[Any, Any], Mapping[Any, Any], Mapping[Any, Any], Mapping[Any, Any]]:
+        env = self._env
+        rewards = require_dict(getattr(env, "rewards", None), "env.rewards")
+        terms = require_dict(getattr(env, "terminations", None), "env.terminations")
+        truncs = require_dict(getattr(env, "truncations", None), "env.truncations")
+        infos = require_dict(getattr(env, "infos", None), "env.infos")
+        check_flags(terms, "terminations")
+        check_flags(truncs, "truncations")
+        check_infos(infos)
+        return rewards, terms, truncs, infos
+
+    def _live(self, terms: Mapping[Any, Any], truncs: Mapping[Any, Any]) -> tuple[AgentId, ...]:
+        live = []
+        for agent in self._env.agents:
+            if agent not in self._possible_set:
+                raise violation(
+                    "API-2", f"agent {agent!r} is live but not in possible_agents", agent
+                )
+            if not (terms.get(agent) or truncs.get(agent)):
+                live.append(agent)
+        return tuple(live)
+
+    def _take_dead_steps(self) -> None:
+        env = self._env
+        for _ in range(_MAX_DEAD_STEPS):
+            if not env.agents:
+                return
+            agent = env.agent_selection
+            if not (env.terminations.get(agent) or env.truncations.get(agent)):
+                return
+            env.step(None)
+        raise violation(
+            "API-2", f"the env still had done agents after {_MAX_DEAD_STEPS} dead steps"
+        )
+
+    def _next_turn(self) -> tuple[tuple[AgentId, ...], dict[Any, Any], dict[Any, Any]]:
+        """Who acts next, with their observation and info (empty when the episode is over)."""
+        env = self._env
+        if not env.agents:
+            return (), {}, {}
+        agent = env.agent_selection
+        infos = require_dict(getattr(env, "infos", None), "env.infos")
+        if agent not in infos:
+            raise violation("API-3", f"no info for the agent on turn {agent!r}", agent)
+        return (agent,), {agent: env.observe(agent)}, {agent: infos[agent]}
+
+    def _state(self) -> Any:
+        return read_state(self._env)[1] if self._spec.has_state else None
+
+    def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:
+        self._env.reset(seed=seed, options=None if options is None else dict(options))
+        _, terms, truncs, _ = self._dicts()
+        live = self._live(terms, truncs)
+        active, obs, turn_infos = self._next_turn()
+        frozen_obs = freeze_mapping(obs)
+        if self._probe is not None:
+            self._probe.reset()
+            self._probe.received(obs, frozen_obs)
+        return ResetOutcome(
+            frozen_obs,
+            freeze_mapping(turn_infos),
+            live,
+            active,
+            self._state(),
+            collect_extras(self._env),
+        )
+
+    def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
+        env = self._env
+        acting = env.agent_selection
+        if set(actions) != {acting}:
+            raise violation(
+                "TC-1",
+                f"an AEC step takes the action of the agent on turn "
+                f"({acting!r}) only, got {sorted(map(str, actions))}",
+            )
+        sent = self._probe.send(actions) if self._probe is not None else dict(actions)
+        env.step(sent[acting])
+        rewards, terms, truncs, infos = self._dicts()
+        rewards, terms, truncs, infos = dict(rewards), dict(terms), dict(truncs), dict(infos)
+        obs = {acting: env.observe(acting)} if acting in env.agents else {}
+        extra = strangers(self._possible_set, rewards, terms, truncs, infos)
+        if extra:
+            self._log.report(
+                [Finding("API-6", f"entries for ids that are not possible agents: {extra!r}")]
+            )
+        self._take_dead_steps()
+        active, next_obs, next_infos = self._next_turn()
+        obs.update(next_obs)
+        for agent, info in next_infos.items():
+            infos.setdefault(agent, info)
+        live_terms = require_dict(env.terminations, "env.terminations")
+        live_truncs = require_dict(env.truncations, "env.truncations")
+        live = self._live(live_terms, live_truncs)
+        frozen_obs = freeze_mapping(obs)
+        if self._probe is not None:
+            self._probe.received(obs, frozen_obs)
+        return StepOutcome(
+            frozen_obs,
+            ReadOnlyDict(rewards),
+            ReadOnlyDict(terms),
+            ReadOnlyDict(truncs),
+            freeze_mapping(infos),
+            live,
+            active,
+            self._state(),
+            collect_extras(env),
+        )
+
+    def close(self) -> None:
+        self._env.close()

@@ -1,0 +1,234 @@
+"""The one face every env gets inside marlspec, and the checks made where raw env data enters.
+
+Adapters parse what an env returns once, at this edge (STYLE: typed records at the untrusted
+boundary): they check the return shapes (API clauses), freeze the values (so nothing downstream
+can be changed by the env later), and, when given an :class:`IntegrityProbe`, look for an env
+that mutates the joint action it was given (TC-6) or rewrites observations it returned before
+(TC-7). Structural violations raise :class:`~marlspec.errors.ContractViolation`, because no
+transition can be built from them; SHOULD findings go to the finding log.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from marlspec.checks.compare import values_equal
+from marlspec.checks.findings import Finding, FindingLog
+from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.extras import EMPTY_EXTRAS, Extras
+from marlspec.contracts.frozen import ReadOnlyDict, freeze
+from marlspec.contracts.records import AgentId
+from marlspec.errors import ContractViolation
+
+__all__ = ["EnvAdapter", "IntegrityProbe", "ResetOutcome", "StepOutcome", "offers_state"]
+
+
+@dataclass(frozen=True, slots=True)
+class ResetOutcome:
+    """What a reset produced, frozen. ``active`` is who acts at step 0."""
+
+    observations: ReadOnlyDict[AgentId, Any]
+    infos: ReadOnlyDict[AgentId, Any]
+    agents: tuple[AgentId, ...]
+    active: tuple[AgentId, ...]
+    state: np.ndarray | None = None
+    extras: Extras = EMPTY_EXTRAS
+
+
+@dataclass(frozen=True, slots=True)
+class StepOutcome:
+    """What a step produced, frozen. ``agents`` are live after it, ``active`` act next."""
+
+    observations: ReadOnlyDict[AgentId, Any]
+    rewards: ReadOnlyDict[AgentId, Any]
+    terminations: ReadOnlyDict[AgentId, Any]
+    truncations: ReadOnlyDict[AgentId, Any]
+    infos: ReadOnlyDict[AgentId, Any]
+    agents: tuple[AgentId, ...]
+    active: tuple[AgentId, ...]
+    state: np.ndarray | None = None
+    extras: Extras = EMPTY_EXTRAS
+
+
+@runtime_checkable
+class EnvAdapter(Protocol):
+    """A ParallelEnv-shaped face over any supported env."""
+
+    @property
+    def spec(self) -> EnvSpec:
+        """Agent ids and spaces."""
+        ...
+
+    @property
+    def raw(self) -> Any:
+        """The wrapped env."""
+        ...
+
+    def observation_space(self, agent: AgentId) -> Any:
+        """The env's observation space for ``agent`` (asked of the env each time)."""
+        ...
+
+    def action_space(self, agent: AgentId) -> Any:
+        """The env's action space for ``agent`` (asked of the env each time)."""
+        ...
+
+    def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:
+        """Reset the env and return the frozen initial outcome."""
+        ...
+
+    def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
+        """Apply a joint action and return the frozen outcome."""
+        ...
+
+    def close(self) -> None:
+        """Close the env."""
+        ...
+
+
+def violation(clause_id: str, message: str, agent: object = None) -> ContractViolation:
+    """A ContractViolation with one finding about the env."""
+    return ContractViolation(
+        [Finding(clause_id, message, agent=None if agent is None else str(agent))]
+    )
+
+
+def require_dict(value: object, what: str) -> Mapping[Any, Any]:
+    """``value`` if it is a mapping, else an API-1 violation."""
+    if not isinstance(value, Mapping):
+        raise violation(
+            "API-1", f"{what} must be a dict keyed by agent, got {type(value).__name__}"
+        )
+    return value
+
+
+def check_flags(flags: Mapping[Any, Any], what: str) -> None:
+    """API-5: terminations and truncations are booleans."""
+    for agent, flag in flags.items():
+        if not isinstance(flag, bool | np.bool_):
+            raise violation(
+                "API-5",
+                f"{what}[{agent!r}] must be a bool, got {type(flag).__name__} {flag!r}",
+                agent,
+            )
+
+
+def check_infos(infos: Mapping[Any, Any]) -> None:
+    """API-4: every per-agent info is a dict."""
+    for agent, info in infos.items():
+        if not isinstance(info, Mapping):
+            raise violation(
+                "API-4", f"infos[{agent!r}] must be a dict, got {type(info).__name__}", agent
+            )
+
+
+def strangers(possible: frozenset[Any], *dicts: Mapping[Any, Any]) -> list[Any]:
+    """Keys of ``dicts`` that are not possible agents, in first-seen order."""
+    seen: dict[Any, None] = {}
+    for d in dicts:
+        for key in d:
+            if key not in possible:
+                seen[key] = None
+    return list(seen)
+
+
+def offers_state(env: Any) -> bool:
+    """Whether the env (or the env it wraps) overrides PettingZoo's unimplemented ``state()``."""
+    inner = getattr(env, "unwrapped", env)
+    state_fn = getattr(type(inner), "state", None)
+    if not callable(state_fn):
+        return False
+    from pettingzoo.utils.env import AECEnv, ParallelEnv
+
+    return state_fn not in (ParallelEnv.state, AECEnv.state)
+
+
+def read_state(env: Any) -> tuple[bool, np.ndarray | None]:
+    """Call ``env.state()`` if the env offers one: ``(has_state, frozen state)``."""
+    state_fn = getattr(env, "state", None)
+    if not callable(state_fn):
+        return False, None
+    try:
+        state = state_fn()
+    except NotImplementedError:
+        return False, None
+    return True, freeze(np.asarray(state))
+
+
+def collect_extras(env: Any) -> Extras:
+    """The typed payloads an env offers through ``marlspec_extras()``."""
+    provider = getattr(env, "marlspec_extras", None)
+    if provider is None:
+        return EMPTY_EXTRAS
+    payloads: Iterable[object] = provider()
+    return Extras(payloads)
+
+
+class IntegrityProbe:
+    """Catches an env that mutates what it was given or what it returned (TC-6, TC-7).
+
+    The probe keeps the raw objects of the previous outcome and a frozen copy of each; when the
+    raw object no longer equals its copy at the next step, the env has rewritten history (a reused
+    buffer). For the joint action it compares the dict the env received with its copy after the
+    call.
+    """
+
+    __slots__ = ("_last_obs", "_log", "_sent")
+
+    def __init__(self, log: FindingLog) -> None:
+        self._log = log
+        self._last_obs: list[tuple[Any, Any, Any]] = []
+        self._sent: tuple[dict[Any, Any], ReadOnlyDict[Any, Any]] | None = None
+
+    def reset(self) -> None:
+        """Forget the previous episode."""
+        self._last_obs = []
+        self._sent = None
+
+    def send(self, actions: Mapping[Any, Any]) -> dict[Any, Any]:
+        """The dict to hand the env; remember a frozen copy of it."""
+        sent = dict(actions)
+        self._sent = (sent, ReadOnlyDict({k: freeze(v) for k, v in sent.items()}))
+        return sent
+
+    def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
+        """Check the previous outcome against its copies, then remember this one."""
+        found: list[Finding] = []
+        if self._sent is not None:
+            sent, copy = self._sent
+            if sent.keys() != copy.keys():
+                found.append(
+                    Finding(
+                        "TC-6",
+                        f"the env changed the keys of the joint action it was given: sent "
+                        f"{sorted(map(str, copy))}, found {sorted(map(str, sent))} after step(); "
+                        "copy the dict before editing it",
+                    )
+                )
+            else:
+                for agent in copy:
+                    if not values_equal(sent[agent], copy[agent]):
+                        found.append(
+                            Finding(
+                                "TC-6",
+                                f"the env mutated the action of {agent!r} in place during "
+                                f"step(): was {copy[agent]!r}, now {sent[agent]!r}",
+                                agent=str(agent),
+                            )
+                        )
+            self._sent = None
+        for agent, raw, copy in self._last_obs:
+            if not values_equal(raw, copy):
+                found.append(
+                    Finding(
+                        "TC-7",
+                        f"the env changed the observation of {agent!r} it returned one call "
+                        "earlier (a reused buffer); return a fresh array (obs.copy()) each step",
+                        agent=str(agent),
+                    )
+                )
+        self._last_obs = [(a, raw_observations[a], frozen[a]) for a in frozen]
+        self._log.report(found)

@@ -1,0 +1,185 @@
+"""Adapter for PettingZoo ``ParallelEnv``: used as it is."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from marlspec.checks.findings import Finding, FindingLog
+from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.frozen import ReadOnlyDict, freeze_mapping
+from marlspec.contracts.records import AgentId
+
+from .base import (
+    IntegrityProbe,
+    ResetOutcome,
+    StepOutcome,
+    check_flags,
+    check_infos,
+    collect_extras,
+    offers_state,
+    read_state,
+    require_dict,
+    strangers,
+    violation,
+)
+
+__all__ = ["ParallelAdapter"]
+
+
+def _possible_agents(env: Any) -> tuple[AgentId, ...]:
+    possible = getattr(env, "possible_agents", None)
+    if not possible:
+        raise violation("API-1", "the env has no possible_agents (a non-empty list of agent ids)")
+    return tuple(possible)
+
+
+class ParallelAdapter:
+    """A PettingZoo ``ParallelEnv`` with its returns checked and frozen.
+
+    Args:
+        env: the env.
+        log: where SHOULD findings go (API-6).
+        probe: when given, TC-6 and TC-7 are checked at every step.
+    """
+
+    kind = "parallel"
+
+    def __init__(self, env: Any, log: FindingLog, probe: IntegrityProbe | None = None) -> None:
+        self._env = env
+        self._log = log
+        self._probe = probe
+        self._possible = _possible_agents(env)
+        self._possible_set = frozenset(self._possible)
+        self._left: set[AgentId] = set()
+        self._spec = EnvSpec(
+            possible_agents=self._possible,
+            observation_spaces=ReadOnlyDict({a: env.observation_space(a) for a in self._possible}),
+            action_spaces=ReadOnlyDict({a: env.action_space(a) for a in self._possible}),
+            has_state=offers_state(env),
+            state_space=getattr(env, "state_space", None),
+            kind=self.kind,
+        )
+
+    @property
+    def spec(self) -> EnvSpec:
+        return self._spec
+
+    @property
+    def raw(self) -> Any:
+        return self._env
+
+    def observation_space(self, agent: AgentId) -> Any:
+        return self._env.observation_space(agent)
+
+    def action_space(self, agent: AgentId) -> Any:
+        return self._env.action_space(agent)
+
+    def _live(self) -> tuple[AgentId, ...]:
+        agents = getattr(self._env, "agents", None)
+        if agents is None:
+            raise violation("API-1", "the env has no agents attribute (the live agent ids)")
+        live = tuple(agents)
+        for agent in live:
+            if agent not in self._possible_set:
+                raise violation(
+                    "API-2", f"agent {agent!r} is live but not in possible_agents", agent
+                )
+            if agent in self._left:
+                raise violation(
+                    "API-2",
+                    f"agent {agent!r} left the episode and came back (agents are never "
+                    "revived within an episode)",
+                    agent,
+                )
+        return live
+
+    def _state(self) -> Any:
+        return read_state(self._env)[1] if self._spec.has_state else None
+
+    def _observed(
+        self, live: tuple[AgentId, ...], obs: Mapping[Any, Any], infos: Mapping[Any, Any], when: str
+    ) -> None:
+        for agent in live:
+            if agent not in obs:
+                raise violation(
+                    "API-3", f"{when} returned no observation for live agent {agent!r}", agent
+                )
+            if agent not in infos:
+                raise violation("API-3", f"{when} returned no info for live agent {agent!r}", agent)
+
+    def _warn_strangers(self, *dicts: Mapping[Any, Any]) -> None:
+        extra = strangers(self._possible_set, *dicts)
+        if extra:
+            self._log.report(
+                [
+                    Finding(
+                        "API-6",
+                        f"entries for ids that are not possible agents: {extra!r}; keep shared "
+                        "data out of the per-agent dicts",
+                    )
+                ]
+            )
+
+    def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:
+        result = self._env.reset(seed=seed, options=None if options is None else dict(options))
+        if not isinstance(result, tuple) or len(result) != 2:
+            raise violation(
+                "API-1", f"reset() must return (observations, infos), got {type(result).__name__}"
+            )
+        obs = require_dict(result[0], "reset() observations")
+        infos = require_dict(result[1], "reset() infos")
+        self._left = set()
+        live = self._live()
+        self._observed(live, obs, infos, "reset()")
+        check_infos(infos)
+        self._warn_strangers(obs, infos)
+        frozen_obs = freeze_mapping(obs)
+        if self._probe is not None:
+            self._probe.reset()
+            self._probe.received(obs, frozen_obs)
+        return ResetOutcome(
+            frozen_obs, freeze_mapping(infos), live, live, self._state(), collect_extras(self._env)
+        )
+
+    def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
+        sent = self._probe.send(actions) if self._probe is not None else dict(actions)
+        result = self._env.step(sent)
+        if not isinstance(result, tuple) or len(result) != 5:
+            raise violation(
+                "API-1",
+                "step() must return (observations, rewards, terminations, "
+                f"truncations, infos), got {type(result).__name__}"
+                + (f" of length {len(result)}" if isinstance(result, tuple) else ""),
+            )
+        obs = require_dict(result[0], "step() observations")
+        rewards = require_dict(result[1], "step() rewards")
+        terms = require_dict(result[2], "step() terminations")
+        truncs = require_dict(result[3], "step() truncations")
+        infos = require_dict(result[4], "step() infos")
+        check_flags(terms, "terminations")
+        check_flags(truncs, "truncations")
+        check_infos(infos)
+        for agent in actions:
+            if terms.get(agent) or truncs.get(agent):
+                self._left.add(agent)
+        live = self._live()
+        self._observed(live, obs, infos, "step()")
+        self._warn_strangers(obs, rewards, terms, truncs, infos)
+        frozen_obs = freeze_mapping(obs)
+        if self._probe is not None:
+            self._probe.received(obs, frozen_obs)
+        return StepOutcome(
+            frozen_obs,
+            ReadOnlyDict(rewards),
+            ReadOnlyDict(terms),
+            ReadOnlyDict(truncs),
+            freeze_mapping(infos),
+            live,
+            live,
+            self._state(),
+            collect_extras(self._env),
+        )
+
+    def close(self) -> None:
+        self._env.close()

@@ -1,0 +1,122 @@
+"""The clause table: the machine-readable form of ``spec/marlspec-v1.md``.
+
+This table is the single source the validators use for clause IDs, levels and titles. A test
+compares it with the normative document, so the two cannot drift apart. Once released, a clause
+ID never changes meaning; new clauses get new numbers.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Final
+
+__all__ = ["CLAUSES", "Clause", "Family", "Level", "clause"]
+
+
+class Family(enum.StrEnum):
+    """Clause families (fixed by DESIGN.md)."""
+
+    EV = "EV"
+    """Event order."""
+    TC = "TC"
+    """Transition completeness and integrity."""
+    API = "API"
+    """Env and agent interface shape."""
+    SP = "SP"
+    """Spaces, dtypes, shapes, state."""
+    DET = "DET"
+    """Determinism and seeding."""
+    TO = "TO"
+    """Timeouts and liveness."""
+    EXC = "EXC"
+    """An exception raised by the component under test."""
+
+
+class Level(enum.StrEnum):
+    """RFC 2119 requirement level of a clause."""
+
+    MUST = "MUST"
+    SHOULD = "SHOULD"
+
+
+@dataclass(frozen=True, slots=True)
+class Clause:
+    """One normative clause.
+
+    Attributes:
+        id: stable identifier such as ``"TC-2"``.
+        level: MUST clauses fail a run; SHOULD clauses are warnings.
+        title: a short name, identical to the heading in the spec document.
+        checked_by: where marlspec checks it (a module or command).
+    """
+
+    id: str
+    level: Level
+    title: str
+    checked_by: str
+
+    @property
+    def family(self) -> Family:
+        """The family, read off the ID prefix."""
+        return Family(self.id.split("-", 1)[0])
+
+
+_M, _S = Level.MUST, Level.SHOULD
+_ORDER = "checks.order (EventOrderValidator, check-trace)"
+_TRANS = "checks.transitions (TransitionValidator) and the trainer's StepData builder"
+_BOUND = "envs boundary (adapters) with TransitionValidator"
+_ADAPT = "envs adapters (return-shape parsing)"
+_SPACE = "checks.spaces (SpaceValidator)"
+_DET = "checks.determinism (compare_recordings)"
+_TRAIN = "trainer (on_exception context)"
+
+_TABLE: Final[tuple[Clause, ...]] = (
+    Clause("EV-1", _M, "Known events", _ORDER),
+    Clause("EV-2", _M, "Grammar order", _ORDER),
+    Clause("EV-3", _M, "Complete run", _ORDER),
+    Clause("EV-4", _M, "Episode indices", _ORDER),
+    Clause("EV-5", _M, "Step indices", _ORDER),
+    Clause("EV-6", _M, "Index scope", _ORDER),
+    Clause("TC-1", _M, "Joint action covers the active agents", _TRANS),
+    Clause("TC-2", _M, "Complete outcome for every active agent", _TRANS),
+    Clause("TC-3", _M, "Done agents leave, others stay", _TRANS),
+    Clause("TC-4", _M, "Observation continuity", _TRANS),
+    Clause("TC-5", _M, "Finite rewards", _TRANS),
+    Clause("TC-6", _M, "Joint action not mutated", _BOUND),
+    Clause("TC-7", _M, "Returned observations not mutated", _BOUND),
+    Clause("API-1", _M, "Return shapes", _ADAPT),
+    Clause("API-2", _M, "Agents are possible and never revived", _ADAPT),
+    Clause("API-3", _M, "Every live agent observed", _ADAPT),
+    Clause("API-4", _M, "Infos are dicts", _ADAPT),
+    Clause("API-5", _M, "Flags are booleans", _ADAPT),
+    Clause("API-6", _S, "No entries for strangers", _ADAPT),
+    Clause("SP-1", _M, "Observations in space", _SPACE),
+    Clause("SP-2", _M, "Stable spaces", _SPACE),
+    Clause("SP-3", _M, "Stable state", _SPACE),
+    Clause("SP-4", _M, "Actions in space", _SPACE),
+    Clause("DET-1", _M, "Same seed, same episode", _DET),
+    Clause("DET-2", _M, "Re-seeding reproduces", _DET),
+    Clause("DET-3", _S, "Seeds matter", _DET),
+    Clause("TO-1", _M, "Bounded env calls", "trainer (step_timeout) and envs.timeout"),
+    Clause("EXC-1", _M, "Env does not raise", _TRAIN),
+    Clause("EXC-2", _M, "Agents do not raise", _TRAIN),
+    Clause("EXC-3", _M, "Callbacks do not raise", _TRAIN),
+)
+
+CLAUSES: Final[MappingProxyType[str, Clause]] = MappingProxyType({c.id: c for c in _TABLE})
+"""Every clause of spec v1, keyed by ID, in document order."""
+
+
+def clause(clause_id: str) -> Clause:
+    """Look up a clause by ID.
+
+    Raises:
+        KeyError: with the list of known IDs when ``clause_id`` is not in the spec.
+    """
+    try:
+        return CLAUSES[clause_id]
+    except KeyError:
+        known = ", ".join(CLAUSES)
+        raise KeyError(f"unknown clause {clause_id!r}; spec v1 has: {known}") from None

@@ -1,0 +1,105 @@
+"""The trace file format (fixed by DESIGN.md): JSON Lines, one object per event.
+
+``{"event": "before_step", "episode": 0, "step": 3}``: ``episode`` and ``step`` are integers or
+``null``; extra keys are allowed and ignored by the order checker. Parsing happens once, here, at
+the untrusted edge: a line that is not a JSON object, or has fields of the wrong type, raises
+:class:`~marlspec.errors.TraceFormatError` with its line number. An unknown event *name* is not
+a format error but an EV-1 finding, so it is kept as a string.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, TypedDict
+
+from marlspec.errors import TraceFormatError
+
+__all__ = ["TraceLine", "TraceRecord", "dumps_record", "iter_trace", "parse_line"]
+
+
+class TraceLine(TypedDict, total=False):
+    """A trace line as it stands in the file (the untrusted shape)."""
+
+    event: str
+    episode: int | None
+    step: int | None
+
+
+@dataclass(frozen=True, slots=True)
+class TraceRecord:
+    """One parsed trace line.
+
+    Attributes:
+        event: the event name (checked against the vocabulary by the order checker).
+        episode: episode index or ``None``.
+        step: step index or ``None``.
+        line: 1-based line number in the file.
+    """
+
+    event: str
+    episode: int | None
+    step: int | None
+    line: int
+
+
+def _index(obj: dict[str, Any], key: str, line: int) -> int | None:
+    if key not in obj:
+        raise TraceFormatError(line, f"missing {key!r} (an integer or null)")
+    value = obj[key]
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TraceFormatError(line, f"{key!r} must be an integer or null, got {json.dumps(value)}")
+    if value < 0:
+        raise TraceFormatError(line, f"{key!r} must not be negative, got {value}")
+    return value
+
+
+def parse_line(text: str, line: int) -> TraceRecord:
+    """Parse one line of a trace file.
+
+    Raises:
+        TraceFormatError: the line is not a JSON object with a string ``event`` and integer or
+            null ``episode`` and ``step``.
+    """
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise TraceFormatError(line, f"not valid JSON ({err.msg} at column {err.colno})") from None
+    if not isinstance(obj, dict):
+        raise TraceFormatError(line, f"each line must be a JSON object, got {type(obj).__name__}")
+    event = obj.get("event")
+    if not isinstance(event, str):
+        what = "missing" if "event" not in obj else f"got {json.dumps(event)}"
+        raise TraceFormatError(line, f"'event' must be a string ({what})")
+    return TraceRecord(event, _index(obj, "episode", line), _index(obj, "step", line), line)
+
+
+def iter_trace(source: str | Path | IO[str]) -> Iterator[TraceRecord]:
+    """Parse a trace file (path or open text file) line by line; blank lines are skipped.
+
+    Raises:
+        TraceFormatError: at the first malformed line (also for bytes that are not UTF-8).
+        OSError: when the file cannot be opened.
+    """
+    if isinstance(source, str | Path):
+        with Path(source).open(encoding="utf-8") as handle:
+            yield from iter_trace(handle)
+        return
+    number = 0
+    try:
+        for number, text in enumerate(source, start=1):
+            if text.strip():
+                yield parse_line(text, number)
+    except UnicodeDecodeError as err:
+        raise TraceFormatError(number + 1, f"not UTF-8 text ({err.reason})") from None
+
+
+def dumps_record(event: str, episode: int | None, step: int | None, **extra: Any) -> str:
+    """One trace line (without the newline), keys in the canonical order."""
+    return json.dumps(
+        {"event": event, "episode": episode, "step": step, **extra}, separators=(",", ":")
+    )

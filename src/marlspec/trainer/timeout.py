@@ -1,0 +1,89 @@
+"""Bounded env calls: a hung call becomes ``StepTimeout``, never a hang (clause TO-1)."""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from marlspec.errors import StepTimeout
+
+__all__ = ["CallGuard"]
+
+T = TypeVar("T")
+
+
+class _Call:
+    __slots__ = ("args", "done", "error", "fn", "result")
+
+    def __init__(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+        self.fn = fn
+        self.args = args
+        self.done = threading.Event()
+        self.result: Any = None
+        self.error: BaseException | None = None
+
+
+def _serve(calls: queue.SimpleQueue[_Call | None]) -> None:
+    while True:
+        call = calls.get()
+        if call is None:
+            return
+        try:
+            call.result = call.fn(*call.args)
+        except BaseException as err:  # handed back to the caller's thread
+            call.error = err
+        call.done.set()
+
+
+class CallGuard:
+    """Runs calls on one worker thread and waits at most ``timeout`` seconds for each.
+
+    With ``timeout=None`` calls run inline at no cost. A call that times out leaves its worker
+    stuck; the guard abandons it (a daemon thread) and starts a new worker for the next call. The
+    env that hung may be unusable: the trainer rebuilds it when it has a factory.
+    """
+
+    __slots__ = ("_calls", "_worker", "timeout")
+
+    def __init__(self, timeout: float | None) -> None:
+        if timeout is not None and not timeout > 0:
+            raise ValueError(f"step_timeout must be a positive number of seconds, got {timeout!r}")
+        self.timeout = timeout
+        self._calls: queue.SimpleQueue[_Call | None] | None = None
+        self._worker: threading.Thread | None = None
+
+    def call(self, name: str, fn: Callable[..., T], *args: Any) -> T:
+        """``fn(*args)``, bounded by the timeout.
+
+        Raises:
+            StepTimeout: when ``fn`` has not returned within the timeout.
+        """
+        if self.timeout is None:
+            return fn(*args)
+        if self._calls is None:
+            self._calls = queue.SimpleQueue()
+            self._worker = threading.Thread(
+                target=_serve, args=(self._calls,), name="marlspec-env-call", daemon=True
+            )
+            self._worker.start()
+        call = _Call(fn, args)
+        self._calls.put(call)
+        if not call.done.wait(self.timeout):
+            self._calls.put(None)  # the stuck worker exits after its call, if it ever returns
+            self._calls = None
+            self._worker = None
+            raise StepTimeout(name, self.timeout)
+        if call.error is not None:
+            raise call.error
+        return call.result  # type: ignore[no-any-return]
+
+    def close(self) -> None:
+        """Let the worker thread exit."""
+        if self._calls is not None:
+            self._calls.put(None)
+            if self._worker is not None:
+                self._worker.join(timeout=1.0)
+        self._calls = None
+        self._worker = None
