@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from .compare import values_equal
+from .exceptions import exception_findings
 from .findings import Finding, FindingLog, Mode
 from .order import Automaton, EventOrderChecker, compile_grammar
 from .spaces import SpaceValidator
@@ -25,6 +26,7 @@ __all__ = [
     "TransitionValidator",
     "compile_grammar",
     "default_validators",
+    "exception_findings",
     "joint_action_findings",
     "outcome_findings",
     "reward_findings",

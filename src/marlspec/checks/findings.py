@@ -77,11 +77,23 @@ class Mode(enum.StrEnum):
 class FindingLog:
     """Where validators put their findings; in strict mode a MUST finding raises."""
 
-    __slots__ = ("episode", "findings", "mode", "step")
+    __slots__ = (
+        "_per_clause",
+        "episode",
+        "findings",
+        "max_per_clause",
+        "mode",
+        "step",
+        "suppressed",
+    )
 
-    def __init__(self, mode: Mode = Mode.STRICT) -> None:
+    def __init__(self, mode: Mode = Mode.STRICT, *, max_per_clause: int = 100) -> None:
         self.mode = Mode(mode)
         self.findings: list[Finding] = []
+        self.max_per_clause = max_per_clause
+        self.suppressed: dict[str, int] = {}
+        """Findings not kept because their clause already had ``max_per_clause``, counted."""
+        self._per_clause: dict[str, int] = {}
         self.episode: int | None = None
         self.step: int | None = None
 
@@ -100,11 +112,23 @@ class FindingLog:
         ]
         if not batch:
             return
-        self.findings.extend(batch)
+        for finding in batch:
+            seen = self._per_clause.get(finding.clause, 0)
+            self._per_clause[finding.clause] = seen + 1
+            if seen < self.max_per_clause:
+                self.findings.append(finding)
+            else:
+                self.suppressed[finding.clause] = self.suppressed.get(finding.clause, 0) + 1
         if self.mode is Mode.STRICT:
             must = [f for f in batch if f.level is Level.MUST]
             if must:
                 raise ContractViolation(must)
+
+    def clear(self) -> None:
+        """Forget every finding (a new run starts)."""
+        self.findings.clear()
+        self.suppressed.clear()
+        self._per_clause.clear()
 
     def clauses(self) -> list[str]:
         """The clause IDs found so far, in order, without repeats."""

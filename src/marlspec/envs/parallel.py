@@ -52,6 +52,7 @@ class ParallelAdapter:
         self._possible = _possible_agents(env)
         self._possible_set = frozenset(self._possible)
         self._left: set[AgentId] = set()
+        self._previous: tuple[AgentId, ...] = ()
         self._spec = EnvSpec(
             possible_agents=self._possible,
             observation_spaces=ReadOnlyDict({a: env.observation_space(a) for a in self._possible}),
@@ -92,6 +93,8 @@ class ParallelAdapter:
                     "revived within an episode)",
                     agent,
                 )
+        self._left.update(a for a in self._previous if a not in live)
+        self._previous = live
         return live
 
     def _state(self) -> Any:
@@ -130,6 +133,7 @@ class ParallelAdapter:
         obs = require_dict(result[0], "reset() observations")
         infos = require_dict(result[1], "reset() infos")
         self._left = set()
+        self._previous = ()
         live = self._live()
         self._observed(live, obs, infos, "reset()")
         check_infos(infos)
@@ -160,9 +164,6 @@ class ParallelAdapter:
         check_flags(terms, "terminations")
         check_flags(truncs, "truncations")
         check_infos(infos)
-        for agent in actions:
-            if terms.get(agent) or truncs.get(agent):
-                self._left.add(agent)
         live = self._live()
         self._observed(live, obs, infos, "step()")
         self._warn_strangers(obs, rewards, terms, truncs, infos)

@@ -21,7 +21,8 @@ class RunSummary:
         episodes: episodes begun.
         steps: complete steps over all episodes.
         returns: per episode, each agent's summed reward.
-        findings: every finding the validators recorded (collect mode), in order.
+        findings: every finding the validators recorded (collect mode), then those that the
+            reported exceptions stand for (see ``checks.exception_findings``).
         exceptions: every exception reported through ``on_exception``.
         unreported: exceptions raised while closing that could not be reported (a listener
             raising in ``on_exception`` or ``on_train_end``, a second failure in one scope).

@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from marlspec.checks.exceptions import exception_findings
 from marlspec.checks.findings import Finding, FindingLog, Mode
 from marlspec.checks.transitions import joint_action_findings, outcome_findings
 from marlspec.checks.validators import default_validators
@@ -274,7 +275,7 @@ class Trainer:
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise TypeError(f"seed must be an int or None, got {type(seed).__name__}")
         self.control = RunControl()
-        self.findings.findings.clear()
+        self.findings.clear()
         self.findings.at(None, None)
         run = _Run()
         try:
@@ -302,7 +303,10 @@ class Trainer:
             episodes=run.begun,
             steps=run.steps,
             returns=tuple(run.returns),
-            findings=tuple(self.findings.findings),
+            findings=(
+                *self.findings.findings,
+                *exception_findings(run.reported, known=self.findings.findings),
+            ),
             exceptions=tuple(run.reported),
             unreported=tuple(run.unreported),
             stop_reason=self.control.reason,

@@ -1,0 +1,212 @@
+"""Single-bug mutants of ``ReferenceEnv``: each must fail with exactly its ``CLAUSE``."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from reference import ReferenceEnv
+
+
+class MissingReward(ReferenceEnv):
+    """TC-2: no reward for agent_1 at step 1."""
+
+    CLAUSE = "TC-2"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        if self.t == 1:
+            del rewards["agent_1"]
+        return obs, rewards, terms, truncs, infos
+
+
+class DoneAgentStays(ReferenceEnv):
+    """TC-3: agent_2 terminates but stays in env.agents for one more step."""
+
+    CLAUSE = "TC-3"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = self.outcome(actions)
+        late = self.t > self.leave_at
+        self.agents = [a for a in self.agents if not truncs[a] and (a != "agent_2" or not late)]
+        return obs, rewards, terms, truncs, infos
+
+
+class AgentVanishes(ReferenceEnv):
+    """TC-3: agent_2 leaves env.agents without being marked done."""
+
+    CLAUSE = "TC-3"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        if "agent_2" in terms:
+            terms["agent_2"] = False
+        return obs, rewards, terms, truncs, infos
+
+
+class NanReward(ReferenceEnv):
+    """TC-5: a NaN reward at step 1."""
+
+    CLAUSE = "TC-5"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        if self.t == 1:
+            rewards["agent_0"] = float("nan")
+        return obs, rewards, terms, truncs, infos
+
+
+class EatsActions(ReferenceEnv):
+    """TC-6: pops an entry of the joint action it was given."""
+
+    CLAUSE = "TC-6"
+
+    def step(self, actions):
+        result = super().step(actions)
+        actions.pop("agent_0", None)
+        return result
+
+
+class ReusesBuffers(ReferenceEnv):
+    """TC-7: returns the same array per agent every step, rewritten in place."""
+
+    CLAUSE = "TC-7"
+
+    def reset(self, seed=None, options=None):
+        self.buffers: dict[str, np.ndarray] = {}
+        return super().reset(seed, options)
+
+    def observe(self, agent):
+        fresh = super().observe(agent)
+        buf = getattr(self, "buffers", {}).setdefault(agent, fresh)
+        buf[:] = fresh
+        return buf
+
+
+class FourTuple(ReferenceEnv):
+    """API-1: step returns four values (the old Gym API)."""
+
+    CLAUSE = "API-1"
+
+    def step(self, actions):
+        obs, rewards, terms, _truncs, infos = super().step(actions)
+        return obs, rewards, terms, infos
+
+
+class Revives(ReferenceEnv):
+    """API-2: agent_2 comes back one step after it terminated."""
+
+    CLAUSE = "API-2"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        if self.t == self.leave_at + 1:
+            self.agents.append("agent_2")
+            obs["agent_2"] = self.observe("agent_2")
+            infos["agent_2"] = {}
+        return obs, rewards, terms, truncs, infos
+
+
+class UnobservedAgent(ReferenceEnv):
+    """API-3: no observation for a live agent after step 1."""
+
+    CLAUSE = "API-3"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        if self.t == 1:
+            del obs["agent_1"]
+        return obs, rewards, terms, truncs, infos
+
+
+class ListInfo(ReferenceEnv):
+    """API-4: an info that is a list, not a dict."""
+
+    CLAUSE = "API-4"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        infos["agent_0"] = []
+        return obs, rewards, terms, truncs, infos
+
+
+class IntFlags(ReferenceEnv):
+    """API-5: terminations as 0/1 integers."""
+
+    CLAUSE = "API-5"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        return obs, rewards, {a: int(v) for a, v in terms.items()}, truncs, infos
+
+
+class SharedKey(ReferenceEnv):
+    """API-6 (SHOULD): a shared "common" entry in the observation dict."""
+
+    CLAUSE = "API-6"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        obs["common"] = np.zeros(1, dtype=np.float32)
+        return obs, rewards, terms, truncs, infos
+
+
+class WrongDtype(ReferenceEnv):
+    """SP-1: float64 observations for a float32 space."""
+
+    CLAUSE = "SP-1"
+
+    def observe(self, agent):
+        return super().observe(agent).astype(np.float64)
+
+
+class ShiftingSpace(ReferenceEnv):
+    """SP-2: observation_space answers with a different space once stepped."""
+
+    CLAUSE = "SP-2"
+
+    def observation_space(self, agent):
+        if self.t > 0:
+            return spaces.Box(-10.0, 10.0, shape=(4,), dtype=np.float32)
+        return super().observation_space(agent)
+
+
+class GrowingState(ReferenceEnv):
+    """SP-3: state() changes shape as the episode goes on."""
+
+    CLAUSE = "SP-3"
+
+    def state(self):
+        return np.zeros(2 + self.t, dtype=np.float32)
+
+
+class RaisesInStep(ReferenceEnv):
+    """EXC-1: step raises at step 1."""
+
+    CLAUSE = "EXC-1"
+
+    def step(self, actions):
+        if self.t == 1:
+            raise RuntimeError("simulated env crash")
+        return super().step(actions)
+
+
+class HangsInStep(ReferenceEnv):
+    """TO-1: step blocks at step 1 until ``release`` is set (tests set it in teardown)."""
+
+    CLAUSE = "TO-1"
+    release = threading.Event()
+
+    def step(self, actions):
+        if self.t == 1:
+            self.release.wait(30)
+        return super().step(actions)
+
+
+ENV_MUTANTS: tuple[type[Any], ...] = (
+    MissingReward, DoneAgentStays, AgentVanishes, NanReward, EatsActions, ReusesBuffers,
+    FourTuple, Revives, UnobservedAgent, ListInfo, IntFlags, SharedKey, WrongDtype,
+    ShiftingSpace, GrowingState, RaisesInStep, HangsInStep,
+)

@@ -1,0 +1,52 @@
+"""Findings for exceptions the trainer reported (TO, EXC, and contract violations raised)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import replace
+
+from marlspec.contracts.events import Source
+from marlspec.contracts.records import ExceptionInfo
+from marlspec.errors import ContractViolation, StepTimeout
+
+from .findings import Finding
+
+__all__ = ["exception_findings"]
+
+_EXC_CLAUSE = {Source.ENV: "EXC-1", Source.AGENT: "EXC-2", Source.CALLBACK: "EXC-3"}
+
+
+def exception_findings(
+    infos: Iterable[ExceptionInfo], *, known: Iterable[Finding] = ()
+) -> list[Finding]:
+    """The findings that reported exceptions stand for.
+
+    A ``ContractViolation`` stands for its own findings (skipping those already in ``known``,
+    such as a strict validator's, which its log holds); a ``StepTimeout`` for TO-1; any other
+    exception for EXC-1 (env), EXC-2 (agent) or EXC-3 (callback) by its source. Exceptions
+    from the trainer itself (an interrupt) stand for no clause.
+    """
+    seen = {id(f) for f in known}
+    out: list[Finding] = []
+    for info in infos:
+        episode, step = info.origin_episode, info.origin_step
+        error = info.error
+        if isinstance(error, ContractViolation):
+            out += [
+                f if f.episode is not None else replace(f, episode=episode, step=step)
+                for f in error.findings
+                if id(f) not in seen
+            ]
+        elif isinstance(error, StepTimeout):
+            out.append(Finding("TO-1", f"{error} (raised in {info.phase.value})", episode, step))
+        elif info.source in _EXC_CLAUSE:
+            out.append(
+                Finding(
+                    _EXC_CLAUSE[info.source],
+                    f"{info.source.value} raised {type(error).__name__}: {error} in "
+                    f"{info.phase.value}",
+                    episode,
+                    step,
+                )
+            )
+    return out

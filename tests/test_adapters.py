@@ -1,0 +1,75 @@
+"""PettingZoo Parallel, AEC and Gymnasium envs all run through the same trainer."""
+
+from __future__ import annotations
+
+import gymnasium
+from corpus import ReferenceEnv
+from pettingzoo.classic import rps_v2, tictactoe_v3
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from marlspec import Callback, RandomAgent, Trainer
+from marlspec.envs import GYM_AGENT, env_kind
+
+
+class Steps(Callback):
+    def __init__(self):
+        self.steps = []
+
+    def after_step(self, data):
+        self.steps.append(data)
+
+
+def run(env, episodes=2):
+    spy = Steps()
+    with Trainer(env, RandomAgent(seed=4), [spy]) as trainer:
+        summary = trainer.run(episodes=episodes, seed=0)
+    return summary, spy.steps
+
+
+def test_env_kinds_are_recognised():
+    assert env_kind(ReferenceEnv()) == "parallel"
+    assert env_kind(tictactoe_v3.env()) == "aec"
+    assert env_kind(gymnasium.make("CartPole-v1")) == "gymnasium"
+
+
+def test_an_aec_step_is_one_turn_of_the_agent_on_turn():
+    summary, steps = run(tictactoe_v3.env())
+    assert summary.ok
+    assert all(len(s.agents) == 1 for s in steps)
+    players = [s.agents[0] for s in steps if s.episode == 0]
+    assert players[:2] == ["player_1", "player_2"]
+
+
+def test_the_aec_adapter_takes_dead_steps_itself_and_rewards_both_players():
+    summary, steps = run(tictactoe_v3.env(), episodes=3)
+    for episode in range(3):
+        last = [s for s in steps if s.episode == episode][-1]
+        assert set(last.rewards) == {"player_1", "player_2"}
+        assert last.next_agents == ()
+        assert summary.returns[episode]["player_1"] == -summary.returns[episode]["player_2"]
+
+
+def test_action_masks_in_observations_are_honoured():
+    _, steps = run(tictactoe_v3.env(), episodes=3)
+    for s in steps:
+        agent = s.agents[0]
+        assert s.observations[agent]["action_mask"][s.actions[agent]] == 1
+
+
+def test_a_parallel_env_converted_to_aec_by_pettingzoo_runs_through_the_aec_adapter():
+    summary, _steps = run(parallel_to_aec(ReferenceEnv()))
+    assert summary.ok
+    assert summary.steps > 0
+
+
+def test_a_real_pettingzoo_parallel_env_passes_the_validators():
+    summary, _ = run(rps_v2.parallel_env(max_cycles=20))
+    assert summary.ok
+    assert summary.steps == 40
+
+
+def test_a_gymnasium_env_is_one_agent():
+    summary, steps = run(gymnasium.make("CartPole-v1"))
+    assert summary.ok
+    assert {s.agents for s in steps} == {(GYM_AGENT,)}
+    assert steps[-1].done(GYM_AGENT)

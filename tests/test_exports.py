@@ -1,0 +1,56 @@
+"""``__all__`` is the public API: sorted, importable, each name exported by one subpackage."""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import subprocess
+import sys
+
+import marlspec
+
+SUBPACKAGES = ["agents", "checks", "conformance", "contracts", "envs", "spec", "trainer", "traces"]
+
+
+def test_the_top_level_all_is_sorted_unique_and_importable():
+    names = marlspec.__all__
+    isort_style = sorted(names, key=lambda n: (0 if n.isupper() else 1 if n[0].isupper() else 2, n))
+    assert names == isort_style
+    assert len(names) == len(set(names))
+    for name in names:
+        assert hasattr(marlspec, name), name
+
+
+def test_every_public_name_is_exported_by_exactly_one_subpackage():
+    owner = {}
+    for sub in SUBPACKAGES:
+        module = importlib.import_module(f"marlspec.{sub}")
+        for name in module.__all__:
+            obj = getattr(module, name)
+            assert name not in owner or owner[name][1] is obj, (name, owner[name][0], sub)
+            owner.setdefault(name, (sub, obj))
+    for name in marlspec.__all__:
+        if name in owner:
+            assert getattr(marlspec, name) is owner[name][1], name
+
+
+def test_every_module_declares_all_and_its_names_exist():
+    for info in pkgutil.walk_packages(marlspec.__path__, "marlspec."):
+        if info.name.endswith("__main__"):
+            continue
+        module = importlib.import_module(info.name)
+        assert hasattr(module, "__all__"), info.name
+        for name in module.__all__:
+            assert hasattr(module, name), (info.name, name)
+
+
+def test_import_marlspec_needs_no_optional_dependency():
+    code = (
+        "import sys\n"
+        "for m in ('rclpy', 'rosbags', 'torch'): sys.modules[m] = None\n"
+        "import marlspec, marlspec.cli\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
