@@ -205,6 +205,36 @@ class HangsInStep(ReferenceEnv):
         return super().step(actions)
 
 
+class Unseeded(ReferenceEnv):
+    """DET-1: reset ignores its seed and draws fresh entropy."""
+
+    CLAUSE = "DET-1"
+
+    def reset(self, seed=None, options=None):
+        self.rng = np.random.default_rng()
+        return super().reset(None, options)
+
+
+class IgnoresResetSeed(ReferenceEnv):
+    """DET-2: seeded once at construction; reset(seed=...) does not re-seed."""
+
+    CLAUSE = "DET-2"
+
+    def reset(self, seed=None, options=None):
+        return super().reset(None, options)
+
+
+class SeedBlind(ReferenceEnv):
+    """DET-3 (SHOULD): nothing random at all, so every seed gives the same episode."""
+
+    CLAUSE = "DET-3"
+
+    def observe(self, agent):
+        return np.array([self.t, self.possible_agents.index(agent), 0.0], dtype=np.float32)
+
+
+DET_MUTANTS: tuple[type[Any], ...] = (Unseeded, IgnoresResetSeed, SeedBlind)
+
 ENV_MUTANTS: tuple[type[Any], ...] = (
     MissingReward, DoneAgentStays, AgentVanishes, NanReward, EatsActions, ReusesBuffers,
     FourTuple, Revives, UnobservedAgent, ListInfo, IntFlags, SharedKey, WrongDtype,

@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 from .compare import values_equal
+from .determinism import (
+    EpisodeRecorder,
+    Recording,
+    check_determinism,
+    compare_recordings,
+    first_difference,
+)
 from .exceptions import exception_findings
 from .findings import Finding, FindingLog, Mode
 from .order import Automaton, EventOrderChecker, compile_grammar
@@ -17,16 +24,21 @@ from .validators import EventOrderValidator, default_validators
 
 __all__ = [
     "Automaton",
+    "EpisodeRecorder",
     "EventOrderChecker",
     "EventOrderValidator",
     "Finding",
     "FindingLog",
     "Mode",
+    "Recording",
     "SpaceValidator",
     "TransitionValidator",
+    "check_determinism",
+    "compare_recordings",
     "compile_grammar",
     "default_validators",
     "exception_findings",
+    "first_difference",
     "joint_action_findings",
     "outcome_findings",
     "reward_findings",
