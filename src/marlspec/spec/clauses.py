@@ -69,7 +69,7 @@ _TRANS = "checks.transitions (TransitionValidator) and the trainer's StepData bu
 _BOUND = "envs boundary (adapters) with TransitionValidator"
 _ADAPT = "envs adapters (return-shape parsing)"
 _SPACE = "checks.spaces (SpaceValidator)"
-_DET = "checks.determinism (compare_recordings)"
+_DET = "checks.determinism (check_determinism)"
 _TRAIN = "trainer (on_exception context)"
 
 _TABLE: Final[tuple[Clause, ...]] = (

@@ -86,16 +86,18 @@ def iter_trace(source: str | Path | IO[str]) -> Iterator[TraceRecord]:
         OSError: when the file cannot be opened.
     """
     if isinstance(source, str | Path):
-        with Path(source).open(encoding="utf-8") as handle:
-            yield from iter_trace(handle)
+        with Path(source).open("rb") as handle:
+            for number, raw in enumerate(handle, start=1):
+                try:
+                    text = raw.decode("utf-8")
+                except UnicodeDecodeError as err:
+                    raise TraceFormatError(number, f"not UTF-8 text ({err.reason})") from None
+                if text.strip():
+                    yield parse_line(text, number)
         return
-    number = 0
-    try:
-        for number, text in enumerate(source, start=1):
-            if text.strip():
-                yield parse_line(text, number)
-    except UnicodeDecodeError as err:
-        raise TraceFormatError(number + 1, f"not UTF-8 text ({err.reason})") from None
+    for number, text in enumerate(source, start=1):
+        if text.strip():
+            yield parse_line(text, number)
 
 
 def dumps_record(event: str, episode: int | None, step: int | None, **extra: Any) -> str:
