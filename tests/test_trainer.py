@@ -305,3 +305,11 @@ def test_state_and_next_state_are_carried_when_the_env_has_state():
     first, second = spy.steps[:2]
     assert first.state is not None
     np.testing.assert_array_equal(first.next_state, second.state)
+
+
+def test_a_trainer_with_validators_can_run_twice():
+    with Trainer(ReferenceEnv, Zeros()) as trainer:
+        first = trainer.run(episodes=1, seed=0)
+        second = trainer.run(episodes=1, seed=0)
+    assert first.ok
+    assert second.ok

@@ -46,7 +46,10 @@ class EventOrderValidator(Callback):
     def _feed(self, data: _Record) -> None:
         self.log.report(self.checker.feed(data.event, data.episode, data.step))
 
-    on_train_start = _feed
+    def on_train_start(self, data: TrainStart) -> None:
+        self.checker = EventOrderChecker()  # each run is checked from its start
+        self._feed(data)
+
     on_episode_start = _feed
     on_reset = _feed
     before_step = _feed
