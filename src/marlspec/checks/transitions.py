@@ -67,6 +67,9 @@ def outcome_findings(
 ) -> list[Finding]:
     """TC-2: every active agent has reward, termination, truncation, info and next observation."""
     parts = (rewards, terminations, truncations, infos, next_observations)
+    need = set(active)
+    if all(part.keys() >= need for part in parts):
+        return []
     found = []
     for agent in active:
         absent = [name for name, d in zip(_OUTCOME_PARTS, parts, strict=True) if agent not in d]

@@ -63,6 +63,13 @@ class EventOrderValidator(Callback):
         self.log.report(self.checker.finish())
 
 
-def default_validators(log: FindingLog, spec: EnvSpec, env: _SpaceSource) -> list[Callback]:
-    """Every runtime validator: event order, transitions, spaces."""
-    return [EventOrderValidator(log), TransitionValidator(log), SpaceValidator(log, spec, env)]
+def default_validators(
+    log: FindingLog, spec: EnvSpec, env: _SpaceSource
+) -> tuple[list[Callback], list[Callback]]:
+    """Every runtime validator, as ``(listeners, guards)``.
+
+    The event-order validator listens to what is emitted; the transition and space validators
+    are guards: they check ``ResetData`` and ``StepData`` before emission, so in strict mode a
+    bad record is never delivered (see :class:`~marlspec.trainer.Dispatcher`).
+    """
+    return [EventOrderValidator(log)], [TransitionValidator(log), SpaceValidator(log, spec, env)]

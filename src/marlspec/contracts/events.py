@@ -43,6 +43,8 @@ class Phase(enum.StrEnum):
     BEFORE_STEP = "before_step"
     GET_ACTION = "get_action"
     ENV_STEP = "env.step"
+    VALIDATION = "validation"
+    """A strict validator rejected a ``ResetData`` or ``StepData`` before it was emitted."""
     AFTER_STEP = "after_step"
     EPISODE_END = "on_episode_end"
     FLUSH = "on_flush"

@@ -15,12 +15,28 @@ from typing import Any, NoReturn, TypeVar
 
 import numpy as np
 
-__all__ = ["ReadOnlyDict", "freeze", "freeze_mapping"]
+__all__ = ["EMPTY", "ReadOnlyDict", "freeze", "freeze_mapping"]
 
 K = TypeVar("K")
 V = TypeVar("V")
 
 _IMMUTABLE_SCALARS = (int, float, complex, str, bytes, bool, type(None), np.generic)
+_SCALAR_TYPES = frozenset(
+    {
+        int,
+        float,
+        complex,
+        str,
+        bytes,
+        bool,
+        type(None),
+        np.float32,
+        np.float64,
+        np.int64,
+        np.int32,
+        np.bool_,
+    }
+)
 
 
 class ReadOnlyDict(dict[K, V]):
@@ -61,13 +77,24 @@ def freeze(value: Any) -> Any:
     values, lists and tuples become tuples of frozen items, immutable scalars pass through, and
     anything else is deep-copied (so later changes by its owner cannot reach the copy).
     """
+    kind = type(value)
+    if kind is np.ndarray:
+        frozen = value.copy()
+        frozen.setflags(write=False)
+        return frozen
+    if kind in _SCALAR_TYPES or kind is ReadOnlyDict:
+        return value
+    if kind is dict:
+        return ReadOnlyDict({k: freeze(v) for k, v in value.items()}) if value else EMPTY
+    return _freeze_other(value)
+
+
+def _freeze_other(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         frozen = value.copy()
-        frozen.flags.writeable = False
+        frozen.setflags(write=False)
         return frozen
-    if isinstance(value, _IMMUTABLE_SCALARS):
-        return value
-    if isinstance(value, ReadOnlyDict):
+    if isinstance(value, (*_IMMUTABLE_SCALARS, ReadOnlyDict)):
         return value
     if isinstance(value, Mapping):
         return ReadOnlyDict({k: freeze(v) for k, v in value.items()})
@@ -80,3 +107,7 @@ def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnly
     """Freeze every value of a mapping (or of ``(key, value)`` pairs) into a ReadOnlyDict."""
     pairs = items.items() if isinstance(items, Mapping) else items
     return ReadOnlyDict({k: freeze(v) for k, v in pairs})
+
+
+EMPTY: ReadOnlyDict[Any, Any] = ReadOnlyDict()
+"""The shared empty read-only dict (most infos are empty)."""

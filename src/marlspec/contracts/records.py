@@ -111,8 +111,9 @@ class ResetData:
         agents: live agents after reset.
         active: agents that act at step 0 (all live agents for a parallel env; the agent on
             turn for an AEC env).
-        observations: an observation for every live agent.
-        infos: an info dict for every live agent.
+        observations: an observation for every agent in ``active`` (for a parallel env, every
+            live agent).
+        infos: an info dict for every agent in ``active``.
         state: the global state when the env offers ``state()``, else ``None``.
         extras: typed user payloads (see :class:`Extras`).
     """
@@ -250,7 +251,9 @@ class ExceptionInfo:
         phase: where the exception arose.
         source: which component raised.
         error: the exception itself.
-        recoverable: whether the trainer goes on with the next episode.
+        recoverable: whether the exception is of a recoverable type (``StepTimeout`` by
+            default): the run goes on with the next episode unless the env that timed out
+            cannot be rebuilt (no factory), in which case it ends with status ``timed_out``.
         origin_episode: the episode the exception arose in (also for a run-scope report).
         origin_step: the step the exception arose in, if any.
     """

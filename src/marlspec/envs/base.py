@@ -98,6 +98,8 @@ def violation(clause_id: str, message: str, agent: object = None) -> ContractVio
 
 def require_dict(value: object, what: str) -> Mapping[Any, Any]:
     """``value`` if it is a mapping, else an API-1 violation."""
+    if type(value) is dict:
+        return value
     if not isinstance(value, Mapping):
         raise violation(
             "API-1", f"{what} must be a dict keyed by agent, got {type(value).__name__}"
@@ -108,7 +110,7 @@ def require_dict(value: object, what: str) -> Mapping[Any, Any]:
 def check_flags(flags: Mapping[Any, Any], what: str) -> None:
     """API-5: terminations and truncations are booleans."""
     for agent, flag in flags.items():
-        if not isinstance(flag, bool | np.bool_):
+        if flag is not True and flag is not False and not isinstance(flag, np.bool_):
             raise violation(
                 "API-5",
                 f"{what}[{agent!r}] must be a bool, got {type(flag).__name__} {flag!r}",
@@ -119,7 +121,7 @@ def check_flags(flags: Mapping[Any, Any], what: str) -> None:
 def check_infos(infos: Mapping[Any, Any]) -> None:
     """API-4: every per-agent info is a dict."""
     for agent, info in infos.items():
-        if not isinstance(info, Mapping):
+        if type(info) is not dict and not isinstance(info, Mapping):
             raise violation(
                 "API-4", f"infos[{agent!r}] must be a dict, got {type(info).__name__}", agent
             )

@@ -7,6 +7,7 @@ from typing import Any
 
 from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.extras import EMPTY_EXTRAS
 from marlspec.contracts.frozen import ReadOnlyDict, freeze_mapping
 from marlspec.contracts.records import AgentId
 
@@ -53,6 +54,7 @@ class ParallelAdapter:
         self._possible_set = frozenset(self._possible)
         self._left: set[AgentId] = set()
         self._previous: tuple[AgentId, ...] = ()
+        self._extras_provider = callable(getattr(env, "marlspec_extras", None))
         self._spec = EnvSpec(
             possible_agents=self._possible,
             observation_spaces=ReadOnlyDict({a: env.observation_space(a) for a in self._possible}),
@@ -103,6 +105,8 @@ class ParallelAdapter:
     def _observed(
         self, live: tuple[AgentId, ...], obs: Mapping[Any, Any], infos: Mapping[Any, Any], when: str
     ) -> None:
+        if obs.keys() >= set(live) and infos.keys() >= set(live):
+            return
         for agent in live:
             if agent not in obs:
                 raise violation(
@@ -112,7 +116,10 @@ class ParallelAdapter:
                 raise violation("API-3", f"{when} returned no info for live agent {agent!r}", agent)
 
     def _warn_strangers(self, *dicts: Mapping[Any, Any]) -> None:
-        extra = strangers(self._possible_set, *dicts)
+        possible = self._possible_set
+        if all(d.keys() <= possible for d in dicts):
+            return
+        extra = strangers(possible, *dicts)
         if extra:
             self._log.report(
                 [
@@ -147,7 +154,8 @@ class ParallelAdapter:
         )
 
     def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
-        sent = self._probe.send(actions) if self._probe is not None else dict(actions)
+        # the trainer hands over a dict of its own; the probe keeps a copy to compare with
+        sent = self._probe.send(actions) if self._probe is not None else actions
         result = self._env.step(sent)
         if not isinstance(result, tuple) or len(result) != 5:
             raise violation(
@@ -179,7 +187,7 @@ class ParallelAdapter:
             live,
             live,
             self._state(),
-            collect_extras(self._env),
+            collect_extras(self._env) if self._extras_provider else EMPTY_EXTRAS,
         )
 
     def close(self) -> None:

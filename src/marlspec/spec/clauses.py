@@ -70,7 +70,7 @@ _BOUND = "envs boundary (adapters) with TransitionValidator"
 _ADAPT = "envs adapters (return-shape parsing)"
 _SPACE = "checks.spaces (SpaceValidator)"
 _DET = "checks.determinism (check_determinism)"
-_TRAIN = "trainer (on_exception context)"
+_TRAIN = "trainer (on_exception: phase, source) and checks.exceptions (exception_findings)"
 
 _TABLE: Final[tuple[Clause, ...]] = (
     Clause("EV-1", _M, "Known events", _ORDER),
@@ -99,7 +99,12 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("DET-1", _M, "Same seed, same episode", _DET),
     Clause("DET-2", _M, "Re-seeding reproduces", _DET),
     Clause("DET-3", _S, "Seeds matter", _DET),
-    Clause("TO-1", _M, "Bounded env calls", "trainer (step_timeout) and envs.timeout"),
+    Clause(
+        "TO-1",
+        _M,
+        "Bounded env calls",
+        "trainer.timeout (CallGuard, step_timeout) and checks.exceptions",
+    ),
     Clause("EXC-1", _M, "Env does not raise", _TRAIN),
     Clause("EXC-2", _M, "Agents do not raise", _TRAIN),
     Clause("EXC-3", _M, "Callbacks do not raise", _TRAIN),

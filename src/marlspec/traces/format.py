@@ -95,9 +95,13 @@ def iter_trace(source: str | Path | IO[str]) -> Iterator[TraceRecord]:
                 if text.strip():
                     yield parse_line(text, number)
         return
-    for number, text in enumerate(source, start=1):
-        if text.strip():
-            yield parse_line(text, number)
+    number = 0
+    try:
+        for number, text in enumerate(source, start=1):
+            if text.strip():
+                yield parse_line(text, number)
+    except UnicodeDecodeError as err:  # a text stream decodes ahead: the line is approximate
+        raise TraceFormatError(number + 1, f"not UTF-8 text ({err.reason})") from None
 
 
 def dumps_record(event: str, episode: int | None, step: int | None, **extra: Any) -> str:

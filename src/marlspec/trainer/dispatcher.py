@@ -1,4 +1,15 @@
-"""One dispatcher, one documented order: validators, then agents, then callbacks."""
+"""One dispatcher, one documented order: guards, then validators, agents, callbacks.
+
+Two kinds of subscriber:
+
+* **Guards** (the transition and space validators) check a record *before* it is emitted. A
+  guard that raises (a strict validator's ``ContractViolation``) stops the emission: no listener
+  sees the record, and the trainer reports the exception in the record's place, so the bad
+  transition never reaches learning and every listener still sees a grammar-valid stream.
+* **Listeners** (the event-order validator, then agents, then callbacks) receive every emitted
+  event. A listener that raises does not stop delivery to the listeners after it: each listener
+  sees the whole stream. The first exception is reported after delivery; later ones are kept.
+"""
 
 from __future__ import annotations
 
@@ -12,55 +23,97 @@ from .hooks import hook_of
 
 __all__ = ["Dispatcher", "ListenerFailed"]
 
+_Row = tuple[tuple[Source, object, Callable[[Any], object]], ...]
+
 
 class ListenerFailed(Exception):
-    """A listener raised while handling an event (internal: the trainer unwraps it)."""
+    """A subscriber raised while handling an event (internal: the trainer unwraps it).
 
-    def __init__(self, source: Source, listener: object, error: Exception) -> None:
+    Attributes:
+        source: the group of the subscriber that raised first.
+        listener: that subscriber.
+        error: its exception.
+        others: ``(source, exception)`` of listeners that raised later for the same event.
+    """
+
+    def __init__(
+        self,
+        source: Source,
+        listener: object,
+        error: BaseException,
+        others: Sequence[tuple[Source, BaseException]] = (),
+    ) -> None:
         self.source = source
         self.listener = listener
         self.error = error
+        self.others = tuple(others)
         super().__init__(f"{type(listener).__name__} raised {error!r}")
 
 
+def _table(groups: Sequence[tuple[Source, Sequence[object]]]) -> dict[Event, _Row]:
+    table: dict[Event, _Row] = {}
+    for event in Event:
+        row = []
+        for source, subscribers in groups:
+            for subscriber in subscribers:
+                hook = hook_of(subscriber, event)
+                if hook is not None:
+                    row.append((source, subscriber, hook))
+        table[event] = tuple(row)  # type: ignore[arg-type]
+    return table
+
+
 class Dispatcher:
-    """Delivers each event to the listeners that handle it, group by group, in order.
+    """Checks records with guards, then delivers them to listeners, group by group.
 
     Args:
-        groups: ``(source, listeners)`` pairs in delivery order. The trainer passes validators
-            (``Source.VALIDATOR``), agents (``Source.AGENT``), then callbacks
-            (``Source.CALLBACK``); within a group listeners keep their given order.
-
-    A listener that raises stops delivery of that event to the listeners after it (so a strict
-    validator keeps a bad transition away from learning); the trainer reports the exception.
+        groups: ``(source, listeners)`` pairs in delivery order. The trainer passes the
+            event-order validator (``Source.VALIDATOR``), agents (``Source.AGENT``), then
+            callbacks (``Source.CALLBACK``); within a group listeners keep their given order.
+        guards: validators that check a record before it is emitted (``Source.VALIDATOR``).
     """
 
-    __slots__ = ("_table",)
+    __slots__ = ("_guards", "_table")
 
-    def __init__(self, groups: Sequence[tuple[Source, Sequence[object]]]) -> None:
-        table: dict[Event, tuple[tuple[Source, object, Callable[[Any], object]], ...]] = {}
-        for event in Event:
-            row = []
-            for source, listeners in groups:
-                for listener in listeners:
-                    hook = hook_of(listener, event)
-                    if hook is not None:
-                        row.append((source, listener, hook))
-            table[event] = tuple(row)  # type: ignore[arg-type]
-        self._table = table
+    def __init__(
+        self,
+        groups: Sequence[tuple[Source, Sequence[object]]],
+        guards: Sequence[object] = (),
+    ) -> None:
+        self._table = _table(groups)
+        self._guards = _table([(Source.VALIDATOR, guards)])
 
     def listens(self, event: Event) -> bool:
-        """Whether any listener handles ``event``."""
-        return bool(self._table[event])
+        """Whether any listener or guard handles ``event``."""
+        return bool(self._table[event] or self._guards[event])
 
-    def dispatch(self, record: EventRecord) -> None:
-        """Deliver ``record`` to every listener of ``record.event``.
+    def check(self, record: EventRecord) -> None:
+        """Run the guards of ``record.event``; the first that raises stops the check.
 
         Raises:
-            ListenerFailed: wrapping the first exception a listener raised.
+            ListenerFailed: wrapping the guard's exception; the record must not be emitted.
         """
+        for source, guard, hook in self._guards[record.event]:
+            try:
+                hook(record)
+            except BaseException as err:
+                raise ListenerFailed(source, guard, err) from err
+
+    def dispatch(self, record: EventRecord) -> None:
+        """Deliver ``record`` to every listener of ``record.event``, even after one raised.
+
+        Raises:
+            ListenerFailed: after delivery, wrapping the first exception a listener raised.
+        """
+        first: tuple[Source, object, BaseException] | None = None
+        others: list[tuple[Source, BaseException]] = []
         for source, listener, hook in self._table[record.event]:
             try:
                 hook(record)
-            except Exception as err:
-                raise ListenerFailed(source, listener, err) from err
+            except BaseException as err:
+                if first is None:
+                    first = (source, listener, err)
+                else:
+                    others.append((source, err))
+        if first is not None:
+            raise ListenerFailed(*first, others) from first[2]

@@ -144,24 +144,30 @@ class Trainer:
         self._owns_env = self._factory is not None
         self._adapter: EnvAdapter = self._adapt(self._build() if self._factory else env)
         self.env_spec: EnvSpec = self._adapter.spec
+        self._possible = frozenset(self.env_spec.possible_agents)
         self._groups, self._owner = _group_agents(agents, self.env_spec.possible_agents)
         self._callbacks = tuple(callbacks)
         self._max_steps = max_steps
         self._recoverable = tuple(recoverable)
         self.control = RunControl()
         self.last_summary: RunSummary | None = None
-        validators = (
+        self._parts: dict[
+            tuple[AgentId, ...], tuple[ReadOnlyDict[AgentId, Any], frozenset[AgentId]]
+        ] = {}
+        listeners, guards = (
             default_validators(self.findings, self.env_spec, _CurrentEnv(self))
             if self._mode is not None
-            else []
+            else ([], [])
         )
         self._dispatcher = Dispatcher(
             [
-                (Source.VALIDATOR, validators),
+                (Source.VALIDATOR, listeners),
                 (Source.AGENT, [agent for agent, _ in self._groups]),
                 (Source.CALLBACK, self._callbacks),
-            ]
+            ],
+            guards,
         )
+        self._unreported: list[BaseException] = []
 
     # -- env ownership -------------------------------------------------------------------
 
@@ -207,12 +213,19 @@ class Trainer:
     # -- events --------------------------------------------------------------------------
 
     def _emit(self, record: EventRecord, phase: Phase) -> None:
+        """Deliver ``record`` to every listener; raise the first listener failure after."""
         try:
             self._dispatcher.dispatch(record)
         except ListenerFailed as err:
+            self._unreported.extend(error for _, error in err.others)
             raise _Failure(phase, err.source, err.error) from err.error
-        except BaseException as err:  # KeyboardInterrupt and the like: close scopes, re-raise
-            raise _Failure(phase, Source.TRAINER, err) from err
+
+    def _check(self, record: EventRecord) -> None:
+        """Run the guards (strict validators) on ``record`` before it is emitted."""
+        try:
+            self._dispatcher.check(record)
+        except ListenerFailed as err:
+            raise _Failure(Phase.VALIDATION, Source.VALIDATOR, err.error) from err.error
 
     def _report(
         self,
@@ -240,6 +253,7 @@ class Trainer:
             self._dispatcher.dispatch(info)
         except ListenerFailed as err:
             run.unreported.append(err.error)
+            run.unreported.extend(error for _, error in err.others)
 
     def _is_recoverable(self, failure: _Failure) -> bool:
         return isinstance(failure.error, self._recoverable) and isinstance(failure.error, Exception)
@@ -278,12 +292,16 @@ class Trainer:
         self.findings.clear()
         self.findings.at(None, None)
         run = _Run()
+        self._unreported = run.unreported
         try:
             self._emit(TrainStart(episodes, seed, self.env_spec, self.control), Phase.TRAIN_START)
         except _Failure as failure:
             self._fail(run, failure, None, None)
         else:
             for index in range(episodes):
+                if self.control.stop_requested:  # asked for in on_train_start
+                    run.status = RunStatus.STOPPED
+                    break
                 run.begun += 1
                 ep_seed = None if seed is None else seed + index
                 ep = self._episode(index, ep_seed, options, run)
@@ -362,6 +380,16 @@ class Trainer:
         try:
             self._emit(EpisodeStart(index, seed), Phase.EPISODE_START)
             reset = self._env_call(Phase.ENV_RESET, "reset", self._adapter.reset, seed, options)
+            data = ResetData(
+                index,
+                reset.agents,
+                reset.active,
+                reset.observations,
+                reset.infos,
+                reset.state,
+                reset.extras,
+            )
+            self._check(data)
         except _Failure as failure:
             self._report(
                 failure,
@@ -373,15 +401,6 @@ class Trainer:
             )
             ep.failure, ep.reported, reason = failure, True, EndReason.FAILED
         else:
-            data = ResetData(
-                index,
-                reset.agents,
-                reset.active,
-                reset.observations,
-                reset.infos,
-                reset.state,
-                reset.extras,
-            )
             try:
                 self._emit(data, Phase.RESET)
             except _Failure as failure:
@@ -419,14 +438,25 @@ class Trainer:
         infos: Mapping[AgentId, Any] = reset.infos
         state = reset.state
         returns = ep.returns
+        possible = self._possible
         dispatcher = self._dispatcher
         step = 0
         while active:
+            if self.control.stop_requested:  # asked for in on_episode_start or on_reset
+                return EndReason.STOPPED
             if self._max_steps is not None and step >= self._max_steps:
                 return EndReason.STEP_LIMIT
             self.findings.at(index, step)
-            obs_now = ReadOnlyDict({a: observations[a] for a in active})
-            infos_now = ReadOnlyDict({a: infos[a] for a in active})
+            # adapters guarantee every active agent an observation and an info (API-3), so
+            # equal sizes mean equal key sets: reuse the frozen mapping instead of copying it
+            obs_now = (
+                observations
+                if len(observations) == len(active)
+                else ReadOnlyDict({a: observations[a] for a in active})
+            )
+            infos_now = (
+                infos if len(infos) == len(active) else ReadOnlyDict({a: infos[a] for a in active})
+            )
             try:
                 if dispatcher.listens(StepStart.event):
                     self._emit(
@@ -444,6 +474,23 @@ class Trainer:
                 )
                 if missing:
                     raise _Failure(Phase.ENV_STEP, Source.ENV, ContractViolation(missing))
+                data = StepData(
+                    index,
+                    step,
+                    active,
+                    obs_now,
+                    actions,
+                    outcome.rewards,
+                    outcome.terminations,
+                    outcome.truncations,
+                    outcome.infos,
+                    outcome.observations,
+                    outcome.agents,
+                    state,
+                    outcome.state,
+                    outcome.extras,
+                )
+                self._check(data)
             except _Failure as failure:
                 self._report(
                     failure,
@@ -455,34 +502,18 @@ class Trainer:
                 )
                 ep.failure, ep.failure_step, ep.reported = failure, step, True
                 return EndReason.FAILED
-            data = StepData(
-                index,
-                step,
-                active,
-                obs_now,
-                actions,
-                outcome.rewards,
-                outcome.terminations,
-                outcome.truncations,
-                outcome.infos,
-                outcome.observations,
-                outcome.agents,
-                state,
-                outcome.state,
-                outcome.extras,
-            )
             try:
                 self._emit(data, Phase.AFTER_STEP)
-            except _Failure as failure:
-                ep.failure, ep.failure_step = failure, step
+            except _Failure as failure:  # every listener has the step: it is complete
+                ep.failure, ep.failure_step, ep.steps = failure, step, step + 1
                 return EndReason.FAILED
             step += 1
             ep.steps = step
             for agent, reward in outcome.rewards.items():
-                if isinstance(reward, numbers.Real):
+                if agent in possible and (
+                    type(reward) is float or isinstance(reward, numbers.Real)
+                ):
                     returns[agent] = returns.get(agent, 0.0) + float(reward)
-            if self.control.stop_requested:
-                return EndReason.STOPPED
             active, observations, infos, state = (
                 outcome.active,
                 outcome.observations,
@@ -496,11 +527,10 @@ class Trainer:
         index: int,
         step: int,
         active: tuple[AgentId, ...],
-        observations: ReadOnlyDict[AgentId, Any],
-        infos: ReadOnlyDict[AgentId, Any],
+        observations: Mapping[AgentId, Any],
+        infos: Mapping[AgentId, Any],
     ) -> tuple[ReadOnlyDict[AgentId, Any], dict[AgentId, Any]]:
         """Ask each agent object for its ids' actions: (frozen joint action, dict for the env)."""
-        spaces = self.env_spec.action_spaces
         sent: dict[AgentId, Any] = {}
         if len(self._groups) == 1:
             plan: Iterable[tuple[Any, tuple[AgentId, ...]]] = ((self._groups[0][0], active),)
@@ -511,6 +541,7 @@ class Trainer:
                 owned.setdefault(id(owner), (owner, []))[1].append(agent_id)
             plan = [(owner, tuple(ids)) for owner, ids in owned.values()]
         for owner, ids in plan:
+            spaces, wanted = self._request_parts(ids)
             request = ActionRequest(
                 index,
                 step,
@@ -519,12 +550,15 @@ class Trainer:
                 if len(ids) == len(active)
                 else ReadOnlyDict({a: observations[a] for a in ids}),
                 infos if len(ids) == len(active) else ReadOnlyDict({a: infos[a] for a in ids}),
-                ReadOnlyDict({a: spaces[a] for a in ids}),
+                spaces,
             )
             try:
                 answer = owner.get_action(request)
-            except Exception as err:
+            except BaseException as err:
                 raise _Failure(Phase.GET_ACTION, Source.AGENT, err) from err
+            if type(answer) is dict and answer.keys() == wanted:
+                sent.update(answer)
+                continue
             if not isinstance(answer, Mapping):
                 raise _Failure(
                     Phase.GET_ACTION,
@@ -543,7 +577,22 @@ class Trainer:
             if wrong:
                 raise _Failure(Phase.GET_ACTION, Source.AGENT, ContractViolation(wrong))
             sent.update(answer)
-        return ReadOnlyDict({a: freeze(v) for a, v in sent.items()}), sent
+        try:
+            frozen = ReadOnlyDict({a: freeze(v) for a, v in sent.items()})
+        except Exception as err:  # an action that cannot even be copied
+            raise _Failure(Phase.GET_ACTION, Source.AGENT, err) from err
+        return frozen, sent
+
+    def _request_parts(
+        self, ids: tuple[AgentId, ...]
+    ) -> tuple[ReadOnlyDict[AgentId, Any], frozenset[AgentId]]:
+        """The action spaces and the id set of an ActionRequest for ``ids`` (cached)."""
+        parts = self._parts.get(ids)
+        if parts is None:
+            spaces = self.env_spec.action_spaces
+            parts = (ReadOnlyDict({a: spaces[a] for a in ids}), frozenset(ids))
+            self._parts[ids] = parts
+        return parts
 
 
 def _close_quietly(adapter: EnvAdapter) -> None:
