@@ -1,10 +1,19 @@
-"""The event model: the stream of one short run, and what happens when a step goes wrong."""
+"""The event model: the stream of one short run, and what happens when something goes wrong."""
 
 import io
 import json
 import math
 
-from marlspec import Callback, ContractViolation, RandomAgent, StepData, TraceRecorder, Trainer
+from marlspec import (
+    Callback,
+    ContractViolation,
+    ExceptionInfo,
+    RandomAgent,
+    StepData,
+    TraceRecorder,
+    Trainer,
+    check_trace,
+)
 from marlspec.envs.rendezvous import RendezvousEnv
 
 
@@ -12,6 +21,14 @@ def show(trace: io.StringIO) -> None:
     for line in trace.getvalue().splitlines():
         record = json.loads(line)
         print(f"  {record['event']:<16} episode={record['episode']} step={record['step']}")
+    print(f"check-trace verdict: {check_trace(io.StringIO(trace.getvalue())).verdict}")
+
+
+def describe(info: ExceptionInfo) -> None:
+    print(
+        f"on_exception: scope={info.scope} phase={info.phase} source={info.source} "
+        f"origin_episode={info.origin_episode} origin_step={info.origin_step}"
+    )
 
 
 # 1. One episode cut at two steps: the grammar's events, in order, with their indices.
@@ -51,8 +68,20 @@ with Trainer(NanAtStepTwo, Learner(seed=0), [Logger(), TraceRecorder(trace)]) as
         print(f"run raised ContractViolation: {err.clause}")
 print(seen)
 show(trace)
-info = trainer.last_summary.exceptions[0]
-print(
-    f"on_exception: scope={info.scope} phase={info.phase} source={info.source} "
-    f"origin_episode={info.origin_episode} origin_step={info.origin_step}"
-)
+describe(trainer.last_summary.exceptions[0])
+
+
+# 3. A callback that raises in after_step of step 1, placed before the recorder.
+class Fragile(Callback):
+    def after_step(self, data: StepData) -> None:
+        if data.step == 1:
+            raise RuntimeError("fragile callback")
+
+
+trace = io.StringIO()
+callbacks = [Fragile(), TraceRecorder(trace)]
+with Trainer(RendezvousEnv, RandomAgent(seed=0), callbacks, max_steps=3) as trainer:
+    summary = trainer.run(episodes=1, seed=0, raise_on_failure=False)
+print(f"status: {summary.status}, steps: {summary.steps}")
+show(trace)
+describe(summary.exceptions[0])

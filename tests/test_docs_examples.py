@@ -33,7 +33,13 @@ EXPECTED_OUTPUT = {
     ],
     "event_model.py": [
         "run raised ContractViolation: TC-5",
-        "on_exception: scope=run phase=after_step source=validator origin_episode=0 origin_step=2",
+        "['agent saw step 0', 'callback saw step 0', 'agent saw step 1', 'callback saw step 1']",
+        "  on_exception     episode=0 step=2\n  on_episode_end   episode=0 step=None",
+        "check-trace verdict: pass\n"
+        "on_exception: scope=step phase=validation source=validator origin_episode=0 origin_step=2",
+        "status: failed, steps: 2",
+        "check-trace verdict: pass\n"
+        "on_exception: scope=run phase=after_step source=callback origin_episode=0 origin_step=1",
     ],
     "reading_a_finding.py": [
         "collect: 1 violation(s), 4 warning(s)",

@@ -24,6 +24,8 @@ def values_equal(a: Any, b: Any) -> bool:
             return False
         if a.dtype != b.dtype or a.shape != b.shape:
             return False
+        if a.dtype.kind != "O" and a.tobytes() == b.tobytes():  # same bits: equal, NaN or not
+            return True
         if a.dtype.kind in "fc":
             return bool(np.array_equal(a, b, equal_nan=True))
         if a.dtype.kind == "O":

@@ -23,8 +23,9 @@ def exception_findings(
 
     A ``ContractViolation`` stands for its own findings (skipping those already in ``known``,
     such as a strict validator's, which its log holds); a ``StepTimeout`` for TO-1; any other
-    exception for EXC-1 (env), EXC-2 (agent) or EXC-3 (callback) by its source. Exceptions
-    from the trainer itself (an interrupt) stand for no clause.
+    exception for EXC-1 (env), EXC-2 (agent) or EXC-3 (callback) by its source. An interrupt
+    (a ``BaseException`` that is not an ``Exception``, such as ``KeyboardInterrupt``) is the
+    user's, not the component's: it stands for no clause.
     """
     seen = {id(f) for f in known}
     out: list[Finding] = []
@@ -39,7 +40,7 @@ def exception_findings(
             ]
         elif isinstance(error, StepTimeout):
             out.append(Finding("TO-1", f"{error} (raised in {info.phase.value})", episode, step))
-        elif info.source in _EXC_CLAUSE:
+        elif info.source in _EXC_CLAUSE and isinstance(error, Exception):
             out.append(
                 Finding(
                     _EXC_CLAUSE[info.source],

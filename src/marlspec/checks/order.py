@@ -180,7 +180,7 @@ class EventOrderChecker:
         self._seen += 1
         self._line = line
         try:
-            ev = Event(event)
+            ev = event if type(event) is Event else Event(event)
         except ValueError:
             known = ", ".join(e.value for e in Event)
             return self._break(

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any, Protocol
 
 import numpy as np
+from gymnasium import spaces
 
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.records import ResetData, StepData
@@ -38,7 +40,44 @@ def describe_mismatch(space: Any, value: Any) -> str:
     return f"{type(value).__name__} {text}, not in {space}"
 
 
+_SMALL = 64
+"""Arrays up to this size are bounds-checked element by element in Python (faster than numpy's
+per-call overhead); larger ones with numpy."""
+
+
+def _uniform_bounds(space: Any) -> tuple[float, float] | None:
+    low, high = np.asarray(space.low), np.asarray(space.high)
+    if low.size and (low == low.flat[0]).all() and (high == high.flat[0]).all():
+        return float(low.flat[0]), float(high.flat[0])
+    return None
+
+
+_BOUNDS: dict[int, tuple[Any, tuple[float, float] | None]] = {}
+
+
+def _box_bounds(space: Any) -> tuple[float, float] | None:
+    cached = _BOUNDS.get(id(space))
+    if cached is None or cached[0] is not space:
+        cached = (space, _uniform_bounds(space))
+        if len(_BOUNDS) > 4096:
+            _BOUNDS.clear()
+        _BOUNDS[id(space)] = cached
+    return cached[1]
+
+
 def _contains(space: Any, value: Any) -> bool:
+    """``space.contains(value)``, with exact fast paths for the common Box and Discrete cases."""
+    kind = type(space)
+    if kind is spaces.Box:
+        if type(value) is np.ndarray and value.dtype == space.dtype and value.shape == space.shape:
+            bounds = _box_bounds(space) if 0 < value.size <= _SMALL else None
+            if bounds is not None:
+                items = value.ravel().tolist()
+                if not math.isnan(sum(items)):  # no NaN (which min/max would mishandle)
+                    return bounds[0] <= min(items) and max(items) <= bounds[1]
+            return bool(((value >= space.low) & (value <= space.high)).all())
+    elif kind is spaces.Discrete and type(value) is int:
+        return bool(space.start <= value < space.start + space.n)
     try:
         return bool(space.contains(value))
     except Exception:  # a space that cannot even look at the value: not contained
@@ -116,7 +155,8 @@ class SpaceValidator(Callback):
     def on_reset(self, data: ResetData) -> None:
         found = self._stable(data.agents) + self._observations(data.observations)
         found += self._state(data.state)
-        self.log.report(replace(f, episode=data.episode) for f in found)
+        if found:
+            self.log.report(replace(f, episode=data.episode) for f in found)
 
     def after_step(self, data: StepData) -> None:
         found = self._stable(data.agents)
@@ -132,4 +172,5 @@ class SpaceValidator(Callback):
                 )
         found += self._observations(data.next_observations)
         found += self._state(data.next_state)
-        self.log.report(replace(f, episode=data.episode, step=data.step) for f in found)
+        if found:
+            self.log.report(replace(f, episode=data.episode, step=data.step) for f in found)

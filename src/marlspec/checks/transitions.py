@@ -33,6 +33,8 @@ _OUTCOME_PARTS = ("reward", "termination", "truncation", "info", "next observati
 
 def joint_action_findings(active: Collection[Any], actions: Mapping[Any, Any]) -> list[Finding]:
     """TC-1: exactly one action per active agent."""
+    if len(actions) == len(active) and actions.keys() >= set(active):
+        return []
     missing = [a for a in active if a not in actions]
     extra = [a for a in actions if a not in active]
     found = []
@@ -68,7 +70,13 @@ def outcome_findings(
     """TC-2: every active agent has reward, termination, truncation, info and next observation."""
     parts = (rewards, terminations, truncations, infos, next_observations)
     need = set(active)
-    if all(part.keys() >= need for part in parts):
+    if (
+        rewards.keys() >= need
+        and terminations.keys() >= need
+        and truncations.keys() >= need
+        and infos.keys() >= need
+        and next_observations.keys() >= need
+    ):
         return []
     found = []
     for agent in active:
@@ -88,6 +96,8 @@ def reward_findings(rewards: Mapping[Any, Any]) -> list[Finding]:
     """TC-5: rewards are finite real numbers."""
     found = []
     for agent, reward in rewards.items():
+        if type(reward) is float and reward - reward == 0.0:  # finite (inf and NaN give NaN)
+            continue
         if isinstance(reward, bool) or not isinstance(reward, numbers.Real):
             found.append(
                 Finding(
@@ -128,12 +138,13 @@ class TransitionValidator(Callback):
             data.infos,
             data.next_observations,
         )
-        found += reward_findings({a: data.rewards[a] for a in data.agents if a in data.rewards})
+        rewards, terms, truncs = data.rewards, data.terminations, data.truncations
+        found += reward_findings({a: rewards[a] for a in data.agents if a in rewards})
         next_live = set(data.next_agents)
         for agent in data.agents:
-            if agent not in data.terminations or agent not in data.truncations:
+            if agent not in terms or agent not in truncs:
                 continue
-            done = bool(data.terminations[agent] or data.truncations[agent])
+            done = bool(terms[agent] or truncs[agent])
             if done and agent in next_live:
                 found.append(
                     Finding(
@@ -154,13 +165,13 @@ class TransitionValidator(Callback):
                 )
         last = self._last
         if last is not None and last.step + 1 == data.step:
+            before, now = last.next_observations, data.observations
             for agent in data.agents:
                 if (
-                    agent in last.agents
-                    and agent in last.next_observations
-                    and not values_equal(
-                        last.next_observations[agent], data.observations.get(agent)
-                    )
+                    agent in before
+                    and agent in last.agents
+                    and before[agent] is not now.get(agent)
+                    and not values_equal(before[agent], now.get(agent))
                 ):
                     found.append(
                         Finding(
@@ -171,4 +182,5 @@ class TransitionValidator(Callback):
                         )
                     )
         self._last = data
-        self.log.report(replace(f, episode=data.episode, step=data.step) for f in found)
+        if found:
+            self.log.report(replace(f, episode=data.episode, step=data.step) for f in found)

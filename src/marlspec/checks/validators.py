@@ -44,7 +44,9 @@ class EventOrderValidator(Callback):
         self.checker = EventOrderChecker()
 
     def _feed(self, data: _Record) -> None:
-        self.log.report(self.checker.feed(data.event, data.episode, data.step))
+        found = self.checker.feed(data.event, data.episode, data.step)
+        if found:
+            self.log.report(found)
 
     def on_train_start(self, data: TrainStart) -> None:
         self.checker = EventOrderChecker()  # each run is checked from its start

@@ -59,4 +59,3 @@ class Source(enum.StrEnum):
     AGENT = "agent"
     CALLBACK = "callback"
     VALIDATOR = "validator"
-    TRAINER = "trainer"

@@ -21,6 +21,7 @@ K = TypeVar("K")
 V = TypeVar("V")
 
 _IMMUTABLE_SCALARS = (int, float, complex, str, bytes, bool, type(None), np.generic)
+_ONLY_DICTS = {dict}
 _SCALAR_TYPES = frozenset(
     {
         int,
@@ -105,8 +106,25 @@ def _freeze_other(value: Any) -> Any:
 
 def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnlyDict[K, Any]:
     """Freeze every value of a mapping (or of ``(key, value)`` pairs) into a ReadOnlyDict."""
+    if (
+        type(items) is dict
+        and set(map(type, items.values())) == _ONLY_DICTS
+        and not any(map(len, items.values()))
+    ):  # infos of empty dicts: share one EMPTY
+        return ReadOnlyDict(dict.fromkeys(items, EMPTY))
     pairs = items.items() if isinstance(items, Mapping) else items
-    return ReadOnlyDict({k: freeze(v) for k, v in pairs})
+    out: dict[K, Any] = {}
+    for key, value in pairs:  # the two common cases inline: arrays and empty info dicts
+        kind = type(value)
+        if kind is np.ndarray:
+            frozen = value.copy()
+            frozen.setflags(write=False)
+            out[key] = frozen
+        elif kind is dict and not value:
+            out[key] = EMPTY
+        else:
+            out[key] = freeze(value)
+    return ReadOnlyDict(out)
 
 
 EMPTY: ReadOnlyDict[Any, Any] = ReadOnlyDict()

@@ -72,7 +72,7 @@ class TrainStart:
         episodes: how many episodes the run will attempt.
         seed: the run seed; episode ``i`` resets with ``seed + i`` (``None``: unseeded).
         env: the env's agent ids and spaces.
-        control: call ``control.request_stop(reason)`` to end the run after the current step.
+        control: call ``control.request_stop(reason)`` to end the run at the next step boundary.
     """
 
     event: ClassVar[Event] = Event.TRAIN_START

@@ -11,8 +11,7 @@ transition can be built from them; SHOULD findings go to the finding log.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -27,9 +26,12 @@ from marlspec.errors import ContractViolation
 __all__ = ["EnvAdapter", "IntegrityProbe", "ResetOutcome", "StepOutcome", "offers_state"]
 
 
-@dataclass(frozen=True, slots=True)
-class ResetOutcome:
-    """What a reset produced, frozen. ``active`` is who acts at step 0."""
+class ResetOutcome(NamedTuple):
+    """What a reset produced, frozen. ``active`` is who acts at step 0.
+
+    An internal record between adapter and trainer on the hot path, so a NamedTuple (cheaper to
+    build than a frozen dataclass); listeners never see it.
+    """
 
     observations: ReadOnlyDict[AgentId, Any]
     infos: ReadOnlyDict[AgentId, Any]
@@ -39,8 +41,7 @@ class ResetOutcome:
     extras: Extras = EMPTY_EXTRAS
 
 
-@dataclass(frozen=True, slots=True)
-class StepOutcome:
+class StepOutcome(NamedTuple):
     """What a step produced, frozen. ``agents`` are live after it, ``active`` act next."""
 
     observations: ReadOnlyDict[AgentId, Any]
@@ -107,8 +108,14 @@ def require_dict(value: object, what: str) -> Mapping[Any, Any]:
     return value
 
 
+_BOOL_TYPES = frozenset({bool, np.bool_})
+_DICT_TYPES = frozenset({dict, ReadOnlyDict})
+
+
 def check_flags(flags: Mapping[Any, Any], what: str) -> None:
     """API-5: terminations and truncations are booleans."""
+    if set(map(type, flags.values())) <= _BOOL_TYPES:
+        return
     for agent, flag in flags.items():
         if flag is not True and flag is not False and not isinstance(flag, np.bool_):
             raise violation(
@@ -120,6 +127,8 @@ def check_flags(flags: Mapping[Any, Any], what: str) -> None:
 
 def check_infos(infos: Mapping[Any, Any]) -> None:
     """API-4: every per-agent info is a dict."""
+    if set(map(type, infos.values())) <= _DICT_TYPES:
+        return
     for agent, info in infos.items():
         if type(info) is not dict and not isinstance(info, Mapping):
             raise violation(
@@ -157,7 +166,7 @@ def read_state(env: Any) -> tuple[bool, np.ndarray | None]:
         state = state_fn()
     except NotImplementedError:
         return False, None
-    return True, freeze(np.asarray(state))
+    return True, freeze(state if type(state) is np.ndarray else np.asarray(state))
 
 
 def collect_extras(env: Any) -> Extras:

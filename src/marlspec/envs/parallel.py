@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
@@ -83,29 +85,39 @@ class ParallelAdapter:
         if agents is None:
             raise violation("API-1", "the env has no agents attribute (the live agent ids)")
         live = tuple(agents)
-        for agent in live:
-            if agent not in self._possible_set:
-                raise violation(
-                    "API-2", f"agent {agent!r} is live but not in possible_agents", agent
-                )
-            if agent in self._left:
-                raise violation(
-                    "API-2",
-                    f"agent {agent!r} left the episode and came back (agents are never "
-                    "revived within an episode)",
-                    agent,
-                )
-        self._left.update(a for a in self._previous if a not in live)
-        self._previous = live
+        if not self._possible_set.issuperset(live) or not self._left.isdisjoint(live):
+            for agent in live:
+                if agent not in self._possible_set:
+                    raise violation(
+                        "API-2", f"agent {agent!r} is live but not in possible_agents", agent
+                    )
+                if agent in self._left:
+                    raise violation(
+                        "API-2",
+                        f"agent {agent!r} left the episode and came back (agents are never "
+                        "revived within an episode)",
+                        agent,
+                    )
+        if live != self._previous:
+            self._left.update(set(self._previous).difference(live))
+            self._previous = live
         return live
 
     def _state(self) -> Any:
-        return read_state(self._env)[1] if self._spec.has_state else None
+        if not self._spec.has_state:
+            return None
+        state = self._env.state()
+        if type(state) is np.ndarray:
+            frozen = state.copy()
+            frozen.setflags(write=False)
+            return frozen
+        return read_state(self._env)[1]
 
     def _observed(
         self, live: tuple[AgentId, ...], obs: Mapping[Any, Any], infos: Mapping[Any, Any], when: str
     ) -> None:
-        if obs.keys() >= set(live) and infos.keys() >= set(live):
+        need = set(live)
+        if obs.keys() >= need and infos.keys() >= need:
             return
         for agent in live:
             if agent not in obs:
@@ -117,7 +129,10 @@ class ParallelAdapter:
 
     def _warn_strangers(self, *dicts: Mapping[Any, Any]) -> None:
         possible = self._possible_set
-        if all(d.keys() <= possible for d in dicts):
+        for d in dicts:
+            if not d.keys() <= possible:
+                break
+        else:
             return
         extra = strangers(possible, *dicts)
         if extra:
@@ -164,17 +179,27 @@ class ParallelAdapter:
                 f"truncations, infos), got {type(result).__name__}"
                 + (f" of length {len(result)}" if isinstance(result, tuple) else ""),
             )
-        obs = require_dict(result[0], "step() observations")
-        rewards = require_dict(result[1], "step() rewards")
-        terms = require_dict(result[2], "step() terminations")
-        truncs = require_dict(result[3], "step() truncations")
-        infos = require_dict(result[4], "step() infos")
+        obs, rewards, terms, truncs, infos = result
+        if not (type(obs) is type(rewards) is type(terms) is type(truncs) is type(infos) is dict):
+            obs = require_dict(obs, "step() observations")
+            rewards = require_dict(rewards, "step() rewards")
+            terms = require_dict(terms, "step() terminations")
+            truncs = require_dict(truncs, "step() truncations")
+            infos = require_dict(infos, "step() infos")
         check_flags(terms, "terminations")
         check_flags(truncs, "truncations")
         check_infos(infos)
         live = self._live()
         self._observed(live, obs, infos, "step()")
-        self._warn_strangers(obs, rewards, terms, truncs, infos)
+        possible = self._possible_set
+        if not (
+            obs.keys() <= possible
+            and rewards.keys() <= possible
+            and terms.keys() <= possible
+            and truncs.keys() <= possible
+            and infos.keys() <= possible
+        ):
+            self._warn_strangers(obs, rewards, terms, truncs, infos)
         frozen_obs = freeze_mapping(obs)
         if self._probe is not None:
             self._probe.received(obs, frozen_obs)

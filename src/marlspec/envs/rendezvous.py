@@ -38,6 +38,8 @@ class RendezvousEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self._goal = np.zeros(2, dtype=np.int64)
         self._t = 0
         self.state_space = spaces.Box(0.0, 1.0, shape=(2 * n_agents,), dtype=np.float32)
+        self._state = np.zeros(2 * n_agents, dtype=np.float32)
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
 
     @functools.cache  # noqa: B019 - one space object per agent, by design
     def observation_space(self, agent: str) -> spaces.Box:
@@ -63,10 +65,11 @@ class RendezvousEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self.agents = list(self.possible_agents)
         self._t = 0
         self._goal = self._rng.integers(0, self.size, size=2)
-        self._pos = {a: self._rng.integers(0, self.size, size=2) for a in self.agents}
         for a in self.agents:  # nobody starts on the goal
-            while np.array_equal(self._pos[a], self._goal):
-                self._pos[a] = self._rng.integers(0, self.size, size=2)
+            start = self._rng.integers(0, self.size, size=2)
+            while np.array_equal(start, self._goal):
+                start = self._rng.integers(0, self.size, size=2)
+            self._place(a, start)
         return {a: self._obs(a) for a in self.agents}, {a: {} for a in self.agents}
 
     def step(
@@ -86,7 +89,7 @@ class RendezvousEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         infos: dict[str, dict[str, Any]] = {}
         for a in self.agents:
             move = _MOVES[int(actions[a])]
-            self._pos[a] = np.clip(self._pos[a] + move, 0, self.size - 1)
+            self._place(a, np.clip(self._pos[a] + move, 0, self.size - 1))
             arrived = bool(np.array_equal(self._pos[a], self._goal))
             rewards[a] = 1.0 if arrived else -0.01
             terms[a] = arrived
@@ -96,12 +99,14 @@ class RendezvousEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self.agents = [a for a in self.agents if not (terms[a] or truncs[a])]
         return obs, rewards, terms, truncs, infos
 
+    def _place(self, agent: str, position: np.ndarray) -> None:
+        self._pos[agent] = position
+        i = 2 * self._index[agent]
+        self._state[i] = position[0] / (self.size - 1)
+        self._state[i + 1] = position[1] / (self.size - 1)
+
     def state(self) -> np.ndarray:
-        scale = self.size - 1
-        flat = [
-            self._pos[a] / scale if a in self._pos else np.zeros(2) for a in self.possible_agents
-        ]
-        return np.concatenate(flat).astype(np.float32)
+        return self._state.copy()
 
     def close(self) -> None:
         self.agents = []

@@ -1,8 +1,9 @@
 """The event-driven trainer: orchestration only, no learning.
 
-One loop emits the grammar's events in order through one dispatcher (validators, then agents,
-then callbacks), builds a typed, frozen transition per step, and closes every scope it opened,
-whatever fails. See ``docs/event-model.md`` for the failure table.
+One loop emits the grammar's events in order through one dispatcher (guards check a record
+before it is emitted; then the event-order validator, agents and callbacks receive it), builds a
+typed, frozen transition per step, and closes every scope it opened, whatever fails. See
+``docs/event-model.md`` and section 3.4 of the spec for the failure table.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from marlspec.checks.exceptions import exception_findings
 from marlspec.checks.findings import Finding, FindingLog, Mode
@@ -77,6 +80,9 @@ class _Run:
     returns: list[Mapping[AgentId, float]] = field(default_factory=list)
     reported: list[ExceptionInfo] = field(default_factory=list)
     unreported: list[BaseException] = field(default_factory=list)
+
+
+_PLAIN_ACTIONS = frozenset({int, np.int64, np.int32, float, np.float32, np.float64, bool})
 
 
 def _is_factory(env: Any) -> bool:
@@ -261,7 +267,7 @@ class Trainer:
     # -- the run -------------------------------------------------------------------------
 
     def request_stop(self, reason: str = "requested") -> None:
-        """End the run after the current step (same as ``control.request_stop``)."""
+        """End the run at the next step boundary (same as ``control.request_stop``)."""
         self.control.request_stop(reason)
 
     def run(
@@ -440,13 +446,14 @@ class Trainer:
         returns = ep.returns
         possible = self._possible
         dispatcher = self._dispatcher
+        findings = self.findings
         step = 0
         while active:
             if self.control.stop_requested:  # asked for in on_episode_start or on_reset
                 return EndReason.STOPPED
             if self._max_steps is not None and step >= self._max_steps:
                 return EndReason.STEP_LIMIT
-            self.findings.at(index, step)
+            findings.episode, findings.step = index, step
             # adapters guarantee every active agent an observation and an info (API-3), so
             # equal sizes mean equal key sets: reuse the frozen mapping instead of copying it
             obs_now = (
@@ -502,6 +509,11 @@ class Trainer:
                 )
                 ep.failure, ep.failure_step, ep.reported = failure, step, True
                 return EndReason.FAILED
+            for agent, reward in outcome.rewards.items():
+                if agent in possible and (
+                    type(reward) is float or isinstance(reward, numbers.Real)
+                ):
+                    returns[agent] = returns.get(agent, 0.0) + float(reward)
             try:
                 self._emit(data, Phase.AFTER_STEP)
             except _Failure as failure:  # every listener has the step: it is complete
@@ -509,11 +521,6 @@ class Trainer:
                 return EndReason.FAILED
             step += 1
             ep.steps = step
-            for agent, reward in outcome.rewards.items():
-                if agent in possible and (
-                    type(reward) is float or isinstance(reward, numbers.Real)
-                ):
-                    returns[agent] = returns.get(agent, 0.0) + float(reward)
             active, observations, infos, state = (
                 outcome.active,
                 outcome.observations,
@@ -578,8 +585,11 @@ class Trainer:
                 raise _Failure(Phase.GET_ACTION, Source.AGENT, ContractViolation(wrong))
             sent.update(answer)
         try:
-            frozen = ReadOnlyDict({a: freeze(v) for a, v in sent.items()})
-        except Exception as err:  # an action that cannot even be copied
+            if set(map(type, sent.values())) <= _PLAIN_ACTIONS:  # ints: nothing to copy
+                frozen = ReadOnlyDict(sent)
+            else:
+                frozen = ReadOnlyDict({a: freeze(v) for a, v in sent.items()})
+        except BaseException as err:  # an action that cannot even be copied
             raise _Failure(Phase.GET_ACTION, Source.AGENT, err) from err
         return frozen, sent
 
