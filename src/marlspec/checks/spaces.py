@@ -74,7 +74,7 @@ def _contains(space: Any, value: Any) -> bool:
             if bounds is not None:
                 items = value.ravel().tolist()
                 if not math.isnan(sum(items)):  # no NaN (which min/max would mishandle)
-                    return bounds[0] <= min(items) and max(items) <= bounds[1]
+                    return bool(bounds[0] <= min(items) and max(items) <= bounds[1])
             return bool(((value >= space.low) & (value <= space.high)).all())
     elif kind is spaces.Discrete and type(value) is int:
         return bool(space.start <= value < space.start + space.n)
