@@ -88,3 +88,11 @@ def test_an_unknown_clause_id_is_a_bug_in_the_check():
 
     with pytest.raises(KeyError, match="unknown clause"):
         Finding("TC-99", "no such clause")
+
+
+def test_with_validation_off_only_the_structural_api_checks_run():
+    with Trainer(mutants.IntFlags, RandomAgent(seed=1), validation=None) as trainer:
+        assert trainer.run(episodes=1, seed=0).findings == ()  # API-5 is not checked
+    with Trainer(mutants.FourTuple, RandomAgent(seed=1), validation=None) as trainer:
+        summary = trainer.run(episodes=1, seed=0, raise_on_failure=False)
+    assert [f.clause for f in summary.findings] == ["API-1"]

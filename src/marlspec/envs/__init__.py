@@ -50,11 +50,14 @@ def env_kind(env: Any) -> str:
     )
 
 
-def adapt(env: Any, log: FindingLog, probe: IntegrityProbe | None = None) -> EnvAdapter:
-    """Wrap ``env`` in the adapter for its kind."""
+def adapt(
+    env: Any, log: FindingLog, probe: IntegrityProbe | None = None, *, checks: bool = True
+) -> EnvAdapter:
+    """Wrap ``env`` in the adapter for its kind; ``checks=False`` skips the per-step API checks
+    that are not needed to build a transition (a parallel env's hot path)."""
     kind = env_kind(env)
     if kind == "aec":
         return AecAdapter(env, log, probe)
     if kind == "gymnasium":
         return GymAdapter(env, log, probe)
-    return ParallelAdapter(env, log, probe)
+    return ParallelAdapter(env, log, probe, checks=checks)

@@ -44,12 +44,23 @@ class ParallelAdapter:
         env: the env.
         log: where SHOULD findings go (API-6).
         probe: when given, TC-6 and TC-7 are checked at every step.
+        checks: check API-2, API-4, API-5 and API-6 at every step (the trainer turns them off
+            with ``validation=None``). Return shapes (API-1) and observations for every live
+            agent (API-3) are always checked: no transition can be built without them.
     """
 
     kind = "parallel"
 
-    def __init__(self, env: Any, log: FindingLog, probe: IntegrityProbe | None = None) -> None:
+    def __init__(
+        self,
+        env: Any,
+        log: FindingLog,
+        probe: IntegrityProbe | None = None,
+        *,
+        checks: bool = True,
+    ) -> None:
         self._env = env
+        self._checks = checks
         self._log = log
         self._probe = probe
         self._possible = _possible_agents(env)
@@ -186,20 +197,23 @@ class ParallelAdapter:
             terms = require_dict(terms, "step() terminations")
             truncs = require_dict(truncs, "step() truncations")
             infos = require_dict(infos, "step() infos")
-        check_flags(terms, "terminations")
-        check_flags(truncs, "truncations")
-        check_infos(infos)
-        live = self._live()
+        if self._checks:
+            check_flags(terms, "terminations")
+            check_flags(truncs, "truncations")
+            check_infos(infos)
+            live = self._live()
+            possible = self._possible_set
+            if not (
+                obs.keys() <= possible
+                and rewards.keys() <= possible
+                and terms.keys() <= possible
+                and truncs.keys() <= possible
+                and infos.keys() <= possible
+            ):
+                self._warn_strangers(obs, rewards, terms, truncs, infos)
+        else:
+            live = tuple(self._env.agents)
         self._observed(live, obs, infos, "step()")
-        possible = self._possible_set
-        if not (
-            obs.keys() <= possible
-            and rewards.keys() <= possible
-            and terms.keys() <= possible
-            and truncs.keys() <= possible
-            and infos.keys() <= possible
-        ):
-            self._warn_strangers(obs, rewards, terms, truncs, infos)
         frozen_obs = freeze_mapping(obs)
         if self._probe is not None:
             self._probe.received(obs, frozen_obs)

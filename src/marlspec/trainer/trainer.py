@@ -194,8 +194,9 @@ class Trainer:
             raise LoadError(f"the env factory {factory!r} raised {err!r}") from err
 
     def _adapt(self, env: Any) -> EnvAdapter:
-        probe = IntegrityProbe(self.findings) if self._mode is not None else None
-        return adapt(env, self.findings, probe)
+        validating = self._mode is not None
+        probe = IntegrityProbe(self.findings) if validating else None
+        return adapt(env, self.findings, probe, checks=validating)
 
     def _rebuild(self) -> None:
         """Abandon the env that hung and build a new one from the factory."""
