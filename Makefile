@@ -32,6 +32,7 @@ test: lint typecheck unit
 bench: setup
 	$(BIN)/python benchmarks/bench_trainer.py
 	$(BIN)/python benchmarks/bench_timeout.py
+	$(BIN)/python benchmarks/breakdown.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info .mypy_cache .pytest_cache .ruff_cache demo-trace.jsonl
