@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import enum
+import importlib
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -17,7 +18,12 @@ from marlspec.conformance.traces import check_trace
 from marlspec.errors import LoadError, TraceFormatError
 from marlspec.version import __version__
 
-__all__ = ["ExitCode", "main"]
+__all__ = ["COMMAND_MODULES", "ExitCode", "main"]
+
+COMMAND_MODULES: tuple[str, ...] = ()
+"""Modules that add subcommands: each has ``register(subparsers)``, which adds its parser with
+``set_defaults(handler=fn)`` where ``fn(args) -> int``. They must import optional dependencies
+(rclpy, rosbags, torch) only inside the handler, so ``marlspec --help`` works without them."""
 
 
 class ExitCode(enum.IntEnum):
@@ -43,11 +49,17 @@ def _parser() -> argparse.ArgumentParser:
     trace.add_argument("file", help="the trace file")
     trace.add_argument("--json", metavar="PATH", help="write the JSON report to PATH ('-': stdout)")
 
+    trace.set_defaults(handler=_check_trace)
+
     demo = sub.add_parser("demo", help="run random agents on the bundled env with every validator")
     demo.add_argument("--episodes", type=int, default=5)
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--trace", default="demo-trace.jsonl", help="where to write the trace")
     demo.add_argument("--json", metavar="PATH", help="write the trace report as JSON ('-': stdout)")
+    demo.set_defaults(handler=_demo)
+
+    for module_name in COMMAND_MODULES:
+        importlib.import_module(module_name).register(sub)
     return parser
 
 
@@ -87,9 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the exit code."""
     args = _parser().parse_args(argv)
     try:
-        if args.command == "check-trace":
-            return _check_trace(args)
-        return _demo(args)
+        return int(args.handler(args))
     except LoadError as err:
         print(f"marlspec {args.command}: {err}", file=sys.stderr)
         return ExitCode.USAGE

@@ -32,6 +32,12 @@ class Family(enum.StrEnum):
     """Timeouts and liveness."""
     EXC = "EXC"
     """An exception raised by the component under test."""
+    AG = "AG"
+    """Agent behaviour."""
+    ROS = "ROS"
+    """Middleware connector."""
+    BAG = "BAG"
+    """Replay and recording."""
 
 
 class Level(enum.StrEnum):
