@@ -14,8 +14,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ContractViolation",
+    "EnvCrashed",
     "LoadError",
     "MarlspecError",
+    "RemoteError",
     "SpecError",
     "StepTimeout",
     "TraceFormatError",
@@ -79,3 +81,37 @@ class TraceFormatError(MarlspecError):
 
 class LoadError(MarlspecError):
     """A target (env, agent, file) named on the command line could not be loaded."""
+
+
+class EnvCrashed(MarlspecError):
+    """The process that hosted the env under test died (a segfault, ``os._exit``...).
+
+    Attributes:
+        exitcode: the process exit code (negative: killed by that signal).
+        output: the last lines the process wrote.
+    """
+
+    def __init__(self, call: str, exitcode: int | None, output: str = "") -> None:
+        self.exitcode = exitcode
+        self.output = output
+        how = (
+            "unknown"
+            if exitcode is None
+            else (f"signal {-exitcode}" if exitcode < 0 else f"exit code {exitcode}")
+        )
+        tail = f"; last output: {output.strip().splitlines()[-1][:200]}" if output.strip() else ""
+        super().__init__(f"the env process died during {call}() ({how}){tail}")
+
+
+class RemoteError(MarlspecError):
+    """An exception raised by the env in its child process, carried back as text.
+
+    Attributes:
+        type_name: the name of the exception's class.
+        remote_traceback: the traceback in the child, as text.
+    """
+
+    def __init__(self, type_name: str, message: str, remote_traceback: str = "") -> None:
+        self.type_name = type_name
+        self.remote_traceback = remote_traceback
+        super().__init__(f"{type_name}: {message}")

@@ -101,32 +101,40 @@ def check_determinism(
 ) -> list[Finding]:
     """Run the env through the trainer four times and compare.
 
-    Runs: two fresh instances with ``seed`` (DET-1), the first instance again with ``seed``
-    (DET-2), and the first instance with another seed, which should change something (DET-3,
-    a SHOULD). ``agent_factory`` must return a fresh agent whose actions depend only on what it
-    observes and its own seed, so the action script is the same when the env is.
+    Runs: a fresh instance A with ``seed``; a fresh instance B with ``seed`` (A vs B: DET-1);
+    B again with ``seed`` (DET-2: re-seeding an instance that already ran reproduces); B with
+    another seed, which should change something (DET-3, a SHOULD). ``env_factory`` returns an
+    env (or an adapter); ``agent_factory`` must return a fresh agent whose actions depend only
+    on what it observes and its own seed, so the action script is the same when the env is.
+
+    Raises:
+        Whatever a run raises (a crashing env): there is then nothing to compare.
     """
     from marlspec.trainer.trainer import Trainer
 
-    def record(env: Any, run_seed: int) -> tuple[Recording, Trainer]:
+    def record(env: Any, run_seed: int) -> Recording:
         recorder = EpisodeRecorder()
         trainer = Trainer(env, agent_factory(), [recorder], validation=None, max_steps=max_steps)
         trainer.run(episodes=episodes, seed=run_seed)
-        return recorder.recording, trainer
+        return recorder.recording
 
-    a, first = record(env_factory, seed)
+    first = env_factory()
     try:
-        b, second = record(env_factory, seed)
-        second.close()
-        c, _ = record(first.env, seed)
-        d, _ = record(first.env, seed + 7919)
+        a = record(first, seed)
     finally:
         first.close()
+    second = env_factory()
+    try:
+        b = record(second, seed)
+        c = record(second, seed)
+        d = record(second, seed + 7919)
+    finally:
+        second.close()
     found = compare_recordings(a, b, clause="DET-1", how=f"two fresh instances, seed {seed}")
     found += compare_recordings(
-        a, c, clause="DET-2", how=f"the same instance reset again with seed {seed}"
+        b, c, clause="DET-2", how=f"the same instance reset again with seed {seed}"
     )
-    if first_difference(a, d) is None:
+    if first_difference(b, d) is None:
         found.append(
             Finding(
                 "DET-3",

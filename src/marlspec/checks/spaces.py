@@ -16,12 +16,35 @@ from marlspec.trainer.hooks import Callback
 
 from .findings import Finding, FindingLog
 
-__all__ = ["SpaceValidator", "describe_mismatch"]
+__all__ = ["SpaceValidator", "describe_mismatch", "stability_findings"]
 
 
 class _SpaceSource(Protocol):
     def observation_space(self, agent: str) -> Any: ...
     def action_space(self, agent: str) -> Any: ...
+
+
+def stability_findings(spec: EnvSpec, env: _SpaceSource, agents: tuple[str, ...]) -> list[Finding]:
+    """SP-2 when an agent's space now differs from the one first read; SP-5 (a SHOULD) when it
+    is an equal but new object (agents that cache spaces by identity are then misled)."""
+    found = []
+    for agent in agents:
+        for kind, ask, first in (
+            ("observation", env.observation_space, spec.observation_spaces),
+            ("action", env.action_space, spec.action_spaces),
+        ):
+            now = ask(agent)
+            was = first.get(agent)
+            if now is was:
+                continue
+            if now == was:
+                found.append(Finding("SP-5", f"{kind}_space({agent!r}) returned a new object "
+                                     "equal to the first; return the same object (cache it)",
+                                     agent=agent))
+            else:
+                found.append(Finding("SP-2", f"{kind}_space({agent!r}) changed from {was} to "
+                                     f"{now}; spaces must not change", agent=agent))
+    return found
 
 
 def describe_mismatch(space: Any, value: Any) -> str:
@@ -100,24 +123,7 @@ class SpaceValidator(Callback):
         self._state_shape: tuple[tuple[int, ...], Any] | None = None
 
     def _stable(self, agents: tuple[str, ...]) -> list[Finding]:
-        found = []
-        for agent in agents:
-            for kind, ask, first in (
-                ("observation", self.env.observation_space, self.spec.observation_spaces),
-                ("action", self.env.action_space, self.spec.action_spaces),
-            ):
-                now = ask(agent)
-                was = first.get(agent)
-                if now is not was and now != was:
-                    found.append(
-                        Finding(
-                            "SP-2",
-                            f"{kind}_space({agent!r}) changed from {was} "
-                            f"to {now}; spaces must not change",
-                            agent=agent,
-                        )
-                    )
-        return found
+        return stability_findings(self.spec, self.env, agents)
 
     def _observations(self, observations: Mapping[str, Any]) -> list[Finding]:
         found = []

@@ -51,6 +51,9 @@ class Extras:
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError("Extras is immutable")
 
+    def __reduce__(self) -> tuple[type[Extras], tuple[list[object]]]:
+        return (Extras, (list(self._items.values()),))
+
     def get(self, kind: type[T]) -> T | None:
         """The payload of type ``kind``, or ``None`` when absent."""
         return cast("T | None", self._items.get(kind))

@@ -8,12 +8,13 @@ from marlspec.checks.findings import FindingLog
 from marlspec.errors import LoadError
 
 from .aec import AecAdapter
-from .base import EnvAdapter, IntegrityProbe, ResetOutcome, StepOutcome
+from .base import AdapterBase, EnvAdapter, IntegrityProbe, ResetOutcome, StepOutcome
 from .gym import GYM_AGENT, GymAdapter
 from .parallel import ParallelAdapter
 
 __all__ = [
     "GYM_AGENT",
+    "AdapterBase",
     "AecAdapter",
     "EnvAdapter",
     "GymAdapter",
@@ -55,6 +56,9 @@ def adapt(
 ) -> EnvAdapter:
     """Wrap ``env`` in the adapter for its kind; ``checks=False`` skips the per-step API checks
     that are not needed to build a transition (a parallel env's hot path)."""
+    if isinstance(env, AdapterBase):
+        env.bind_log(log)
+        return env  # type: ignore[return-value]
     kind = env_kind(env)
     if kind == "aec":
         return AecAdapter(env, log, probe)

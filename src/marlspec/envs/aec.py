@@ -18,6 +18,7 @@ from marlspec.contracts.frozen import ReadOnlyDict, freeze_mapping
 from marlspec.contracts.records import AgentId
 
 from .base import (
+    AdapterBase,
     IntegrityProbe,
     ResetOutcome,
     StepOutcome,
@@ -36,7 +37,7 @@ __all__ = ["AecAdapter"]
 _MAX_DEAD_STEPS = 10_000
 
 
-class AecAdapter:
+class AecAdapter(AdapterBase):
     """A PettingZoo ``AECEnv`` seen through the parallel-shaped face."""
 
     kind = "aec"

@@ -23,7 +23,14 @@ from marlspec.contracts.frozen import ReadOnlyDict, freeze
 from marlspec.contracts.records import AgentId
 from marlspec.errors import ContractViolation
 
-__all__ = ["EnvAdapter", "IntegrityProbe", "ResetOutcome", "StepOutcome", "offers_state"]
+__all__ = [
+    "AdapterBase",
+    "EnvAdapter",
+    "IntegrityProbe",
+    "ResetOutcome",
+    "StepOutcome",
+    "offers_state",
+]
 
 
 class ResetOutcome(NamedTuple):
@@ -53,6 +60,18 @@ class StepOutcome(NamedTuple):
     active: tuple[AgentId, ...]
     state: np.ndarray | None = None
     extras: Extras = EMPTY_EXTRAS
+
+
+class AdapterBase:
+    """Marks an object as an adapter already: the trainer uses it as it is.
+
+    The conformance suite's remote adapter (env in a child process) subclasses it; so do the
+    local adapters. ``bind_log`` is called by the trainer with its finding log.
+    """
+
+    def bind_log(self, log: FindingLog) -> None:
+        """Report SHOULD findings (and remote findings) to ``log`` from now on."""
+        self._log = log
 
 
 @runtime_checkable

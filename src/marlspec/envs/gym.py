@@ -12,7 +12,7 @@ from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.frozen import ReadOnlyDict, freeze, freeze_mapping
 from marlspec.contracts.records import AgentId
 
-from .base import IntegrityProbe, ResetOutcome, StepOutcome, collect_extras, violation
+from .base import AdapterBase, IntegrityProbe, ResetOutcome, StepOutcome, collect_extras, violation
 
 __all__ = ["GYM_AGENT", "GymAdapter"]
 
@@ -20,7 +20,7 @@ GYM_AGENT: Final = "agent_0"
 """The agent id a Gymnasium env's single agent gets."""
 
 
-class GymAdapter:
+class GymAdapter(AdapterBase):
     """A ``gymnasium.Env`` as a one-agent parallel env."""
 
     kind = "gymnasium"

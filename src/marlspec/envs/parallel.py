@@ -14,6 +14,7 @@ from marlspec.contracts.frozen import ReadOnlyDict, freeze_mapping
 from marlspec.contracts.records import AgentId
 
 from .base import (
+    AdapterBase,
     IntegrityProbe,
     ResetOutcome,
     StepOutcome,
@@ -37,7 +38,7 @@ def _possible_agents(env: Any) -> tuple[AgentId, ...]:
     return tuple(possible)
 
 
-class ParallelAdapter:
+class ParallelAdapter(AdapterBase):
     """A PettingZoo ``ParallelEnv`` with its returns checked and frozen.
 
     Args:

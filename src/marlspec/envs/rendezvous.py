@@ -81,6 +81,8 @@ class RendezvousEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         dict[str, bool],
         dict[str, dict[str, Any]],
     ]:
+        if not self._pos:
+            raise RuntimeError("step() before reset(): call reset() first")
         self._t += 1
         obs: dict[str, np.ndarray] = {}
         rewards: dict[str, float] = {}

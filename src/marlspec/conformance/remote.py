@@ -1,0 +1,411 @@
+"""The env under test in a child process: every call bounded, crashes and hangs contained.
+
+:class:`EnvHost` owns one child process (``spawn``) that builds env instances from the target
+and serves ``reset``/``step`` over a pipe. :meth:`EnvHost.make` returns a
+:class:`RemoteAdapter` for a fresh instance; the trainer uses it like a local adapter. The
+child runs marlspec's own adapter next to the env, so the edge checks (API clauses, the TC-6 and
+TC-7 probe, SP-2 and SP-5) see the raw objects; their findings travel back with each outcome.
+
+The child is a fresh interpreter (``python -m marlspec.conformance.remote``), in its own
+session, so killing it also kills whatever the env started, and nothing of the caller's
+``__main__`` is re-imported. The parent waits at most ``timeout`` seconds for each reply. A
+call that does not return in time kills the child (:class:`~marlspec.errors.StepTimeout`); a
+child that dies raises :class:`~marlspec.errors.EnvCrashed`. Either way the next
+:meth:`EnvHost.make` starts a new child. What the env prints goes to a log file, never to the
+checker's stdout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pickle
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import traceback
+from collections.abc import Callable, Mapping
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from marlspec.checks.findings import Finding, FindingLog, Mode
+from marlspec.checks.spaces import stability_findings
+from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.records import AgentId
+from marlspec.envs.base import AdapterBase, IntegrityProbe, ResetOutcome, StepOutcome
+from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
+
+__all__ = ["EnvHost", "RemoteAdapter"]
+
+_STARTUP_TIMEOUT = 60.0
+
+
+# -- the child ---------------------------------------------------------------------------
+
+
+def _error_payload(err: BaseException) -> dict[str, Any]:
+    payload: dict[str, Any] = {
+        "type": type(err).__name__,
+        "message": str(err),
+        "traceback": "".join(traceback.format_exception(err))[-4000:],
+    }
+    if isinstance(err, ContractViolation):
+        payload["findings"] = list(err.findings)
+    return payload
+
+
+class _Worker:
+    """Child side: builds env instances and answers requests."""
+
+    def __init__(self, factory: Callable[[], Any]) -> None:
+        from marlspec.envs import adapt
+
+        self._adapt = adapt
+        self._factory = factory
+        self._log = FindingLog(Mode.COLLECT)
+        self._adapter: Any = None
+        self._spec: EnvSpec | None = None
+
+    def _drain(self) -> list[Finding]:
+        found = list(self._log.findings)
+        self._log.clear()
+        return found
+
+    def make(self) -> EnvSpec:
+        if self._adapter is not None:
+            try:
+                self._adapter.close()
+            except Exception:  # the previous instance is being replaced anyway
+                self._adapter = None
+        try:
+            env = self._factory()
+        except Exception as err:
+            raise LoadError(f"the env factory raised {type(err).__name__}: {err}") from err
+        self._adapter = self._adapt(env, self._log, IntegrityProbe(self._log))
+        self._spec = self._adapter.spec
+        return self._spec
+
+    def step_before_reset(self) -> bool:
+        """Whether stepping a fresh, never reset instance raised (the instance is dropped)."""
+        env = self._factory()
+        adapter = self._adapt(env, FindingLog(Mode.COLLECT))
+        spec = adapter.spec
+        agents = spec.possible_agents[:1] if spec.kind == "aec" else spec.possible_agents
+        try:
+            actions = {a: spec.action_spaces[a].sample() for a in agents}
+            env.step(actions[agents[0]] if spec.kind != "parallel" else actions)
+        except BaseException:  # any exception is the expected answer
+            return True
+        finally:
+            with contextlib.suppress(Exception):  # a never-reset env may not close cleanly
+                env.close()
+        return False
+
+    def call(self, name: str, args: tuple[Any, ...]) -> Any:
+        adapter, spec = self._adapter, self._spec
+        if adapter is None or spec is None:
+            raise RuntimeError("no env instance (make() first)")
+        if name == "reset":
+            outcome: ResetOutcome | StepOutcome = adapter.reset(*args)
+        elif name == "step":
+            outcome = adapter.step(*args)
+        elif name == "close":
+            adapter.close()
+            self._adapter = None
+            return None
+        else:
+            raise RuntimeError(f"unknown call {name!r}")
+        self._log.report(stability_findings(spec, adapter, outcome.active))
+        return outcome
+
+
+def _serve(conn: Any, target: str | None, factory_bytes: bytes | None, log_path: str) -> None:
+    """Serve requests on ``conn`` until told to quit (runs in the child)."""
+    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+    os.dup2(log, 1)
+    os.dup2(log, 2)
+    sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
+    sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
+    try:
+        if target is not None:
+            from marlspec.conformance.targets import env_factory
+
+            factory = env_factory(target)
+        else:
+            factory = pickle.loads(factory_bytes or b"")  # noqa: S301 - our parent's own bytes
+        worker = _Worker(factory)
+    except BaseException as err:
+        conn.send(("error", _error_payload(err), []))
+        return
+    conn.send(("ready", None, []))
+    while True:
+        try:
+            request = conn.recv()
+        except (EOFError, OSError):
+            return
+        kind, args = request
+        if kind == "quit":
+            return
+        try:
+            if kind == "make":
+                result: Any = worker.make()
+            elif kind == "step_before_reset":
+                result = worker.step_before_reset()
+            else:
+                result = worker.call(kind, args)
+            conn.send(("ok", result, worker._drain()))
+        except BaseException as err:
+            conn.send(("error", _error_payload(err), worker._drain()))
+
+
+def _child_main(argv: list[str]) -> None:
+    """``python -m marlspec.conformance.remote FD LOG (target TARGET | factory PICKLE)``."""
+    from multiprocessing.connection import Connection
+
+    fd, log_path, how, what = int(argv[0]), argv[1], argv[2], argv[3]
+    conn = Connection(fd)
+    if how == "target":
+        _serve(conn, what, None, log_path)
+    else:
+        _serve(conn, None, Path(what).read_bytes(), log_path)
+
+
+# -- the parent --------------------------------------------------------------------------
+
+
+class EnvHost:
+    """Hosts env instances in a child process, started on first use and after each loss.
+
+    Args:
+        target: an env target string (resolved in the child), or ``None`` with ``factory``.
+        factory: a picklable zero-argument factory (used when ``target`` is ``None``).
+        timeout: bound in seconds for every env call (and for building an instance).
+    """
+
+    def __init__(
+        self,
+        target: str | None = None,
+        factory: Callable[[], Any] | None = None,
+        *,
+        timeout: float = 10.0,
+    ) -> None:
+        if (target is None) == (factory is None):
+            raise ValueError("give exactly one of target and factory")
+        self.target = target
+        self._factory_bytes: bytes | None = None
+        if factory is not None:
+            try:
+                self._factory_bytes = pickle.dumps(factory)
+            except Exception as err:
+                raise LoadError(
+                    f"the env factory {factory!r} cannot be sent to a child process "
+                    f"({type(err).__name__}); pass a module-level function or class, or a "
+                    "target string"
+                ) from err
+        self.timeout = timeout
+        self._process: subprocess.Popen[bytes] | None = None
+        self._factory_file: Path | None = None
+        self._conn: Any = None
+        self.last_findings: list[Finding] = []
+        """Findings the child sent with its last answer (also when the call failed)."""
+        self._log_file = Path(tempfile.mkstemp(prefix="marlspec-env-", suffix=".log")[1])
+        self.spawned = 0
+
+    @property
+    def output_tail(self) -> str:
+        """The last lines the env printed."""
+        try:
+            return self._log_file.read_text(errors="replace")[-2000:]
+        except OSError:
+            return ""
+
+    def _start(self) -> None:
+        ours, theirs = socket.socketpair()
+        if self.target is not None:
+            how, what = "target", self.target
+        else:
+            if self._factory_file is None:
+                handle, name = tempfile.mkstemp(prefix="marlspec-factory-")
+                os.write(handle, self._factory_bytes or b"")
+                os.close(handle)
+                self._factory_file = Path(name)
+            how, what = "factory", str(self._factory_file)
+        command = [
+            sys.executable,
+            "-m",
+            "marlspec.conformance.remote",
+            str(theirs.fileno()),
+            str(self._log_file),
+            how,
+            what,
+        ]
+        try:
+            process = subprocess.Popen(  # noqa: S603 - our own interpreter and module
+                command,
+                pass_fds=(theirs.fileno(),),
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+        finally:
+            theirs.close()
+        self._process, self._conn = process, Connection(ours.detach())
+        self.spawned += 1
+        status, payload, _ = self._receive("start", _STARTUP_TIMEOUT)
+        if status == "error":
+            self.kill()
+            raise LoadError(f"{self.target or 'the env factory'}: {payload['message']}")
+
+    def _receive(self, call: str, timeout: float) -> tuple[str, Any, list[Finding]]:
+        conn, process = self._conn, self._process
+        try:
+            ready = conn.poll(timeout)
+        except (EOFError, OSError):
+            ready = True
+        if not ready:
+            self.kill()
+            raise StepTimeout(call, timeout)
+        try:
+            message: tuple[str, Any, list[Finding]] = conn.recv()
+        except (EOFError, OSError):
+            code: int | None = None
+            if process is not None:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    code = process.wait(timeout=5)
+            self.kill()
+            raise EnvCrashed(call, code, self.output_tail) from None
+        return message
+
+    def request(self, kind: str, *args: Any) -> tuple[Any, list[Finding]]:
+        """Send one request; return ``(result, findings)``.
+
+        Raises:
+            StepTimeout, EnvCrashed: the child was lost (it is restarted by the next make()).
+            ContractViolation: the adapter in the child refused the env's return.
+            RemoteError: the env raised; type, message and traceback are kept.
+            LoadError: the factory raised or returned something that is not an env.
+        """
+        process = self._process
+        if process is None or process.poll() is not None:
+            if kind != "make":
+                code = None if process is None else process.returncode
+                raise EnvCrashed(kind, code, "the env process is gone; build a new instance")
+            self.kill()
+            self._start()
+            process = self._process
+        try:
+            self._conn.send((kind, args))
+        except (BrokenPipeError, OSError):
+            code = None if process is None else process.poll()
+            self.kill()
+            raise EnvCrashed(kind, code, self.output_tail) from None
+        status, payload, findings = self._receive(kind, self.timeout)
+        self.last_findings = findings
+        if status == "ok":
+            return payload, findings
+        if payload["type"] == "LoadError":
+            raise LoadError(payload["message"])
+        if "findings" in payload:
+            raise ContractViolation(payload["findings"])
+        raise RemoteError(payload["type"], payload["message"], payload["traceback"])
+
+    def make(self) -> RemoteAdapter:
+        """A fresh env instance in the child (the previous one is closed)."""
+        spec, findings = self.request("make")
+        return RemoteAdapter(self, spec, findings)
+
+    def step_before_reset_raises(self) -> bool:
+        """Whether a fresh instance refuses ``step`` before ``reset`` (clause API-7)."""
+        raised, _ = self.request("step_before_reset")
+        return bool(raised)
+
+    def kill(self) -> None:
+        """Stop the child now (idempotent)."""
+        process, conn = self._process, self._conn
+        self._process = self._conn = None
+        if conn is not None:
+            conn.close()
+        if process is not None:
+            if process.poll() is None:
+                with contextlib.suppress(ProcessLookupError):  # the whole group: env children too
+                    os.killpg(process.pid, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                process.wait(timeout=5)
+
+    def close(self) -> None:
+        """Ask the child to quit, then make sure it is gone; remove the log file."""
+        if self._conn is not None and self._process is not None:
+            with contextlib.suppress(BrokenPipeError, OSError, subprocess.TimeoutExpired):
+                self._conn.send(("quit", ()))
+                self._process.wait(timeout=2)
+        self.kill()
+        self._log_file.unlink(missing_ok=True)
+        if self._factory_file is not None:
+            self._factory_file.unlink(missing_ok=True)
+
+    def __enter__(self) -> EnvHost:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class RemoteAdapter(AdapterBase):
+    """The trainer's face of an env instance living in an :class:`EnvHost` child."""
+
+    def __init__(self, host: EnvHost, spec: EnvSpec, findings: list[Finding]) -> None:
+        self._host = host
+        self._spec = spec
+        self._log = FindingLog(Mode.COLLECT)
+        self._pending = list(findings)
+        self._closed = False
+
+    @property
+    def spec(self) -> EnvSpec:
+        return self._spec
+
+    @property
+    def raw(self) -> Any:
+        return self._host
+
+    def observation_space(self, agent: AgentId) -> Any:
+        return self._spec.observation_spaces[agent]
+
+    def action_space(self, agent: AgentId) -> Any:
+        return self._spec.action_spaces[agent]
+
+    def _call(self, name: str, *args: Any) -> Any:
+        self._host.last_findings = []
+        try:
+            result, _ = self._host.request(name, *args)
+        finally:
+            pending, self._pending = self._pending + self._host.last_findings, []
+            self._log.report(pending)
+        return result
+
+    def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:
+        outcome: ResetOutcome = self._call(
+            "reset", seed, None if options is None else dict(options)
+        )
+        return outcome
+
+    def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
+        outcome: StepOutcome = self._call("step", dict(actions))
+        return outcome
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._host.request("close")
+        except (StepTimeout, EnvCrashed, RemoteError, ContractViolation):
+            return
+
+
+if __name__ == "__main__":
+    _child_main(sys.argv[1:])
