@@ -45,6 +45,8 @@ class ReferenceEnv(ParallelEnv):
         return {a: self.observe(a) for a in self.agents}, {a: {} for a in self.agents}
 
     def outcome(self, actions: dict[str, Any]):
+        if not self.agents and self.t == 0:
+            raise RuntimeError("step() before reset()")
         self.t += 1
         obs = {a: self.observe(a) for a in self.agents}
         rewards = {a: float(actions[a]) - 1.0 for a in self.agents}

@@ -6,11 +6,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import enum
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 from marlspec.conformance.render import render_report, stderr_console
 from marlspec.conformance.report import Report
@@ -45,9 +47,32 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"marlspec {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
+    check = sub.add_parser("check", help="certify an environment against the spec")
+    check.add_argument("target", help="module:attr, file.py:attr, or a PettingZoo module name")
+    _report_options(check)
+    check.add_argument(
+        "--profile",
+        choices=("quick", "full"),
+        default="quick",
+        help="quick (default, seconds) or full (more examples, longer episodes)",
+    )
+    check.add_argument("--seed", type=int, default=0, help="makes the check reproducible")
+    check.add_argument(
+        "--timeout",
+        type=_positive,
+        default=10.0,
+        help="bound in seconds for every env call (default 10)",
+    )
+    check.add_argument("--strict", action="store_true", help="SHOULD clauses fail the run too")
+    check.add_argument("--save-repro", metavar="PATH", help="save the failures' reproducers")
+    check.add_argument(
+        "--replay-repro", metavar="PATH", help="replay saved reproducers instead of searching"
+    )
+    check.set_defaults(handler=_check)
+
     trace = sub.add_parser("check-trace", help="check a JSON Lines event trace (EV clauses)")
     trace.add_argument("file", help="the trace file")
-    trace.add_argument("--json", metavar="PATH", help="write the JSON report to PATH ('-': stdout)")
+    _report_options(trace)
 
     trace.set_defaults(handler=_check_trace)
 
@@ -63,7 +88,28 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _emit(report: Report, json_target: str | None) -> int:
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return value
+
+
+def _report_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--json", metavar="PATH", help="write the JSON report to PATH ('-': stdout)"
+    )
+    parser.add_argument("--junit", metavar="PATH", help="write a JUnit XML report to PATH")
+
+
+def _emit(report: Report, json_target: str | None, junit: str | None = None) -> int:
+    if junit:
+        from marlspec.conformance.junit import to_junit
+
+        Path(junit).write_text(to_junit(report), encoding="utf-8")
     if json_target == "-":
         sys.stdout.write(report.dumps() + "\n")
     else:
@@ -71,6 +117,54 @@ def _emit(report: Report, json_target: str | None) -> int:
             Path(json_target).write_text(report.dumps() + "\n", encoding="utf-8")
         render_report(report, stderr_console())
     return ExitCode.OK if report.passed else ExitCode.VIOLATIONS
+
+
+def _check(args: argparse.Namespace) -> int:
+    from marlspec.conformance.check import check_env, replay_reproducer
+    from marlspec.conformance.render import render_check_details
+    from marlspec.conformance.script import load_reproducers, save_reproducers
+
+    quiet = args.json == "-"
+    console = stderr_console()
+    if args.replay_repro:
+        reports = [
+            replay_reproducer(r, timeout=args.timeout) for r in load_reproducers(args.replay_repro)
+        ]
+        codes = [_emit(report, args.json, args.junit) for report in reports]
+        return max(codes, default=ExitCode.OK)
+    with _progress(console, enabled=not quiet and console.is_terminal) as note:
+        report = check_env(
+            args.target,
+            profile=args.profile,
+            seed=args.seed,
+            timeout=args.timeout,
+            strict=args.strict,
+            progress=note,
+        )
+    if args.save_repro and report.reproducers:
+        save_reproducers(args.save_repro, list(report.reproducers.values()))
+    code = _emit(report, args.json, args.junit)
+    if not quiet:
+        render_check_details(report, console, saved=args.save_repro)
+    return code
+
+
+@contextlib.contextmanager
+def _progress(console: Any, *, enabled: bool) -> Iterator[Callable[[str], None]]:
+    if not enabled:
+        yield lambda _message: None
+        return
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task("marlspec check: starting the env")
+        yield lambda message: bar.update(task, description=f"marlspec check: {message}")
 
 
 def _check_trace(args: argparse.Namespace) -> int:
@@ -84,7 +178,7 @@ def _check_trace(args: argparse.Namespace) -> int:
             f"marlspec check-trace: cannot read {args.file}: {err.strerror or err}", file=sys.stderr
         )
         return ExitCode.USAGE
-    return _emit(report, args.json)
+    return _emit(report, args.json, args.junit)
 
 
 def _demo(args: argparse.Namespace) -> int:

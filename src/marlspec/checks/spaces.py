@@ -38,12 +38,23 @@ def stability_findings(spec: EnvSpec, env: _SpaceSource, agents: tuple[str, ...]
             if now is was:
                 continue
             if now == was:
-                found.append(Finding("SP-5", f"{kind}_space({agent!r}) returned a new object "
-                                     "equal to the first; return the same object (cache it)",
-                                     agent=agent))
+                found.append(
+                    Finding(
+                        "SP-5",
+                        f"{kind}_space({agent!r}) returned a new object "
+                        "equal to the first; return the same object (cache it)",
+                        agent=agent,
+                    )
+                )
             else:
-                found.append(Finding("SP-2", f"{kind}_space({agent!r}) changed from {was} to "
-                                     f"{now}; spaces must not change", agent=agent))
+                found.append(
+                    Finding(
+                        "SP-2",
+                        f"{kind}_space({agent!r}) changed from {was} to "
+                        f"{now}; spaces must not change",
+                        agent=agent,
+                    )
+                )
     return found
 
 

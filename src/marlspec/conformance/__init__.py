@@ -2,15 +2,33 @@
 
 from __future__ import annotations
 
+from .check import ENV_CLAUSES, PROFILES, Profile, check_env, replay_reproducer
+from .junit import to_junit
+from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report, clause_checks
+from .script import Reproducer, load_reproducers, save_reproducers
+from .targets import env_factory, load_target
 from .traces import EV_CLAUSES, check_trace, check_trace_events
 
 __all__ = [
+    "ENV_CLAUSES",
     "EV_CLAUSES",
+    "PROFILES",
     "CheckResult",
     "CheckStatus",
+    "EnvHost",
+    "Profile",
+    "RemoteAdapter",
     "Report",
+    "Reproducer",
+    "check_env",
     "check_trace",
     "check_trace_events",
     "clause_checks",
+    "env_factory",
+    "load_reproducers",
+    "load_target",
+    "replay_reproducer",
+    "save_reproducers",
+    "to_junit",
 ]

@@ -12,7 +12,7 @@ from marlspec.spec.clauses import Family
 
 from .report import Report
 
-__all__ = ["render_report", "stderr_console"]
+__all__ = ["render_check_details", "render_report", "stderr_console"]
 
 
 def stderr_console() -> Console:
@@ -45,3 +45,28 @@ def render_report(report: Report, console: Console) -> None:
         f"[{style}]{report.verdict.upper()}[/] {report.target}: {ran} checks, {failed} failed, "
         f"{len(report.violations)} violation(s), {len(report.warnings)} warning(s)"
     )
+
+
+def render_check_details(report: Report, console: Console, *, saved: str | None) -> None:
+    """After the table of ``marlspec check``: coverage, skipped clauses, reproducers."""
+    coverage = report.meta.get("coverage", {})
+    if coverage:
+        reached = [k.replace("_", " ") for k, v in coverage.items() if v]
+        missed = [k.replace("_", " ") for k, v in coverage.items() if not v]
+        console.print(f"exercised: {', '.join(reached) or 'nothing'}")
+        if missed:
+            console.print(f"not exercised: {', '.join(missed)}")
+    skipped = [c for c in report.checks if c.status == "skip"]
+    for check in skipped:
+        console.print(f"  {check.name}: {check.detail}")
+    for clause_id, repro in report.reproducers.items():
+        console.print(
+            f"\n[bold]reproducer for {clause_id}[/] (seed {repro.seed}, {repro.steps} step(s)):"
+        )
+        console.print(repro.snippet(), markup=False, highlight=False, soft_wrap=True)
+    if report.reproducers:
+        where = saved or "PATH"
+        hint = "" if saved else " (save it first with --save-repro PATH)"
+        console.print(
+            f"replay: marlspec check {report.target} --replay-repro {where}{hint}", markup=False
+        )

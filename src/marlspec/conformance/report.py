@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import enum
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,6 +18,8 @@ from marlspec.checks.findings import Finding
 from marlspec.spec import SPEC_VERSION
 from marlspec.spec.clauses import CLAUSES, Level
 from marlspec.version import __version__
+
+from .script import Reproducer
 
 __all__ = ["CheckResult", "CheckStatus", "Report", "clause_checks"]
 
@@ -55,6 +57,8 @@ class Report:
     checks: tuple[CheckResult, ...]
     strict: bool = False
     meta: dict[str, Any] = field(default_factory=dict)
+    reproducers: Mapping[str, Reproducer] = field(default_factory=dict)
+    """The shrunk reproducer of each failing clause, where one exists."""
 
     @property
     def violations(self) -> tuple[Finding, ...]:
@@ -81,7 +85,7 @@ class Report:
         return {
             "verdict": self.verdict,
             "target": self.target,
-            "violations": [_finding_json(f) for f in self.violations],
+            "violations": [self._violation_json(f) for f in self.violations],
             "warnings": [_finding_json(f) for f in self.warnings],
             "checks": [
                 {"name": c.name, "status": c.status.value, "detail": c.detail} for c in self.checks
@@ -90,6 +94,13 @@ class Report:
             "spec_version": SPEC_VERSION,
             **self.meta,
         }
+
+    def _violation_json(self, finding: Finding) -> dict[str, Any]:
+        out = _finding_json(finding)
+        repro = self.reproducers.get(finding.clause)
+        if repro is not None:
+            out["reproducer"] = repro.to_json()
+        return out
 
     def dumps(self) -> str:
         """The JSON text of :meth:`to_json`."""

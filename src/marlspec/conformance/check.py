@@ -1,0 +1,473 @@
+"""check_env: certify an environment against the spec (the library behind ``marlspec check``).
+
+The env runs in a child process (:mod:`.remote`); the checker drives the *same* trainer and
+validators that train, with an agent whose actions Hypothesis draws from the action spaces
+(masks honoured). A failing run is shrunk by Hypothesis to a minimal reproducer (seed plus the
+joint action of every step). Then the determinism clauses are checked by replaying one recorded
+action script on fresh and re-seeded instances. The result is a :class:`~.report.Report`.
+"""
+
+from __future__ import annotations
+
+import enum
+import random
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import hypothesis
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+
+from marlspec.checks.determinism import check_determinism
+from marlspec.checks.findings import Finding
+from marlspec.contracts.records import AgentId, StepData
+from marlspec.errors import EnvCrashed, LoadError, MarlspecError, RemoteError, StepTimeout
+from marlspec.spec.clauses import CLAUSES, Family, Level
+from marlspec.trainer.agent import ActionRequest
+from marlspec.trainer.hooks import Callback
+from marlspec.trainer.trainer import Trainer
+
+from .actions import action_mask, action_strategy, fallback_action
+from .remote import EnvHost
+from .report import CheckResult, CheckStatus, Report
+from .script import Reproducer
+
+__all__ = ["ENV_CLAUSES", "PROFILES", "Profile", "check_env", "replay_reproducer"]
+
+ENV_CLAUSES: tuple[str, ...] = (
+    *(
+        cid
+        for cid, c in CLAUSES.items()
+        if c.family in (Family.TC, Family.API, Family.SP, Family.DET, Family.TO) and cid != "SP-4"
+    ),
+    "EXC-1",
+)
+"""The clauses ``marlspec check`` certifies an env against (SP-4 is the agent's, EXC-2/3 are
+the agent's and callbacks', EV the trainer's)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Profile:
+    """How hard ``check_env`` looks.
+
+    Attributes:
+        examples: Hypothesis examples (each a run of ``episodes`` episodes).
+        episodes: episodes per example.
+        max_steps: step limit per episode (long enough to reach termination or truncation for
+            most envs; an episode cut by it is recorded as not having ended).
+        drawn_steps: steps per episode whose actions Hypothesis draws (and shrinks); later steps
+            take seeded random actions, recorded like the others.
+        det_episodes: episodes per run of the determinism check.
+    """
+
+    examples: int
+    episodes: int
+    max_steps: int
+    drawn_steps: int
+    det_episodes: int
+
+
+PROFILES: Mapping[str, Profile] = {
+    "quick": Profile(examples=8, episodes=2, max_steps=300, drawn_steps=24, det_episodes=2),
+    "full": Profile(examples=60, episodes=3, max_steps=1000, drawn_steps=96, det_episodes=3),
+}
+
+
+class _Failed(Exception):
+    """A run broke a MUST clause (one subclass per clause, so Hypothesis shrinks each apart)."""
+
+    clause = ""
+
+    def __init__(self, findings: tuple[Finding, ...], reproducer: Reproducer) -> None:
+        self.findings = findings
+        self.reproducer = reproducer
+        super().__init__(f"{reproducer.clause}: {findings[0].message if findings else ''}")
+
+
+_FAILURE_TYPES: dict[str, type[_Failed]] = {}
+
+
+def _failure_type(clause_id: str) -> type[_Failed]:
+    kind = _FAILURE_TYPES.get(clause_id)
+    if kind is None:
+        kind = type(f"Violates_{clause_id.replace('-', '_')}", (_Failed,), {"clause": clause_id})
+        _FAILURE_TYPES[clause_id] = kind
+    return kind
+
+
+class _Coverage(enum.StrEnum):
+    STEP = "a step"
+    SECOND_STEP = "two consecutive steps"
+    DONE = "an agent terminating or truncating"
+    TERMINATION = "a termination"
+    TRUNCATION = "a truncation"
+    DEPARTURE = "an agent leaving while others go on"
+    SECOND_EPISODE = "a second episode"
+    STATE = "an env with state()"
+    DETERMINISM = "the determinism runs"
+
+
+_NEEDS: dict[str, _Coverage] = {
+    "TC-3": _Coverage.DONE,
+    "TC-4": _Coverage.SECOND_STEP,
+    "API-2": _Coverage.DEPARTURE,
+    "SP-3": _Coverage.STATE,
+    "DET-1": _Coverage.DETERMINISM,
+    "DET-2": _Coverage.DETERMINISM,
+    "DET-3": _Coverage.DETERMINISM,
+}
+
+
+class _Watcher(Callback):
+    """Records what a run exercised, and the joint action of every step."""
+
+    def __init__(self, seen: set[_Coverage]) -> None:
+        self.seen = seen
+        self.episodes: list[list[Mapping[AgentId, Any]]] = []
+
+    def on_reset(self, data: Any) -> None:
+        self.episodes.append([])
+        if data.episode >= 1:
+            self.seen.add(_Coverage.SECOND_EPISODE)
+
+    def after_step(self, data: StepData) -> None:
+        self.episodes[-1].append(dict(data.actions))
+        seen = self.seen
+        seen.add(_Coverage.STEP)
+        if data.step >= 1:
+            seen.add(_Coverage.SECOND_STEP)
+        if data.state is not None:
+            seen.add(_Coverage.STATE)
+        done = [a for a in data.agents if data.terminations.get(a) or data.truncations.get(a)]
+        if done:
+            seen.add(_Coverage.DONE)
+            if any(data.terminations.get(a) for a in done):
+                seen.add(_Coverage.TERMINATION)
+            if any(data.truncations.get(a) for a in done):
+                seen.add(_Coverage.TRUNCATION)
+            if data.next_agents:
+                seen.add(_Coverage.DEPARTURE)
+
+
+class _DrawingAgent:
+    """Acts with actions Hypothesis draws (first ``drawn`` steps of an episode), then with
+    seeded random actions; masks in observations or infos are honoured."""
+
+    def __init__(self, data: st.DataObject | None, drawn: int, seed: int) -> None:
+        self._data = data
+        self._drawn = drawn
+        self._rng = random.Random(seed)  # noqa: S311 - reproducible actions, not secrets
+        self.episodes: list[list[dict[AgentId, Any]]] = []
+        """Every joint action given, per episode (a failed step's included)."""
+
+    def get_action(self, request: ActionRequest) -> dict[AgentId, Any]:
+        while len(self.episodes) <= request.episode:
+            self.episodes.append([])
+        actions: dict[AgentId, Any] = {}
+        self.episodes[request.episode].append(actions)
+        for agent in request.agents:
+            space = request.action_spaces[agent]
+            mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
+            if self._data is not None and request.step < self._drawn:
+                actions[agent] = self._data.draw(action_strategy(space, mask))
+            else:
+                actions[agent] = fallback_action(space, self._rng.getrandbits(32), mask)
+        return actions
+
+
+class _ScriptAgent(Callback):
+    """Replays a recorded script; past its end, deterministic seeded actions.
+
+    With ``stop_at_end`` the run stops once the last scripted step is done (a reproducer ends
+    where its failure is).
+    """
+
+    def __init__(
+        self, episodes: tuple[tuple[Mapping[AgentId, Any], ...], ...], *, stop_at_end: bool = False
+    ) -> None:
+        self._episodes = episodes
+        self._stop_at_end = stop_at_end
+        self._control: Any = None
+
+    def on_train_start(self, data: Any) -> None:
+        self._control = data.control
+
+    def after_step(self, data: StepData) -> None:
+        last = len(self._episodes) - 1
+        if (
+            self._stop_at_end
+            and data.episode == last
+            and data.step >= len(self._episodes[last]) - 1
+        ):
+            self._control.request_stop("end of the reproducer's script")
+
+    def get_action(self, request: ActionRequest) -> dict[AgentId, Any]:
+        script = self._episodes[request.episode] if request.episode < len(self._episodes) else ()
+        joint = script[request.step] if request.step < len(script) else {}
+        out = {}
+        for agent in request.agents:
+            if agent in joint:
+                out[agent] = joint[agent]
+            else:
+                mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
+                seed = hash((request.episode, request.step, agent)) & 0xFFFFFFFF
+                out[agent] = fallback_action(request.action_spaces[agent], seed, mask)
+        return out
+
+
+@dataclass(slots=True)
+class _Session:
+    host: EnvHost
+    target: str
+    profile: Profile
+    strict: bool
+    seen: set[_Coverage] = field(default_factory=set)
+    warnings: dict[tuple[str, str], Finding] = field(default_factory=dict)
+    passing_script: Reproducer | None = None
+    any_script: Reproducer | None = None
+    runs: int = 0
+
+    def run(self, agent: Any, seed: int, episodes: int) -> tuple[tuple[Finding, ...], Reproducer]:
+        watcher = _Watcher(self.seen)
+        trainer = Trainer(
+            self.host.make, agent, [watcher], validation="collect", max_steps=self.profile.max_steps
+        )
+        try:
+            summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
+        finally:
+            trainer.close()
+        self.runs += 1
+        given = getattr(agent, "episodes", None)  # the drawing agent keeps failed steps too
+        recorded = given if isinstance(given, list) else watcher.episodes
+        script = Reproducer(
+            self.target,
+            seed,
+            tuple(tuple(e) for e in recorded),
+            max_steps=self.profile.max_steps,
+        )
+        return summary.findings, script
+
+    def failing(self, findings: tuple[Finding, ...]) -> list[Finding]:
+        for f in findings:
+            if f.level is Level.SHOULD:
+                self.warnings.setdefault((f.clause, f.message), f)
+        return [f for f in findings if self.strict or f.level is Level.MUST]
+
+
+def _hypothesis_phase(
+    session: _Session, seed: int, progress: Callable[[str], None]
+) -> list[_Failed]:
+    profile = session.profile
+
+    @hypothesis.seed(seed)
+    @settings(
+        max_examples=profile.examples,
+        deadline=None,
+        database=None,
+        derandomize=False,
+        report_multiple_bugs=True,
+        print_blob=False,
+        phases=(Phase.explicit, Phase.generate, Phase.shrink),
+        suppress_health_check=list(HealthCheck),
+    )
+    @given(st.data())
+    def prop(data: st.DataObject) -> None:
+        run_seed = data.draw(st.integers(0, 2**16), label="seed")
+        rng_seed = data.draw(st.integers(0, 2**32 - 1), label="rest")
+        agent = _DrawingAgent(data, profile.drawn_steps, rng_seed ^ seed)
+        findings, script = session.run(agent, run_seed, profile.episodes)
+        progress(f"run {session.runs}")
+        bad = session.failing(findings)
+        if bad:
+            clause_id = bad[0].clause
+            if session.any_script is None:
+                session.any_script = script
+            raise _failure_type(clause_id)(findings, _trimmed(script, clause_id, findings))
+        if session.passing_script is None:
+            session.passing_script = script
+
+    try:
+        prop()
+    except _Failed as failure:
+        return [failure]
+    except BaseExceptionGroup as group:  # several clauses, each shrunk on its own
+        failures = [e for e in _leaves(group) if isinstance(e, _Failed)]
+        others = [e for e in _leaves(group) if not isinstance(e, _Failed)]
+        if others:
+            raise others[0] from group
+        return failures
+    return []
+
+
+def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
+    out: list[BaseException] = []
+    for e in group.exceptions:
+        out += _leaves(e) if isinstance(e, BaseExceptionGroup) else [e]
+    return out
+
+
+def _trimmed(script: Reproducer, clause_id: str, findings: tuple[Finding, ...]) -> Reproducer:
+    """The script up to the step where ``clause_id`` is first found (whole if unknown)."""
+    episodes = script.episodes
+    first = next((f for f in findings if f.clause == clause_id), None)
+    if first is not None and first.episode is not None and first.episode < len(episodes):
+        kept = list(episodes[: first.episode + 1])
+        if first.step is not None:
+            kept[-1] = kept[-1][: first.step + 1]
+        if kept[-1]:
+            episodes = tuple(kept)
+    return Reproducer(script.target, script.seed, episodes, clause_id, script.max_steps)
+
+
+def _determinism(session: _Session, script: Reproducer) -> list[Finding]:
+    episodes = session.profile.det_episodes
+    try:
+        found = check_determinism(
+            session.host.make,
+            lambda: _ScriptAgent(script.episodes),
+            seed=script.seed,
+            episodes=episodes,
+            max_steps=session.profile.max_steps,
+        )
+    except (MarlspecError, RemoteError):  # a crash or hang is reported by the other phase
+        return []
+    session.seen.add(_Coverage.DETERMINISM)
+    return found
+
+
+def check_env(
+    target: str | Callable[[], Any],
+    *,
+    profile: str | Profile = "quick",
+    seed: int = 0,
+    timeout: float = 10.0,
+    strict: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> Report:
+    """Certify an env: every env-side clause, with shrunk reproducers for failures.
+
+    Args:
+        target: an env target (``module:attr``, ``file.py:attr``, a PettingZoo module name),
+            or a picklable zero-argument factory (a module-level function or class).
+        profile: ``"quick"``, ``"full"`` or a :class:`Profile`.
+        seed: makes the whole check reproducible.
+        timeout: bound in seconds for every env call.
+        strict: SHOULD clauses fail the verdict too.
+        progress: called with a short status line after each run (for progress bars).
+
+    Returns:
+        The report; ``report.reproducers`` maps each failing clause to its shrunk reproducer.
+
+    Raises:
+        LoadError: the target cannot be loaded, its factory raises, or it returns no env.
+    """
+    chosen = PROFILES[profile] if isinstance(profile, str) else profile
+    name = target if isinstance(target, str) else getattr(target, "__qualname__", repr(target))
+    if isinstance(target, str):
+        from .targets import env_factory
+
+        env_factory(target)  # fail fast, with one line, before any process starts
+        host = EnvHost(target=target, timeout=timeout)
+    else:
+        host = EnvHost(factory=target, timeout=timeout)
+    started = time.perf_counter()
+    note = progress or (lambda _msg: None)
+    with host:
+        try:
+            host.make().close()
+        except (StepTimeout, EnvCrashed, RemoteError) as err:
+            raise LoadError(f"{name}: building the env failed: {err}") from err
+        session = _Session(host, name, chosen, strict)
+        findings: list[Finding] = []
+        try:
+            if not host.step_before_reset_raises():
+                findings.append(
+                    Finding(
+                        "API-7",
+                        "step() on a fresh env that was never reset "
+                        "did not raise; refuse to step before reset()",
+                    )
+                )
+        except (StepTimeout, EnvCrashed, RemoteError):
+            pass  # it did not step quietly: that is all API-7 asks
+        note("checking")
+        failures = _hypothesis_phase(session, seed, note)
+        reproducers = {f.reproducer.clause or "": f.reproducer for f in failures}
+        for failure in failures:
+            findings += [f for f in failure.findings if f.level is Level.MUST or strict]
+        script = session.passing_script or session.any_script
+        if script is not None:
+            note("determinism")
+            findings += _determinism(session, script)
+        findings += session.warnings.values()
+    return _report(
+        name, findings, session, reproducers, strict, time.perf_counter() - started, host.spawned
+    )
+
+
+def _report(
+    name: str,
+    findings: list[Finding],
+    session: _Session,
+    reproducers: dict[str, Reproducer],
+    strict: bool,
+    seconds: float,
+    processes: int,
+) -> Report:
+    unique: dict[tuple[str, str, int | None, int | None], Finding] = {}
+    for f in findings:
+        unique.setdefault((f.clause, f.message, f.episode, f.step), f)
+    failed = {f.clause for f in unique.values() if strict or f.level is Level.MUST}
+    warned = {f.clause for f in unique.values()} - failed
+    checks = []
+    for cid in ENV_CLAUSES:
+        need = _NEEDS.get(cid)
+        if cid in failed:
+            status, detail = CheckStatus.FAIL, CLAUSES[cid].title
+        elif need is not None and need not in session.seen and cid not in warned:
+            status, detail = CheckStatus.SKIP, f"not exercised: no run reached {need.value}"
+        else:
+            status = CheckStatus.PASS
+            detail = CLAUSES[cid].title + (" (warning)" if cid in warned else "")
+        checks.append(CheckResult(cid, status, detail))
+    coverage = {c.name.lower(): c in session.seen for c in _Coverage}
+    return Report(
+        name,
+        tuple(unique.values()),
+        tuple(checks),
+        strict=strict,
+        meta={
+            "profile": {
+                "examples": session.profile.examples,
+                "episodes": session.profile.episodes,
+                "max_steps": session.profile.max_steps,
+            },
+            "coverage": coverage,
+            "runs": session.runs,
+            "seconds": round(seconds, 2),
+            "processes": processes,
+        },
+        reproducers=reproducers,
+    )
+
+
+def replay_reproducer(repro: Reproducer, *, timeout: float = 10.0) -> Report:
+    """Replay a reproducer exactly (same seed, same joint actions) and report what it finds."""
+    from .targets import env_factory
+
+    env_factory(repro.target)
+    profile = Profile(
+        examples=1,
+        episodes=len(repro.episodes),
+        max_steps=repro.max_steps or 10**6,
+        drawn_steps=0,
+        det_episodes=0,
+    )
+    with EnvHost(target=repro.target, timeout=timeout) as host:
+        session = _Session(host, repro.target, profile, strict=False)
+        agent = _ScriptAgent(repro.episodes, stop_at_end=True)
+        found, _ = session.run(agent, repro.seed, len(repro.episodes))
+        session.failing(found)
+    return _report(repro.target, list(found), session, {}, False, 0.0, host.spawned)
