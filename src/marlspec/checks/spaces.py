@@ -24,19 +24,28 @@ class _SpaceSource(Protocol):
     def action_space(self, agent: str) -> Any: ...
 
 
-def stability_findings(spec: EnvSpec, env: _SpaceSource, agents: tuple[str, ...]) -> list[Finding]:
-    """SP-2 when an agent's space now differs from the one first read; SP-5 (a SHOULD) when it
-    is an equal but new object (agents that cache spaces by identity are then misled)."""
+def stability_findings(
+    spec: EnvSpec, env: _SpaceSource, agents: tuple[str, ...], current: EnvSpec | None = None
+) -> list[Finding]:
+    """SP-2 when an agent's space now differs from the one in ``spec``; SP-5 (a SHOULD) when it
+    is an equal but new object compared with ``current`` (the spec of the env instance asked,
+    which differs from ``spec`` after the env was rebuilt; default ``spec``)."""
     found = []
+    same = current or spec
     for agent in agents:
-        for kind, ask, first in (
-            ("observation", env.observation_space, spec.observation_spaces),
-            ("action", env.action_space, spec.action_spaces),
+        for kind, ask, first, mine in (
+            (
+                "observation",
+                env.observation_space,
+                spec.observation_spaces,
+                same.observation_spaces,
+            ),
+            ("action", env.action_space, spec.action_spaces, same.action_spaces),
         ):
             now = ask(agent)
-            was = first.get(agent)
-            if now is was:
+            if now is mine.get(agent):
                 continue
+            was = first.get(agent)
             if now == was:
                 found.append(
                     Finding(
@@ -134,7 +143,10 @@ class SpaceValidator(Callback):
         self._state_shape: tuple[tuple[int, ...], Any] | None = None
 
     def _stable(self, agents: tuple[str, ...]) -> list[Finding]:
-        return stability_findings(self.spec, self.env, agents)
+        current = getattr(self.env, "spec", None)
+        return stability_findings(
+            self.spec, self.env, agents, current if isinstance(current, EnvSpec) else None
+        )
 
     def _observations(self, observations: Mapping[str, Any]) -> list[Finding]:
         found = []

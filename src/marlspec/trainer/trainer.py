@@ -105,6 +105,11 @@ class _CurrentEnv:
     def action_space(self, agent: str) -> Any:
         return self._trainer._adapter.action_space(agent)
 
+    @property
+    def spec(self) -> EnvSpec:
+        """The spec of the env instance the trainer holds now."""
+        return self._trainer._adapter.spec
+
 
 class Trainer:
     """Runs agents against an env and emits the spec's event stream.
