@@ -70,6 +70,27 @@ def _parser() -> argparse.ArgumentParser:
     )
     check.set_defaults(handler=_check)
 
+    agent = sub.add_parser("check-agent", help="certify an agent against the spec")
+    agent.add_argument("agent", help="module:attr or file.py:attr: a factory taking the EnvSpec")
+    agent.add_argument("--env", help="an env target (default: the bundled reference envs)")
+    _report_options(agent)
+    agent.add_argument("--seed", type=int, default=0, help="makes the check reproducible")
+    agent.add_argument("--episodes", type=int, default=3, help="episodes per env (>= 2)")
+    agent.add_argument(
+        "--action-budget-ms",
+        type=_positive,
+        default=50.0,
+        help="p99 budget for get_action and for the learning hooks (default 50)",
+    )
+    agent.add_argument(
+        "--timeout",
+        type=_positive,
+        default=10.0,
+        help="bound in seconds for every agent and env call (default 10)",
+    )
+    agent.add_argument("--strict", action="store_true", help="SHOULD clauses fail the run too")
+    agent.set_defaults(handler=_check_agent)
+
     trace = sub.add_parser("check-trace", help="check a JSON Lines event trace (EV clauses)")
     trace.add_argument("file", help="the trace file")
     _report_options(trace)
@@ -122,7 +143,7 @@ def _emit(report: Report, json_target: str | None, junit: str | None = None) -> 
 def _check(args: argparse.Namespace) -> int:
     from marlspec.conformance.check import check_env, replay_reproducer
     from marlspec.conformance.render import render_check_details
-    from marlspec.conformance.script import load_reproducers, save_reproducers
+    from marlspec.conformance.script import Reproducer, load_reproducers, save_reproducers
 
     quiet = args.json == "-"
     console = stderr_console()
@@ -142,10 +163,37 @@ def _check(args: argparse.Namespace) -> int:
             progress=note,
         )
     if args.save_repro and report.reproducers:
-        save_reproducers(args.save_repro, list(report.reproducers.values()))
+        save_reproducers(
+            args.save_repro, [r for r in report.reproducers.values() if isinstance(r, Reproducer)]
+        )
     code = _emit(report, args.json, args.junit)
     if not quiet:
         render_check_details(report, console, saved=args.save_repro)
+    return code
+
+
+def _check_agent(args: argparse.Namespace) -> int:
+    from marlspec.conformance.agent_check import check_agent
+    from marlspec.conformance.render import render_check_details
+
+    report = check_agent(
+        args.agent,
+        env=args.env,
+        seed=args.seed,
+        episodes=args.episodes,
+        action_budget_ms=args.action_budget_ms,
+        timeout=args.timeout,
+        strict=args.strict,
+    )
+    code = _emit(report, args.json, args.junit)
+    if args.json != "-":
+        console = stderr_console()
+        for env, stats in report.meta.get("latency_ms", {}).items():
+            console.print(
+                f"{env}: get_action p50 {stats['get_action_p50']} ms, p99 "
+                f"{stats['get_action_p99']} ms; hooks p99 {stats['hooks_p99']} ms"
+            )
+        render_check_details(report, console, saved=None, replay=False)
     return code
 
 

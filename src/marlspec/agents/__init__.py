@@ -2,6 +2,6 @@
 
 from __future__ import annotations
 
-from .random import RandomAgent
+from .random import RandomAgent, random_agent
 
-__all__ = ["RandomAgent"]
+__all__ = ["RandomAgent", "random_agent"]

@@ -8,12 +8,14 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
+from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.records import AgentId, TrainStart
 from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback
 
-__all__ = ["RandomAgent"]
+__all__ = ["RandomAgent", "random_agent"]
 
 
 def _mask(observation: Any, info: Mapping[str, Any]) -> np.ndarray | None:
@@ -25,7 +27,8 @@ def _mask(observation: Any, info: Mapping[str, Any]) -> np.ndarray | None:
 
 
 class RandomAgent(Callback):
-    """Acts uniformly at random for every id it controls.
+    """Acts uniformly at random for every id it controls (an ``action_mask`` in the observation
+    dict or the info is honoured for ``Discrete`` spaces).
 
     Each id samples from its own copy of its action space, seeded from ``seed`` and the id, so a
     run is reproducible and independent of which other ids exist. Without a seed the agent takes
@@ -34,6 +37,9 @@ class RandomAgent(Callback):
     Args:
         seed: base seed, or ``None`` to use the run seed.
     """
+
+    deterministic = True
+    """Its actions depend only on its seed (or the run seed) and what it observes."""
 
     def __init__(self, seed: int | None = None) -> None:
         self._seed = seed
@@ -58,5 +64,11 @@ class RandomAgent(Callback):
         for agent in request.agents:
             space = self._space(agent, request.action_spaces[agent])
             mask = _mask(request.observations[agent], request.infos.get(agent, {}))
-            actions[agent] = space.sample(mask=mask) if mask is not None else space.sample()
+            masked = mask is not None and isinstance(space, spaces.Discrete)
+            actions[agent] = space.sample(mask=mask) if masked else space.sample()
         return actions
+
+
+def random_agent(spec: EnvSpec) -> RandomAgent:
+    """An agent factory for ``marlspec check-agent``: a :class:`RandomAgent` using the run seed."""
+    return RandomAgent()

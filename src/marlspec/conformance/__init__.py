@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .agent_check import AGENT_CLAUSES, AgentReproducer, check_agent
 from .check import ENV_CLAUSES, PROFILES, Profile, check_env, replay_reproducer
 from .junit import to_junit
 from .remote import EnvHost, RemoteAdapter
@@ -11,9 +12,11 @@ from .targets import env_factory, load_target
 from .traces import EV_CLAUSES, check_trace, check_trace_events
 
 __all__ = [
+    "AGENT_CLAUSES",
     "ENV_CLAUSES",
     "EV_CLAUSES",
     "PROFILES",
+    "AgentReproducer",
     "CheckResult",
     "CheckStatus",
     "EnvHost",
@@ -21,6 +24,7 @@ __all__ = [
     "RemoteAdapter",
     "Report",
     "Reproducer",
+    "check_agent",
     "check_env",
     "check_trace",
     "check_trace_events",

@@ -12,7 +12,7 @@ from marlspec.spec.clauses import Family
 
 from .report import Report
 
-__all__ = ["render_check_details", "render_report", "stderr_console"]
+__all__ = ["render_check_details", "render_report", "render_text", "stderr_console"]
 
 
 def stderr_console() -> Console:
@@ -47,7 +47,9 @@ def render_report(report: Report, console: Console) -> None:
     )
 
 
-def render_check_details(report: Report, console: Console, *, saved: str | None) -> None:
+def render_check_details(
+    report: Report, console: Console, *, saved: str | None, replay: bool = True
+) -> None:
     """After the table of ``marlspec check``: coverage, skipped clauses, reproducers."""
     coverage = report.meta.get("coverage", {})
     if coverage:
@@ -64,9 +66,22 @@ def render_check_details(report: Report, console: Console, *, saved: str | None)
             f"\n[bold]reproducer for {clause_id}[/] (seed {repro.seed}, {repro.steps} step(s)):"
         )
         console.print(repro.snippet(), markup=False, highlight=False, soft_wrap=True)
-    if report.reproducers:
+    if report.reproducers and replay:
         where = saved or "PATH"
         hint = "" if saved else " (save it first with --save-repro PATH)"
         console.print(
             f"replay: marlspec check {report.target} --replay-repro {where}{hint}", markup=False
         )
+
+
+def render_text(report: Report) -> str:
+    """The report as plain text (for pytest failures and logs): verdict, findings, reproducers."""
+    lines = [f"marlspec {report.verdict.upper()}: {report.target}"]
+    for finding in report.violations:
+        lines.append(f"  {finding}")
+    for finding in report.warnings:
+        lines.append(f"  (warning) {finding}")
+    for clause_id, repro in report.reproducers.items():
+        lines.append(f"reproducer for {clause_id} (seed {repro.seed}):")
+        lines.extend("    " + line for line in repro.snippet().splitlines())
+    return "\n".join(lines)

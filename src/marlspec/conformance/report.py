@@ -12,16 +12,29 @@ import enum
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from marlspec.checks.findings import Finding
 from marlspec.spec import SPEC_VERSION
 from marlspec.spec.clauses import CLAUSES, Level
 from marlspec.version import __version__
 
-from .script import Reproducer
 
-__all__ = ["CheckResult", "CheckStatus", "Report", "clause_checks"]
+class ReproducerLike(Protocol):
+    """What a report needs of a reproducer (:class:`~.script.Reproducer` and others)."""
+
+    @property
+    def seed(self) -> int: ...
+
+    @property
+    def steps(self) -> int: ...
+
+    def to_json(self) -> dict[str, Any]: ...
+
+    def snippet(self) -> str: ...
+
+
+__all__ = ["CheckResult", "CheckStatus", "Report", "ReproducerLike", "clause_checks"]
 
 
 class CheckStatus(enum.StrEnum):
@@ -57,7 +70,7 @@ class Report:
     checks: tuple[CheckResult, ...]
     strict: bool = False
     meta: dict[str, Any] = field(default_factory=dict)
-    reproducers: Mapping[str, Reproducer] = field(default_factory=dict)
+    reproducers: Mapping[str, ReproducerLike] = field(default_factory=dict)
     """The shrunk reproducer of each failing clause, where one exists."""
 
     @property

@@ -76,6 +76,7 @@ _BOUND = "envs boundary (adapters) with TransitionValidator"
 _ADAPT = "envs adapters (return-shape parsing)"
 _SPACE = "checks.spaces (SpaceValidator)"
 _DET = "checks.determinism (check_determinism)"
+_AGENT = "conformance.agent_check (check_agent, marlspec check-agent)"
 _TRAIN = "trainer (on_exception: phase, source) and checks.exceptions (exception_findings)"
 
 _TABLE: Final[tuple[Clause, ...]] = (
@@ -113,9 +114,30 @@ _TABLE: Final[tuple[Clause, ...]] = (
         "Bounded env calls",
         "trainer.timeout (CallGuard, step_timeout) and checks.exceptions",
     ),
+    Clause("TO-2", _M, "Bounded agent calls", _AGENT),
     Clause("EXC-1", _M, "Env does not raise", _TRAIN),
     Clause("EXC-2", _M, "Agents do not raise", _TRAIN),
     Clause("EXC-3", _M, "Callbacks do not raise", _TRAIN),
+    Clause("AG-1", _M, "Masks honoured", _AGENT),
+    Clause("AG-2", _M, "Inputs not mutated", _AGENT),
+    Clause("AG-3", _M, "Action latency within budget", _AGENT),
+    Clause("AG-4", _M, "Learning does not stall acting", _AGENT),
+    Clause("AG-5", _M, "Flush is a barrier", _AGENT),
+    Clause("AG-6", _M, "Nothing left running", _AGENT),
+    Clause("AG-7", _M, "Declared determinism holds", _AGENT),
+    Clause("AG-8", _M, "Reloaded state acts alike", _AGENT),
+    Clause("BAG-1", _M, "Readable bag", "replay.bag (open_bag), marlspec replay"),
+    Clause("BAG-2", _M, "Mapped topics and fields exist", "replay.timeline, replay.recorded"),
+    Clause("BAG-3", _M, "Known message types", "replay.bag (open_bag), marlspec replay"),
+    Clause("BAG-4", _M, "At least one step", "replay.timeline, replay.recorded"),
+    Clause("BAG-5", _M, "Commit indices increase", "replay.timeline (commit rule)"),
+    Clause("BAG-6", _S, "No missed commits", "replay.timeline (commit rule)"),
+    Clause("BAG-7", _M, "Recorded digests reproduce", "replay.run (replay_bag)"),
+    Clause("BAG-8", _S, "Complete recording", "replay.recorded"),
+    Clause("ROS-1", _M, "Commit milestone", "ros.validate (RosValidator), ros.board"),
+    Clause("ROS-2", _M, "Commits never go back", "ros.board (connector), ros.validate"),
+    Clause("ROS-3", _M, "action_age and stability", "ros.validate (RosValidator), ros.env"),
+    Clause("ROS-4", _M, "Graph matches the configuration", "ros.bridge (Ros2ParallelEnv start-up)"),
 )
 
 CLAUSES: Final[MappingProxyType[str, Clause]] = MappingProxyType({c.id: c for c in _TABLE})
