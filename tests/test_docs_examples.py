@@ -41,6 +41,19 @@ EXPECTED_OUTPUT = {
         "check-trace verdict: pass\n"
         "on_exception: scope=run phase=after_step source=callback origin_episode=0 origin_step=1",
     ],
+    "check_agent.py": [
+        "verdict: pass",
+        "AG-1: pass\nAG-2: pass\nAG-3: pass\nAG-4: pass\nAG-5: pass\nAG-6: pass\nAG-7: pass\n"
+        "AG-8: pass",
+    ],
+    "check_env.py": [
+        "verdict: fail",
+        "violated clauses: ['TC-5']",
+        "reproducer for TC-5: seed 0, 1 step(s)",
+        "replayed: ['TC-5']",
+        "fixed: pass, not exercised: ['API-2', 'SP-3']",
+    ],
+    "pytest_fixtures.py": ["2 passed"],
     "reading_a_finding.py": [
         "collect: 1 violation(s), 4 warning(s)",
         "strict: ContractViolation TC-5, findings ['TC-5']",

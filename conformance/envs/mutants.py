@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import sys
 import threading
 from typing import Any
 
@@ -240,3 +243,98 @@ ENV_MUTANTS: tuple[type[Any], ...] = (
     FourTuple, Revives, UnobservedAgent, ListInfo, IntFlags, SharedKey, WrongDtype,
     ShiftingSpace, GrowingState, RaisesInStep, HangsInStep,
 )
+
+
+# -- mutants marlspec check finds through its env host (isolation, probes) ------------------
+# These are not in ENV_MUTANTS: some kill or hang the process they run in, and API-7 and SP-5
+# are checked by the env host of ``marlspec check``, not by an in-process trainer.
+
+
+class StepsBeforeReset(ReferenceEnv):
+    """API-7 (SHOULD): step() on a never-reset env returns empty dicts instead of raising."""
+
+    CLAUSE = "API-7"
+
+    def outcome(self, actions):
+        if not self.agents and self.t == 0:
+            return {}, {}, {}, {}, {}
+        return super().outcome(actions)
+
+
+class FreshSpaces(ReferenceEnv):
+    """SP-5 (SHOULD): observation_space builds a new (equal) Box on every call."""
+
+    CLAUSE = "SP-5"
+
+    def observation_space(self, agent):
+        return spaces.Box(-10.0, 10.0, shape=(3,), dtype=np.float32)
+
+
+class RaisesInReset(ReferenceEnv):
+    """EXC-1: reset raises."""
+
+    CLAUSE = "EXC-1"
+
+    def reset(self, seed=None, options=None):
+        raise ValueError("simulated failure while resetting")
+
+
+class ExitsInStep(ReferenceEnv):
+    """EXC-1: step kills its process with os._exit(3) at step 1."""
+
+    CLAUSE = "EXC-1"
+
+    def step(self, actions):
+        if self.t == 1:
+            os._exit(3)
+        return super().step(actions)
+
+
+class SegfaultsInStep(ReferenceEnv):
+    """EXC-1: step crashes its process with SIGSEGV at step 1 (a native crash)."""
+
+    CLAUSE = "EXC-1"
+
+    def step(self, actions):
+        if self.t == 1:
+            os.kill(os.getpid(), signal.SIGSEGV)
+        return super().step(actions)
+
+
+class CallsSysExit(ReferenceEnv):
+    """EXC-1: step calls sys.exit(4) at step 1."""
+
+    CLAUSE = "EXC-1"
+
+    def step(self, actions):
+        if self.t == 1:
+            sys.exit(4)
+        return super().step(actions)
+
+
+class HangsForeverInStep(ReferenceEnv):
+    """TO-1: step blocks forever at step 1 (waits on an event nobody sets)."""
+
+    CLAUSE = "TO-1"
+
+    def step(self, actions):
+        if self.t == 1:
+            threading.Event().wait()
+        return super().step(actions)
+
+
+class HangsInReset(ReferenceEnv):
+    """TO-1: reset blocks forever (waits on an event nobody sets)."""
+
+    CLAUSE = "TO-1"
+
+    def reset(self, seed=None, options=None):
+        threading.Event().wait()
+        return super().reset(seed, options)
+
+
+HOST_MUTANTS: tuple[type[Any], ...] = (
+    StepsBeforeReset, FreshSpaces, RaisesInReset, ExitsInStep, SegfaultsInStep, CallsSysExit,
+    HangsForeverInStep, HangsInReset,
+)
+"""Mutants only ``marlspec check`` (the isolated env host) can run and catch."""

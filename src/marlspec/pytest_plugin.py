@@ -30,10 +30,13 @@ def _gate(run: Callable[[], Report]) -> Report:
     from marlspec.conformance.render import render_text
     from marlspec.errors import LoadError
 
+    reason: str | None = None
     try:
         report = run()
     except LoadError as err:
-        pytest.fail(f"marlspec: {err}", pytrace=False)
+        reason = f"marlspec: {err}"
+    if reason is not None:  # failing outside the except block keeps the chain out of the output
+        pytest.fail(reason, pytrace=False)
     if not report.passed:
         pytest.fail(render_text(report), pytrace=False)
     return report

@@ -3,7 +3,14 @@
 from __future__ import annotations
 
 from .agent_check import AGENT_CLAUSES, AgentReproducer, check_agent
-from .check import ENV_CLAUSES, PROFILES, Profile, check_env, replay_reproducer
+from .check import (
+    ENV_CLAUSES,
+    PROFILES,
+    Profile,
+    check_env,
+    replay_reproducer,
+    replay_reproducers,
+)
 from .junit import to_junit
 from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report, clause_checks
@@ -33,6 +40,7 @@ __all__ = [
     "load_reproducers",
     "load_target",
     "replay_reproducer",
+    "replay_reproducers",
     "save_reproducers",
     "to_junit",
 ]

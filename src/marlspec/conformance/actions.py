@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from gymnasium import spaces
-from hypothesis import strategies as st
+
+if TYPE_CHECKING:  # imported where a strategy is built: the env's child never needs it
+    from hypothesis import strategies as st
 
 __all__ = ["action_mask", "action_strategy", "fallback_action"]
 
@@ -29,6 +31,8 @@ def action_mask(observation: Any, info: Mapping[str, Any]) -> np.ndarray | None:
 
 
 def _box(space: spaces.Box) -> st.SearchStrategy[Any]:
+    from hypothesis import strategies as st
+
     low = np.broadcast_to(space.low, space.shape).astype(np.float64)
     high = np.broadcast_to(space.high, space.shape).astype(np.float64)
     low = np.where(
@@ -60,6 +64,8 @@ def _box(space: spaces.Box) -> st.SearchStrategy[Any]:
 
 def action_strategy(space: Any, mask: np.ndarray | None = None) -> st.SearchStrategy[Any]:
     """A strategy of valid actions for ``space`` (honouring ``mask`` for Discrete spaces)."""
+    from hypothesis import strategies as st
+
     if isinstance(space, spaces.Discrete):
         start, n = int(space.start), int(space.n)
         if mask is not None:

@@ -11,6 +11,7 @@ EXC-2 finding; the checker never hangs.
 from __future__ import annotations
 
 import copy
+import json
 import sys
 import threading
 import time
@@ -21,7 +22,9 @@ from typing import Any
 
 from marlspec.checks.compare import values_equal
 from marlspec.checks.findings import Finding
-from marlspec.contracts.events import Event
+from marlspec.checks.spaces import describe_mismatch
+from marlspec.contracts.events import Event, Source
+from marlspec.contracts.frozen import freeze
 from marlspec.contracts.records import StepData
 from marlspec.envs.base import AdapterBase
 from marlspec.errors import LoadError
@@ -53,6 +56,10 @@ AGENT_CLAUSES: tuple[str, ...] = (
 
 _REFERENCES = "marlspec.envs.references"
 _GRACE_S = 2.0
+_LOAD_S = 60.0
+"""Bound for starting the child, importing the targets and calling the agent factory."""
+_MAX_PER_CLAUSE = 100
+"""Findings the probe keeps per clause and env (like ``FindingLog``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,6 +144,8 @@ class _Probe(Callback):
         self.masks_seen = False
         self.flushes_checked = 0
         self.exceptions_seen = 0
+        self.raised: list[tuple[str, int | None, int | None, BaseException]] = []
+        """What the agent raised: (call, episode, step, exception), reported or not."""
         self._hooks = {e: hook_of(agent, e) for e in Event}
 
     def _finding(
@@ -147,7 +156,8 @@ class _Probe(Callback):
         step: int | None = None,
         agent: str | None = None,
     ) -> None:
-        self.findings.append(Finding(clause, f"[{self.env}] {message}", episode, step, agent))
+        if sum(f.clause == clause for f in self.findings) < _MAX_PER_CLAUSE:
+            self.findings.append(Finding(clause, f"[{self.env}] {message}", episode, step, agent))
 
     def get_action(self, request: ActionRequest) -> Any:
         self.notify(("call", "get_action", request.episode, request.step))
@@ -155,24 +165,31 @@ class _Probe(Callback):
             self.hook_s.append(self._since_act)
             self._since_act = 0.0
         start = time.perf_counter()
-        answer = self.agent.get_action(request)
-        self.act_s.append(time.perf_counter() - start)
-        self.notify(("done",))
+        try:
+            answer = self.agent.get_action(request)
+        except BaseException as err:
+            self.raised.append(("get_action", request.episode, request.step, err))
+            raise
+        finally:
+            self.act_s.append(time.perf_counter() - start)
+            self.notify(("done",))
         if request.episode >= 1 or len(self.requests) < 256:
             self.requests.append(request)
         if isinstance(answer, Mapping):
             self.actions.append((request.episode, request.step, dict(answer)))
             for agent_id in request.agents:
-                mask = action_mask(request.observations[agent_id], request.infos.get(agent_id, {}))
                 space = request.action_spaces[agent_id]
-                if mask is None or not hasattr(space, "n") or agent_id not in answer:
+                if agent_id not in answer or not self._in_space(request, agent_id, answer):
+                    continue
+                mask = action_mask(request.observations[agent_id], request.infos.get(agent_id, {}))
+                if mask is None or not hasattr(space, "n"):
                     continue
                 self.masks_seen = True
                 try:
                     index = int(answer[agent_id]) - int(getattr(space, "start", 0))
                     allowed = 0 <= index < len(mask) and bool(mask[index])
                 except (TypeError, ValueError):
-                    continue  # not an index: SP-4 reports it
+                    continue  # not an index
                 if not allowed:
                     self._finding(
                         "AG-1",
@@ -184,6 +201,27 @@ class _Probe(Callback):
                     )
         return answer
 
+    def _in_space(self, request: ActionRequest, agent_id: Any, answer: Mapping[Any, Any]) -> bool:
+        """SP-4, checked here, before the env sees the action (an env may raise on it)."""
+        space = request.action_spaces[agent_id]
+        try:
+            action = freeze(answer[agent_id])
+        except Exception:
+            return False  # cannot be frozen: the trainer reports it (EXC-2)
+        try:
+            inside = bool(space.contains(action))
+        except Exception:
+            inside = False
+        if not inside:
+            self._finding(
+                "SP-4",
+                f"the agent's action for {agent_id!r} is {describe_mismatch(space, action)}",
+                request.episode,
+                request.step,
+                str(agent_id),
+            )
+        return inside
+
     def _call(self, event: Event, data: Any) -> None:
         hook = self._hooks[event]
         if hook is None:
@@ -192,6 +230,9 @@ class _Probe(Callback):
         start = time.perf_counter()
         try:
             hook(data)  # type: ignore[operator]
+        except BaseException as err:
+            self.raised.append((event.value, data.episode, data.step, err))
+            raise
         finally:
             spent = time.perf_counter() - start
             self.notify(("done",))
@@ -321,12 +362,14 @@ def _one_env(
     spec = build().spec
 
     def fresh_agent() -> Any:
+        notify(("call", "the agent factory", None, None))
         try:
             agent = factory(spec)
         except Exception as err:
             raise LoadError(
                 f"{agent_target}: the agent factory raised {type(err).__name__}: {err}"
             ) from err
+        notify(("done",))
         if not callable(getattr(agent, "get_action", None)):
             raise LoadError(
                 f"{agent_target}: the factory returned {type(agent).__name__}, "
@@ -341,23 +384,12 @@ def _one_env(
     trainer = Trainer(
         build, probe, validation="collect", max_steps=200, recoverable=(ScheduledFault,)
     )
+    notify(("phase", "run"))
     summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
     trainer.close()
-    findings = list(probe.findings)
+    findings = list(probe.findings) + _raised_findings(probe, summary, env_name)
     for f in summary.findings:
-        if f.clause in ("EXC-2",) and any(
-            _is_refused_write(e.error) for e in summary.exceptions if e.source == "agent"
-        ):
-            findings.append(
-                Finding(
-                    "AG-2",
-                    f"[{env_name}] the agent tried to modify an input it was given: {f.message}",
-                    f.episode,
-                    f.step,
-                    f.agent,
-                )
-            )
-        elif f.clause in ("TC-1", "SP-4", "EXC-2"):
+        if f.clause == "TC-1":  # SP-4: the probe checked every action before the env saw it
             findings.append(
                 Finding(f.clause, f"[{env_name}] {f.message}", f.episode, f.step, f.agent)
             )
@@ -380,6 +412,7 @@ def _one_env(
                 f"{budget_s * 1e3:g} ms budget: learn in a background thread",
             )
         )
+    notify(("phase", "leftovers"))
     findings += _leftovers(threads_before, children_before, env_name)
     exercised = {
         "AG-1": probe.masks_seen,
@@ -388,13 +421,15 @@ def _one_env(
     }
     exercised["AG-7"] = bool(getattr(agent, "deterministic", False))
     if exercised["AG-7"]:
-        findings += _determinism(probe, fresh_agent(), build, seed, episodes, env_name)
+        notify(("phase", "determinism"))
+        findings += _determinism(probe, fresh_agent(), build, seed, episodes, env_name, notify)
     has_state = callable(getattr(agent, "state_dict", None)) and callable(
         getattr(agent, "load_state_dict", None)
     )
     exercised["AG-8"] = has_state and bool(probe.requests)
     if exercised["AG-8"]:
-        findings += _reload(agent, fresh_agent(), probe.requests, env_name)
+        notify(("phase", "reload"))
+        findings += _reload(agent, fresh_agent(), probe.requests, env_name, notify)
     return {
         "findings": findings,
         "exercised": exercised,
@@ -407,6 +442,45 @@ def _one_env(
         },
         "steps": summary.steps,
     }
+
+
+def _raised_findings(probe: _Probe, summary: Any, env_name: str) -> list[Finding]:
+    """EXC-2 (or AG-2, for a refused write) for each exception the agent raised.
+
+    Reported exceptions become findings through ``exception_findings`` (an unfreezable action
+    included); the probe's own record adds those the trainer could not report (raised in
+    ``on_exception`` or ``on_train_end``, or a second failure in one scope).
+    """
+    from marlspec.checks.exceptions import exception_findings
+
+    found: list[Finding] = []
+    reported = set()
+    for info in summary.exceptions:
+        if info.source != Source.AGENT:
+            continue
+        reported.add(id(info.error))
+        for f in exception_findings([info]):
+            if f.clause != "EXC-2":
+                continue  # a ContractViolation (TC-1) stands for its own clause
+            if _is_refused_write(info.error):
+                message = f"the agent tried to modify an input it was given: {f.message}"
+                found.append(Finding("AG-2", f"[{env_name}] {message}", f.episode, f.step))
+            else:
+                found.append(Finding("EXC-2", f"[{env_name}] {f.message}", f.episode, f.step))
+    for call, episode, step, error in probe.raised:
+        if id(error) in reported or not isinstance(error, Exception):
+            continue  # reported above, or an interrupt (no clause)
+        clause = "AG-2" if _is_refused_write(error) else "EXC-2"
+        found.append(
+            Finding(
+                clause,
+                f"[{env_name}] agent raised {type(error).__name__}: {error} in {call} "
+                "(not reportable through on_exception; kept in RunSummary.unreported)",
+                episode,
+                step,
+            )
+        )
+    return found
 
 
 def _leftovers(
@@ -431,12 +505,18 @@ def _leftovers(
 
 
 def _determinism(
-    probe: _Probe, fresh: Any, build: Callable[[], Any], seed: int, episodes: int, env_name: str
+    probe: _Probe,
+    fresh: Any,
+    build: Callable[[], Any],
+    seed: int,
+    episodes: int,
+    env_name: str,
+    notify: Callable[[tuple[Any, ...]], None],
 ) -> list[Finding]:
     """AG-7: a fresh agent, same env and seed, same actions."""
     from marlspec.trainer.trainer import Trainer
 
-    again = _Probe(fresh, lambda _m: None, env_name)
+    again = _Probe(fresh, notify, env_name)
     Trainer(build, again, validation=None, max_steps=200, recoverable=(ScheduledFault,)).run(
         episodes=episodes, seed=seed, raise_on_failure=False
     )
@@ -454,10 +534,18 @@ def _determinism(
     return []
 
 
-def _reload(agent: Any, clone: Any, requests: list[ActionRequest], env_name: str) -> list[Finding]:
+def _reload(
+    agent: Any,
+    clone: Any,
+    requests: list[ActionRequest],
+    env_name: str,
+    notify: Callable[[tuple[Any, ...]], None],
+) -> list[Finding]:
     """AG-8: a fresh agent loaded with the agent's state answers alike."""
+    notify(("call", "state_dict", None, None))
     clone.load_state_dict(copy.deepcopy(agent.state_dict()))
     for request in requests[-64:]:
+        notify(("call", "get_action", request.episode, request.step))
         mine, theirs = dict(agent.get_action(request)), dict(clone.get_action(request))
         if not values_equal(mine, theirs):
             return [
@@ -475,7 +563,9 @@ def _reload(agent: Any, clone: Any, requests: list[ActionRequest], env_name: str
 def _child_main(argv: list[str]) -> None:
     conn, rest = attach(argv)
     agent_target, seed, episodes, budget_s = rest[0], int(rest[1]), int(rest[2]), float(rest[3])
-    envs = [tuple(item.split("=", 1)) for item in rest[4:]]
+    parent_path = json.loads(rest[4])
+    sys.path[:0] = [p for p in parent_path if p not in sys.path]  # what the parent could import
+    envs = [tuple(item.split("=", 1)) for item in rest[5:]]
     for name, target in envs:
         conn.send(("env", name))
         try:
@@ -520,23 +610,39 @@ def _supervise(
 ) -> None:
     """Run the child over ``envs``; after a hang or crash, go on with the next env."""
     remaining = list(envs)
+    loading = max(timeout, _LOAD_S)
     while remaining:
         child = Child(
             "marlspec.conformance.agent_check",
-            [agent, str(seed), str(episodes), repr(budget_s), *(f"{n}={t}" for n, t in remaining)],
+            [
+                agent,
+                str(seed),
+                str(episodes),
+                repr(budget_s),
+                json.dumps(sys.path),
+                *(f"{n}={t}" for n, t in remaining),
+            ],
             prefix="marlspec-agent-",
         )
         child.start()
         current: str | None = None
         last: tuple[Any, ...] = ()
+        last_call: tuple[Any, ...] = ()
+        bound = loading  # the interpreter starts, imports the targets, builds the env
         try:
             while True:
-                message = child.receive(timeout if current else max(timeout, 60.0))
+                message = child.receive(bound)
                 kind = message[0]
                 if kind == "env":
-                    current = message[1]
-                elif kind in ("call", "done"):
+                    current, last, last_call, bound = message[1], (), (), loading
+                elif kind == "call":
+                    last = last_call = message
+                    bound = loading if message[1] == "the agent factory" else timeout
+                elif kind == "done":
+                    last, bound = message, timeout
+                elif kind == "phase":
                     last = message
+                    bound = timeout + (_GRACE_S if message[1] == "leftovers" else 0.0)
                 elif kind == "result":
                     result = message[2]
                     out.findings += result["findings"]
@@ -544,7 +650,7 @@ def _supervise(
                     for key, value in result["exercised"].items():
                         out.exercised[key] = out.exercised.get(key, False) or value
                     remaining.pop(0)
-                    current, last = None, ()
+                    current, last, bound = None, (), loading
                 elif kind == "error":
                     out.findings.append(
                         Finding(
@@ -557,27 +663,14 @@ def _supervise(
                 elif kind == "finished":
                     return
         except (ChildTimeout, ChildDied) as err:
-            where = _where(last)
-            if isinstance(err, ChildTimeout):
-                clause = "TO-2" if last and last[0] == "call" else "TO-1"
-                text = (
-                    f"[{current}] {last[1] if last else 'the env'} did not return within "
-                    f"{timeout:g} s" + where
-                )
-            else:
-                clause = "EXC-2"
-                tail = child.output_tail.strip().splitlines()[-1:] or [""]
-                text = (
-                    f"[{current}] the process died ({describe_exit(err.exitcode)}) during "
-                    f"{last[1] if last and last[0] == 'call' else 'the run'}{where}"
-                    + (f"; last output: {tail[0][:200]}" if tail[0] else "")
-                )
-            episode = last[2] if len(last) > 2 else None
-            step = last[3] if len(last) > 3 else None
-            out.findings.append(Finding(clause, text, episode, step))
+            if current is None and remaining:
+                current = remaining[0][0]  # it failed before it began: skip that env too
+            finding = _lost_child(err, current, last, last_call, bound, child.output_tail)
+            out.findings.append(finding)
             target = dict(envs).get(current or "", current or "")
             out.reproducers.setdefault(
-                clause, AgentReproducer(agent, target, seed, episode, step, clause)
+                finding.clause,
+                AgentReproducer(agent, target, seed, finding.episode, finding.step, finding.clause),
             )
             if remaining and remaining[0][0] == current:
                 remaining.pop(0)
@@ -585,9 +678,42 @@ def _supervise(
             child.close()
 
 
+def _lost_child(
+    err: ChildTimeout | ChildDied,
+    current: str | None,
+    last: tuple[Any, ...],
+    last_call: tuple[Any, ...],
+    bound: float,
+    output: str,
+) -> Finding:
+    """TO-2 for an agent call that hung (TO-1 for anything else), EXC-2 for a crash."""
+    where = _where(last)
+    in_call = bool(last) and last[0] == "call"
+    if isinstance(err, ChildTimeout):
+        clause = "TO-2" if in_call else "TO-1"
+        what = last[1] if in_call else "the env (or the trainer)"
+        text = f"[{current}] {what} did not return within {bound:g} s{where}"
+        if last and last[0] == "phase":
+            text += f" (in the {last[1]} phase of the check)"
+        elif not in_call and last_call:
+            text += f", after the agent's {last_call[1]}{_where(last_call)} returned"
+            last = last_call
+    else:
+        clause = "EXC-2"
+        tail = output.strip().splitlines()[-1:] or [""]
+        text = (
+            f"[{current}] the process died ({describe_exit(err.exitcode)}) during "
+            f"{last[1] if in_call else 'the run'}{where}"
+            + (f"; last output: {tail[0][:200]}" if tail[0] else "")
+        )
+    located = bool(last) and last[0] == "call"
+    return Finding(clause, text, last[2] if located else None, last[3] if located else None)
+
+
 def _where(last: tuple[Any, ...]) -> str:
-    if len(last) > 3 and last[0] == "call":
-        return f" (episode {last[2]}, step {last[3]})"
+    if len(last) > 3 and last[0] == "call" and last[2] is not None:
+        step = "" if last[3] is None else f", step {last[3]}"
+        return f" (episode {last[2]}{step})"
     return ""
 
 

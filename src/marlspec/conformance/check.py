@@ -12,13 +12,10 @@ from __future__ import annotations
 import enum
 import random
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from typing import Any
-
-import hypothesis
-from hypothesis import HealthCheck, Phase, given, settings
-from hypothesis import strategies as st
+import zlib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
 from marlspec.checks.determinism import check_determinism
 from marlspec.checks.findings import Finding
@@ -33,19 +30,34 @@ from .actions import action_mask, action_strategy, fallback_action
 from .remote import EnvHost
 from .report import CheckResult, CheckStatus, Report
 from .script import Reproducer
+from .targets import factory_name, load_quietly, one_line
 
-__all__ = ["ENV_CLAUSES", "PROFILES", "Profile", "check_env", "replay_reproducer"]
+if TYPE_CHECKING:  # hypothesis is imported when a search runs, not by the env's child process
+    from hypothesis import strategies as st
+
+__all__ = [
+    "ENV_CLAUSES",
+    "PROFILES",
+    "Profile",
+    "check_env",
+    "replay_reproducer",
+    "replay_reproducers",
+]
+
+_NOT_ENV_CLAUSES = frozenset({"SP-4", "TO-2"})
+"""Clauses of the env families that bind the agent, not the env."""
 
 ENV_CLAUSES: tuple[str, ...] = (
     *(
         cid
         for cid, c in CLAUSES.items()
-        if c.family in (Family.TC, Family.API, Family.SP, Family.DET, Family.TO) and cid != "SP-4"
+        if c.family in (Family.TC, Family.API, Family.SP, Family.DET, Family.TO)
+        and cid not in _NOT_ENV_CLAUSES
     ),
     "EXC-1",
 )
-"""The clauses ``marlspec check`` certifies an env against (SP-4 is the agent's, EXC-2/3 are
-the agent's and callbacks', EV the trainer's)."""
+"""The clauses ``marlspec check`` certifies an env against (SP-4 and TO-2 are the agent's,
+EXC-2/3 the agent's and callbacks', EV the trainer's)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +98,16 @@ class _Failed(Exception):
         super().__init__(f"{reproducer.clause}: {findings[0].message if findings else ''}")
 
 
+class _Hung(BaseException):
+    """A run hung (TO-1): stops the Hypothesis search at once, since every further run that
+    hangs costs a whole timeout. A ``BaseException``, so Hypothesis neither shrinks nor replays
+    it."""
+
+    def __init__(self, failure: _Failed) -> None:
+        self.failure = failure
+        super().__init__(str(failure))
+
+
 _FAILURE_TYPES: dict[str, type[_Failed]] = {}
 
 
@@ -104,19 +126,21 @@ class _Coverage(enum.StrEnum):
     TERMINATION = "a termination"
     TRUNCATION = "a truncation"
     DEPARTURE = "an agent leaving while others go on"
+    EPISODE_END = "the end of an episode (every agent done)"
     SECOND_EPISODE = "a second episode"
     STATE = "an env with state()"
     DETERMINISM = "the determinism runs"
 
 
-_NEEDS: dict[str, _Coverage] = {
-    "TC-3": _Coverage.DONE,
-    "TC-4": _Coverage.SECOND_STEP,
-    "API-2": _Coverage.DEPARTURE,
-    "SP-3": _Coverage.STATE,
-    "DET-1": _Coverage.DETERMINISM,
-    "DET-2": _Coverage.DETERMINISM,
-    "DET-3": _Coverage.DETERMINISM,
+_NEEDS: dict[str, tuple[_Coverage, ...]] = {
+    "TC-3": (_Coverage.DONE,),
+    "TC-4": (_Coverage.SECOND_STEP,),
+    "API-2": (_Coverage.DEPARTURE,),
+    "SP-3": (_Coverage.STATE,),
+    # determinism is certified over whole episodes, not over the first max_steps steps
+    "DET-1": (_Coverage.DETERMINISM, _Coverage.EPISODE_END),
+    "DET-2": (_Coverage.DETERMINISM, _Coverage.EPISODE_END),
+    "DET-3": (_Coverage.DETERMINISM, _Coverage.EPISODE_END),
 }
 
 
@@ -149,6 +173,8 @@ class _Watcher(Callback):
                 seen.add(_Coverage.TRUNCATION)
             if data.next_agents:
                 seen.add(_Coverage.DEPARTURE)
+        if not data.next_agents:
+            seen.add(_Coverage.EPISODE_END)
 
 
 class _DrawingAgent:
@@ -212,7 +238,9 @@ class _ScriptAgent(Callback):
                 out[agent] = joint[agent]
             else:
                 mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
-                seed = hash((request.episode, request.step, agent)) & 0xFFFFFFFF
+                # crc32, not hash(): str hashes differ between processes, and a replay runs
+                # in another process than the check that saved the reproducer
+                seed = zlib.crc32(repr((request.episode, request.step, agent)).encode())
                 out[agent] = fallback_action(request.action_spaces[agent], seed, mask)
         return out
 
@@ -227,12 +255,20 @@ class _Session:
     warnings: dict[tuple[str, str], Finding] = field(default_factory=dict)
     passing_script: Reproducer | None = None
     any_script: Reproducer | None = None
+    first_failures: dict[str, _Failed] = field(default_factory=dict)
+    """The first (unshrunk) failure of each clause, kept in case a hang stops the search."""
+    hung: bool = False
     runs: int = 0
 
     def run(self, agent: Any, seed: int, episodes: int) -> tuple[tuple[Finding, ...], Reproducer]:
         watcher = _Watcher(self.seen)
         trainer = Trainer(
-            self.host.make, agent, [watcher], validation="collect", max_steps=self.profile.max_steps
+            self.host.make,
+            agent,
+            [watcher],
+            validation="collect",
+            max_steps=self.profile.max_steps,
+            recoverable=(),  # a hang ends the run: another episode would cost another timeout
         )
         try:
             summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
@@ -259,6 +295,10 @@ class _Session:
 def _hypothesis_phase(
     session: _Session, seed: int, progress: Callable[[str], None]
 ) -> list[_Failed]:
+    import hypothesis
+    from hypothesis import HealthCheck, Phase, given, settings
+    from hypothesis import strategies as st
+
     profile = session.profile
 
     @hypothesis.seed(seed)
@@ -284,12 +324,20 @@ def _hypothesis_phase(
             clause_id = bad[0].clause
             if session.any_script is None:
                 session.any_script = script
-            raise _failure_type(clause_id)(findings, _trimmed(script, clause_id, findings))
+            failure = _failure_type(clause_id)(findings, _trimmed(script, clause_id, findings))
+            session.first_failures.setdefault(clause_id, failure)
+            if any(f.clause == "TO-1" for f in bad):
+                raise _Hung(_failure_type("TO-1")(findings, _trimmed(script, "TO-1", findings)))
+            raise failure
         if session.passing_script is None:
             session.passing_script = script
 
     try:
         prop()
+    except _Hung as hung:
+        session.hung = True
+        found = [f for c, f in session.first_failures.items() if c != "TO-1"]
+        return [hung.failure, *found]
     except _Failed as failure:
         return [failure]
     except BaseExceptionGroup as group:  # several clauses, each shrunk on its own
@@ -309,32 +357,69 @@ def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
 
 
 def _trimmed(script: Reproducer, clause_id: str, findings: tuple[Finding, ...]) -> Reproducer:
-    """The script up to the step where ``clause_id`` is first found (whole if unknown)."""
+    """The script up to the step where ``clause_id`` is first found (whole if unknown).
+
+    An episode that failed before any action was asked for (at its reset) has no recorded
+    actions; it is kept as an empty episode, so the replay still runs it.
+    """
     episodes = script.episodes
     first = next((f for f in findings if f.clause == clause_id), None)
-    if first is not None and first.episode is not None and first.episode < len(episodes):
+    if first is not None and first.episode is not None:
         kept = list(episodes[: first.episode + 1])
+        kept += [()] * (first.episode + 1 - len(kept))
         if first.step is not None:
             kept[-1] = kept[-1][: first.step + 1]
-        if kept[-1]:
-            episodes = tuple(kept)
+        episodes = tuple(kept)
     return Reproducer(script.target, script.seed, episodes, clause_id, script.max_steps)
 
 
 def _determinism(session: _Session, script: Reproducer) -> list[Finding]:
-    episodes = session.profile.det_episodes
+    """The DET findings of replaying ``script`` (its episodes, its seed) four times."""
     try:
         found = check_determinism(
             session.host.make,
             lambda: _ScriptAgent(script.episodes),
             seed=script.seed,
-            episodes=episodes,
-            max_steps=session.profile.max_steps,
+            episodes=len(script.episodes),
+            max_steps=script.max_steps,
         )
     except (MarlspecError, RemoteError):  # a crash or hang is reported by the other phase
         return []
     session.seen.add(_Coverage.DETERMINISM)
     return found
+
+
+def _det_script(session: _Session, script: Reproducer) -> Reproducer:
+    """``script`` cut or padded to the determinism check's number of episodes."""
+    episodes = session.profile.det_episodes
+    kept = script.episodes[:episodes] + ((),) * max(0, episodes - len(script.episodes))
+    return Reproducer(script.target, script.seed, kept, max_steps=session.profile.max_steps)
+
+
+def _det_reproducer(script: Reproducer, finding: Finding) -> Reproducer:
+    """The determinism script, up to where ``finding`` saw the runs differ."""
+    episodes = script.episodes
+    if finding.episode is not None and finding.episode < len(episodes):
+        episodes = episodes[: finding.episode + 1]
+        if finding.step is not None:
+            episodes = (*episodes[:-1], episodes[-1][: finding.step + 1])
+    return replace(script, episodes=episodes, clause=finding.clause)
+
+
+def _step_before_reset(host: EnvHost) -> list[Finding]:
+    """API-7: the finding when a fresh, never reset instance steps without raising."""
+    try:
+        if host.step_before_reset_raises():
+            return []
+    except (StepTimeout, EnvCrashed, RemoteError):
+        return []  # it did not step quietly: that is all API-7 asks
+    return [
+        Finding(
+            "API-7",
+            "step() on a fresh env that was never reset did not raise; refuse to step "
+            "before reset()",
+        )
+    ]
 
 
 def check_env(
@@ -364,11 +449,9 @@ def check_env(
         LoadError: the target cannot be loaded, its factory raises, or it returns no env.
     """
     chosen = PROFILES[profile] if isinstance(profile, str) else profile
-    name = target if isinstance(target, str) else getattr(target, "__qualname__", repr(target))
+    name = target if isinstance(target, str) else factory_name(target)
     if isinstance(target, str):
-        from .targets import env_factory
-
-        env_factory(target)  # fail fast, with one line, before any process starts
+        load_quietly(target)  # fail fast, with one line, before any process starts
         host = EnvHost(target=target, timeout=timeout)
     else:
         host = EnvHost(factory=target, timeout=timeout)
@@ -378,29 +461,32 @@ def check_env(
         try:
             host.make().close()
         except (StepTimeout, EnvCrashed, RemoteError) as err:
-            raise LoadError(f"{name}: building the env failed: {err}") from err
+            raise LoadError(f"{name}: building the env failed: {one_line(str(err))}") from err
+        except LoadError as err:
+            message = one_line(str(err))
+            raise LoadError(
+                message if message.startswith(f"{name}:") else f"{name}: {message}"
+            ) from err
         session = _Session(host, name, chosen, strict)
-        findings: list[Finding] = []
-        try:
-            if not host.step_before_reset_raises():
-                findings.append(
-                    Finding(
-                        "API-7",
-                        "step() on a fresh env that was never reset "
-                        "did not raise; refuse to step before reset()",
-                    )
-                )
-        except (StepTimeout, EnvCrashed, RemoteError):
-            pass  # it did not step quietly: that is all API-7 asks
+        findings = _step_before_reset(host)
+        reproducers: dict[str, Reproducer] = {}
+        if findings and strict:
+            reproducers["API-7"] = Reproducer(name, 0, (), "API-7")
         note("checking")
         failures = _hypothesis_phase(session, seed, note)
-        reproducers = {f.reproducer.clause or "": f.reproducer for f in failures}
+        reproducers.update({f.reproducer.clause or "": f.reproducer for f in failures})
         for failure in failures:
             findings += [f for f in failure.findings if f.level is Level.MUST or strict]
         script = session.passing_script or session.any_script
-        if script is not None:
+        # each run of a hanging env costs a timeout; a profile may ask for no determinism runs
+        if script is not None and not session.hung and chosen.det_episodes > 0:
             note("determinism")
-            findings += _determinism(session, script)
+            det_script = _det_script(session, script)
+            found = _determinism(session, det_script)
+            for finding in found:
+                if finding.level is Level.MUST or strict:
+                    reproducers.setdefault(finding.clause, _det_reproducer(det_script, finding))
+            findings += found
         findings += session.warnings.values()
     return _report(
         name, findings, session, reproducers, strict, time.perf_counter() - started, host.spawned
@@ -423,11 +509,11 @@ def _report(
     warned = {f.clause for f in unique.values()} - failed
     checks = []
     for cid in ENV_CLAUSES:
-        need = _NEEDS.get(cid)
+        missing = [n for n in _NEEDS.get(cid, ()) if n not in session.seen]
         if cid in failed:
             status, detail = CheckStatus.FAIL, CLAUSES[cid].title
-        elif need is not None and need not in session.seen and cid not in warned:
-            status, detail = CheckStatus.SKIP, f"not exercised: no run reached {need.value}"
+        elif missing and cid not in warned:
+            status, detail = CheckStatus.SKIP, f"not exercised: no run reached {missing[0].value}"
         else:
             status = CheckStatus.PASS
             detail = CLAUSES[cid].title + (" (warning)" if cid in warned else "")
@@ -453,21 +539,86 @@ def _report(
     )
 
 
-def replay_reproducer(repro: Reproducer, *, timeout: float = 10.0) -> Report:
-    """Replay a reproducer exactly (same seed, same joint actions) and report what it finds."""
-    from .targets import env_factory
+def replay_reproducer(
+    repro: Reproducer, *, timeout: float = 10.0, strict: bool | None = None
+) -> Report:
+    """Replay a reproducer exactly (same seed, same joint actions) and report what it finds.
 
-    env_factory(repro.target)
+    A reproducer of a DET clause re-runs the determinism comparison on its script; one of
+    API-7 steps a fresh instance before any reset; any other replays its run once.
+
+    Args:
+        repro: what ``check_env`` found (``Report.reproducers``, or ``load_reproducers``).
+        timeout: bound in seconds for every env call.
+        strict: whether SHOULD findings fail the verdict. By default they do when the
+            reproducer's own clause is a SHOULD clause (such a reproducer comes from a strict
+            check: a warning has none).
+    """
+    clause_spec = CLAUSES.get(repro.clause or "")
+    if strict is None:
+        strict = clause_spec is not None and clause_spec.level is Level.SHOULD
+    load_quietly(repro.target)
     profile = Profile(
         examples=1,
         episodes=len(repro.episodes),
         max_steps=repro.max_steps or 10**6,
         drawn_steps=0,
-        det_episodes=0,
+        det_episodes=len(repro.episodes),
     )
     with EnvHost(target=repro.target, timeout=timeout) as host:
-        session = _Session(host, repro.target, profile, strict=False)
-        agent = _ScriptAgent(repro.episodes, stop_at_end=True)
-        found, _ = session.run(agent, repro.seed, len(repro.episodes))
-        session.failing(found)
-    return _report(repro.target, list(found), session, {}, False, 0.0, host.spawned)
+        session = _Session(host, repro.target, profile, strict=strict)
+        if repro.clause == "API-7":
+            host.make().close()  # starts the env process
+            found: list[Finding] | tuple[Finding, ...] = _step_before_reset(host)
+        elif clause_spec is not None and clause_spec.family is Family.DET:
+            found = _determinism(session, repro)
+        else:
+            agent = _ScriptAgent(repro.episodes, stop_at_end=True)
+            found, _ = session.run(agent, repro.seed, len(repro.episodes))
+    return _report(repro.target, list(found), session, {}, strict, 0.0, host.spawned)
+
+
+def replay_reproducers(
+    repros: Sequence[Reproducer], *, timeout: float = 10.0, strict: bool | None = None
+) -> Report:
+    """Replay several reproducers (a ``--save-repro`` file) into one report.
+
+    A clause fails when any replay finds it; it is skipped when every replay skipped it.
+
+    Args:
+        repros: the reproducers, in order.
+        timeout: bound in seconds for every env call.
+        strict: as for :func:`replay_reproducer`; by default, strict when any reproducer is of
+            a SHOULD clause (the file then comes from a strict check).
+    """
+    if strict is None:
+        strict = any(
+            (spec := CLAUSES.get(r.clause or "")) is not None and spec.level is Level.SHOULD
+            for r in repros
+        )
+    reports = [replay_reproducer(r, timeout=timeout, strict=strict) for r in repros]
+    targets = list(dict.fromkeys(r.target for r in reports))
+    checks = []
+    for cid in ENV_CLAUSES:
+        results = [c for r in reports for c in r.checks if c.name == cid]
+        chosen = next((c for c in results if c.status is CheckStatus.FAIL), None)
+        if chosen is None:
+            chosen = next((c for c in results if c.status is CheckStatus.PASS), None)
+        checks.append(chosen or CheckResult(cid, CheckStatus.SKIP, "not exercised: no replay"))
+    coverage = {
+        key: any(r.meta.get("coverage", {}).get(key, False) for r in reports)
+        for key in (c.name.lower() for c in _Coverage)
+    }
+    return Report(
+        ", ".join(targets) or "(no reproducers)",
+        tuple(f for r in reports for f in r.findings),
+        tuple(checks),
+        strict=strict,
+        meta={
+            "coverage": coverage,
+            "runs": sum(r.meta.get("runs", 0) for r in reports),
+            "seconds": 0.0,
+            "processes": sum(r.meta.get("processes", 0) for r in reports),
+            "replayed": len(reports),
+        },
+    )

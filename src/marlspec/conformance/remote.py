@@ -18,6 +18,7 @@ checker's stdout.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import pickle
 import signal
@@ -41,6 +42,9 @@ from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteErro
 __all__ = ["EnvHost", "RemoteAdapter"]
 
 _STARTUP_TIMEOUT = 60.0
+_SYS_PATH_VAR = "MARLSPEC_PARENT_SYS_PATH"
+"""Carries the parent's ``sys.path`` to the child, so a factory whose module the parent could
+import (a test module, a directory added at run time) unpickles there too."""
 
 
 # -- the child ---------------------------------------------------------------------------
@@ -166,6 +170,8 @@ def _child_main(argv: list[str]) -> None:
     from multiprocessing.connection import Connection
 
     fd, log_path, how, what = int(argv[0]), argv[1], argv[2], argv[3]
+    parent_path = json.loads(os.environ.pop(_SYS_PATH_VAR, "[]"))
+    sys.path[:0] = [p for p in parent_path if p not in sys.path]  # as multiprocessing's spawn
     conn = Connection(fd)
     if how == "target":
         _serve(conn, what, None, log_path)
@@ -246,6 +252,7 @@ class EnvHost:
             process = subprocess.Popen(  # noqa: S603 - our own interpreter and module
                 command,
                 pass_fds=(theirs.fileno(),),
+                env={**os.environ, _SYS_PATH_VAR: json.dumps([str(p) for p in sys.path])},
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,

@@ -8,10 +8,12 @@ line naming the target and the reason.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
+import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -21,12 +23,13 @@ from marlspec.errors import LoadError
 __all__ = ["env_factory", "load_target"]
 
 _ENV_ATTRS = ("parallel_env", "env")
+_FILE_MODULE_PREFIX = "_marlspec_target_"
 
 
 def _import_file(path: Path, target: str) -> ModuleType:
     if not path.is_file():
         raise LoadError(f"{target}: no such file {str(path)!r}")
-    name = f"_marlspec_target_{abs(hash(str(path.resolve())))}"
+    name = f"{_FILE_MODULE_PREFIX}{abs(hash(str(path.resolve())))}"
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, path)
@@ -79,7 +82,10 @@ def load_target(target: str) -> Any:
         try:
             obj = getattr(obj, part)
         except AttributeError:
-            raise LoadError(f"{target}: {module.__name__!s} has no attribute {attr!r}") from None
+            where = module.__name__
+            if where.startswith(_FILE_MODULE_PREFIX):  # name the file, not our internal name
+                where = repr(getattr(module, "__file__", None) or target.rpartition(":")[0])
+            raise LoadError(f"{target}: {where} has no attribute {attr!r}") from None
     return obj
 
 
@@ -107,3 +113,48 @@ def env_factory(target: str) -> Callable[[], Any]:
             "zero-argument factory)"
         )
     return obj  # type: ignore[no-any-return]
+
+
+@contextlib.contextmanager
+def stdout_to_stderr() -> Iterator[None]:
+    """What is printed meanwhile goes to stderr, also at the file-descriptor level.
+
+    The target is imported in this process too (to fail fast with one line); a module that
+    prints a banner when imported (pygame does) must not corrupt ``--json -`` on stdout.
+    """
+    sys.stdout.flush()
+    saved: int | None = None
+    with contextlib.suppress(OSError):  # no usable fd 1 or 2: Python-level redirection only
+        saved = os.dup(1)
+        os.dup2(2, 1)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stderr.flush()
+        if saved is not None:
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+def load_quietly(target: str) -> None:
+    """Resolve ``target`` here (raising LoadError with one line) without printing to stdout."""
+    with stdout_to_stderr():
+        env_factory(target)
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line (a load error's message is printed as one line)."""
+    return " / ".join(line.strip() for line in text.strip().splitlines() if line.strip())
+
+
+def factory_name(factory: Callable[[], Any]) -> str:
+    """``module:qualname`` for a factory a target string can name again, else its name."""
+    module = getattr(factory, "__module__", None)
+    qualname = getattr(factory, "__qualname__", None)
+    if not isinstance(qualname, str):
+        return repr(factory)
+    if module and module != "__main__" and "<" not in qualname:
+        return f"{module}:{qualname}"
+    return qualname

@@ -20,13 +20,22 @@ of structured dtypes are encoded as opaque.
 from __future__ import annotations
 
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["CodecError", "Opaque", "decode", "encode"]
+from marlspec.contracts.frozen import ReadOnlyDict
+
+__all__ = [
+    "CodecError",
+    "Opaque",
+    "decode",
+    "encode",
+    "encode_mapping_parts",
+    "encode_tuple_parts",
+]
 
 _U32 = struct.Struct(">I")
 _I64 = struct.Struct(">q")
@@ -50,154 +59,253 @@ def _simple_dtype(dtype: np.dtype[Any]) -> bool:
     return dtype.fields is None and not dtype.hasobject and dtype.subdtype is None
 
 
+_DTYPES: dict[np.dtype[Any], bytes] = {}
+
+
 def _dtype_bytes(dtype: np.dtype[Any]) -> bytes:
-    text = dtype.str.encode("ascii")
-    return bytes((len(text),)) + text
+    known = _DTYPES.get(dtype)
+    if known is None:
+        text = dtype.str.encode("ascii")
+        known = _DTYPES[dtype] = bytes((len(text),)) + text
+    return known
 
 
-def _put(value: Any, out: list[bytes]) -> None:
-    kind = type(value)
-    if value is None:
-        out.append(b"N")
-    elif kind is bool:
-        out.append(b"T" if value else b"F")
-    elif kind is float:
-        out.append(b"f" + _F64.pack(value))
-    elif kind is int:
-        if _I64_MIN <= value <= _I64_MAX:
-            out.append(b"i" + _I64.pack(value))
-        else:
-            text = str(value).encode("ascii")
-            out.append(b"I" + _U32.pack(len(text)) + text)
-    elif kind is str:
-        data = value.encode("utf-8", "surrogatepass")
-        out.append(b"s" + _U32.pack(len(data)) + data)
-    elif kind is np.ndarray or isinstance(value, np.ndarray):
-        _put_array(value, out)
-    elif isinstance(value, np.generic):
-        if _simple_dtype(value.dtype):
-            out.append(b"g" + _dtype_bytes(value.dtype) + value.tobytes())
-        else:
-            _put_opaque(value, out)
-    elif isinstance(value, bytes | bytearray):
-        out.append(b"b" + _U32.pack(len(value)) + bytes(value))
-    elif isinstance(value, Mapping):
-        entries = []
-        for key, item in value.items():
-            key_out: list[bytes] = []
-            _put(key, key_out)
-            item_out: list[bytes] = []
-            _put(item, item_out)
-            entries.append((b"".join(key_out), b"".join(item_out)))
-        entries.sort()
-        out.append(b"d" + _U32.pack(len(entries)))
-        for key_bytes, item_bytes in entries:
-            out.append(key_bytes)
-            out.append(item_bytes)
-    elif kind is tuple or kind is list:
-        out.append((b"t" if kind is tuple else b"l") + _U32.pack(len(value)))
-        for item in value:
-            _put(item, out)
-    elif isinstance(value, int):  # IntEnum and other int subclasses: their integer value
-        _put(int(value), out)
-    elif isinstance(value, float):
-        _put(float(value), out)
-    elif isinstance(value, str):
-        _put(str(value), out)
-    elif isinstance(value, tuple | list):
-        _put(tuple(value) if isinstance(value, tuple) else list(value), out)
-    else:
-        _put_opaque(value, out)
+def _none(value: None) -> bytes:
+    return b"N"
 
 
-def _put_array(value: np.ndarray, out: list[bytes]) -> None:
+def _bool(value: bool) -> bytes:
+    return b"T" if value else b"F"
+
+
+def _float(value: float) -> bytes:
+    return b"f" + _F64.pack(value)
+
+
+def _int(value: int) -> bytes:
+    if _I64_MIN <= value <= _I64_MAX:
+        return b"i" + _I64.pack(value)
+    text = str(value).encode("ascii")
+    return b"I" + _U32.pack(len(text)) + text
+
+
+_STRS: dict[str, bytes] = {}
+
+
+def _str(value: str) -> bytes:
+    known = _STRS.get(value)
+    if known is not None:
+        return known
+    data = value.encode("utf-8", "surrogatepass")
+    out = b"s" + _U32.pack(len(data)) + data
+    if len(value) <= 64 and len(_STRS) < 4096:  # agent ids and info keys repeat every step
+        _STRS[value] = out
+    return out
+
+
+def _bytes(value: bytes | bytearray) -> bytes:
+    return b"b" + _U32.pack(len(value)) + bytes(value)
+
+
+def _array(value: np.ndarray) -> bytes:
+    dtype = value.dtype
+    if not _simple_dtype(dtype):
+        return _opaque(value)
+    data = value.tobytes()
+    shape = b"".join([_U64.pack(n) for n in value.shape])
+    return b"a" + _dtype_bytes(dtype) + bytes((value.ndim,)) + shape + _U32.pack(len(data)) + data
+
+
+def _scalar(value: np.generic) -> bytes:
     if not _simple_dtype(value.dtype):
-        _put_opaque(value, out)
-        return
-    data = np.ascontiguousarray(value).tobytes()
-    head = [b"a", _dtype_bytes(value.dtype), bytes((value.ndim,))]
-    head += [_U64.pack(n) for n in value.shape]
-    out.append(b"".join(head) + _U32.pack(len(data)) + data)
+        return _opaque(value)
+    return b"g" + _dtype_bytes(value.dtype) + value.tobytes()
 
 
-def _put_opaque(value: object, out: list[bytes]) -> None:
+_EMPTY_MAPPING = b"d" + _U32.pack(0)
+_ONE_ENTRY = b"d" + _U32.pack(1)
+
+
+_PLANS: dict[tuple[str, ...], tuple[bytes, list[tuple[bytes, str]]]] = {}
+
+
+def _mapping(value: Mapping[Any, Any]) -> bytes:
+    size = len(value)
+    if size == 0:
+        return _EMPTY_MAPPING
+    if size == 1:  # one agent: nothing to sort
+        for key, item in value.items():
+            return _ONE_ENTRY + _enc(key) + _enc(item)
+    keys = tuple(value)
+    if not all(type(k) is str for k in keys):  # (a str subclass would hit a str plan)
+        entries = sorted([(_enc(k), _enc(v)) for k, v in value.items()])
+        return b"d" + _U32.pack(size) + b"".join([k + v for k, v in entries])
+    plan = _PLANS.get(keys)
+    if plan is None:
+        # agent-keyed mappings repeat their keys every step: sort and encode them once
+        plan = (b"d" + _U32.pack(size), sorted([(_str(k), k) for k in keys]))
+        if len(_PLANS) < 4096:
+            _PLANS[keys] = plan
+    head, ordered = plan
+    return head + b"".join([encoded + _enc(value[key]) for encoded, key in ordered])
+
+
+def _tuple(value: tuple[Any, ...]) -> bytes:
+    return b"t" + _U32.pack(len(value)) + b"".join([_enc(v) for v in value])
+
+
+def _list(value: list[Any]) -> bytes:
+    return b"l" + _U32.pack(len(value)) + b"".join([_enc(v) for v in value])
+
+
+def _opaque(value: object) -> bytes:
     data = repr(value).encode("utf-8", "replace")
-    out.append(b"r" + _U32.pack(len(data)) + data)
+    return b"r" + _U32.pack(len(data)) + data
+
+
+_EXACT: dict[type, Callable[[Any], bytes]] = {
+    type(None): _none,
+    bool: _bool,
+    float: _float,
+    int: _int,
+    str: _str,
+    np.ndarray: _array,
+    dict: _mapping,
+    ReadOnlyDict: _mapping,
+    tuple: _tuple,
+    list: _list,
+    bytes: _bytes,
+    np.float64: _scalar,
+    np.float32: _scalar,
+    np.int64: _scalar,
+    np.int32: _scalar,
+    np.bool_: _scalar,
+}
+
+
+def _enc(value: Any) -> bytes:
+    exact = _EXACT.get(type(value))
+    if exact is not None:
+        return exact(value)
+    if isinstance(value, np.ndarray):
+        return _array(value)
+    if isinstance(value, np.generic):
+        return _scalar(value)
+    if isinstance(value, bool):
+        return _bool(value)
+    if isinstance(value, int):  # IntEnum and other int subclasses: their integer value
+        return _int(int(value))
+    if isinstance(value, float):
+        return _float(float(value))
+    if isinstance(value, str):
+        return _str(str(value))
+    if isinstance(value, bytes | bytearray):
+        return _bytes(value)
+    if isinstance(value, Mapping):
+        return _mapping(value)
+    if isinstance(value, tuple):
+        return _tuple(tuple(value))
+    if isinstance(value, list):
+        return _list(list(value))
+    return _opaque(value)
 
 
 def encode(value: Any) -> bytes:
     """The canonical encoding of ``value``."""
-    out: list[bytes] = []
-    _put(value, out)
-    return b"".join(out)
+    return _enc(value)
+
+
+def encode_tuple_parts(parts: Sequence[bytes]) -> bytes:
+    """The encoding of a tuple whose items' encodings are ``parts``."""
+    return b"t" + _U32.pack(len(parts)) + b"".join(parts)
+
+
+def encode_mapping_parts(entries: Iterable[tuple[bytes, bytes]]) -> bytes:
+    """The encoding of a mapping given ``(encoded key, encoded value)`` pairs."""
+    ordered = sorted(entries)
+    return b"d" + _U32.pack(len(ordered)) + b"".join([k + v for k, v in ordered])
+
+
+_U32_FROM = _U32.unpack_from
+_I64_FROM = _I64.unpack_from
+_F64_FROM = _F64.unpack_from
+_U64_FROM = _U64.unpack_from
 
 
 class _Reader:
-    __slots__ = ("data", "pos")
+    __slots__ = ("data", "end", "pos")
 
     def __init__(self, data: bytes) -> None:
         self.data = data
+        self.end = len(data)
         self.pos = 0
 
-    def take(self, size: int) -> bytes:
-        end = self.pos + size
-        if end > len(self.data):
-            raise CodecError(f"encoding ends early: needed {size} bytes at offset {self.pos}")
-        chunk = self.data[self.pos : end]
-        self.pos = end
-        return chunk
+    def need(self, size: int) -> int:
+        """Reserve ``size`` bytes; return where they start."""
+        start = self.pos
+        if start + size > self.end:
+            raise CodecError(f"encoding ends early: needed {size} bytes at offset {start}")
+        self.pos = start + size
+        return start
 
     def u32(self) -> int:
-        value: int = _U32.unpack(self.take(4))[0]
+        value: int = _U32_FROM(self.data, self.need(4))[0]
         return value
 
+    def chunk(self) -> bytes:
+        size = self.u32()
+        start = self.need(size)
+        return self.data[start : start + size]
+
     def dtype(self) -> np.dtype[Any]:
-        size = self.take(1)[0]
+        size = self.data[self.need(1)]
+        start = self.need(size)
         try:
-            return np.dtype(self.take(size).decode("ascii"))
+            return np.dtype(self.data[start : start + size].decode("ascii"))
         except (TypeError, ValueError, UnicodeDecodeError) as err:
             raise CodecError(f"bad dtype in encoding: {err}") from err
 
     def value(self) -> Any:
-        tag = self.take(1)
-        if tag == b"N":
-            return None
-        if tag == b"T":
-            return True
-        if tag == b"F":
-            return False
-        if tag == b"i":
-            return _I64.unpack(self.take(8))[0]
-        if tag == b"f":
-            return _F64.unpack(self.take(8))[0]
-        if tag == b"s":
-            return self.take(self.u32()).decode("utf-8", "surrogatepass")
-        if tag == b"a":
-            dtype = self.dtype()
-            ndim = self.take(1)[0]
-            shape = tuple(_U64.unpack(self.take(8))[0] for _ in range(ndim))
-            data = self.take(self.u32())
-            try:
-                return np.frombuffer(data, dtype=dtype).reshape(shape)
-            except ValueError as err:
-                raise CodecError(f"array data does not fit its shape {shape}: {err}") from err
-        if tag == b"g":
-            dtype = self.dtype()
-            return np.frombuffer(self.take(dtype.itemsize), dtype=dtype)[0]
-        if tag == b"d":
+        tag = self.data[self.need(1)]
+        if tag == 0x73:  # s
+            return self.chunk().decode("utf-8", "surrogatepass")
+        if tag == 0x64:  # d
             count = self.u32()
             return {self.value(): self.value() for _ in range(count)}
-        if tag == b"t":
-            return tuple(self.value() for _ in range(self.u32()))
-        if tag == b"l":
+        if tag == 0x61:  # a
+            dtype = self.dtype()
+            ndim = self.data[self.need(1)]
+            start = self.need(8 * ndim)
+            shape = tuple(_U64_FROM(self.data, start + 8 * i)[0] for i in range(ndim))
+            try:
+                return np.frombuffer(self.chunk(), dtype=dtype).reshape(shape)
+            except ValueError as err:
+                raise CodecError(f"array data does not fit its shape {shape}: {err}") from err
+        if tag == 0x66:  # f
+            return _F64_FROM(self.data, self.need(8))[0]
+        if tag == 0x69:  # i
+            return _I64_FROM(self.data, self.need(8))[0]
+        if tag == 0x54:  # T
+            return True
+        if tag == 0x46:  # F
+            return False
+        if tag == 0x4E:  # N
+            return None
+        if tag == 0x74:  # t
+            return tuple([self.value() for _ in range(self.u32())])
+        if tag == 0x6C:  # l
             return [self.value() for _ in range(self.u32())]
-        if tag == b"b":
-            return self.take(self.u32())
-        if tag == b"I":
-            return int(self.take(self.u32()).decode("ascii"))
-        if tag == b"r":
-            return Opaque(self.take(self.u32()).decode("utf-8", "replace"))
-        raise CodecError(f"unknown tag {tag!r} at offset {self.pos - 1}")
+        if tag == 0x67:  # g
+            dtype = self.dtype()
+            start = self.need(dtype.itemsize)
+            return np.frombuffer(self.data, dtype=dtype, count=1, offset=start)[0]
+        if tag == 0x62:  # b
+            return self.chunk()
+        if tag == 0x49:  # I
+            return int(self.chunk().decode("ascii"))
+        if tag == 0x72:  # r
+            return Opaque(self.chunk().decode("utf-8", "replace"))
+        raise CodecError(f"unknown tag {bytes((tag,))!r} at offset {self.pos - 1}")
 
 
 def decode(data: bytes) -> Any:
@@ -209,8 +317,10 @@ def decode(data: bytes) -> Any:
     reader = _Reader(bytes(data))
     try:
         value = reader.value()
-    except (TypeError, UnicodeDecodeError, struct.error) as err:  # an unhashable key, bad text
+    except CodecError:
+        raise
+    except (TypeError, ValueError, struct.error) as err:  # an unhashable key, bad text...
         raise CodecError(f"invalid encoding: {err}") from err
-    if reader.pos != len(reader.data):
+    if reader.pos != reader.end:
         raise CodecError(f"{len(reader.data) - reader.pos} trailing bytes after the value")
     return value

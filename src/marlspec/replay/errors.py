@@ -9,9 +9,9 @@ a bag at all, an invalid mapping file, rosbags not installed (exit 2).
 
 from __future__ import annotations
 
-from marlspec.errors import MarlspecError
+from marlspec.errors import ContractViolation, MarlspecError
 
-__all__ = ["EpisodeCut", "ReplayError"]
+__all__ = ["EpisodeCut", "NotARecording", "ReplayError"]
 
 
 class ReplayError(MarlspecError):
@@ -42,3 +42,8 @@ class EpisodeCut(MarlspecError):
             f"the recording has no {where} of episode {episode} (the original episode ended: "
             f"{reason})"
         )
+
+
+class NotARecording(ContractViolation):
+    """The bag lacks the recorder's topics: a BAG-2 finding, or a usage error when the user
+    gave no mapping and the bag was taken for a recording."""

@@ -79,5 +79,7 @@ def space_from_value(value: Any, what: str = "space") -> Any:
                 "(supported: Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple)"
             )
     except (KeyError, TypeError, ValueError) as err:
-        raise ReplayError(f"the recording's {what} is not a valid space description: {err}") from err
+        raise ReplayError(
+            f"the recording's {what} is not a valid space description: {err}"
+        ) from err
     raise ReplayError(f"the recording's {what} has an unknown space type {kind!r}")

@@ -8,20 +8,41 @@ marlspec[ros]").
 from __future__ import annotations
 
 import importlib
-from types import ModuleType
 from typing import Any
 
 from .errors import RosUnavailable
 
-__all__ = ["load_interface", "qos_profile", "rclpy_module"]
+__all__ = ["events_executor", "load_interface", "qos_profile", "rclpy_module", "ros_module"]
 
 
-def rclpy_module() -> ModuleType:
-    """``rclpy``, imported on first use."""
+def rclpy_module() -> Any:
+    """``rclpy``, imported on first use (``Any``: rclpy's own annotations are partial)."""
     try:
         return importlib.import_module("rclpy")
     except ImportError as err:  # rclpy present but no RMW also lands here
         raise RosUnavailable(f"rclpy ({err})") from err
+
+
+def ros_module(name: str) -> Any:
+    """A module of the ROS installation, such as ``rclpy.qos`` (``Any``, see above)."""
+    rclpy_module()
+    try:
+        return importlib.import_module(name)
+    except ImportError as err:
+        raise RosUnavailable(f"{name} ({err})") from err
+
+
+def events_executor(context: Any) -> Any:
+    """rclpy's C++ ``EventsExecutor`` for ``context``, else a ``SingleThreadedExecutor``.
+
+    Spun with ``spin_once(timeout)`` in a loop, the events executor idles at a few per cent of a
+    core and moves a message in a fraction of the single-threaded executor's time.
+    """
+    try:
+        factory = ros_module("rclpy.experimental.events_executor").EventsExecutor
+    except (RosUnavailable, AttributeError):  # pragma: no cover - part of Jazzy's rclpy
+        return ros_module("rclpy.executors").SingleThreadedExecutor(context=context)
+    return factory(context=context)
 
 
 def load_interface(name: str) -> Any:
@@ -50,18 +71,16 @@ def load_interface(name: str) -> Any:
 
 def qos_profile(reliability: str, durability: str, depth: int) -> Any:
     """An rclpy ``QoSProfile`` from the names used in the configuration."""
-    rclpy_module()
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
+    qos = ros_module("rclpy.qos")
+    return qos.QoSProfile(
+        history=qos.HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability={
-            "reliable": ReliabilityPolicy.RELIABLE,
-            "best_effort": ReliabilityPolicy.BEST_EFFORT,
+            "reliable": qos.ReliabilityPolicy.RELIABLE,
+            "best_effort": qos.ReliabilityPolicy.BEST_EFFORT,
         }[reliability],
         durability={
-            "volatile": DurabilityPolicy.VOLATILE,
-            "transient_local": DurabilityPolicy.TRANSIENT_LOCAL,
+            "volatile": qos.DurabilityPolicy.VOLATILE,
+            "transient_local": qos.DurabilityPolicy.TRANSIENT_LOCAL,
         }[durability],
     )

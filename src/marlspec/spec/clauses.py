@@ -127,7 +127,7 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("AG-7", _M, "Declared determinism holds", _AGENT),
     Clause("AG-8", _M, "Reloaded state acts alike", _AGENT),
     Clause("BAG-1", _M, "Readable bag", "replay.bag (open_bag), marlspec replay"),
-    Clause("BAG-2", _M, "Mapped topics and fields exist", "replay.timeline, replay.recorded"),
+    Clause("BAG-2", _M, "Mapped topics and fields exist", "replay.sources, replay.recorded"),
     Clause("BAG-3", _M, "Known message types", "replay.bag (open_bag), marlspec replay"),
     Clause("BAG-4", _M, "At least one step", "replay.timeline, replay.recorded"),
     Clause("BAG-5", _M, "Commit indices increase", "replay.timeline (commit rule)"),
@@ -135,9 +135,9 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("BAG-7", _M, "Recorded digests reproduce", "replay.run (replay_bag)"),
     Clause("BAG-8", _S, "Complete recording", "replay.recorded"),
     Clause("ROS-1", _M, "Commit milestone", "ros.validate (RosValidator), ros.board"),
-    Clause("ROS-2", _M, "Commits never go back", "ros.board (connector), ros.validate"),
+    Clause("ROS-2", _M, "Commits never go back", "ros.board (CommitBoard, the connector)"),
     Clause("ROS-3", _M, "action_age and stability", "ros.validate (RosValidator), ros.env"),
-    Clause("ROS-4", _M, "Graph matches the configuration", "ros.bridge (Ros2ParallelEnv start-up)"),
+    Clause("ROS-4", _M, "Graph matches the configuration", "ros.graph (Ros2ParallelEnv start-up)"),
 )
 
 CLAUSES: Final[MappingProxyType[str, Clause]] = MappingProxyType({c.id: c for c in _TABLE})

@@ -1,0 +1,259 @@
+"""``marlspec check --profile quick`` against PettingZoo's own tests, in one run.
+
+Run: ``.venv/bin/python benchmarks/bench_check.py`` (part of ``make bench``; ``--rounds N`` for
+more timing rounds). Two tables:
+
+1. **Wall time** on the same envs, median of ``--rounds`` interleaved rounds: the CLI
+   ``python -m marlspec check TARGET --profile quick`` as a user runs it (a fresh interpreter,
+   which starts the env's child process), the ``check_env`` time the report itself records, and
+   PettingZoo's ``parallel_api_test(env, num_cycles=1000)`` + ``parallel_seed_test(env_fn,
+   num_cycles=500)`` (their defaults) called in this process, as a test suite calls them. The
+   envs: the bundled 3-agent ``RendezvousEnv``, PettingZoo's ``rps_v2`` (2 agents) and
+   ``multiwalker_v9`` (3 agents, with the genuine ``state()`` bug of ``docs/findings.md``).
+   The quick profile's goal (issue #3): <= 10 s wall on a small 3-agent env on 2 cores.
+2. **Mutants caught**: every parallel mutant of ``conformance/envs/mutants.py`` (``ENV_MUTANTS``
+   + ``DET_MUTANTS``). marlspec catches one when ``marlspec check`` exits 1 naming the mutant's
+   ``CLAUSE`` (SHOULD-level mutants are checked with ``--strict``, the hanging one with
+   ``--timeout 1``, as in ``tests/test_check_corpus.py``); PettingZoo catches one when
+   ``parallel_api_test`` or ``parallel_seed_test`` raises. PettingZoo's tests have no time bound:
+   a run still going after ``HANG_S`` seconds is counted as missed (hung) and then released.
+   The warnings PettingZoo's tests emit are shown but are not catches.
+
+Speed and counts are measured here, never asserted in tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import warnings
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pettingzoo.classic import rps_v2
+from pettingzoo.sisl import multiwalker_v9
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.utils.env import ParallelEnv
+
+from marlspec.envs.rendezvous import RendezvousEnv
+from marlspec.spec.clauses import CLAUSES, Level
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "conformance" / "envs"))
+import mutants  # noqa: E402
+
+API_CYCLES = 1000
+SEED_CYCLES = 500
+HANG_S = 10.0
+GOAL_S = 10.0
+
+ENVS: dict[str, tuple[str, Callable[[], Any]]] = {
+    "rendezvous (3 agents)": ("marlspec.envs.rendezvous:RendezvousEnv", RendezvousEnv),
+    "rps_v2 (2 agents)": ("pettingzoo.classic.rps_v2", rps_v2.parallel_env),
+    "multiwalker_v9 (3 agents)": ("pettingzoo.sisl.multiwalker_v9", multiwalker_v9.parallel_env),
+}
+
+
+@dataclass(frozen=True)
+class CliRun:
+    seconds: float
+    returncode: int
+    report: dict[str, Any] | None
+
+    @property
+    def failed(self) -> set[str]:
+        return {v["clause"] for v in (self.report or {}).get("violations", [])}
+
+
+def marlspec_check(target: str, *extra: str) -> CliRun:
+    """``python -m marlspec check TARGET --profile quick [extra]``, timed from outside."""
+    handle, name = tempfile.mkstemp(prefix="bench-check-", suffix=".json")
+    os.close(handle)
+    out = Path(name)
+    command = [sys.executable, "-m", "marlspec", "check", target, "--profile", "quick"]
+    started = time.perf_counter()
+    proc = subprocess.run(
+        [*command, "--json", str(out), *extra],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=600,
+    )
+    seconds = time.perf_counter() - started
+    try:
+        text = out.read_text()
+    finally:
+        out.unlink(missing_ok=True)
+    return CliRun(seconds, proc.returncode, json.loads(text) if text else None)
+
+
+@dataclass(frozen=True)
+class PzRun:
+    seconds: float
+    error: str | None
+    """``None``: both tests passed; else what raised (or that the run hung)."""
+    warned: tuple[str, ...]
+
+
+def pettingzoo_tests(env_fn: Callable[[], Any], on_hang: Callable[[], None] | None = None) -> PzRun:
+    """``parallel_api_test`` + ``parallel_seed_test`` on ``env_fn``'s env, in a worker thread
+    so that a hanging env is noticed (after ``HANG_S``) and released with ``on_hang``."""
+    result: dict[str, Any] = {"error": None, "warned": ()}
+
+    def run() -> None:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                with contextlib.redirect_stdout(io.StringIO()):
+                    parallel_api_test(env_fn(), num_cycles=API_CYCLES)
+                    parallel_seed_test(env_fn, num_cycles=SEED_CYCLES)
+            except BaseException as err:  # any exception is PettingZoo's test failing
+                result["error"] = f"{type(err).__name__}: {err}"[:56]
+        result["warned"] = tuple(
+            dict.fromkeys(str(w.message)[:45] for w in caught if w.category is UserWarning)
+        )
+
+    worker = threading.Thread(target=run, daemon=True)
+    started = time.perf_counter()
+    worker.start()
+    worker.join(HANG_S)
+    if worker.is_alive():
+        seconds = time.perf_counter() - started
+        if on_hang is not None:
+            on_hang()
+        worker.join()
+        return PzRun(seconds, f"hung for {HANG_S:.0f} s (no time bound)", ())
+    return PzRun(time.perf_counter() - started, result["error"], result["warned"])
+
+
+def _fmt(values: list[float]) -> str:
+    return f"{statistics.median(values):6.2f} s"
+
+
+def timing_table(rounds: int) -> None:
+    cli: dict[str, list[CliRun]] = {name: [] for name in ENVS}
+    pz: dict[str, list[PzRun]] = {name: [] for name in ENVS}
+    for _ in range(rounds):  # interleaved: each round runs every variant once
+        for name, (target, env_fn) in ENVS.items():
+            cli[name].append(marlspec_check(target))
+            pz[name].append(pettingzoo_tests(env_fn))
+    head = ("env", "marlspec CLI wall", "check_env", "verdict", "PZ api+seed", "PZ verdict")
+    rows = []
+    for name in ENVS:
+        last = cli[name][-1]
+        verdict = (last.report or {}).get("verdict", f"exit {last.returncode}")
+        if last.failed:
+            verdict += f" ({','.join(sorted(last.failed))})"
+        inner = [float((r.report or {}).get("seconds", "nan")) for r in cli[name]]
+        pz_last = pz[name][-1]
+        rows.append(
+            (
+                name,
+                _fmt([r.seconds for r in cli[name]]),
+                _fmt(inner),
+                verdict,
+                _fmt([r.seconds for r in pz[name]]),
+                "pass" if pz_last.error is None else f"fail ({pz_last.error})",
+            )
+        )
+    _print_table(head, rows)
+    walls = [r.seconds for r in cli["rendezvous (3 agents)"]]
+    goal = "met" if max(walls) <= GOAL_S else "NOT met"
+    print(
+        f"quick profile goal (<= {GOAL_S:.0f} s wall on a small 3-agent env, "
+        f"{os.cpu_count()} cores): rendezvous {statistics.median(walls):.2f} s median, "
+        f"{max(walls):.2f} s worst of {rounds}: {goal}"
+    )
+
+
+def _parallel_mutants() -> list[type[Any]]:
+    return [m for m in (*mutants.ENV_MUTANTS, *mutants.DET_MUTANTS) if issubclass(m, ParallelEnv)]
+
+
+def _marlspec_on_mutant(mutant: type[Any]) -> CliRun:
+    extra: list[str] = []
+    if CLAUSES[mutant.CLAUSE].level is Level.SHOULD:
+        extra.append("--strict")
+    if mutant.CLAUSE == "TO-1":
+        extra += ["--timeout", "1"]
+    return marlspec_check(f"conformance/envs/mutants.py:{mutant.__name__}", *extra)
+
+
+def _pz_verdict(run: PzRun) -> str:
+    if run.error is None:
+        return "missed"
+    if run.error.startswith("hung"):
+        return f"missed: {run.error}"
+    return f"caught: {run.error}"
+
+
+def mutant_table() -> None:
+    corpus = _parallel_mutants()
+    with ThreadPoolExecutor(max_workers=2) as pool:  # the CLI runs; PettingZoo's run below
+        ours = dict(zip(corpus, pool.map(_marlspec_on_mutant, corpus), strict=True))
+    theirs = {}
+    for mutant in corpus:
+        release = getattr(mutant, "release", None)
+        theirs[mutant] = pettingzoo_tests(mutant, on_hang=release.set if release else None)
+        if release is not None:
+            release.clear()
+    head = ("mutant", "clause", "marlspec", "PettingZoo", "PettingZoo warned")
+    rows = []
+    for mutant in corpus:
+        run, pz = ours[mutant], theirs[mutant]
+        caught = run.returncode == 1 and mutant.CLAUSE in run.failed
+        got = ",".join(sorted(run.failed)) or (run.report or {}).get("verdict", "?")
+        rows.append(
+            (
+                mutant.__name__,
+                mutant.CLAUSE,
+                "caught" if caught else f"missed (exit {run.returncode}, {got})",
+                _pz_verdict(pz),
+                "; ".join(pz.warned) or "-",
+            )
+        )
+    _print_table(head, rows)
+    n_ours = sum(r[2] == "caught" for r in rows)
+    n_theirs = sum(r[3].startswith("caught") for r in rows)
+    print(f"caught: marlspec {n_ours}/{len(rows)}, PettingZoo {n_theirs}/{len(rows)}")
+
+
+def _print_table(head: tuple[str, ...], rows: list[tuple[str, ...]]) -> None:
+    widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
+    for i, line in enumerate((head, *rows)):
+        print("  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)).rstrip())
+        if i == 0:
+            print("  ".join("-" * w for w in widths))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rounds", type=int, default=3, help="timing rounds (median)")
+    args = parser.parse_args()
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"marlspec check --profile quick vs PettingZoo parallel_api_test(num_cycles={API_CYCLES})"
+        f" + parallel_seed_test(num_cycles={SEED_CYCLES}); {os.cpu_count()} cores, "
+        f"load average {load:.1f} at start"
+    )
+    print()
+    timing_table(max(1, args.rounds))
+    print()
+    mutant_table()
+
+
+if __name__ == "__main__":
+    main()

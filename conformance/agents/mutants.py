@@ -1,0 +1,288 @@
+"""Single-bug agent mutants: each must fail ``marlspec check-agent`` with its ``CLAUSE``.
+
+Every mutant is a class whose constructor takes the env's ``EnvSpec``, so the class itself is
+the agent factory (``conformance/agents/mutants.py:IgnoresMask``). It starts from a correct
+reference (``RandomAgent`` or ``learner.QLearner``) and changes one thing; its docstring names
+that one bug. ``ARGS`` are the extra ``check-agent`` options the corpus test runs it with (a
+small budget or timeout, so that the slow and hanging mutants cost little time).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from learner import QLearner
+
+from marlspec import (
+    ActionRequest,
+    EnvSpec,
+    ExceptionInfo,
+    Flush,
+    RandomAgent,
+    StepData,
+    TrainEnd,
+    TrainStart,
+)
+
+BUDGET_MS = 20.0
+"""The action budget the slow mutants run under: they take a little longer than this."""
+SLOW_S = 1.4 * BUDGET_MS / 1e3
+
+
+class Mutant:
+    """What every mutant declares."""
+
+    CLAUSE: ClassVar[str]
+    ARGS: ClassVar[tuple[str, ...]] = ()
+
+
+# -- TC-1, SP-4 ---------------------------------------------------------------------------------
+
+
+class AnswersByIndex(RandomAgent, Mutant):
+    """TC-1: keys its answer by the id's position (0, 1, ...) instead of by the agent id."""
+
+    CLAUSE = "TC-1"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        self.ids = list(spec.possible_agents)
+
+    def get_action(self, request: ActionRequest) -> dict[Any, Any]:
+        actions = super().get_action(request)
+        return {self.ids.index(agent): action for agent, action in actions.items()}
+
+
+class Unclipped(RandomAgent, Mutant):
+    """SP-4: adds exploration noise to Box actions and forgets to clip them to the bounds."""
+
+    CLAUSE = "SP-4"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        actions = super().get_action(request)
+        for agent, action in actions.items():
+            if isinstance(request.action_spaces[agent], spaces.Box):
+                actions[agent] = (action + 1.5).astype(action.dtype)  # never clipped
+        return actions
+
+
+class OffByOne(RandomAgent, Mutant):
+    """SP-4: encodes its last Discrete action as ``n``, one past the end of the space."""
+
+    CLAUSE = "SP-4"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        actions = super().get_action(request)
+        for agent, action in actions.items():
+            space = request.action_spaces[agent]
+            if isinstance(space, spaces.Discrete) and action == space.start + space.n - 1:
+                actions[agent] = int(action) + 1
+        return actions
+
+
+# -- EXC-2: hooks that raise --------------------------------------------------------------------
+
+
+class RaisesInAfterStep(RandomAgent, Mutant):
+    """EXC-2: ``after_step`` raises at step 1 of episode 0 (a failing learner update)."""
+
+    CLAUSE = "EXC-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def after_step(self, data: StepData) -> None:
+        if (data.episode, data.step) == (0, 1):
+            raise RuntimeError("learner update failed")
+
+
+class RaisesOnException(RandomAgent, Mutant):
+    """EXC-2: ``on_exception`` raises (it expects only its own errors and chokes on others)."""
+
+    CLAUSE = "EXC-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def on_exception(self, data: ExceptionInfo) -> None:
+        raise KeyError(type(data.error).__name__)
+
+
+class RaisesOnFlush(RandomAgent, Mutant):
+    """EXC-2: ``on_flush`` raises (a checkpoint write that fails)."""
+
+    CLAUSE = "EXC-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def on_flush(self, data: Flush) -> None:
+        raise OSError("checkpoint directory missing")
+
+
+# -- TO-2: calls that never return -------------------------------------------------------------
+
+
+class HangsInGetAction(RandomAgent, Mutant):
+    """TO-2: ``get_action`` blocks forever at step 2 of episode 0 (a lost policy-server reply)."""
+
+    CLAUSE = "TO-2"
+    ARGS = ("--timeout", "1")
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        self.reply = threading.Event()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        if (request.episode, request.step) == (0, 2):
+            self.reply.wait()  # never set
+        return super().get_action(request)
+
+
+class HangsOnFlush(RandomAgent, Mutant):
+    """TO-2: ``on_flush`` blocks forever (it waits for a worker that was never started)."""
+
+    CLAUSE = "TO-2"
+    ARGS = ("--timeout", "1", "--env", "marlspec.envs.references:MaskedGrid")
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        self.worker_done = threading.Event()
+
+    def on_flush(self, data: Flush) -> None:
+        self.worker_done.wait()  # never set
+
+
+# -- AG-1 .. AG-4: the action path --------------------------------------------------------------
+
+
+class IgnoresMask(RandomAgent, Mutant):
+    """AG-1: samples from the whole action space, ignoring the ``action_mask``."""
+
+    CLAUSE = "AG-1"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        return {
+            agent: self._space(agent, request.action_spaces[agent]).sample()
+            for agent in request.agents
+        }
+
+
+class ClipsObservationInPlace(RandomAgent, Mutant):
+    """AG-2: clips its observation in place (writes into an array it was given)."""
+
+    CLAUSE = "AG-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        for agent in request.agents:
+            observation = request.observations[agent]
+            array = observation["level"] if isinstance(observation, dict) else observation
+            np.clip(array, -1.0, 1.0, out=array)
+        return super().get_action(request)
+
+
+class SlowPolicy(RandomAgent, Mutant):
+    """AG-3: every ``get_action`` takes a little longer than the action budget."""
+
+    CLAUSE = "AG-3"
+    ARGS = ("--action-budget-ms", str(BUDGET_MS))
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        time.sleep(SLOW_S)  # stands for a policy network too big for the budget
+        return super().get_action(request)
+
+
+class TrainsInline(QLearner, Mutant):
+    """AG-4: learns inside ``after_step`` (blocking) instead of handing over to its thread."""
+
+    CLAUSE = "AG-4"
+    ARGS = ("--action-budget-ms", str(BUDGET_MS))
+
+    def after_step(self, data: StepData) -> None:
+        time.sleep(SLOW_S)  # stands for a gradient step
+        self._update(data)
+
+
+# -- AG-5 .. AG-8: learning, lifetime, reproducibility ------------------------------------------
+
+
+class FlushDoesNotWait(QLearner, Mutant):
+    """AG-5: ``on_flush`` takes its snapshot without waiting for the learner's queue.
+
+    Its updates are slow (10 ms), so work is always queued when ``on_flush`` returns. (It does
+    not declare ``deterministic``: without the barrier its policy depends on thread timing, and
+    declaring it would be a second bug, AG-7.)
+    """
+
+    CLAUSE = "AG-5"
+    deterministic = False
+
+    def _update(self, data: StepData) -> None:
+        time.sleep(0.01)
+        super()._update(data)
+
+    def on_flush(self, data: Flush) -> None:
+        self.policy = {key: values.copy() for key, values in list(self.live.items())}
+
+
+class LeavesLearnerRunning(QLearner, Mutant):
+    """AG-6: ``on_train_end`` drains the queue but never stops the learner thread."""
+
+    CLAUSE = "AG-6"
+
+    def on_train_end(self, data: TrainEnd) -> None:
+        self._queue.join()
+
+
+class ClockSeeded(RandomAgent, Mutant):
+    """AG-7: declares ``deterministic = True`` but seeds from the clock, not ``TrainStart.seed``."""
+
+    CLAUSE = "AG-7"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def on_train_start(self, data: TrainStart) -> None:
+        super().on_train_start(data)
+        self._base = time.perf_counter_ns() % 2**31
+
+
+class ForgetsRngState(QLearner, Mutant):
+    """AG-8: ``state_dict()`` saves the policy but not the exploration generators' states."""
+
+    CLAUSE = "AG-8"
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        del state["rngs"]
+        return state
+
+    def load_state_dict(self, state: Any) -> None:
+        super().load_state_dict({**state, "rngs": {}})
+
+
+MUTANTS: tuple[type[Mutant], ...] = tuple(
+    obj
+    for obj in list(globals().values())
+    if isinstance(obj, type) and issubclass(obj, Mutant) and obj is not Mutant
+)
+"""Every mutant in this file, in order."""

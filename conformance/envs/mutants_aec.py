@@ -1,0 +1,108 @@
+"""Single-bug mutants of ``ReferenceAecEnv``: each must fail with exactly its ``CLAUSE``.
+
+These cover what only an AEC env can get wrong (whose turn it is, the dead-step protocol, the
+per-agent dicts kept as attributes) and a few clauses again through the AEC adapter. (An AEC
+agent that leaves ``env.agents`` without a flag is found as TC-2, not TC-3: the adapter does not
+observe an agent that is gone, so the outcome lacks its next observation.)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from reference_aec import ReferenceAecEnv
+
+
+class TurnMovesOnObserve(ReferenceAecEnv):
+    """TC-1: observe() has a side effect: it moves agent_selection to the next agent, so the
+    action of the agent that was on turn reaches step() when another agent is on turn."""
+
+    CLAUSE = "TC-1"
+
+    def observe(self, agent):
+        seen = super().observe(agent)
+        if self.agent_selection == agent and not self.terminations.get(agent):
+            self.agent_selection = self.next_agent(agent) or agent
+        return seen
+
+
+class RewardsList(ReferenceAecEnv):
+    """API-1: env.rewards becomes a list after a step."""
+
+    CLAUSE = "API-1"
+
+    def step(self, action):
+        super().step(action)
+        self.rewards = list(self.rewards.values())
+
+
+class EndlessDeadSteps(ReferenceAecEnv):
+    """API-2: a dead step does not remove the done agent, so its dead steps never end."""
+
+    CLAUSE = "API-2"
+
+    def _was_dead_step(self, action):
+        self._clear_rewards()
+
+
+class NoInfoForTurn(ReferenceAecEnv):
+    """API-3: env.infos loses the entry of the agent on turn after the first step."""
+
+    CLAUSE = "API-3"
+
+    def step(self, action):
+        super().step(action)
+        self.infos.pop(self.agent_selection, None)
+
+
+class StrangerInfo(ReferenceAecEnv):
+    """API-6 (SHOULD): a shared "__all__" entry in env.infos."""
+
+    CLAUSE = "API-6"
+
+    def step(self, action):
+        super().step(action)
+        self.infos["__all__"] = {}
+
+
+class Float64Observation(ReferenceAecEnv):
+    """SP-1: observe() returns float64 for a float32 space."""
+
+    CLAUSE = "SP-1"
+
+    def observe(self, agent):
+        return super().observe(agent).astype(np.float64)
+
+
+class ReusesObservation(ReferenceAecEnv):
+    """TC-7: observe() returns one array per agent, rewritten in place on every call."""
+
+    CLAUSE = "TC-7"
+
+    def reset(self, seed=None, options=None):
+        self.buffers: dict[str, np.ndarray] = {}
+        super().reset(seed, options)
+
+    def observe(self, agent):
+        fresh = super().observe(agent)
+        buf = self.buffers.setdefault(agent, fresh)
+        buf[:] = fresh
+        return buf
+
+
+class StepsQuietlyBeforeReset(ReferenceAecEnv):
+    """API-7 (SHOULD): step() before reset() does nothing instead of raising."""
+
+    CLAUSE = "API-7"
+
+    def step(self, action):
+        if not self.started:
+            return
+        super().step(action)
+
+
+AEC_MUTANTS: tuple[type[Any], ...] = (
+    TurnMovesOnObserve, RewardsList, EndlessDeadSteps, NoInfoForTurn, StrangerInfo,
+    Float64Observation, ReusesObservation, StepsQuietlyBeforeReset,
+)

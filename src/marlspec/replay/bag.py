@@ -1,0 +1,328 @@
+"""Opening a rosbag2 bag for replay: storage, typestore, and messages in a deterministic order.
+
+Replay order is fixed by :data:`ORDER_KEY`: log time (the bag's receive timestamp, ns), then the
+topic name, then the serialized bytes. The last two only break ties, and they depend on nothing
+but the data, so a bag and its copy in the other storage (or re-written in another order) replay
+identically. rosbags yields messages sorted by time with ties in write order, but that is not a
+documented guarantee, so replay sorts with this key itself.
+
+Every failure of rosbags while opening or reading becomes a BAG-1 finding (raised as
+:class:`~marlspec.errors.ContractViolation`); a path that is not a bag at all is a
+:class:`~marlspec.replay.ReplayError`.
+"""
+
+from __future__ import annotations
+
+import enum
+import operator
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+from marlspec.checks.findings import Finding
+from marlspec.errors import ContractViolation
+
+from ._deps import require_rosbags
+from .errors import ReplayError
+from .msgs import marlspec_types
+
+if TYPE_CHECKING:
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys.store import Typestore
+
+__all__ = ["ORDER_KEY", "Bag", "Message", "Storage", "TopicInfo", "open_bag"]
+
+Message = tuple[int, str, bytes]
+"""``(log time ns, topic, serialized bytes)``."""
+
+ORDER_KEY = operator.itemgetter(0, 1, 2)
+"""The replay order: log time, then topic name, then serialized bytes."""
+
+_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3"}
+
+
+class Storage(enum.StrEnum):
+    """rosbag2 storage plugins."""
+
+    MCAP = "mcap"
+    SQLITE3 = "sqlite3"
+
+
+@dataclass(frozen=True, slots=True)
+class TopicInfo:
+    """One topic of a bag: its message type and the count its metadata gives."""
+
+    name: str
+    msgtype: str
+    count: int
+
+
+def _one_line(err: BaseException) -> str:
+    lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
+    text = " ".join(lines)
+    if len(text) > 200:
+        text = text[:197] + "..."
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _undefined(fielddefs: Mapping[str, Any], msgtype: str) -> str | None:
+    """The first type ``msgtype`` needs (itself or a nested field's) that has no definition."""
+    seen: set[str] = set()
+    todo = [msgtype]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        definition = fielddefs.get(name)
+        if definition is None:
+            return name
+        for _, field_node in definition[1]:
+            node = field_node
+            while node[0] in (3, 4):  # ARRAY, SEQUENCE: look at the element type
+                node = node[1][0]
+            if node[0] == 2:  # NAME: a nested message type
+                todo.append(node[1])
+    return None
+
+
+def bag_violation(message: str) -> ContractViolation:
+    """A BAG-1 ContractViolation."""
+    return ContractViolation([Finding("BAG-1", message)])
+
+
+def _typestore(name: str) -> Typestore:
+    from rosbags.typesys import Stores, get_typestore
+
+    try:
+        store = Stores[name.upper()]
+    except KeyError:
+        names = ", ".join(s.name.lower() for s in Stores)
+        raise ReplayError(f"unknown typestore {name!r} (rosbags knows: {names})") from None
+    return get_typestore(store)
+
+
+def _parse_definition(msgtype: str, fmt: Any, data: str) -> dict[str, Any]:
+    from rosbags.interfaces import MessageDefinitionFormat
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+    if fmt == MessageDefinitionFormat.MSG:
+        return dict(get_types_from_msg(data, msgtype))
+    types: dict[str, Any] = {}
+    sep = "=" * 80 + "\n"
+    if data.startswith(f"{sep}IDL: "):
+        for part in data.split(sep)[1:]:
+            _, idl = part.split("\n", 1)
+            types.update(get_types_from_idl(idl))
+    else:
+        types.update(get_types_from_idl(data))
+    return types
+
+
+class Bag:
+    """An open bag. Use :func:`open_bag` (a context manager) to get one."""
+
+    def __init__(self, path: Path, reader: Reader, storage: Storage, typestore_name: str) -> None:
+        self.path = path
+        self.storage = storage
+        self._reader = reader
+        topics: dict[str, TopicInfo] = {}
+        several: dict[str, set[str]] = {}
+        for connection in reader.connections:
+            known = topics.get(connection.topic)
+            if known is None:
+                topics[connection.topic] = TopicInfo(
+                    connection.topic, connection.msgtype, connection.msgcount
+                )
+            elif known.msgtype != connection.msgtype:
+                several.setdefault(connection.topic, {known.msgtype}).add(connection.msgtype)
+            else:
+                topics[connection.topic] = TopicInfo(
+                    known.name, known.msgtype, known.count + connection.msgcount
+                )
+        self.topics: Mapping[str, TopicInfo] = topics
+        """Every topic of the bag."""
+        self.ambiguous: Mapping[str, frozenset[str]] = {t: frozenset(v) for t, v in several.items()}
+        """Topics recorded with more than one message type."""
+        self.typestore, self.bad_definitions = self._build_typestore(typestore_name)
+
+    def _build_typestore(self, name: str) -> tuple[Typestore, dict[str, str]]:
+        """The named typestore, with the bag's own definitions (which win) and marlspec's."""
+        from rosbags.interfaces import MessageDefinitionFormat
+        from rosbags.typesys import Stores, get_typestore
+
+        base = _typestore(name)
+        from_bag: dict[str, Any] = {}
+        bad: dict[str, str] = {}
+        for connection in self._reader.connections:
+            msgdef = connection.msgdef
+            if msgdef.format == MessageDefinitionFormat.NONE or not msgdef.data.strip():
+                continue
+            try:
+                from_bag.update(_parse_definition(connection.msgtype, msgdef.format, msgdef.data))
+            except Exception as err:  # rosbags raises several kinds for a bad definition
+                bad[connection.msgtype] = _one_line(err)
+        for type_name, definition in marlspec_types().items():
+            from_bag.setdefault(type_name, definition)
+        new = {k: v for k, v in from_bag.items() if k not in base.fielddefs}
+        differ = {
+            k: v
+            for k, v in from_bag.items()
+            if k in base.fielddefs and list(base.fielddefs[k][1]) != list(v[1])
+        }
+        try:
+            if differ:  # the bag's definitions describe its bytes: rebuild with them first
+                store = get_typestore(Stores.EMPTY)
+                merged = dict(base.fielddefs)
+                merged.update(from_bag)
+                store.register(merged)
+                return store, bad
+            if new:
+                base.register(new)
+        except Exception as err:
+            for type_name in {**new, **differ}:
+                bad.setdefault(type_name, _one_line(err))
+        return base, bad
+
+    def require_types(self, topics: Iterable[str]) -> list[Finding]:
+        """BAG-3 findings for topics whose message type has no usable definition."""
+        found = []
+        for topic in topics:
+            info = self.topics.get(topic)
+            if info is None:
+                continue
+            if info.msgtype in self.bad_definitions:
+                found.append(
+                    Finding(
+                        "BAG-3",
+                        f"the bag's definition of {info.msgtype} (topic {topic}) does not parse: "
+                        f"{self.bad_definitions[info.msgtype]}",
+                    )
+                )
+            elif (missing := _undefined(self.typestore.fielddefs, info.msgtype)) is not None:
+                what = (
+                    info.msgtype
+                    if missing == info.msgtype
+                    else f"{missing} (used by {info.msgtype})"
+                )
+                found.append(
+                    Finding(
+                        "BAG-3",
+                        f"topic {topic} needs message type {what}, which neither the bag "
+                        "nor the typestore defines; record with definitions (mcap does by "
+                        "default) or name a typestore that has it (typestore = ...)",
+                    )
+                )
+        return found
+
+    def read(self, topics: Sequence[str]) -> list[Message]:
+        """Every message of ``topics``, in :data:`ORDER_KEY` order.
+
+        Raises:
+            ContractViolation: BAG-1 when rosbags fails, or when the number of messages read on
+                a topic is not the number the bag's metadata gives.
+        """
+        wanted = set(topics)
+        connections = [c for c in self._reader.connections if c.topic in wanted]
+        if not connections:
+            return []
+        try:
+            messages = [(t, c.topic, bytes(d)) for c, t, d in self._reader.messages(connections)]
+        except Exception as err:  # a corrupt chunk, a truncated file, a bad sqlite page...
+            raise bag_violation(f"reading {self.path} failed: {_one_line(err)}") from err
+        counts: dict[str, int] = dict.fromkeys(wanted, 0)
+        for _, topic, _ in messages:
+            counts[topic] += 1
+        wrong = [
+            f"{topic}: the metadata says {self.topics[topic].count}, the data holds {counts[topic]}"
+            for topic in sorted(wanted)
+            if topic in self.topics and counts[topic] != self.topics[topic].count
+        ]
+        if wrong:
+            raise bag_violation(
+                "message counts disagree with the bag's metadata ("
+                + "; ".join(wrong)
+                + "): a metadata.yaml that disagrees with its data file (for example on QoS) "
+                "hides messages"
+            )
+        messages.sort(key=ORDER_KEY)
+        return messages
+
+    def decode(self, message: Message, msgtype: str) -> Any:
+        """The deserialized message.
+
+        Raises:
+            ContractViolation: BAG-1 for bytes that do not deserialize as ``msgtype``.
+        """
+        try:
+            return self.typestore.deserialize_cdr(message[2], msgtype)
+        except Exception as err:
+            raise bag_violation(
+                f"the message on {message[1]} at log time {message[0]} ns does not deserialize "
+                f"as {msgtype}: {_one_line(err)}"
+            ) from err
+
+    def close(self) -> None:
+        """Close the bag (idempotent)."""
+        if self._reader.is_open:
+            try:
+                self._reader.close()
+            except Exception:  # closing a half-broken bag: nothing left to report
+                return
+
+    def __enter__(self) -> Bag:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def _storage_of(path: Path) -> Storage:
+    if path.is_file():
+        return Storage(_SUFFIXES[path.suffix.lower()])
+    for suffix, storage in _SUFFIXES.items():
+        if any(path.glob(f"*{suffix}")):
+            return Storage(storage)
+    return Storage.SQLITE3
+
+
+def open_bag(path: str | Path, typestore: str = "ros2_jazzy") -> Bag:
+    """Open the bag at ``path`` (a rosbag2 directory, or a single ``.mcap`` or ``.db3`` file).
+
+    Raises:
+        ReplayError: the path does not exist or is not a bag; rosbags is not installed.
+        ContractViolation: BAG-1 when it is a bag that rosbags cannot open.
+    """
+    require_rosbags()
+    from rosbags.rosbag2 import Reader
+
+    bag_path = Path(path)
+    if not bag_path.exists():
+        raise ReplayError(f"{bag_path}: no such file or directory")
+    if bag_path.is_dir():
+        if not (bag_path / "metadata.yaml").is_file():
+            raise ReplayError(
+                f"{bag_path}: not a rosbag2 bag (the directory has no metadata.yaml; for a "
+                "single storage file pass the .mcap or .db3 file itself)"
+            )
+    elif bag_path.suffix.lower() not in _SUFFIXES:
+        raise ReplayError(
+            f"{bag_path}: not a rosbag2 bag (expected a bag directory, or a .mcap or .db3 file)"
+        )
+    try:
+        reader = Reader(bag_path)
+        reader.open()
+    except Exception as err:
+        raise bag_violation(f"cannot open {bag_path} as a rosbag2 bag: {_one_line(err)}") from err
+    try:
+        return Bag(bag_path, reader, _storage_of(bag_path), typestore)
+    except BaseException:
+        reader.close()
+        raise

@@ -1,0 +1,97 @@
+"""Vectorized decoding of fixed-layout messages (no strings, no sequences) straight from CDR.
+
+Small robot messages (``Pose2D``, ``Twist``, ``Point``, ``Float64``, ``UInt64``...) have one
+layout for every message, so a whole topic decodes with one ``np.frombuffer`` over a numpy
+structured dtype that places each field where CDR puts it (little-endian, each primitive aligned
+to its size from the start of the payload). The numbers are the very bytes rosbags would decode,
+so the replay is the same either way; any message that does not fit the layout (big-endian,
+another length) makes the topic fall back to rosbags.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = ["fixed_layout", "frombuffer_messages"]
+
+_SIZES = {
+    "byte": ("u1", 1),
+    "char": ("u1", 1),
+    "octet": ("u1", 1),
+    "int8": ("i1", 1),
+    "uint8": ("u1", 1),
+    "int16": ("<i2", 2),
+    "uint16": ("<u2", 2),
+    "int32": ("<i4", 4),
+    "uint32": ("<u4", 4),
+    "int64": ("<i8", 8),
+    "uint64": ("<u8", 8),
+    "float32": ("<f4", 4),
+    "float64": ("<f8", 8),
+}
+_BASE, _NAME, _ARRAY = 1, 2, 3
+
+
+def _place(
+    fielddefs: Mapping[str, Any],
+    msgtype: str,
+    prefix: str,
+    offset: int,
+    out: list[tuple[str, Any, int]],
+) -> int | None:
+    definition = fielddefs.get(msgtype)
+    if definition is None:
+        return None
+    for name, node in definition[1]:
+        path = f"{prefix}{name}"
+        kind, desc = node
+        if kind == _NAME:
+            end = _place(fielddefs, desc, f"{path}.", offset, out)
+            if end is None:
+                return None
+            offset = end
+        elif kind == _BASE and desc[0] in _SIZES:
+            fmt, size = _SIZES[desc[0]]
+            offset += -offset % size
+            out.append((path, fmt, offset))
+            offset += size
+        elif kind == _ARRAY and desc[0][0] == _BASE and desc[0][1][0] in _SIZES:
+            fmt, size = _SIZES[desc[0][1][0]]
+            offset += -offset % size
+            out.append((path, (fmt, (int(desc[1]),)), offset))
+            offset += size * int(desc[1])
+        else:  # strings, sequences, bools, arrays of messages: no fixed layout
+            return None
+    return offset
+
+
+def fixed_layout(fielddefs: Mapping[str, Any], msgtype: str) -> np.dtype[Any] | None:
+    """A structured dtype of ``msgtype``'s CDR payload (fields named by their dotted paths), or
+    ``None`` when the type has no fixed layout. An empty message has none either."""
+    fields: list[tuple[str, Any, int]] = []
+    size = _place(fielddefs, msgtype, "", 0, fields)
+    if size is None or not fields:
+        return None
+    return np.dtype(
+        {
+            "names": [f[0] for f in fields],
+            "formats": [f[1] for f in fields],
+            "offsets": [f[2] for f in fields],
+            "itemsize": size,
+        }
+    )
+
+
+def frombuffer_messages(payloads: Sequence[bytes], layout: np.dtype[Any]) -> np.ndarray | None:
+    """Every message decoded into one structured array, or ``None`` when one does not fit."""
+    size = layout.itemsize
+    header = b"\x00\x01"
+    parts = []
+    for data in payloads:
+        if not (size + 4 <= len(data) <= size + 7) or data[:2] != header:
+            return None
+        parts.append(data[4 : 4 + size])
+    return np.frombuffer(b"".join(parts), dtype=layout)

@@ -1,0 +1,241 @@
+"""The sources of a topic mapping: checked against the bag, decoded once, as numeric series.
+
+:func:`check_sources` resolves every topic and field path before a message is read (BAG-2,
+BAG-3); :class:`Decoded` decodes each replayed topic at most once (fixed-layout types in one
+vectorized pass, the others through rosbags); :func:`series` turns a source into its values
+in replay order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from marlspec.checks.findings import Finding
+
+from .bag import Bag, Message
+from .fastcdr import fixed_layout, frombuffer_messages
+from .fields import FieldInfo, compile_getter, compile_match, resolve
+from .mapping import FieldSource, StepRule, TopicMapping
+
+__all__ = ["Decoded", "Series", "check_sources", "series"]
+
+Floats = npt.NDArray[np.float64]
+Ints = npt.NDArray[np.int64]
+
+
+@dataclass(slots=True)
+class Series:
+    """One source's values in replay order: ``keys`` (rank or log time) and ``rows``."""
+
+    keys: Ints
+    rows: Floats
+
+
+def check_sources(
+    bag: Bag, mapping: TopicMapping
+) -> tuple[dict[tuple[str, str], FieldInfo], list[Finding]]:
+    """BAG-2 and BAG-3 before any message is read: resolved paths, and what is wrong."""
+    findings: list[Finding] = []
+    topics = mapping.topics()
+    for topic in topics:
+        if topic not in bag.topics:
+            have = ", ".join(sorted(bag.topics)) or "none"
+            findings.append(
+                Finding(
+                    "BAG-2",
+                    f"the mapping reads topic {topic}, which the bag lacks (its topics: {have})",
+                )
+            )
+        elif topic in bag.ambiguous:
+            types = ", ".join(sorted(bag.ambiguous[topic]))
+            findings.append(
+                Finding(
+                    "BAG-2",
+                    f"topic {topic} is recorded with several types ({types}); "
+                    "replay needs one type per topic",
+                )
+            )
+    findings += bag.require_types(t for t in topics if t in bag.topics)
+    if findings:
+        return {}, findings
+    resolved: dict[tuple[str, str], FieldInfo] = {}
+    fielddefs = bag.typestore.fielddefs
+
+    def need(
+        topic: str, path: str, what: str, *, numeric: bool = True, integer: bool = False
+    ) -> None:
+        msgtype = bag.topics[topic].msgtype
+        info = resolve(fielddefs, msgtype, path)
+        if isinstance(info, str):
+            findings.append(Finding("BAG-2", f"{what}: {topic} ({msgtype}): {info}"))
+        elif numeric and not info.numeric:
+            findings.append(
+                Finding(
+                    "BAG-2", f"{what}: {topic} ({msgtype}): {path} is a {info.base}, not a number"
+                )
+            )
+        elif integer and not info.integer:
+            findings.append(
+                Finding(
+                    "BAG-2",
+                    f"{what}: {topic} ({msgtype}): {path} must be one integer "
+                    f"(a commit index), it is {info.size} x {info.base}",
+                )
+            )
+        else:
+            resolved[(topic, path)] = info
+
+    for agent in mapping.agents:
+        for kind, sources in (("observation", agent.observation), ("action", agent.action)):
+            for source in sources:
+                for path in source.fields:
+                    need(source.topic, path, f"{agent.name} {kind}")
+                for path, _ in source.where:
+                    need(source.topic, path, f"{agent.name} {kind} where", numeric=False)
+        reward = agent.reward
+        if reward.topic is not None and reward.field is not None:
+            need(reward.topic, reward.field, f"{agent.name} reward")
+            info = resolved.get((reward.topic, reward.field))
+            if info is not None and info.size != 1:
+                findings.append(
+                    Finding(
+                        "BAG-2",
+                        f"{agent.name} reward: {reward.field} is {info.size} numbers; "
+                        "a reward field must be one number",
+                    )
+                )
+    step = mapping.step
+    if step.rule is StepRule.COMMIT and step.topic is not None and step.field is not None:
+        need(step.topic, step.field, "step commit index", integer=True)
+    return resolved, findings
+
+
+class Decoded:
+    """The messages of the replayed topics, each decoded at most once: fixed-layout topics in
+    one vectorized pass (:mod:`~marlspec.replay.fastcdr`), the others through rosbags."""
+
+    def __init__(self, bag: Bag, messages: Sequence[Message]) -> None:
+        self._bag = bag
+        self._messages = messages
+        by_topic: dict[str, list[int]] = {}
+        for rank, (_, topic, _) in enumerate(messages):
+            by_topic.setdefault(topic, []).append(rank)
+        self._ranks = {t: np.array(r, dtype=np.int64) for t, r in by_topic.items()}
+        self._objects: dict[str, list[Any]] = {}
+        self._tables: dict[str, np.ndarray | None] = {}
+        self._times: dict[str, Ints] = {}
+
+    def ranks(self, topic: str) -> Ints:
+        """Positions of the topic's messages in replay order."""
+        return self._ranks.get(topic, np.zeros(0, dtype=np.int64))
+
+    def times(self, topic: str) -> Ints:
+        """Log times of the topic's messages."""
+        times = self._times.get(topic)
+        if times is None:
+            messages = self._messages
+            times = np.array([messages[r][0] for r in self.ranks(topic).tolist()], np.int64)
+            self._times[topic] = times
+        return times
+
+    def table(self, topic: str) -> np.ndarray | None:
+        """The topic as one structured array when its type has a fixed CDR layout."""
+        if topic not in self._tables:
+            layout = fixed_layout(self._bag.typestore.fielddefs, self._bag.topics[topic].msgtype)
+            messages = self._messages
+            self._tables[topic] = (
+                None
+                if layout is None
+                else frombuffer_messages(
+                    [messages[r][2] for r in self.ranks(topic).tolist()], layout
+                )
+            )
+        return self._tables[topic]
+
+    def objects(self, topic: str) -> list[Any]:
+        """The topic's messages deserialized by rosbags."""
+        objects = self._objects.get(topic)
+        if objects is None:
+            msgtype = self._bag.topics[topic].msgtype
+            decode = self._bag.typestore.deserialize_cdr
+            ranks = self.ranks(topic).tolist()
+            try:
+                objects = [decode(self._messages[r][2], msgtype) for r in ranks]
+            except Exception:
+                for r in ranks:  # find the culprit for the finding (raises BAG-1)
+                    self._bag.decode(self._messages[r], msgtype)
+                raise
+            self._objects[topic] = objects
+        return objects
+
+
+def _column(table: np.ndarray, path: str) -> Floats | None:
+    """The numbers ``path`` names in a structured table, as an ``(n, size)`` float array."""
+    name, _, index = path.partition("[")
+    if "[" in index or (table.dtype.names is None or name not in table.dtype.names):
+        return None
+    column = table[name]
+    if index:
+        if column.ndim != 2:
+            return None
+        column = column[:, int(index.rstrip("]"))]
+    return np.asarray(column, dtype=np.float64).reshape(len(table), -1)
+
+
+def _fast_series(
+    decoded: Decoded, source: FieldSource, paths: Sequence[str], by_time: bool
+) -> Series | None:
+    table = decoded.table(source.topic)
+    if table is None:
+        return None
+    columns = [_column(table, p) for p in paths]
+    mask = np.ones(len(table), dtype=bool)
+    for path, value in source.where:
+        if isinstance(value, str):
+            return None
+        found = _column(table, path)
+        if found is None:
+            return None
+        mask &= found[:, 0] == float(value)
+    if any(c is None for c in columns):
+        return None
+    rows = np.concatenate([c for c in columns if c is not None], axis=1)[mask]
+    keys = (decoded.times(source.topic) if by_time else decoded.ranks(source.topic))[mask]
+    return Series(np.ascontiguousarray(keys), np.ascontiguousarray(rows))
+
+
+def series(
+    decoded: Decoded,
+    source: FieldSource,
+    paths: Sequence[str],
+    resolved: Mapping[tuple[str, str], FieldInfo],
+    by_time: bool,
+) -> Series:
+    fast = _fast_series(decoded, source, paths, by_time)
+    if fast is not None:
+        return fast
+    get = compile_getter([resolved[(source.topic, p)] for p in paths])
+    match = compile_match([(resolved[(source.topic, p)], v) for p, v in source.where])
+    ranks = decoded.ranks(source.topic).tolist()
+    times = decoded.times(source.topic).tolist()
+    keys: list[int] = []
+    rows: list[list[float]] = []
+    for position, message in enumerate(decoded.objects(source.topic)):
+        if match is not None and not match(message):
+            continue
+        try:
+            row = get(message)
+        except IndexError:  # an indexed sequence too short in this message: not a value
+            continue
+        keys.append(times[position] if by_time else ranks[position])
+        rows.append(row)
+    width = sum(resolved[(source.topic, p)].size for p in paths)
+    return Series(
+        np.array(keys, dtype=np.int64),
+        np.array(rows, dtype=np.float64).reshape(len(rows), width),
+    )

@@ -1,0 +1,79 @@
+"""The ROS 2 connector: a built-in multi-robot sim node and a commit-stepped PettingZoo env.
+
+``import marlspec.ros`` needs no ROS 2: rclpy is imported when a node is made (a sim, a
+connector), and a missing rclpy raises one clear error ("install marlspec[ros]").
+
+- :class:`Ros2ParallelEnv` -- the connector env; :class:`ConnectorConfig` (and
+  :func:`load_config` for TOML) say which graph it attaches to.
+- :func:`demo_env` -- the embedded default: the built-in sim (3 robots, 20 Hz) as a child process
+  with the connector attached.
+- :class:`SimConfig`, :class:`SimProcess` -- the built-in sim (``marlspec sim``).
+- :class:`CommitMilestone`, :class:`ActionAge`, :class:`Stability` -- the typed extras of every
+  reset and step; :class:`ActionAgeMetrics` writes them to CSV; :class:`RosValidator` checks the
+  ROS clauses on them.
+"""
+
+from __future__ import annotations
+
+from .board import BoardStats
+from .commit import (
+    TRUNCATION_AGE,
+    WARNING_AGE,
+    ActionAge,
+    CommitCodec,
+    CommitMilestone,
+    Stability,
+    stability_of,
+)
+from .config import (
+    DEFAULT_ACTIONS,
+    CommandFields,
+    ConnectorConfig,
+    ObservationFields,
+    QosConfig,
+    SimConfig,
+    SimFaults,
+    TaskConfig,
+    load_config,
+)
+from .demo import demo_env, embedded_env
+from .env import Ros2ParallelEnv
+from .errors import CommitTimeout, RosGraphError, RosUnavailable, SimExited, SimStartError
+from .metrics import ActionAgeMetrics, ActionAgeSummary
+from .process import DomainLease, SimProcess, lease_domain
+from .validate import RosValidator, ros_findings
+
+__all__ = [
+    "DEFAULT_ACTIONS",
+    "TRUNCATION_AGE",
+    "WARNING_AGE",
+    "ActionAge",
+    "ActionAgeMetrics",
+    "ActionAgeSummary",
+    "BoardStats",
+    "CommandFields",
+    "CommitCodec",
+    "CommitMilestone",
+    "CommitTimeout",
+    "ConnectorConfig",
+    "DomainLease",
+    "ObservationFields",
+    "QosConfig",
+    "Ros2ParallelEnv",
+    "RosGraphError",
+    "RosUnavailable",
+    "RosValidator",
+    "SimConfig",
+    "SimExited",
+    "SimFaults",
+    "SimProcess",
+    "SimStartError",
+    "Stability",
+    "TaskConfig",
+    "demo_env",
+    "embedded_env",
+    "lease_domain",
+    "load_config",
+    "ros_findings",
+    "stability_of",
+]

@@ -1,0 +1,236 @@
+"""The commit board: where observations land and where ``reset``/``step`` wait (no ROS).
+
+The executor thread calls :meth:`CommitBoard.offer` for every observation message; the thread
+that runs ``reset`` or ``step`` arms a target commit and waits on a condition, bounded by the
+steady clock, until every waited-for agent has a **response**: the first observation with commit
+``>= target`` received for it. An observation of an older commit is never a response. A commit
+lower than one already seen for the same agent in the same epoch (between two resets) is a ROS-2
+violation; the waiting call raises it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+
+from marlspec.checks.findings import Finding
+from marlspec.contracts.records import AgentId
+from marlspec.errors import ContractViolation
+
+from .task import Sample
+
+__all__ = ["BoardStats", "CommitBoard"]
+
+_SLICE = 0.05
+"""Longest single condition wait: the waiting call polls its sim and resends this often."""
+
+
+@dataclass(frozen=True, slots=True)
+class BoardStats:
+    """Counters since the board was made.
+
+    Attributes:
+        received: observation messages offered.
+        stale: messages of a commit below the armed target (never taken as a response).
+        before_reset: messages of a commit below the last reset's commit (dropped).
+        resends: times a step published its commands again after no progress.
+    """
+
+    received: int
+    stale: int
+    before_reset: int
+    resends: int
+
+
+class CommitBoard:
+    """Latest observation per agent, responses to the armed target, and the violation if any."""
+
+    def __init__(self, agents: Iterable[AgentId]) -> None:
+        self.agents = tuple(agents)
+        self._cond = threading.Condition()
+        self._latest: dict[AgentId, Sample] = {}
+        self._response: dict[AgentId, Sample] = {}
+        self._target: int | None = None
+        self._floor: int | None = None
+        self._newest = -1
+        self._violation: Finding | None = None
+        self._failure: BaseException | None = None
+        self._progress = time.monotonic()
+        self._received = self._stale = self._before_reset = self._resends = 0
+
+    # -- executor thread -----------------------------------------------------------------
+
+    def offer(self, agent: AgentId, sample: Sample) -> None:
+        """Record one observation message of ``agent``."""
+        with self._cond:
+            self._received += 1
+            if self._floor is not None and sample.commit < self._floor:
+                self._before_reset += 1
+                return
+            last = self._latest.get(agent)
+            if last is not None and sample.commit < last.commit:
+                if self._violation is None:
+                    self._violation = Finding(
+                        "ROS-2",
+                        f"the commits of {agent!r} went backwards: commit {sample.commit} arrived "
+                        f"after commit {last.commit} within one episode; a sim must publish its "
+                        "commits in increasing order (a second sim in the same ROS domain does "
+                        "this too: give each its own ROS_DOMAIN_ID)",
+                        agent=agent,
+                    )
+                self._cond.notify_all()
+                return
+            self._latest[agent] = sample
+            self._newest = max(self._newest, sample.commit)
+            target = self._target
+            if target is not None:
+                if sample.commit >= target:
+                    if agent not in self._response:
+                        self._response[agent] = sample
+                        self._progress = time.monotonic()
+                        self._cond.notify_all()
+                else:
+                    self._stale += 1
+
+    def fail(self, error: BaseException) -> None:
+        """The executor thread died: every wait raises ``error`` from now on."""
+        with self._cond:
+            if self._failure is None:
+                self._failure = error
+            self._cond.notify_all()
+
+    # -- the calling thread --------------------------------------------------------------
+
+    def epoch(self, floor: int | None) -> None:
+        """Start an episode: forget older commits (and the violation, if any).
+
+        Args:
+            floor: the commit the reset produced: observations below it are dropped and the
+                reset's target is ``floor``. ``None`` when the reset does not say: then only
+                observations received from now on count.
+        """
+        with self._cond:
+            self._violation = None
+            self._floor = floor
+            if floor is None:
+                self._latest = {}
+                self._newest = -1
+                target = -1
+            else:
+                self._latest = {a: s for a, s in self._latest.items() if s.commit >= floor}
+                self._newest = max((s.commit for s in self._latest.values()), default=-1)
+                target = floor
+            self._arm(target)
+
+    def arm_next(self) -> int:
+        """Arm the next step's target: one more than the newest commit seen; return it."""
+        with self._cond:
+            target = self._newest + 1
+            self._arm(target)
+            return target
+
+    def _arm(self, target: int) -> None:
+        self._target = target
+        self._response = {a: s for a, s in self._latest.items() if s.commit >= target}
+        self._progress = time.monotonic()
+
+    def count_resend(self) -> None:
+        with self._cond:
+            self._resends += 1
+            self._progress = time.monotonic()
+
+    def wait(
+        self,
+        agents: Iterable[AgentId],
+        timeout: float,
+        *,
+        poll: Callable[[], None] | None = None,
+        idle: float | None = None,
+        on_idle: Callable[[], None] | None = None,
+    ) -> dict[AgentId, Sample] | None:
+        """Wait until every agent in ``agents`` has a response; at most ``timeout`` seconds.
+
+        Args:
+            poll: called between waits (outside the lock); it may raise (a dead sim).
+            idle: after this long without a new response, ``on_idle`` is called (resend).
+
+        Returns:
+            The responses, or ``None`` when the bound expired.
+
+        Raises:
+            ContractViolation: with the ROS-2 finding when a commit went backwards.
+            Exception: the executor thread's failure.
+        """
+        wanted = tuple(agents)
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._cond:
+                while True:
+                    if self._violation is not None:
+                        raise ContractViolation([self._violation])
+                    if self._failure is not None:
+                        raise self._failure
+                    if all(a in self._response for a in wanted):
+                        return {a: self._response[a] for a in wanted}
+                    now = time.monotonic()
+                    if now >= deadline:
+                        return None
+                    if idle is not None and now - self._progress >= idle:
+                        break
+                    if not self._cond.wait(min(_SLICE, deadline - now)):
+                        break  # a slice passed: poll outside the lock
+            if poll is not None:
+                poll()
+            if idle is not None and on_idle is not None:
+                with self._cond:
+                    stalled = time.monotonic() - self._progress >= idle
+                if stalled:
+                    on_idle()
+                    self.count_resend()
+
+    def wait_newest(self, commit: int, timeout: float) -> bool:
+        """Wait until some observation of commit ``commit`` or later arrived (bounded)."""
+        with self._cond:
+            return (
+                self._cond.wait_for(
+                    lambda: self._newest >= commit or self._failure is not None, timeout
+                )
+                and self._newest >= commit
+            )
+
+    @property
+    def newest(self) -> int:
+        """The newest commit seen in this epoch (``-1``: none)."""
+        return self._newest
+
+    def latest(self) -> dict[AgentId, Sample]:
+        """The newest observation of every agent seen in this epoch."""
+        with self._cond:
+            return dict(self._latest)
+
+    def newest_of(self, agents: Iterable[AgentId]) -> dict[AgentId, int | None]:
+        """The newest commit seen for each agent (``None``: nothing in this epoch)."""
+        with self._cond:
+            return {a: (self._latest[a].commit if a in self._latest else None) for a in agents}
+
+    @property
+    def target(self) -> int | None:
+        """The armed target commit."""
+        return self._target
+
+    @property
+    def stats(self) -> BoardStats:
+        """The counters (see :class:`BoardStats`)."""
+        with self._cond:
+            return BoardStats(self._received, self._stale, self._before_reset, self._resends)
+
+    def missing(self, agents: Iterable[AgentId]) -> Mapping[AgentId, int | None]:
+        """The agents without a response, each with its newest commit (``None``: nothing)."""
+        with self._cond:
+            return {
+                a: (self._latest[a].commit if a in self._latest else None)
+                for a in agents
+                if a not in self._response
+            }

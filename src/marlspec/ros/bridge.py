@@ -1,0 +1,335 @@
+"""The connector's side of the ROS graph: one node in its own rclpy context.
+
+Subscriptions turn observation messages into :class:`~marlspec.ros.task.Sample` records on the
+:class:`~marlspec.ros.board.CommitBoard`; publishers send each robot's command stamped with its
+target commit; a service client resets the sim. A single executor spins on a thread of its own
+(``spin_once`` with a short timeout, in a loop with a stop flag), so the calling thread only ever
+waits on the board's condition, bounded by the steady clock, and can never deadlock with it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Mapping
+from operator import attrgetter
+from typing import Any
+
+from marlspec.checks.findings import Finding
+from marlspec.contracts.records import AgentId
+
+from ._deps import events_executor, load_interface, qos_profile, rclpy_module, ros_module
+from .board import CommitBoard
+from .commit import CommitCodec
+from .config import ConnectorConfig
+from .errors import CommitTimeout, RosGraphError
+from .graph import GraphInspector
+from .task import Sample
+
+__all__ = ["Bridge"]
+
+_SPIN_TIMEOUT = 0.05
+_SERVICE_POLL = 0.02
+_names = itertools.count()
+
+
+def _yaw(q: Any) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _itself(message: Any) -> Any:
+    return message
+
+
+def _setter(path: str) -> Callable[[Any, float], None]:
+    head, _, leaf = path.rpartition(".")
+    parent: Callable[[Any], Any] = attrgetter(head) if head else _itself
+
+    def assign(message: Any, value: float) -> None:
+        setattr(parent(message), leaf, value)
+
+    return assign
+
+
+class Bridge:
+    """Node, subscriptions, publishers, reset client and spinning thread of one connector.
+
+    Raises:
+        RosUnavailable: without rclpy or the configured interfaces.
+        ValueError: for an interface name that is not ``pkg/msg/Type``.
+    """
+
+    def __init__(self, config: ConnectorConfig, board: CommitBoard) -> None:
+        rclpy = rclpy_module()
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        self.config = config
+        self.board = board
+        self.codec = CommitCodec.from_seconds(config.commit_period)
+        self._observation_type = load_interface(config.observation_type)
+        self._command_type = load_interface(config.command_type)
+        self._reset_type = load_interface(config.reset_type) if config.reset_type else None
+        self._stop = threading.Event()
+        self._closed = False
+        self._lock = threading.Lock()
+        self._context = rclpy.Context()
+        rclpy.init(
+            context=self._context,
+            domain_id=config.domain_id,
+            signal_handler_options=SignalHandlerOptions.NO,
+        )
+        try:
+            self.node = rclpy.create_node(
+                f"{config.node_name}_{os.getpid()}_{next(_names)}",
+                context=self._context,
+                start_parameter_services=False,
+                enable_rosout=False,
+            )
+            obs_qos, cmd_qos = config.observation_qos, config.command_qos
+            self._obs_qos = qos_profile(obs_qos.reliability, obs_qos.durability, obs_qos.depth)
+            self._cmd_qos = qos_profile(cmd_qos.reliability, cmd_qos.durability, cmd_qos.depth)
+            self.observation_topics = {
+                r: config.topic(config.observation_topic, r) for r in board.agents
+            }
+            self.command_topics = {r: config.topic(config.command_topic, r) for r in board.agents}
+            self._subscriptions = [
+                self.node.create_subscription(
+                    self._observation_type, topic, self._reader(robot), self._obs_qos
+                )
+                for robot, topic in self.observation_topics.items()
+            ]
+            self._publishers = {
+                robot: self.node.create_publisher(self._command_type, topic, self._cmd_qos)
+                for robot, topic in self.command_topics.items()
+            }
+            self._reset_client = (
+                self.node.create_client(self._reset_type, config.reset_service)
+                if self._reset_type is not None
+                else None
+            )
+            self._seed_client: Any = None
+            self._seed_name = ""
+            if config.seed_parameter:
+                set_parameters = load_interface("rcl_interfaces/srv/SetParameters")
+                node_name, _, parameter = config.seed_parameter.rpartition(":")
+                if not node_name or not parameter:
+                    raise ValueError(
+                        f"seed_parameter must look like '/node:parameter', got "
+                        f"{config.seed_parameter!r}"
+                    )
+                self._seed_client = self.node.create_client(
+                    set_parameters, f"{node_name}/set_parameters"
+                )
+                self._seed_name = parameter
+            self._executor: Any
+            if config.executor == "events":
+                self._executor = events_executor(self._context)
+            else:
+                self._executor = SingleThreadedExecutor(context=self._context)
+            self._executor.add_node(self.node)
+        except BaseException:
+            self._context.try_shutdown()
+            raise
+        self._setters = (
+            _setter(config.command_fields.linear),
+            _setter(config.command_fields.angular),
+        )
+        self._messages = {robot: self._command_type() for robot in board.agents}
+        stamp = config.command_fields.stamp
+        self._stamp_of: Callable[[Any], Any] | None = attrgetter(stamp) if stamp else None
+        self._thread = threading.Thread(target=self._spin, name="marlspec-ros-spin", daemon=True)
+        self._thread.start()
+
+    # -- receiving -----------------------------------------------------------------------
+
+    def _reader(self, robot: AgentId) -> Callable[[Any], None]:
+        fields = self.config.observation_fields
+        stamp_of, x_of, y_of = attrgetter(fields.stamp), attrgetter(fields.x), attrgetter(fields.y)
+        q_of, v_of, w_of = (
+            attrgetter(fields.orientation),
+            attrgetter(fields.linear),
+            attrgetter(fields.angular),
+        )
+        commit_of, offer = self.codec.commit, self.board.offer
+
+        def on_observation(message: Any) -> None:
+            stamp = stamp_of(message)
+            offer(
+                robot,
+                Sample(
+                    commit_of(stamp.sec, stamp.nanosec),
+                    float(x_of(message)),
+                    float(y_of(message)),
+                    _yaw(q_of(message)),
+                    float(v_of(message)),
+                    float(w_of(message)),
+                ),
+            )
+
+        return on_observation
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        while not self._stop.is_set():
+            try:
+                self._executor.spin_once(timeout_sec=_SPIN_TIMEOUT)
+            except ExternalShutdownException:
+                return
+            except Exception as err:  # a failing callback or context: waits must not hang
+                if not self._stop.is_set():
+                    self.board.fail(err)
+                return
+
+    # -- sending -------------------------------------------------------------------------
+
+    def publish(self, commands: Mapping[AgentId, tuple[float, float]], target: int) -> None:
+        """Publish each robot's ``(linear, angular)`` command stamped with ``target``."""
+        sec, nanosec = self.codec.stamp(target)
+        set_linear, set_angular = self._setters
+        with self._lock:  # publish() serialises the message: one reused message per robot
+            if self._closed:
+                return
+            for robot, (linear, angular) in commands.items():
+                message = self._messages[robot]
+                if self._stamp_of is not None:
+                    stamp = self._stamp_of(message)
+                    stamp.sec, stamp.nanosec = sec, nanosec
+                set_linear(message, float(linear))
+                set_angular(message, float(angular))
+                self._publishers[robot].publish(message)
+
+    def _call(self, client: Any, request: Any, deadline: float) -> Any:
+        """Call a service and wait for its answer until ``deadline`` (``None``: no answer)."""
+        while not client.service_is_ready():
+            if time.monotonic() >= deadline or self._stop.wait(_SERVICE_POLL):
+                return None
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _: done.set())
+        while not done.wait(min(_SPIN_TIMEOUT, max(0.0, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline or self._stop.is_set():  # no answer, or closed
+                with contextlib.suppress(Exception):  # the client may be gone with the node
+                    client.remove_pending_request(future)
+                return None
+        return future.result()
+
+    def reset(self, seed: int | None, timeout: float) -> int | None:
+        """Send the seed, call the reset service; the commit it reports (``None``: not said).
+
+        Raises:
+            CommitTimeout: when a service does not answer within ``timeout``.
+            RosGraphError: when the sim refuses the seed or reports a failed reset.
+        """
+        deadline = time.monotonic() + timeout
+        config = self.config
+        if self._seed_client is not None:
+            msg = ros_module("rcl_interfaces.msg")
+            request = load_interface("rcl_interfaces/srv/SetParameters").Request()
+            value = msg.ParameterValue(
+                type=msg.ParameterType.PARAMETER_INTEGER,
+                integer_value=-1 if seed is None else seed,
+            )
+            request.parameters = [msg.Parameter(name=self._seed_name, value=value)]
+            answer = self._call(self._seed_client, request, deadline)
+            if answer is None:
+                raise CommitTimeout(
+                    "reset",
+                    timeout,
+                    None,
+                    {},
+                    f"the parameter service of {config.seed_parameter!r} did not answer",
+                )
+            if not answer.results or not answer.results[0].successful:
+                reason = answer.results[0].reason if answer.results else "no result"
+                raise RosGraphError(
+                    [
+                        Finding(
+                            "ROS-4",
+                            f"the sim refused seed {seed} for {config.seed_parameter}: {reason}",
+                        )
+                    ]
+                )
+        if self._reset_client is None or self._reset_type is None:
+            return None
+        answer = self._call(self._reset_client, self._reset_type.Request(), deadline)
+        if answer is None:
+            raise CommitTimeout(
+                "reset",
+                timeout,
+                None,
+                {},
+                f"the reset service {config.reset_service} did not answer",
+            )
+        if getattr(answer, "success", True) is False:
+            raise RosGraphError(
+                [
+                    Finding(
+                        "ROS-4",
+                        f"{config.reset_service} reported a failed reset: "
+                        f"{getattr(answer, 'message', '')!r}",
+                    )
+                ]
+            )
+        for word in str(getattr(answer, "message", "")).split():
+            key, _, value = word.partition("=")
+            if key == "commit" and value.lstrip("-").isdigit():
+                return int(value)
+        return None
+
+    # -- the graph -----------------------------------------------------------------------
+
+    def await_graph(self, timeout: float, poll: Callable[[], None] | None = None) -> None:
+        """Wait until the graph offers what the configuration names (see ``graph.py``).
+
+        Raises:
+            RosGraphError: at once for a definite mismatch, or with what is still missing after
+                ``timeout`` seconds (ROS-4 findings naming each).
+        """
+        inspector = GraphInspector(
+            self.node,
+            self.config,
+            self.observation_topics,
+            self.command_topics,
+            self._publishers,
+            {
+                self.config.reset_service: self._reset_client,
+                self.config.seed_parameter: self._seed_client,
+            },
+        )
+        inspector.await_graph(timeout, self._stop, poll)
+
+    def describe(self) -> str:
+        """What the graph offers for the observation topics (for timeout messages)."""
+        silent = [t for t in self.observation_topics.values() if self.node.count_publishers(t) == 0]
+        if silent:
+            return f"no publisher on {', '.join(silent)} any more (did the sim exit?)"
+        stats = self.board.stats
+        return (
+            f"every observation topic has a publisher; {stats.received} messages received, "
+            f"{stats.stale} of an older commit than the target, {stats.resends} resends"
+        )
+
+    # -- shutdown ------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Stop spinning, destroy the node, shut the context down (idempotent, thread-safe)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        try:
+            self._executor.shutdown(timeout_sec=1.0)
+        finally:
+            try:
+                self.node.destroy_node()
+            finally:
+                self._context.try_shutdown()

@@ -1,0 +1,321 @@
+"""Typed configuration of the connector and of the built-in sim (frozen dataclasses).
+
+The defaults describe the built-in sim, so ``ConnectorConfig()`` attaches to ``marlspec sim``
+with its defaults. Every topic name, message type, field and service is a field, so the same
+connector attaches to an external graph (a Gazebo world behind a ros_gz bridge) through a TOML
+file read by :func:`load_config` (``docs/ros2.md`` has an example).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+from .kinematics import MAX_ANGULAR, MAX_LINEAR, ROBOT_RADIUS
+
+__all__ = [
+    "DEFAULT_ACTIONS",
+    "CommandFields",
+    "ConnectorConfig",
+    "ObservationFields",
+    "QosConfig",
+    "SimConfig",
+    "SimFaults",
+    "TaskConfig",
+    "load_config",
+]
+
+DEFAULT_ACTIONS: tuple[tuple[float, float], ...] = (
+    (0.0, 0.0),
+    (MAX_LINEAR, 0.0),
+    (MAX_LINEAR / 2, MAX_ANGULAR / 2),
+    (MAX_LINEAR / 2, -MAX_ANGULAR / 2),
+    (-MAX_LINEAR / 2, 0.0),
+)
+"""Discrete action ``i`` commands ``(linear m/s, angular rad/s)``: stop, forward, arc left, arc
+right, back up."""
+
+
+@dataclass(frozen=True, slots=True)
+class QosConfig:
+    """QoS of one topic family (see ``docs/ros2.md`` for what to pick against Gazebo)."""
+
+    reliability: Literal["reliable", "best_effort"] = "reliable"
+    durability: Literal["volatile", "transient_local"] = "volatile"
+    """``transient_local`` on a reader only matches transient-local writers (the built-in sim's)."""
+    depth: int = 10
+
+
+@dataclass(frozen=True, slots=True)
+class ObservationFields:
+    """Attribute paths of the quantities the connector reads in an observation message."""
+
+    stamp: str = "header.stamp"
+    """A ``builtin_interfaces/Time``: the commit tag (``commit = floor(stamp / commit_period)``)."""
+    x: str = "pose.pose.position.x"
+    y: str = "pose.pose.position.y"
+    orientation: str = "pose.pose.orientation"
+    """A quaternion with ``x, y, z, w``; the connector uses its yaw."""
+    linear: str = "twist.twist.linear.x"
+    angular: str = "twist.twist.angular.z"
+
+
+@dataclass(frozen=True, slots=True)
+class CommandFields:
+    """Attribute paths the connector writes in a command message."""
+
+    stamp: str = "header.stamp"
+    """Where the target commit goes (as ``target * commit_period``); empty for ``Twist``."""
+    linear: str = "twist.linear.x"
+    angular: str = "twist.angular.z"
+
+
+@dataclass(frozen=True, slots=True)
+class TaskConfig:
+    """The goal-reaching task the connector computes from observations.
+
+    Each robot gets a seeded goal; reaching it (within ``goal_radius``) terminates that agent
+    with ``goal_reward``; touching another robot or a wall costs ``collision_penalty`` per step;
+    each step costs ``step_cost`` and pays ``progress_reward`` per metre of progress to the goal.
+    After ``max_steps`` steps every remaining agent is truncated.
+    """
+
+    arena_size: float = 3.0
+    """Side of the square arena centred on the origin, m (observations are scaled by it)."""
+    robot_radius: float = ROBOT_RADIUS
+    goal_radius: float = 0.15
+    min_goal_distance: float = 0.5
+    max_steps: int = 200
+    progress_reward: float = 1.0
+    step_cost: float = 0.01
+    collision_penalty: float = 0.1
+    goal_reward: float = 1.0
+    actions: tuple[tuple[float, float], ...] = DEFAULT_ACTIONS
+    """The discrete action table: action ``i`` commands ``actions[i] = (linear, angular)``."""
+
+
+@dataclass(frozen=True, slots=True)
+class ConnectorConfig:
+    """Everything :class:`~marlspec.ros.Ros2ParallelEnv` needs to know about a graph.
+
+    Topic names may contain ``{robot}``, replaced by each robot's name (the agent id).
+    """
+
+    robots: tuple[str, ...] = ("robot_0", "robot_1", "robot_2")
+    observation_topic: str = "/{robot}/odom"
+    observation_type: str = "nav_msgs/msg/Odometry"
+    observation_fields: ObservationFields = field(default_factory=ObservationFields)
+    observation_qos: QosConfig = field(
+        default_factory=lambda: QosConfig(durability="transient_local")
+    )
+    command_topic: str = "/{robot}/cmd_vel"
+    command_type: str = "geometry_msgs/msg/TwistStamped"
+    """``geometry_msgs/msg/TwistStamped`` (carries the target commit) or ``.../Twist``."""
+    command_fields: CommandFields = field(default_factory=CommandFields)
+    command_qos: QosConfig = field(default_factory=lambda: QosConfig(durability="transient_local"))
+    commit_period: float = 0.05
+    """Sim seconds per commit: the built-in sim's ``dt``, or your control period on sim time."""
+    reset_service: str = "/marlspec_sim/reset"
+    reset_type: str = "std_srvs/srv/Trigger"
+    """``std_srvs/srv/Trigger`` (its message may say ``commit=K``), ``std_srvs/srv/Empty``, or
+    ``""`` for no reset service (reset then waits for a fresh observation of every robot)."""
+    seed_parameter: str = "/marlspec_sim:seed"
+    """``node:parameter`` set to the reset seed before each reset (``""``: seeds not sent)."""
+    domain_id: int | None = None
+    """ROS domain of the connector's own context (``None``: the ``ROS_DOMAIN_ID`` variable)."""
+    step_timeout: float = 2.0
+    """Bound of one step's wait for its commit milestone, s (past it: ``CommitTimeout``)."""
+    reset_timeout: float = 5.0
+    connect_timeout: float = 10.0
+    """Bound of the start-up wait for the graph (topics, types, subscribers, services), s."""
+    resend_interval: float = 0.25
+    """A step that sees no progress for this long publishes its commands again (same target)."""
+    executor: Literal["events", "single"] = "events"
+    """``events``: rclpy's C++ EventsExecutor; ``single``: SingleThreadedExecutor (slower)."""
+    node_name: str = "marlspec_connector"
+    task: TaskConfig = field(default_factory=TaskConfig)
+
+    def __post_init__(self) -> None:
+        if not self.robots or len(set(self.robots)) != len(self.robots):
+            raise ValueError(f"robots must be distinct names, got {self.robots!r}")
+        for name in ("step_timeout", "reset_timeout", "connect_timeout", "commit_period"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if self.domain_id is not None and not 0 <= self.domain_id <= 232:
+            raise ValueError(f"domain_id must be in 0..232, got {self.domain_id}")
+
+    def topic(self, template: str, robot: str) -> str:
+        """A topic name for ``robot``."""
+        return template.replace("{robot}", robot)
+
+    def replace(self, **changes: Any) -> ConnectorConfig:
+        """A copy with ``changes`` applied."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True, slots=True)
+class SimFaults:
+    """Faults the built-in sim can inject (for tests and demonstrations)."""
+
+    silent: tuple[str, ...] = ()
+    """Robots whose odometry is never published (their publisher exists)."""
+    backwards_at: int | None = None
+    """After publishing this commit, the first robot's odometry repeats commit ``K - 3``."""
+    stall_at: int | None = None
+    """Stop committing after this commit; the process stays alive and answers services."""
+    die_at: int | None = None
+    """Exit the process (status 3) when this commit is reached."""
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    """The built-in multi-robot sim (``marlspec sim``)."""
+
+    robots: int = 3
+    rate: float = 20.0
+    """Commits per wall-clock second; ``0`` is lockstep: commit as soon as every robot has a
+    command for the next commit (the "unlimited rate" of the benchmark)."""
+    dt: float | None = None
+    """Sim seconds per commit (default ``1 / rate``, or 0.05 s in lockstep)."""
+    arena_size: float = 3.0
+    latency: float = 0.0
+    """Processing latency added before each odometry message is published, s."""
+    jitter: float = 0.0
+    """Uniform random extra latency per message, s (each robot's messages keep their order)."""
+    seed: int | None = None
+    """Seed of the first placement (later resets take their seed from the reset call)."""
+    prefix: str = "robot_"
+    node_name: str = "marlspec_sim"
+    faults: SimFaults = field(default_factory=SimFaults)
+
+    def __post_init__(self) -> None:
+        if self.robots < 1:
+            raise ValueError(f"robots must be >= 1, got {self.robots}")
+        if self.rate < 0 or self.latency < 0 or self.jitter < 0:
+            raise ValueError("rate, latency and jitter must be >= 0")
+        if self.dt is not None and not self.dt > 0:
+            raise ValueError(f"dt must be positive, got {self.dt}")
+
+    @property
+    def robot_names(self) -> tuple[str, ...]:
+        """``robot_0``, ``robot_1``, ..."""
+        return tuple(f"{self.prefix}{i}" for i in range(self.robots))
+
+    @property
+    def period(self) -> float:
+        """Sim seconds per commit."""
+        if self.dt is not None:
+            return self.dt
+        return 1.0 / self.rate if self.rate > 0 else 0.05
+
+    def argv(self) -> list[str]:
+        """Command-line arguments of ``python -m marlspec.ros.sim`` for this configuration."""
+        args = [
+            f"--robots={self.robots}",
+            f"--rate={self.rate!r}",
+            f"--dt={self.period!r}",
+            f"--arena={self.arena_size!r}",
+            f"--latency-ms={self.latency * 1e3!r}",
+            f"--jitter-ms={self.jitter * 1e3!r}",
+            f"--prefix={self.prefix}",
+            f"--node-name={self.node_name}",
+        ]
+        if self.seed is not None:
+            args.append(f"--seed={self.seed}")
+        faults = self.faults
+        args += [f"--silent={robot}" for robot in faults.silent]
+        for flag, value in (
+            ("--backwards-at", faults.backwards_at),
+            ("--stall-at", faults.stall_at),
+            ("--die-at", faults.die_at),
+        ):
+            if value is not None:
+                args.append(f"{flag}={value}")
+        return args
+
+    def connector(self, **changes: Any) -> ConnectorConfig:
+        """The connector configuration that attaches to this sim (plus ``changes``)."""
+        values: dict[str, Any] = {
+            "robots": self.robot_names,
+            "commit_period": self.period,
+            "reset_service": f"/{self.node_name}/reset",
+            "seed_parameter": f"/{self.node_name}:seed",
+            "task": TaskConfig(arena_size=self.arena_size),
+        }
+        values.update(changes)
+        return ConnectorConfig(**values)
+
+
+# -- TOML ------------------------------------------------------------------------------------
+
+C = TypeVar("C")
+
+
+def _convert(kind: Any, value: Any, where: str) -> Any:
+    origin = typing.get_origin(kind)
+    if dataclasses.is_dataclass(kind) and isinstance(kind, type):
+        if not isinstance(value, Mapping):
+            raise ValueError(f"{where} must be a table, got {type(value).__name__}")
+        return _build(kind, value, where)
+    if origin is Literal:
+        if value not in typing.get_args(kind):
+            raise ValueError(f"{where} must be one of {typing.get_args(kind)!r}, got {value!r}")
+        return value
+    if origin in (types.UnionType, typing.Union):
+        options = [a for a in typing.get_args(kind) if a is not type(None)]
+        return None if value is None else _convert(options[0], value, where)
+    if origin is tuple:
+        args = typing.get_args(kind)
+        if not isinstance(value, list | tuple):
+            raise ValueError(f"{where} must be an array, got {type(value).__name__}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ValueError(f"{where} must have {len(args)} items, got {len(value)}")
+        return tuple(
+            _convert(a, v, f"{where}[{i}]")
+            for i, (a, v) in enumerate(zip(args, value, strict=True))
+        )
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if kind in (int, str, bool):
+        if type(value) is not kind:
+            raise ValueError(f"{where} must be a {kind.__name__}, got {value!r}")
+        return value
+    raise TypeError(f"cannot read {where} of type {kind!r} from TOML")  # pragma: no cover
+
+
+def _build(cls: type[C], raw: Mapping[str, Any], where: str) -> C:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(raw) - names)
+    if unknown:
+        raise ValueError(
+            f"unknown key(s) {', '.join(unknown)} in {where or 'the top level'}; "
+            f"known: {', '.join(sorted(names))}"
+        )
+    values = {
+        key: _convert(hints[key], value, f"{where}.{key}" if where else key)
+        for key, value in raw.items()
+    }
+    return cls(**values)
+
+
+def load_config(path: str | Path) -> ConnectorConfig:
+    """Read a :class:`ConnectorConfig` from a TOML file (keys are the field names).
+
+    Raises:
+        ValueError: for an unknown key or a value of the wrong type, naming it.
+        OSError, tomllib.TOMLDecodeError: when the file cannot be read or parsed.
+    """
+    with Path(path).open("rb") as handle:
+        raw = tomllib.load(handle)
+    return _build(ConnectorConfig, raw, "")

@@ -1,0 +1,270 @@
+"""``Ros2ParallelEnv``: a PettingZoo ``ParallelEnv`` over a ROS 2 graph, stepped by commits.
+
+``step(actions)`` publishes every robot's command stamped with the step's **target commit** (one
+more than the newest commit seen) and blocks until every active agent has an observation with
+commit ``>= target`` (the commit milestone), at most ``step_timeout`` seconds; past it,
+:class:`~marlspec.ros.errors.CommitTimeout` (a ``StepTimeout``: the trainer reports it and
+rebuilds the env from its factory). ``reset`` sends the seed, calls the reset service and waits,
+bounded, for an observation of every robot from the reset's commit on.
+
+Each reset and step offers two typed payloads through ``marlspec_extras()``:
+:class:`~marlspec.ros.commit.CommitMilestone` and :class:`~marlspec.ros.commit.ActionAge`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo.utils.env import ParallelEnv
+
+from marlspec.contracts.records import AgentId
+
+from .board import BoardStats, CommitBoard
+from .commit import ActionAge, CommitMilestone, Stability
+from .config import ConnectorConfig
+from .errors import CommitTimeout, SimExited
+from .process import DomainLease, SimProcess
+from .task import GoalTask, Sample
+
+__all__ = ["Ros2ParallelEnv"]
+
+_STOP = (0.0, 0.0)
+
+
+class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
+    """Robots of a ROS 2 graph as PettingZoo agents, one agent per robot.
+
+    Args:
+        config: topics, types, fields, services and bounds (default: the built-in sim's).
+        sim: a started :class:`~marlspec.ros.process.SimProcess` the env owns: it is watched
+            while waiting (its death raises :class:`~marlspec.ros.errors.SimExited` at once)
+            and stopped by :meth:`close`.
+        domain: a :class:`~marlspec.ros.process.DomainLease` the env owns (released by
+            :meth:`close`, after the sim is stopped).
+
+    Raises:
+        RosGraphError: when the graph does not offer what ``config`` names within
+            ``config.connect_timeout`` (ROS-4); the env is closed before raising.
+        RosUnavailable: without rclpy ("install marlspec[ros]").
+    """
+
+    metadata = {"name": "marlspec_ros2_v0", "render_modes": []}  # noqa: RUF012
+
+    def __init__(
+        self,
+        config: ConnectorConfig | None = None,
+        *,
+        sim: SimProcess | None = None,
+        domain: DomainLease | None = None,
+    ) -> None:
+        self.config = config if config is not None else ConnectorConfig()
+        self.possible_agents: list[AgentId] = list(self.config.robots)
+        self.agents: list[AgentId] = []
+        self.sim = sim
+        self._domain = domain
+        self._task = GoalTask(self.config.task, tuple(self.possible_agents))
+        self._board = CommitBoard(self.possible_agents)
+        self._lock = threading.Lock()
+        self._closed = False
+        self._observed: dict[AgentId, int] = {}
+        self._steps = 0
+        self._was_reset = False
+        self._milestone = CommitMilestone(-1)
+        self._age = ActionAge()
+        self._bridge: Any = None
+        try:
+            from .bridge import Bridge
+
+            self._bridge = Bridge(self.config, self._board)
+            self._bridge.await_graph(self.config.connect_timeout, poll=self._sim_alive("build"))
+        except BaseException:
+            self.close()
+            raise
+
+    # -- spaces --------------------------------------------------------------------------
+
+    def observation_space(self, agent: AgentId) -> spaces.Box:
+        return self._task.observation_space
+
+    def action_space(self, agent: AgentId) -> spaces.Discrete:
+        return self._task.action_space
+
+    # -- extras --------------------------------------------------------------------------
+
+    def marlspec_extras(self) -> tuple[CommitMilestone, ActionAge]:
+        """The commit milestone and action_age of the last reset or step."""
+        return self._milestone, self._age
+
+    @property
+    def newest_commit(self) -> int:
+        """The newest commit seen on any observation topic since the last reset (``-1``: none)."""
+        return self._board.newest
+
+    def wait_for_commit(self, commit: int, timeout: float) -> bool:
+        """Block until the graph has published commit ``commit`` (at most ``timeout`` s).
+
+        Returns:
+            Whether it did. Useful to let a timer-driven sim run on between steps.
+        """
+        return self._board.wait_newest(commit, timeout)
+
+    @property
+    def stats(self) -> BoardStats:
+        """Message counters (received, stale, dropped before a reset, resends)."""
+        return self._board.stats
+
+    # -- reset / step --------------------------------------------------------------------
+
+    def _sim_alive(self, call: str) -> Any:
+        timeout = self.config.step_timeout if call == "step" else self.config.reset_timeout
+
+        def poll() -> None:
+            sim = self.sim
+            if sim is not None:
+                code = sim.poll()
+                if code is not None:
+                    raise SimExited(call, timeout, sim.pid, code, sim.tail())
+
+        return poll
+
+    def _open_bridge(self) -> Any:
+        if self._closed or self._bridge is None:
+            raise RuntimeError("the env is closed")
+        return self._bridge
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[AgentId, np.ndarray], dict[AgentId, dict[str, Any]]]:
+        bridge = self._open_bridge()
+        timeout = self.config.reset_timeout
+        started = time.monotonic()
+        self._sim_alive("reset")()
+        commit = bridge.reset(seed, timeout)
+        self._board.epoch(commit)
+        left = max(0.0, timeout - (time.monotonic() - started))
+        samples = self._board.wait(self.possible_agents, left, poll=self._sim_alive("reset"))
+        if samples is None:
+            raise CommitTimeout(
+                "reset",
+                timeout,
+                commit,
+                self._board.missing(self.possible_agents),
+                bridge.describe(),
+            )
+        self.agents = list(self.possible_agents)
+        self._was_reset = True
+        self._steps = 0
+        self._observed = {a: samples[a].commit for a in self.agents}
+        self._milestone = CommitMilestone(-1 if commit is None else commit, self._observed)
+        self._age = ActionAge.waiting(tuple(self.agents))
+        observations = self._task.reset(seed, samples)
+        return observations, {a: {} for a in self.agents}
+
+    def step(
+        self, actions: Mapping[AgentId, Any]
+    ) -> tuple[
+        dict[AgentId, np.ndarray],
+        dict[AgentId, float],
+        dict[AgentId, bool],
+        dict[AgentId, bool],
+        dict[AgentId, dict[str, Any]],
+    ]:
+        bridge = self._open_bridge()
+        if not self._was_reset:
+            raise RuntimeError("call reset() before step(): no episode has begun")
+        active = tuple(self.agents)
+        if not active:
+            return {}, {}, {}, {}, {}
+        missing = [a for a in active if a not in actions]
+        if missing:
+            raise ValueError(f"step() needs an action for every live agent; missing {missing}")
+        commands = dict.fromkeys(self.possible_agents, _STOP)
+        for agent in active:
+            commands[agent] = self._task.command(actions[agent])
+        target = self._board.arm_next()
+        bridge.publish(commands, target)
+        samples = self._board.wait(
+            active,
+            self.config.step_timeout,
+            poll=self._sim_alive("step"),
+            idle=self.config.resend_interval,
+            on_idle=lambda: bridge.publish(commands, target),
+        )
+        if samples is None:
+            raise CommitTimeout(
+                "step",
+                self.config.step_timeout,
+                target,
+                self._board.missing(active),
+                bridge.describe(),
+            )
+        basis = {a: self._observed[a] for a in active}
+        self._age = ActionAge.measure(basis, dict.fromkeys(active, target))
+        snapshot: dict[AgentId, Sample] = {**self._board.latest(), **samples}
+        outcome = self._task.step(active, snapshot)
+        self._steps += 1
+        cut = self._steps >= self.config.task.max_steps or any(
+            s is Stability.TRUNCATION for s in self._age.stability.values()
+        )
+        terminations = outcome.terminations
+        truncations = {a: cut and not terminations[a] for a in active}
+        for agent in active:
+            self._observed[agent] = samples[agent].commit
+        self._milestone = CommitMilestone(target, {a: samples[a].commit for a in active})
+        self.agents = [a for a in active if not (terminations[a] or truncations[a])]
+        if not self.agents:  # the episode is over: stop every robot
+            bridge.publish(dict.fromkeys(self.possible_agents, _STOP), self._board.arm_next())
+        return (
+            outcome.observations,
+            outcome.rewards,
+            terminations,
+            truncations,
+            {a: {} for a in active},
+        )
+
+    # -- shutdown ------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Stop the robots, destroy the node and its thread, stop an owned sim (idempotent).
+
+        Safe from any thread and after any failure; a second call does nothing.
+        """
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        bridge, self._bridge = self._bridge, None
+        sim, self.sim = self.sim, None
+        self.agents = []
+        self._board.fail(RuntimeError("the env was closed while waiting for a commit"))
+        try:
+            if bridge is not None:
+                with contextlib.suppress(Exception):  # the graph is gone: nothing to stop
+                    bridge.publish(
+                        dict.fromkeys(self.possible_agents, _STOP), self._board.arm_next()
+                    )
+                bridge.close()
+        finally:
+            try:
+                if sim is not None:
+                    sim.close()
+            finally:
+                if self._domain is not None:
+                    self._domain.release()
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` ran."""
+        return self._closed
+
+    def __enter__(self) -> Ros2ParallelEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,246 @@
+"""The sim as a child process, and ROS domain ids leased per process (no ROS imports).
+
+:class:`SimProcess` starts ``python -m marlspec.ros.sim`` in a session of its own, waits
+(bounded) for its ready line, and stops the whole process group on :meth:`SimProcess.stop`.
+The child also watches its stdin: when the parent dies, even by SIGKILL, the pipe closes and the
+sim exits, so it is never left behind.
+
+:func:`lease_domain` picks a ROS domain id no other marlspec process on this machine holds (a
+lock file per id, released when the lease is or the process ends), so concurrent test runs and
+embedded sims never hear each other.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from .config import SimConfig
+from .errors import SimStartError
+
+__all__ = ["DomainLease", "SimProcess", "lease_domain", "ros_environment"]
+
+_DOMAINS = range(1, 102)
+"""Domain ids safe on Linux (0 is the default everyone else uses)."""
+
+
+class DomainLease:
+    """A ROS domain id held by this process until :meth:`release` (or exit)."""
+
+    def __init__(self, domain_id: int, handle: IO[bytes] | None) -> None:
+        self.domain_id = domain_id
+        self._handle = handle
+
+    def release(self) -> None:
+        """Give the id back (idempotent)."""
+        handle, self._handle = self._handle, None
+        if handle is not None:
+            handle.close()
+
+    def __enter__(self) -> DomainLease:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __repr__(self) -> str:
+        return f"DomainLease({self.domain_id})"
+
+
+def lease_domain(lock_dir: str | Path | None = None) -> DomainLease:
+    """A free ROS domain id in 1..101, held through a lock file.
+
+    Raises:
+        SimStartError: when every id is held.
+    """
+    root = Path(lock_dir or Path(tempfile.gettempdir()) / "marlspec-ros-domains")
+    root.mkdir(parents=True, exist_ok=True)
+    start = os.getpid() % len(_DOMAINS)
+    for offset in range(len(_DOMAINS)):
+        domain = _DOMAINS[(start + offset) % len(_DOMAINS)]
+        handle = (root / f"{domain}.lock").open("ab")
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        return DomainLease(domain, handle)
+    raise SimStartError(f"every ROS domain id in 1..101 is held by another process ({root})")
+
+
+def ros_environment(domain_id: int, *, localhost: bool = True) -> dict[str, str]:
+    """``os.environ`` with ``ROS_DOMAIN_ID`` set (and discovery kept on this host)."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    if localhost:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+class SimProcess:
+    """The built-in sim running as a child process.
+
+    Args:
+        config: what to run.
+        domain_id: its ROS domain.
+        ready_timeout: bound of the wait for the ready line, s.
+        localhost: keep discovery on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+    """
+
+    def __init__(
+        self,
+        config: SimConfig,
+        *,
+        domain_id: int,
+        ready_timeout: float = 30.0,
+        localhost: bool = True,
+    ) -> None:
+        self.config = config
+        self.domain_id = domain_id
+        self.ready_timeout = ready_timeout
+        self.localhost = localhost
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._stderr: IO[bytes] | None = None
+
+    @property
+    def pid(self) -> int:
+        """The child's process id (also its process group id)."""
+        if self._proc is None:
+            raise RuntimeError("the sim process was not started")
+        return self._proc.pid
+
+    def start(self) -> SimProcess:
+        """Start the child and wait until it reports ready.
+
+        Raises:
+            SimStartError: when it exits first or does not report ready in time (the child is
+                stopped before raising).
+        """
+        if self._proc is not None:
+            raise RuntimeError("the sim process was already started")
+        self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 - kept open while the child runs
+        argv = [sys.executable, "-m", "marlspec.ros.sim", *self.config.argv()]
+        self._proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
+            [*argv, "--announce", "--watch-stdin"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._stderr,
+            env=ros_environment(self.domain_id, localhost=self.localhost),
+            start_new_session=True,
+        )
+        try:
+            self._await_ready()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _await_ready(self) -> None:
+        proc = self._proc
+        if proc is None or proc.stdout is None:  # pragma: no cover - start() made both
+            raise RuntimeError("the sim process has no stdout pipe")
+        deadline = time.monotonic() + self.ready_timeout
+        line = b""
+        while not line.endswith(b"\n"):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise SimStartError(
+                    f"the sim (pid {proc.pid}) did not report ready within "
+                    f"{self.ready_timeout:g} s{self._tail_note()}"
+                )
+            readable, _, _ = select.select([proc.stdout], [], [], min(left, 0.2))
+            if readable:
+                chunk = os.read(proc.stdout.fileno(), 4096)
+                if not chunk:
+                    proc.wait(timeout=5)
+                    raise SimStartError(
+                        f"the sim exited ({proc.returncode}) before it was ready{self._tail_note()}"
+                    )
+                line += chunk
+        if not line.startswith(b"marlspec-sim ready"):
+            raise SimStartError(f"unexpected first line from the sim: {line!r}")
+
+    def poll(self) -> int | None:
+        """The exit status, or ``None`` while it runs."""
+        return None if self._proc is None else self._proc.poll()
+
+    def tail(self, limit: int = 2000) -> str:
+        """The last line the child wrote to stderr (for error messages)."""
+        if self._stderr is None:
+            return ""
+        try:
+            self._stderr.seek(0, os.SEEK_END)
+            size = self._stderr.tell()
+            self._stderr.seek(max(0, size - limit))
+            text = self._stderr.read().decode("utf-8", "replace")
+        except (OSError, ValueError):
+            return ""
+        lines = [line for line in text.splitlines() if line.strip()]
+        return lines[-1].strip() if lines else ""
+
+    def _tail_note(self) -> str:
+        tail = self.tail()
+        return f"; its last output: {tail}" if tail else ""
+
+    def _signal(self, signum: int) -> None:
+        """Signal the child's group while the child is not reaped (its id cannot be reused)."""
+        if self._proc is None or self._proc.returncode is not None:
+            return
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self._proc.pid, signum)
+
+    def suspend(self) -> None:
+        """Freeze the sim (SIGSTOP to its group): a stalled simulator, for tests."""
+        self._signal(signal.SIGSTOP)
+
+    def resume(self) -> None:
+        """Undo :meth:`suspend`."""
+        self._signal(signal.SIGCONT)
+
+    def stop(self, timeout: float = 3.0) -> int | None:
+        """Stop the child and its group: stdin closed, SIGTERM, then SIGKILL (idempotent).
+
+        Returns:
+            Its exit status (``None`` if it was never started).
+        """
+        proc = self._proc
+        if proc is None:
+            return None
+        if proc.returncode is None:
+            if proc.stdin is not None:
+                with contextlib.suppress(OSError):
+                    proc.stdin.close()
+            self._signal(signal.SIGTERM)
+            self._signal(signal.SIGCONT)  # a suspended child handles SIGTERM only when resumed
+            try:
+                proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self._signal(signal.SIGKILL)
+                proc.wait(timeout=timeout)
+        for stream in (proc.stdin, proc.stdout):
+            if stream is not None:
+                with contextlib.suppress(OSError):
+                    stream.close()
+        return proc.returncode
+
+    def close(self) -> None:
+        """Stop the child and drop its captured output (idempotent)."""
+        self.stop()
+        if self._stderr is not None:
+            self._stderr.close()
+            self._stderr = None
+
+    def __enter__(self) -> SimProcess:
+        return self.start() if self._proc is None else self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

@@ -1,0 +1,199 @@
+"""Bags for the replay tests, written with rosbags the way other tools write them."""
+
+from __future__ import annotations
+
+import importlib.util
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from rosbags.convert.converter import convert
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from marlspec import RandomAgent, Trainer
+from marlspec.envs.rendezvous import RendezvousEnv
+from marlspec.replay import BagRecorder, StepDataDigest
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples" / "replay"
+ODOMETRY_MAPPING = EXAMPLES / "odometry.toml"
+
+JAZZY = get_typestore(Stores.ROS2_JAZZY)
+T = JAZZY.types
+
+
+def _example(name: str) -> Any:
+    spec = importlib.util.spec_from_file_location(f"replay_example_{name}", EXAMPLES / f"{name}.py")
+    assert spec is not None
+    assert spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def write_odometry(path: Path, storage: str = "sqlite3", *, seconds: float = 4.0) -> int:
+    """A TurtleBot-style /odom + /tf bag (sqlite3: version 8 as ROS 2 Humble; mcap: 9)."""
+    version = 8 if storage == "sqlite3" else 9
+    return int(
+        _example("make_odometry_bag").write_odometry_bag(
+            path, storage=storage, seconds=seconds, version=version
+        )
+    )
+
+
+def write_bag(
+    path: Path,
+    messages: Iterable[tuple[str, str, int, Any]],
+    *,
+    storage: str = "mcap",
+    topics: Sequence[tuple[str, str]] = (),
+    typestore: Any = JAZZY,
+    msgdefs: dict[str, tuple[str, str]] | None = None,
+) -> Path:
+    """Write ``(topic, msgtype, log time ns, message or raw bytes)`` in the order given.
+
+    ``topics`` declares topics that may get no message; ``msgdefs`` gives a topic's
+    ``(msgdef, rihs01)`` by hand (an empty msgdef: a bag without that definition).
+    """
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    messages = list(messages)
+    with Writer(path, version=9, storage_plugin=plugin) as writer:
+        connections: dict[str, Any] = {}
+        declared = list(topics) + [(t, m) for t, m, _, _ in messages]
+        for topic, msgtype in declared:
+            if topic in connections:
+                continue
+            if msgdefs and topic in msgdefs:
+                msgdef, rihs01 = msgdefs[topic]
+                connections[topic] = writer.add_connection(
+                    topic, msgtype, msgdef=msgdef, rihs01=rihs01
+                )
+            else:
+                connections[topic] = writer.add_connection(topic, msgtype, typestore=typestore)
+        for topic, msgtype, stamp, message in messages:
+            data = (
+                message if isinstance(message, bytes) else typestore.serialize_cdr(message, msgtype)
+            )
+            writer.write(connections[topic], stamp, data)
+    return path
+
+
+def to_storage(src: Path, dst: Path, storage: str) -> Path:
+    """Convert a bag into the other storage with rosbags' own converter."""
+    convert([src], dst, storage, 9, None, "file", None, None, [], [], [], [])
+    return dst
+
+
+def rewrite(src: Path, dst: Path, storage: str, *, reverse_ties: bool = False) -> Path:
+    """Copy every message raw into a new single-file bag; ``reverse_ties`` writes the messages
+    of each log time in reverse order (a tool that breaks ties differently)."""
+    with Reader(src) as reader:
+        connections = list(reader.connections)
+        messages = [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
+        kinds = {c.topic: (c.msgtype, c.msgdef.data, c.digest) for c in connections}
+    if reverse_ties:
+        order = sorted(range(len(messages)), key=lambda i: (messages[i][1], -i))
+        messages = [messages[i] for i in order]
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(dst, version=9, storage_plugin=plugin) as writer:
+        out = {}
+        for topic, (msgtype, msgdef, digest) in kinds.items():
+            if msgdef and digest:
+                out[topic] = writer.add_connection(topic, msgtype, msgdef=msgdef, rihs01=digest)
+            else:
+                out[topic] = writer.add_connection(topic, msgtype, typestore=JAZZY)
+        for topic, stamp, data in messages:
+            writer.write(out[topic], stamp, data)
+    return dst
+
+
+def record_run(
+    path: Path,
+    *,
+    storage: str = "mcap",
+    episodes: int = 3,
+    seed: int = 0,
+    chunk_steps: int = 16,
+    env: Any = None,
+    max_steps: int | None = None,
+    callbacks: Sequence[object] = (),
+) -> tuple[Any, StepDataDigest, BagRecorder]:
+    """Record a seeded run of random agents; return (summary, its StepData digest, recorder)."""
+    digest = StepDataDigest()
+    recorder = BagRecorder(path, storage=storage, chunk_steps=chunk_steps)
+    trainer = Trainer(
+        env if env is not None else RendezvousEnv(max_cycles=30),
+        RandomAgent(seed),
+        [recorder, digest, *callbacks],
+        max_steps=max_steps,
+    )
+    summary = trainer.run(episodes, seed=seed, raise_on_failure=False)
+    return summary, digest, recorder
+
+
+def pose2d(x: float, y: float, theta: float = 0.0) -> Any:
+    return T["geometry_msgs/msg/Pose2D"](x=x, y=y, theta=theta)
+
+
+def twist(v: float, w: float) -> Any:
+    vec = T["geometry_msgs/msg/Vector3"]
+    return T["geometry_msgs/msg/Twist"](
+        linear=vec(x=v, y=0.0, z=0.0), angular=vec(x=0.0, y=0.0, z=w)
+    )
+
+
+def uint64(value: int) -> Any:
+    return T["std_msgs/msg/UInt64"](data=value)
+
+
+def float64(value: float) -> Any:
+    return T["std_msgs/msg/Float64"](data=value)
+
+
+def commit_bag(path: Path, commits: Sequence[int], *, storage: str = "mcap") -> Path:
+    """Two robots under a commit topic: per commit, each robot's pose, then the commit; each
+    robot's command and a reward between commits (robot_1's reward twice)."""
+    messages: list[tuple[str, str, int, Any]] = []
+    base = 5_000_000_000
+    for k, commit in enumerate(commits):
+        t = base + k * 50_000_000
+        for r in range(2):
+            messages.append((f"/robot_{r}/pose", "geometry_msgs/msg/Pose2D", t, pose2d(k + r, -k)))
+        messages.append(("/commit", "std_msgs/msg/UInt64", t + 1_000, uint64(commit)))
+        for r in range(2):
+            messages.append(
+                (f"/robot_{r}/cmd", "geometry_msgs/msg/Twist", t + 20_000_000, twist(0.1 * k, r))
+            )
+        messages.append(("/robot_0/reward", "std_msgs/msg/Float64", t + 30_000_000, float64(1.0)))
+        messages.append(("/robot_1/reward", "std_msgs/msg/Float64", t + 30_000_000, float64(0.5)))
+        messages.append(("/robot_1/reward", "std_msgs/msg/Float64", t + 31_000_000, float64(0.25)))
+    return write_bag(path, messages, storage=storage)
+
+
+COMMIT_MAPPING = """
+version = 1
+
+[step]
+rule = "commit"
+topic = "/commit"
+field = "data"
+
+[agents.robot_0]
+reward = { topic = "/robot_0/reward", field = "data" }
+[[agents.robot_0.observation]]
+topic = "/robot_0/pose"
+fields = ["x", "y", "theta"]
+[[agents.robot_0.action]]
+topic = "/robot_0/cmd"
+fields = ["linear.x", "angular.z"]
+
+[agents.robot_1]
+reward = { topic = "/robot_1/reward", field = "data" }
+[[agents.robot_1.observation]]
+topic = "/robot_1/pose"
+fields = ["x", "y"]
+[[agents.robot_1.action]]
+topic = "/robot_1/cmd"
+fields = ["linear.x", "angular.z"]
+"""

@@ -1,0 +1,424 @@
+"""Bad bags fail with exactly their BAG clause; bad usage exits 2 with one line; no tracebacks.
+
+Every BAG clause has at least one known-bad case here (a completeness test checks it), and the
+good cases (an ordinary odometry bag, a recording) give no finding at all.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from replay_bags import (
+    COMMIT_MAPPING,
+    JAZZY,
+    ODOMETRY_MAPPING,
+    commit_bag,
+    record_run,
+    write_bag,
+    write_odometry,
+)
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from marlspec.cli import main
+from marlspec.replay import BagRecorder, replay_bag
+from marlspec.replay.codec import decode, encode
+from marlspec.replay.msgs import RECORD_TYPE, marlspec_types, record_cdr
+from marlspec.spec.clauses import CLAUSES, Family, Level
+
+Case = Callable[[Path], tuple[Path, Path | None]]
+
+
+def mapping_file(tmp: Path, text: str) -> Path:
+    path = tmp / "mapping.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def odometry(tmp: Path, storage: str = "mcap") -> Path:
+    path = tmp / f"odom_{storage}"
+    write_odometry(path, storage, seconds=1.0)
+    return path
+
+
+def odometry_mapping_with(tmp: Path, old: str, new: str) -> Path:
+    text = ODOMETRY_MAPPING.read_text(encoding="utf-8")
+    assert old in text
+    return mapping_file(tmp, text.replace(old, new))
+
+
+# -- BAG-1 Readable bag -------------------------------------------------------------------------
+
+
+def truncated_mcap(tmp: Path) -> tuple[Path, Path | None]:
+    bag = odometry(tmp)
+    data = bag / f"{bag.name}.mcap"
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    return bag, ODOMETRY_MAPPING
+
+
+def corrupt_sqlite(tmp: Path) -> tuple[Path, Path | None]:
+    bag = odometry(tmp, "sqlite3")
+    data = bag / f"{bag.name}.db3"
+    raw = bytearray(data.read_bytes())
+    raw[100 : len(raw) - 100] = b"\xa5" * (len(raw) - 200)
+    data.write_bytes(bytes(raw))
+    return bag, ODOMETRY_MAPPING
+
+
+def metadata_disagrees_on_qos(tmp: Path) -> tuple[Path, Path | None]:
+    bag = odometry(tmp, "sqlite3")
+    meta = bag / "metadata.yaml"
+    text = meta.read_text(encoding="utf-8")
+    assert "reliability: 1" in text  # version 8 writes enum numbers
+    meta.write_text(text.replace("reliability: 1", "reliability: 2", 1), encoding="utf-8")
+    return bag, ODOMETRY_MAPPING
+
+
+def undecodable_message(tmp: Path) -> tuple[Path, Path | None]:
+    good = JAZZY.types["geometry_msgs/msg/Pose2D"](x=1.0, y=2.0, theta=0.0)
+    bag = write_bag(
+        tmp / "garbage",
+        [
+            ("/pose", "geometry_msgs/msg/Pose2D", 1, good),
+            ("/pose", "geometry_msgs/msg/Pose2D", 2, good),
+            ("/pose", "geometry_msgs/msg/Pose2D", 3, b"\x00\x01\x00\x00\x01"),
+        ],
+    )
+    return bag, mapping_file(tmp, POSE_MAPPING)
+
+
+def text_named_mcap(tmp: Path) -> tuple[Path, Path | None]:
+    path = tmp / "notes.mcap"
+    path.write_text("this is not an mcap file\n", encoding="utf-8")
+    return path, ODOMETRY_MAPPING
+
+
+POSE_MAPPING = (
+    "[step]\nrule='driver'\ntopic='/pose'\n[agents.r]\n"
+    "[[agents.r.observation]]\ntopic='/pose'\nfields=['x', 'y']\n"
+)
+
+# -- BAG-2 Mapped topics and fields exist -------------------------------------------------------
+
+
+def absent_topic(tmp: Path) -> tuple[Path, Path | None]:
+    return odometry(tmp), odometry_mapping_with(tmp, 'topic = "/tf"', 'topic = "/tf2"')
+
+
+def absent_field(tmp: Path) -> tuple[Path, Path | None]:
+    return odometry(tmp), odometry_mapping_with(
+        tmp, '"pose.pose.position.y"', '"pose.pose.position.why"'
+    )
+
+
+def non_numeric_field(tmp: Path) -> tuple[Path, Path | None]:
+    return odometry(tmp), odometry_mapping_with(tmp, '"pose.pose.position.y"', '"header.frame_id"')
+
+
+def message_valued_field(tmp: Path) -> tuple[Path, Path | None]:
+    return odometry(tmp), odometry_mapping_with(
+        tmp, '"pose.pose.position.y"', '"pose.pose.position"'
+    )
+
+
+def not_a_recording_under_the_namespace(tmp: Path) -> tuple[Path, Path | None]:
+    return odometry(tmp), mapping_file(tmp, "[recorded]\n")
+
+
+# -- BAG-3 Known message types ------------------------------------------------------------------
+
+WIDGET = "acme_msgs/msg/Widget"
+
+
+def undefined_type(tmp: Path) -> tuple[Path, Path | None]:
+    bag = write_bag(
+        tmp / "widgets",
+        [("/widget", WIDGET, t, b"\x00\x01\x00\x00" + bytes(8)) for t in (1, 2, 3)],
+        storage="sqlite3",
+        msgdefs={"/widget": ("", "RIHS01_" + "0" * 64)},
+    )
+    text = "[step]\nrule='driver'\ntopic='/widget'\n[agents.w]\n[[agents.w.observation]]\n"
+    return bag, mapping_file(tmp, text + "topic='/widget'\nfields=['size']\n")
+
+
+def definition_with_an_undefined_field_type(tmp: Path) -> tuple[Path, Path | None]:
+    bag = write_bag(
+        tmp / "bad_definition",
+        [("/widget", WIDGET, t, b"\x00\x01\x00\x00" + bytes(8)) for t in (1, 2, 3)],
+        msgdefs={"/widget": ("float64 size\nGadget part\n", "RIHS01_" + "0" * 64)},
+    )
+    text = "[step]\nrule='driver'\ntopic='/widget'\n[agents.w]\n[[agents.w.observation]]\n"
+    return bag, mapping_file(tmp, text + "topic='/widget'\nfields=['size']\n")
+
+
+# -- BAG-4 At least one step --------------------------------------------------------------------
+
+
+def unparsable_definition(tmp: Path) -> tuple[Path, Path | None]:
+    bag = write_bag(
+        tmp / "unparsable",
+        [("/widget", WIDGET, t, b"\x00\x01\x00\x00" + bytes(8)) for t in (1, 2, 3)],
+        msgdefs={"/widget": ("float64[ size\n", "RIHS01_" + "0" * 64)},
+    )
+    text = "[step]\nrule='driver'\ntopic='/widget'\n[agents.w]\n[[agents.w.observation]]\n"
+    return bag, mapping_file(tmp, text + "topic='/widget'\nfields=['size']\n")
+
+
+def empty_bag(tmp: Path) -> tuple[Path, Path | None]:
+    bag = write_bag(
+        tmp / "empty",
+        [],
+        topics=[("/odom", "nav_msgs/msg/Odometry"), ("/tf", "tf2_msgs/msg/TFMessage")],
+    )
+    return bag, ODOMETRY_MAPPING
+
+
+def where_never_matches(tmp: Path) -> tuple[Path, Path | None]:
+    return odometry(tmp), odometry_mapping_with(tmp, '= "base_footprint"', '= "base_link"')
+
+
+def one_boundary_only(tmp: Path) -> tuple[Path, Path | None]:
+    pose = JAZZY.types["geometry_msgs/msg/Pose2D"](x=1.0, y=2.0, theta=0.0)
+    bag = write_bag(tmp / "one", [("/pose", "geometry_msgs/msg/Pose2D", 5, pose)])
+    return bag, mapping_file(tmp, POSE_MAPPING)
+
+
+# -- BAG-5, BAG-6 commits -----------------------------------------------------------------------
+
+
+def repeated_commit(tmp: Path) -> tuple[Path, Path | None]:
+    return commit_bag(tmp / "repeat", [0, 1, 2, 2, 3, 4]), mapping_file(tmp, COMMIT_MAPPING)
+
+
+def commit_gap(tmp: Path) -> tuple[Path, Path | None]:
+    return commit_bag(tmp / "gap", [0, 1, 2, 4, 5, 6]), mapping_file(tmp, COMMIT_MAPPING)
+
+
+# -- BAG-7 Recorded digests reproduce -----------------------------------------------------------
+
+
+def tampered_recording(tmp: Path) -> tuple[Path, Path | None]:
+    original = tmp / "run"
+    record_run(original, episodes=2)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(marlspec_types())
+    tampered = tmp / "tampered"
+    with (
+        Reader(original) as reader,
+        Writer(tampered, version=9, storage_plugin=StoragePlugin.MCAP) as writer,
+    ):
+        out = {
+            c.topic: writer.add_connection(c.topic, c.msgtype, typestore=store)
+            for c in reader.connections
+        }
+        for connection, stamp, raw in reader.messages():
+            data = raw
+            if connection.topic == "/marlspec/step":
+                record = store.deserialize_cdr(raw, RECORD_TYPE)
+                if (record.episode, record.step) == (1, 2):
+                    value = decode(bytes(record.payload))
+                    value["rewards"] = {a: r + 1.0 for a, r in value["rewards"].items()}
+                    data = record_cdr("step", 1, 2, encode(value))
+            writer.write(out[connection.topic], stamp, data)
+    return tampered, None
+
+
+# -- BAG-8 Complete recording -------------------------------------------------------------------
+
+
+class NeverEnds(BagRecorder):
+    """A recorder that never sees the run end (what a killed process leaves)."""
+
+    def on_train_end(self, data: object) -> None:
+        return None
+
+
+def cut_recording(tmp: Path) -> tuple[Path, Path | None]:
+    from marlspec import RandomAgent, Trainer
+    from marlspec.envs.rendezvous import RendezvousEnv
+
+    bag = tmp / "cut"
+    Trainer(RendezvousEnv(max_cycles=20), RandomAgent(0), [NeverEnds(bag)]).run(2, seed=0)
+    return bag, None
+
+
+BAD: dict[str, list[Case]] = {
+    "BAG-1": [
+        truncated_mcap,
+        corrupt_sqlite,
+        metadata_disagrees_on_qos,
+        undecodable_message,
+        text_named_mcap,
+    ],
+    "BAG-2": [
+        absent_topic,
+        absent_field,
+        non_numeric_field,
+        message_valued_field,
+        not_a_recording_under_the_namespace,
+    ],
+    "BAG-3": [undefined_type, definition_with_an_undefined_field_type, unparsable_definition],
+    "BAG-4": [empty_bag, where_never_matches, one_boundary_only],
+    "BAG-5": [repeated_commit],
+    "BAG-6": [commit_gap],
+    "BAG-7": [tampered_recording],
+    "BAG-8": [cut_recording],
+}
+
+CASES = [
+    pytest.param(clause_id, case, id=f"{clause_id}-{case.__name__}")
+    for clause_id, cases in BAD.items()
+    for case in cases
+]
+
+
+def test_every_bag_clause_has_a_known_bad_case():
+    assert sorted(BAD) == sorted(c for c in CLAUSES if CLAUSES[c].family is Family.BAG)
+
+
+@pytest.mark.parametrize(("clause_id", "case"), CASES)
+def test_a_known_bad_bag_fails_with_exactly_its_clause(tmp_path, clause_id, case):
+    bag, mapping = case(tmp_path)
+    result = replay_bag(bag, mapping)
+    assert {f.clause for f in result.findings} == {clause_id}, [str(f) for f in result.findings]
+    assert result.report().passed is (CLAUSES[clause_id].level is Level.SHOULD)
+
+
+@pytest.mark.parametrize(
+    ("clause_id", "case"),
+    [pytest.param(c, cases[0], id=c) for c, cases in BAD.items()],
+)
+def test_the_cli_reports_a_bad_bag_with_its_clause_and_exit_code(tmp_path, capsys, clause_id, case):
+    bag, mapping = case(tmp_path)
+    argv = ["replay", str(bag), "--json", "-"]
+    if mapping is not None:
+        argv += ["--mapping", str(mapping)]
+    code = main(argv)
+    out = json.loads(capsys.readouterr().out)
+    must = CLAUSES[clause_id].level is Level.MUST
+    assert code == (1 if must else 0)
+    listed = out["violations"] if must else out["warnings"]
+    assert [f["clause"] for f in listed][:1] == [clause_id]
+    assert {c["status"] for c in out["checks"] if c["name"] == clause_id} == {"fail"}
+
+
+def test_good_bags_give_no_finding(tmp_path):
+    assert replay_bag(odometry(tmp_path), ODOMETRY_MAPPING).findings == ()
+    record_run(tmp_path / "run", episodes=1)
+    assert replay_bag(tmp_path / "run").findings == ()
+    good_commits = commit_bag(tmp_path / "commits", range(6))
+    assert replay_bag(good_commits, mapping_file(tmp_path, COMMIT_MAPPING)).findings == ()
+
+
+# -- usage and load errors: exit 2, one line ----------------------------------------------------
+
+
+def not_a_bag_file(tmp: Path) -> list[str]:
+    path = tmp / "notes.txt"
+    path.write_text("hello\n", encoding="utf-8")
+    return [str(path), "--mapping", str(ODOMETRY_MAPPING)]
+
+
+def directory_without_metadata(tmp: Path) -> list[str]:
+    (tmp / "dir").mkdir()
+    return [str(tmp / "dir"), "--mapping", str(ODOMETRY_MAPPING)]
+
+
+def missing_bag(tmp: Path) -> list[str]:
+    return [str(tmp / "nowhere"), "--mapping", str(ODOMETRY_MAPPING)]
+
+
+def missing_mapping(tmp: Path) -> list[str]:
+    return [str(odometry(tmp)), "--mapping", str(tmp / "nowhere.toml")]
+
+
+def invalid_mapping(tmp: Path) -> list[str]:
+    return [str(odometry(tmp)), "--mapping", str(mapping_file(tmp, "[step]\nrule = 3\n"))]
+
+
+def no_mapping_for_an_ordinary_bag(tmp: Path) -> list[str]:
+    return [str(odometry(tmp))]
+
+
+def missing_agent(tmp: Path) -> list[str]:
+    return [str(odometry(tmp)), "--mapping", str(ODOMETRY_MAPPING), "--agent", "no_such_mod:Agent"]
+
+
+def agent_without_get_action(tmp: Path) -> list[str]:
+    return [str(odometry(tmp)), "--mapping", str(ODOMETRY_MAPPING), "--agent", "math:pi"]
+
+
+USAGE = [
+    not_a_bag_file,
+    directory_without_metadata,
+    missing_bag,
+    missing_mapping,
+    invalid_mapping,
+    no_mapping_for_an_ordinary_bag,
+    missing_agent,
+    agent_without_get_action,
+]
+
+
+@pytest.mark.parametrize("case", USAGE, ids=[c.__name__ for c in USAGE])
+def test_a_usage_or_load_error_exits_2_with_one_line(tmp_path, capsys, case):
+    code = main(["replay", *case(tmp_path)])
+    captured = capsys.readouterr()
+    assert code == 2
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("marlspec replay: ")
+
+
+def run_cli(*args: str, code: str | None = None) -> subprocess.CompletedProcess[str]:
+    prefix = [sys.executable, "-c", code] if code else [sys.executable, "-m", "marlspec"]
+    return subprocess.run(
+        [*prefix, "replay", *args], capture_output=True, text=True, timeout=60, check=False
+    )
+
+
+def test_a_real_process_prints_no_traceback_for_a_corrupt_bag(tmp_path):
+    bag, mapping = truncated_mcap(tmp_path)
+    corrupt = run_cli(str(bag), "--mapping", str(mapping))
+    assert corrupt.returncode == 1
+    assert "BAG-1" in corrupt.stderr
+    assert "Traceback" not in corrupt.stderr
+
+
+def test_without_rosbags_the_command_says_how_to_install_it(tmp_path):
+    code = (
+        "import contextlib, sys\n"
+        "sys.modules['rosbags'] = None\n"
+        "from marlspec.cli import main\n"
+        "rc = main(sys.argv[1:])\n"
+        "with contextlib.suppress(SystemExit):\n"
+        "    main(['replay', '--help'])\n"
+        "sys.exit(rc)\n"
+    )
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("{}\n", encoding="utf-8")
+    result = run_cli(str(bag), "--mapping", str(ODOMETRY_MAPPING), code=code)
+    assert result.returncode == 2
+    assert result.stderr.strip() == (
+        "marlspec replay: rosbags is not installed: install marlspec[bag] "
+        "(pip install 'marlspec[bag]')"
+    )
+    assert "--mapping" in result.stdout  # marlspec replay --help works without rosbags
+
+
+def test_a_bag_copied_without_its_data_file_is_a_bag_1_finding(tmp_path):
+    bag = odometry(tmp_path)
+    moved = tmp_path / "moved"
+    shutil.copytree(bag, moved)
+    (moved / f"{bag.name}.mcap").unlink()
+    result = replay_bag(moved, ODOMETRY_MAPPING)
+    assert [f.clause for f in result.findings] == ["BAG-1"]

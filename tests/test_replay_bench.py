@@ -1,0 +1,27 @@
+"""The replay benchmark runs and reports every ratio line; speed is measured there, not here."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_replay.py"
+
+
+def test_the_quick_replay_benchmark_reports_each_variant_against_the_raw_read(
+    capsys, monkeypatch
+) -> None:
+    spec = importlib.util.spec_from_file_location("bench_replay", BENCH)
+    assert spec is not None
+    assert spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "bench_replay", bench)  # its dataclasses look it up
+    spec.loader.exec_module(bench)
+    assert bench.main(["--quick", "--storage", "mcap"]) == 0
+    out = capsys.readouterr().out
+    for variant in ("env", "trainer", "replay_bag"):
+        line = rf"^\[mcap\] {variant}: [\d,]+ transitions/s = \d+\.\d+x raw\+decode"
+        assert re.search(line, out, re.MULTILINE), out
+    assert re.search(r"^recording: .* us/step with BagRecorder", out, re.MULTILINE), out
