@@ -15,6 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
+	$(BIN)/marlspec demo-ros --episodes 3 --seed 0 --csv demo-action-age.csv
 	$(BIN)/marlspec demo --episodes 5 --seed 0 --trace demo-trace.jsonl
 
 lint: setup

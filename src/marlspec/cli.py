@@ -104,6 +104,15 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--json", metavar="PATH", help="write the trace report as JSON ('-': stdout)")
     demo.set_defaults(handler=_demo)
 
+    ros_demo = sub.add_parser(
+        "demo-ros", help="certify the embedded ROS 2 env, then train random agents on it"
+    )
+    ros_demo.add_argument("--episodes", type=int, default=3)
+    ros_demo.add_argument("--seed", type=int, default=0)
+    ros_demo.add_argument("--csv", default="demo-action-age.csv", help="action_age per step")
+    ros_demo.add_argument("--json", metavar="PATH", help="'-': the report and summary as JSON")
+    ros_demo.set_defaults(handler=_ros_demo)
+
     for module_name in COMMAND_MODULES:
         importlib.import_module(module_name).register(sub)
     return parser
@@ -130,14 +139,24 @@ def _emit(report: Report, json_target: str | None, junit: str | None = None) -> 
     if junit:
         from marlspec.conformance.junit import to_junit
 
-        Path(junit).write_text(to_junit(report), encoding="utf-8")
+        _write(junit, to_junit(report))
     if json_target == "-":
         sys.stdout.write(report.dumps() + "\n")
     else:
         if json_target:
-            Path(json_target).write_text(report.dumps() + "\n", encoding="utf-8")
+            _write(json_target, report.dumps() + "\n")
         render_report(report, stderr_console())
     return ExitCode.OK if report.passed else ExitCode.VIOLATIONS
+
+
+def _write(path: str, text: str) -> None:
+    """Write a report file, creating its folder."""
+    target = Path(path)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise LoadError(f"cannot write {path}: {err.strerror or err}") from None
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -234,6 +253,14 @@ def _demo(args: argparse.Namespace) -> int:
 
     return run_demo(
         episodes=args.episodes, seed=args.seed, trace=Path(args.trace), json_target=args.json
+    )
+
+
+def _ros_demo(args: argparse.Namespace) -> int:
+    from marlspec.demo import run_ros_demo
+
+    return run_ros_demo(
+        episodes=args.episodes, seed=args.seed, csv=Path(args.csv), json_target=args.json
     )
 
 

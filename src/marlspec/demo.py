@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from marlspec.spec.clauses import CLAUSES, Family
 from marlspec.traces.recorder import EventDigest, TraceRecorder
 from marlspec.trainer.trainer import Trainer
 
-__all__ = ["RUNTIME_CLAUSES", "run_demo"]
+__all__ = ["RUNTIME_CLAUSES", "run_demo", "run_ros_demo"]
 
 RUNTIME_CLAUSES: tuple[str, ...] = tuple(
     c for c in CLAUSES if CLAUSES[c].family in (Family.EV, Family.TC, Family.API, Family.SP)
@@ -67,3 +68,52 @@ def run_demo(*, episodes: int, seed: int, trace: Path, json_target: str | None =
         render_report(report, console)
     ok = report.passed and summary.ok
     return 0 if ok else 1
+
+
+def run_ros_demo(*, episodes: int, seed: int, csv: Path, json_target: str | None = None) -> int:
+    """The kit's main job on its embedded default: certify the ROS 2 connector env with
+    ``marlspec check``, then train random agents on it and summarise action_age.
+
+    Returns the exit code (0: the env conforms and the training run completed).
+    """
+    from marlspec.conformance.check import check_env
+    from marlspec.conformance.render import render_check_details
+    from marlspec.ros import ActionAgeMetrics, demo_env
+
+    console = stderr_console()
+    quiet = json_target == "-"
+    if not quiet:
+        console.print(
+            "certifying marlspec.ros:demo_env (3 robots at 20 Hz over FastDDS) with "
+            "marlspec check --profile quick ..."
+        )
+    report = check_env("marlspec.ros:demo_env", seed=seed)
+    if not quiet:
+        render_report(report, console)
+        render_check_details(report, console, saved=None)
+        console.print(f"training {episodes} episodes of random agents on it ...")
+    metrics = ActionAgeMetrics(csv)
+    with Trainer(demo_env, RandomAgent(), [metrics], validation=Mode.COLLECT) as trainer:
+        summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
+    metrics.close()
+    ages = metrics.summary()
+    if quiet:
+        out = report.to_json()
+        out["training"] = {
+            "episodes": summary.episodes,
+            "steps": summary.steps,
+            "status": summary.status.value,
+            "action_age_mean": ages.mean,
+            "action_age_max": ages.max,
+            "csv": str(csv),
+        }
+        sys.stdout.write(json.dumps(out, indent=2) + "\n")
+    else:
+        console.print(
+            f"episodes: {summary.episodes}   steps: {summary.steps}   "
+            f"status: {summary.status.value}   findings: {len(summary.findings)}"
+        )
+        console.print(str(ages))
+        console.print(f"action_age per agent and step: {csv}")
+        console.print(f"verdict: marlspec check {report.verdict.upper()}")
+    return 0 if report.passed and summary.ok else 1

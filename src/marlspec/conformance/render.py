@@ -6,6 +6,7 @@ Rich decides on colour: none when the stream is not a terminal or ``NO_COLOR`` i
 from __future__ import annotations
 
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from marlspec.spec.clauses import Family
@@ -23,7 +24,7 @@ def stderr_console() -> Console:
 def render_report(report: Report, console: Console) -> None:
     """Print the report's findings grouped by family, then the verdict line."""
     if report.findings:
-        table = Table(title=f"marlspec findings: {report.target}", title_justify="left")
+        table = Table(title=f"marlspec findings: {escape(report.target)}", title_justify="left")
         for column in ("family", "clause", "level", "where", "message"):
             table.add_column(column, overflow="fold")
         order = {f.value: i for i, f in enumerate(Family)}
@@ -34,8 +35,8 @@ def render_report(report: Report, console: Console) -> None:
                 finding.spec.family.value,
                 finding.clause,
                 finding.level.value,
-                finding.where() or "-",
-                finding.message,
+                escape(finding.where() or "-"),
+                escape(finding.message),
             )
         console.print(table)
     ran = len(report.checks)
