@@ -374,3 +374,92 @@ def test_the_ros_package_imports_without_rclpy_and_says_what_to_install():
     assert out.returncode == 0, out.stderr
     assert "install marlspec[ros]" in out.stdout
     assert len(out.stdout.strip().splitlines()) == 1
+
+
+# -- service calls: a lost answer is asked again -------------------------------------------
+
+
+class FakeFuture:
+    def __init__(self, value: object) -> None:
+        self.value = value
+        self.callbacks: list = []
+        self.finished = False
+
+    def done(self) -> bool:
+        return self.finished
+
+    def result(self) -> object:
+        return self.value
+
+    def add_done_callback(self, callback) -> None:
+        self.callbacks.append(callback)
+        if self.finished:
+            callback(self)
+
+    def finish(self) -> None:
+        self.finished = True
+        for callback in self.callbacks:
+            callback(self)
+
+
+class FakeClient:
+    """Answers request ``i`` as the scenario says: at once, when the next is sent, or never."""
+
+    def __init__(self, plan: list[str]) -> None:
+        self.plan = plan
+        self.futures: list[FakeFuture] = []
+        self.removed: list[FakeFuture] = []
+
+    def service_is_ready(self) -> bool:
+        return True
+
+    def call_async(self, request: object) -> FakeFuture:
+        for earlier, how in zip(self.futures, self.plan, strict=False):
+            if how == "late" and not earlier.done():
+                earlier.finish()
+        future = FakeFuture(f"answer {len(self.futures)}")
+        self.futures.append(future)
+        if self.plan[len(self.futures) - 1] == "now":
+            future.finish()
+        return future
+
+    def remove_pending_request(self, future: FakeFuture) -> None:
+        self.removed.append(future)
+
+
+@pytest.mark.parametrize(
+    ("plan", "answer", "sent"),
+    [
+        (["now"], "answer 0", 1),
+        (["never", "now"], "answer 1", 2),  # the first answer was lost: asked again
+        (["late", "now"], "answer 1", 2),  # both answer: the newest request's answer counts
+        (["late", "never"], "answer 0", 2),  # only the older one answers: used after a grace
+    ],
+)
+def test_an_unanswered_service_request_is_sent_again(plan, answer, sent):
+    from types import SimpleNamespace
+
+    from marlspec.ros.bridge import Bridge
+
+    client = FakeClient(plan)
+    owner = SimpleNamespace(_stop=threading.Event())
+    start = time.monotonic()
+    got = Bridge._call(owner, client, object(), time.monotonic() + 5.0)
+    assert got == answer
+    assert len(client.futures) == sent
+    assert time.monotonic() - start < 3.5
+    assert all(f.done() or f in client.removed for f in client.futures)
+
+
+def test_a_service_that_never_answers_gives_up_at_the_deadline():
+    from types import SimpleNamespace
+
+    from marlspec.ros.bridge import Bridge
+
+    client = FakeClient(["never"] * 10)
+    start = time.monotonic()
+    got = Bridge._call(SimpleNamespace(_stop=threading.Event()), client, object(), start + 2.5)
+    assert got is None
+    assert 2.5 <= time.monotonic() - start < 3.5
+    assert len(client.futures) == 3  # at 0, 1 and 2 s
+    assert client.removed == client.futures

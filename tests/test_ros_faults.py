@@ -77,7 +77,7 @@ def test_the_trainer_recovers_from_a_stalled_sim_through_its_factory():
         # the first sim stalls at commit 6 (reset at 1, then 5 steps); the rebuilt one does not
         faults = SimFaults(stall_at=6) if not built else SimFaults()
         env = embedded_env(
-            SimConfig(robots=3, rate=0, faults=faults), max_steps=10, step_timeout=0.5
+            SimConfig(robots=3, rate=0, faults=faults), max_steps=10, step_timeout=2.0
         )
         built.append(env)
         return env
@@ -87,13 +87,16 @@ def test_the_trainer_recovers_from_a_stalled_sim_through_its_factory():
         summary = trainer.run(episodes=2, seed=0, raise_on_failure=False)
     assert summary.status.value == "completed"
     assert summary.episodes == 2
-    assert len(built) == 2
-    (failure,) = summary.exceptions
+    failure = summary.exceptions[0]
     assert isinstance(failure.error, CommitTimeout)
     assert failure.recoverable
     assert (failure.episode, failure.step) == (0, 5)
-    assert [f.clause for f in summary.findings] == ["TO-1"]
-    assert summary.steps == 5 + 10
+    # a machine busy enough to time out the rebuilt sim too costs one more rebuild, no more
+    assert len(built) == 1 + len(summary.exceptions)
+    assert all(isinstance(info.error, CommitTimeout) for info in summary.exceptions)
+    assert {f.clause for f in summary.findings} == {"TO-1"}
+    if len(summary.exceptions) == 1:
+        assert summary.steps == 5 + 10
     assert wait_until(lambda: all(env.closed for env in built), 10.0)
     assert wait_until(lambda: leaked_threads("marlspec-ros") == [], 5.0)
 

@@ -34,6 +34,7 @@ __all__ = ["Bridge"]
 
 _SPIN_TIMEOUT = 0.05
 _SERVICE_POLL = 0.02
+_RETRY = 1.0
 _names = itertools.count()
 
 
@@ -205,19 +206,44 @@ class Bridge:
                 self._publishers[robot].publish(message)
 
     def _call(self, client: Any, request: Any, deadline: float) -> Any:
-        """Call a service and wait for its answer until ``deadline`` (``None``: no answer)."""
+        """Call a service and wait for its answer until ``deadline`` (``None``: no answer).
+
+        A server that has just been discovered may not have matched the client's answer topic
+        yet, and then its answer is lost. So a request unanswered for ``_RETRY`` seconds is sent
+        again; the answer used is that of the newest request answered (waiting a little for it
+        when an older one answers first), so a repeated reset reports the reset that counts.
+        """
         while not client.service_is_ready():
             if time.monotonic() >= deadline or self._stop.wait(_SERVICE_POLL):
                 return None
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
-        while not done.wait(min(_SPIN_TIMEOUT, max(0.0, deadline - time.monotonic()))):
-            if time.monotonic() >= deadline or self._stop.is_set():  # no answer, or closed
-                with contextlib.suppress(Exception):  # the client may be gone with the node
-                    client.remove_pending_request(future)
-                return None
-        return future.result()
+        answered = threading.Event()
+        futures: list[Any] = []
+        sent_at = 0.0
+        grace: float | None = None
+        try:
+            while True:
+                answered.clear()  # before looking: an answer from now on wakes the wait below
+                now = time.monotonic()
+                if now >= deadline or self._stop.is_set():
+                    done = [f for f in futures if f.done()]
+                    return done[-1].result() if done else None
+                if futures and futures[-1].done():
+                    return futures[-1].result()
+                if any(f.done() for f in futures):  # an older request answered: wait a little
+                    grace = now + _RETRY if grace is None else grace
+                    if now >= grace:
+                        return next(f for f in reversed(futures) if f.done()).result()
+                elif not futures or now - sent_at >= _RETRY:
+                    future = client.call_async(request)
+                    future.add_done_callback(lambda _: answered.set())
+                    futures.append(future)
+                    sent_at = now
+                answered.wait(min(_SPIN_TIMEOUT, max(0.0, deadline - now)))
+        finally:
+            for future in futures:
+                if not future.done():
+                    with contextlib.suppress(Exception):  # the client may be gone with the node
+                        client.remove_pending_request(future)
 
     def reset(self, seed: int | None, timeout: float) -> int | None:
         """Send the seed, call the reset service; the commit it reports (``None``: not said).

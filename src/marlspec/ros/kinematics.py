@@ -9,6 +9,7 @@ the line between their centres until they touch (both stop moving into each othe
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +38,9 @@ class Pose:
 class Arena:
     """``n`` robots in a ``size`` x ``size`` m arena centred on the origin.
 
+    The state is kept in plain floats (a commit of a few robots is cheaper in Python than in
+    numpy); ``xy``, ``yaw`` and ``vel`` read and write it as arrays.
+
     Args:
         n: number of robots.
         size: side of the arena in metres.
@@ -50,9 +54,36 @@ class Arena:
         self.size = size
         self.radius = radius
         self.limit = size / 2 - radius
-        self.xy = np.zeros((n, 2))
-        self.yaw = np.zeros(n)
-        self.vel = np.zeros((n, 2))
+        self._x = [0.0] * n
+        self._y = [0.0] * n
+        self._yaw = [0.0] * n
+        self._v = [0.0] * n
+        self._w = [0.0] * n
+
+    @property
+    def xy(self) -> np.ndarray:
+        """Positions, shape ``(n, 2)`` (a copy)."""
+        return np.array([self._x, self._y], dtype=np.float64).T.copy()
+
+    @xy.setter
+    def xy(self, value: np.ndarray) -> None:
+        points = np.asarray(value, dtype=np.float64)
+        self._x = [float(p) for p in points[:, 0]]
+        self._y = [float(p) for p in points[:, 1]]
+
+    @property
+    def yaw(self) -> np.ndarray:
+        """Headings in ``[-pi, pi)``, shape ``(n,)`` (a copy)."""
+        return np.array(self._yaw, dtype=np.float64)
+
+    @yaw.setter
+    def yaw(self, value: np.ndarray) -> None:
+        self._yaw = [float(a) for a in np.asarray(value, dtype=np.float64)]
+
+    @property
+    def vel(self) -> np.ndarray:
+        """Velocities applied in the last commit, ``(v, w)`` per robot (a copy)."""
+        return np.array([self._v, self._w], dtype=np.float64).T.copy()
 
     def reset(self, rng: np.random.Generator) -> None:
         """Place the robots at random, at least ``2 radius + 0.2`` m apart, standing still."""
@@ -65,44 +96,44 @@ class Arena:
                 placed.append(candidate)
         self.xy = np.array(placed)
         self.yaw = rng.uniform(-math.pi, math.pi, size=self.n)
-        self.vel = np.zeros((self.n, 2))
+        self._v = [0.0] * self.n
+        self._w = [0.0] * self.n
 
-    def step(self, commands: np.ndarray, dt: float) -> None:
+    def step(self, commands: Sequence[Sequence[float]], dt: float) -> None:
         """Integrate one commit of ``dt`` seconds with ``commands[i] = (v, w)`` per robot."""
-        v = np.clip(commands[:, 0], -MAX_LINEAR, MAX_LINEAR)
-        w = np.clip(commands[:, 1], -MAX_ANGULAR, MAX_ANGULAR)
-        mid = self.yaw + 0.5 * w * dt
-        self.xy = self.xy + dt * np.stack([v * np.cos(mid), v * np.sin(mid)], axis=1)
-        self.yaw = (self.yaw + w * dt + math.pi) % (2 * math.pi) - math.pi
-        self.xy = np.clip(self.xy, -self.limit, self.limit)
+        limit = self.limit
+        for i in range(self.n):
+            v = min(max(float(commands[i][0]), -MAX_LINEAR), MAX_LINEAR)
+            w = min(max(float(commands[i][1]), -MAX_ANGULAR), MAX_ANGULAR)
+            mid = self._yaw[i] + 0.5 * w * dt
+            self._x[i] = min(max(self._x[i] + dt * v * math.cos(mid), -limit), limit)
+            self._y[i] = min(max(self._y[i] + dt * v * math.sin(mid), -limit), limit)
+            self._yaw[i] = (self._yaw[i] + w * dt + math.pi) % (2 * math.pi) - math.pi
+            self._v[i], self._w[i] = v, w
         self._separate()
-        self.vel = np.stack([v, w], axis=1)
 
     def _separate(self) -> None:
-        contact = 2 * self.radius
+        contact, limit = 2 * self.radius, self.limit
+        x, y = self._x, self._y
         for _ in range(4):  # a few passes settle chains of contacts
             moved = False
             for i in range(self.n):
                 for j in range(i + 1, self.n):
-                    gap = self.xy[j] - self.xy[i]
-                    dist = float(np.hypot(*gap))
+                    dx, dy = x[j] - x[i], y[j] - y[i]
+                    dist = math.hypot(dx, dy)
                     if dist >= contact:
                         continue
-                    direction = gap / dist if dist > 1e-9 else np.array([1.0, 0.0])
-                    push = 0.5 * (contact - dist) * direction
-                    self.xy[i] -= push
-                    self.xy[j] += push
+                    ux, uy = (dx / dist, dy / dist) if dist > 1e-9 else (1.0, 0.0)
+                    push = 0.5 * (contact - dist)
+                    x[i], y[i] = x[i] - push * ux, y[i] - push * uy
+                    x[j], y[j] = x[j] + push * ux, y[j] + push * uy
                     moved = True
-            self.xy = np.clip(self.xy, -self.limit, self.limit)
+            for k in range(self.n):
+                x[k] = min(max(x[k], -limit), limit)
+                y[k] = min(max(y[k], -limit), limit)
             if not moved:
                 return
 
     def pose(self, i: int) -> Pose:
         """Robot ``i``'s pose and the velocities applied in the last commit."""
-        return Pose(
-            float(self.xy[i, 0]),
-            float(self.xy[i, 1]),
-            float(self.yaw[i]),
-            float(self.vel[i, 0]),
-            float(self.vel[i, 1]),
-        )
+        return Pose(self._x[i], self._y[i], self._yaw[i], self._v[i], self._w[i])

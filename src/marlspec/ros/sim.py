@@ -108,7 +108,7 @@ class SimNode:
         self._arena = Arena(config.robots, config.arena_size)
         self._arena.reset(np.random.default_rng(config.seed))
         self._pending: list[list[tuple[int, float, float]]] = [[] for _ in self._names]
-        self._applied = np.zeros((config.robots, 2))
+        self._applied = [(0.0, 0.0)] * config.robots
         self._floor = 0
         self._next_tick = 0.0
         self._cond = threading.Condition()
@@ -190,7 +190,7 @@ class SimNode:
         with self._cond:
             self._arena.reset(np.random.default_rng(None if seed < 0 else seed))
             self._pending = [[] for _ in self._names]
-            self._applied = np.zeros((self.config.robots, 2))
+            self._applied = [(0.0, 0.0)] * self.config.robots
             self.commit += 1
             self._floor = self.commit
             commit = self.commit
@@ -272,7 +272,7 @@ class SimNode:
         if self.config.faults.backwards_at == commit:
             self._publish(commit - 3, poses[:1])
 
-    def _take_commands(self, commit: int) -> np.ndarray:
+    def _take_commands(self, commit: int) -> list[tuple[float, float]]:
         """Each robot's newest command whose target has come (older ones are dropped)."""
         for i, pending in enumerate(self._pending):
             due = [c for c in pending if c[0] <= commit]
@@ -280,7 +280,7 @@ class SimNode:
                 _, v, w = due[-1]
                 self._applied[i] = (v, w)
                 self._pending[i] = [c for c in pending if c[0] > commit]
-        return self._applied.copy()
+        return list(self._applied)
 
     def _publish(self, commit: int, poses: Sequence[Pose]) -> None:
         with self._publish_lock:  # the reset callback and the tick thread share the messages
