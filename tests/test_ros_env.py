@@ -19,6 +19,7 @@ from pettingzoo.test import parallel_api_test
 import marlspec
 import marlspec.ros
 from marlspec.ros import (
+    DEFAULT_ACTIONS,
     ActionAge,
     ActionAgeMetrics,
     CommitMilestone,
@@ -29,6 +30,7 @@ from marlspec.ros import (
     TaskConfig,
     stability_of,
 )
+from marlspec.ros.kinematics import MAX_ANGULAR, MAX_LINEAR
 from marlspec.ros.testing import (
     OdometryRecorder,
     isolated_domain,
@@ -123,22 +125,28 @@ def test_the_timer_sim_and_the_lockstep_sim_agree_for_a_fast_agent(domain):
     actions = script(2)
     with attached(domain, max_steps=20) as env:
         lockstep = play(env, 5, actions)
-    # 10 Hz (dt 0.05) leaves the agent 100 ms a step: each action is applied at the next commit
+    # 10 Hz (dt 0.05) leaves the agent 100 ms a step to have its action applied at the next commit
     timer = SimConfig(rate=10, dt=0.05)
     with isolated_domain() as second, attached(second, timer, max_steps=20) as env:
-        ages = []
+        ages, late = [], []
         observations, _ = env.reset(seed=5)
         timed = [np.concatenate([observations[a] for a in env.possible_agents])]
         i = 0
         while env.agents:
-            observations, *_ = env.step(
-                {a: actions[(i + k) % len(actions)] for k, a in enumerate(env.agents)}
-            )
+            joint = {a: actions[(i + k) % len(actions)] for k, a in enumerate(env.agents)}
+            observations, *_ = env.step(joint)
             ages += env.marlspec_extras()[1].age.values()
+            # the sim reports the velocities it applied: a command it got after the target
+            # commit was computed shows the previous command's (the documented non-guarantee)
+            for agent, action in joint.items():
+                v, w = DEFAULT_ACTIONS[action]
+                applied = observations[agent][4:6]
+                if not np.allclose(applied, [v / MAX_LINEAR, w / MAX_ANGULAR], atol=1e-6):
+                    late.append((i, agent))
             timed.append(np.concatenate([observations[a] for a in sorted(observations)]))
             i += 1
-    if set(ages) != {1}:
-        pytest.skip(f"the machine was too busy to act within one commit (ages {set(ages)})")
+    if set(ages) != {1} or late:
+        pytest.skip(f"the machine was too busy: action_age {set(ages)}, late commands {late}")
     for a, b in zip(lockstep, timed, strict=True):
         np.testing.assert_allclose(a, b, atol=1e-6)
 

@@ -160,18 +160,17 @@ def _write(path: str, text: str) -> None:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from marlspec.conformance.check import check_env, replay_reproducer
+    from marlspec.conformance.check import check_env, replay_reproducers
     from marlspec.conformance.render import render_check_details
     from marlspec.conformance.script import Reproducer, load_reproducers, save_reproducers
 
     quiet = args.json == "-"
     console = stderr_console()
     if args.replay_repro:
-        reports = [
-            replay_reproducer(r, timeout=args.timeout) for r in load_reproducers(args.replay_repro)
-        ]
-        codes = [_emit(report, args.json, args.junit) for report in reports]
-        return max(codes, default=ExitCode.OK)
+        report = replay_reproducers(
+            load_reproducers(args.replay_repro), timeout=args.timeout, strict=args.strict or None
+        )
+        return _emit(report, args.json, args.junit)
     with _progress(console, enabled=not quiet and console.is_terminal) as note:
         report = check_env(
             args.target,
