@@ -12,7 +12,7 @@ Known genuine findings (confirmed by hand, see ``docs/findings.md``) are in ``KN
 the script exits 1 when a verdict differs from the expected one (a correct env must pass, an env
 with a known bug must fail with exactly its clause), 0 otherwise.
 
-Run (about 20 minutes on 2 cores with the quick profile, most of it pistonball):
+Run (with ``--jobs 2`` on 2 busy cores, about 10 minutes; pistonball alone takes 2.5 minutes):
 
     .venv/bin/python scripts/check_pettingzoo.py
     .venv/bin/python scripts/check_pettingzoo.py --jobs 2 classic    # one family, two at a time
@@ -46,6 +46,9 @@ KNOWN_FINDINGS: dict[str, str] = {
     "pettingzoo.sisl.multiwalker_v9": "EXC-1",
 }
 """Envs with a genuine bug (``docs/findings.md``) and the one MUST clause they fail."""
+
+MARLSPEC_BUGS: dict[str, str] = {}
+"""Correct envs marlspec cannot check yet: their row is wrong until marlspec is fixed."""
 
 
 def pettingzoo_envs(families: tuple[str, ...] = FAMILIES) -> list[str]:
@@ -173,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         "--jobs", type=int, default=1, help="checks at a time (1 keeps the timings clean)"
     )
     parser.add_argument(
-        "--limit", type=float, default=3600.0, help="wall-time bound per env, seconds"
+        "--limit", type=float, default=1800.0, help="wall-time bound per env, seconds"
     )
     args = parser.parse_args(argv)
     modules = [
@@ -201,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows:
         if row.note:
             print(f"{row.module}: {row.note}")
+        if not row.as_expected and row.module in MARLSPEC_BUGS:
+            print(f"{row.module}: {MARLSPEC_BUGS[row.module]}")
     print(f"total wall time {time.perf_counter() - started:.1f} s")
     return 0 if all(r.as_expected for r in rows) else 1
 

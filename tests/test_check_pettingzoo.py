@@ -53,10 +53,11 @@ pytestmark = [
 SMALL = Profile(examples=2, episodes=2, max_steps=200, drawn_steps=8, det_episodes=1)
 
 SLOW: dict[str, str] = {
-    "pettingzoo.butterfly.pistonball_v6": "20 agents with (457, 120, 3) image observations, "
-    "about 0.1 s a step through the checker: minutes even with the small profile",
-    "pettingzoo.sisl.pursuit_v5": "8 pursuers, 500-step episodes with 147-value observations: "
-    "about 50 s with the small profile on 2 cores",
+    "pettingzoo.butterfly.pistonball_v6": "20 agents with (457, 120, 3) image observations: "
+    "43 s with the small profile (pass), and the quick profile never ends (a marlspec bug, "
+    "test_the_quick_profile_finishes_on_a_correct_env_with_many_agents)",
+    "pettingzoo.sisl.pursuit_v5": "8 pursuers, 500-step episodes: 50 s with the small profile "
+    "(pass), 173 s with the quick one, on 2 busy cores",
 }
 """Left to ``scripts/check_pettingzoo.py`` (quick profile), so that this file stays short."""
 
@@ -279,3 +280,61 @@ def test_a_game_without_randomness_is_not_warned_that_seeds_do_not_matter():
     report = check_env("pettingzoo.classic.tictactoe_v3", profile=tiny, seed=0, strict=True)
     assert "DET-3" not in {f.clause for f in report.findings}
     assert report.verdict == "pass"
+
+
+MANY_AGENTS = '''
+import functools
+import numpy as np
+from gymnasium import spaces
+from pettingzoo.utils.env import ParallelEnv
+
+
+class ManyAgents(ParallelEnv):
+    """Correct: 40 agents with a Box(1,) action each, all truncated after 30 steps."""
+
+    metadata = {"name": "many_agents_v0"}
+
+    def __init__(self):
+        self.possible_agents = [f"a{i}" for i in range(40)]
+        self.agents = []
+        self.t = 0
+
+    @functools.cache
+    def observation_space(self, agent):
+        return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+
+    @functools.cache
+    def action_space(self, agent):
+        return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+
+    def reset(self, seed=None, options=None):
+        self.rng = np.random.default_rng(seed)
+        self.agents, self.t = list(self.possible_agents), 0
+        obs = {a: self.rng.uniform(-1, 1, 1).astype(np.float32) for a in self.agents}
+        return obs, {a: {} for a in self.agents}
+
+    def step(self, actions):
+        if not self.agents:
+            raise RuntimeError("step() before reset()")
+        self.t += 1
+        obs = {a: np.asarray(actions[a], np.float32) for a in self.agents}
+        truncs = dict.fromkeys(self.agents, self.t >= 30)
+        self.agents = [] if self.t >= 30 else self.agents
+        return obs, dict.fromkeys(obs, 0.0), dict.fromkeys(obs, False), truncs, {a: {} for a in obs}
+'''
+
+
+def test_the_quick_profile_finishes_on_a_correct_env_with_many_agents(tmp_path):
+    env_file = tmp_path / "many_agents.py"
+    env_file.write_text(MANY_AGENTS)
+    out = tmp_path / "report.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "marlspec", "check", f"{env_file}:ManyAgents", "--json", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,  # the drawn-scalar budget keeps it to seconds
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(out.read_text())["verdict"] == "pass"

@@ -177,13 +177,30 @@ class _Watcher(Callback):
             seen.add(_Coverage.EPISODE_END)
 
 
+def _scalars(space: Any) -> int:
+    """How many scalars one action of ``space`` takes to draw."""
+    from gymnasium import spaces as gym_spaces
+
+    if isinstance(space, gym_spaces.Discrete):
+        return 1
+    try:
+        return max(1, int(gym_spaces.flatdim(space)))
+    except Exception:  # a space gymnasium cannot flatten: count it as one seeded draw
+        return 1
+
+
 class _DrawingAgent:
     """Acts with actions Hypothesis draws (first ``drawn`` steps of an episode), then with
     seeded random actions; masks in observations or infos are honoured."""
 
+    budget = 512
+    """Scalars drawn from Hypothesis per run at most: many agents would otherwise overrun one
+    Hypothesis example (each run discarded mid-episode, the check never ending)."""
+
     def __init__(self, data: st.DataObject | None, drawn: int, seed: int) -> None:
         self._data = data
         self._drawn = drawn
+        self._left = self.budget
         self._rng = random.Random(seed)  # noqa: S311 - reproducible actions, not secrets
         self.episodes: list[list[dict[AgentId, Any]]] = []
         """Every joint action given, per episode (a failed step's included)."""
@@ -196,7 +213,9 @@ class _DrawingAgent:
         for agent in request.agents:
             space = request.action_spaces[agent]
             mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
-            if self._data is not None and request.step < self._drawn:
+            size = _scalars(space)
+            if self._data is not None and request.step < self._drawn and size <= self._left:
+                self._left -= size
                 actions[agent] = self._data.draw(action_strategy(space, mask))
             else:
                 actions[agent] = fallback_action(space, self._rng.getrandbits(32), mask)
