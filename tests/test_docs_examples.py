@@ -115,7 +115,7 @@ def test_the_docs_have_python_examples():
     ],
 )
 def test_each_python_block_in_the_docs_is_verbatim_in_an_example(doc, number, code):
-    sources = [path.read_text("utf-8") for path in example_files()]
+    sources = [path.read_text("utf-8") for path in sorted(EXAMPLES.rglob("*.py"))]
     assert any(code in source for source in sources), (
         f"python block {number} of docs/{doc} is not in any examples/*.py file"
     )

@@ -81,7 +81,20 @@ agents:
         ("[recorded]\nnamespaces = '/x'\n", "unknown key(s) 'namespaces'"),
         (
             "[step]\nrule = 'sometimes'\n" + OBSERVATION,
-            "rule must be one of commit, driver, period",
+            "rule must be one of commit, driver, period, target",
+        ),
+        (
+            "[step]\nrule = 'target'\ntopic = '/cmd'\n" + OBSERVATION,
+            "the target rule needs period = seconds > 0",
+        ),
+        (
+            "[step]\nrule = 'target'\ntopic = '/cmd'\nperiod = 0.05\nstamp = 'header..stamp'\n"
+            + OBSERVATION,
+            "stamp must be a field path",
+        ),
+        (
+            "[step]\nrule = 'target'\nperiod = 0.05\n" + OBSERVATION,
+            "topic must be a topic name",
         ),
         (
             "[step]\nrule = 'period'\n" + OBSERVATION,

@@ -11,6 +11,7 @@ from pettingzoo.test import parallel_api_test
 from replay_bags import (
     COMMIT_MAPPING,
     ODOMETRY_MAPPING,
+    T,
     commit_bag,
     float64,
     pose2d,
@@ -303,3 +304,148 @@ def test_a_reward_function_target_is_called_per_step(tmp_path, odometry_bag):
     env.reset()
     _, rewards, *_ = env.step({"robot": np.zeros(2)})
     assert rewards["robot"] == pytest.approx(0.2)
+
+
+def _stamp(commit: int, period_ns: int = 50_000_000):
+    ns = commit * period_ns
+    return T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _header(commit: int):
+    return T["std_msgs/msg/Header"](stamp=_stamp(commit), frame_id="odom")
+
+
+def _vector(x: float = 0.0):
+    return T["geometry_msgs/msg/Vector3"](x=x, y=0.0, z=0.0)
+
+
+def _odom(commit: int, x: float):
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=x, y=0.0, z=0.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+    )
+    covariance = np.zeros(36, dtype=np.float64)
+    return T["nav_msgs/msg/Odometry"](
+        header=_header(commit),
+        child_frame_id="base_footprint",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=covariance),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=_vector(), angular=_vector()),
+            covariance=covariance,
+        ),
+    )
+
+
+def _command(target: int, v: float):
+    return T["geometry_msgs/msg/TwistStamped"](
+        header=_header(target),
+        twist=T["geometry_msgs/msg/Twist"](linear=_vector(v), angular=_vector()),
+    )
+
+
+TARGET_MAPPING = """
+[step]
+rule = "target"
+topic = "/robot_0/cmd_vel"
+period = 0.05
+{agents}
+"""
+
+
+def _target_agents(robots):
+    return "".join(
+        f"[agents.{r}]\n[[agents.{r}.observation]]\ntopic = '/{r}/odom'\n"
+        "fields = ['header.stamp.sec', 'header.stamp.nanosec', 'pose.pose.position.x']\n"
+        f"[[agents.{r}.action]]\ntopic = '/{r}/cmd_vel'\nfields = ['twist.linear.x']\n"
+        for r in robots
+    )
+
+
+def test_the_target_rule_matches_every_source_by_the_commit_of_its_stamp(tmp_path):
+    """Commands stamped with their target commit drive the steps (a resend is no new step);
+    each observation is the first message of the target's commit or later, whatever its log
+    time: the connector's commit milestone, offline."""
+    messages = []
+    t = 1_000_000_000
+    for commit in range(0, 8):
+        t += 10_000_000
+        for r in ("robot_0", "robot_1"):
+            if (r, commit) == ("robot_1", 4):
+                continue  # robot_1 misses commit 4: its response to target 4 is commit 5
+            messages.append((f"/{r}/odom", "nav_msgs/msg/Odometry", t, _odom(commit, commit + 0.5)))
+        if commit in (1, 2, 3, 4, 6):
+            for r in ("robot_0", "robot_1"):
+                messages.append(
+                    (f"/{r}/cmd_vel", "geometry_msgs/msg/TwistStamped", t, _command(commit, commit))
+                )
+            if commit == 2:  # a resend of target 2, later in log time
+                messages.append(
+                    ("/robot_0/cmd_vel", "geometry_msgs/msg/TwistStamped", t + 1, _command(2, 9.0))
+                )
+    bag = write_bag(tmp_path / "target", sorted(messages, key=lambda m: m[2]))
+    mapping = tmp_path / "m.toml"
+    mapping.write_text(
+        TARGET_MAPPING.format(agents=_target_agents(("robot_0", "robot_1"))), encoding="utf-8"
+    )
+    env = RosbagReplayEnv(bag, mapping)
+    seen = []
+
+    class Probe:
+        def after_step(self, data):
+            seen.append(data)
+
+    summary = Trainer(env, LoggedActionAgent(env), [Probe()]).run(env.num_episodes, seed=0)
+    assert summary.ok
+    assert env.findings == ()
+    # boundaries: targets 1, 2, 3, 4, 6 (the resend of 2 is not one)
+    assert [d.extras[BagStep].commit for d in seen] == [2, 3, 4, 6]
+
+    def commit_of(obs):
+        return (int(obs[0]) * 1_000_000_000 + int(obs[1])) // 50_000_000
+
+    assert [commit_of(d.observations["robot_0"]) for d in seen] == [1, 2, 3, 4]
+    assert [commit_of(d.next_observations["robot_1"]) for d in seen] == [2, 3, 5, 6]
+    assert [d.next_observations["robot_1"][2] for d in seen] == [2.5, 3.5, 5.5, 6.5]
+    # the logged action of a step is the command for its target (the first one sent)
+    assert [d.actions["robot_0"].tolist() for d in seen] == [[2.0], [3.0], [4.0], [6.0]]
+
+
+def test_the_target_rule_reports_commits_that_go_back(tmp_path):
+    messages = []
+    for k, commit in enumerate((1, 2, 3, 2, 4, 5)):
+        t = 1_000_000_000 + k * 10_000_000
+        messages.append(("/robot_0/odom", "nav_msgs/msg/Odometry", t, _odom(commit, commit)))
+        messages.append(
+            ("/robot_0/cmd_vel", "geometry_msgs/msg/TwistStamped", t, _command(commit, commit))
+        )
+    bag = write_bag(tmp_path / "back", messages)
+    mapping = tmp_path / "m.toml"
+    mapping.write_text(TARGET_MAPPING.format(agents=_target_agents(("robot_0",))), encoding="utf-8")
+    env = RosbagReplayEnv(bag, mapping)
+    assert {f.clause for f in env.findings} == {"BAG-5"}
+    messages = [f.message for f in env.findings]
+    assert any("target commit on /robot_0/cmd_vel goes back to 2" in m for m in messages)
+    assert env.num_steps == 4  # targets 1, 2, 3, 4, 5: the late 2 is skipped
+
+
+def test_the_target_rule_needs_a_stamp_on_every_topic(tmp_path, capsys):
+    messages = [
+        ("/robot_0/odom", "geometry_msgs/msg/Pose2D", 1_000 + k, pose2d(k, 0)) for k in range(3)
+    ] + [
+        ("/robot_0/cmd_vel", "geometry_msgs/msg/TwistStamped", 2_000 + k, _command(k, k))
+        for k in range(3)
+    ]
+    bag = write_bag(tmp_path / "nostamp", messages)
+    mapping = tmp_path / "m.toml"
+    mapping.write_text(
+        "[step]\nrule='target'\ntopic='/robot_0/cmd_vel'\nperiod=0.05\n[agents.robot_0]\n"
+        "[[agents.robot_0.observation]]\ntopic='/robot_0/odom'\nfields=['x']\n",
+        encoding="utf-8",
+    )
+    code = main(["replay", str(bag), "--mapping", str(mapping), "--json", "-"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == 1
+    messages = [f["message"] for f in report["violations"] if f["clause"] == "BAG-2"]
+    assert len(messages) == 1, messages
+    assert "target rule commit stamp: /robot_0/odom" in messages[0]
+    assert "no field 'header'" in messages[0]

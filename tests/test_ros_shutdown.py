@@ -175,3 +175,25 @@ def test_marlspec_sim_rejects_bad_options_in_one_line():
     )
     assert out.returncode == 2
     assert out.stderr.strip() == "marlspec sim: robots must be >= 1, got 0"
+
+
+def test_a_script_that_never_closes_its_env_still_exits_cleanly():
+    """A Trainer used without ``with`` never closes the env its factory built; the connector
+    closes it at interpreter exit (a spinning executor there used to abort: exit code 134)."""
+    with isolated_domain():
+        code = textwrap.dedent(
+            """
+            from marlspec import RandomAgent, Trainer
+            from marlspec.ros import SimConfig, embedded_env
+            trainer = Trainer(
+                lambda: embedded_env(SimConfig(robots=2, rate=0), max_steps=3), RandomAgent(0)
+            )
+            print(trainer.run(1, seed=0).ok, flush=True)
+            """
+        )
+        done = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=50, check=False
+        )
+    assert done.stdout.strip() == "True", done.stderr[-2000:]
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "terminate called" not in done.stderr

@@ -52,6 +52,10 @@ class StepRule(enum.StrEnum):
     """Every message on a driver topic (a sensor that paces the robot, such as ``/odom``)."""
     PERIOD = "period"
     """A fixed period of log time, from the first replayed message on."""
+    TARGET = "target"
+    """Every new target commit on an action topic whose messages are stamped with the commit
+    they are meant for (the ROS 2 connector's commands); every source is then matched by the
+    commit of its own stamp, not by log time (the commit milestone rule)."""
 
 
 class RewardFunction(enum.StrEnum):
@@ -109,13 +113,17 @@ class StepBoundary:
         rule: commit topic, driver topic, or fixed period.
         topic: the commit or driver topic.
         field: the commit index field (commit rule only; optional).
-        period_ns: the period in nanoseconds of log time (period rule only).
+        period_ns: the period in nanoseconds of log time (period rule), or of one commit in
+            stamp time (target rule: ``commit = floor(stamp / period)``).
+        stamp: the ``builtin_interfaces/Time`` field every topic of a target-rule mapping
+            carries its commit in (target rule only).
     """
 
     rule: StepRule
     topic: str | None = None
     field: str | None = None
     period_ns: int | None = None
+    stamp: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -339,11 +347,21 @@ def _step(table: _Table | None, source: str) -> StepBoundary:
     except ValueError:
         rules = ", ".join(r.value for r in StepRule)
         raise table.fail(f"rule must be one of {rules}, got {rule_text!r}") from None
-    if rule is StepRule.PERIOD:
+    if rule in (StepRule.PERIOD, StepRule.TARGET):
         period = table.get("period")
         if isinstance(period, bool) or not isinstance(period, int | float) or period <= 0:
-            raise table.fail(f"the period rule needs period = seconds > 0, got {period!r}")
-        boundary = StepBoundary(rule, period_ns=round(period * 1e9))
+            raise table.fail(f"the {rule} rule needs period = seconds > 0, got {period!r}")
+        if round(period * 1e9) < 1:
+            raise table.fail(f"period must be at least 1 ns, got {period!r}")
+        if rule is StepRule.PERIOD:
+            boundary = StepBoundary(rule, period_ns=round(period * 1e9))
+        else:
+            boundary = StepBoundary(
+                rule,
+                topic=table.topic("topic"),
+                period_ns=round(period * 1e9),
+                stamp=table.path("stamp", table.get("stamp", "header.stamp")),
+            )
     else:
         topic = table.topic("topic")
         field_path = (

@@ -19,7 +19,7 @@ import dataclasses
 import os
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -98,7 +98,13 @@ class RawTopicSink(Protocol):
         rihs01: str | None = None,
         qos: Sequence[Any] = (),
     ) -> None:
-        """Declare a topic before its first message (definition from the typestore if None)."""
+        """Declare a topic before its first message (definition from the typestore if None).
+
+        ``qos`` holds the offered QoS profiles, each a rosbags ``Qos`` or a mapping with
+        ``reliability`` (``reliable``/``best_effort``), ``durability``
+        (``volatile``/``transient_local``) and ``depth``; the bag's metadata lists them as
+        ``ros2 bag record`` does.
+        """
         ...
 
     def write_raw(self, topic: str, log_time_ns: int, data: bytes) -> None:
@@ -108,6 +114,39 @@ class RawTopicSink(Protocol):
     def now(self) -> int:
         """The recorder's clock in ns (use it for ``log_time_ns`` to interleave correctly)."""
         ...
+
+
+def _qos(item: Any, topic: str) -> Any:
+    """A rosbags ``Qos`` from a ``Qos`` or a ``{reliability, durability, depth}`` mapping."""
+    if not isinstance(item, Mapping):
+        return item
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+
+    try:
+        reliability = QosReliability[str(item.get("reliability", "reliable")).upper()]
+        durability = QosDurability[str(item.get("durability", "volatile")).upper()]
+        depth = int(item.get("depth", 10))
+    except (KeyError, TypeError, ValueError) as err:
+        raise ReplayError(f"topic {topic}: unknown QoS {dict(item)!r}") from err
+    zero = QosTime(0, 0)
+    return Qos(
+        QosHistory.KEEP_LAST,
+        depth,
+        reliability,
+        durability,
+        zero,
+        zero,
+        QosLiveliness.AUTOMATIC,
+        zero,
+        False,
+    )
 
 
 def _event_line(data: Any) -> str:
@@ -212,6 +251,7 @@ class BagRecorder(Callback):
             rihs01 = rihs01 or self._typestore.hash_rihs01(msgtype)
         from rosbags.rosbag2.metadata import dump_qos_v9
 
+        qos = [_qos(item, topic) for item in qos]
         qos_metadata = [dict(q) for q in dump_qos_v9(list(qos))]
         qos_text = dump_flow(qos_metadata)
         self._topics[topic] = TopicSpec(msgtype, msgdef, rihs01, tuple(qos), qos_text, qos_metadata)
@@ -245,8 +285,10 @@ class BagRecorder(Callback):
             self._pending.append((topic, int(log_time_ns), bytes(data)))
 
     def now(self) -> int:
-        """The recorder's clock (ns)."""
-        return int(self._clock())
+        """The recorder's clock (ns), strictly increasing across every record and raw message
+        (so the messages of one topic replay in the order they were handed over)."""
+        with self._lock:
+            return self._stamp()
 
     # -- records -----------------------------------------------------------------------------
 

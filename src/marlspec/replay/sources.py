@@ -112,6 +112,14 @@ def check_sources(
     step = mapping.step
     if step.rule is StepRule.COMMIT and step.topic is not None and step.field is not None:
         need(step.topic, step.field, "step commit index", integer=True)
+    if step.rule is StepRule.TARGET:  # every topic is matched by the commit of its stamp
+        stamp = step.stamp or "header.stamp"
+        for topic in topics:
+            for part in ("sec", "nanosec"):
+                before = len(findings)
+                need(topic, f"{stamp}.{part}", "target rule commit stamp", integer=True)
+                if len(findings) > before:
+                    break  # one finding per topic
     return resolved, findings
 
 

@@ -14,6 +14,14 @@ The rules (``docs/replay.md`` says the same for users):
 - **Start.** The replay starts at the first boundary at which every observation source has a
   value and by whose next boundary every action source has one; it needs at least one step
   after it (BAG-4).
+- **Target rule.** Every message of the step topic whose stamp commit (``floor(stamp /
+  period)``) is above every earlier one is a boundary (an equal one is a resend; a lower one is
+  BAG-5). Sources are matched by commit instead of log time: a source's value at a boundary of
+  commit ``c`` is its first message with commit ``>= c`` (the connector's response); its
+  messages whose commit is below an earlier one are skipped (BAG-5). Observation ``t`` and the
+  logged action of step ``t`` are read at boundaries ``t`` and ``t + 1`` as above; a reward
+  field sums the messages of commits after boundary ``t`` up to boundary ``t + 1``. The replay
+  starts at the first boundary and ends at the last one every source has reached.
 - **Episodes.** One for the bag, or ``[episode] steps = N`` per episode. The last step of every
   episode truncates every agent (the log goes on or ends; the MDP did not terminate).
 """
@@ -190,6 +198,69 @@ def _boundaries(
     return keys, times, commits, False
 
 
+def _stamp_commits(rows: Floats, period_ns: int) -> Ints:
+    """``floor(stamp / period)`` of ``(sec, nanosec)`` rows, in exact integer arithmetic."""
+    ns = rows[:, 0].astype(np.int64) * 1_000_000_000 + rows[:, 1].astype(np.int64)
+    return np.asarray(ns // period_ns, dtype=np.int64)
+
+
+def _stamp_paths(mapping: TopicMapping) -> tuple[str, str]:
+    stamp = mapping.step.stamp or "header.stamp"
+    return f"{stamp}.sec", f"{stamp}.nanosec"
+
+
+def _commit_series(
+    mapping: TopicMapping,
+    decoded: Decoded,
+    source: FieldSource,
+    resolved: Mapping[tuple[str, str], FieldInfo],
+    found: list[Finding],
+) -> Series:
+    """A source keyed by the commit of each message's stamp (target rule), messages whose
+    commit is below an earlier one on the topic skipped (one BAG-5 finding per topic)."""
+    raw = series(decoded, source, (*_stamp_paths(mapping), *source.fields), resolved, False)
+    commits = _stamp_commits(raw.rows, mapping.step.period_ns or 1)
+    if len(commits) == 0:
+        return Series(commits, raw.rows[:, 2:])
+    keep = commits >= np.maximum.accumulate(commits)
+    if not keep.all():
+        first = int(np.argmin(keep))
+        found.append(
+            Finding(
+                "BAG-5",
+                f"commit of {source.topic} goes back to {commits[first]} after "
+                f"{commits[:first].max()}; {int((~keep).sum())} such message(s) skipped",
+            )
+        )
+    return Series(commits[keep], np.ascontiguousarray(raw.rows[keep, 2:]))
+
+
+def _target_boundaries(
+    mapping: TopicMapping,
+    decoded: Decoded,
+    resolved: Mapping[tuple[str, str], FieldInfo],
+    found: list[Finding],
+) -> tuple[Ints, Ints]:
+    """``(commits, log times)`` of the target rule's boundaries: each new commit of the step
+    topic (a repeated commit is a resend, not a step)."""
+    topic = mapping.step.topic or ""
+    raw = series(decoded, FieldSource(topic, ()), _stamp_paths(mapping), resolved, True)
+    commits = _stamp_commits(raw.rows, mapping.step.period_ns or 1)
+    if len(commits) == 0:
+        return commits, raw.keys
+    before = np.concatenate(([np.iinfo(np.int64).min], np.maximum.accumulate(commits)[:-1]))
+    new = commits > before
+    for i in np.flatnonzero(commits < before)[:100]:
+        found.append(
+            Finding(
+                "BAG-5",
+                f"target commit on {topic} goes back to {commits[i]} after {before[i]} at log "
+                f"time {raw.keys[i]} ns; target commits must not decrease",
+            )
+        )
+    return commits[new], raw.keys[new]
+
+
 def _commit_findings(commits: Ints, times: Ints, topic: str) -> list[Finding]:
     found: list[Finding] = []
     if len(commits) < 2:
@@ -280,52 +351,71 @@ def _sample(
     resolved: Mapping[tuple[str, str], FieldInfo],
     keys: Ints,
     by_time: bool,
-) -> tuple[dict[AgentId, _Sampled], int]:
-    """Every agent's sources sampled at the boundaries, and the first boundary with them all."""
+    found: list[Finding],
+) -> tuple[dict[AgentId, _Sampled], int, int]:
+    """Every agent's sources sampled at the boundaries, and the range of boundaries
+    ``[start, end)`` at which they all have a value."""
+    target = mapping.step.rule is StepRule.TARGET
     sampled: dict[AgentId, _Sampled] = {}
-    start = 0
+    start, end = 0, len(keys)
+
+    def values_of(source: FieldSource) -> Series:
+        if target:
+            return _commit_series(mapping, decoded, source, resolved, found)
+        return series(decoded, source, source.fields, resolved, by_time)
+
     for agent in mapping.agents:
         kinds: list[list[tuple[Series, Ints]]] = []
         for lag, sources in ((0, agent.observation), (1, agent.action)):
             kind: list[tuple[Series, Ints]] = []
             for source in sources:
-                values = series(decoded, source, source.fields, resolved, by_time)
+                values = values_of(source)
                 if len(values.keys) == 0:
                     raise _no_step(
                         f"{agent.name}: no message on {source.topic} gives "
                         f"{', '.join(source.fields)}"
                         + (" and matches the where conditions" if source.where else "")
                     )
-                idx = np.searchsorted(values.keys, keys, side="right") - 1
-                have = idx >= 0
-                # an action is sampled at the end of its step: it must exist one boundary later
-                first = int(np.argmax(have)) - lag if have.any() else len(keys)
-                start = max(start, first)
+                if target:  # the first message of the boundary's commit or later
+                    idx = np.searchsorted(values.keys, keys, side="left")
+                    end = min(end, int(np.count_nonzero(idx < len(values.keys))))
+                    idx = np.minimum(idx, len(values.keys) - 1)
+                else:  # sample and hold: the latest message at or before the boundary
+                    idx = np.searchsorted(values.keys, keys, side="right") - 1
+                    have = idx >= 0
+                    # an action is sampled at the end of its step: it must exist one boundary on
+                    first = int(np.argmax(have)) - lag if have.any() else len(keys)
+                    start = max(start, first)
                 kind.append((values, idx))
             kinds.append(kind)
         reward = agent.reward
         reward_series = None
         if reward.topic is not None and reward.field is not None:
             only = FieldSource(reward.topic, (reward.field,))
-            reward_series = series(decoded, only, only.fields, resolved, by_time)
+            reward_series = values_of(only)
         sampled[agent.name] = _Sampled(kinds[0], kinds[1], reward_series)
-    return sampled, start
+    return sampled, start, end
 
 
 def _frames(
-    mapping: TopicMapping, sampled: Mapping[AgentId, _Sampled], keys: Ints, start: int
+    mapping: TopicMapping,
+    sampled: Mapping[AgentId, _Sampled],
+    keys: Ints,
+    start: int,
+    end: int,
 ) -> tuple[dict[AgentId, _AgentFrames], dict[AgentId, Any], dict[AgentId, Any]]:
-    """Per agent: the frames from boundary ``start`` on, the observation and action spaces."""
+    """Per agent: the frames of boundaries ``start .. end - 1``, the observation and action
+    spaces."""
     frames: dict[AgentId, _AgentFrames] = {}
     observation_spaces: dict[AgentId, Any] = {}
     action_spaces: dict[AgentId, Any] = {}
     for agent in mapping.agents:
         own = sampled[agent.name]
-        observations = np.concatenate([s.rows[i[start:]] for s, i in own.observation], axis=1)
+        observations = np.concatenate([s.rows[i[start:end]] for s, i in own.observation], axis=1)
         observations.setflags(write=False)
         actions = None
         if own.action:
-            actions = np.concatenate([s.rows[i[start + 1 :]] for s, i in own.action], axis=1)
+            actions = np.concatenate([s.rows[i[start + 1 : end]] for s, i in own.action], axis=1)
             actions.setflags(write=False)
         components = agent.reward.components
         if components is not None and max(components) >= observations.shape[1]:
@@ -362,23 +452,30 @@ def load_topic_replay(bag: Bag, mapping: TopicMapping) -> Replay:
             f"the bag has no message on the mapped topics ({', '.join(mapping.topics())})"
         )
     decoded = Decoded(bag, messages)
-    keys, times, commits, by_time = _boundaries(mapping, decoded, messages, resolved)
     loaded: list[Finding] = []
-    if commits is not None:
-        loaded += _commit_findings(commits, times, mapping.step.topic or "")
-    sampled, start = _sample(mapping, decoded, resolved, keys, by_time)
-    steps = len(keys) - start - 1
+    commits: Ints | None
+    if mapping.step.rule is StepRule.TARGET:
+        commits, times = _target_boundaries(mapping, decoded, resolved, loaded)
+        keys, by_time = commits, False
+    else:
+        keys, times, commits, by_time = _boundaries(mapping, decoded, messages, resolved)
+        if commits is not None:
+            loaded += _commit_findings(commits, times, mapping.step.topic or "")
+    sampled, start, end = _sample(mapping, decoded, resolved, keys, by_time, loaded)
+    steps = end - start - 1
     if steps < 1:
         raise _no_step(
             f"no step to replay: {len(keys)} step boundaries, of which "
-            f"{max(0, len(keys) - start)} come once every observation and action source has a "
+            f"{max(0, end - start)} come once every observation and action source has a "
             "message (two are needed for one step)"
         )
-    frames, observation_spaces, action_spaces = _frames(mapping, sampled, keys[start:], start)
+    frames, observation_spaces, action_spaces = _frames(
+        mapping, sampled, keys[start:end], start, end
+    )
     names = tuple(a.name for a in mapping.agents)
     per_episode = mapping.episode_steps or steps
-    kept_times = times[start:]
-    kept_commits = None if commits is None else commits[start:]
+    kept_times = times[start:end]
+    kept_commits = None if commits is None else commits[start:end]
     shared = _Shared(names, frames, kept_times, kept_commits)
     episodes = tuple(
         _TopicEpisode(shared, first, min(per_episode, steps - first))

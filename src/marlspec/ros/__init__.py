@@ -11,6 +11,8 @@ connector), and a missing rclpy raises one clear error ("install marlspec[ros]")
 - :class:`CommitMilestone`, :class:`ActionAge`, :class:`Stability` -- the typed extras of every
   reset and step; :class:`ActionAgeMetrics` writes them to CSV; :class:`RosValidator` checks the
   ROS clauses on them.
+- :func:`replay_mapping` -- the mapping that replays the raw topics of a run recorded with a
+  ``raw_sink`` (``docs/replay.md``).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from .env import Ros2ParallelEnv
 from .errors import CommitTimeout, RosGraphError, RosUnavailable, SimExited, SimStartError
 from .metrics import ActionAgeMetrics, ActionAgeSummary
 from .process import DomainLease, SimProcess, lease_domain
+from .recording import observation_fields, replay_mapping
 from .validate import RosValidator, ros_findings
 
 __all__ = [
@@ -74,6 +77,8 @@ __all__ = [
     "embedded_env",
     "lease_domain",
     "load_config",
+    "observation_fields",
+    "replay_mapping",
     "ros_findings",
     "stability_of",
 ]

@@ -5,19 +5,27 @@ Subscriptions turn observation messages into :class:`~marlspec.ros.task.Sample` 
 target commit; a service client resets the sim. A single executor spins on a thread of its own
 (``spin_once`` with a short timeout, in a loop with a stop flag), so the calling thread only ever
 waits on the board's condition, bounded by the steady clock, and can never deadlock with it.
+
+With a raw sink (a :class:`~marlspec.replay.RawTopicSink` such as the ``BagRecorder``), the
+bridge records the messages as ``ros2 bag record`` would see them: observations are taken by raw
+subscriptions, written to the sink in arrival order, then deserialized; each command is
+serialized once, written, then published as those bytes. What the bag holds is exactly what
+the env read and sent.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import itertools
 import math
 import os
 import threading
 import time
+import weakref
 from collections.abc import Callable, Mapping
 from operator import attrgetter
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from marlspec.checks.findings import Finding
 from marlspec.contracts.records import AgentId
@@ -30,12 +38,25 @@ from .errors import CommitTimeout, RosGraphError
 from .graph import GraphInspector
 from .task import Sample
 
+if TYPE_CHECKING:
+    from marlspec.replay.recorder import RawTopicSink
+
 __all__ = ["Bridge"]
 
 _SPIN_TIMEOUT = 0.05
 _SERVICE_POLL = 0.02
 _RETRY = 1.0
 _names = itertools.count()
+_open_bridges: weakref.WeakSet[Bridge] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_bridges() -> None:
+    """Close the bridges of envs nobody closed (a ``Trainer`` used without ``with``): an
+    executor still spinning when the interpreter ends aborts the process (exit code 134)."""
+    for bridge in list(_open_bridges):
+        with contextlib.suppress(Exception):
+            bridge.close()
 
 
 def _yaw(q: Any) -> float:
@@ -59,18 +80,29 @@ def _setter(path: str) -> Callable[[Any, float], None]:
 class Bridge:
     """Node, subscriptions, publishers, reset client and spinning thread of one connector.
 
+    Args:
+        raw_sink: records every observation received and command sent (see the module
+            docstring); ``None``: nothing is recorded.
+
     Raises:
         RosUnavailable: without rclpy or the configured interfaces.
         ValueError: for an interface name that is not ``pkg/msg/Type``.
+        ReplayError: when the sink cannot record a configured message type.
     """
 
-    def __init__(self, config: ConnectorConfig, board: CommitBoard) -> None:
+    def __init__(
+        self,
+        config: ConnectorConfig,
+        board: CommitBoard,
+        raw_sink: RawTopicSink | None = None,
+    ) -> None:
         rclpy = rclpy_module()
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
         self.config = config
         self.board = board
+        self._sink = raw_sink
         self.codec = CommitCodec.from_seconds(config.commit_period)
         self._observation_type = load_interface(config.observation_type)
         self._command_type = load_interface(config.command_type)
@@ -98,9 +130,15 @@ class Bridge:
                 r: config.topic(config.observation_topic, r) for r in board.agents
             }
             self.command_topics = {r: config.topic(config.command_topic, r) for r in board.agents}
+            if raw_sink is not None:
+                self._declare_raw_topics(raw_sink)
             self._subscriptions = [
                 self.node.create_subscription(
-                    self._observation_type, topic, self._reader(robot), self._obs_qos
+                    self._observation_type,
+                    topic,
+                    self._reader(robot, topic),
+                    self._obs_qos,
+                    raw=raw_sink is not None,
                 )
                 for robot, topic in self.observation_topics.items()
             ]
@@ -113,20 +151,7 @@ class Bridge:
                 if self._reset_type is not None
                 else None
             )
-            self._seed_client: Any = None
-            self._seed_name = ""
-            if config.seed_parameter:
-                set_parameters = load_interface("rcl_interfaces/srv/SetParameters")
-                node_name, _, parameter = config.seed_parameter.rpartition(":")
-                if not node_name or not parameter:
-                    raise ValueError(
-                        f"seed_parameter must look like '/node:parameter', got "
-                        f"{config.seed_parameter!r}"
-                    )
-                self._seed_client = self.node.create_client(
-                    set_parameters, f"{node_name}/set_parameters"
-                )
-                self._seed_name = parameter
+            self._seed_client, self._seed_name = self._seed_parameter_client()
             self._executor: Any
             if config.executor == "events":
                 self._executor = events_executor(self._context)
@@ -145,10 +170,34 @@ class Bridge:
         self._stamp_of: Callable[[Any], Any] | None = attrgetter(stamp) if stamp else None
         self._thread = threading.Thread(target=self._spin, name="marlspec-ros-spin", daemon=True)
         self._thread.start()
+        _open_bridges.add(self)
+
+    def _seed_parameter_client(self) -> tuple[Any, str]:
+        """The parameter client and parameter name the seed goes to (``None``: not sent)."""
+        seed_parameter = self.config.seed_parameter
+        if not seed_parameter:
+            return None, ""
+        set_parameters = load_interface("rcl_interfaces/srv/SetParameters")
+        node_name, _, parameter = seed_parameter.rpartition(":")
+        if not node_name or not parameter:
+            raise ValueError(
+                f"seed_parameter must look like '/node:parameter', got {seed_parameter!r}"
+            )
+        return self.node.create_client(set_parameters, f"{node_name}/set_parameters"), parameter
+
+    def _declare_raw_topics(self, sink: RawTopicSink) -> None:
+        config = self.config
+        for topics, msgtype, qos in (
+            (self.observation_topics, config.observation_type, config.observation_qos),
+            (self.command_topics, config.command_type, config.command_qos),
+        ):
+            offered = {"reliability": qos.reliability, "durability": qos.durability}
+            for topic in topics.values():
+                sink.add_topic(topic, msgtype, qos=[{**offered, "depth": qos.depth}])
 
     # -- receiving -----------------------------------------------------------------------
 
-    def _reader(self, robot: AgentId) -> Callable[[Any], None]:
+    def _reader(self, robot: AgentId, topic: str) -> Callable[[Any], None]:
         fields = self.config.observation_fields
         stamp_of, x_of, y_of = attrgetter(fields.stamp), attrgetter(fields.x), attrgetter(fields.y)
         q_of, v_of, w_of = (
@@ -172,7 +221,18 @@ class Bridge:
                 ),
             )
 
-        return on_observation
+        sink = self._sink
+        if sink is None:
+            return on_observation
+        from rclpy.serialization import deserialize_message
+
+        write, now, kind = sink.write_raw, sink.now, self._observation_type
+
+        def on_raw(data: bytes) -> None:
+            write(topic, now(), data)
+            on_observation(deserialize_message(data, kind))
+
+        return on_raw
 
     def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException
@@ -191,8 +251,11 @@ class Bridge:
 
     def publish(self, commands: Mapping[AgentId, tuple[float, float]], target: int) -> None:
         """Publish each robot's ``(linear, angular)`` command stamped with ``target``."""
+        from rclpy.serialization import serialize_message
+
         sec, nanosec = self.codec.stamp(target)
         set_linear, set_angular = self._setters
+        sink = self._sink
         with self._lock:  # publish() serialises the message: one reused message per robot
             if self._closed:
                 return
@@ -203,7 +266,12 @@ class Bridge:
                     stamp.sec, stamp.nanosec = sec, nanosec
                 set_linear(message, float(linear))
                 set_angular(message, float(angular))
-                self._publishers[robot].publish(message)
+                if sink is None:
+                    self._publishers[robot].publish(message)
+                else:
+                    data = serialize_message(message)
+                    sink.write_raw(self.command_topics[robot], sink.now(), data)
+                    self._publishers[robot].publish(data)
 
     def _call(self, client: Any, request: Any, deadline: float) -> Any:
         """Call a service and wait for its answer until ``deadline`` (``None``: no answer).

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 from .config import SimConfig, TaskConfig
 from .env import Ros2ParallelEnv
 from .process import SimProcess, lease_domain
+
+if TYPE_CHECKING:
+    from marlspec.replay.recorder import RawTopicSink
 
 __all__ = ["DEMO_MAX_STEPS", "DEMO_SIM", "demo_env", "embedded_env"]
 
@@ -16,11 +20,18 @@ DEMO_MAX_STEPS = 60
 """Steps per demo episode (3 s of sim time at 20 Hz)."""
 
 
-def embedded_env(sim: SimConfig, *, max_steps: int = 200, **changes: object) -> Ros2ParallelEnv:
+def embedded_env(
+    sim: SimConfig,
+    *,
+    max_steps: int = 200,
+    raw_sink: RawTopicSink | None = None,
+    **changes: object,
+) -> Ros2ParallelEnv:
     """Start ``sim`` as a child process on a leased ROS domain and attach a connector to it.
 
     The child, the domain lease and the connector's node all end with ``env.close()``.
-    ``changes`` override fields of the connector configuration (``step_timeout=...``).
+    ``changes`` override fields of the connector configuration (``step_timeout=...``);
+    ``raw_sink`` records the raw topics (see :class:`~marlspec.ros.Ros2ParallelEnv`).
     """
     lease = lease_domain()
     try:
@@ -33,7 +44,8 @@ def embedded_env(sim: SimConfig, *, max_steps: int = 200, **changes: object) -> 
         raise
     task = TaskConfig(arena_size=sim.arena_size, max_steps=max_steps)
     config = sim.connector(domain_id=lease.domain_id, task=task, **changes)
-    return Ros2ParallelEnv(config, sim=process, domain=lease)  # closes both if it fails
+    # closes both if it fails
+    return Ros2ParallelEnv(config, sim=process, domain=lease, raw_sink=raw_sink)
 
 
 def demo_env() -> Ros2ParallelEnv:

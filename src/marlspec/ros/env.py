@@ -17,7 +17,7 @@ import contextlib
 import threading
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
@@ -31,6 +31,9 @@ from .config import ConnectorConfig
 from .errors import CommitTimeout, SimExited
 from .process import DomainLease, SimProcess
 from .task import GoalTask, Sample
+
+if TYPE_CHECKING:
+    from marlspec.replay.recorder import RawTopicSink
 
 __all__ = ["Ros2ParallelEnv"]
 
@@ -47,6 +50,9 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
             and stopped by :meth:`close`.
         domain: a :class:`~marlspec.ros.process.DomainLease` the env owns (released by
             :meth:`close`, after the sim is stopped).
+        raw_sink: where every observation message received and every command sent is
+            recorded, serialized, as ``ros2 bag record`` sees them (a
+            :class:`~marlspec.replay.BagRecorder`; ``docs/replay.md``).
 
     Raises:
         RosGraphError: when the graph does not offer what ``config`` names within
@@ -62,6 +68,7 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         *,
         sim: SimProcess | None = None,
         domain: DomainLease | None = None,
+        raw_sink: RawTopicSink | None = None,
     ) -> None:
         self.config = config if config is not None else ConnectorConfig()
         self.possible_agents: list[AgentId] = list(self.config.robots)
@@ -81,7 +88,7 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         try:
             from .bridge import Bridge
 
-            self._bridge = Bridge(self.config, self._board)
+            self._bridge = Bridge(self.config, self._board, raw_sink)
             self._bridge.await_graph(self.config.connect_timeout, poll=self._sim_alive("build"))
         except BaseException:
             self.close()
