@@ -11,8 +11,10 @@ if str(CORPUS) not in sys.path:
 
 import mutants  # noqa: E402
 import reference  # noqa: E402
+import reference_aec  # noqa: E402
 
 ReferenceEnv = reference.ReferenceEnv
+ReferenceAecEnv = reference_aec.ReferenceAecEnv
 ENV_MUTANTS = mutants.ENV_MUTANTS
 
-__all__ = ["ENV_MUTANTS", "ReferenceEnv", "mutants"]
+__all__ = ["ENV_MUTANTS", "ReferenceAecEnv", "ReferenceEnv", "mutants"]

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import gymnasium
-from corpus import ReferenceEnv
+import pytest
+from corpus import ReferenceAecEnv, ReferenceEnv
 from pettingzoo.classic import rps_v2, tictactoe_v3
 from pettingzoo.utils.conversions import parallel_to_aec
 
@@ -73,3 +74,26 @@ def test_a_gymnasium_env_is_one_agent():
     assert summary.ok
     assert {s.agents for s in steps} == {(GYM_AGENT,)}
     assert steps[-1].done(GYM_AGENT)
+
+
+class ParallelStateRaises(ReferenceEnv):
+    def state(self):
+        if self.t >= 1:
+            raise AttributeError("'NoneType' object has no attribute 'position'")
+        return super().state()
+
+
+class AecStateRaises(ReferenceAecEnv):
+    def state(self):
+        if self.turns >= 1:
+            raise AttributeError("'NoneType' object has no attribute 'position'")
+        return super().state()
+
+
+@pytest.mark.parametrize("env", [ParallelStateRaises, AecStateRaises], ids=["parallel", "aec"])
+def test_an_exception_raised_by_state_is_reported_as_raised_by_state(env):
+    with Trainer(env(), RandomAgent(seed=4), validation="collect") as trainer:
+        summary = trainer.run(episodes=1, seed=0, raise_on_failure=False)
+    exc = [f for f in summary.findings if f.clause == "EXC-1"]
+    assert len(exc) == 1, summary.findings
+    assert "env.state()" in exc[0].message, exc[0].message

@@ -249,12 +249,6 @@ class StateRaises(ParallelEnv):
 '''
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="marlspec bug: an exception raised by env.state() (read after every step) is "
-    "reported as raised 'in env.step', sending the author to the wrong method "
-    "(seen on multiwalker_v9; fix described in docs/findings.md)",
-)
 def test_an_exception_in_state_is_reported_as_raised_by_state(tmp_path):
     from marlspec.conformance import check_env
 

@@ -23,7 +23,8 @@ def exception_findings(
 
     A ``ContractViolation`` stands for its own findings (skipping those already in ``known``,
     such as a strict validator's, which its log holds); a ``StepTimeout`` for TO-1; any other
-    exception for EXC-1 (env), EXC-2 (agent) or EXC-3 (callback) by its source. An interrupt
+    exception for EXC-1 (env), EXC-2 (agent) or EXC-3 (callback) by its source, with the
+    exception's notes (an adapter notes one that ``env.state()`` raised). An interrupt
     (a ``BaseException`` that is not an ``Exception``, such as ``KeyboardInterrupt``) is the
     user's, not the component's: it stands for no clause.
     """
@@ -45,9 +46,18 @@ def exception_findings(
                 Finding(
                     _EXC_CLAUSE[info.source],
                     f"{info.source.value} raised {type(error).__name__}: {error} in "
-                    f"{info.phase.value}",
+                    f"{info.phase.value}{_notes(error)}",
                     episode,
                     step,
                 )
             )
     return out
+
+
+def _notes(error: BaseException) -> str:
+    """The exception's notes (``add_note``), each after a ``"; "``: where it really came from,
+    such as ``env.state()`` read inside a step."""
+    notes = getattr(error, "__notes__", None)
+    if not isinstance(notes, list | tuple):
+        return ""
+    return "".join(f"; {note}" for note in notes)

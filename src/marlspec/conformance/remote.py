@@ -51,9 +51,11 @@ import (a test module, a directory added at run time) unpickles there too."""
 
 
 def _error_payload(err: BaseException) -> dict[str, Any]:
+    notes = getattr(err, "__notes__", None)
     payload: dict[str, Any] = {
         "type": type(err).__name__,
         "message": str(err),
+        "notes": [str(n) for n in notes] if isinstance(notes, list | tuple) else [],
         "traceback": "".join(traceback.format_exception(err))[-4000:],
     }
     if isinstance(err, ContractViolation):
@@ -293,7 +295,7 @@ class EnvHost:
         Raises:
             StepTimeout, EnvCrashed: the child was lost (it is restarted by the next make()).
             ContractViolation: the adapter in the child refused the env's return.
-            RemoteError: the env raised; type, message and traceback are kept.
+            RemoteError: the env raised; type, message, notes and traceback are kept.
             LoadError: the factory raised or returned something that is not an env.
         """
         process = self._process
@@ -318,7 +320,10 @@ class EnvHost:
             raise LoadError(payload["message"])
         if "findings" in payload:
             raise ContractViolation(payload["findings"])
-        raise RemoteError(payload["type"], payload["message"], payload["traceback"])
+        error = RemoteError(payload["type"], payload["message"], payload["traceback"])
+        for note in payload.get("notes", ()):  # such as the one marking env.state()'s exceptions
+            error.add_note(note)
+        raise error
 
     def make(self) -> RemoteAdapter:
         """A fresh env instance in the child (the previous one is closed)."""

@@ -32,6 +32,11 @@ __all__ = [
     "offers_state",
 ]
 
+STATE_NOTE = "raised by env.state(), which marlspec reads after every reset() and step()"
+"""The note an exception raised by ``env.state()`` gets: the trainer records it in the phase of
+the adapter call (``env.reset`` or ``env.step``) that read the state, and the note tells the
+env's author which method to look at."""
+
 
 class ResetOutcome(NamedTuple):
     """What a reset produced, frozen. ``active`` is who acts at step 0.
@@ -176,13 +181,26 @@ def offers_state(env: Any) -> bool:
     return state_fn not in (ParallelEnv.state, AECEnv.state)
 
 
+def call_state(env: Any) -> Any:
+    """``env.state()``; an exception it raises goes on with :data:`STATE_NOTE` added."""
+    try:
+        return env.state()
+    except Exception as err:
+        if STATE_NOTE not in getattr(err, "__notes__", ()):
+            err.add_note(STATE_NOTE)
+        raise
+
+
 def read_state(env: Any) -> tuple[bool, np.ndarray | None]:
-    """Call ``env.state()`` if the env offers one: ``(has_state, frozen state)``."""
-    state_fn = getattr(env, "state", None)
-    if not callable(state_fn):
+    """Call ``env.state()`` if the env offers one: ``(has_state, frozen state)``.
+
+    Raises:
+        Whatever ``env.state()`` raises but ``NotImplementedError``, noted (:func:`call_state`).
+    """
+    if not callable(getattr(env, "state", None)):
         return False, None
     try:
-        state = state_fn()
+        state = call_state(env)
     except NotImplementedError:
         return False, None
     return True, freeze(state if type(state) is np.ndarray else np.asarray(state))

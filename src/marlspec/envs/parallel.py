@@ -10,7 +10,7 @@ import numpy as np
 from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
-from marlspec.contracts.frozen import ReadOnlyDict, freeze_mapping
+from marlspec.contracts.frozen import ReadOnlyDict, freeze, freeze_mapping
 from marlspec.contracts.records import AgentId
 
 from .base import (
@@ -18,11 +18,11 @@ from .base import (
     IntegrityProbe,
     ResetOutcome,
     StepOutcome,
+    call_state,
     check_flags,
     check_infos,
     collect_extras,
     offers_state,
-    read_state,
     require_dict,
     strangers,
     violation,
@@ -118,12 +118,12 @@ class ParallelAdapter(AdapterBase):
     def _state(self) -> Any:
         if not self._spec.has_state:
             return None
-        state = self._env.state()
+        state = call_state(self._env)
         if type(state) is np.ndarray:
             frozen = state.copy()
             frozen.setflags(write=False)
             return frozen
-        return read_state(self._env)[1]
+        return freeze(np.asarray(state))
 
     def _observed(
         self, live: tuple[AgentId, ...], obs: Mapping[Any, Any], infos: Mapping[Any, Any], when: str
