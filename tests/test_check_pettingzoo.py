@@ -54,8 +54,8 @@ SMALL = Profile(examples=2, episodes=2, max_steps=200, drawn_steps=8, det_episod
 
 SLOW: dict[str, str] = {
     "pettingzoo.butterfly.pistonball_v6": "20 agents with (457, 120, 3) image observations: "
-    "43 s with the small profile (pass), and the quick profile never ends (a marlspec bug, "
-    "test_the_quick_profile_finishes_on_a_correct_env_with_many_agents)",
+    "43 s with the small profile (pass), 151 s with the quick one, since a marlspec bug was fixed "
+    "(test_the_quick_profile_finishes_on_a_correct_env_with_many_agents)",
     "pettingzoo.sisl.pursuit_v5": "8 pursuers, 500-step episodes: 50 s with the small profile "
     "(pass), 173 s with the quick one, on 2 busy cores",
 }
@@ -202,7 +202,7 @@ def test_each_reproducer_in_findings_md_still_shows_its_bug(code, expected, tmp_
     )
 
 
-# -- marlspec bugs the sweep turned up (xfail until src/ is fixed) ---------------------------
+# -- marlspec bugs the sweep turned up, now fixed: each test pins its fix ------------------
 
 STATE_RAISES = '''
 import functools
@@ -261,12 +261,6 @@ def test_an_exception_in_state_is_reported_as_raised_by_state(tmp_path):
     assert "state()" in exc[0].message, exc[0].message
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="marlspec false positive (SHOULD level): DET-3 warns on games with no randomness "
-    "at all (tictactoe, connect_four, chess, go, rps), so --strict fails these correct envs; "
-    "fix described in docs/findings.md",
-)
 def test_a_game_without_randomness_is_not_warned_that_seeds_do_not_matter():
     from marlspec.conformance import check_env
 

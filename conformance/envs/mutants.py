@@ -228,7 +228,8 @@ class IgnoresResetSeed(ReferenceEnv):
 
 
 class SeedBlind(ReferenceEnv):
-    """DET-3 (SHOULD): nothing random at all, so every seed gives the same episode."""
+    """DET-3 (SHOULD): holds a seeded generator (``rng``) but never draws from it, so every seed
+    gives the same episode."""
 
     CLAUSE = "DET-3"
 

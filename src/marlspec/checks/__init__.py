@@ -9,6 +9,7 @@ from .determinism import (
     check_determinism,
     compare_recordings,
     first_difference,
+    holds_random_generator,
 )
 from .exceptions import exception_findings
 from .findings import Finding, FindingLog, Mode
@@ -39,6 +40,7 @@ __all__ = [
     "default_validators",
     "exception_findings",
     "first_difference",
+    "holds_random_generator",
     "joint_action_findings",
     "outcome_findings",
     "reward_findings",

@@ -3,14 +3,19 @@
 :class:`EpisodeRecorder` keeps what an env returned over a run; :func:`compare_recordings`
 names the first place two recordings differ; :func:`check_determinism` runs an env several
 times through the trainer (fresh instances, a re-seeded instance, another seed) and turns
-differences into DET-1, DET-2 and DET-3 findings.
+differences into DET-1, DET-2 and DET-3 findings. :func:`holds_random_generator` tells an env
+that ignores its seed (DET-3) from one with nothing random in it.
 """
 
 from __future__ import annotations
 
+import random
+import types
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
@@ -24,6 +29,7 @@ __all__ = [
     "check_determinism",
     "compare_recordings",
     "first_difference",
+    "holds_random_generator",
 ]
 
 _STEP_FIELDS = (
@@ -91,6 +97,72 @@ def compare_recordings(a: Recording, b: Recording, *, clause: str, how: str) -> 
     return [Finding(clause, f"{how}: {what} differ", episode=episode, step=step)]
 
 
+_GENERATORS = (np.random.Generator, np.random.RandomState, random.Random)
+_CODE = (type, types.ModuleType, types.FunctionType, types.MethodType)
+_NOT_FOLLOWED = (*_CODE, np.ndarray, str, bytes, int, float, complex, type(None))
+"""Values the search does not look into: code, arrays and scalars hold no generator."""
+_ITEMS = 64
+"""Items of a list, tuple or dict looked at, at most (a board of cells is not searched whole)."""
+_OBJECTS = 4096
+"""Objects looked into, at most (the search stays well under the env host's call bound)."""
+
+
+def _children(obj: Any) -> list[Any]:
+    """The values ``obj`` holds: a container's items, an instance's ``__dict__`` values."""
+    try:
+        if isinstance(obj, dict):
+            return list(obj.values())[:_ITEMS]
+        if isinstance(obj, list | tuple | set | frozenset):
+            return list(obj)[:_ITEMS]
+        attributes = getattr(obj, "__dict__", None)
+        return list(attributes.values()) if isinstance(attributes, dict) else []
+    except Exception:  # an object that cannot be looked into holds nothing we can see
+        return []
+
+
+def holds_random_generator(env: Any, depth: int = 3) -> bool:
+    """Whether ``env`` holds a ``numpy.random.Generator``, ``RandomState`` or ``random.Random``.
+
+    The search starts at ``env.unwrapped`` (``env`` itself when it has none) and reads instance
+    attributes (``vars``, so no property is called: a Gymnasium env's lazily built
+    ``np_random`` is found as ``_np_random`` once set), following attributes that are plain
+    instances (not classes, modules, functions, arrays or scalars) and the items of lists,
+    tuples and dicts (each one level below its container), ``depth`` levels deep. PettingZoo
+    envs keep their ``np_random`` on the env itself (pistonball), on an inner env (multiwalker)
+    or on a wrapped library's env (the rlcard games).
+
+    Args:
+        env: the env (or anything holding one).
+        depth: how many levels of attributes to read.
+    """
+    try:
+        root = env.unwrapped
+    except Exception:  # no unwrapped (or a property that raises): the env itself
+        root = env
+    level: list[Any] = [root]
+    seen: set[int] = set()
+    for _ in range(depth):
+        deeper: list[Any] = []
+        for obj in level:
+            if id(obj) in seen or len(seen) >= _OBJECTS:
+                continue
+            seen.add(id(obj))
+            for value in _children(obj):
+                if isinstance(value, _GENERATORS):
+                    return True
+                if not isinstance(value, _NOT_FOLLOWED):
+                    deeper.append(value)
+        level = deeper
+    return False
+
+
+def _searched(env: Any) -> bool:
+    """The default ``holds_generator`` of :func:`check_determinism`: an adapter's raw env."""
+    from marlspec.envs.base import AdapterBase
+
+    return holds_random_generator(getattr(env, "raw", env) if isinstance(env, AdapterBase) else env)
+
+
 def check_determinism(
     env_factory: Callable[[], Any],
     agent_factory: Callable[[], Any],
@@ -98,14 +170,27 @@ def check_determinism(
     seed: int = 0,
     episodes: int = 2,
     max_steps: int | None = None,
+    holds_generator: Callable[[Any], bool] | None = None,
 ) -> list[Finding]:
     """Run the env through the trainer four times and compare.
 
     Runs: a fresh instance A with ``seed``; a fresh instance B with ``seed`` (A vs B: DET-1);
     B again with ``seed`` (DET-2: re-seeding an instance that already ran reproduces); B with
-    another seed, which should change something (DET-3, a SHOULD). ``env_factory`` returns an
-    env (or an adapter); ``agent_factory`` must return a fresh agent whose actions depend only
-    on what it observes and its own seed, so the action script is the same when the env is.
+    another seed, which should change something (DET-3, a SHOULD) when B holds a random
+    generator: an env with nothing random in it (tic-tac-toe) gives the same episodes under
+    every seed, and that is no finding. ``env_factory`` returns an env (or an adapter);
+    ``agent_factory`` must return a fresh agent whose actions depend only on what it observes
+    and its own seed, so the action script is the same when the env is.
+
+    Args:
+        env_factory: makes a fresh env instance.
+        agent_factory: makes a fresh agent.
+        seed: the run seed of the runs with one seed.
+        episodes: episodes per run.
+        max_steps: step limit per episode.
+        holds_generator: asked of instance B, only when the two seeds gave identical episodes,
+            whether it holds a random generator (DET-3 is reported only if it does). By default
+            :func:`holds_random_generator` searches the env (an adapter's ``raw`` env).
 
     Raises:
         Whatever a run raises (a crashing env): there is then nothing to compare.
@@ -128,18 +213,20 @@ def check_determinism(
         b = record(second, seed)
         c = record(second, seed)
         d = record(second, seed + 7919)
+        seed_blind = first_difference(b, d) is None and (holds_generator or _searched)(second)
     finally:
         second.close()
     found = compare_recordings(a, b, clause="DET-1", how=f"two fresh instances, seed {seed}")
     found += compare_recordings(
         b, c, clause="DET-2", how=f"the same instance reset again with seed {seed}"
     )
-    if first_difference(b, d) is None:
+    if seed_blind:
         found.append(
             Finding(
                 "DET-3",
-                f"seeds {seed} and {seed + 7919} gave identical episodes; does "
-                "reset(seed=...) reach the env's random generator?",
+                f"seeds {seed} and {seed + 7919} gave identical episodes, yet the env holds "
+                "a random generator: seed it from reset(seed=...) and draw the episode's "
+                "randomness from it",
             )
         )
     return found

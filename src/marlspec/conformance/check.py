@@ -27,7 +27,7 @@ from marlspec.trainer.hooks import Callback
 from marlspec.trainer.trainer import Trainer
 
 from .actions import action_mask, action_strategy, fallback_action
-from .remote import EnvHost
+from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report
 from .script import Reproducer
 from .targets import factory_name, load_quietly, one_line
@@ -276,6 +276,8 @@ class _Session:
     any_script: Reproducer | None = None
     first_failures: dict[str, _Failed] = field(default_factory=dict)
     """The first (unshrunk) failure of each clause, kept in case a hang stops the search."""
+    unexercised: dict[str, str] = field(default_factory=dict)
+    """Clauses the runs reached but that do not apply to this env, with why (DET-3)."""
     hung: bool = False
     runs: int = 0
 
@@ -393,7 +395,18 @@ def _trimmed(script: Reproducer, clause_id: str, findings: tuple[Finding, ...]) 
 
 
 def _determinism(session: _Session, script: Reproducer) -> list[Finding]:
-    """The DET findings of replaying ``script`` (its episodes, its seed) four times."""
+    """The DET findings of replaying ``script`` (its episodes, its seed) four times.
+
+    When two seeds give identical episodes and the env holds no random generator, DET-3 is
+    not exercised: the env has nothing for a seed to change.
+    """
+
+    def holds_generator(env: RemoteAdapter) -> bool:
+        held = env.holds_random_generator()
+        if not held:
+            session.unexercised["DET-3"] = "the env holds no random generator"
+        return held
+
     try:
         found = check_determinism(
             session.host.make,
@@ -401,6 +414,7 @@ def _determinism(session: _Session, script: Reproducer) -> list[Finding]:
             seed=script.seed,
             episodes=len(script.episodes),
             max_steps=script.max_steps,
+            holds_generator=holds_generator,
         )
     except (MarlspecError, RemoteError):  # a crash or hang is reported by the other phase
         return []
@@ -533,6 +547,8 @@ def _report(
             status, detail = CheckStatus.FAIL, CLAUSES[cid].title
         elif missing and cid not in warned:
             status, detail = CheckStatus.SKIP, f"not exercised: no run reached {missing[0].value}"
+        elif cid in session.unexercised and cid not in warned:
+            status, detail = CheckStatus.SKIP, f"not exercised: {session.unexercised[cid]}"
         else:
             status = CheckStatus.PASS
             detail = CLAUSES[cid].title + (" (warning)" if cid in warned else "")

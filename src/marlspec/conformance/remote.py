@@ -32,6 +32,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+from marlspec.checks.determinism import holds_random_generator
 from marlspec.checks.findings import Finding, FindingLog, Mode
 from marlspec.checks.spaces import stability_findings
 from marlspec.contracts.env_spec import EnvSpec
@@ -110,6 +111,12 @@ class _Worker:
                 env.close()
         return False
 
+    def holds_random_generator(self) -> bool:
+        """Whether the current env instance holds a random generator (for DET-3)."""
+        if self._adapter is None:
+            raise RuntimeError("no env instance (make() first)")
+        return holds_random_generator(self._adapter.raw)
+
     def call(self, name: str, args: tuple[Any, ...]) -> Any:
         adapter, spec = self._adapter, self._spec
         if adapter is None or spec is None:
@@ -160,6 +167,8 @@ def _serve(conn: Any, target: str | None, factory_bytes: bytes | None, log_path:
                 result: Any = worker.make()
             elif kind == "step_before_reset":
                 result = worker.step_before_reset()
+            elif kind == "holds_random_generator":
+                result = worker.holds_random_generator()
             else:
                 result = worker.call(kind, args)
             conn.send(("ok", result, worker._drain()))
@@ -408,6 +417,11 @@ class RemoteAdapter(AdapterBase):
     def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
         outcome: StepOutcome = self._call("step", dict(actions))
         return outcome
+
+    def holds_random_generator(self) -> bool:
+        """Whether this env instance holds a random generator (searched in the child, DET-3)."""
+        held = self._call("holds_random_generator")
+        return bool(held)
 
     def close(self) -> None:
         if self._closed:

@@ -107,7 +107,12 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("SP-5", _S, "Spaces are the same objects", _SPACE),
     Clause("DET-1", _M, "Same seed, same episode", _DET),
     Clause("DET-2", _M, "Re-seeding reproduces", _DET),
-    Clause("DET-3", _S, "Seeds matter", _DET),
+    Clause(
+        "DET-3",
+        _S,
+        "Seeds matter",
+        "checks.determinism (check_determinism, holds_random_generator)",
+    ),
     Clause(
         "TO-1",
         _M,
