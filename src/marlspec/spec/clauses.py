@@ -135,7 +135,7 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("BAG-2", _M, "Mapped topics and fields exist", "replay.sources, replay.recorded"),
     Clause("BAG-3", _M, "Known message types", "replay.bag (open_bag), marlspec replay"),
     Clause("BAG-4", _M, "At least one step", "replay.timeline, replay.recorded"),
-    Clause("BAG-5", _M, "Commit indices increase", "replay.timeline (commit rule)"),
+    Clause("BAG-5", _M, "Commit indices increase", "replay.timeline (commit, target rules)"),
     Clause("BAG-6", _S, "No missed commits", "replay.timeline (commit rule)"),
     Clause("BAG-7", _M, "Recorded digests reproduce", "replay.run (replay_bag)"),
     Clause("BAG-8", _S, "Complete recording", "replay.recorded"),
