@@ -472,3 +472,23 @@ def test_a_malformed_reproducer_file_is_a_usage_error(tmp_path, content, reason)
         "check", "conformance/envs/reference.py:ReferenceEnv", "--replay-repro", str(path)
     )
     assert_one_line_usage_error(run, str(path), reason)
+
+
+def test_a_reproducer_replays_against_the_target_on_the_command_line(corpus_runs):
+    """After a fix: the reproducer saved on the broken env replays against TARGET, here the
+    correct reference env (the file names the mutant), and passes."""
+    repro = corpus_runs.work / "NanReward.repro.json"
+    assert json.loads(repro.read_text("utf-8"))[0]["target"].endswith(":NanReward")
+    run = marlspec(
+        "check",
+        "conformance/envs/reference.py:ReferenceEnv",
+        "--replay-repro",
+        str(repro),
+        "--json",
+        "-",
+    )
+    report = json.loads(run.stdout)
+    assert run.returncode == 0, run.stderr
+    assert report["target"] == "conformance/envs/reference.py:ReferenceEnv"
+    assert report["verdict"] == "pass"
+    assert "TC-5" not in violated(report)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import enum
 import importlib
 import sys
@@ -66,7 +67,9 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("--strict", action="store_true", help="SHOULD clauses fail the run too")
     check.add_argument("--save-repro", metavar="PATH", help="save the failures' reproducers")
     check.add_argument(
-        "--replay-repro", metavar="PATH", help="replay saved reproducers instead of searching"
+        "--replay-repro",
+        metavar="PATH",
+        help="replay saved reproducers against TARGET instead of searching",
     )
     check.set_defaults(handler=_check)
 
@@ -166,10 +169,11 @@ def _check(args: argparse.Namespace) -> int:
 
     quiet = args.json == "-"
     console = stderr_console()
-    if args.replay_repro:
-        report = replay_reproducers(
-            load_reproducers(args.replay_repro), timeout=args.timeout, strict=args.strict or None
-        )
+    if args.replay_repro:  # against TARGET: the env after a fix, or the one the file names
+        repros = [
+            dataclasses.replace(r, target=args.target) for r in load_reproducers(args.replay_repro)
+        ]
+        report = replay_reproducers(repros, timeout=args.timeout, strict=args.strict or None)
         return _emit(report, args.json, args.junit)
     with _progress(console, enabled=not quiet and console.is_terminal) as note:
         report = check_env(
