@@ -1,9 +1,7 @@
 """Single-bug mutants of ``ReferenceAecEnv``: each must fail with exactly its ``CLAUSE``.
 
 These cover what only an AEC env can get wrong (whose turn it is, the dead-step protocol, the
-per-agent dicts kept as attributes) and a few clauses again through the AEC adapter. (An AEC
-agent that leaves ``env.agents`` without a flag is found as TC-2, not TC-3: the adapter does not
-observe an agent that is gone, so the outcome lacks its next observation.)
+per-agent dicts kept as attributes) and a few clauses again through the AEC adapter.
 """
 
 from __future__ import annotations
@@ -91,6 +89,23 @@ class ReusesObservation(ReferenceAecEnv):
         return buf
 
 
+class LeavesWithoutFlag(ReferenceAecEnv):
+    """TC-3: agent_2 vanishes from env.agents on the turn it should terminate, its flags left
+    false (its reward, flags and info stay in the dicts, so the outcome has no other hole)."""
+
+    CLAUSE = "TC-3"
+
+    def step(self, action):
+        agent = self.agent_selection
+        super().step(action)
+        if agent == "agent_2" and agent in self.agents and self.terminations[agent]:
+            self.terminations[agent] = False
+            self.agents.remove(agent)
+            if self.agent_selection == agent:  # its dead step is next: skip it, it is gone
+                self.agent_selection = self._skip_agent_selection or self.agents[0]
+                self._skip_agent_selection = None
+
+
 class StepsQuietlyBeforeReset(ReferenceAecEnv):
     """API-7 (SHOULD): step() before reset() does nothing instead of raising."""
 
@@ -104,5 +119,5 @@ class StepsQuietlyBeforeReset(ReferenceAecEnv):
 
 AEC_MUTANTS: tuple[type[Any], ...] = (
     TurnMovesOnObserve, RewardsList, EndlessDeadSteps, NoInfoForTurn, StrangerInfo,
-    Float64Observation, ReusesObservation, StepsQuietlyBeforeReset,
+    Float64Observation, ReusesObservation, LeavesWithoutFlag, StepsQuietlyBeforeReset,
 )

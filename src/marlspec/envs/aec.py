@@ -158,6 +158,13 @@ class AecAdapter(AdapterBase):
         env.step(sent[acting])
         rewards, terms, truncs, infos = self._dicts()
         rewards, terms, truncs, infos = dict(rewards), dict(terms), dict(truncs), dict(infos)
+        if acting not in env.agents and terms.get(acting) is False and truncs.get(acting) is False:
+            raise violation(
+                "TC-3",
+                f"{acting!r} left env.agents after its turn with neither its termination nor its "
+                "truncation flag set; an agent leaves by a dead step after a flag",
+                acting,
+            )
         obs = {acting: env.observe(acting)} if acting in env.agents else {}
         extra = strangers(self._possible_set, rewards, terms, truncs, infos)
         if extra:
