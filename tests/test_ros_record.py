@@ -55,14 +55,14 @@ class _Keep:
         self.steps.append(data)
 
 
-@pytest.fixture(scope="module")
-def live_run(tmp_path_factory):
+@pytest.fixture(scope="module", params=["mcap", "sqlite3"])
+def live_run(request, tmp_path_factory):
     path = tmp_path_factory.mktemp("live") / "run"
     with isolated_domain() as domain, running_sim(SIM, domain):
         config = SIM.connector(
             domain_id=domain, task=TaskConfig(arena_size=SIM.arena_size, max_steps=MAX_STEPS)
         )
-        recorder = BagRecorder(path, chunk_steps=8)
+        recorder = BagRecorder(path, storage=request.param, chunk_steps=8)
         keep, digest = _Keep(), StepDataDigest()
         with Trainer(
             lambda: Ros2ParallelEnv(config, raw_sink=recorder),
