@@ -43,7 +43,9 @@ from marlspec.ros.testing import isolated_domain, running_sim
 pytestmark = pytest.mark.timeout(120)
 
 ROOT = Path(__file__).resolve().parents[1]
-SIM = SimConfig(robots=3, rate=0)  # lockstep: a commit as soon as every robot has its command
+LOCKSTEP = SimConfig(robots=3, rate=0)  # a commit as soon as every robot has its command
+TIMED = SimConfig(robots=3, rate=40.0, latency=0.005, jitter=0.01, seed=3)
+"""Commits on a 40 Hz clock whatever the agents do, odometry delayed 5 to 15 ms per message."""
 EPISODES, MAX_STEPS = 2, 12
 
 
@@ -55,14 +57,19 @@ class _Keep:
         self.steps.append(data)
 
 
-@pytest.fixture(scope="module", params=["mcap", "sqlite3"])
+@pytest.fixture(
+    scope="module",
+    params=[("mcap", LOCKSTEP), ("sqlite3", TIMED)],
+    ids=["mcap-lockstep", "sqlite3-timed-jitter"],
+)
 def live_run(request, tmp_path_factory):
+    storage, sim = request.param
     path = tmp_path_factory.mktemp("live") / "run"
-    with isolated_domain() as domain, running_sim(SIM, domain):
-        config = SIM.connector(
-            domain_id=domain, task=TaskConfig(arena_size=SIM.arena_size, max_steps=MAX_STEPS)
+    with isolated_domain() as domain, running_sim(sim, domain):
+        config = sim.connector(
+            domain_id=domain, task=TaskConfig(arena_size=sim.arena_size, max_steps=MAX_STEPS)
         )
-        recorder = BagRecorder(path, storage=request.param, chunk_steps=8)
+        recorder = BagRecorder(path, storage=storage, chunk_steps=8)
         keep, digest = _Keep(), StepDataDigest()
         with Trainer(
             lambda: Ros2ParallelEnv(config, raw_sink=recorder),
@@ -100,8 +107,8 @@ def test_the_recorded_stream_replays_to_the_live_digest(live_run):
     assert result.digest == live_digest
 
 
-def _commit(row) -> int:
-    return (int(row[0]) * 1_000_000_000 + int(row[1])) // 50_000_000
+def _commit(row, period: float) -> int:
+    return (int(row[0]) * 1_000_000_000 + int(row[1])) // round(period * 1e9)
 
 
 def test_the_raw_topics_replay_to_the_same_commits_observations_and_commands(live_run, tmp_path):
@@ -129,7 +136,7 @@ def test_the_raw_topics_replay_to_the_same_commits_observations_and_commands(liv
         for robot in data.agents:
             row = raw[robot]
             # the robot's observation is the same message: its commit, then its fields
-            assert _commit(row) == milestone.observed[robot]
+            assert _commit(row, config.commit_period) == milestone.observed[robot]
             x, y, qx, qy, qz, qw, v, w = row[2:]
             yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
             live = data.next_observations[robot]
