@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test
 from replay_bags import (
     COMMIT_MAPPING,
@@ -22,6 +24,7 @@ from replay_bags import (
 )
 
 from marlspec.cli import main
+from marlspec.errors import ContractViolation
 from marlspec.replay import (
     AgreementMeter,
     BagStep,
@@ -449,3 +452,87 @@ def test_the_target_rule_needs_a_stamp_on_every_topic(tmp_path, capsys):
     assert len(messages) == 1, messages
     assert "target rule commit stamp: /robot_0/odom" in messages[0]
     assert "no field 'header'" in messages[0]
+
+
+@st.composite
+def _commit_topics(draw):
+    """Per-topic messages ``(commit, value)`` in publish order: odometry with increasing
+    commits (some skipped), commands with non-decreasing targets (repeats are resends)."""
+    robots = ("robot_0", "robot_1")[: draw(st.integers(1, 2))]
+    topics = {}
+    for robot in robots:
+        commits = sorted(draw(st.sets(st.integers(0, 24), min_size=1, max_size=12)))
+        topics[f"/{robot}/odom"] = [(c, float(draw(st.integers(-50, 50)))) for c in commits]
+        targets = sorted(draw(st.lists(st.integers(0, 24), min_size=1, max_size=12)))
+        topics[f"/{robot}/cmd_vel"] = [(c, float(draw(st.integers(-50, 50)))) for c in targets]
+    return robots, topics
+
+
+def _oracle(robots, topics):
+    """The target rule by its definition: ``[(commit, obs, action, next_obs)]`` or None."""
+
+    def first_at_or_after(topic, commit):
+        return next((v for c, v in topics[topic] if c >= commit), None)
+
+    boundaries = sorted({c for c, _ in topics["/robot_0/cmd_vel"]})
+    rows = []
+    for k, commit in enumerate(boundaries):
+        obs = {r: first_at_or_after(f"/{r}/odom", commit) for r in robots}
+        act = {r: first_at_or_after(f"/{r}/cmd_vel", commit) for r in robots}
+        if None in obs.values() or (k > 0 and None in act.values()):
+            break
+        rows.append((commit, obs, act))
+    return [
+        (rows[t + 1][0], rows[t][1], rows[t + 1][2], rows[t + 1][1]) for t in range(len(rows) - 1)
+    ]
+
+
+@settings(max_examples=40, deadline=None)
+@given(case=_commit_topics(), shuffle=st.randoms(use_true_random=False))
+def test_the_target_rule_agrees_with_its_definition(tmp_path_factory, case, shuffle):
+    """Whatever the interleaving of topics in log time, every step is what the rule says."""
+    robots, topics = case
+    messages = []
+    for topic, published in topics.items():  # each topic on a clock of its own: any interleaving
+        t = 1_000_000_000
+        for commit, value in published:
+            t += shuffle.randint(1, 30_000_000)
+            kind, message = (
+                ("nav_msgs/msg/Odometry", _odom(commit, value))
+                if topic.endswith("odom")
+                else ("geometry_msgs/msg/TwistStamped", _command(commit, value))
+            )
+            messages.append((topic, kind, t, message))
+    messages.sort(key=lambda m: m[2])
+    bag = write_bag(tmp_path_factory.mktemp("prop") / "bag", messages)
+    mapping = tmp_path_factory.mktemp("map") / "m.toml"
+    agents = "".join(
+        f"[agents.{r}]\n[[agents.{r}.observation]]\ntopic = '/{r}/odom'\n"
+        "fields = ['pose.pose.position.x']\n"
+        f"[[agents.{r}.action]]\ntopic = '/{r}/cmd_vel'\nfields = ['twist.linear.x']\n"
+        for r in robots
+    )
+    mapping.write_text(TARGET_MAPPING.format(agents=agents), encoding="utf-8")
+    expected = _oracle(robots, topics)
+    if not expected:
+        with pytest.raises(ContractViolation) as err:
+            RosbagReplayEnv(bag, mapping)
+        assert [f.clause for f in err.value.findings] == ["BAG-4"]
+        return
+    env = RosbagReplayEnv(bag, mapping)
+    assert env.findings == ()
+    observations, _ = env.reset(seed=0)
+    got = []
+    while env.agents:
+        actions = dict(env.logged_actions())
+        next_observations, *_ = env.step(actions)
+        got.append(
+            (
+                env.marlspec_extras()[0].commit,
+                {r: float(observations[r][0]) for r in robots},
+                {r: float(actions[r][0]) for r in robots},
+                {r: float(next_observations[r][0]) for r in robots},
+            )
+        )
+        observations = next_observations
+    assert got == expected
