@@ -11,7 +11,6 @@ EXC-2 finding; the checker never hangs.
 from __future__ import annotations
 
 import copy
-import json
 import sys
 import threading
 import time
@@ -563,9 +562,7 @@ def _reload(
 def _child_main(argv: list[str]) -> None:
     conn, rest = attach(argv)
     agent_target, seed, episodes, budget_s = rest[0], int(rest[1]), int(rest[2]), float(rest[3])
-    parent_path = json.loads(rest[4])
-    sys.path[:0] = [p for p in parent_path if p not in sys.path]  # what the parent could import
-    envs = [tuple(item.split("=", 1)) for item in rest[5:]]
+    envs = [tuple(item.split("=", 1)) for item in rest[4:]]
     for name, target in envs:
         conn.send(("env", name))
         try:
@@ -619,7 +616,6 @@ def _supervise(
                 str(seed),
                 str(episodes),
                 repr(budget_s),
-                json.dumps(sys.path),
                 *(f"{n}={t}" for n, t in remaining),
             ],
             prefix="marlspec-agent-",

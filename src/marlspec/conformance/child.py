@@ -2,12 +2,15 @@
 
 The child runs ``python -m MODULE FD LOG ARGS...`` in its own session, with stdout and stderr
 sent to a log file (so nothing it prints reaches the checker's stdout) and a connected socket at
-file descriptor ``FD``. :func:`attach` is the child's side.
+file descriptor ``FD``. :func:`attach` is the child's side; it also puts the parent's
+``sys.path`` in front of the child's, so a target or factory the parent could import (a test
+module, a directory added at run time) imports there too.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import socket
@@ -20,6 +23,9 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["Child", "ChildDied", "ChildTimeout", "attach"]
+
+_SYS_PATH_VAR = "MARLSPEC_PARENT_SYS_PATH"
+"""Carries the parent's ``sys.path`` to the child (as ``multiprocessing``'s spawn does)."""
 
 
 class ChildTimeout(Exception):
@@ -89,6 +95,7 @@ class Child:
             self._process = subprocess.Popen(  # noqa: S603 - our own interpreter and module
                 command,
                 pass_fds=(theirs.fileno(),),
+                env={**os.environ, _SYS_PATH_VAR: json.dumps([str(p) for p in sys.path])},
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
@@ -170,9 +177,11 @@ class Child:
 
 
 def attach(argv: Sequence[str]) -> tuple[Connection, list[str]]:
-    """The child's side: redirect stdout and stderr to the log, return the connection and the
-    remaining arguments."""
+    """The child's side: redirect stdout and stderr to the log, put the parent's ``sys.path``
+    first, return the connection and the remaining arguments."""
     fd, log_path, rest = int(argv[0]), argv[1], list(argv[2:])
+    parent_path = json.loads(os.environ.pop(_SYS_PATH_VAR, "[]"))
+    sys.path[:0] = [p for p in parent_path if p not in sys.path]
     log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
     os.dup2(log, 1)
     os.dup2(log, 2)
