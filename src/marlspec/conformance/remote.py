@@ -1,34 +1,29 @@
 """The env under test in a child process: every call bounded, crashes and hangs contained.
 
-:class:`EnvHost` owns one child process (``spawn``) that builds env instances from the target
-and serves ``reset``/``step`` over a pipe. :meth:`EnvHost.make` returns a
-:class:`RemoteAdapter` for a fresh instance; the trainer uses it like a local adapter. The
-child runs marlspec's own adapter next to the env, so the edge checks (API clauses, the TC-6 and
-TC-7 probe, SP-2 and SP-5) see the raw objects; their findings travel back with each outcome.
+:class:`EnvHost` owns one child process that builds env instances from the target and serves
+``reset``/``step`` over a socket. :meth:`EnvHost.make` returns a :class:`RemoteAdapter` for a
+fresh instance; the trainer uses it like a local adapter. The child runs marlspec's own adapter
+next to the env, so the edge checks (API clauses, the TC-6 and TC-7 probe, SP-2 and SP-5) see
+the raw objects; their findings travel back with each outcome.
 
-The child is a fresh interpreter (``python -m marlspec.conformance.remote``), in its own
-session, so killing it also kills whatever the env started, and nothing of the caller's
-``__main__`` is re-imported. The parent waits at most ``timeout`` seconds for each reply. A
-call that does not return in time kills the child (:class:`~marlspec.errors.StepTimeout`); a
-child that dies raises :class:`~marlspec.errors.EnvCrashed`. Either way the next
-:meth:`EnvHost.make` starts a new child. What the env prints goes to a log file, never to the
-checker's stdout.
+The child is a fresh interpreter (``python -m marlspec.conformance.remote``) supervised by a
+:class:`~.child.Child`: in its own session, so killing it also kills whatever the env started,
+and nothing of the caller's ``__main__`` is re-imported. The parent waits at most ``timeout``
+seconds for each reply. A call that does not return in time kills the child
+(:class:`~marlspec.errors.StepTimeout`); a child that dies raises
+:class:`~marlspec.errors.EnvCrashed`. Either way the next :meth:`EnvHost.make` starts a new
+child. What the env prints goes to a log file, never to the checker's stdout.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import pickle
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import traceback
 from collections.abc import Callable, Mapping
-from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
@@ -40,12 +35,11 @@ from marlspec.contracts.records import AgentId
 from marlspec.envs.base import AdapterBase, IntegrityProbe, ResetOutcome, StepOutcome
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 
+from .child import Child, ChildDied, ChildTimeout, attach
+
 __all__ = ["EnvHost", "RemoteAdapter"]
 
 _STARTUP_TIMEOUT = 60.0
-_SYS_PATH_VAR = "MARLSPEC_PARENT_SYS_PATH"
-"""Carries the parent's ``sys.path`` to the child, so a factory whose module the parent could
-import (a test module, a directory added at run time) unpickles there too."""
 
 
 # -- the child ---------------------------------------------------------------------------
@@ -135,13 +129,8 @@ class _Worker:
         return outcome
 
 
-def _serve(conn: Any, target: str | None, factory_bytes: bytes | None, log_path: str) -> None:
+def _serve(conn: Any, target: str | None, factory_bytes: bytes | None) -> None:
     """Serve requests on ``conn`` until told to quit (runs in the child)."""
-    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
-    os.dup2(log, 1)
-    os.dup2(log, 2)
-    sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
-    sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
     try:
         if target is not None:
             from marlspec.conformance.targets import env_factory
@@ -178,16 +167,11 @@ def _serve(conn: Any, target: str | None, factory_bytes: bytes | None, log_path:
 
 def _child_main(argv: list[str]) -> None:
     """``python -m marlspec.conformance.remote FD LOG (target TARGET | factory PICKLE)``."""
-    from multiprocessing.connection import Connection
-
-    fd, log_path, how, what = int(argv[0]), argv[1], argv[2], argv[3]
-    parent_path = json.loads(os.environ.pop(_SYS_PATH_VAR, "[]"))
-    sys.path[:0] = [p for p in parent_path if p not in sys.path]  # as multiprocessing's spawn
-    conn = Connection(fd)
+    conn, (how, what) = attach(argv)
     if how == "target":
-        _serve(conn, what, None, log_path)
+        _serve(conn, what, None)
     else:
-        _serve(conn, None, Path(what).read_bytes(), log_path)
+        _serve(conn, None, Path(what).read_bytes())
 
 
 # -- the parent --------------------------------------------------------------------------
@@ -212,66 +196,35 @@ class EnvHost:
         if (target is None) == (factory is None):
             raise ValueError("give exactly one of target and factory")
         self.target = target
-        self._factory_bytes: bytes | None = None
+        self.timeout = timeout
+        self._factory_file: Path | None = None
+        how, what = "target", target or ""
         if factory is not None:
             try:
-                self._factory_bytes = pickle.dumps(factory)
+                pickled = pickle.dumps(factory)
             except Exception as err:
                 raise LoadError(
                     f"the env factory {factory!r} cannot be sent to a child process "
                     f"({type(err).__name__}); pass a module-level function or class, or a "
                     "target string"
                 ) from err
-        self.timeout = timeout
-        self._process: subprocess.Popen[bytes] | None = None
-        self._factory_file: Path | None = None
-        self._conn: Any = None
+            handle, name = tempfile.mkstemp(prefix="marlspec-factory-")
+            os.write(handle, pickled)
+            os.close(handle)
+            self._factory_file = Path(name)
+            how, what = "factory", name
+        self._child = Child("marlspec.conformance.remote", [how, what], prefix="marlspec-env-")
         self.last_findings: list[Finding] = []
         """Findings the child sent with its last answer (also when the call failed)."""
-        self._log_file = Path(tempfile.mkstemp(prefix="marlspec-env-", suffix=".log")[1])
         self.spawned = 0
 
     @property
     def output_tail(self) -> str:
         """The last lines the env printed."""
-        try:
-            return self._log_file.read_text(errors="replace")[-2000:]
-        except OSError:
-            return ""
+        return self._child.output_tail
 
     def _start(self) -> None:
-        ours, theirs = socket.socketpair()
-        if self.target is not None:
-            how, what = "target", self.target
-        else:
-            if self._factory_file is None:
-                handle, name = tempfile.mkstemp(prefix="marlspec-factory-")
-                os.write(handle, self._factory_bytes or b"")
-                os.close(handle)
-                self._factory_file = Path(name)
-            how, what = "factory", str(self._factory_file)
-        command = [
-            sys.executable,
-            "-m",
-            "marlspec.conformance.remote",
-            str(theirs.fileno()),
-            str(self._log_file),
-            how,
-            what,
-        ]
-        try:
-            process = subprocess.Popen(  # noqa: S603 - our own interpreter and module
-                command,
-                pass_fds=(theirs.fileno(),),
-                env={**os.environ, _SYS_PATH_VAR: json.dumps([str(p) for p in sys.path])},
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-                start_new_session=True,
-            )
-        finally:
-            theirs.close()
-        self._process, self._conn = process, Connection(ours.detach())
+        self._child.start()
         self.spawned += 1
         status, payload, _ = self._receive("start", _STARTUP_TIMEOUT)
         if status == "error":
@@ -279,23 +232,12 @@ class EnvHost:
             raise LoadError(f"{self.target or 'the env factory'}: {payload['message']}")
 
     def _receive(self, call: str, timeout: float) -> tuple[str, Any, list[Finding]]:
-        conn, process = self._conn, self._process
         try:
-            ready = conn.poll(timeout)
-        except (EOFError, OSError):
-            ready = True
-        if not ready:
-            self.kill()
-            raise StepTimeout(call, timeout)
-        try:
-            message: tuple[str, Any, list[Finding]] = conn.recv()
-        except (EOFError, OSError):
-            code: int | None = None
-            if process is not None:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    code = process.wait(timeout=5)
-            self.kill()
-            raise EnvCrashed(call, code, self.output_tail) from None
+            message: tuple[str, Any, list[Finding]] = self._child.receive(timeout)
+        except ChildTimeout:
+            raise StepTimeout(call, timeout) from None
+        except ChildDied as err:
+            raise EnvCrashed(call, err.exitcode, self.output_tail) from None
         return message
 
     def request(self, kind: str, *args: Any) -> tuple[Any, list[Finding]]:
@@ -307,20 +249,16 @@ class EnvHost:
             RemoteError: the env raised; type, message, notes and traceback are kept.
             LoadError: the factory raised or returned something that is not an env.
         """
-        process = self._process
-        if process is None or process.poll() is not None:
+        if not self._child.alive:
             if kind != "make":
-                code = None if process is None else process.returncode
-                raise EnvCrashed(kind, code, "the env process is gone; build a new instance")
-            self.kill()
+                raise EnvCrashed(
+                    kind, self._child.exitcode(), "the env process is gone; build a new instance"
+                )
             self._start()
-            process = self._process
         try:
-            self._conn.send((kind, args))
-        except (BrokenPipeError, OSError):
-            code = None if process is None else process.poll()
-            self.kill()
-            raise EnvCrashed(kind, code, self.output_tail) from None
+            self._child.send((kind, args))
+        except ChildDied as err:
+            raise EnvCrashed(kind, err.exitcode, self.output_tail) from None
         status, payload, findings = self._receive(kind, self.timeout)
         self.last_findings = findings
         if status == "ok":
@@ -345,26 +283,12 @@ class EnvHost:
         return bool(raised)
 
     def kill(self) -> None:
-        """Stop the child now (idempotent)."""
-        process, conn = self._process, self._conn
-        self._process = self._conn = None
-        if conn is not None:
-            conn.close()
-        if process is not None:
-            if process.poll() is None:
-                with contextlib.suppress(ProcessLookupError):  # the whole group: env children too
-                    os.killpg(process.pid, signal.SIGKILL)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                process.wait(timeout=5)
+        """Stop the child and whatever the env started, now (idempotent)."""
+        self._child.kill()
 
     def close(self) -> None:
         """Ask the child to quit, then make sure it is gone; remove the log file."""
-        if self._conn is not None and self._process is not None:
-            with contextlib.suppress(BrokenPipeError, OSError, subprocess.TimeoutExpired):
-                self._conn.send(("quit", ()))
-                self._process.wait(timeout=2)
-        self.kill()
-        self._log_file.unlink(missing_ok=True)
+        self._child.close(quit_message=("quit", ()))
         if self._factory_file is not None:
             self._factory_file.unlink(missing_ok=True)
 
