@@ -5,35 +5,29 @@ validators that train, with an agent whose actions Hypothesis draws from the act
 (masks honoured). A failing run is shrunk by Hypothesis to a minimal reproducer (seed plus the
 joint action of every step). Then the determinism clauses are checked by replaying one recorded
 action script on fresh and re-seeded instances. The result is a :class:`~.report.Report`.
+
+The acting agents are in :mod:`.acting`; one run through the trainer, and what the runs
+reached, in :mod:`.session`. This module holds the search and the verdict.
 """
 
 from __future__ import annotations
 
-import enum
-import random
 import time
-import zlib
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from typing import Any
 
 from marlspec.checks.determinism import check_determinism
 from marlspec.checks.findings import Finding
-from marlspec.contracts.records import AgentId, StepData
 from marlspec.errors import EnvCrashed, LoadError, MarlspecError, RemoteError, StepTimeout
 from marlspec.spec.clauses import CLAUSES, Family, Level
-from marlspec.trainer.agent import ActionRequest
-from marlspec.trainer.hooks import Callback
-from marlspec.trainer.trainer import Trainer
 
-from .actions import action_mask, action_strategy, fallback_action
+from .acting import DrawingAgent, ScriptAgent
 from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report
 from .script import Reproducer
+from .session import NEEDS, PROFILES, Coverage, Profile, Session
 from .targets import factory_name, load_quietly, one_line
-
-if TYPE_CHECKING:  # hypothesis is imported when a search runs, not by the env's child process
-    from hypothesis import strategies as st
 
 __all__ = [
     "ENV_CLAUSES",
@@ -58,33 +52,6 @@ ENV_CLAUSES: tuple[str, ...] = (
 )
 """The clauses ``marlspec check`` certifies an env against (SP-4 and TO-2 are the agent's,
 EXC-2/3 the agent's and callbacks', EV the trainer's)."""
-
-
-@dataclass(frozen=True, slots=True)
-class Profile:
-    """How hard ``check_env`` looks.
-
-    Attributes:
-        examples: Hypothesis examples (each a run of ``episodes`` episodes).
-        episodes: episodes per example.
-        max_steps: step limit per episode (long enough to reach termination or truncation for
-            most envs; an episode cut by it is recorded as not having ended).
-        drawn_steps: steps per episode whose actions Hypothesis draws (and shrinks); later steps
-            take seeded random actions, recorded like the others.
-        det_episodes: episodes per run of the determinism check.
-    """
-
-    examples: int
-    episodes: int
-    max_steps: int
-    drawn_steps: int
-    det_episodes: int
-
-
-PROFILES: Mapping[str, Profile] = {
-    "quick": Profile(examples=8, episodes=2, max_steps=300, drawn_steps=24, det_episodes=2),
-    "full": Profile(examples=60, episodes=3, max_steps=1000, drawn_steps=96, det_episodes=3),
-}
 
 
 class _Failed(Exception):
@@ -119,208 +86,16 @@ def _failure_type(clause_id: str) -> type[_Failed]:
     return kind
 
 
-class _Coverage(enum.StrEnum):
-    STEP = "a step"
-    SECOND_STEP = "two consecutive steps"
-    DONE = "an agent terminating or truncating"
-    TERMINATION = "a termination"
-    TRUNCATION = "a truncation"
-    DEPARTURE = "an agent leaving while others go on"
-    EPISODE_END = "the end of an episode (every agent done)"
-    SECOND_EPISODE = "a second episode"
-    STATE = "an env with state()"
-    DETERMINISM = "the determinism runs"
-
-
-_NEEDS: dict[str, tuple[_Coverage, ...]] = {
-    "TC-3": (_Coverage.DONE,),
-    "TC-4": (_Coverage.SECOND_STEP,),
-    "API-2": (_Coverage.DEPARTURE,),
-    "SP-3": (_Coverage.STATE,),
-    # determinism is certified over whole episodes, not over the first max_steps steps
-    "DET-1": (_Coverage.DETERMINISM, _Coverage.EPISODE_END),
-    "DET-2": (_Coverage.DETERMINISM, _Coverage.EPISODE_END),
-    "DET-3": (_Coverage.DETERMINISM, _Coverage.EPISODE_END),
-}
-
-
-class _Watcher(Callback):
-    """Records what a run exercised, and the joint action of every step."""
-
-    def __init__(self, seen: set[_Coverage]) -> None:
-        self.seen = seen
-        self.episodes: list[list[Mapping[AgentId, Any]]] = []
-
-    def on_reset(self, data: Any) -> None:
-        self.episodes.append([])
-        if data.episode >= 1:
-            self.seen.add(_Coverage.SECOND_EPISODE)
-
-    def after_step(self, data: StepData) -> None:
-        self.episodes[-1].append(dict(data.actions))
-        seen = self.seen
-        seen.add(_Coverage.STEP)
-        if data.step >= 1:
-            seen.add(_Coverage.SECOND_STEP)
-        if data.state is not None:
-            seen.add(_Coverage.STATE)
-        done = [a for a in data.agents if data.terminations.get(a) or data.truncations.get(a)]
-        if done:
-            seen.add(_Coverage.DONE)
-            if any(data.terminations.get(a) for a in done):
-                seen.add(_Coverage.TERMINATION)
-            if any(data.truncations.get(a) for a in done):
-                seen.add(_Coverage.TRUNCATION)
-            if data.next_agents:
-                seen.add(_Coverage.DEPARTURE)
-        if not data.next_agents:
-            seen.add(_Coverage.EPISODE_END)
-
-
-def _scalars(space: Any) -> int:
-    """How many scalars one action of ``space`` takes to draw."""
-    from gymnasium import spaces as gym_spaces
-
-    if isinstance(space, gym_spaces.Discrete):
-        return 1
-    try:
-        return max(1, int(gym_spaces.flatdim(space)))
-    except Exception:  # a space gymnasium cannot flatten: count it as one seeded draw
-        return 1
-
-
-class _DrawingAgent:
-    """Acts with actions Hypothesis draws (first ``drawn`` steps of an episode), then with
-    seeded random actions; masks in observations or infos are honoured."""
-
-    budget = 512
-    """Scalars drawn from Hypothesis per run at most: many agents would otherwise overrun one
-    Hypothesis example (each run discarded mid-episode, the check never ending)."""
-
-    def __init__(self, data: st.DataObject | None, drawn: int, seed: int) -> None:
-        self._data = data
-        self._drawn = drawn
-        self._left = self.budget
-        self._rng = random.Random(seed)  # noqa: S311 - reproducible actions, not secrets
-        self.episodes: list[list[dict[AgentId, Any]]] = []
-        """Every joint action given, per episode (a failed step's included)."""
-
-    def get_action(self, request: ActionRequest) -> dict[AgentId, Any]:
-        while len(self.episodes) <= request.episode:
-            self.episodes.append([])
-        actions: dict[AgentId, Any] = {}
-        self.episodes[request.episode].append(actions)
-        for agent in request.agents:
-            space = request.action_spaces[agent]
-            mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
-            size = _scalars(space)
-            if self._data is not None and request.step < self._drawn and size <= self._left:
-                self._left -= size
-                actions[agent] = self._data.draw(action_strategy(space, mask))
-            else:
-                actions[agent] = fallback_action(space, self._rng.getrandbits(32), mask)
-        return actions
-
-
-class _ScriptAgent(Callback):
-    """Replays a recorded script; past its end, deterministic seeded actions.
-
-    With ``stop_at_end`` the run stops once the last scripted step is done (a reproducer ends
-    where its failure is).
-    """
-
-    def __init__(
-        self, episodes: tuple[tuple[Mapping[AgentId, Any], ...], ...], *, stop_at_end: bool = False
-    ) -> None:
-        self._episodes = episodes
-        self._stop_at_end = stop_at_end
-        self._control: Any = None
-
-    def on_train_start(self, data: Any) -> None:
-        self._control = data.control
-
-    def after_step(self, data: StepData) -> None:
-        last = len(self._episodes) - 1
-        if (
-            self._stop_at_end
-            and data.episode == last
-            and data.step >= len(self._episodes[last]) - 1
-        ):
-            self._control.request_stop("end of the reproducer's script")
-
-    def get_action(self, request: ActionRequest) -> dict[AgentId, Any]:
-        script = self._episodes[request.episode] if request.episode < len(self._episodes) else ()
-        joint = script[request.step] if request.step < len(script) else {}
-        out = {}
-        for agent in request.agents:
-            if agent in joint:
-                out[agent] = joint[agent]
-            else:
-                mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
-                # crc32, not hash(): str hashes differ between processes, and a replay runs
-                # in another process than the check that saved the reproducer
-                seed = zlib.crc32(repr((request.episode, request.step, agent)).encode())
-                out[agent] = fallback_action(request.action_spaces[agent], seed, mask)
-        return out
-
-
-@dataclass(slots=True)
-class _Session:
-    host: EnvHost
-    target: str
-    profile: Profile
-    strict: bool
-    seen: set[_Coverage] = field(default_factory=set)
-    warnings: dict[tuple[str, str], Finding] = field(default_factory=dict)
-    passing_script: Reproducer | None = None
-    any_script: Reproducer | None = None
-    first_failures: dict[str, _Failed] = field(default_factory=dict)
-    """The first (unshrunk) failure of each clause, kept in case a hang stops the search."""
-    unexercised: dict[str, str] = field(default_factory=dict)
-    """Clauses the runs reached but that do not apply to this env, with why (DET-3)."""
-    hung: bool = False
-    runs: int = 0
-
-    def run(self, agent: Any, seed: int, episodes: int) -> tuple[tuple[Finding, ...], Reproducer]:
-        watcher = _Watcher(self.seen)
-        trainer = Trainer(
-            self.host.make,
-            agent,
-            [watcher],
-            validation="collect",
-            max_steps=self.profile.max_steps,
-            recoverable=(),  # a hang ends the run: another episode would cost another timeout
-        )
-        try:
-            summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
-        finally:
-            trainer.close()
-        self.runs += 1
-        given = getattr(agent, "episodes", None)  # the drawing agent keeps failed steps too
-        recorded = given if isinstance(given, list) else watcher.episodes
-        script = Reproducer(
-            self.target,
-            seed,
-            tuple(tuple(e) for e in recorded),
-            max_steps=self.profile.max_steps,
-        )
-        return summary.findings, script
-
-    def failing(self, findings: tuple[Finding, ...]) -> list[Finding]:
-        for f in findings:
-            if f.level is Level.SHOULD:
-                self.warnings.setdefault((f.clause, f.message), f)
-        return [f for f in findings if self.strict or f.level is Level.MUST]
-
-
 def _hypothesis_phase(
-    session: _Session, seed: int, progress: Callable[[str], None]
+    session: Session, seed: int, progress: Callable[[str], None]
 ) -> list[_Failed]:
     import hypothesis
     from hypothesis import HealthCheck, Phase, given, settings
     from hypothesis import strategies as st
 
     profile = session.profile
+    first_failures: dict[str, _Failed] = {}
+    """The first (unshrunk) failure of each clause, kept in case a hang stops the search."""
 
     @hypothesis.seed(seed)
     @settings(
@@ -337,7 +112,7 @@ def _hypothesis_phase(
     def prop(data: st.DataObject) -> None:
         run_seed = data.draw(st.integers(0, 2**16), label="seed")
         rng_seed = data.draw(st.integers(0, 2**32 - 1), label="rest")
-        agent = _DrawingAgent(data, profile.drawn_steps, rng_seed ^ seed)
+        agent = DrawingAgent(data, profile.drawn_steps, rng_seed ^ seed)
         findings, script = session.run(agent, run_seed, profile.episodes)
         progress(f"run {session.runs}")
         bad = session.failing(findings)
@@ -346,7 +121,7 @@ def _hypothesis_phase(
             if session.any_script is None:
                 session.any_script = script
             failure = _failure_type(clause_id)(findings, _trimmed(script, clause_id, findings))
-            session.first_failures.setdefault(clause_id, failure)
+            first_failures.setdefault(clause_id, failure)
             if any(f.clause == "TO-1" for f in bad):
                 raise _Hung(_failure_type("TO-1")(findings, _trimmed(script, "TO-1", findings)))
             raise failure
@@ -357,7 +132,7 @@ def _hypothesis_phase(
         prop()
     except _Hung as hung:
         session.hung = True
-        found = [f for c, f in session.first_failures.items() if c != "TO-1"]
+        found = [f for c, f in first_failures.items() if c != "TO-1"]
         return [hung.failure, *found]
     except _Failed as failure:
         return [failure]
@@ -394,7 +169,7 @@ def _trimmed(script: Reproducer, clause_id: str, findings: tuple[Finding, ...]) 
     return Reproducer(script.target, script.seed, episodes, clause_id, script.max_steps)
 
 
-def _determinism(session: _Session, script: Reproducer) -> list[Finding]:
+def _determinism(session: Session, script: Reproducer) -> list[Finding]:
     """The DET findings of replaying ``script`` (its episodes, its seed) four times.
 
     When two seeds give identical episodes and the env holds no random generator, DET-3 is
@@ -410,7 +185,7 @@ def _determinism(session: _Session, script: Reproducer) -> list[Finding]:
     try:
         found = check_determinism(
             session.host.make,
-            lambda: _ScriptAgent(script.episodes),
+            lambda: ScriptAgent(script.episodes),
             seed=script.seed,
             episodes=len(script.episodes),
             max_steps=script.max_steps,
@@ -418,11 +193,11 @@ def _determinism(session: _Session, script: Reproducer) -> list[Finding]:
         )
     except (MarlspecError, RemoteError):  # a crash or hang is reported by the other phase
         return []
-    session.seen.add(_Coverage.DETERMINISM)
+    session.seen.add(Coverage.DETERMINISM)
     return found
 
 
-def _det_script(session: _Session, script: Reproducer) -> Reproducer:
+def _det_script(session: Session, script: Reproducer) -> Reproducer:
     """``script`` cut or padded to the determinism check's number of episodes."""
     episodes = session.profile.det_episodes
     kept = script.episodes[:episodes] + ((),) * max(0, episodes - len(script.episodes))
@@ -500,7 +275,7 @@ def check_env(
             raise LoadError(
                 message if message.startswith(f"{name}:") else f"{name}: {message}"
             ) from err
-        session = _Session(host, name, chosen, strict)
+        session = Session(host, name, chosen, strict)
         findings = _step_before_reset(host)
         reproducers: dict[str, Reproducer] = {}
         if findings and strict:
@@ -529,7 +304,7 @@ def check_env(
 def _report(
     name: str,
     findings: list[Finding],
-    session: _Session,
+    session: Session,
     reproducers: dict[str, Reproducer],
     strict: bool,
     seconds: float,
@@ -542,7 +317,7 @@ def _report(
     warned = {f.clause for f in unique.values()} - failed
     checks = []
     for cid in ENV_CLAUSES:
-        missing = [n for n in _NEEDS.get(cid, ()) if n not in session.seen]
+        missing = [n for n in NEEDS.get(cid, ()) if n not in session.seen]
         if cid in failed:
             status, detail = CheckStatus.FAIL, CLAUSES[cid].title
         elif missing and cid not in warned:
@@ -553,7 +328,7 @@ def _report(
             status = CheckStatus.PASS
             detail = CLAUSES[cid].title + (" (warning)" if cid in warned else "")
         checks.append(CheckResult(cid, status, detail))
-    coverage = {c.name.lower(): c in session.seen for c in _Coverage}
+    coverage = {c.name.lower(): c in session.seen for c in Coverage}
     return Report(
         name,
         tuple(unique.values()),
@@ -601,14 +376,14 @@ def replay_reproducer(
         det_episodes=len(repro.episodes),
     )
     with EnvHost(target=repro.target, timeout=timeout) as host:
-        session = _Session(host, repro.target, profile, strict=strict)
+        session = Session(host, repro.target, profile, strict=strict)
         if repro.clause == "API-7":
             host.make().close()  # starts the env process
             found: list[Finding] | tuple[Finding, ...] = _step_before_reset(host)
         elif clause_spec is not None and clause_spec.family is Family.DET:
             found = _determinism(session, repro)
         else:
-            agent = _ScriptAgent(repro.episodes, stop_at_end=True)
+            agent = ScriptAgent(repro.episodes, stop_at_end=True)
             found, _ = session.run(agent, repro.seed, len(repro.episodes))
     return _report(repro.target, list(found), session, {}, strict, 0.0, host.spawned)
 
@@ -642,7 +417,7 @@ def replay_reproducers(
         checks.append(chosen or CheckResult(cid, CheckStatus.SKIP, "not exercised: no replay"))
     coverage = {
         key: any(r.meta.get("coverage", {}).get(key, False) for r in reports)
-        for key in (c.name.lower() for c in _Coverage)
+        for key in (c.name.lower() for c in Coverage)
     }
     return Report(
         ", ".join(targets) or "(no reproducers)",

@@ -1,0 +1,111 @@
+"""The agents ``check_env`` acts with: one whose actions Hypothesis draws, one that replays.
+
+:class:`DrawingAgent` draws the actions of the first steps of each episode from Hypothesis (so
+they shrink), then takes seeded random actions; :class:`ScriptAgent` replays a recorded action
+script (a reproducer, the determinism runs). Both honour action masks.
+"""
+
+from __future__ import annotations
+
+import random
+import zlib
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+from marlspec.contracts.records import AgentId, StepData
+from marlspec.trainer.agent import ActionRequest
+from marlspec.trainer.hooks import Callback
+
+from .actions import action_mask, action_strategy, fallback_action
+
+if TYPE_CHECKING:  # hypothesis is imported when a search runs, not by the env's child process
+    from hypothesis import strategies as st
+
+__all__ = ["DrawingAgent", "ScriptAgent", "scalars"]
+
+
+def scalars(space: Any) -> int:
+    """How many scalars one action of ``space`` takes to draw."""
+    from gymnasium import spaces as gym_spaces
+
+    if isinstance(space, gym_spaces.Discrete):
+        return 1
+    try:
+        return max(1, int(gym_spaces.flatdim(space)))
+    except Exception:  # a space gymnasium cannot flatten: count it as one seeded draw
+        return 1
+
+
+class DrawingAgent:
+    """Acts with actions Hypothesis draws (first ``drawn`` steps of an episode), then with
+    seeded random actions; masks in observations or infos are honoured."""
+
+    budget = 512
+    """Scalars drawn from Hypothesis per run at most: many agents would otherwise overrun one
+    Hypothesis example (each run discarded mid-episode, the check never ending)."""
+
+    def __init__(self, data: st.DataObject | None, drawn: int, seed: int) -> None:
+        self._data = data
+        self._drawn = drawn
+        self._left = self.budget
+        self._rng = random.Random(seed)  # noqa: S311 - reproducible actions, not secrets
+        self.episodes: list[list[dict[AgentId, Any]]] = []
+        """Every joint action given, per episode (a failed step's included)."""
+
+    def get_action(self, request: ActionRequest) -> dict[AgentId, Any]:
+        while len(self.episodes) <= request.episode:
+            self.episodes.append([])
+        actions: dict[AgentId, Any] = {}
+        self.episodes[request.episode].append(actions)
+        for agent in request.agents:
+            space = request.action_spaces[agent]
+            mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
+            size = scalars(space)
+            if self._data is not None and request.step < self._drawn and size <= self._left:
+                self._left -= size
+                actions[agent] = self._data.draw(action_strategy(space, mask))
+            else:
+                actions[agent] = fallback_action(space, self._rng.getrandbits(32), mask)
+        return actions
+
+
+class ScriptAgent(Callback):
+    """Replays a recorded script; past its end, deterministic seeded actions.
+
+    With ``stop_at_end`` the run stops once the last scripted step is done (a reproducer ends
+    where its failure is).
+    """
+
+    def __init__(
+        self, episodes: tuple[tuple[Mapping[AgentId, Any], ...], ...], *, stop_at_end: bool = False
+    ) -> None:
+        self._episodes = episodes
+        self._stop_at_end = stop_at_end
+        self._control: Any = None
+
+    def on_train_start(self, data: Any) -> None:
+        self._control = data.control
+
+    def after_step(self, data: StepData) -> None:
+        last = len(self._episodes) - 1
+        if (
+            self._stop_at_end
+            and data.episode == last
+            and data.step >= len(self._episodes[last]) - 1
+        ):
+            self._control.request_stop("end of the reproducer's script")
+
+    def get_action(self, request: ActionRequest) -> dict[AgentId, Any]:
+        script = self._episodes[request.episode] if request.episode < len(self._episodes) else ()
+        joint = script[request.step] if request.step < len(script) else {}
+        out = {}
+        for agent in request.agents:
+            if agent in joint:
+                out[agent] = joint[agent]
+            else:
+                mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
+                # crc32, not hash(): str hashes differ between processes, and a replay runs
+                # in another process than the check that saved the reproducer
+                seed = zlib.crc32(repr((request.episode, request.step, agent)).encode())
+                out[agent] = fallback_action(request.action_spaces[agent], seed, mask)
+        return out

@@ -1,0 +1,165 @@
+"""The runs of one ``check_env``: how hard it looks, what the runs reached, one run.
+
+A :class:`Session` drives the same :class:`~marlspec.trainer.trainer.Trainer` a user trains
+with, on env instances the :class:`~.remote.EnvHost` builds in its child, with a
+:class:`Watcher` that records the joint action of every step and which :class:`Coverage`
+conditions the run reached.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from marlspec.checks.findings import Finding
+from marlspec.contracts.records import AgentId, StepData
+from marlspec.spec.clauses import Level
+from marlspec.trainer.hooks import Callback
+from marlspec.trainer.trainer import Trainer
+
+from .remote import EnvHost
+from .script import Reproducer
+
+__all__ = ["NEEDS", "PROFILES", "Coverage", "Profile", "Session", "Watcher"]
+
+
+@dataclass(frozen=True, slots=True)
+class Profile:
+    """How hard ``check_env`` looks.
+
+    Attributes:
+        examples: Hypothesis examples (each a run of ``episodes`` episodes).
+        episodes: episodes per example.
+        max_steps: step limit per episode (long enough to reach termination or truncation for
+            most envs; an episode cut by it is recorded as not having ended).
+        drawn_steps: steps per episode whose actions Hypothesis draws (and shrinks); later steps
+            take seeded random actions, recorded like the others.
+        det_episodes: episodes per run of the determinism check.
+    """
+
+    examples: int
+    episodes: int
+    max_steps: int
+    drawn_steps: int
+    det_episodes: int
+
+
+PROFILES: Mapping[str, Profile] = {
+    "quick": Profile(examples=8, episodes=2, max_steps=300, drawn_steps=24, det_episodes=2),
+    "full": Profile(examples=60, episodes=3, max_steps=1000, drawn_steps=96, det_episodes=3),
+}
+
+
+class Coverage(enum.StrEnum):
+    """What a run can reach (the value completes "no run reached ...")."""
+
+    STEP = "a step"
+    SECOND_STEP = "two consecutive steps"
+    DONE = "an agent terminating or truncating"
+    TERMINATION = "a termination"
+    TRUNCATION = "a truncation"
+    DEPARTURE = "an agent leaving while others go on"
+    EPISODE_END = "the end of an episode (every agent done)"
+    SECOND_EPISODE = "a second episode"
+    STATE = "an env with state()"
+    DETERMINISM = "the determinism runs"
+
+
+NEEDS: Mapping[str, tuple[Coverage, ...]] = {
+    "TC-3": (Coverage.DONE,),
+    "TC-4": (Coverage.SECOND_STEP,),
+    "API-2": (Coverage.DEPARTURE,),
+    "SP-3": (Coverage.STATE,),
+    # determinism is certified over whole episodes, not over the first max_steps steps
+    "DET-1": (Coverage.DETERMINISM, Coverage.EPISODE_END),
+    "DET-2": (Coverage.DETERMINISM, Coverage.EPISODE_END),
+    "DET-3": (Coverage.DETERMINISM, Coverage.EPISODE_END),
+}
+"""What a clause needs some run to have reached before it can pass (else it is skipped)."""
+
+
+class Watcher(Callback):
+    """Records what a run exercised, and the joint action of every step."""
+
+    def __init__(self, seen: set[Coverage]) -> None:
+        self.seen = seen
+        self.episodes: list[list[Mapping[AgentId, Any]]] = []
+
+    def on_reset(self, data: Any) -> None:
+        self.episodes.append([])
+        if data.episode >= 1:
+            self.seen.add(Coverage.SECOND_EPISODE)
+
+    def after_step(self, data: StepData) -> None:
+        self.episodes[-1].append(dict(data.actions))
+        seen = self.seen
+        seen.add(Coverage.STEP)
+        if data.step >= 1:
+            seen.add(Coverage.SECOND_STEP)
+        if data.state is not None:
+            seen.add(Coverage.STATE)
+        done = [a for a in data.agents if data.terminations.get(a) or data.truncations.get(a)]
+        if done:
+            seen.add(Coverage.DONE)
+            if any(data.terminations.get(a) for a in done):
+                seen.add(Coverage.TERMINATION)
+            if any(data.truncations.get(a) for a in done):
+                seen.add(Coverage.TRUNCATION)
+            if data.next_agents:
+                seen.add(Coverage.DEPARTURE)
+        if not data.next_agents:
+            seen.add(Coverage.EPISODE_END)
+
+
+@dataclass(slots=True)
+class Session:
+    """The state of one check: its runs, what they reached, the scripts kept for later."""
+
+    host: EnvHost
+    target: str
+    profile: Profile
+    strict: bool
+    seen: set[Coverage] = field(default_factory=set)
+    warnings: dict[tuple[str, str], Finding] = field(default_factory=dict)
+    passing_script: Reproducer | None = None
+    any_script: Reproducer | None = None
+    unexercised: dict[str, str] = field(default_factory=dict)
+    """Clauses the runs reached but that do not apply to this env, with why (DET-3)."""
+    hung: bool = False
+    runs: int = 0
+
+    def run(self, agent: Any, seed: int, episodes: int) -> tuple[tuple[Finding, ...], Reproducer]:
+        """Run ``episodes`` episodes from ``seed``; return the findings and the script of every
+        joint action taken (a failed step's included)."""
+        watcher = Watcher(self.seen)
+        trainer = Trainer(
+            self.host.make,
+            agent,
+            [watcher],
+            validation="collect",
+            max_steps=self.profile.max_steps,
+            recoverable=(),  # a hang ends the run: another episode would cost another timeout
+        )
+        try:
+            summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
+        finally:
+            trainer.close()
+        self.runs += 1
+        given = getattr(agent, "episodes", None)  # the drawing agent keeps failed steps too
+        recorded = given if isinstance(given, list) else watcher.episodes
+        script = Reproducer(
+            self.target,
+            seed,
+            tuple(tuple(e) for e in recorded),
+            max_steps=self.profile.max_steps,
+        )
+        return summary.findings, script
+
+    def failing(self, findings: tuple[Finding, ...]) -> list[Finding]:
+        """The findings that fail the verdict; SHOULD findings are kept as warnings too."""
+        for f in findings:
+            if f.level is Level.SHOULD:
+                self.warnings.setdefault((f.clause, f.message), f)
+        return [f for f in findings if self.strict or f.level is Level.MUST]
