@@ -182,6 +182,16 @@ def test_a_hang_is_reported_within_a_few_timeouts_with_its_reproducer():
     assert statuses(report)["DET-1"] == "skip"  # no determinism runs on a hanging env
 
 
+@pytest.mark.parametrize("mutant", ["ExitsInStep", "SegfaultsInStep"])
+def test_a_crash_that_recurs_stops_the_search_with_its_reproducer(mutant):
+    report = check_env(f"conformance/envs/mutants.py:{mutant}")
+    assert {f.clause for f in report.violations} == {"EXC-1"}
+    assert report.meta["runs"] == 2  # the run that crashed and its replay: no shrink attempts
+    repro = report.reproducers["EXC-1"]
+    assert repro.steps == 2  # step 0 returns, step 1 kills the process
+    assert {f.clause for f in replay_reproducer(repro).violations} == {"EXC-1"}
+
+
 # -- coverage ----------------------------------------------------------------------------------
 
 

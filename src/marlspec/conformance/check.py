@@ -65,10 +65,11 @@ class _Failed(Exception):
         super().__init__(f"{reproducer.clause}: {findings[0].message if findings else ''}")
 
 
-class _Hung(BaseException):
-    """A run hung (TO-1): stops the Hypothesis search at once, since every further run that
-    hangs costs a whole timeout. A ``BaseException``, so Hypothesis neither shrinks nor replays
-    it."""
+class _Stopped(BaseException):
+    """A run hung (TO-1), or its env process died (EXC-1) and died again on replay: stops the
+    Hypothesis search at once, since every further run that hangs costs a whole timeout and
+    every one that crashes a new process (each shrink attempt would). A ``BaseException``, so
+    Hypothesis neither shrinks nor replays it."""
 
     def __init__(self, failure: _Failed) -> None:
         self.failure = failure
@@ -95,7 +96,10 @@ def _hypothesis_phase(
 
     profile = session.profile
     first_failures: dict[str, _Failed] = {}
-    """The first (unshrunk) failure of each clause, kept in case a hang stops the search."""
+    """The first (unshrunk) failure of each clause, kept in case a hang or crash stops the
+    search."""
+    replay_crashes = True
+    """Whether a crash is replayed (to stop the search); not after one that did not recur."""
 
     @hypothesis.seed(seed)
     @settings(
@@ -112,28 +116,37 @@ def _hypothesis_phase(
     def prop(data: st.DataObject) -> None:
         run_seed = data.draw(st.integers(0, 2**16), label="seed")
         rng_seed = data.draw(st.integers(0, 2**32 - 1), label="rest")
+        nonlocal replay_crashes
         agent = DrawingAgent(data, profile.drawn_steps, rng_seed ^ seed)
-        findings, script = session.run(agent, run_seed, profile.episodes)
+        result = session.run(agent, run_seed, profile.episodes)
         progress(f"run {session.runs}")
+        findings, script = result.findings, result.script
         bad = session.failing(findings)
-        if bad:
-            clause_id = bad[0].clause
-            if session.any_script is None:
-                session.any_script = script
-            failure = _failure_type(clause_id)(findings, _trimmed(script, clause_id, findings))
-            first_failures.setdefault(clause_id, failure)
-            if any(f.clause == "TO-1" for f in bad):
-                raise _Hung(_failure_type("TO-1")(findings, _trimmed(script, "TO-1", findings)))
-            raise failure
-        if session.passing_script is None:
-            session.passing_script = script
+        if not bad:
+            if session.passing_script is None:
+                session.passing_script = script
+            return
+        clause_id = bad[0].clause
+        if session.any_script is None and not result.crashed:
+            session.any_script = script  # for the determinism runs: not one that crashes
+        failure = _failure_type(clause_id)(findings, _trimmed(script, clause_id, findings))
+        first_failures.setdefault(clause_id, failure)
+        if any(f.clause == "TO-1" for f in bad):
+            raise _Stopped(_failure_type("TO-1")(findings, _trimmed(script, "TO-1", findings)))
+        if result.crashed and replay_crashes and any(f.clause == "EXC-1" for f in bad):
+            crash = _failure_type("EXC-1")(findings, _trimmed(script, "EXC-1", findings))
+            if _crashes_again(session, crash.reproducer):
+                raise _Stopped(crash)
+            replay_crashes = False  # a crash that does not recur: let Hypothesis shrink it
+        raise failure
 
     try:
         prop()
-    except _Hung as hung:
-        session.hung = True
-        found = [f for c, f in first_failures.items() if c != "TO-1"]
-        return [hung.failure, *found]
+    except _Stopped as stopped:
+        clause_id = stopped.failure.clause
+        session.hung = clause_id == "TO-1"
+        found = [f for c, f in first_failures.items() if c != clause_id]
+        return [stopped.failure, *found]
     except _Failed as failure:
         return [failure]
     except BaseExceptionGroup as group:  # several clauses, each shrunk on its own
@@ -143,6 +156,12 @@ def _hypothesis_phase(
             raise others[0] from group
         return failures
     return []
+
+
+def _crashes_again(session: Session, repro: Reproducer) -> bool:
+    """Whether replaying ``repro`` kills the env process again."""
+    agent = ScriptAgent(repro.episodes, stop_at_end=True)
+    return session.run(agent, repro.seed, len(repro.episodes)).crashed
 
 
 def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
@@ -384,7 +403,7 @@ def replay_reproducer(
             found = _determinism(session, repro)
         else:
             agent = ScriptAgent(repro.episodes, stop_at_end=True)
-            found, _ = session.run(agent, repro.seed, len(repro.episodes))
+            found = session.run(agent, repro.seed, len(repro.episodes)).findings
     return _report(repro.target, list(found), session, {}, strict, 0.0, host.spawned)
 
 

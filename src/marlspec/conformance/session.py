@@ -15,6 +15,7 @@ from typing import Any
 
 from marlspec.checks.findings import Finding
 from marlspec.contracts.records import AgentId, StepData
+from marlspec.errors import EnvCrashed
 from marlspec.spec.clauses import Level
 from marlspec.trainer.hooks import Callback
 from marlspec.trainer.trainer import Trainer
@@ -22,7 +23,7 @@ from marlspec.trainer.trainer import Trainer
 from .remote import EnvHost
 from .script import Reproducer
 
-__all__ = ["NEEDS", "PROFILES", "Coverage", "Profile", "Session", "Watcher"]
+__all__ = ["NEEDS", "PROFILES", "Coverage", "Profile", "RunResult", "Session", "Watcher"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,6 +114,21 @@ class Watcher(Callback):
             seen.add(Coverage.EPISODE_END)
 
 
+@dataclass(frozen=True, slots=True)
+class RunResult:
+    """What one run gave.
+
+    Attributes:
+        findings: every finding of the run.
+        script: the seed and every joint action taken (a failed step's included).
+        crashed: whether the env process died during the run (EXC-1, ``EnvCrashed``).
+    """
+
+    findings: tuple[Finding, ...]
+    script: Reproducer
+    crashed: bool
+
+
 @dataclass(slots=True)
 class Session:
     """The state of one check: its runs, what they reached, the scripts kept for later."""
@@ -130,9 +146,8 @@ class Session:
     hung: bool = False
     runs: int = 0
 
-    def run(self, agent: Any, seed: int, episodes: int) -> tuple[tuple[Finding, ...], Reproducer]:
-        """Run ``episodes`` episodes from ``seed``; return the findings and the script of every
-        joint action taken (a failed step's included)."""
+    def run(self, agent: Any, seed: int, episodes: int) -> RunResult:
+        """Run ``episodes`` episodes from ``seed`` with ``agent``."""
         watcher = Watcher(self.seen)
         trainer = Trainer(
             self.host.make,
@@ -155,7 +170,8 @@ class Session:
             tuple(tuple(e) for e in recorded),
             max_steps=self.profile.max_steps,
         )
-        return summary.findings, script
+        crashed = any(isinstance(info.error, EnvCrashed) for info in summary.exceptions)
+        return RunResult(summary.findings, script, crashed)
 
     def failing(self, findings: tuple[Finding, ...]) -> list[Finding]:
         """The findings that fail the verdict; SHOULD findings are kept as warnings too."""
