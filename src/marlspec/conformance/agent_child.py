@@ -1,0 +1,143 @@
+"""The child side of ``check_agent``: host the agent under test, one env after another.
+
+``python -m marlspec.conformance.agent_child FD LOG AGENT SEED EPISODES BUDGET_S NAME=TARGET...``
+(started through :class:`~.child.Child`) runs the agent on each env through the same trainer and
+validators as in training, sends a message before and after every agent call (so the parent can
+bound it) and sends back each env's findings, exercised clauses and latencies.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from marlspec.checks.findings import Finding
+from marlspec.errors import LoadError
+
+from .agent_clauses import (
+    child_processes,
+    determinism_findings,
+    latency_findings,
+    leftover_findings,
+    raised_findings,
+    reload_findings,
+)
+from .agent_probe import FaultyAdapter, Probe, ScheduledFault
+from .child import attach
+
+__all__ = ["check_one_env"]
+
+
+def check_one_env(
+    agent_target: str,
+    env_target: str,
+    env_name: str,
+    seed: int,
+    episodes: int,
+    budget_s: float,
+    notify: Callable[[tuple[Any, ...]], None],
+) -> dict[str, Any]:
+    """Run the agent on one env in this (child) process; return what was found."""
+    from marlspec.checks.findings import FindingLog, Mode
+    from marlspec.envs import adapt
+    from marlspec.trainer.trainer import Trainer
+
+    from .targets import env_factory, load_target
+
+    factory = load_target(agent_target)
+    make_env = env_factory(env_target)
+    if not callable(factory):
+        raise LoadError(
+            f"{agent_target}: {type(factory).__name__} is not callable (expected an "
+            "agent factory taking the env's EnvSpec)"
+        )
+
+    def build() -> Any:
+        return FaultyAdapter(adapt(make_env(), FindingLog(Mode.COLLECT)))
+
+    spec = build().spec
+
+    def fresh_agent() -> Any:
+        notify(("call", "the agent factory", None, None))
+        try:
+            agent = factory(spec)
+        except Exception as err:
+            raise LoadError(
+                f"{agent_target}: the agent factory raised {type(err).__name__}: {err}"
+            ) from err
+        notify(("done",))
+        if not callable(getattr(agent, "get_action", None)):
+            raise LoadError(
+                f"{agent_target}: the factory returned {type(agent).__name__}, "
+                "which has no get_action(request) method"
+            )
+        return agent
+
+    threads_before = set(threading.enumerate())
+    children_before = child_processes()
+    agent = fresh_agent()
+    probe = Probe(agent, notify, env_name)
+    trainer = Trainer(
+        build, probe, validation="collect", max_steps=200, recoverable=(ScheduledFault,)
+    )
+    notify(("phase", "run"))
+    summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
+    trainer.close()
+    findings = list(probe.findings) + raised_findings(probe, summary, env_name)
+    for f in summary.findings:
+        if f.clause == "TC-1":  # SP-4: the probe checked every action before the env saw it
+            findings.append(
+                Finding(f.clause, f"[{env_name}] {f.message}", f.episode, f.step, f.agent)
+            )
+    timing, latency = latency_findings(probe, budget_s, env_name)
+    findings += timing
+    notify(("phase", "leftovers"))
+    findings += leftover_findings(threads_before, children_before, env_name)
+    exercised = {
+        "AG-1": probe.masks_seen,
+        "AG-5": probe.flushes_checked > 0,
+        "EXC-2": probe.exceptions_seen > 0,
+    }
+    exercised["AG-7"] = bool(getattr(agent, "deterministic", False))
+    if exercised["AG-7"]:
+        notify(("phase", "determinism"))
+        findings += determinism_findings(
+            probe, fresh_agent(), build, seed, episodes, env_name, notify
+        )
+    has_state = callable(getattr(agent, "state_dict", None)) and callable(
+        getattr(agent, "load_state_dict", None)
+    )
+    exercised["AG-8"] = has_state and bool(probe.requests)
+    if exercised["AG-8"]:
+        notify(("phase", "reload"))
+        findings += reload_findings(agent, fresh_agent(), probe.requests, env_name, notify)
+    return {
+        "findings": findings,
+        "exercised": exercised,
+        "latency_ms": latency,
+        "steps": summary.steps,
+    }
+
+
+def _child_main(argv: list[str]) -> None:
+    conn, rest = attach(argv)
+    agent_target, seed, episodes, budget_s = rest[0], int(rest[1]), int(rest[2]), float(rest[3])
+    envs = [tuple(item.split("=", 1)) for item in rest[4:]]
+    for name, target in envs:
+        conn.send(("env", name))
+        try:
+            result = check_one_env(agent_target, target, name, seed, episodes, budget_s, conn.send)
+        except LoadError as err:
+            conn.send(("load-error", str(err)))
+            return
+        except BaseException as err:
+            conn.send(("error", name, f"{type(err).__name__}: {err}"))
+            continue
+        conn.send(("result", name, result))
+    conn.send(("finished",))
+
+
+if __name__ == "__main__":
+    _child_main(sys.argv[1:])
