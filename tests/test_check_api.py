@@ -192,6 +192,40 @@ def test_a_crash_that_recurs_stops_the_search_with_its_reproducer(mutant):
     assert {f.clause for f in replay_reproducer(repro).violations} == {"EXC-1"}
 
 
+CRASHES_ONCE = """
+import os
+import sys
+
+sys.path.insert(0, {envs!r})
+from reference import ReferenceEnv
+
+
+class CrashesOnce(ReferenceEnv):
+    \"\"\"The env process dies at step 3 of the first run only (the next runs go on).\"\"\"
+
+    def step(self, actions):
+        out = super().step(actions)
+        if self.t >= 3 and not os.path.exists({mark!r}):
+            open({mark!r}, "w").close()
+            os._exit(9)
+        return out
+"""
+
+
+def test_a_crash_that_does_not_recur_is_reported_alone(tmp_path):
+    """Hypothesis finds such an env flaky (its replays draw differently); that is the search's
+    business, not a finding: the report has the crash, and no agent error."""
+    target = tmp_path / "crashes_once.py"
+    target.write_text(
+        CRASHES_ONCE.format(envs=str(ROOT / "conformance" / "envs"), mark=str(tmp_path / "m")),
+        encoding="utf-8",
+    )
+    report = check_env(f"{target}:CrashesOnce")
+    assert [f.clause for f in report.violations] == ["EXC-1"]
+    assert "died during step()" in report.violations[0].message
+    assert "EXC-1" in report.reproducers
+
+
 # -- coverage ----------------------------------------------------------------------------------
 
 

@@ -51,6 +51,10 @@ class DrawingAgent:
         self._rng = random.Random(seed)  # noqa: S311 - reproducible actions, not secrets
         self.episodes: list[list[dict[AgentId, Any]]] = []
         """Every joint action given, per episode (a failed step's included)."""
+        self.draw_error: Exception | None = None
+        """An error Hypothesis raised from a draw (such as ``FlakyStrategyDefinition`` when an
+        env behaves differently on a replay): the trainer reports it as the agent's, so the
+        search re-raises it to Hypothesis after the run instead of taking it for a finding."""
 
     def get_action(self, request: ActionRequest) -> dict[AgentId, Any]:
         while len(self.episodes) <= request.episode:
@@ -63,7 +67,12 @@ class DrawingAgent:
             size = scalars(space)
             if self._data is not None and request.step < self._drawn and size <= self._left:
                 self._left -= size
-                actions[agent] = self._data.draw(action_strategy(space, mask))
+                try:
+                    actions[agent] = self._data.draw(action_strategy(space, mask))
+                except Exception as err:
+                    if type(err).__module__.startswith("hypothesis."):
+                        self.draw_error = err
+                    raise
             else:
                 actions[agent] = fallback_action(space, self._rng.getrandbits(32), mask)
         return actions

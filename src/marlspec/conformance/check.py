@@ -120,6 +120,8 @@ def _hypothesis_phase(
         agent = DrawingAgent(data, profile.drawn_steps, rng_seed ^ seed)
         result = session.run(agent, run_seed, profile.episodes)
         progress(f"run {session.runs}")
+        if agent.draw_error is not None:  # Hypothesis's own error, not the agent's: hand it back
+            raise agent.draw_error
         findings, script = result.findings, result.script
         bad = session.failing(findings)
         if not bad:
@@ -149,13 +151,27 @@ def _hypothesis_phase(
         return [stopped.failure, *found]
     except _Failed as failure:
         return [failure]
+    except hypothesis.errors.Flaky:  # the env did not repeat itself (a crash that did not recur)
+        return list(first_failures.values())
     except BaseExceptionGroup as group:  # several clauses, each shrunk on its own
-        failures = [e for e in _leaves(group) if isinstance(e, _Failed)]
-        others = [e for e in _leaves(group) if not isinstance(e, _Failed)]
-        if others:
-            raise others[0] from group
-        return failures
+        return _group_failures(group, first_failures, hypothesis.errors.Flaky)
     return []
+
+
+def _group_failures(
+    group: BaseExceptionGroup[BaseException],
+    first_failures: dict[str, _Failed],
+    flaky: type[Exception],
+) -> list[_Failed]:
+    """The failures of a multiple-bug report; a clause Hypothesis found flaky keeps its first
+    (unshrunk) failure. Anything else in the group is a real error: raised."""
+    leaves = _leaves(group)
+    failures = [e for e in leaves if isinstance(e, _Failed)]
+    others = [e for e in leaves if not isinstance(e, _Failed | flaky)]
+    if others:
+        raise others[0] from group
+    found = {f.clause for f in failures}
+    return failures + [f for c, f in first_failures.items() if c not in found]
 
 
 def _crashes_again(session: Session, repro: Reproducer) -> bool:
