@@ -36,6 +36,18 @@ from marlspec.replay import (
 from marlspec.trainer import Trainer
 
 
+def _replay_steps(env):
+    """Replay every episode in logged-action mode: ``(summary, every StepData)``."""
+    seen = []
+
+    class Probe:
+        def after_step(self, data):
+            seen.append(data)
+
+    summary = Trainer(env, LoggedActionAgent(env), [Probe()]).run(env.num_episodes, seed=0)
+    return summary, seen
+
+
 @pytest.fixture(scope="module")
 def odometry_bag(tmp_path_factory):
     path = tmp_path_factory.mktemp("odom") / "turtlebot"
@@ -158,13 +170,7 @@ def test_commit_mappings_sum_rewards_and_carry_the_commit(tmp_path):
     mapping = tmp_path / "m.toml"
     mapping.write_text(COMMIT_MAPPING, encoding="utf-8")
     env = RosbagReplayEnv(bag, mapping)
-    seen = []
-
-    class Probe:
-        def after_step(self, data):
-            seen.append(data)
-
-    summary = Trainer(env, LoggedActionAgent(env), [Probe()]).run(env.num_episodes, seed=0)
+    summary, seen = _replay_steps(env)
     assert summary.ok
     assert summary.steps == 9
     first = seen[0]
@@ -391,13 +397,7 @@ def test_the_target_rule_matches_every_source_by_the_commit_of_its_stamp(tmp_pat
         TARGET_MAPPING.format(agents=_target_agents(("robot_0", "robot_1"))), encoding="utf-8"
     )
     env = RosbagReplayEnv(bag, mapping)
-    seen = []
-
-    class Probe:
-        def after_step(self, data):
-            seen.append(data)
-
-    summary = Trainer(env, LoggedActionAgent(env), [Probe()]).run(env.num_episodes, seed=0)
+    summary, seen = _replay_steps(env)
     assert summary.ok
     assert env.findings == ()
     # boundaries: targets 1, 2, 3, 4, 6 (the resend of 2 is not one)
