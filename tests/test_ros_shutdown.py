@@ -57,8 +57,14 @@ def test_close_leaves_no_thread_process_or_node():
     try:
         env.reset(seed=0)
         env.step(dict.fromkeys(env.agents, 1))
+
+        def connectors() -> set[str]:
+            return {n for n in watcher.names() if n.startswith("marlspec_connector_")}
+
+        # discovery is per node and asynchronous: wait for both, not for the sim alone
         assert wait_until(lambda: "marlspec_sim" in watcher.names(), 10.0)
-        ours = {n for n in watcher.names() if n.startswith("marlspec_connector_")}
+        assert wait_until(lambda: bool(connectors()), 10.0)
+        ours = connectors()
         assert len(ours) == 1
         assert leaked_threads("marlspec-ros-spin")
         env.close()
