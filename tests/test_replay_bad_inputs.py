@@ -137,38 +137,34 @@ def not_a_recording_under_the_namespace(tmp: Path) -> tuple[Path, Path | None]:
 WIDGET = "acme_msgs/msg/Widget"
 
 
-def undefined_type(tmp: Path) -> tuple[Path, Path | None]:
+def widget_bag(
+    tmp: Path, name: str, msgdef: str, storage: str = "mcap"
+) -> tuple[Path, Path | None]:
+    """Three ``/widget`` messages of a type only ``msgdef`` defines, and a mapping reading
+    their ``size``."""
     bag = write_bag(
-        tmp / "widgets",
+        tmp / name,
         [("/widget", WIDGET, t, b"\x00\x01\x00\x00" + bytes(8)) for t in (1, 2, 3)],
-        storage="sqlite3",
-        msgdefs={"/widget": ("", "RIHS01_" + "0" * 64)},
+        storage=storage,
+        msgdefs={"/widget": (msgdef, "RIHS01_" + "0" * 64)},
     )
     text = "[step]\nrule='driver'\ntopic='/widget'\n[agents.w]\n[[agents.w.observation]]\n"
     return bag, mapping_file(tmp, text + "topic='/widget'\nfields=['size']\n")
+
+
+def undefined_type(tmp: Path) -> tuple[Path, Path | None]:
+    return widget_bag(tmp, "widgets", "", storage="sqlite3")
 
 
 def definition_with_an_undefined_field_type(tmp: Path) -> tuple[Path, Path | None]:
-    bag = write_bag(
-        tmp / "bad_definition",
-        [("/widget", WIDGET, t, b"\x00\x01\x00\x00" + bytes(8)) for t in (1, 2, 3)],
-        msgdefs={"/widget": ("float64 size\nGadget part\n", "RIHS01_" + "0" * 64)},
-    )
-    text = "[step]\nrule='driver'\ntopic='/widget'\n[agents.w]\n[[agents.w.observation]]\n"
-    return bag, mapping_file(tmp, text + "topic='/widget'\nfields=['size']\n")
+    return widget_bag(tmp, "bad_definition", "float64 size\nGadget part\n")
 
 
 # -- BAG-4 At least one step --------------------------------------------------------------------
 
 
 def unparsable_definition(tmp: Path) -> tuple[Path, Path | None]:
-    bag = write_bag(
-        tmp / "unparsable",
-        [("/widget", WIDGET, t, b"\x00\x01\x00\x00" + bytes(8)) for t in (1, 2, 3)],
-        msgdefs={"/widget": ("float64[ size\n", "RIHS01_" + "0" * 64)},
-    )
-    text = "[step]\nrule='driver'\ntopic='/widget'\n[agents.w]\n[[agents.w.observation]]\n"
-    return bag, mapping_file(tmp, text + "topic='/widget'\nfields=['size']\n")
+    return widget_bag(tmp, "unparsable", "float64[ size\n")
 
 
 def empty_bag(tmp: Path) -> tuple[Path, Path | None]:

@@ -45,12 +45,6 @@ pytestmark = pytest.mark.timeout(90)
 LOCKSTEP = SimConfig(robots=3, rate=0)
 
 
-@pytest.fixture
-def domain() -> Iterator[int]:
-    with isolated_domain() as domain_id:
-        yield domain_id
-
-
 @contextlib.contextmanager
 def attached(
     domain: int, sim: SimConfig = LOCKSTEP, max_steps: int = 40, **changes: object

@@ -21,7 +21,6 @@ from marlspec.ros import (
     embedded_env,
 )
 from marlspec.ros.testing import (
-    isolated_domain,
     leaked_threads,
     pid_alive,
     running_sim,
@@ -31,12 +30,6 @@ from marlspec.ros.testing import (
 pytestmark = pytest.mark.timeout(60)
 
 LOCKSTEP = SimConfig(robots=3, rate=0)
-
-
-@pytest.fixture
-def domain() -> Iterator[int]:
-    with isolated_domain() as domain_id:
-        yield domain_id
 
 
 @contextlib.contextmanager
