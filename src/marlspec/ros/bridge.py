@@ -103,6 +103,9 @@ class Bridge:
         self.config = config
         self.board = board
         self._sink = raw_sink
+        from rclpy.serialization import serialize_message
+
+        self._serialize: Callable[[Any], bytes] = serialize_message
         self.codec = CommitCodec.from_seconds(config.commit_period)
         self._observation_type = load_interface(config.observation_type)
         self._command_type = load_interface(config.command_type)
@@ -251,11 +254,9 @@ class Bridge:
 
     def publish(self, commands: Mapping[AgentId, tuple[float, float]], target: int) -> None:
         """Publish each robot's ``(linear, angular)`` command stamped with ``target``."""
-        from rclpy.serialization import serialize_message
-
         sec, nanosec = self.codec.stamp(target)
         set_linear, set_angular = self._setters
-        sink = self._sink
+        sink, serialize = self._sink, self._serialize
         with self._lock:  # publish() serialises the message: one reused message per robot
             if self._closed:
                 return
@@ -269,7 +270,7 @@ class Bridge:
                 if sink is None:
                     self._publishers[robot].publish(message)
                 else:
-                    data = serialize_message(message)
+                    data = serialize(message)
                     sink.write_raw(self.command_topics[robot], sink.now(), data)
                     self._publishers[robot].publish(data)
 
