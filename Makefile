@@ -3,16 +3,32 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# The lock: exact versions and hashes of everything `make setup` installs (runtime, the ros, bag
+# and dev extras, pip and the build backend). `make lock` refreshes it on purpose; see
+# docs/design.md ("A lock for development and CI").
+LOCK   := requirements/dev.lock
+EXTRAS := dev ros bag
+UV     := uv==0.13.8
 
-.PHONY: setup demo test lint typecheck unit bench clean
+.PHONY: setup lock demo test lint typecheck unit bench clean
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): $(LOCK) pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,ros,bag]'
+	$(BIN)/python -m pip install --quiet --require-hashes --no-deps -r $(LOCK)
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip check
 	touch $(STAMP)
+
+# Resolve pyproject's ranges anew (every platform, Python 3.11 and later) and rewrite the lock.
+lock:
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet '$(UV)'
+	$(BIN)/uv pip compile pyproject.toml requirements/build.in $(addprefix --extra ,$(EXTRAS)) \
+		--universal --python-version 3.11 --generate-hashes --quiet \
+		--custom-compile-command 'make lock' --output-file $(LOCK)
+	@echo "$(LOCK) refreshed: review the diff, then run 'make test' on a fresh venv"
 
 demo: setup
 	$(BIN)/marlspec demo-ros --episodes 3 --seed 0 --csv demo-action-age.csv

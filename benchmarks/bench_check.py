@@ -9,7 +9,7 @@ more timing rounds). Two tables:
    PettingZoo's ``parallel_api_test(env, num_cycles=1000)`` + ``parallel_seed_test(env_fn,
    num_cycles=500)`` (their defaults) called in this process, as a test suite calls them. The
    envs: the bundled 3-agent ``RendezvousEnv``, PettingZoo's ``rps_v2`` (2 agents) and
-   ``multiwalker_v9`` (3 agents, with the genuine ``state()`` bug of ``docs/findings.md``).
+   ``multiwalker_v10`` (3 agents, with the genuine ``state()`` bug of ``docs/findings.md``).
    The quick profile's goal (issue #3): <= 10 s wall on a small 3-agent env on 2 cores.
 2. **Mutants caught**: every parallel mutant of ``conformance/envs/mutants.py`` (``ENV_MUTANTS``
    + ``DET_MUTANTS``). marlspec catches one when ``marlspec check`` exits 1 naming the mutant's
@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from pettingzoo.classic import rps_v2
-from pettingzoo.sisl import multiwalker_v9
+from pettingzoo.sisl import multiwalker_v10
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 from pettingzoo.utils.env import ParallelEnv
 
@@ -62,7 +62,7 @@ GOAL_S = 10.0
 ENVS: dict[str, tuple[str, Callable[[], Any]]] = {
     "rendezvous (3 agents)": ("marlspec.envs.rendezvous:RendezvousEnv", RendezvousEnv),
     "rps_v2 (2 agents)": ("pettingzoo.classic.rps_v2", rps_v2.parallel_env),
-    "multiwalker_v9 (3 agents)": ("pettingzoo.sisl.multiwalker_v9", multiwalker_v9.parallel_env),
+    "multiwalker_v10 (3 agents)": ("pettingzoo.sisl.multiwalker_v10", multiwalker_v10.parallel_env),
 }
 
 

@@ -8,9 +8,10 @@ its verdict, the MUST clauses it fails, the SHOULD warnings, what the run did no
 the wall time. An env whose extra is not installed is listed as ``not installed`` with the
 import error.
 
-Known genuine findings (confirmed by hand, see ``docs/findings.md``) are in ``KNOWN_FINDINGS``;
-the script exits 1 when a verdict differs from the expected one (a correct env must pass, an env
-with a known bug must fail with exactly its clause), 0 otherwise.
+Known genuine findings (confirmed by hand, see ``docs/findings.md``) are in ``KNOWN_FINDINGS``,
+keyed by env family (the module name without ``_vN``); the script exits 1 when a verdict differs
+from the family's (a correct env must pass, an env with a known bug must fail with exactly its
+clause), printing what changed, and 0 otherwise.
 
 Run (with ``--jobs 2`` on 2 busy cores, about 10 minutes; pistonball alone takes 2.5 minutes):
 
@@ -41,14 +42,44 @@ ROOT = Path(__file__).resolve().parent.parent
 FAMILIES = ("butterfly", "classic", "sisl")
 _ENV_MODULE = re.compile(r"^[a-z_]+_v\d+$")
 
-KNOWN_FINDINGS: dict[str, str] = {
-    "pettingzoo.butterfly.knights_archers_zombies_v11": "DET-2",
-    "pettingzoo.sisl.multiwalker_v9": "EXC-1",
+
+@dataclass(frozen=True)
+class Known:
+    """A genuine bug of an env family, confirmed by hand (``docs/findings.md``).
+
+    Attributes:
+        clause: the one MUST clause the family's envs fail.
+        confirmed: the env versions and PettingZoo releases it was confirmed on by hand.
+    """
+
+    clause: str
+    confirmed: str
+
+
+KNOWN_FINDINGS: dict[str, Known] = {
+    "butterfly.knights_archers_zombies": Known("DET-2", "v11 on PettingZoo 1.27.0 and 1.28.0"),
+    "sisl.multiwalker": Known("EXC-1", "v9 on PettingZoo 1.27.0, v10 on 1.28.0"),
 }
-"""Envs with a genuine bug (``docs/findings.md``) and the one MUST clause they fail."""
+"""Env *families* (the module name without its ``_vN``) with a genuine bug, and its clause.
+
+Keyed by family, not module, so that an upstream release that bumps an env's version (1.28.0
+moved multiwalker to v10, go and pursuit to v6) keeps the verdict; a new version that no longer
+fails, or fails differently, is reported by :func:`unexpected` with what changed.
+"""
 
 MARLSPEC_BUGS: dict[str, str] = {}
-"""Correct envs marlspec cannot check yet: their row is wrong until marlspec is fixed."""
+"""Correct env families marlspec cannot check yet: their row is wrong until marlspec is fixed."""
+
+
+def family(module: str) -> str:
+    """``pettingzoo.sisl.multiwalker_v10`` -> ``sisl.multiwalker``."""
+    return re.sub(r"_v\d+$", "", module.removeprefix("pettingzoo."))
+
+
+def env_version(module: str) -> str:
+    """``pettingzoo.sisl.multiwalker_v10`` -> ``v10``."""
+    match = re.search(r"_(v\d+)$", module)
+    return match.group(1) if match else "?"
 
 
 def pettingzoo_envs(families: tuple[str, ...] = FAMILIES) -> list[str]:
@@ -76,8 +107,34 @@ def missing_dependency(module: str) -> str | None:
 
 
 def expected_clause(module: str) -> str | None:
-    """The clause ``module`` is expected to fail (``None``: it must pass)."""
-    return KNOWN_FINDINGS.get(module)
+    """The clause ``module``'s family is known to fail (``None``: it must pass)."""
+    known = KNOWN_FINDINGS.get(family(module))
+    return known.clause if known else None
+
+
+def unexpected(module: str, verdict: str, failed: list[str]) -> str | None:
+    """``None`` when ``module`` got its family's verdict, else one line saying what changed."""
+    got = f"{verdict} {','.join(failed)}".strip() if failed else verdict
+    known = KNOWN_FINDINGS.get(family(module))
+    if known is None:
+        if verdict == "pass" and not failed:
+            return None
+        return (
+            f"{module}: expected pass (family {family(module)} has no known finding), got {got}: "
+            "confirm the finding by hand, then add it to KNOWN_FINDINGS and docs/findings.md"
+        )
+    if verdict == "fail" and failed == [known.clause]:
+        return None
+    change = (
+        f"no longer fails {known.clause}: PettingZoo may have fixed the bug"
+        if known.clause not in failed
+        else f"fails {','.join(c for c in failed if c != known.clause)} besides {known.clause}"
+    )
+    return (
+        f"{module}: expected fail {known.clause} (family {family(module)}, confirmed by hand on "
+        f"{known.confirmed}), got {got}; {env_version(module)} {change}: re-check by hand "
+        "(docs/findings.md), then update KNOWN_FINDINGS"
+    )
 
 
 @dataclass
@@ -91,13 +148,15 @@ class Row:
     note: str = ""
 
     @property
-    def as_expected(self) -> bool:
+    def problem(self) -> str | None:
+        """What differs from the family's established verdict (``None``: as expected)."""
         if self.verdict == "not installed":
-            return True
-        want = expected_clause(self.module)
-        if want is None:
-            return self.verdict == "pass"
-        return self.verdict == "fail" and self.failed == [want]
+            return None
+        return unexpected(self.module, self.verdict, self.failed)
+
+    @property
+    def as_expected(self) -> bool:
+        return self.problem is None
 
 
 def check(module: str, profile: str, limit: float) -> Row:
@@ -204,8 +263,10 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows:
         if row.note:
             print(f"{row.module}: {row.note}")
-        if not row.as_expected and row.module in MARLSPEC_BUGS:
-            print(f"{row.module}: {MARLSPEC_BUGS[row.module]}")
+        if row.problem:
+            print(row.problem)
+        if row.problem and family(row.module) in MARLSPEC_BUGS:
+            print(f"{row.module}: {MARLSPEC_BUGS[family(row.module)]}")
     print(f"total wall time {time.perf_counter() - started:.1f} s")
     return 0 if all(r.as_expected for r in rows) else 1
 

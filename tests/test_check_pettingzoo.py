@@ -53,13 +53,13 @@ pytestmark = [
 SMALL = Profile(examples=2, episodes=2, max_steps=200, drawn_steps=8, det_episodes=1)
 
 SLOW: dict[str, str] = {
-    "pettingzoo.butterfly.pistonball_v6": "20 agents with (457, 120, 3) image observations: "
+    "butterfly.pistonball": "20 agents with (457, 120, 3) image observations: "
     "43 s with the small profile (pass), 151 s with the quick one, since a marlspec bug was fixed "
     "(test_the_quick_profile_finishes_on_a_correct_env_with_many_agents)",
-    "pettingzoo.sisl.pursuit_v5": "8 pursuers, 500-step episodes: 50 s with the small profile "
+    "sisl.pursuit": "8 pursuers, 500-step episodes: 50 s with the small profile "
     "(pass), 173 s with the quick one, on 2 busy cores",
 }
-"""Left to ``scripts/check_pettingzoo.py`` (quick profile), so that this file stays short."""
+"""Env families left to ``scripts/check_pettingzoo.py`` (quick profile): this file stays short."""
 
 ENVS = sweep.pettingzoo_envs()
 
@@ -114,7 +114,7 @@ def verdicts(
             for item in request.session.items
             if getattr(item, "module", None) is request.module
             and "module" in getattr(getattr(item, "callspec", None), "params", {})
-            and item.callspec.params["module"] not in SLOW
+            and sweep.family(item.callspec.params["module"]) not in SLOW
         }
     )
     work = tmp_path_factory.mktemp("pettingzoo")
@@ -125,8 +125,10 @@ def verdicts(
 def _params() -> list[Any]:
     return [
         pytest.param(m, id=m.removeprefix("pettingzoo."))
-        if m not in SLOW
-        else pytest.param(m, id=m.removeprefix("pettingzoo."), marks=pytest.mark.skip(SLOW[m]))
+        if sweep.family(m) not in SLOW
+        else pytest.param(
+            m, id=m.removeprefix("pettingzoo."), marks=pytest.mark.skip(SLOW[sweep.family(m)])
+        )
         for m in ENVS
     ]
 
@@ -140,9 +142,35 @@ def test_the_walk_finds_envs_of_every_family():
     assert "pettingzoo.classic.rps_v2" in ENVS
 
 
-def test_every_known_finding_and_slow_env_names_an_env_that_exists():
-    assert set(sweep.KNOWN_FINDINGS) <= set(ENVS)
-    assert set(SLOW) <= set(ENVS)
+def test_every_known_finding_and_slow_env_names_an_env_family_that_exists():
+    families = {sweep.family(m) for m in ENVS}
+    assert set(sweep.KNOWN_FINDINGS) <= families
+    assert set(SLOW) <= families
+
+
+def test_a_new_version_of_an_env_gets_its_familys_verdict():
+    assert sweep.expected_clause("pettingzoo.sisl.multiwalker_v10") == "EXC-1"
+    assert sweep.expected_clause("pettingzoo.sisl.multiwalker_v109") == "EXC-1"
+    assert sweep.unexpected("pettingzoo.sisl.multiwalker_v109", "fail", ["EXC-1"]) is None
+    assert sweep.expected_clause("pettingzoo.classic.go_v7") is None
+    assert sweep.unexpected("pettingzoo.classic.go_v7", "pass", []) is None
+
+
+def test_a_new_version_that_changes_the_verdict_is_reported_with_what_changed():
+    fixed = sweep.unexpected("pettingzoo.sisl.multiwalker_v11", "pass", [])
+    assert fixed is not None
+    assert "expected fail EXC-1" in fixed
+    assert "v11 no longer fails EXC-1" in fixed
+    assert sweep.KNOWN_FINDINGS["sisl.multiwalker"].confirmed in fixed
+    more = sweep.unexpected(
+        "pettingzoo.butterfly.knights_archers_zombies_v12", "fail", ["DET-2", "TC-3"]
+    )
+    assert more is not None
+    assert "fails TC-3 besides DET-2" in more
+    broken = sweep.unexpected("pettingzoo.classic.go_v7", "fail", ["SP-4"])
+    assert broken is not None
+    assert "expected pass" in broken
+    assert "got fail SP-4" in broken
 
 
 # -- verdicts ------------------------------------------------------------------------------
@@ -154,13 +182,9 @@ def test_each_pettingzoo_env_gets_its_established_verdict(verdicts, module):
     if outcome.skipped:
         pytest.skip(outcome.skipped)
     assert outcome.report is not None, outcome.error
-    clause = sweep.expected_clause(module)
-    if clause is None:
-        assert outcome.report["verdict"] == "pass", outcome.report["violations"]
-        assert outcome.clauses("violations") == set()
-    else:
-        assert outcome.report["verdict"] == "fail"
-        assert outcome.clauses("violations") == {clause}
+    failed = sorted(outcome.clauses("violations"))
+    problem = sweep.unexpected(module, outcome.report["verdict"], failed)
+    assert problem is None, f"{problem}\n{outcome.report['violations']}"
 
 
 # -- the hand-made reproducers of docs/findings.md -----------------------------------------
@@ -212,7 +236,7 @@ from pettingzoo.utils.env import ParallelEnv
 
 
 class StateRaises(ParallelEnv):
-    """Correct except that state() raises once an agent has left (multiwalker_v9's bug)."""
+    """Correct except that state() raises once an agent has left (multiwalker_v10's bug)."""
 
     metadata = {"name": "state_raises_v0"}
 
