@@ -7,6 +7,10 @@ STAMP  := $(VENV)/.installed
 # and dev extras, pip and the build backend). `make lock` refreshes it on purpose; see
 # docs/design.md ("A lock for development and CI").
 LOCK   := requirements/dev.lock
+# torch (the QMIX agent): the CPU build that lies in WHEELS on this machine kind, locked apart
+# from the universal lock because that build exists for Linux x86_64 and Python 3.11 only.
+TORCH_LOCK := requirements/torch.lock
+WHEELS ?= /opt/wheels
 EXTRAS := dev ros bag
 UV     := uv==0.13.8
 
@@ -14,9 +18,10 @@ UV     := uv==0.13.8
 
 setup: $(STAMP)
 
-$(STAMP): $(LOCK) pyproject.toml
+$(STAMP): $(LOCK) $(TORCH_LOCK) pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --require-hashes --no-deps -r $(LOCK)
+	$(BIN)/python -m pip install --quiet --require-hashes --no-deps --find-links $(WHEELS) \
+		-r $(LOCK) -r $(TORCH_LOCK)
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	$(BIN)/python -m pip check
 	touch $(STAMP)
@@ -28,7 +33,10 @@ lock:
 	$(BIN)/uv pip compile pyproject.toml requirements/build.in $(addprefix --extra ,$(EXTRAS)) \
 		--universal --python-version 3.11 --generate-hashes --quiet \
 		--custom-compile-command 'make lock' --output-file $(LOCK)
-	@echo "$(LOCK) refreshed: review the diff, then run 'make test' on a fresh venv"
+	$(BIN)/uv pip compile requirements/torch.in -c $(LOCK) --find-links $(WHEELS) \
+		--python-version 3.11 --python-platform x86_64-manylinux_2_28 --generate-hashes --quiet \
+		--custom-compile-command 'make lock' --output-file $(TORCH_LOCK)
+	@echo "$(LOCK) and $(TORCH_LOCK) refreshed: review the diff, then run 'make test' on a fresh venv"
 
 demo: setup
 	$(BIN)/marlspec demo-ros --episodes 3 --seed 0 --csv demo-action-age.csv

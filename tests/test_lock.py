@@ -1,6 +1,7 @@
-"""The lock (``requirements/dev.lock``) pins what pyproject asks for, and the venv holds it.
+"""The locks (``requirements/dev.lock``, ``requirements/torch.lock``) pin what pyproject asks
+for, and the venv holds them.
 
-``make setup`` installs the lock with ``--require-hashes --no-deps``; these tests catch a lock
+``make setup`` installs both with ``--require-hashes --no-deps``; these tests catch a lock
 that no longer satisfies pyproject (a range changed without ``make lock``) and a venv that drifted
 from the lock (installed by hand, or by an older set-up).
 """
@@ -20,21 +21,23 @@ from packaging.utils import canonicalize_name
 from packaging.version import Version
 
 ROOT = Path(__file__).resolve().parent.parent
-LOCK = ROOT / "requirements" / "dev.lock"
-EXTRAS = ("dev", "ros", "bag")  # the Makefile's EXTRAS
+LOCKS = (ROOT / "requirements" / "dev.lock", ROOT / "requirements" / "torch.lock")
+EXTRAS = ("dev", "ros", "bag", "torch")  # the Makefile's EXTRAS, and the torch lock
 PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)==([^\s;\\]+)\s*(?:;\s*([^\\]+?))?\s*\\?$")
 
 
 def locked() -> dict[str, list[tuple[Version, Marker | None]]]:
     """Every pin of the lock: name -> [(version, marker)] (a universal lock may fork a name)."""
     pins: dict[str, list[tuple[Version, Marker | None]]] = {}
-    for line in LOCK.read_text("utf-8").splitlines():
-        match = PIN.match(line)
-        if match:
-            name, version, marker = match.groups()
-            pins.setdefault(canonicalize_name(name), []).append(
-                (Version(version), Marker(marker) if marker else None)
-            )
+    for lock in LOCKS:
+        for line in lock.read_text("utf-8").splitlines():
+            match = PIN.match(line)
+            if match:
+                name, version, marker = match.groups()
+                pin = (Version(version), Marker(marker) if marker else None)
+                forks = pins.setdefault(canonicalize_name(name), [])
+                if pin not in forks:
+                    forks.append(pin)
     return pins
 
 
@@ -48,14 +51,16 @@ def wanted() -> list[Requirement]:
     texts = [*project["project"]["dependencies"], *project["build-system"]["requires"]]
     for extra in EXTRAS:
         texts += extras[extra]
-    texts += [r.strip() for r in (ROOT / "requirements" / "build.in").read_text().splitlines()]
+    for extra_in in ("build.in", "torch.in"):
+        texts += [r.strip() for r in (ROOT / "requirements" / extra_in).read_text().splitlines()]
     return [Requirement(t) for t in texts if t and not t.startswith("#")]
 
 
-def test_every_line_of_the_lock_that_names_a_package_is_an_exact_pin_with_hashes():
-    text = LOCK.read_text("utf-8")
+@pytest.mark.parametrize("lock", LOCKS, ids=lambda p: p.name)
+def test_every_line_of_a_lock_that_names_a_package_is_an_exact_pin_with_hashes(lock):
+    text = lock.read_text("utf-8")
     blocks = [b for b in re.split(r"\n(?=[A-Za-z0-9])", text) if b[:1].isalnum()]
-    assert len(blocks) > 50
+    assert len(blocks) > 5
     for block in blocks:
         assert PIN.match(block.splitlines()[0]), block.splitlines()[0]
         assert "--hash=sha256:" in block, block.splitlines()[0]
@@ -67,9 +72,9 @@ def test_the_lock_satisfies_every_requirement_of_pyproject_and_its_locked_extras
         if req.marker is not None and not req.marker.evaluate():
             continue
         versions = [v for v, m in pins.get(canonicalize_name(req.name), []) if applies(m)]
-        assert versions, f"{req.name} is not in {LOCK.name}: run 'make lock'"
+        assert versions, f"{req.name} is in no lock: run 'make lock'"
         assert all(req.specifier.contains(v, prereleases=True) for v in versions), (
-            f"{LOCK.name} pins {req.name} {versions}, pyproject wants {req}: run 'make lock'"
+            f"the lock pins {req.name} {versions}, pyproject wants {req}: run 'make lock'"
         )
 
 
