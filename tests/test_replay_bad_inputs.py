@@ -275,8 +275,14 @@ CASES = [
 ]
 
 
+NOT_BREAKABLE_BY_A_BAG = {
+    "BAG-9": "the replay order is imposed by the reader; tests/test_replay_order.py checks it",
+}
+
+
 def test_every_bag_clause_has_a_known_bad_case():
-    assert sorted(BAD) == sorted(c for c in CLAUSES if CLAUSES[c].family is Family.BAG)
+    bag_clauses = {c for c in CLAUSES if CLAUSES[c].family is Family.BAG}
+    assert sorted(BAD) == sorted(bag_clauses - set(NOT_BREAKABLE_BY_A_BAG))
 
 
 @pytest.mark.parametrize(("clause_id", "case"), CASES)

@@ -1,10 +1,11 @@
 """Opening a rosbag2 bag for replay: storage, typestore, and messages in a deterministic order.
 
-Replay order is fixed by :data:`ORDER_KEY`: log time (the bag's receive timestamp, ns), then the
-topic name, then the serialized bytes. The last two only break ties, and they depend on nothing
-but the data, so a bag and its copy in the other storage (or re-written in another order) replay
-identically. rosbags yields messages sorted by time with ties in write order, but that is not a
-documented guarantee, so replay sorts with this key itself.
+Replay order (spec BAG-9, :mod:`~marlspec.replay.order`): log time (the bag's receive timestamp,
+ns), then the header stamp where the type has one, then the topic name, then the serialized
+bytes. The last three only break ties in log time, and they depend on nothing but the data, so a
+bag and its copy in the other storage (or re-written in another order) replay identically.
+rosbags yields messages sorted by time with ties in write order, but that is not a documented
+guarantee, so replay sorts itself.
 
 Every failure of rosbags while opening or reading becomes a BAG-1 finding (raised as
 :class:`~marlspec.errors.ContractViolation`); a path that is not a bag at all is a
@@ -27,6 +28,7 @@ from marlspec.errors import ContractViolation
 from ._deps import require_rosbags
 from .errors import ReplayError
 from .msgs import marlspec_types
+from .order import StampReader, chronological, stamp_reader
 
 if TYPE_CHECKING:
     from rosbags.rosbag2 import Reader
@@ -38,7 +40,9 @@ Message = tuple[int, str, bytes]
 """``(log time ns, topic, serialized bytes)``."""
 
 ORDER_KEY = operator.itemgetter(0, 1, 2)
-"""The replay order: log time, then topic name, then serialized bytes."""
+"""Log time, then topic name, then serialized bytes: the replay order of messages whose log times
+differ or whose types have no header; ties between stamped messages go by stamp first
+(:func:`~marlspec.replay.order.chronological`)."""
 
 _SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3"}
 
@@ -218,7 +222,7 @@ class Bag:
         return found
 
     def read(self, topics: Sequence[str]) -> list[Message]:
-        """Every message of ``topics``, in :data:`ORDER_KEY` order.
+        """Every message of ``topics``, in replay order (:func:`~.order.chronological`).
 
         Raises:
             ContractViolation: BAG-1 when rosbags fails, or when the number of messages read on
@@ -247,8 +251,17 @@ class Bag:
                 + "): a metadata.yaml that disagrees with its data file (for example on QoS) "
                 "hides messages"
             )
-        messages.sort(key=ORDER_KEY)
-        return messages
+        return chronological(messages, self.stamp_readers(wanted))
+
+    def stamp_readers(self, topics: Iterable[str]) -> dict[str, StampReader | None]:
+        """How to read each topic's header stamps (``None``: its type has no header)."""
+        fielddefs = self.typestore.fielddefs
+        decode = self.typestore.deserialize_cdr
+        return {
+            t: stamp_reader(fielddefs, self.topics[t].msgtype, decode)
+            for t in topics
+            if t in self.topics and t not in self.ambiguous
+        }
 
     def decode(self, message: Message, msgtype: str) -> Any:
         """The deserialized message.

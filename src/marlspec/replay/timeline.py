@@ -2,8 +2,8 @@
 
 The rules (``docs/replay.md`` says the same for users):
 
-- **Order.** Messages are replayed in :data:`~marlspec.replay.bag.ORDER_KEY` order (log time,
-  topic, bytes); "before" below means earlier in that order.
+- **Order.** Messages are replayed in :func:`~marlspec.replay.order.chronological` order (log
+  time, header stamp, topic, bytes; BAG-9); "before" below means earlier in that order.
 - **Boundaries.** ``driver`` and ``commit``: every message on the step topic is a boundary.
   ``period``: log times ``t0, t0 + P, t0 + 2P, ...`` up to the last message, ``t0`` being the
   first replayed message's log time; a message at exactly a boundary time belongs before it.
