@@ -23,7 +23,11 @@ from marlspec.version import __version__
 
 __all__ = ["COMMAND_MODULES", "ExitCode", "main"]
 
-COMMAND_MODULES: tuple[str, ...] = ("marlspec.replay.cli", "marlspec.ros.cli")
+COMMAND_MODULES: tuple[str, ...] = (
+    "marlspec.replay.cli",
+    "marlspec.replay.bag_cli",
+    "marlspec.ros.cli",
+)
 """Modules that add subcommands: each has ``register(subparsers)``, which adds its parser with
 ``set_defaults(handler=fn)`` where ``fn(args) -> int``. They must import optional dependencies
 (rclpy, rosbags, torch) only inside the handler, so ``marlspec --help`` works without them."""

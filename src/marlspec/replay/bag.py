@@ -190,6 +190,11 @@ class Bag:
                 bad.setdefault(type_name, _one_line(err))
         return base, bad
 
+    @property
+    def reader(self) -> Reader:
+        """The open rosbags reader (its connections and raw messages)."""
+        return self._reader
+
     def require_types(self, topics: Iterable[str]) -> list[Finding]:
         """BAG-3 findings for topics whose message type has no usable definition."""
         found = []
