@@ -1,4 +1,4 @@
-"""``marlspec replay BAG [--mapping FILE] [--agent TARGET] [--json PATH|-]``.
+"""``marlspec replay BAG [--mapping FILE] [--agent TARGET] [--dump FILE] [--json PATH|-]``.
 
 Registered through ``marlspec.cli.COMMAND_MODULES``; rosbags is imported only when the command
 runs, so ``marlspec --help`` works without it.
@@ -43,6 +43,11 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "--json", metavar="PATH", help="write the JSON report to PATH ('-': stdout)"
     )
+    parser.add_argument(
+        "--dump",
+        metavar="FILE",
+        help="write every replayed transition to FILE: JSON Lines, or NumPy arrays for .npz",
+    )
     parser.set_defaults(handler=_replay)
 
 
@@ -61,6 +66,20 @@ def _agent(target: str) -> Any:
     return obj
 
 
+def _dump(path: str | None) -> Any:
+    """The TransitionDump for ``--dump``, None, or what is wrong with the path."""
+    if path is None:
+        return None
+    from .dump import TransitionDump
+
+    target = Path(path)
+    if target.is_dir():
+        return f"--dump {path}: is a directory"
+    if not target.parent.is_dir():
+        return f"--dump {path}: no such directory {target.parent}"
+    return TransitionDump(target)
+
+
 def _replay(args: argparse.Namespace) -> int:
     from marlspec.cli import ExitCode
     from marlspec.conformance.render import render_report, stderr_console
@@ -68,10 +87,17 @@ def _replay(args: argparse.Namespace) -> int:
     from .errors import ReplayError
     from .run import replay_bag
 
+    dump = _dump(args.dump)
+    if isinstance(dump, str):
+        print(f"marlspec replay: {dump}", file=sys.stderr)
+        return ExitCode.USAGE
     try:
         agent = None if args.agent is None else _agent(args.agent)
         result = replay_bag(
-            args.bag, None if args.mapping is None else Path(args.mapping), agent=agent
+            args.bag,
+            None if args.mapping is None else Path(args.mapping),
+            agent=agent,
+            callbacks=() if dump is None else (dump,),
         )
     except ReplayError as err:
         print(f"marlspec replay: {err}", file=sys.stderr)
@@ -84,9 +110,11 @@ def _replay(args: argparse.Namespace) -> int:
             Path(args.json).write_text(report.dumps() + "\n", encoding="utf-8")
         console = stderr_console()
         render_report(report, console)
+        if result.status == "not run":  # nothing replayed: no counts, no digest of nothing
+            return ExitCode.OK if report.passed else ExitCode.VIOLATIONS
         console.print(
             f"{result.transitions} transition(s) in {result.episodes} episode(s), "
-            f"{result.mode.value} mode, {result.storage or 'unknown'} storage"
+            f"{result.mode.value} mode, {result.storage} storage"
         )
         console.print(f"StepData digest: {result.digest}", soft_wrap=True)
         for agent_id, agreement in result.agreement.items():

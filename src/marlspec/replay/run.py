@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,7 +47,8 @@ class ReplayResult:
         mode: logged-action or evaluation mode.
         transitions: StepData records replayed.
         episodes: episodes begun.
-        digest: SHA-256 of the canonical StepData stream (:class:`StepDataDigest`).
+        digest: SHA-256 of the canonical StepData stream (:class:`StepDataDigest`); empty when
+            the bag could not be replayed (the JSON report then has ``null``).
         findings: BAG findings of the bag and every finding of the trainer's validators.
         agreement: per agent, in evaluation mode.
         status: how the trainer's run ended (``"not run"`` when the bag could not be loaded).
@@ -79,7 +80,7 @@ class ReplayResult:
         meta: dict[str, Any] = {
             "transitions": self.transitions,
             "episodes": self.episodes,
-            "digest": self.digest,
+            "digest": self.digest or None,
             "mode": self.mode.value,
             "kind": self.kind,
             "storage": self.storage,
@@ -125,6 +126,7 @@ def replay_bag(
     agent: Any = None,
     validation: Mode | str = Mode.COLLECT,
     atol: float = 1e-6,
+    callbacks: Sequence[object] = (),
 ) -> ReplayResult:
     """Replay the bag at ``path`` through a :class:`~marlspec.Trainer` with every validator.
 
@@ -135,6 +137,9 @@ def replay_bag(
             evaluation mode.
         validation: the validators' mode (``"collect"``: every finding, the whole bag).
         atol: tolerance under which numeric actions agree with the logged ones.
+        callbacks: more trainer callbacks, after the digest (a
+            :class:`~marlspec.replay.dump.TransitionDump`, a recorder...); none is called when
+            the bag cannot be loaded.
 
     Returns:
         The result; a bag that breaks BAG-1 to BAG-4 gives its findings and no transition.
@@ -154,16 +159,15 @@ def replay_bag(
                 f"{path} is not a marlspec recording (no /marlspec topics); pass a mapping "
                 "(--mapping FILE) that says which topics make the transitions"
             ) from err
-        return ReplayResult(str(path), "", "", mode, 0, 0, StepDataDigest().hexdigest, err.findings)
+        return ReplayResult(str(path), "", "", mode, 0, 0, "", err.findings)
     except ContractViolation as err:
-        return ReplayResult(str(path), "", "", mode, 0, 0, StepDataDigest().hexdigest, err.findings)
+        return ReplayResult(str(path), "", "", mode, 0, 0, "", err.findings)
     digest = StepDataDigest(at=[steps for steps, _ in env.checkpoints])
     meter = AgreementMeter(atol)
-    callbacks: list[object] = [digest] if agent is None else [digest, meter]
     trainer = Trainer(
         env,
         LoggedActionAgent(env) if agent is None else agent,
-        callbacks,
+        [digest, *([] if agent is None else [meter]), *callbacks],
         validation=validation,
         recoverable=(StepTimeout, EpisodeCut),
     )
