@@ -7,6 +7,7 @@ runs, so ``marlspec --help`` works without it.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -66,6 +67,20 @@ def _agent(target: str) -> Any:
     return obj
 
 
+_LOG_WIDTH = 160
+"""Columns of the human report when stderr is no terminal and ``COLUMNS`` is unset (a CI log):
+wide enough that a verdict line is not broken at 80."""
+
+
+def _console(default: Any) -> Any:
+    """The terminal's console (rich follows its width, or ``COLUMNS``), else a wide one."""
+    if sys.stderr.isatty() or os.environ.get("COLUMNS", "").isdigit():
+        return default()
+    from rich.console import Console
+
+    return Console(stderr=True, highlight=False, width=_LOG_WIDTH)
+
+
 def _dump(path: str | None) -> Any:
     """The TransitionDump for ``--dump``, None, or what is wrong with the path."""
     if path is None:
@@ -108,7 +123,7 @@ def _replay(args: argparse.Namespace) -> int:
     else:
         if args.json:
             Path(args.json).write_text(report.dumps() + "\n", encoding="utf-8")
-        console = stderr_console()
+        console = _console(stderr_console)
         render_report(report, console)
         if result.status == "not run":  # nothing replayed: no counts, no digest of nothing
             return ExitCode.OK if report.passed else ExitCode.VIOLATIONS

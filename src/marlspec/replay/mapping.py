@@ -414,6 +414,19 @@ def parse_mapping(data: Mapping[str, object], source: str = "<mapping>") -> Repl
     return TopicMapping(tuple(agents), step, episode_steps, typestore)
 
 
+def _yaml_problem(err: Any) -> str:
+    """PyYAML's problem and where it is, on one line: ``... (at line L, column C)``, as
+    tomllib says it (PyYAML's marks count from 0)."""
+    problem = getattr(err, "problem", None)
+    mark = getattr(err, "problem_mark", None) or getattr(err, "context_mark", None)
+    if problem is None:
+        text = str(err).strip()
+        return text.splitlines()[0] if text else type(err).__name__
+    context = getattr(err, "context", None)
+    where = "" if mark is None else f" (at line {mark.line + 1}, column {mark.column + 1})"
+    return f"{context + ': ' if context else ''}{problem}{where}"
+
+
 def load_mapping(path: str | Path) -> ReplayMapping:
     """Read a mapping file: ``.toml`` (tomllib), or ``.yaml``/``.yml`` when PyYAML is installed.
 
@@ -439,8 +452,7 @@ def load_mapping(path: str | Path) -> ReplayMapping:
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as err:
-            first = str(err).splitlines()[0] if str(err) else type(err).__name__
-            raise ReplayError(f"{file}: invalid YAML: {first}") from err
+            raise ReplayError(f"{file}: invalid YAML: {_yaml_problem(err)}") from err
     else:
         try:
             data = tomllib.loads(text)
