@@ -17,7 +17,7 @@ _EXC_CLAUSE = {Source.ENV: "EXC-1", Source.AGENT: "EXC-2", Source.CALLBACK: "EXC
 
 
 def exception_findings(
-    infos: Iterable[ExceptionInfo], *, known: Iterable[Finding] = ()
+    infos: Iterable[ExceptionInfo], *, known: Iterable[Finding] = (), interrupts: bool = False
 ) -> list[Finding]:
     """The findings that reported exceptions stand for.
 
@@ -26,7 +26,15 @@ def exception_findings(
     exception for EXC-1 (env), EXC-2 (agent) or EXC-3 (callback) by its source, with the
     exception's notes (an adapter notes one that ``env.state()`` raised). An interrupt
     (a ``BaseException`` that is not an ``Exception``, such as ``KeyboardInterrupt``) is the
-    user's, not the component's: it stands for no clause.
+    user's, not the component's: it stands for no clause, unless ``interrupts`` is true.
+
+    Args:
+        infos: the reported exceptions.
+        known: findings already logged (a strict validator's), not repeated.
+        interrupts: count a ``BaseException`` that is not an ``Exception`` (``SystemExit``,
+            ``KeyboardInterrupt``, ``GeneratorExit``) as the component's too. True in
+            marlspec's supervised children, where no interrupt can come from the user: the
+            component raised it.
     """
     seen = {id(f) for f in known}
     out: list[Finding] = []
@@ -41,7 +49,7 @@ def exception_findings(
             ]
         elif isinstance(error, StepTimeout):
             out.append(Finding("TO-1", f"{error} (raised in {info.phase.value})", episode, step))
-        elif info.source in _EXC_CLAUSE and isinstance(error, Exception):
+        elif info.source in _EXC_CLAUSE and (interrupts or isinstance(error, Exception)):
             out.append(
                 Finding(
                     _EXC_CLAUSE[info.source],

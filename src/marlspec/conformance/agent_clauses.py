@@ -69,7 +69,9 @@ def raised_findings(probe: Probe, summary: Any, env_name: str) -> list[Finding]:
 
     Reported exceptions become findings through ``exception_findings`` (an unfreezable action
     included); the probe's own record adds those the trainer could not report (raised in
-    ``on_exception`` or ``on_train_end``, or a second failure in one scope).
+    ``on_exception`` or ``on_train_end``, or a second failure in one scope). This runs in the
+    supervised child, where no interrupt comes from the user: a ``SystemExit`` or
+    ``KeyboardInterrupt`` the agent raises is the agent's failure like any other exception.
     """
     from marlspec.checks.exceptions import exception_findings
 
@@ -79,7 +81,7 @@ def raised_findings(probe: Probe, summary: Any, env_name: str) -> list[Finding]:
         if info.source != Source.AGENT:
             continue
         reported.add(id(info.error))
-        for f in exception_findings([info]):
+        for f in exception_findings([info], interrupts=True):
             if f.clause != "EXC-2":
                 continue  # a ContractViolation (TC-1) stands for its own clause
             if _is_refused_write(info.error):
@@ -88,8 +90,8 @@ def raised_findings(probe: Probe, summary: Any, env_name: str) -> list[Finding]:
             else:
                 found.append(Finding("EXC-2", f"[{env_name}] {f.message}", f.episode, f.step))
     for call, episode, step, error in probe.raised:
-        if id(error) in reported or not isinstance(error, Exception):
-            continue  # reported above, or an interrupt (no clause)
+        if id(error) in reported:
+            continue  # reported above
         clause = "AG-2" if _is_refused_write(error) else "EXC-2"
         found.append(
             Finding(

@@ -79,7 +79,7 @@ class _Worker:
         if self._adapter is not None:
             try:
                 self._adapter.close()
-            except Exception:  # the previous instance is being replaced anyway
+            except BaseException:  # the instance is replaced anyway (in the child, any exit)
                 self._adapter = None
         try:
             env = self._factory()
@@ -101,7 +101,7 @@ class _Worker:
         except BaseException:  # any exception is the expected answer
             return True
         finally:
-            with contextlib.suppress(Exception):  # a never-reset env may not close cleanly
+            with contextlib.suppress(BaseException):  # a never-reset env may not close cleanly
                 env.close()
         return False
 
