@@ -52,7 +52,7 @@ def agent_raising(tmp_path: Path, statement: str) -> str:
         AGENT_HEADER
         + f"""
 class Agent:
-    def __init__(self, spec):
+    def __init__(self, spec=None):
         self.spec = spec
 
     def get_action(self, request):
@@ -137,5 +137,173 @@ def test_an_agent_hook_that_exits_fails_exc_2(tmp_path, hook):
         "-",
         cwd=tmp_path,
     )
+    assert out.returncode == 1, out.stderr
+    assert "EXC-2" in clauses(out)
+
+
+# -- a target is imported only in the child, bounded, and a failure is exit 2 ------------------
+
+HOSTILE_IMPORTS = {
+    "exit_0": ("import sys\nsys.exit(0)\n", "called sys.exit(0)"),
+    "exit_5": ("import sys\nsys.exit(5)\n", "called sys.exit(5)"),
+    "segfault": ("import ctypes\nctypes.string_at(0)\n", "killed the child (signal 11"),
+    "hang": ("import time\ntime.sleep(1000)\n", "did not finish within 1 s"),
+    "interrupt": ("raise KeyboardInterrupt\n", "raised KeyboardInterrupt"),
+    "os_exit": ("import os\nos._exit(0)\n", "killed the child (exit code 0)"),
+}
+"""Module bodies that never finish importing normally, and what the load error says."""
+
+
+def hostile_module(tmp_path: Path, case: str) -> str:
+    body, _ = HOSTILE_IMPORTS[case]
+    # a fake verdict first: nothing the target prints may reach the report stream
+    write(tmp_path, f"{case}.py", 'print(\'{"verdict": "pass"}\')\n' + body)
+    return f"{case}.py:Env"
+
+
+def assert_load_error(out: subprocess.CompletedProcess[str], target: str, reason: str) -> None:
+    assert out.returncode == 2, (out.returncode, out.stderr)
+    assert out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert target in lines[0]
+    assert reason in lines[0]
+
+
+@pytest.mark.parametrize("case", sorted(HOSTILE_IMPORTS))
+def test_check_loads_the_env_target_only_in_the_child(tmp_path, case):
+    target = hostile_module(tmp_path, case)
+    junit = tmp_path / "junit.xml"
+    out = marlspec(
+        "check", target, "--timeout", "1", "--json", "-", "--junit", str(junit), cwd=tmp_path
+    )
+    assert_load_error(out, target, HOSTILE_IMPORTS[case][1])
+    assert not junit.exists()  # no report for a load error, and never a green one
+
+
+@pytest.mark.parametrize("case", ["exit_0", "segfault", "hang"])
+def test_check_agent_loads_the_agent_target_only_in_the_child(tmp_path, case):
+    target = hostile_module(tmp_path, case)
+    out = marlspec(
+        "check-agent", target, "--env", GRID, "--timeout", "1", "--json", "-", cwd=tmp_path
+    )
+    assert_load_error(out, target, HOSTILE_IMPORTS[case][1])
+
+
+@pytest.mark.parametrize("case", ["exit_0", "segfault", "hang"])
+def test_check_agent_loads_the_env_target_only_in_the_child(tmp_path, case):
+    target = hostile_module(tmp_path, case)
+    out = marlspec(
+        "check-agent",
+        "marlspec.agents:random_agent",
+        "--env",
+        target,
+        "--timeout",
+        "1",
+        "--json",
+        "-",
+        cwd=tmp_path,
+    )
+    assert_load_error(out, target, HOSTILE_IMPORTS[case][1])
+
+
+def test_what_a_good_target_prints_never_reaches_the_json_on_stdout(tmp_path):
+    write(
+        tmp_path,
+        "chatty.py",
+        """
+        import os
+        print('{"verdict": "pass"}')
+        os.write(1, b'{"verdict": "pass"}\\n')
+        from marlspec.envs.references import MaskedGrid as Env
+        from marlspec.agents import random_agent
+        """,
+    )
+    env = marlspec("check", "chatty.py:Env", "--json", "-", cwd=tmp_path)
+    assert env.returncode == 0, env.stderr
+    json.loads(env.stdout)  # one object: nothing else on stdout
+    agent = marlspec(
+        "check-agent",
+        "chatty.py:random_agent",
+        "--env",
+        "chatty.py:Env",
+        "--json",
+        "-",
+        "--episodes",
+        "2",
+        cwd=tmp_path,
+    )
+    json.loads(agent.stdout)
+    assert '"verdict": "pass"}\n{' not in agent.stdout
+
+
+# -- replay --agent: the same rule for what an agent target names, loaded in the child ----------
+
+
+@pytest.fixture(scope="module")
+def odometry_bag(tmp_path_factory):
+    pytest.importorskip("rosbags")
+    from replay_bags import write_odometry
+
+    bag = tmp_path_factory.mktemp("bags") / "odometry"
+    write_odometry(bag, seconds=1.0)
+    return bag
+
+
+def replay(bag: Path, agent: str, cwd: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    from replay_bags import ODOMETRY_MAPPING
+
+    return marlspec(
+        "replay",
+        str(bag),
+        "--mapping",
+        str(ODOMETRY_MAPPING),
+        "--agent",
+        agent,
+        "--json",
+        "-",
+        *extra,
+        cwd=cwd,
+    )
+
+
+AGENTS = """
+import numpy as np
+
+def act(request):
+    return {a: np.array([0.2, 0.3]) for a in request.agents}
+
+class Forward:
+    def get_action(self, request):
+        return act(request)
+
+def make():
+    return Forward()
+
+forward = Forward()
+"""
+
+
+@pytest.mark.parametrize("attr", ["Forward", "make", "forward"])
+def test_replay_agent_takes_a_class_a_factory_or_an_instance(tmp_path, odometry_bag, attr):
+    write(tmp_path, "agents.py", AGENTS)
+    out = replay(odometry_bag, f"agents.py:{attr}", tmp_path)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert report["verdict"] == "pass"
+    assert report["mode"] == "evaluation"
+
+
+@pytest.mark.parametrize("case", ["exit_0", "segfault", "hang"])
+def test_replay_loads_the_agent_only_in_the_child(tmp_path, odometry_bag, case):
+    target = hostile_module(tmp_path, case)
+    out = replay(odometry_bag, target, tmp_path, "--timeout", "1")
+    assert_load_error(out, target, HOSTILE_IMPORTS[case][1])
+
+
+@pytest.mark.parametrize("statement", ["raise SystemExit(0)", "os._exit(0)"])
+def test_replay_with_an_agent_that_exits_fails_exc_2(tmp_path, odometry_bag, statement):
+    agent = agent_raising(tmp_path, statement)  # replay has no EnvSpec: spec=None is given
+    out = replay(odometry_bag, agent, tmp_path)
     assert out.returncode == 1, out.stderr
     assert "EXC-2" in clauses(out)

@@ -20,6 +20,7 @@ from marlspec.spec.clauses import CLAUSES
 
 from .agent_clauses import GRACE_S
 from .child import Child, ChildDied, ChildTimeout, describe_exit
+from .loading import receive_loaded
 from .report import CheckResult, CheckStatus, Report
 
 __all__ = ["AGENT_CLAUSES", "AgentReproducer", "check_agent"]
@@ -135,10 +136,10 @@ def _supervise(
         current: str | None = None
         last: tuple[Any, ...] = ()
         last_call: tuple[Any, ...] = ()
-        bound = loading  # the interpreter starts, imports the targets, builds the env
+        bound = loading  # the interpreter starts; then each target is imported (timeout)
         try:
             while True:
-                message = child.receive(bound)
+                message = receive_loaded(child, bound, timeout)
                 kind = message[0]
                 if kind == "env":
                     current, last, last_call, bound = message[1], (), (), loading
@@ -250,12 +251,7 @@ def check_agent(
     Raises:
         LoadError: a target cannot be loaded, the factory raises or returns a non-agent.
     """
-    from .targets import env_factory, load_target
-
-    load_target(agent)
-    if env is not None:
-        env_factory(env)
-    out = _Outcome()
+    out = _Outcome()  # the targets are resolved in the child only: no user code runs here
     started = time.perf_counter()
     envs = _envs(env)
     _supervise(agent, envs, seed, max(2, episodes), action_budget_ms / 1e3, timeout, out)

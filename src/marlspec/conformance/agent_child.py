@@ -32,27 +32,24 @@ __all__ = ["check_one_env"]
 
 def check_one_env(
     agent_target: str,
-    env_target: str,
+    factory: Any,
+    make_env: Callable[[], Any],
     env_name: str,
     seed: int,
     episodes: int,
     budget_s: float,
     notify: Callable[[tuple[Any, ...]], None],
 ) -> dict[str, Any]:
-    """Run the agent on one env in this (child) process; return what was found."""
+    """Run the agent on one env in this (child) process; return what was found.
+
+    ``factory`` is what ``agent_target`` names (a class or factory: see ``agent_from``) and
+    ``make_env`` the env's factory, both resolved by :func:`_load` in this process.
+    """
     from marlspec.checks.findings import FindingLog, Mode
     from marlspec.envs import adapt
     from marlspec.trainer.trainer import Trainer
 
-    from .targets import env_factory, load_target
-
-    factory = load_target(agent_target)
-    make_env = env_factory(env_target)
-    if not callable(factory):
-        raise LoadError(
-            f"{agent_target}: {type(factory).__name__} is not callable (expected an "
-            "agent factory taking the env's EnvSpec)"
-        )
+    from .targets import agent_from
 
     def build() -> Any:
         return FaultyAdapter(adapt(make_env(), FindingLog(Mode.COLLECT)))
@@ -61,18 +58,8 @@ def check_one_env(
 
     def fresh_agent() -> Any:
         notify(("call", "the agent factory", None, None))
-        try:
-            agent = factory(spec)
-        except Exception as err:
-            raise LoadError(
-                f"{agent_target}: the agent factory raised {type(err).__name__}: {err}"
-            ) from err
+        agent = agent_from(factory, agent_target, spec, instance=False)
         notify(("done",))
-        if not callable(getattr(agent, "get_action", None)):
-            raise LoadError(
-                f"{agent_target}: the factory returned {type(agent).__name__}, "
-                "which has no get_action(request) method"
-            )
         return agent
 
     threads_before = set(threading.enumerate())
@@ -121,18 +108,49 @@ def check_one_env(
     }
 
 
+def _load(
+    agent_target: str, envs: list[tuple[str, str]], notify: Callable[[tuple[Any, ...]], None]
+) -> tuple[Any, dict[str, Callable[[], Any]]]:
+    """Resolve the agent target and each env target here, in the child, telling the parent
+    before each import (``("load", target)``, so it bounds each by the timeout) and when all
+    are done (``("loaded",)``).
+
+    Raises:
+        LoadError: a target cannot be loaded (whatever it raised while imported).
+    """
+    from marlspec.trainer import trainer as _trainer  # noqa: F401 - ours, before the bounds
+
+    from .targets import env_factory, load_in_child, load_target
+
+    notify(("load", agent_target))
+    factory = load_in_child(agent_target, load_target)
+    makers: dict[str, Callable[[], Any]] = {}
+    for name, target in envs:
+        notify(("load", target))
+        makers[name] = load_in_child(target, env_factory)
+    notify(("loaded",))
+    return factory, makers
+
+
 def _child_main(argv: list[str]) -> None:
     conn, rest = attach(argv)
     agent_target, seed, episodes, budget_s = rest[0], int(rest[1]), int(rest[2]), float(rest[3])
-    envs = [tuple(item.split("=", 1)) for item in rest[4:]]
-    for name, target in envs:
+    envs = [(name, target) for name, _, target in (item.partition("=") for item in rest[4:])]
+    try:
+        factory, makers = _load(agent_target, envs, conn.send)
+    except LoadError as err:
+        conn.send(("load-error", str(err)))
+        return
+    for name, _ in envs:
         conn.send(("env", name))
         try:
-            result = check_one_env(agent_target, target, name, seed, episodes, budget_s, conn.send)
+            result = check_one_env(
+                agent_target, factory, makers[name], name, seed, episodes, budget_s, conn.send
+            )
         except LoadError as err:
             conn.send(("load-error", str(err)))
             return
-        except BaseException as err:
+        except BaseException as err:  # in the child: the agent's or the env's, whatever it is
             conn.send(("error", name, f"{type(err).__name__}: {err}"))
             continue
         conn.send(("result", name, result))

@@ -27,7 +27,7 @@ from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report
 from .script import Reproducer
 from .session import NEEDS, PROFILES, Coverage, Profile, Session
-from .targets import factory_name, load_quietly, one_line
+from .targets import factory_name, one_line
 
 __all__ = [
     "ENV_CLAUSES",
@@ -265,6 +265,24 @@ def _step_before_reset(host: EnvHost) -> list[Finding]:
     ]
 
 
+def _load(host: EnvHost, name: str) -> None:
+    """Start the env's child, load the target there and build one instance (then closed).
+
+    Raises:
+        LoadError: one line naming the target: it cannot be imported (it raised, exited, killed
+            the child or hung), or building the env failed.
+    """
+    try:
+        host.make().close()
+    except (StepTimeout, EnvCrashed, RemoteError) as err:
+        raise LoadError(f"{name}: building the env failed: {one_line(str(err))}") from err
+    except LoadError as err:
+        message = one_line(str(err))
+        raise LoadError(
+            message if message.startswith(f"{name}:") else f"{name}: {message}"
+        ) from err
+
+
 def check_env(
     target: str | Callable[[], Any],
     *,
@@ -293,23 +311,14 @@ def check_env(
     """
     chosen = PROFILES[profile] if isinstance(profile, str) else profile
     name = target if isinstance(target, str) else factory_name(target)
-    if isinstance(target, str):
-        load_quietly(target)  # fail fast, with one line, before any process starts
+    if isinstance(target, str):  # resolved in the child only: user code never runs here
         host = EnvHost(target=target, timeout=timeout)
     else:
         host = EnvHost(factory=target, timeout=timeout)
     started = time.perf_counter()
     note = progress or (lambda _msg: None)
     with host:
-        try:
-            host.make().close()
-        except (StepTimeout, EnvCrashed, RemoteError) as err:
-            raise LoadError(f"{name}: building the env failed: {one_line(str(err))}") from err
-        except LoadError as err:
-            message = one_line(str(err))
-            raise LoadError(
-                message if message.startswith(f"{name}:") else f"{name}: {message}"
-            ) from err
+        _load(host, name)
         session = Session(host, name, chosen, strict)
         findings = _step_before_reset(host)
         reproducers: dict[str, Reproducer] = {}
@@ -402,7 +411,6 @@ def replay_reproducer(
     clause_spec = CLAUSES.get(repro.clause or "")
     if strict is None:
         strict = clause_spec is not None and clause_spec.level is Level.SHOULD
-    load_quietly(repro.target)
     profile = Profile(
         examples=1,
         episodes=len(repro.episodes),
@@ -411,9 +419,9 @@ def replay_reproducer(
         det_episodes=len(repro.episodes),
     )
     with EnvHost(target=repro.target, timeout=timeout) as host:
+        _load(host, repro.target)
         session = Session(host, repro.target, profile, strict=strict)
         if repro.clause == "API-7":
-            host.make().close()  # starts the env process
             found: list[Finding] | tuple[Finding, ...] = _step_before_reset(host)
         elif clause_spec is not None and clause_spec.family is Family.DET:
             found = _determinism(session, repro)

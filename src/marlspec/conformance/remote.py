@@ -35,7 +35,8 @@ from marlspec.contracts.records import AgentId
 from marlspec.envs.base import AdapterBase, IntegrityProbe, ResetOutcome, StepOutcome
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 
-from .child import Child, ChildDied, ChildTimeout, attach
+from .child import Child, ChildDied, ChildTimeout, attach, describe_exit
+from .targets import import_label
 
 __all__ = ["EnvHost", "RemoteAdapter"]
 
@@ -130,12 +131,18 @@ class _Worker:
 
 
 def _serve(conn: Any, target: str | None, factory_bytes: bytes | None) -> None:
-    """Serve requests on ``conn`` until told to quit (runs in the child)."""
+    """Serve requests on ``conn`` until told to quit (runs in the child).
+
+    The child says ``loading`` once marlspec's own imports are done, so the parent bounds the
+    target's import alone (by the call timeout), then ``ready`` once the target is resolved.
+    """
+    from marlspec import envs as _envs  # noqa: F401 - imported before the target's bound starts
+    from marlspec.conformance.targets import env_factory, load_in_child
+
+    conn.send(("loading", None, []))
     try:
         if target is not None:
-            from marlspec.conformance.targets import env_factory
-
-            factory = env_factory(target)
+            factory = load_in_child(target, env_factory)
         else:
             factory = pickle.loads(factory_bytes or b"")  # noqa: S301 - our parent's own bytes
         worker = _Worker(factory)
@@ -224,12 +231,33 @@ class EnvHost:
         return self._child.output_tail
 
     def _start(self) -> None:
+        """Start the child and load the target in it (bounded: the import by the timeout).
+
+        Raises:
+            LoadError: the target cannot be loaded: it raised, exited, killed the child or did
+                not finish within the timeout; one line naming it and the reason.
+        """
         self._child.start()
         self.spawned += 1
-        status, payload, _ = self._receive("start", _STARTUP_TIMEOUT)
-        if status == "error":
-            self.kill()
-            raise LoadError(f"{self.target or 'the env factory'}: {payload['message']}")
+        name = self.target or "the env factory"
+        doing = "unpickling the env factory" if self.target is None else import_label(name)
+        status, payload = "", None
+        for bound in (_STARTUP_TIMEOUT, self.timeout):  # our interpreter; then the target
+            what = "starting the checker's child process" if status == "" else doing
+            try:
+                status, payload, _ = self._child.receive(bound)
+            except ChildTimeout:
+                raise LoadError(f"{name}: {what} did not finish within {bound:g} s") from None
+            except ChildDied as err:
+                raise LoadError(
+                    f"{name}: {what} killed the child ({describe_exit(err.exitcode)})"
+                ) from None
+            if status == "error":
+                self.kill()
+                message = str(payload["message"])
+                if payload["type"] != "LoadError":
+                    message = f"{doing} raised {payload['type']}: {message}"
+                raise LoadError(message if message.startswith(f"{name}:") else f"{name}: {message}")
 
     def _receive(self, call: str, timeout: float) -> tuple[str, Any, list[Finding]]:
         try:

@@ -8,15 +8,14 @@ line naming the target and the reason.
 
 from __future__ import annotations
 
-import contextlib
 import importlib
 import importlib.util
-import os
+import inspect
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, TypeVar
 
 from marlspec.errors import LoadError
 
@@ -24,6 +23,7 @@ __all__ = ["env_factory", "load_target"]
 
 _ENV_ATTRS = ("parallel_env", "env")
 _FILE_MODULE_PREFIX = "_marlspec_target_"
+_T = TypeVar("_T")
 
 
 def _import_file(path: Path, target: str) -> ModuleType:
@@ -45,6 +45,9 @@ def _import_file(path: Path, target: str) -> ModuleType:
         raise LoadError(
             f"{target}: importing {str(path)!r} raised {type(err).__name__}: {err}"
         ) from err
+    except SystemExit as err:
+        del sys.modules[name]
+        raise LoadError(f"{target}: importing {str(path)!r} called sys.exit({err.code!r})") from err
     return module
 
 
@@ -55,6 +58,14 @@ def _import_module(name: str, target: str) -> ModuleType:
         raise LoadError(f"{target}: module {err.name or name!r} not found") from err
     except Exception as err:
         raise LoadError(f"{target}: importing {name!r} raised {type(err).__name__}: {err}") from err
+    except SystemExit as err:
+        raise LoadError(f"{target}: importing {name!r} called sys.exit({err.code!r})") from err
+
+
+def import_label(target: str) -> str:
+    """``importing 'x.py'`` or ``importing 'pkg.mod'``: what loading ``target`` does first."""
+    location = target.rpartition(":")[0] if ":" in target else target
+    return f"importing {location!r}"
 
 
 def _split(target: str) -> tuple[ModuleType, str | None]:
@@ -115,33 +126,84 @@ def env_factory(target: str) -> Callable[[], Any]:
     return obj  # type: ignore[no-any-return]
 
 
-@contextlib.contextmanager
-def stdout_to_stderr() -> Iterator[None]:
-    """What is printed meanwhile goes to stderr, also at the file-descriptor level.
+def load_in_child(target: str, resolve: Callable[[str], _T]) -> _T:
+    """``resolve(target)`` in a supervised child, where whatever the target raises is its own.
 
-    The target is imported in this process too (to fail fast with one line); a module that
-    prints a banner when imported (pygame does) must not corrupt ``--json -`` on stdout.
+    No interrupt can come from the user in the child, so a ``KeyboardInterrupt`` (or any other
+    ``BaseException``) raised while the target is imported is a load error like any other.
+
+    Raises:
+        LoadError: with one line naming the target and the reason.
     """
-    sys.stdout.flush()
-    saved: int | None = None
-    with contextlib.suppress(OSError):  # no usable fd 1 or 2: Python-level redirection only
-        saved = os.dup(1)
-        os.dup2(2, 1)
     try:
-        with contextlib.redirect_stdout(sys.stderr):
-            yield
-    finally:
-        with contextlib.suppress(OSError, ValueError):
-            sys.stderr.flush()
-        if saved is not None:
-            os.dup2(saved, 1)
-            os.close(saved)
+        return resolve(target)
+    except LoadError:
+        raise
+    except BaseException as err:  # in the child: the target's, whatever it is
+        raise LoadError(
+            f"{target}: {import_label(target)} raised {type(err).__name__}: {err}"
+        ) from err
 
 
-def load_quietly(target: str) -> None:
-    """Resolve ``target`` here (raising LoadError with one line) without printing to stdout."""
-    with stdout_to_stderr():
-        env_factory(target)
+def agent_from(obj: Any, target: str, spec: Any, *, instance: bool = True) -> Any:
+    """The agent ``obj`` (what ``target`` names) stands for: one rule for every command.
+
+    A class or another callable without ``get_action`` is a factory: it is called with the
+    env's ``EnvSpec`` when it takes one argument, else with none (``spec`` is ``None`` when
+    there is no spec to give: then only with none). An object with a callable ``get_action``
+    is the agent itself (refused when ``instance`` is false: the caller needs fresh agents).
+
+    Raises:
+        LoadError: the factory raised (anything: this runs in a supervised child), needs other
+            arguments, or gave no object with ``get_action(request)``.
+    """
+    acts = callable(getattr(obj, "get_action", None))
+    if isinstance(obj, type) or (callable(obj) and not acts):
+        args = _factory_args(obj, spec)
+        if args is None:
+            raise LoadError(
+                f"{target}: the agent factory takes arguments it cannot be given (expected no "
+                "argument" + ("" if spec is None else " or the env's EnvSpec") + ")"
+            )
+        try:
+            agent = obj(*args)
+        except BaseException as err:  # in the child: the factory's, whatever it is
+            raise LoadError(
+                f"{target}: the agent factory raised {type(err).__name__}: {err}"
+            ) from err
+        if not callable(getattr(agent, "get_action", None)):
+            raise LoadError(
+                f"{target}: the factory returned {type(agent).__name__}, which has no "
+                "get_action(request) method"
+            )
+        return agent
+    if not acts:
+        raise LoadError(
+            f"{target}: {type(obj).__name__} is not callable and has no get_action(request) "
+            "method (expected an agent class, an agent factory or an agent)"
+        )
+    if not instance:
+        raise LoadError(
+            f"{target}: {type(obj).__name__} is an agent instance; name its class or a factory "
+            "instead (the check builds fresh agents)"
+        )
+    return obj
+
+
+def _factory_args(factory: Any, spec: Any) -> tuple[Any, ...] | None:
+    """``(spec,)`` when ``factory`` takes one argument, ``()`` when none, ``None`` otherwise."""
+    try:
+        signature = inspect.signature(factory)
+    except (TypeError, ValueError):  # no signature (a builtin): give it the spec if any
+        return () if spec is None else (spec,)
+    candidates: list[tuple[Any, ...]] = [] if spec is None else [(spec,)]
+    for args in [*candidates, ()]:
+        try:
+            signature.bind(*args)
+        except TypeError:
+            continue
+        return args
+    return None
 
 
 def one_line(text: str) -> str:

@@ -37,8 +37,15 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "--agent",
         metavar="TARGET",
-        help="evaluation mode: the agent (module:attr or file.py:attr; an object with get_action, "
-        "or a zero-argument factory) acts, and its actions are compared with the logged ones",
+        help="evaluation mode: the agent (module:attr or file.py:attr: an agent class or a "
+        "zero-argument factory, or an object with get_action) acts, in a child process, and its "
+        "actions are compared with the logged ones",
+    )
+    parser.add_argument(
+        "--timeout",
+        type=_positive,
+        default=10.0,
+        help="bound in seconds for importing the agent target and building the agent (default 10)",
     )
     parser.add_argument(
         "--json", metavar="PATH", help="write the JSON report to PATH ('-': stdout)"
@@ -46,19 +53,69 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(handler=_replay)
 
 
-def _agent(target: str) -> Any:
-    from marlspec.conformance.targets import load_target
+def _positive(text: str) -> float:
+    """A timeout in seconds: a finite positive number, at most a day."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 < value <= _RUN_S:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds in (0, 86400], got {text}")
+    return value
+
+
+_STARTUP_S = 60.0
+"""Bound for the child interpreter to start (before the agent target is imported)."""
+_RUN_S = 24 * 3600.0
+"""The replay itself is not bounded per call; this only keeps the wait finite."""
+
+
+def _in_child(bag: str, mapping: str | None, agent: str, timeout: float) -> Any:
+    """The replay with ``agent``, run in a supervised child: the agent target is imported
+    there (bounded by ``timeout``, with the agent factory), never in this process.
+
+    Raises:
+        LoadError: the agent target cannot be loaded (one line: it raised, exited, killed the
+            child or did not finish within ``timeout``).
+        ReplayError: the bag or mapping is unusable.
+    """
+    from marlspec.checks.findings import Finding
+    from marlspec.conformance.child import Child, ChildDied, ChildTimeout, describe_exit
+    from marlspec.conformance.loading import receive_loaded
     from marlspec.errors import LoadError
 
-    obj = load_target(target)
-    if not callable(getattr(obj, "get_action", None)) and callable(obj):
+    from .digest import StepDataDigest
+    from .errors import ReplayError
+    from .run import ReplayMode, ReplayResult
+
+    child = Child("marlspec.replay.child", [bag, mapping or "", agent], prefix="marlspec-replay-")
+    child.start()
+    try:
         try:
-            obj = obj()
-        except Exception as err:
-            raise LoadError(f"{target}: calling it raised {type(err).__name__}: {err}") from err
-    if not callable(getattr(obj, "get_action", None)):
-        raise LoadError(f"{target}: {type(obj).__name__} has no get_action(request) method")
-    return obj
+            message = receive_loaded(child, _STARTUP_S, timeout, then=_RUN_S)
+        except ChildDied as err:  # after loading: it died while the agent acted
+            tail = child.output_tail.strip().splitlines()[-1:] or [""]
+            finding = Finding(
+                "EXC-2",
+                f"the replay's process died ({describe_exit(err.exitcode)}) while the agent "
+                "acted" + (f"; last output: {tail[0][:200]}" if tail[0] else ""),
+            )
+            return ReplayResult(
+                bag, "", "", ReplayMode.EVALUATION, 0, 0, StepDataDigest().hexdigest, (finding,),
+                status="crashed",
+            )  # fmt: skip
+        except ChildTimeout:
+            raise LoadError(f"{agent}: the replay's child did not answer in time") from None
+    finally:
+        child.close()
+    kind = message[0]
+    if kind == "load-error":
+        raise LoadError(message[1])
+    if kind == "replay-error":
+        raise ReplayError(message[1])
+    if kind == "internal":
+        raise RuntimeError(message[1])
+    return message[1]
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -69,10 +126,10 @@ def _replay(args: argparse.Namespace) -> int:
     from .run import replay_bag
 
     try:
-        agent = None if args.agent is None else _agent(args.agent)
-        result = replay_bag(
-            args.bag, None if args.mapping is None else Path(args.mapping), agent=agent
-        )
+        if args.agent is None:  # no user code: the bag and the mapping are data
+            result = replay_bag(args.bag, None if args.mapping is None else Path(args.mapping))
+        else:
+            result = _in_child(args.bag, args.mapping, args.agent, args.timeout)
     except ReplayError as err:
         print(f"marlspec replay: {err}", file=sys.stderr)
         return ExitCode.USAGE

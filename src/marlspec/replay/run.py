@@ -125,6 +125,7 @@ def replay_bag(
     agent: Any = None,
     validation: Mode | str = Mode.COLLECT,
     atol: float = 1e-6,
+    interrupts: bool = False,
 ) -> ReplayResult:
     """Replay the bag at ``path`` through a :class:`~marlspec.Trainer` with every validator.
 
@@ -135,6 +136,8 @@ def replay_bag(
             evaluation mode.
         validation: the validators' mode (``"collect"``: every finding, the whole bag).
         atol: tolerance under which numeric actions agree with the logged ones.
+        interrupts: count a ``SystemExit`` or ``KeyboardInterrupt`` the agent raises as EXC-2
+            (true in ``marlspec replay --agent``'s child, where no interrupt comes from the user).
 
     Returns:
         The result; a bag that breaks BAG-1 to BAG-4 gives its findings and no transition.
@@ -173,7 +176,7 @@ def replay_bag(
     findings = [
         *env.findings,
         *trainer.findings.findings,
-        *exception_findings(kept, known=trainer.findings.findings),
+        *exception_findings(kept, known=trainer.findings.findings, interrupts=interrupts),
     ]
     if agent is None and env.kind == "recorded":
         findings += _checkpoint_findings(env.checkpoints, digest)

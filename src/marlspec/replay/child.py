@@ -1,0 +1,48 @@
+"""``marlspec replay --agent``: the replay, agent included, in a supervised child process.
+
+``python -m marlspec.replay.child FD LOG BAG MAPPING AGENT`` (started through
+:class:`~marlspec.conformance.child.Child`; ``MAPPING`` is empty for a marlspec recording)
+loads the agent target here, never in the checker's process, telling the parent before the
+import (``("load", target)``, so it bounds the import and the agent factory by ``--timeout``)
+and after (``("loaded",)``); then it replays the bag and sends back ``("result",
+ReplayResult)``, or ``("load-error", line)``, ``("replay-error", line)`` or ``("internal",
+line)``. What the agent
+prints goes to the child's log.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from marlspec.conformance.child import attach
+from marlspec.conformance.targets import agent_from, load_in_child, load_target
+from marlspec.errors import LoadError
+
+from .errors import ReplayError
+from .run import replay_bag
+
+__all__: list[str] = []
+
+
+def _child_main(argv: list[str]) -> None:
+    conn, (bag, mapping, agent_target) = attach(argv)
+    conn.send(("load", agent_target))
+    try:
+        agent = agent_from(load_in_child(agent_target, load_target), agent_target, None)
+    except LoadError as err:
+        conn.send(("load-error", str(err)))
+        return
+    conn.send(("loaded",))
+    try:
+        result = replay_bag(bag, mapping or None, agent=agent, interrupts=True)
+    except ReplayError as err:
+        conn.send(("replay-error", str(err)))
+        return
+    except Exception as err:  # marlspec's own failure (the trainer catches the agent's)
+        conn.send(("internal", f"{type(err).__name__}: {err}"))
+        return
+    conn.send(("result", result))
+
+
+if __name__ == "__main__":
+    _child_main(sys.argv[1:])
