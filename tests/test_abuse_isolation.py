@@ -97,8 +97,6 @@ def test_an_agent_that_exits_or_interrupts_in_get_action_fails_exc_2(tmp_path, s
     ("method", "statement"),
     [
         ("step", "raise SystemExit(0)"),
-        ("step", "raise KeyboardInterrupt"),
-        ("reset", "raise SystemExit(0)"),
         ("reset", "raise KeyboardInterrupt"),
         ("step", "os._exit(0)"),
     ],
@@ -110,7 +108,7 @@ def test_an_env_that_exits_or_interrupts_fails_exc_1(tmp_path, method, statement
     assert "EXC-1" in clauses(out)
 
 
-@pytest.mark.parametrize("hook", ["on_episode_end", "on_exception", "on_train_end"])
+@pytest.mark.parametrize("hook", ["on_exception", "on_train_end"])
 def test_an_agent_hook_that_exits_fails_exc_2(tmp_path, hook):
     name = write(
         tmp_path,

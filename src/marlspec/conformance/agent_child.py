@@ -118,7 +118,9 @@ def _load(
     Raises:
         LoadError: a target cannot be loaded (whatever it raised while imported).
     """
-    from marlspec.trainer import trainer as _trainer  # noqa: F401 - ours, before the bounds
+    # ours (and the PettingZoo and Gymnasium they import) before the targets' bounds start
+    from marlspec.envs import references as _references  # noqa: F401
+    from marlspec.trainer import trainer as _trainer  # noqa: F401
 
     from .targets import env_factory, load_in_child, load_target
 

@@ -136,8 +136,9 @@ def _serve(conn: Any, target: str | None, factory_bytes: bytes | None) -> None:
     The child says ``loading`` once marlspec's own imports are done, so the parent bounds the
     target's import alone (by the call timeout), then ``ready`` once the target is resolved.
     """
-    from marlspec import envs as _envs  # noqa: F401 - imported before the target's bound starts
+    # ours (and the PettingZoo and Gymnasium they import) before the target's bound starts
     from marlspec.conformance.targets import env_factory, load_in_child
+    from marlspec.envs import references as _references  # noqa: F401
 
     conn.send(("loading", None, []))
     try:
