@@ -152,3 +152,19 @@ def test_jsonable_writes_strict_json():
         "b": ["NaN", "Infinity", "-Infinity"],
         "c": repr(object),
     }
+
+
+def test_an_evaluation_replay_dumps_from_its_child(tmp_path, capsys):
+    bag = tmp_path / "rec"
+    summary, _, _ = record_run(bag, episodes=1)
+    agent_file = tmp_path / "agents.py"
+    agent_file.write_text(
+        "from marlspec import RandomAgent\n\n\ndef make():\n    return RandomAgent(seed=0)\n"
+    )
+    dump = tmp_path / "steps.jsonl"
+    code, report = replay_json(
+        capsys, str(bag), "--agent", f"{agent_file}:make", "--dump", str(dump)
+    )
+    assert code in (0, 1), report
+    assert report["transitions"] == summary.steps
+    assert len(dump.read_text(encoding="utf-8").splitlines()) == summary.steps

@@ -127,6 +127,7 @@ def replay_bag(
     validation: Mode | str = Mode.COLLECT,
     atol: float = 1e-6,
     callbacks: Sequence[object] = (),
+    interrupts: bool = False,
 ) -> ReplayResult:
     """Replay the bag at ``path`` through a :class:`~marlspec.Trainer` with every validator.
 
@@ -140,6 +141,8 @@ def replay_bag(
         callbacks: more trainer callbacks, after the digest (a
             :class:`~marlspec.replay.dump.TransitionDump`, a recorder...); none is called when
             the bag cannot be loaded.
+        interrupts: count a ``SystemExit`` or ``KeyboardInterrupt`` the agent raises as EXC-2
+            (true in ``marlspec replay --agent``'s child, where no interrupt comes from the user).
 
     Returns:
         The result; a bag that breaks BAG-1 to BAG-4 gives its findings and no transition.
@@ -177,7 +180,7 @@ def replay_bag(
     findings = [
         *env.findings,
         *trainer.findings.findings,
-        *exception_findings(kept, known=trainer.findings.findings),
+        *exception_findings(kept, known=trainer.findings.findings, interrupts=interrupts),
     ]
     if agent is None and env.kind == "recorded":
         findings += _checkpoint_findings(env.checkpoints, digest)
