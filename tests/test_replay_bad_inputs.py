@@ -302,7 +302,9 @@ def test_the_cli_reports_a_bad_bag_with_its_clause_and_exit_code(tmp_path, capsy
     assert code == (1 if must else 0)
     listed = out["violations"] if must else out["warnings"]
     assert [f["clause"] for f in listed][:1] == [clause_id]
-    assert {c["status"] for c in out["checks"] if c["name"] == clause_id} == {"fail"}
+    # a warning's check passes (marked "(warning)"): the verdict, JUnit and exit code agree
+    status = "fail" if must else "pass"
+    assert {c["status"] for c in out["checks"] if c["name"] == clause_id} == {status}
 
 
 def test_good_bags_give_no_finding(tmp_path):

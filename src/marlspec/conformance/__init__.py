@@ -13,7 +13,15 @@ from .check import (
 )
 from .junit import to_junit
 from .remote import EnvHost, RemoteAdapter
-from .report import CheckResult, CheckStatus, Report, clause_checks
+from .report import (
+    CheckResult,
+    CheckStatus,
+    FindingGroup,
+    FindingGroups,
+    Report,
+    clause_checks,
+    group_findings,
+)
 from .script import Reproducer, load_reproducers, save_reproducers
 from .targets import env_factory, load_target
 from .traces import EV_CLAUSES, check_trace, check_trace_events
@@ -27,6 +35,8 @@ __all__ = [
     "CheckResult",
     "CheckStatus",
     "EnvHost",
+    "FindingGroup",
+    "FindingGroups",
     "Profile",
     "RemoteAdapter",
     "Report",
@@ -37,6 +47,7 @@ __all__ = [
     "check_trace_events",
     "clause_checks",
     "env_factory",
+    "group_findings",
     "load_reproducers",
     "load_target",
     "replay_reproducer",

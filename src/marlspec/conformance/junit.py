@@ -1,7 +1,15 @@
-"""JUnit XML for CI systems: one test case per clause, failures with their findings."""
+"""JUnit XML for CI systems: one test case per check, failures with their findings.
+
+The test cases are the report's checks, which the report has reconciled with its findings (see
+:class:`~.report.Report`): every violated clause is a failing test case, whatever its family,
+and ``failures`` is non-zero exactly when the verdict is ``fail``. A failure lists the clause's
+finding groups, one line each (a repeated finding is one line with its count), so the file stays
+small however many findings a run had.
+"""
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 
 from marlspec.spec.clauses import CLAUSES
@@ -10,12 +18,19 @@ from .report import CheckStatus, Report
 
 __all__ = ["to_junit"]
 
+_NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+
+
+def _xml(text: str) -> str:
+    """``text`` with the characters XML 1.0 cannot hold written as ``\\xNN`` escapes."""
+    return _NOT_XML.sub(lambda m: f"\\x{ord(m.group()):02x}", text)
+
 
 def to_junit(report: Report, *, suite: str = "marlspec") -> str:
     """The report as a JUnit XML document (``<testsuites>`` with one ``<testsuite>``)."""
     by_clause: dict[str, list[str]] = {}
-    for finding in report.findings:
-        by_clause.setdefault(finding.clause, []).append(str(finding))
+    for group in report.groups:
+        by_clause.setdefault(group.clause, []).append(str(group))
     failures = sum(1 for c in report.checks if c.status is CheckStatus.FAIL)
     skipped = sum(1 for c in report.checks if c.status is CheckStatus.SKIP)
     root = ET.Element(
@@ -30,7 +45,7 @@ def to_junit(report: Report, *, suite: str = "marlspec") -> str:
     suite_el = ET.SubElement(
         root,
         "testsuite",
-        name=f"{suite}: {report.target}",
+        name=_xml(f"{suite}: {report.target}"),
         tests=str(len(report.checks)),
         failures=str(failures),
         errors="0",
@@ -45,21 +60,25 @@ def to_junit(report: Report, *, suite: str = "marlspec") -> str:
             suite_el,
             "testcase",
             classname=f"marlspec.{family}",
-            name=f"{check.name} {title}",
+            name=_xml(f"{check.name} {title}"),
             time="0",
         )
         lines = by_clause.get(check.name, [])
         if check.status is CheckStatus.FAIL:
             failure = ET.SubElement(
-                case, "failure", message=lines[0] if lines else check.detail, type=check.name
+                case,
+                "failure",
+                message=_xml(lines[0] if lines else check.detail),
+                type=_xml(check.name),
             )
             repro = report.reproducers.get(check.name)
-            failure.text = "\n".join(lines) + (
-                f"\n\nreproducer:\n{repro.snippet()}" if repro else ""
+            failure.text = _xml(
+                "\n".join(lines or [check.detail])
+                + (f"\n\nreproducer:\n{repro.snippet()}" if repro else "")
             )
         elif check.status is CheckStatus.SKIP:
-            ET.SubElement(case, "skipped", message=check.detail)
+            ET.SubElement(case, "skipped", message=_xml(check.detail))
         elif lines:  # a SHOULD finding on a passing clause: keep it visible
-            ET.SubElement(case, "system-out").text = "\n".join(lines)
+            ET.SubElement(case, "system-out").text = _xml("\n".join(lines))
     ET.indent(root)
     return ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"

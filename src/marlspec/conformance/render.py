@@ -22,29 +22,47 @@ def stderr_console() -> Console:
 
 
 def render_report(report: Report, console: Console) -> None:
-    """Print the report's findings grouped by family, then the verdict line."""
-    if report.findings:
+    """Print the report's findings grouped by family, then the verdict line.
+
+    One row per finding group: a finding repeated many times is one row with its count and the
+    places of its first and last occurrence.
+    """
+    if report.groups:
+        counted = any(g.count > 1 for g in report.groups)
         table = Table(title=f"marlspec findings: {escape(report.target)}", title_justify="left")
-        for column in ("family", "clause", "level", "where", "message"):
+        columns = ("family", "clause", "level", "where", *(("count",) if counted else ()))
+        for column in (*columns, "message"):
             table.add_column(column, overflow="fold")
         order = {f.value: i for i, f in enumerate(Family)}
-        for finding in sorted(
-            report.findings, key=lambda f: order.get(f.spec.family.value, len(order))
+        for group in sorted(
+            report.groups, key=lambda g: order.get(g.spec.family.value, len(order))
         ):
+            where = group.first.where() or "-"
+            if group.count > 1:
+                where += f" to {group.last.where() or '-'}"
             table.add_row(
-                finding.spec.family.value,
-                finding.clause,
-                finding.level.value,
-                escape(finding.where() or "-"),
-                escape(finding.message),
+                group.spec.family.value,
+                group.clause,
+                group.level.value,
+                escape(where),
+                *((str(group.count),) if counted else ()),
+                escape(group.message),
             )
         console.print(table)
+    grouped = {g.clause for g in report.groups}
+    for check in report.checks:
+        if check.status == "fail" and check.name not in grouped:
+            console.print(f"  {escape(check.name)} failed: {escape(check.detail)}")
     ran = len(report.checks)
     failed = sum(1 for c in report.checks if c.status == "fail")
+    skipped = sum(1 for c in report.checks if c.status == "skip")
+    not_checked = f", {skipped} not checked" if skipped else ""
+    violations = sum(g.count for g in report.violation_groups)
+    warnings = sum(g.count for g in report.warning_groups)
     style = "bold green" if report.passed else "bold red"
     console.print(
-        f"[{style}]{report.verdict.upper()}[/] {report.target}: {ran} checks, {failed} failed, "
-        f"{len(report.violations)} violation(s), {len(report.warnings)} warning(s)"
+        f"[{style}]{report.verdict.upper()}[/] {escape(report.target)}: {ran} checks, "
+        f"{failed} failed{not_checked}, {violations} violation(s), {warnings} warning(s)"
     )
 
 
@@ -78,10 +96,14 @@ def render_check_details(
 def render_text(report: Report) -> str:
     """The report as plain text (for pytest failures and logs): verdict, findings, reproducers."""
     lines = [f"marlspec {report.verdict.upper()}: {report.target}"]
-    for finding in report.violations:
-        lines.append(f"  {finding}")
-    for finding in report.warnings:
-        lines.append(f"  (warning) {finding}")
+    for group in report.violation_groups:
+        lines.append(f"  {group}")
+    for group in report.warning_groups:
+        lines.append(f"  (warning) {group}")
+    grouped = {g.clause for g in report.groups}
+    for check in report.checks:
+        if check.status == "fail" and check.name not in grouped:
+            lines.append(f"  {check.name} failed: {check.detail}")
     for clause_id, repro in report.reproducers.items():
         lines.append(f"reproducer for {clause_id} (seed {repro.seed}):")
         lines.extend("    " + line for line in repro.snippet().splitlines())
