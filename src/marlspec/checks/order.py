@@ -136,6 +136,9 @@ class EventOrderChecker:
     (EV-1, EV-2 or EV-3) the stream has no meaning left, so the checker reports nothing more.
     Index violations (EV-4 to EV-6) are reported and the checker re-synchronises on the index
     it was given, so one wrong index yields one finding, not a cascade.
+
+    :attr:`stopped` is the order violation after which nothing was checked: a report must show
+    the clauses it did not get to check as not checked, never as passed.
     """
 
     __slots__ = (
@@ -148,6 +151,7 @@ class EventOrderChecker:
         "_open_step",
         "_seen",
         "_state",
+        "_stopped",
     )
 
     def __init__(self) -> None:
@@ -160,11 +164,17 @@ class EventOrderChecker:
         self._next_episode = 0
         self._next_step = 0
         self._open_step: int | None = None
+        self._stopped: Finding | None = None
 
     @property
     def broken(self) -> bool:
         """Whether an order violation has been reported."""
         return self._broken
+
+    @property
+    def stopped(self) -> Finding | None:
+        """The order violation that ended the check (EV-1, EV-2 or EV-3), if one did."""
+        return self._stopped
 
     def feed(
         self,
@@ -215,7 +225,8 @@ class EventOrderChecker:
         self, clause_id: str, message: str, episode: int | None, step: int | None
     ) -> list[Finding]:
         self._broken = True
-        return [Finding(clause_id, message, episode=episode, step=step, line=self._line)]
+        self._stopped = Finding(clause_id, message, episode=episode, step=step, line=self._line)
+        return [self._stopped]
 
     def _finding(
         self, clause_id: str, message: str, episode: int | None, step: int | None

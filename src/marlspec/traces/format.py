@@ -5,19 +5,33 @@
 the untrusted edge: a line that is not a JSON object, or has fields of the wrong type, raises
 :class:`~marlspec.errors.TraceFormatError` with its line number. An unknown event *name* is not
 a format error but an EV-1 finding, so it is kept as a string.
+
+A file is read one line at a time, never whole, and hostile lines are refused as format errors
+with their line number: a line longer than :data:`MAX_LINE_BYTES` (or endless, such as
+``/dev/zero``), JSON nested too deeply to parse, an integer with more digits than Python converts.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, TypedDict
+from typing import IO, Any, AnyStr, TypedDict
 
 from marlspec.errors import TraceFormatError
 
-__all__ = ["TraceLine", "TraceRecord", "dumps_record", "iter_trace", "parse_line"]
+__all__ = [
+    "MAX_LINE_BYTES",
+    "TraceLine",
+    "TraceRecord",
+    "dumps_record",
+    "iter_trace",
+    "parse_line",
+]
+
+MAX_LINE_BYTES = 1 << 20
+"""The longest trace line read (1 MiB, newline excluded); a record is a few dozen bytes."""
 
 
 class TraceLine(TypedDict, total=False):
@@ -69,6 +83,11 @@ def parse_line(text: str, line: int) -> TraceRecord:
         obj = json.loads(text)
     except json.JSONDecodeError as err:
         raise TraceFormatError(line, f"not valid JSON ({err.msg} at column {err.colno})") from None
+    except RecursionError:
+        raise TraceFormatError(line, "JSON nested too deeply to be a trace record") from None
+    except ValueError as err:  # e.g. an integer beyond sys.get_int_max_str_digits()
+        reason = str(err).split(":", 1)[0]
+        raise TraceFormatError(line, f"not a readable JSON value ({reason})") from None
     if not isinstance(obj, dict):
         raise TraceFormatError(line, f"each line must be a JSON object, got {type(obj).__name__}")
     event = obj.get("event")
@@ -82,12 +101,13 @@ def iter_trace(source: str | Path | IO[str]) -> Iterator[TraceRecord]:
     """Parse a trace file (path or open text file) line by line; blank lines are skipped.
 
     Raises:
-        TraceFormatError: at the first malformed line (also for bytes that are not UTF-8).
+        TraceFormatError: at the first malformed line (also for bytes that are not UTF-8, and
+            for a line longer than :data:`MAX_LINE_BYTES`).
         OSError: when the file cannot be opened.
     """
     if isinstance(source, str | Path):
         with Path(source).open("rb") as handle:
-            for number, raw in enumerate(handle, start=1):
+            for number, raw in _bounded_lines(handle.readline):
                 try:
                     text = raw.decode("utf-8")
                 except UnicodeDecodeError as err:
@@ -97,11 +117,31 @@ def iter_trace(source: str | Path | IO[str]) -> Iterator[TraceRecord]:
         return
     number = 0
     try:
-        for number, text in enumerate(source, start=1):
+        for number, text in _bounded_lines(source.readline):
             if text.strip():
                 yield parse_line(text, number)
     except UnicodeDecodeError as err:  # a text stream decodes ahead: the line is approximate
         raise TraceFormatError(number + 1, f"not UTF-8 text ({err.reason})") from None
+
+
+def _bounded_lines(readline: Callable[[int], AnyStr]) -> Iterator[tuple[int, AnyStr]]:
+    """``(number, line)`` pairs, refusing a line longer than :data:`MAX_LINE_BYTES`.
+
+    For a text stream the bound counts characters.
+    """
+    number = 0
+    while True:
+        raw = readline(MAX_LINE_BYTES + 1)
+        if not raw:
+            return
+        number += 1
+        if len(raw) > MAX_LINE_BYTES and raw[-1:] not in ("\n", b"\n"):
+            raise TraceFormatError(
+                number,
+                f"line longer than {MAX_LINE_BYTES // (1 << 20)} MiB (one line is one event; "
+                "is this a trace file?)",
+            )
+        yield number, raw
 
 
 def dumps_record(event: str, episode: int | None, step: int | None, **extra: Any) -> str:
