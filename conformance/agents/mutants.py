@@ -197,6 +197,59 @@ class ClipsObservationInPlace(RandomAgent, Mutant):
         return super().get_action(request)
 
 
+class NarrowsBoxInPlace(RandomAgent, Mutant):
+    """AG-2: narrows the Box action space it was handed, in place, to a "safe" half range.
+
+    Its actions stay inside the env's bounds, so only the change to the space is wrong: the space
+    is the agent's own copy (the env and SP-4 keep the env's), and changing it is AG-2.
+    """
+
+    CLAUSE = "AG-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        for agent in request.agents:
+            space = request.action_spaces[agent]
+            if isinstance(space, spaces.Box):
+                space.low[...] = space.low / 2
+                space.high[...] = space.high / 2
+        return super().get_action(request)
+
+
+class CountsVisitsInInfo(RandomAgent, Mutant):
+    """AG-2: keeps a visit counter in the info dict it was handed (a ``ReadOnlyDict``)."""
+
+    CLAUSE = "AG-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        for agent in request.agents:
+            info = request.infos[agent]
+            info["visits"] = info.get("visits", 0) + 1
+        return super().get_action(request)
+
+
+class RaisesReadOnlyLookalike(RandomAgent, Mutant):
+    """EXC-2: its own input check raises ``ValueError("assignment destination is read-only")``.
+
+    The message is numpy's for a refused write, but nothing was written: the agent raised it.
+    """
+
+    CLAUSE = "EXC-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        if (request.episode, request.step) == (0, 1):
+            raise ValueError("assignment destination is read-only")
+        return super().get_action(request)
+
+
 class SlowPolicy(RandomAgent, Mutant):
     """AG-3: every ``get_action`` takes a little longer than the action budget."""
 

@@ -17,6 +17,7 @@ __all__ = [
     "EnvCrashed",
     "LoadError",
     "MarlspecError",
+    "ReadOnlyError",
     "RemoteError",
     "SpecError",
     "StepTimeout",
@@ -77,6 +78,15 @@ class TraceFormatError(MarlspecError):
     def __init__(self, line: int, message: str) -> None:
         self.line = line
         super().__init__(f"line {line}: {message}")
+
+
+class ReadOnlyError(MarlspecError, TypeError):
+    """A write into a mapping that belongs to a marlspec contract (a ``ReadOnlyDict``).
+
+    A ``TypeError``, as for any immutable object. ``marlspec check-agent`` tells a refused write
+    (AG-2) from an exception the agent raised itself (EXC-2) by where it was raised, not by this
+    class or its message (``conformance/agent_clauses.py``).
+    """
 
 
 class LoadError(MarlspecError):

@@ -96,6 +96,8 @@ class _Outcome:
     findings: list[Finding] = field(default_factory=list)
     exercised: dict[str, bool] = field(default_factory=dict)
     latency: dict[str, Any] = field(default_factory=dict)
+    not_judged: dict[str, str] = field(default_factory=dict)
+    """Why a clause whose check began could not be judged (its check stopped)."""
     reproducers: dict[str, AgentReproducer] = field(default_factory=dict)
 
 
@@ -150,12 +152,10 @@ def _supervise(
                 elif kind == "phase":
                     last = message
                     bound = timeout + (GRACE_S if message[1] == "leftovers" else 0.0)
+                elif kind == "findings":  # an env's findings so far, kept whatever follows
+                    out.findings += message[2]
                 elif kind == "result":
-                    result = message[2]
-                    out.findings += result["findings"]
-                    out.latency[message[1]] = result["latency_ms"]
-                    for key, value in result["exercised"].items():
-                        out.exercised[key] = out.exercised.get(key, False) or value
+                    _take_result(out, message[1], message[2])
                     remaining.pop(0)
                     current, last, bound = None, (), loading
                 elif kind == "error":
@@ -183,6 +183,15 @@ def _supervise(
                 remaining.pop(0)
         finally:
             child.close()
+
+
+def _take_result(out: _Outcome, env_name: str, result: dict[str, Any]) -> None:
+    out.findings += result["findings"]
+    out.latency[env_name] = result["latency_ms"]
+    for key, value in result["exercised"].items():
+        out.exercised[key] = out.exercised.get(key, False) or value
+    for key, why in result.get("not_judged", {}).items():
+        out.not_judged.setdefault(key, f"[{env_name}] {why}")
 
 
 def _lost_child(
@@ -265,9 +274,8 @@ def check_agent(
         if cid in failed:
             checks.append(CheckResult(cid, CheckStatus.FAIL, CLAUSES[cid].title))
         elif not out.exercised.get(cid, cid not in _NOT_EXERCISED):
-            checks.append(
-                CheckResult(cid, CheckStatus.SKIP, _NOT_EXERCISED.get(cid, "not exercised"))
-            )
+            why = out.not_judged.get(cid) or _NOT_EXERCISED.get(cid, "not exercised")
+            checks.append(CheckResult(cid, CheckStatus.SKIP, why))
         else:
             checks.append(CheckResult(cid, CheckStatus.PASS, CLAUSES[cid].title))
     for finding in out.findings:

@@ -18,13 +18,12 @@ from marlspec.errors import LoadError
 
 from .agent_clauses import (
     child_processes,
-    determinism_findings,
     latency_findings,
+    later_checks,
     leftover_findings,
     raised_findings,
-    reload_findings,
 )
-from .agent_probe import FaultyAdapter, Probe, ScheduledFault
+from .agent_probe import FaultyAdapter, Probe, ScheduledFault, SpaceWatch
 from .child import attach
 
 __all__ = ["check_one_env"]
@@ -42,6 +41,7 @@ def check_one_env(
     """Run the agent on one env in this (child) process; return what was found."""
     from marlspec.checks.findings import FindingLog, Mode
     from marlspec.envs import adapt
+    from marlspec.trainer.agent import agent_view
     from marlspec.trainer.trainer import Trainer
 
     from .targets import env_factory, load_target
@@ -57,17 +57,22 @@ def check_one_env(
     def build() -> Any:
         return FaultyAdapter(adapt(make_env(), FindingLog(Mode.COLLECT)))
 
-    spec = build().spec
+    spec = build().spec  # the env's own spaces: SP-4 checks against them, agents get copies
+    watch = SpaceWatch(env_name)
+    changed: list[Finding] = []  # AG-2: the factory changed the spaces it was given
 
     def fresh_agent() -> Any:
+        handed = agent_view(spec)
+        watch.add_spec("in the EnvSpec given to the agent factory", handed)
         notify(("call", "the agent factory", None, None))
         try:
-            agent = factory(spec)
+            agent = factory(handed)
         except Exception as err:
             raise LoadError(
                 f"{agent_target}: the agent factory raised {type(err).__name__}: {err}"
             ) from err
         notify(("done",))
+        changed.extend(watch.changes("the agent factory", None, None))
         if not callable(getattr(agent, "get_action", None)):
             raise LoadError(
                 f"{agent_target}: the factory returned {type(agent).__name__}, "
@@ -78,14 +83,14 @@ def check_one_env(
     threads_before = set(threading.enumerate())
     children_before = child_processes()
     agent = fresh_agent()
-    probe = Probe(agent, notify, env_name)
+    probe = Probe(agent, notify, env_name, spec.action_spaces, watch)
     trainer = Trainer(
         build, probe, validation="collect", max_steps=200, recoverable=(ScheduledFault,)
     )
     notify(("phase", "run"))
     summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
     trainer.close()
-    findings = list(probe.findings) + raised_findings(probe, summary, env_name)
+    findings = changed + probe.findings + raised_findings(probe, summary, env_name)
     for f in summary.findings:
         if f.clause == "TC-1":  # SP-4: the probe checked every action before the env saw it
             findings.append(
@@ -100,22 +105,15 @@ def check_one_env(
         "AG-5": probe.flushes_checked > 0,
         "EXC-2": probe.exceptions_seen > 0,
     }
-    exercised["AG-7"] = bool(getattr(agent, "deterministic", False))
-    if exercised["AG-7"]:
-        notify(("phase", "determinism"))
-        findings += determinism_findings(
-            probe, fresh_agent(), build, seed, episodes, env_name, notify
-        )
-    has_state = callable(getattr(agent, "state_dict", None)) and callable(
-        getattr(agent, "load_state_dict", None)
+    notify(("findings", env_name, findings))  # kept, whatever the checks below do
+    changed.clear()
+    findings, not_judged = later_checks(
+        agent, probe, fresh_agent, build, (seed, episodes), env_name, notify, exercised
     )
-    exercised["AG-8"] = has_state and bool(probe.requests)
-    if exercised["AG-8"]:
-        notify(("phase", "reload"))
-        findings += reload_findings(agent, fresh_agent(), probe.requests, env_name, notify)
     return {
-        "findings": findings,
+        "findings": changed + findings,
         "exercised": exercised,
+        "not_judged": not_judged,
         "latency_ms": latency,
         "steps": summary.steps,
     }

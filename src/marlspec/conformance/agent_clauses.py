@@ -1,24 +1,29 @@
 """The agent check's clauses judged from a finished run (in the child, next to the agent).
 
-EXC-2 and AG-2 from what the agent raised, AG-3 and AG-4 from the probe's timings, AG-6 from
-the threads and processes left running, AG-7 from a second fresh agent and AG-8 from a fresh
-agent loaded with the agent's state. AG-1, SP-4 and AG-5 are checked during the run, by
-:class:`~.agent_probe.Probe`.
+EXC-2 and AG-2 from what the agent raised (also after the run: :func:`guarded`), AG-3 and AG-4
+from the probe's timings, AG-6 from the threads and processes left running, AG-7 from a second
+fresh agent and AG-8 from a fresh agent loaded with the agent's state. AG-1, SP-4, AG-5 and
+AG-2 for spaces are checked during the run, by :class:`~.agent_probe.Probe`.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+import dis
 import os
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import CodeType, TracebackType
 from typing import Any
 
 from marlspec.checks.compare import values_equal
 from marlspec.checks.findings import Finding
 from marlspec.contracts.events import Source
+from marlspec.contracts.frozen import ReadOnlyDict
+from marlspec.errors import ReadOnlyError
 from marlspec.trainer.agent import ActionRequest
 
 from .agent_probe import Probe, ScheduledFault
@@ -27,7 +32,10 @@ __all__ = [
     "GRACE_S",
     "child_processes",
     "determinism_findings",
+    "guarded",
+    "is_refused_write",
     "latency_findings",
+    "later_checks",
     "leftover_findings",
     "raised_findings",
     "reload_findings",
@@ -37,11 +45,67 @@ GRACE_S = 2.0
 """How long the agent's threads and processes may outlive ``on_train_end`` (AG-6)."""
 
 
-def _is_refused_write(err: BaseException) -> bool:
-    text = str(err)
-    return (isinstance(err, ValueError) and "read-only" in text) or (
-        isinstance(err, TypeError) and "read-only" in text
-    )
+_NUMPY_WRITES = frozenset(
+    {
+        "STORE_SUBSCR",  # obs[0] = x
+        "STORE_SLICE",  # obs[1:] = x (3.12)
+        "DELETE_SUBSCR",
+        "BINARY_OP",  # obs += x
+        "CALL",  # obs.fill(x), np.copyto(obs, x), ufunc(..., out=obs)
+        "CALL_FUNCTION_EX",  # numpy's own wrappers: np.clip(obs, out=obs)
+        "CALL_KW",  # 3.13
+    }
+)
+"""The instructions at which numpy refuses a write into a read-only array (none is a raise)."""
+
+_REFUSE_CODE = getattr(ReadOnlyDict._refuse, "__code__", None)
+"""The code of every ``ReadOnlyDict`` mutator."""
+
+
+def _innermost(err: BaseException) -> TracebackType | None:
+    tb = err.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb
+
+
+def _instruction(code: CodeType, offset: int) -> str | None:
+    for instruction in dis.get_instructions(code):
+        if instruction.offset == offset:
+            return instruction.opname
+    return None
+
+
+def is_refused_write(err: BaseException) -> bool:
+    """Whether ``err`` is a write into a frozen input refused where it happened (AG-2).
+
+    Decided by where the exception was raised, never by its message alone, so an exception the
+    agent raises itself (``raise ValueError("assignment destination is read-only")``, a
+    ``KeyError('read-only')``) stays EXC-2:
+
+    * a ``ReadOnlyDict`` mutator raised it (the innermost frame is that mutator's code, and the
+      refused mapping is a ``ReadOnlyDict``);
+    * a frozen marlspec record's (``StepData``, ``ActionRequest``...) ``__setattr__`` or
+      ``__delattr__`` raised ``FrozenInstanceError``;
+    * numpy refused a write into a read-only array: a plain ``ValueError`` of numpy's wording,
+      raised from C while the innermost Python frame executed a store, an in-place operator or
+      a call, not a ``raise`` statement.
+    """
+    tb = _innermost(err)
+    if tb is None:
+        return False
+    frame = tb.tb_frame
+    if frame.f_code is _REFUSE_CODE:
+        target = frame.f_locals.get("self")
+        return isinstance(err, ReadOnlyError) and isinstance(target, ReadOnlyDict)
+    if isinstance(err, dataclasses.FrozenInstanceError):
+        owner = type(frame.f_locals.get("self")).__module__
+        return frame.f_code.co_name in ("__setattr__", "__delattr__") and owner.startswith(
+            "marlspec."
+        )
+    if type(err) is not ValueError or not str(err).endswith(" is read-only"):
+        return False
+    return _instruction(frame.f_code, tb.tb_lasti) in _NUMPY_WRITES
 
 
 def child_processes() -> set[int]:
@@ -82,7 +146,7 @@ def raised_findings(probe: Probe, summary: Any, env_name: str) -> list[Finding]:
         for f in exception_findings([info]):
             if f.clause != "EXC-2":
                 continue  # a ContractViolation (TC-1) stands for its own clause
-            if _is_refused_write(info.error):
+            if is_refused_write(info.error):
                 message = f"the agent tried to modify an input it was given: {f.message}"
                 found.append(Finding("AG-2", f"[{env_name}] {message}", f.episode, f.step))
             else:
@@ -90,7 +154,7 @@ def raised_findings(probe: Probe, summary: Any, env_name: str) -> list[Finding]:
     for call, episode, step, error in probe.raised:
         if id(error) in reported or not isinstance(error, Exception):
             continue  # reported above, or an interrupt (no clause)
-        clause = "AG-2" if _is_refused_write(error) else "EXC-2"
+        clause = "AG-2" if is_refused_write(error) else "EXC-2"
         found.append(
             Finding(
                 clause,
@@ -158,6 +222,36 @@ def leftover_findings(
     ]
 
 
+def _refusal_or_raise(error: BaseException) -> str:
+    return "AG-2" if is_refused_write(error) else "EXC-2"
+
+
+class _Stopped(Exception):
+    """A check after the run could not be completed; its findings say why."""
+
+    def __init__(self, findings: list[Finding]) -> None:
+        super().__init__(findings[0].message)
+        self.findings = findings
+
+
+def guarded(
+    phase: str, env_name: str, run: Callable[[], list[Finding]]
+) -> tuple[list[Finding], bool]:
+    """``run()``'s findings and ``True``; or, when it raises, its EXC-2 (AG-2) and ``False``.
+
+    The checks after the run (determinism, reload) call the agent and its factory again: an
+    exception there is the agent's finding, the findings made before it are kept, and the
+    clause the check was for is not judged (``False``).
+    """
+    try:
+        return run(), True
+    except _Stopped as stopped:
+        return stopped.findings, False
+    except BaseException as err:  # the agent's (its factory's) exception, whatever it is
+        message = f"[{env_name}] the {phase} check stopped: {type(err).__name__}: {err}"
+        return [Finding(_refusal_or_raise(err), message)], False
+
+
 def determinism_findings(
     probe: Probe,
     fresh: Any,
@@ -167,16 +261,35 @@ def determinism_findings(
     env_name: str,
     notify: Callable[[tuple[Any, ...]], None],
 ) -> list[Finding]:
-    """AG-7: a fresh agent, same env and seed, same actions."""
+    """AG-7: a fresh agent, same env and seed, same actions.
+
+    What the fresh agent raises that the first did not raise at the same call (EXC-2, AG-2) is
+    reported too: a run that stops early would otherwise compare only the actions before it.
+    """
     from marlspec.trainer.trainer import Trainer
 
-    again = Probe(fresh, notify, env_name)
+    again = Probe(fresh, notify, env_name, probe.action_spaces)
     Trainer(build, again, validation=None, max_steps=200, recoverable=(ScheduledFault,)).run(
         episodes=episodes, seed=seed, raise_on_failure=False
     )
+    found: list[Finding] = []
+    seen = {(call, ep, st, type(err)) for call, ep, st, err in probe.raised}
+    for call, episode, step, error in again.raised:
+        if (call, episode, step, type(error)) in seen:
+            continue
+        seen.add((call, episode, step, type(error)))
+        found.append(
+            Finding(
+                _refusal_or_raise(error),
+                f"[{env_name}] in the determinism run (a fresh agent, same seed), agent raised "
+                f"{type(error).__name__}: {error} in {call}",
+                episode,
+                step,
+            )
+        )
     for (ep, st, first), (_, _, second) in zip(probe.actions, again.actions, strict=False):
         if not values_equal(first, second):
-            return [
+            found.append(
                 Finding(
                     "AG-7",
                     f"[{env_name}] declared deterministic, but a fresh agent "
@@ -184,8 +297,11 @@ def determinism_findings(
                     ep,
                     st,
                 )
-            ]
-    return []
+            )
+            return found
+    if found:  # the fresh agent raised where the first did not: only a part was compared
+        raise _Stopped(found)
+    return found
 
 
 def reload_findings(
@@ -195,20 +311,92 @@ def reload_findings(
     env_name: str,
     notify: Callable[[tuple[Any, ...]], None],
 ) -> list[Finding]:
-    """AG-8: a fresh agent loaded with the agent's state answers alike."""
-    notify(("call", "state_dict", None, None))
-    clone.load_state_dict(copy.deepcopy(agent.state_dict()))
-    for request in requests[-64:]:
-        notify(("call", "get_action", request.episode, request.step))
-        mine, theirs = dict(agent.get_action(request)), dict(clone.get_action(request))
-        if not values_equal(mine, theirs):
-            return [
+    """AG-8: a fresh agent loaded with the agent's state answers alike.
+
+    An exception of either agent is an EXC-2 (AG-2) finding at the call that raised it, and
+    stops the check (:func:`guarded`).
+    """
+    call: tuple[str, int | None, int | None] = ("state_dict", None, None)
+    try:
+        notify(("call", *call))
+        state = copy.deepcopy(agent.state_dict())
+        call = ("load_state_dict", None, None)
+        notify(("call", *call))
+        clone.load_state_dict(state)
+        for request in requests[-64:]:
+            call = ("get_action", request.episode, request.step)
+            notify(("call", *call))
+            mine, theirs = dict(agent.get_action(request)), dict(clone.get_action(request))
+            if not values_equal(mine, theirs):
+                return [
+                    Finding(
+                        "AG-8",
+                        f"[{env_name}] a fresh agent loaded with state_dict() chose "
+                        f"{theirs!r} where the agent chose {mine!r}",
+                        request.episode,
+                        request.step,
+                    )
+                ]
+    except Exception as err:
+        name, episode, step = call
+        raise _Stopped(
+            [
                 Finding(
-                    "AG-8",
-                    f"[{env_name}] a fresh agent loaded with state_dict() chose "
-                    f"{theirs!r} where the agent chose {mine!r}",
-                    request.episode,
-                    request.step,
+                    _refusal_or_raise(err),
+                    f"[{env_name}] in the reload check, {type(err).__name__}: {err} in {name} "
+                    "(of the agent or of the fresh agent loaded with its state)",
+                    episode,
+                    step,
                 )
             ]
+        ) from err
     return []
+
+
+def later_checks(
+    agent: Any,
+    probe: Probe,
+    fresh_agent: Callable[[], Any],
+    build: Callable[[], Any],
+    run: tuple[int, int],
+    env_name: str,
+    notify: Callable[[tuple[Any, ...]], None],
+    exercised: dict[str, bool],
+) -> tuple[list[Finding], dict[str, str]]:
+    """AG-7 and AG-8, each guarded (:func:`guarded`); sets ``exercised`` for both.
+
+    Returns the findings and, for a clause whose check stopped, why it is not judged.
+    """
+    seed, episodes = run
+    found: list[Finding] = []
+    not_judged: dict[str, str] = {}
+    exercised["AG-7"] = bool(getattr(agent, "deterministic", False))
+    if exercised["AG-7"]:
+        notify(("phase", "determinism"))
+        more, judged = guarded(
+            "determinism",
+            env_name,
+            lambda: determinism_findings(
+                probe, fresh_agent(), build, seed, episodes, env_name, notify
+            ),
+        )
+        found += more
+        exercised["AG-7"] = judged
+        if not judged:
+            not_judged["AG-7"] = "not judged: the determinism run stopped (see EXC-2)"
+    has_state = callable(getattr(agent, "state_dict", None)) and callable(
+        getattr(agent, "load_state_dict", None)
+    )
+    exercised["AG-8"] = has_state and bool(probe.requests)
+    if exercised["AG-8"]:
+        notify(("phase", "reload"))
+        more, judged = guarded(
+            "reload",
+            env_name,
+            lambda: reload_findings(agent, fresh_agent(), probe.requests, env_name, notify),
+        )
+        found += more
+        exercised["AG-8"] = judged
+        if not judged:
+            not_judged["AG-8"] = "not judged: the reload check stopped (see EXC-2)"
+    return found, not_judged

@@ -15,6 +15,8 @@ from typing import Any, NoReturn, TypeVar
 
 import numpy as np
 
+from marlspec.errors import ReadOnlyError
+
 __all__ = ["EMPTY", "ReadOnlyDict", "freeze", "freeze_mapping"]
 
 K = TypeVar("K")
@@ -41,7 +43,8 @@ _SCALAR_TYPES = frozenset(
 
 
 class ReadOnlyDict(dict[K, V]):
-    """A ``dict`` whose mutating methods raise ``TypeError``.
+    """A ``dict`` whose mutating methods raise :class:`~marlspec.errors.ReadOnlyError` (a
+    ``TypeError``).
 
     Subclassing ``dict`` (rather than returning a ``MappingProxyType``) keeps ``isinstance(x,
     dict)`` true, which ``gymnasium.spaces.Dict.contains`` and much user code rely on.
@@ -50,7 +53,7 @@ class ReadOnlyDict(dict[K, V]):
     __slots__ = ()
 
     def _refuse(self, *_args: object, **_kwargs: object) -> NoReturn:
-        raise TypeError("this mapping belongs to a marlspec contract and is read-only")
+        raise ReadOnlyError("this mapping belongs to a marlspec contract and is read-only")
 
     __setitem__ = _refuse
     __delitem__ = _refuse

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .agent import ActionRequest, Agent
+from .agent import ActionRequest, Agent, agent_view
 from .control import RunControl
 from .dispatcher import Dispatcher
 from .hooks import HOOK_NAMES, Callback
@@ -20,4 +20,5 @@ __all__ = [
     "RunControl",
     "RunSummary",
     "Trainer",
+    "agent_view",
 ]

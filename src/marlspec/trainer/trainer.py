@@ -42,7 +42,7 @@ from marlspec.contracts.records import (
 from marlspec.envs import EnvAdapter, IntegrityProbe, adapt
 from marlspec.errors import ContractViolation, LoadError, StepTimeout
 
-from .agent import ActionRequest
+from .agent import ActionRequest, agent_view
 from .control import RunControl
 from .dispatcher import Dispatcher, ListenerFailed
 from .summary import RunSummary
@@ -155,6 +155,7 @@ class Trainer:
         self._owns_env = self._factory is not None
         self._adapter: EnvAdapter = self._adapt(self._build() if self._factory else env)
         self.env_spec: EnvSpec = self._adapter.spec
+        self._agent_spec = agent_view(self.env_spec)  # agents get copies of the env's spaces
         self._possible = frozenset(self.env_spec.possible_agents)
         self._groups, self._owner = _group_agents(agents, self.env_spec.possible_agents)
         self._callbacks = tuple(callbacks)
@@ -306,7 +307,8 @@ class Trainer:
         run = _Run()
         self._unreported = run.unreported
         try:
-            self._emit(TrainStart(episodes, seed, self.env_spec, self.control), Phase.TRAIN_START)
+            start = TrainStart(episodes, seed, self._agent_spec, self.control)
+            self._emit(start, Phase.TRAIN_START)
         except _Failure as failure:
             self._fail(run, failure, None, None)
         else:
@@ -605,7 +607,7 @@ class Trainer:
         """The action spaces and the id set of an ActionRequest for ``ids`` (cached)."""
         parts = self._parts.get(ids)
         if parts is None:
-            spaces = self.env_spec.action_spaces
+            spaces = self._agent_spec.action_spaces
             parts = (ReadOnlyDict({a: spaces[a] for a in ids}), frozenset(ids))
             self._parts[ids] = parts
         return parts
