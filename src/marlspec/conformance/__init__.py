@@ -17,6 +17,7 @@ from .report import CheckResult, CheckStatus, Report, clause_checks
 from .script import Reproducer, load_reproducers, save_reproducers
 from .targets import env_factory, load_target
 from .traces import EV_CLAUSES, check_trace, check_trace_events
+from .transfer import Unpicklable
 
 __all__ = [
     "AGENT_CLAUSES",
@@ -31,6 +32,7 @@ __all__ = [
     "RemoteAdapter",
     "Report",
     "Reproducer",
+    "Unpicklable",
     "check_agent",
     "check_env",
     "check_trace",

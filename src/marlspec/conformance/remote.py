@@ -36,6 +36,7 @@ from marlspec.envs.base import AdapterBase, IntegrityProbe, ResetOutcome, StepOu
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 
 from .child import Child, ChildDied, ChildTimeout, attach
+from .transfer import send_transferable
 
 __all__ = ["EnvHost", "RemoteAdapter"]
 
@@ -160,7 +161,10 @@ def _serve(conn: Any, target: str | None, factory_bytes: bytes | None) -> None:
                 result = worker.holds_random_generator()
             else:
                 result = worker.call(kind, args)
-            conn.send(("ok", result, worker._drain()))
+            if kind in ("reset", "step"):  # what the env returned: any value, any type
+                send_transferable(conn, ("ok", result, worker._drain()))
+            else:
+                conn.send(("ok", result, worker._drain()))
         except BaseException as err:
             conn.send(("error", _error_payload(err), worker._drain()))
 

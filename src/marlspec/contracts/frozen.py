@@ -79,7 +79,8 @@ def freeze(value: Any) -> Any:
 
     numpy arrays are copied and made read-only, dicts become :class:`ReadOnlyDict` with frozen
     values, lists and tuples become tuples of frozen items, immutable scalars pass through, and
-    anything else is deep-copied (so later changes by its owner cannot reach the copy).
+    anything else is deep-copied (so later changes by its owner cannot reach the copy), or,
+    when it cannot be copied (a lock, a generator), kept as it is.
     """
     kind = type(value)
     if kind is np.ndarray:
@@ -104,7 +105,10 @@ def _freeze_other(value: Any) -> Any:
         return ReadOnlyDict({k: freeze(v) for k, v in value.items()})
     if isinstance(value, list | tuple):
         return tuple(freeze(v) for v in value)
-    return copy.deepcopy(value)
+    try:
+        return copy.deepcopy(value)
+    except Exception:  # cannot be copied (a lock, a generator): kept as it is, shared
+        return value
 
 
 def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnlyDict[K, Any]:

@@ -1,0 +1,156 @@
+"""Infos that cannot cross a process boundary (a lambda, a lock, a generator).
+
+PettingZoo lets an info hold anything, and a trainer in the env's own process never notices;
+``marlspec check`` runs the env in a child, whose answers are pickled. Such an env is correct:
+it passes, and the values that cannot be sent arrive as :class:`Unpicklable` placeholders
+naming their type, the rest of the info intact.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import subprocess
+import sys
+import textwrap
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from marlspec import RandomAgent, Trainer
+from marlspec.checks.compare import values_equal
+from marlspec.conformance import EnvHost, Unpicklable
+from marlspec.conformance.transfer import transferable, transferable_bytes
+from marlspec.contracts.frozen import ReadOnlyDict, freeze
+
+ROOT = Path(__file__).resolve().parent.parent
+
+ENV = '''
+import sys
+import threading
+
+sys.path.insert(0, {envs!r})
+from reference import ReferenceEnv
+
+LOCK = threading.Lock()
+
+
+def _scale(x):
+    return 2 * x
+
+
+class Pose:
+    def __init__(self, x):
+        self.x = x
+
+
+class OddInfos(ReferenceEnv):
+    """ReferenceEnv whose infos hold a lambda, a lock and a generator next to plain values."""
+
+    def _infos(self, agents):
+        return {{
+            a: {{
+                "t": self.t,
+                "scale": lambda x: x,
+                "named": _scale,
+                "pose": Pose(self.t),
+                "lock": LOCK,
+                "pending": (i for i in range(3)),
+                "nested": {{"ok": [1, 2], "cb": lambda: None}},
+            }}
+            for a in agents
+        }}
+
+    def reset(self, seed=None, options=None):
+        observations, _ = super().reset(seed, options)
+        return observations, self._infos(self.agents)
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, _ = self.outcome(actions)
+        infos = self._infos(self.agents)
+        self.agents = [a for a in self.agents if not (terms[a] or truncs[a])]
+        return obs, rewards, terms, truncs, infos
+'''
+
+
+@pytest.fixture(scope="module")
+def env_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("envs") / "odd_infos.py"
+    path.write_text(textwrap.dedent(ENV.format(envs=str(ROOT / "conformance" / "envs"))))
+    return path
+
+
+def test_the_env_passes_marlspec_check(env_file):
+    result = subprocess.run(
+        [sys.executable, "-m", "marlspec", "check", f"{env_file}:OddInfos", "--json", "-"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    report = json.loads(result.stdout)
+    assert [v["clause"] for v in report["violations"]] == []
+    assert report["verdict"] == "pass"
+    assert result.returncode == 0
+
+
+def test_unpicklable_values_arrive_as_placeholders_and_the_rest_intact(env_file):
+    with EnvHost(f"{env_file}:OddInfos", timeout=30) as host:
+        adapter = host.make()
+        outcome = adapter.reset(0, None)
+        info = outcome.infos["agent_0"]
+        assert info["t"] == 0
+        assert info["named"] == Unpicklable("builtins.function")  # of the env's own module
+        assert info["pose"].type_name.endswith(".Pose")  # the env's class: not imported here
+        assert info["scale"] == Unpicklable("builtins.function")
+        assert info["lock"] == Unpicklable("_thread.lock")
+        assert info["pending"] == Unpicklable("builtins.generator")
+        assert info["nested"]["ok"] == (1, 2)
+        assert info["nested"]["cb"] == Unpicklable("builtins.function")
+        assert isinstance(info, ReadOnlyDict)
+        step = adapter.step({a: 0 for a in outcome.active})
+        assert step.infos["agent_0"]["t"] == 1
+        adapter.close()
+
+
+def test_the_envs_own_module_is_never_imported_in_the_checkers_process(env_file, monkeypatch):
+    module = env_file.with_name("odd_infos_module.py")
+    module.write_text(env_file.read_text())
+    monkeypatch.syspath_prepend(str(module.parent))  # importable here: unpickling would import it
+    with EnvHost("odd_infos_module:OddInfos", timeout=30) as host:
+        adapter = host.make()
+        outcome = adapter.reset(0, None)
+        adapter.step({a: 0 for a in outcome.active})
+        pose = outcome.infos["agent_0"]["pose"]
+        adapter.close()
+    assert pose == Unpicklable("odd_infos_module.Pose")
+    assert "odd_infos_module" not in sys.modules
+
+
+def test_the_trainer_keeps_values_that_cannot_be_copied(env_file):
+    sys.path.insert(0, str(env_file.parent))
+    try:
+        from odd_infos import OddInfos
+    finally:
+        sys.path.remove(str(env_file.parent))
+    summary = Trainer(OddInfos, RandomAgent(0), validation="collect").run(
+        episodes=1, seed=0, raise_on_failure=False
+    )
+    assert summary.status.value == "completed", summary.exceptions
+    assert summary.findings == ()
+
+
+def test_only_values_of_safe_modules_cross_the_rest_as_placeholders():
+    plain = freeze({"a": np.arange(3), "b": {"c": 1.5}, "d": np.float32(2)})
+    assert transferable(plain) is plain
+    assert values_equal(pickle.loads(transferable_bytes(plain)), plain)
+    odd = freeze({"a": np.arange(3), "lock": threading.Lock(), "gen": (i for i in ())})
+    sent = pickle.loads(transferable_bytes(odd))
+    assert isinstance(sent, ReadOnlyDict)
+    assert np.array_equal(sent["a"], np.arange(3))
+    assert sent["lock"] == Unpicklable("_thread.lock")
+    assert sent["gen"] == Unpicklable("builtins.generator")
+    assert repr(sent["lock"]) == "<unpicklable _thread.lock>"
