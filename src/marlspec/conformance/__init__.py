@@ -25,6 +25,7 @@ from .report import (
 from .script import Reproducer, load_reproducers, save_reproducers
 from .targets import env_factory, load_target
 from .traces import EV_CLAUSES, check_trace, check_trace_events
+from .transfer import Unpicklable
 
 __all__ = [
     "AGENT_CLAUSES",
@@ -41,6 +42,7 @@ __all__ = [
     "RemoteAdapter",
     "Report",
     "Reproducer",
+    "Unpicklable",
     "check_agent",
     "check_env",
     "check_trace",

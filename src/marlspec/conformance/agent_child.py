@@ -18,13 +18,12 @@ from marlspec.errors import LoadError
 
 from .agent_clauses import (
     child_processes,
-    determinism_findings,
     latency_findings,
+    later_checks,
     leftover_findings,
     raised_findings,
-    reload_findings,
 )
-from .agent_probe import FaultyAdapter, Probe, ScheduledFault
+from .agent_probe import FaultyAdapter, Probe, ScheduledFault, SpaceWatch
 from .child import attach
 
 __all__ = ["check_one_env"]
@@ -47,6 +46,7 @@ def check_one_env(
     """
     from marlspec.checks.findings import FindingLog, Mode
     from marlspec.envs import adapt
+    from marlspec.trainer.agent import agent_view
     from marlspec.trainer.trainer import Trainer
 
     from .targets import agent_from
@@ -54,25 +54,30 @@ def check_one_env(
     def build() -> Any:
         return FaultyAdapter(adapt(make_env(), FindingLog(Mode.COLLECT)))
 
-    spec = build().spec
+    spec = build().spec  # the env's own spaces: SP-4 checks against them, agents get copies
+    watch = SpaceWatch(env_name)
+    changed: list[Finding] = []  # AG-2: the factory changed the spaces it was given
 
     def fresh_agent() -> Any:
+        handed = agent_view(spec)
+        watch.add_spec("in the EnvSpec given to the agent factory", handed)
         notify(("call", "the agent factory", None, None))
-        agent = agent_from(factory, agent_target, spec, instance=False)
+        agent = agent_from(factory, agent_target, handed, instance=False)
         notify(("done",))
+        changed.extend(watch.changes("the agent factory", None, None))
         return agent
 
     threads_before = set(threading.enumerate())
     children_before = child_processes()
     agent = fresh_agent()
-    probe = Probe(agent, notify, env_name)
+    probe = Probe(agent, notify, env_name, spec.action_spaces, watch)
     trainer = Trainer(
         build, probe, validation="collect", max_steps=200, recoverable=(ScheduledFault,)
     )
     notify(("phase", "run"))
     summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
     trainer.close()
-    findings = list(probe.findings) + raised_findings(probe, summary, env_name)
+    findings = changed + probe.findings + raised_findings(probe, summary, env_name)
     for f in summary.findings:
         if f.clause == "TC-1":  # SP-4: the probe checked every action before the env saw it
             findings.append(
@@ -87,22 +92,15 @@ def check_one_env(
         "AG-5": probe.flushes_checked > 0,
         "EXC-2": probe.exceptions_seen > 0,
     }
-    exercised["AG-7"] = bool(getattr(agent, "deterministic", False))
-    if exercised["AG-7"]:
-        notify(("phase", "determinism"))
-        findings += determinism_findings(
-            probe, fresh_agent(), build, seed, episodes, env_name, notify
-        )
-    has_state = callable(getattr(agent, "state_dict", None)) and callable(
-        getattr(agent, "load_state_dict", None)
+    notify(("findings", env_name, findings))  # kept, whatever the checks below do
+    changed.clear()
+    findings, not_judged = later_checks(
+        agent, probe, fresh_agent, build, (seed, episodes), env_name, notify, exercised
     )
-    exercised["AG-8"] = has_state and bool(probe.requests)
-    if exercised["AG-8"]:
-        notify(("phase", "reload"))
-        findings += reload_findings(agent, fresh_agent(), probe.requests, env_name, notify)
     return {
-        "findings": findings,
+        "findings": changed + findings,
         "exercised": exercised,
+        "not_judged": not_judged,
         "latency_ms": latency,
         "steps": summary.steps,
     }

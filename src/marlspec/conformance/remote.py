@@ -37,6 +37,7 @@ from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteErro
 
 from .child import Child, ChildDied, ChildTimeout, attach, describe_exit
 from .targets import import_label
+from .transfer import send_transferable
 
 __all__ = ["EnvHost", "RemoteAdapter"]
 
@@ -168,7 +169,10 @@ def _serve(conn: Any, target: str | None, factory_bytes: bytes | None) -> None:
                 result = worker.holds_random_generator()
             else:
                 result = worker.call(kind, args)
-            conn.send(("ok", result, worker._drain()))
+            if kind in ("reset", "step"):  # what the env returned: any value, any type
+                send_transferable(conn, ("ok", result, worker._drain()))
+            else:
+                conn.send(("ok", result, worker._drain()))
         except BaseException as err:
             conn.send(("error", _error_payload(err), worker._drain()))
 

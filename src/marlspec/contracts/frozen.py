@@ -15,6 +15,8 @@ from typing import Any, NoReturn, TypeVar
 
 import numpy as np
 
+from marlspec.errors import ReadOnlyError
+
 __all__ = ["EMPTY", "ReadOnlyDict", "freeze", "freeze_mapping"]
 
 K = TypeVar("K")
@@ -41,7 +43,8 @@ _SCALAR_TYPES = frozenset(
 
 
 class ReadOnlyDict(dict[K, V]):
-    """A ``dict`` whose mutating methods raise ``TypeError``.
+    """A ``dict`` whose mutating methods raise :class:`~marlspec.errors.ReadOnlyError` (a
+    ``TypeError``).
 
     Subclassing ``dict`` (rather than returning a ``MappingProxyType``) keeps ``isinstance(x,
     dict)`` true, which ``gymnasium.spaces.Dict.contains`` and much user code rely on.
@@ -50,7 +53,7 @@ class ReadOnlyDict(dict[K, V]):
     __slots__ = ()
 
     def _refuse(self, *_args: object, **_kwargs: object) -> NoReturn:
-        raise TypeError("this mapping belongs to a marlspec contract and is read-only")
+        raise ReadOnlyError("this mapping belongs to a marlspec contract and is read-only")
 
     __setitem__ = _refuse
     __delitem__ = _refuse
@@ -76,7 +79,8 @@ def freeze(value: Any) -> Any:
 
     numpy arrays are copied and made read-only, dicts become :class:`ReadOnlyDict` with frozen
     values, lists and tuples become tuples of frozen items, immutable scalars pass through, and
-    anything else is deep-copied (so later changes by its owner cannot reach the copy).
+    anything else is deep-copied (so later changes by its owner cannot reach the copy), or,
+    when it cannot be copied (a lock, a generator), kept as it is.
     """
     kind = type(value)
     if kind is np.ndarray:
@@ -101,7 +105,10 @@ def _freeze_other(value: Any) -> Any:
         return ReadOnlyDict({k: freeze(v) for k, v in value.items()})
     if isinstance(value, list | tuple):
         return tuple(freeze(v) for v in value)
-    return copy.deepcopy(value)
+    try:
+        return copy.deepcopy(value)
+    except Exception:  # cannot be copied (a lock, a generator): kept as it is, shared
+        return value
 
 
 def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnlyDict[K, Any]:
