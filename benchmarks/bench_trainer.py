@@ -1,20 +1,25 @@
 """How much the marlspec Trainer costs per step, against a bare PettingZoo loop.
 
 Run with ``make bench`` (or ``.venv/bin/python benchmarks/bench_trainer.py``; ``--quick`` for a
-few-second smoke run). Three variants replay the same precomputed action script on the bundled
+few-second smoke run). The variants replay the same precomputed action script on the bundled
 ``RendezvousEnv`` (3 agents):
 
 - ``bare``: ``env.reset(seed)`` then ``env.step`` until no agent is left, building each joint
   action dict from the script for the live agents;
-- ``off``: ``Trainer(env, agent, validation=None)``, where the agent builds the same dict for
-  ``request.agents``;
-- ``strict``: ``Trainer(env, agent, validation="strict")``, every validator on.
+- ``lean``: ``Trainer(env, agent, validation=None)`` with an agent that declares what it reads
+  (``reads = Needs.OBSERVATIONS``: observations, rewards and dones) and learns in ``after_step``;
+- ``off``: the same agent without the declaration: it gets the full default record;
+- ``strict``: ``Trainer(env, agent, validation="strict")`` with the undeclared agent, every
+  validator on.
 
-The variants are interleaved: each round runs every variant once (the order rotates from round to
-round), and the report gives the median per variant, so drift on a shared, noisy machine hits all
-of them alike. Goals: ``off/bare <= 1.10x`` and ``strict/bare <= 1.5x``. The script also times
-``env.step`` alone, the floor any trainer pays. It prints the figures and exits 0 whether or not
-the goals are met; speed is measured here, never asserted in tests.
+Each agent builds the same dict for ``request.agents`` as the bare loop, and its ``after_step``
+does the same trivial work. The variants are interleaved: each round runs every variant once (the
+order rotates from round to round), and the report gives the median per variant, so drift on a
+shared, noisy machine hits all of them alike. Goals: ``lean/bare <= 1.3x``, ``off/bare <=
+1.6x`` and ``strict/bare <= 2.4x``. The script also times ``env.step`` alone, the floor any
+trainer pays. It prints the figures and exits 0 whether or not the goals are met; speed is
+measured here, never asserted in tests. ``benchmarks/compare_trainer.py`` runs it against two
+source trees (before/after) interleaved.
 
 ``--only VARIANT`` runs one variant for profiling, for example::
 
@@ -25,12 +30,14 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import platform
 import statistics
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,9 +46,15 @@ import marlspec
 from marlspec import Trainer
 from marlspec.envs.rendezvous import RendezvousEnv
 
+try:  # absent before the needs declaration (a "before" tree): the agent then reads all
+    from marlspec import Needs
+except ImportError:  # pragma: no cover - only when benchmarking an older source tree
+    Needs = None
+
 N_AGENTS = 3
-OFF_GOAL = 1.10
-STRICT_GOAL = 1.5
+LEAN_GOAL = 1.3
+OFF_GOAL = 1.6
+STRICT_GOAL = 2.4
 TARGET_ENV_US = 40.0
 US = "\u00b5s"  # micro sign, escaped to keep the source ASCII
 
@@ -69,6 +82,25 @@ class ScriptedAgent:
         return {a: joint[a] for a in request.agents}
 
 
+class LearningAgent(ScriptedAgent):
+    """A scripted agent with an ``after_step`` hook (a learner's place); declares nothing, so it
+    is handed the full default record."""
+
+    def __init__(self, script: JointScript) -> None:
+        super().__init__(script)
+        self.transitions = 0
+
+    def after_step(self, data: Any) -> None:
+        self.transitions += 1
+
+
+class LeanAgent(LearningAgent):
+    """The same learner, declaring that it reads only observations, rewards and dones."""
+
+    if Needs is not None:
+        reads = Needs.OBSERVATIONS
+
+
 # -- the variants: each returns (seconds, steps) for one run of every episode ---------------------
 
 
@@ -87,13 +119,15 @@ def run_bare(env: RendezvousEnv, script: JointScript, seed: int) -> tuple[float,
     return time.perf_counter() - start, steps
 
 
-def trainer_runner(validation: str | None) -> Callable[[RendezvousEnv, JointScript, int], Any]:
-    """A variant that runs ``Trainer(env, ScriptedAgent(script), validation=validation)``."""
+def trainer_runner(
+    validation: str | None, agent: type[ScriptedAgent] = LearningAgent
+) -> Callable[[RendezvousEnv, JointScript, int], Any]:
+    """A variant that runs ``Trainer(env, agent(script), validation=validation)``."""
 
     def run(env: RendezvousEnv, script: JointScript, seed: int) -> tuple[float, int]:
         # A fresh trainer per run, built outside the timed part: the event-order validator
         # of a trainer that already ran rejects a second on_train_start (EV-3).
-        trainer = Trainer(env, ScriptedAgent(script), validation=validation)
+        trainer = Trainer(env, agent(script), validation=validation)
         start = time.perf_counter()
         summary = trainer.run(episodes=len(script), seed=seed)
         elapsed = time.perf_counter() - start
@@ -124,6 +158,7 @@ def run_env_alone(env: RendezvousEnv, script: JointScript, seed: int) -> tuple[f
 
 VARIANTS: dict[str, tuple[str, Callable[[RendezvousEnv, JointScript, int], Any]]] = {
     "bare": ("bare PettingZoo loop", run_bare),
+    "lean": ("Trainer(None), declared reads", trainer_runner(None, LeanAgent)),
     "off": ("Trainer(validation=None)", trainer_runner(None)),
     "strict": ('Trainer(validation="strict")', trainer_runner("strict")),
     "env": ("env.step alone", run_env_alone),
@@ -206,6 +241,13 @@ def report(
     if "bare" in samples:
         bare = samples["bare"].median
         print(f"bare loop: {bare * 1e6:.1f} {US}/step")
+        if "lean" in samples:
+            ratio = samples["lean"].median / bare
+            print(
+                f"ratio trainer(declared reads)/bare = {ratio:.2f}x "
+                f"(goal <= {LEAN_GOAL:.2f}x: {verdict(ratio, LEAN_GOAL)}; "
+                f"+{(samples['lean'].median - bare) * 1e6:.1f} {US}/step)"
+            )
         if "off" in samples:
             ratio = samples["off"].median / bare
             print(
@@ -232,12 +274,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--only", choices=sorted(VARIANTS), action="append", help="run only these variants"
     )
+    parser.add_argument("--json", metavar="PATH", help="also write the medians (s/step) as JSON")
     args = parser.parse_args(argv)
     if args.seconds is None:
         args.seconds = 2.0 if args.quick else 30.0
     if args.episodes is None:
         args.episodes = 3 if args.quick else 10
-    names = args.only or ["bare", "off", "strict", "env"]
+    names = args.only or ["bare", "lean", "off", "strict", "env"]
     samples, rounds, steps = measure(
         names,
         max_cycles=args.max_cycles,
@@ -247,6 +290,9 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
     )
     report(samples, rounds=rounds, steps=steps, args=args)
+    if args.json:
+        medians = {name: s.median for name, s in samples.items()}
+        Path(args.json).write_text(json.dumps({"rounds": rounds, "median": medians}))
     return 0
 
 

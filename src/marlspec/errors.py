@@ -17,6 +17,7 @@ __all__ = [
     "EnvCrashed",
     "LoadError",
     "MarlspecError",
+    "NotCapturedError",
     "ReadOnlyError",
     "RemoteError",
     "SpecError",
@@ -125,3 +126,8 @@ class RemoteError(MarlspecError):
         self.type_name = type_name
         self.remote_traceback = remote_traceback
         super().__init__(f"{type_name}: {message}")
+
+
+class NotCapturedError(MarlspecError, LookupError):
+    """A listener read a record field that no listener declared in its ``reads``, so the trainer
+    did not capture it (see :class:`marlspec.contracts.Needs`)."""

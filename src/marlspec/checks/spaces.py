@@ -11,6 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
 
@@ -135,6 +136,8 @@ class SpaceValidator(Callback):
         spec: the spaces read when the env was adapted; later answers must equal them.
         env: asked for its spaces again at every reset and step (SP-2).
     """
+
+    reads = Needs.OBSERVATIONS | Needs.STATE  # SP-1 observations, SP-3 state
 
     def __init__(self, log: FindingLog, spec: EnvSpec, env: _SpaceSource) -> None:
         self.log = log

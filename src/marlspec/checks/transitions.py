@@ -15,6 +15,7 @@ from collections.abc import Collection, Mapping
 from dataclasses import replace
 from typing import Any
 
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
 
@@ -120,6 +121,8 @@ def reward_findings(rewards: Mapping[Any, Any]) -> list[Finding]:
 
 class TransitionValidator(Callback):
     """Checks every transition for TC-1 to TC-5 and reports to ``log``."""
+
+    reads = Needs.OBSERVATIONS | Needs.INFOS  # TC-2 looks for every part, TC-4 compares obs
 
     def __init__(self, log: FindingLog) -> None:
         self.log = log

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import (
     EpisodeEnd,
     EpisodeStart,
@@ -38,6 +39,8 @@ _Record = (
 
 class EventOrderValidator(Callback):
     """Feeds every event to an :class:`EventOrderChecker` (EV clauses)."""
+
+    reads = Needs.NONE  # the event and its indices only
 
     def __init__(self, log: FindingLog) -> None:
         self.log = log

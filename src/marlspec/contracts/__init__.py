@@ -6,6 +6,7 @@ from .env_spec import EnvSpec
 from .events import Event, Phase, Scope, Source
 from .extras import Extras
 from .frozen import ReadOnlyDict, freeze, freeze_mapping
+from .needs import NOT_CAPTURED, Needs
 from .records import (
     AgentId,
     EndReason,
@@ -23,6 +24,7 @@ from .records import (
 )
 
 __all__ = [
+    "NOT_CAPTURED",
     "AgentId",
     "EndReason",
     "EnvSpec",
@@ -33,6 +35,7 @@ __all__ = [
     "ExceptionInfo",
     "Extras",
     "Flush",
+    "Needs",
     "Phase",
     "ReadOnlyDict",
     "ResetData",

@@ -24,6 +24,7 @@ V = TypeVar("V")
 
 _IMMUTABLE_SCALARS = (int, float, complex, str, bytes, bool, type(None), np.generic)
 _ONLY_DICTS = {dict}
+_ONLY_ARRAYS = {np.ndarray}
 _SCALAR_TYPES = frozenset(
     {
         int,
@@ -85,7 +86,7 @@ def freeze(value: Any) -> Any:
     kind = type(value)
     if kind is np.ndarray:
         frozen = value.copy()
-        frozen.setflags(write=False)
+        frozen.setflags(False)  # write=False, positional: the keyword costs a dict per call
         return frozen
     if kind in _SCALAR_TYPES or kind is ReadOnlyDict:
         return value
@@ -112,20 +113,28 @@ def _freeze_other(value: Any) -> Any:
 
 
 def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnlyDict[K, Any]:
-    """Freeze every value of a mapping (or of ``(key, value)`` pairs) into a ReadOnlyDict."""
-    if (
-        type(items) is dict
-        and set(map(type, items.values())) == _ONLY_DICTS
-        and not any(map(len, items.values()))
-    ):  # infos of empty dicts: share one EMPTY
-        return ReadOnlyDict(dict.fromkeys(items, EMPTY))
+    """Freeze every value of a mapping (or of ``(key, value)`` pairs) into a ReadOnlyDict.
+
+    The two shapes nearly every env returns take one pass each: observations that are all plain
+    arrays (copied, then marked read-only), and infos that are all empty dicts (one shared
+    ``EMPTY``). Anything else goes value by value through :func:`freeze`.
+    """
+    if type(items) is dict:
+        kinds = set(map(type, items.values()))
+        if kinds == _ONLY_ARRAYS:
+            copies = {key: value.copy() for key, value in items.items()}
+            for frozen in copies.values():
+                frozen.setflags(False)
+            return ReadOnlyDict(copies)
+        if kinds == _ONLY_DICTS and not any(items.values()):
+            return ReadOnlyDict(dict.fromkeys(items, EMPTY))
     pairs = items.items() if isinstance(items, Mapping) else items
     out: dict[K, Any] = {}
     for key, value in pairs:  # the two common cases inline: arrays and empty info dicts
         kind = type(value)
         if kind is np.ndarray:
             frozen = value.copy()
-            frozen.setflags(write=False)
+            frozen.setflags(False)
             out[key] = frozen
         elif kind is dict and not value:
             out[key] = EMPTY

@@ -14,7 +14,9 @@ from typing import Any
 
 from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.extras import EMPTY_EXTRAS
 from marlspec.contracts.frozen import ReadOnlyDict, freeze_mapping
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import AgentId
 
 from .base import (
@@ -125,24 +127,36 @@ class AecAdapter(AdapterBase):
         return (agent,), {agent: env.observe(agent)}, {agent: infos[agent]}
 
     def _state(self) -> Any:
-        return read_state(self._env)[1] if self._spec.has_state else None
+        if not self._spec.has_state or Needs.STATE not in self._needs:
+            return None
+        return read_state(self._env)[1]
+
+    def _extras(self) -> Any:
+        return collect_extras(self._env) if Needs.EXTRAS in self._needs else EMPTY_EXTRAS
+
+    def _freeze_obs(self, obs: dict[Any, Any]) -> Mapping[Any, Any]:
+        keep = Needs.OBSERVATIONS in self._needs or self._probe is not None
+        return freeze_mapping(obs) if keep else obs
+
+    def _freeze_infos(self, infos: dict[Any, Any]) -> Mapping[Any, Any]:
+        return freeze_mapping(infos) if Needs.INFOS in self._needs else infos
 
     def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:
         self._env.reset(seed=seed, options=None if options is None else dict(options))
         _, terms, truncs, _ = self._dicts()
         live = self._live(terms, truncs)
         active, obs, turn_infos = self._next_turn()
-        frozen_obs = freeze_mapping(obs)
+        frozen_obs = self._freeze_obs(obs)
         if self._probe is not None:
             self._probe.reset()
             self._probe.received(obs, frozen_obs)
         return ResetOutcome(
             frozen_obs,
-            freeze_mapping(turn_infos),
+            self._freeze_infos(turn_infos),
             live,
             active,
             self._state(),
-            collect_extras(self._env),
+            self._extras(),
         )
 
     def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
@@ -179,7 +193,7 @@ class AecAdapter(AdapterBase):
         live_terms = require_dict(env.terminations, "env.terminations")
         live_truncs = require_dict(env.truncations, "env.truncations")
         live = self._live(live_terms, live_truncs)
-        frozen_obs = freeze_mapping(obs)
+        frozen_obs = self._freeze_obs(obs)
         if self._probe is not None:
             self._probe.received(obs, frozen_obs)
         return StepOutcome(
@@ -187,11 +201,11 @@ class AecAdapter(AdapterBase):
             ReadOnlyDict(rewards),
             ReadOnlyDict(terms),
             ReadOnlyDict(truncs),
-            freeze_mapping(infos),
+            self._freeze_infos(infos),
             live,
             active,
             self._state(),
-            collect_extras(env),
+            self._extras(),
         )
 
     def close(self) -> None:

@@ -20,6 +20,7 @@ from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS, Extras
 from marlspec.contracts.frozen import ReadOnlyDict, freeze
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import AgentId
 from marlspec.errors import ContractViolation
 
@@ -42,11 +43,14 @@ class ResetOutcome(NamedTuple):
     """What a reset produced, frozen. ``active`` is who acts at step 0.
 
     An internal record between adapter and trainer on the hot path, so a NamedTuple (cheaper to
-    build than a frozen dataclass); listeners never see it.
+    build than a frozen dataclass); listeners never see it. A part the adapter was told not to
+    capture (:meth:`AdapterBase.capture`) is the env's own object (``observations``, ``infos``:
+    their keys are still checked), ``None`` (``state``) or empty (``extras``); the trainer never
+    hands such a part to a listener.
     """
 
-    observations: ReadOnlyDict[AgentId, Any]
-    infos: ReadOnlyDict[AgentId, Any]
+    observations: Mapping[AgentId, Any]
+    infos: Mapping[AgentId, Any]
     agents: tuple[AgentId, ...]
     active: tuple[AgentId, ...]
     state: np.ndarray | None = None
@@ -54,13 +58,14 @@ class ResetOutcome(NamedTuple):
 
 
 class StepOutcome(NamedTuple):
-    """What a step produced, frozen. ``agents`` are live after it, ``active`` act next."""
+    """What a step produced, frozen. ``agents`` are live after it, ``active`` act next (parts
+    not captured: as in :class:`ResetOutcome`)."""
 
-    observations: ReadOnlyDict[AgentId, Any]
+    observations: Mapping[AgentId, Any]
     rewards: ReadOnlyDict[AgentId, Any]
     terminations: ReadOnlyDict[AgentId, Any]
     truncations: ReadOnlyDict[AgentId, Any]
-    infos: ReadOnlyDict[AgentId, Any]
+    infos: Mapping[AgentId, Any]
     agents: tuple[AgentId, ...]
     active: tuple[AgentId, ...]
     state: np.ndarray | None = None
@@ -71,8 +76,15 @@ class AdapterBase:
     """Marks an object as an adapter already: the trainer uses it as it is.
 
     The conformance suite's remote adapter (env in a child process) subclasses it; so do the
-    local adapters. ``bind_log`` is called by the trainer with its finding log.
+    local adapters. ``bind_log`` is called by the trainer with its finding log, ``capture`` with
+    what its listeners read (an adapter may capture more, never less).
     """
+
+    _needs: Needs = Needs.ALL
+
+    def capture(self, needs: Needs) -> None:
+        """Capture (copy, freeze, read) only the optional parts in ``needs`` from now on."""
+        self._needs = needs
 
     def bind_log(self, log: FindingLog) -> None:
         """Report SHOULD findings (and remote findings) to ``log`` from now on."""
@@ -99,6 +111,10 @@ class EnvAdapter(Protocol):
 
     def action_space(self, agent: AgentId) -> Any:
         """The env's action space for ``agent`` (asked of the env each time)."""
+        ...
+
+    def capture(self, needs: Needs) -> None:
+        """Capture at least the optional parts in ``needs`` from now on (default: all)."""
         ...
 
     def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:

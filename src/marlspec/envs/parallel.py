@@ -11,6 +11,7 @@ from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
 from marlspec.contracts.frozen import ReadOnlyDict, freeze, freeze_mapping
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import AgentId
 
 from .base import (
@@ -69,6 +70,7 @@ class ParallelAdapter(AdapterBase):
         self._left: set[AgentId] = set()
         self._previous: tuple[AgentId, ...] = ()
         self._extras_provider = callable(getattr(env, "marlspec_extras", None))
+        self._keep_obs = self._keep_infos = self._keep_state = self._keep_extras = True
         self._spec = EnvSpec(
             possible_agents=self._possible,
             observation_spaces=ReadOnlyDict({a: env.observation_space(a) for a in self._possible}),
@@ -77,6 +79,14 @@ class ParallelAdapter(AdapterBase):
             state_space=getattr(env, "state_space", None),
             kind=self.kind,
         )
+
+    def capture(self, needs: Needs) -> None:
+        super().capture(needs)
+        # observations are copied for the probe too: it compares the env's objects with them
+        self._keep_obs = Needs.OBSERVATIONS in needs or self._probe is not None
+        self._keep_infos = Needs.INFOS in needs
+        self._keep_state = Needs.STATE in needs and self._spec.has_state
+        self._keep_extras = Needs.EXTRAS in needs and self._extras_provider
 
     @property
     def spec(self) -> EnvSpec:
@@ -120,8 +130,8 @@ class ParallelAdapter(AdapterBase):
             return None
         state = call_state(self._env)
         if type(state) is np.ndarray:
-            frozen = state.copy()
-            frozen.setflags(write=False)
+            frozen: Any = state.copy()
+            frozen.setflags(False)  # write=False, positional (numpy's stub names it only)
             return frozen
         return freeze(np.asarray(state))
 
@@ -172,18 +182,24 @@ class ParallelAdapter(AdapterBase):
         self._observed(live, obs, infos, "reset()")
         check_infos(infos)
         self._warn_strangers(obs, infos)
-        frozen_obs = freeze_mapping(obs)
+        frozen_obs = freeze_mapping(obs) if self._keep_obs else obs
         if self._probe is not None:
             self._probe.reset()
             self._probe.received(obs, frozen_obs)
         return ResetOutcome(
-            frozen_obs, freeze_mapping(infos), live, live, self._state(), collect_extras(self._env)
+            frozen_obs,
+            freeze_mapping(infos) if self._keep_infos else infos,
+            live,
+            live,
+            self._state() if self._keep_state else None,
+            collect_extras(self._env) if self._keep_extras else EMPTY_EXTRAS,
         )
 
     def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
         # the trainer hands over a dict of its own; the probe keeps a copy to compare with
-        sent = self._probe.send(actions) if self._probe is not None else actions
-        result = self._env.step(sent)
+        probe = self._probe
+        env = self._env
+        result = env.step(actions if probe is None else probe.send(actions))
         if not isinstance(result, tuple) or len(result) != 5:
             raise violation(
                 "API-1",
@@ -213,21 +229,21 @@ class ParallelAdapter(AdapterBase):
             ):
                 self._warn_strangers(obs, rewards, terms, truncs, infos)
         else:
-            live = tuple(self._env.agents)
+            live = tuple(env.agents)
         self._observed(live, obs, infos, "step()")
-        frozen_obs = freeze_mapping(obs)
-        if self._probe is not None:
-            self._probe.received(obs, frozen_obs)
+        frozen_obs = freeze_mapping(obs) if self._keep_obs else obs
+        if probe is not None:
+            probe.received(obs, frozen_obs)
         return StepOutcome(
             frozen_obs,
             ReadOnlyDict(rewards),
             ReadOnlyDict(terms),
             ReadOnlyDict(truncs),
-            freeze_mapping(infos),
+            freeze_mapping(infos) if self._keep_infos else infos,
             live,
             live,
-            self._state(),
-            collect_extras(self._env) if self._extras_provider else EMPTY_EXTRAS,
+            self._state() if self._keep_state else None,
+            collect_extras(env) if self._keep_extras else EMPTY_EXTRAS,
         )
 
     def close(self) -> None:

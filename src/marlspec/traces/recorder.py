@@ -6,6 +6,7 @@ import hashlib
 from pathlib import Path
 from typing import IO, Any
 
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import (
     EpisodeEnd,
     EpisodeStart,
@@ -59,6 +60,8 @@ class TraceRecorder(Callback):
     for the reader's benefit and ignored by ``marlspec check-trace``.
     """
 
+    reads = Needs.NONE  # the event, its indices and a few always-captured fields
+
     def __init__(self, path: str | Path | IO[str]) -> None:
         self._path: Path | None = None
         self._out: IO[str] | None = None
@@ -105,6 +108,8 @@ class EventDigest(Callback):
     is deterministic). Pass ``data=True`` to also hash rewards, terminations and truncations of
     every step, which makes the digest sensitive to the env's behaviour too.
     """
+
+    reads = Needs.NONE  # indices, rewards and flags: always captured
 
     def __init__(self, *, data: bool = False) -> None:
         self._hash = hashlib.sha256()

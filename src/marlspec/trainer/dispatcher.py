@@ -87,6 +87,10 @@ class Dispatcher:
         """Whether any listener or guard handles ``event``."""
         return bool(self._table[event] or self._guards[event])
 
+    def guards(self, event: Event) -> bool:
+        """Whether any guard checks ``event``'s records."""
+        return bool(self._guards[event])
+
     def check(self, record: EventRecord) -> None:
         """Run the guards of ``record.event``; the first that raises stops the check.
 

@@ -4,6 +4,9 @@ Subclass :class:`Callback` and override only the hooks you need. The dispatcher 
 only when a listener overrides it, so unused hooks cost nothing; return values are ignored.
 Objects that do not subclass ``Callback`` (duck-typed agents) are called for every hook method
 they define.
+
+A listener may declare what it reads (``reads = Needs.OBSERVATIONS``, see
+:class:`~marlspec.contracts.Needs`); :func:`needs_handed` is what the trainer captures for it.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from marlspec.contracts.events import Event
+from marlspec.contracts.needs import Needs, needs_of
 
 if TYPE_CHECKING:
     from marlspec.contracts.records import (
@@ -25,14 +29,20 @@ if TYPE_CHECKING:
         TrainStart,
     )
 
-__all__ = ["HOOK_NAMES", "Callback", "hook_of"]
+__all__ = ["HOOK_NAMES", "Callback", "hook_of", "needs_handed"]
 
 HOOK_NAMES: tuple[str, ...] = tuple(e.value for e in Event)
 """The hook method names, one per event."""
 
 
 class Callback:
-    """Base class for listeners of the trainer's events. Every hook is optional."""
+    """Base class for listeners of the trainer's events. Every hook is optional.
+
+    ``reads`` says which optional record parts the listener reads; the default, ``Needs.ALL``,
+    is the full record. Declare less (a class attribute) and the trainer captures less.
+    """
+
+    reads: Needs = Needs.ALL
 
     def on_train_start(self, data: TrainStart) -> None:
         """The run begins."""
@@ -75,3 +85,30 @@ def hook_of(listener: object, event: Event) -> object | None:
         return bound
     method = getattr(listener, name, None)
     return method if callable(method) else None
+
+
+_HANDED: dict[Event, Needs] = {
+    Event.RESET: Needs.ALL,
+    Event.BEFORE_STEP: Needs.OBSERVATIONS | Needs.INFOS,
+    Event.AFTER_STEP: Needs.ALL,
+}
+"""The optional parts each record-carrying event hands its listeners (the other events carry
+none). ``get_action`` is handed observations and infos (an ``ActionRequest``)."""
+
+ACTION_REQUEST_PARTS = Needs.OBSERVATIONS | Needs.INFOS
+"""The optional parts an ``ActionRequest`` carries."""
+
+
+def needs_handed(listener: object, *, acts: bool = False) -> Needs:
+    """What the trainer must capture for ``listener``: what it reads of what its hooks (and, when
+    ``acts``, its ``get_action``) are handed. A listener of no record-carrying event needs nothing.
+
+    Raises:
+        TypeError: when ``listener.reads`` is not a ``Needs``.
+    """
+    reads = needs_of(listener)
+    handed = ACTION_REQUEST_PARTS if acts else Needs.NONE
+    for event, parts in _HANDED.items():
+        if hook_of(listener, event) is not None:
+            handed |= parts
+    return reads & handed

@@ -11,19 +11,18 @@ from __future__ import annotations
 import inspect
 import numbers
 import threading
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from marlspec.checks.exceptions import exception_findings
-from marlspec.checks.findings import Finding, FindingLog, Mode
-from marlspec.checks.transitions import joint_action_findings, outcome_findings
+from marlspec.checks.findings import FindingLog, Mode
+from marlspec.checks.transitions import outcome_findings
 from marlspec.checks.validators import default_validators
 from marlspec.contracts.env_spec import EnvSpec
-from marlspec.contracts.events import Phase, Scope, Source
-from marlspec.contracts.frozen import ReadOnlyDict, freeze
+from marlspec.contracts.events import Event, Phase, Scope, Source
+from marlspec.contracts.frozen import ReadOnlyDict
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import (
     AgentId,
     EndReason,
@@ -34,40 +33,31 @@ from marlspec.contracts.records import (
     Flush,
     ResetData,
     RunStatus,
-    StepData,
-    StepStart,
     TrainEnd,
     TrainStart,
 )
 from marlspec.envs import EnvAdapter, IntegrityProbe, adapt
 from marlspec.errors import ContractViolation, LoadError, StepTimeout
 
-from .agent import ActionRequest, agent_view
+from .acting import ActionPath, freeze_actions, group_agents, restrict
+from .agent import agent_view
+from .capture import Capture
 from .control import RunControl
 from .dispatcher import Dispatcher, ListenerFailed
+from .failure import Failure
 from .summary import RunSummary
 from .timeout import CallGuard
 
 __all__ = ["Trainer"]
 
 
-class _Failure(Exception):
-    """An exception with the place it arose (internal)."""
-
-    def __init__(self, phase: Phase, source: Source, error: BaseException) -> None:
-        self.phase = phase
-        self.source = source
-        self.error = error
-        super().__init__(repr(error))
-
-
 @dataclass(slots=True)
 class _Episode:
     steps: int = 0
-    failure: _Failure | None = None
+    failure: Failure | None = None
     failure_step: int | None = None
     reported: bool = False
-    close_failure: _Failure | None = None
+    close_failure: Failure | None = None
     returns: dict[AgentId, float] = field(default_factory=dict)
 
 
@@ -80,9 +70,6 @@ class _Run:
     returns: list[Mapping[AgentId, float]] = field(default_factory=list)
     reported: list[ExceptionInfo] = field(default_factory=list)
     unreported: list[BaseException] = field(default_factory=list)
-
-
-_PLAIN_ACTIONS = frozenset({int, np.int64, np.int32, float, np.float32, np.float64, bool})
 
 
 def _is_factory(env: Any) -> bool:
@@ -157,15 +144,14 @@ class Trainer:
         self.env_spec: EnvSpec = self._adapter.spec
         self._agent_spec = agent_view(self.env_spec)  # agents get copies of the env's spaces
         self._possible = frozenset(self.env_spec.possible_agents)
-        self._groups, self._owner = _group_agents(agents, self.env_spec.possible_agents)
+        self._acting = ActionPath(
+            *group_agents(agents, self.env_spec.possible_agents), self._agent_spec
+        )
         self._callbacks = tuple(callbacks)
         self._max_steps = max_steps
         self._recoverable = tuple(recoverable)
         self.control = RunControl()
         self.last_summary: RunSummary | None = None
-        self._parts: dict[
-            tuple[AgentId, ...], tuple[ReadOnlyDict[AgentId, Any], frozenset[AgentId]]
-        ] = {}
         listeners, guards = (
             default_validators(self.findings, self.env_spec, _CurrentEnv(self))
             if self._mode is not None
@@ -174,11 +160,14 @@ class Trainer:
         self._dispatcher = Dispatcher(
             [
                 (Source.VALIDATOR, listeners),
-                (Source.AGENT, [agent for agent, _ in self._groups]),
+                (Source.AGENT, self._acting.agents),
                 (Source.CALLBACK, self._callbacks),
             ],
             guards,
         )
+        # capture only what someone reads (see Needs); the adapter is told, records are masked
+        self._capture = Capture(self._acting.agents, [*listeners, *guards, *self._callbacks])
+        self._adapter.capture(self._capture.needs)
         self._unreported: list[BaseException] = []
 
     # -- env ownership -------------------------------------------------------------------
@@ -210,6 +199,12 @@ class Trainer:
         threading.Thread(target=_close_quietly, args=(stale,), daemon=True).start()
         self._guard = CallGuard(self._step_timeout)
         self._adapter = self._adapt(self._build())
+        self._adapter.capture(self._capture.needs)
+
+    @property
+    def needs(self) -> Needs:
+        """The optional record parts this trainer captures: what its subscribers declared."""
+        return self._capture.needs
 
     def close(self) -> None:
         """Close the env if the trainer built it, and stop the env-call worker."""
@@ -231,18 +226,18 @@ class Trainer:
             self._dispatcher.dispatch(record)
         except ListenerFailed as err:
             self._unreported.extend(error for _, error in err.others)
-            raise _Failure(phase, err.source, err.error) from err.error
+            raise Failure(phase, err.source, err.error) from err.error
 
     def _check(self, record: EventRecord) -> None:
         """Run the guards (strict validators) on ``record`` before it is emitted."""
         try:
             self._dispatcher.check(record)
         except ListenerFailed as err:
-            raise _Failure(Phase.VALIDATION, Source.VALIDATOR, err.error) from err.error
+            raise Failure(Phase.VALIDATION, Source.VALIDATOR, err.error) from err.error
 
     def _report(
         self,
-        failure: _Failure,
+        failure: Failure,
         scope: Scope,
         episode: int | None,
         step: int | None,
@@ -268,7 +263,7 @@ class Trainer:
             run.unreported.append(err.error)
             run.unreported.extend(error for _, error in err.others)
 
-    def _is_recoverable(self, failure: _Failure) -> bool:
+    def _is_recoverable(self, failure: Failure) -> bool:
         return isinstance(failure.error, self._recoverable) and isinstance(failure.error, Exception)
 
     # -- the run -------------------------------------------------------------------------
@@ -309,7 +304,7 @@ class Trainer:
         try:
             start = TrainStart(episodes, seed, self._agent_spec, self.control)
             self._emit(start, Phase.TRAIN_START)
-        except _Failure as failure:
+        except Failure as failure:
             self._fail(run, failure, None, None)
         else:
             for index in range(episodes):
@@ -326,7 +321,7 @@ class Trainer:
         self.findings.at(None, None)
         try:
             self._emit(TrainEnd(run.status, run.begun, run.steps), Phase.TRAIN_END)
-        except _Failure as failure:
+        except Failure as failure:
             run.unreported.append(failure.error)
             if run.primary is None:
                 run.status, run.primary = RunStatus.FAILED, failure.error
@@ -348,7 +343,7 @@ class Trainer:
             raise run.primary
         return summary
 
-    def _fail(self, run: _Run, failure: _Failure, episode: int | None, step: int | None) -> None:
+    def _fail(self, run: _Run, failure: Failure, episode: int | None, step: int | None) -> None:
         """Report ``failure`` at run level and mark the run failed."""
         self._report(failure, Scope.RUN, episode, step, recoverable=False, run=run)
         run.status, run.primary = RunStatus.FAILED, failure.error
@@ -374,7 +369,7 @@ class Trainer:
                 try:
                     self._rebuild()
                 except Exception as err:
-                    self._fail(run, _Failure(Phase.ENV_BUILD, Source.ENV, err), None, None)
+                    self._fail(run, Failure(Phase.ENV_BUILD, Source.ENV, err), None, None)
                     return False
         if self.control.stop_requested:
             run.status = RunStatus.STOPPED
@@ -394,17 +389,9 @@ class Trainer:
         try:
             self._emit(EpisodeStart(index, seed), Phase.EPISODE_START)
             reset = self._env_call(Phase.ENV_RESET, "reset", self._adapter.reset, seed, options)
-            data = ResetData(
-                index,
-                reset.agents,
-                reset.active,
-                reset.observations,
-                reset.infos,
-                reset.state,
-                reset.extras,
-            )
+            data = self._capture.reset_data(index, reset)
             self._check(data)
-        except _Failure as failure:
+        except Failure as failure:
             self._report(
                 failure,
                 Scope.EPISODE,
@@ -417,7 +404,7 @@ class Trainer:
         else:
             try:
                 self._emit(data, Phase.RESET)
-            except _Failure as failure:
+            except Failure as failure:
                 ep.failure, reason = failure, EndReason.FAILED
             else:
                 reason = self._steps(index, data, ep, run)
@@ -427,7 +414,7 @@ class Trainer:
         ):
             try:
                 self._emit(record, phase)
-            except _Failure as failure:
+            except Failure as failure:
                 if ep.close_failure is None:
                     ep.close_failure = failure
                 else:
@@ -438,7 +425,7 @@ class Trainer:
         try:
             return self._guard.call(name, fn, *args)
         except BaseException as err:
-            raise _Failure(phase, Source.ENV, err) from err
+            raise Failure(phase, Source.ENV, err) from err
 
     def _steps(
         self,
@@ -447,6 +434,8 @@ class Trainer:
         ep: _Episode,
         run: _Run,
     ) -> EndReason:
+        # what is carried from one step to the next is what records carry (NOT_CAPTURED when
+        # nobody reads it); the next step's observations are this step's next_observations
         active = reset.active
         observations: Mapping[AgentId, Any] = reset.observations
         infos: Mapping[AgentId, Any] = reset.infos
@@ -454,7 +443,12 @@ class Trainer:
         returns = ep.returns
         possible = self._possible
         dispatcher = self._dispatcher
+        capture = self._capture
         findings = self.findings
+        step_env = self._adapter.step
+        starts = dispatcher.listens(Event.BEFORE_STEP)
+        records = dispatcher.listens(Event.AFTER_STEP)  # else no StepData is built at all
+        guarded = dispatcher.guards(Event.AFTER_STEP)
         step = 0
         while active:
             if self.control.stop_requested:  # asked for in on_episode_start or on_reset
@@ -463,22 +457,18 @@ class Trainer:
                 return EndReason.STEP_LIMIT
             findings.episode, findings.step = index, step
             # adapters guarantee every active agent an observation and an info (API-3), so
-            # equal sizes mean equal key sets: reuse the frozen mapping instead of copying it
-            obs_now = (
-                observations
-                if len(observations) == len(active)
-                else ReadOnlyDict({a: observations[a] for a in active})
-            )
-            infos_now = (
-                infos if len(infos) == len(active) else ReadOnlyDict({a: infos[a] for a in active})
-            )
+            # equal sizes mean equal key sets: restrict reuses the frozen mapping when it can
+            obs_now = restrict(observations, active)
+            infos_now = restrict(infos, active)
             try:
-                if dispatcher.listens(StepStart.event):
+                if starts:
                     self._emit(
-                        StepStart(index, step, active, obs_now, infos_now), Phase.BEFORE_STEP
+                        capture.step_start(index, step, active, obs_now, infos_now),
+                        Phase.BEFORE_STEP,
                     )
-                actions, sent = self._actions(index, step, active, obs_now, infos_now)
-                outcome = self._env_call(Phase.ENV_STEP, "step", self._adapter.step, sent)
+                sent = self._acting.ask(index, step, active, obs_now, infos_now)
+                actions = freeze_actions(sent) if records else None  # before the env sees sent
+                outcome = self._env_call(Phase.ENV_STEP, "step", step_env, sent)
                 missing = outcome_findings(
                     active,
                     outcome.rewards,
@@ -488,25 +478,12 @@ class Trainer:
                     outcome.observations,
                 )
                 if missing:
-                    raise _Failure(Phase.ENV_STEP, Source.ENV, ContractViolation(missing))
-                data = StepData(
-                    index,
-                    step,
-                    active,
-                    obs_now,
-                    actions,
-                    outcome.rewards,
-                    outcome.terminations,
-                    outcome.truncations,
-                    outcome.infos,
-                    outcome.observations,
-                    outcome.agents,
-                    state,
-                    outcome.state,
-                    outcome.extras,
-                )
-                self._check(data)
-            except _Failure as failure:
+                    raise Failure(Phase.ENV_STEP, Source.ENV, ContractViolation(missing))
+                if actions is not None:
+                    data = capture.step_data(index, step, active, obs_now, actions, state, outcome)
+                    if guarded:
+                        self._check(data)
+            except Failure as failure:
                 self._report(
                     failure,
                     Scope.STEP,
@@ -522,95 +499,19 @@ class Trainer:
                     type(reward) is float or isinstance(reward, numbers.Real)
                 ):
                     returns[agent] = returns.get(agent, 0.0) + float(reward)
-            try:
-                self._emit(data, Phase.AFTER_STEP)
-            except _Failure as failure:  # every listener has the step: it is complete
-                ep.failure, ep.failure_step, ep.steps = failure, step, step + 1
-                return EndReason.FAILED
+            if actions is not None:
+                try:
+                    self._emit(data, Phase.AFTER_STEP)
+                except Failure as failure:  # every listener has the step: it is complete
+                    ep.failure, ep.failure_step, ep.steps = failure, step, step + 1
+                    return EndReason.FAILED
             step += 1
             ep.steps = step
-            active, observations, infos, state = (
-                outcome.active,
-                outcome.observations,
-                outcome.infos,
-                outcome.state,
-            )
+            active = outcome.active
+            observations = capture.observations(outcome)
+            infos = capture.infos(outcome)
+            state = capture.state(outcome)
         return EndReason.DONE
-
-    def _actions(
-        self,
-        index: int,
-        step: int,
-        active: tuple[AgentId, ...],
-        observations: Mapping[AgentId, Any],
-        infos: Mapping[AgentId, Any],
-    ) -> tuple[ReadOnlyDict[AgentId, Any], dict[AgentId, Any]]:
-        """Ask each agent object for its ids' actions: (frozen joint action, dict for the env)."""
-        sent: dict[AgentId, Any] = {}
-        if len(self._groups) == 1:
-            plan: Iterable[tuple[Any, tuple[AgentId, ...]]] = ((self._groups[0][0], active),)
-        else:
-            owned: dict[int, tuple[Any, list[AgentId]]] = {}
-            for agent_id in active:
-                owner = self._owner[agent_id]
-                owned.setdefault(id(owner), (owner, []))[1].append(agent_id)
-            plan = [(owner, tuple(ids)) for owner, ids in owned.values()]
-        for owner, ids in plan:
-            spaces, wanted = self._request_parts(ids)
-            request = ActionRequest(
-                index,
-                step,
-                ids,
-                observations
-                if len(ids) == len(active)
-                else ReadOnlyDict({a: observations[a] for a in ids}),
-                infos if len(ids) == len(active) else ReadOnlyDict({a: infos[a] for a in ids}),
-                spaces,
-            )
-            try:
-                answer = owner.get_action(request)
-            except BaseException as err:
-                raise _Failure(Phase.GET_ACTION, Source.AGENT, err) from err
-            if type(answer) is dict and answer.keys() == wanted:
-                sent.update(answer)
-                continue
-            if not isinstance(answer, Mapping):
-                raise _Failure(
-                    Phase.GET_ACTION,
-                    Source.AGENT,
-                    ContractViolation(
-                        [
-                            Finding(
-                                "TC-1",
-                                f"get_action of {type(owner).__name__} must return a mapping "
-                                f"from agent id to action, got {type(answer).__name__}",
-                            )
-                        ]
-                    ),
-                )
-            wrong = joint_action_findings(ids, answer)
-            if wrong:
-                raise _Failure(Phase.GET_ACTION, Source.AGENT, ContractViolation(wrong))
-            sent.update(answer)
-        try:
-            if set(map(type, sent.values())) <= _PLAIN_ACTIONS:  # ints: nothing to copy
-                frozen = ReadOnlyDict(sent)
-            else:
-                frozen = ReadOnlyDict({a: freeze(v) for a, v in sent.items()})
-        except BaseException as err:  # an action that cannot even be copied
-            raise _Failure(Phase.GET_ACTION, Source.AGENT, err) from err
-        return frozen, sent
-
-    def _request_parts(
-        self, ids: tuple[AgentId, ...]
-    ) -> tuple[ReadOnlyDict[AgentId, Any], frozenset[AgentId]]:
-        """The action spaces and the id set of an ActionRequest for ``ids`` (cached)."""
-        parts = self._parts.get(ids)
-        if parts is None:
-            spaces = self._agent_spec.action_spaces
-            parts = (ReadOnlyDict({a: spaces[a] for a in ids}), frozenset(ids))
-            self._parts[ids] = parts
-        return parts
 
 
 def _close_quietly(adapter: EnvAdapter) -> None:
@@ -618,30 +519,3 @@ def _close_quietly(adapter: EnvAdapter) -> None:
         adapter.close()
     except Exception:  # closing an env that already failed: nothing more to report
         return
-
-
-def _group_agents(
-    agents: Any, possible: tuple[AgentId, ...]
-) -> tuple[list[tuple[Any, tuple[AgentId, ...]]], dict[AgentId, Any]]:
-    """Resolve ``agents`` into (agent object, its ids) groups in possible-agent order."""
-    if isinstance(agents, Mapping):
-        missing = [a for a in possible if a not in agents]
-        extra = [a for a in agents if a not in possible]
-        if missing or extra:
-            raise ValueError(
-                "the agents mapping must have one entry per possible agent; "
-                + (f"missing {missing!r} " if missing else "")
-                + (f"unknown {extra!r}" if extra else "")
-            )
-        owner = {a: agents[a] for a in possible}
-    else:
-        owner = dict.fromkeys(possible, agents)
-    groups: dict[int, tuple[Any, list[AgentId]]] = {}
-    for agent_id, obj in owner.items():
-        if not callable(getattr(obj, "get_action", None)):
-            raise TypeError(
-                f"the agent for {agent_id!r} ({type(obj).__name__}) has no get_action(request) "
-                "method; see marlspec.Agent"
-            )
-        groups.setdefault(id(obj), (obj, []))[1].append(agent_id)
-    return [(obj, tuple(ids)) for obj, ids in groups.values()], owner

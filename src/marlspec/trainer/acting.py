@@ -1,0 +1,187 @@
+"""The action path of one step: ask each agent object for its ids' actions (TC-1).
+
+This is the only call that shapes the env. :class:`ActionPath` groups the active ids by agent
+object, builds each object's :class:`ActionRequest` (the parts nobody reads are
+``NOT_CAPTURED``), checks the answers, and returns the dict the env is handed; the frozen joint
+action for ``StepData`` is made only when a record is built (:func:`freeze_actions`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+
+from marlspec.checks.findings import Finding
+from marlspec.checks.transitions import joint_action_findings
+from marlspec.contracts.builders import builder
+from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.events import Phase, Source
+from marlspec.contracts.frozen import ReadOnlyDict, freeze
+from marlspec.contracts.needs import NOT_CAPTURED
+from marlspec.contracts.records import AgentId
+from marlspec.errors import ContractViolation
+
+from .agent import ActionRequest
+from .failure import Failure
+
+__all__ = ["ActionPath", "freeze_actions", "group_agents", "restrict"]
+
+_PLAIN_ACTIONS = frozenset({int, np.int64, np.int32, float, np.float32, np.float64, bool})
+_request = builder(ActionRequest)
+
+
+class ActionPath:
+    """Asks the agent objects for actions.
+
+    Args:
+        groups: ``(agent object, its ids)`` in possible-agent order (:func:`group_agents`).
+        owner: the agent object of every possible id.
+        agent_spec: the spec agents are handed (copies of the spaces).
+    """
+
+    __slots__ = ("_agent_spec", "_groups", "_owner", "_parts")
+
+    def __init__(
+        self,
+        groups: list[tuple[Any, tuple[AgentId, ...]]],
+        owner: dict[AgentId, Any],
+        agent_spec: EnvSpec,
+    ) -> None:
+        self._groups = groups
+        self._owner = owner
+        self._agent_spec = agent_spec
+        self._parts: dict[
+            tuple[AgentId, ...], tuple[ReadOnlyDict[AgentId, Any], frozenset[AgentId]]
+        ] = {}
+
+    @property
+    def agents(self) -> list[Any]:
+        """The agent objects, each once, in possible-agent order."""
+        return [agent for agent, _ in self._groups]
+
+    def ask(
+        self,
+        index: int,
+        step: int,
+        active: tuple[AgentId, ...],
+        observations: Mapping[AgentId, Any],
+        infos: Mapping[AgentId, Any],
+    ) -> dict[AgentId, Any]:
+        """The joint action for ``active``, as a fresh dict for the env.
+
+        Raises:
+            Failure: phase ``get_action``, source ``agent``: an agent raised, or its answer was
+                not a mapping covering exactly its ids (TC-1).
+        """
+        sent: dict[AgentId, Any] = {}
+        if len(self._groups) == 1:
+            plan: Iterable[tuple[Any, tuple[AgentId, ...]]] = ((self._groups[0][0], active),)
+        else:
+            owned: dict[int, tuple[Any, list[AgentId]]] = {}
+            for agent_id in active:
+                owner = self._owner[agent_id]
+                owned.setdefault(id(owner), (owner, []))[1].append(agent_id)
+            plan = [(owner, tuple(ids)) for owner, ids in owned.values()]
+        for owner, ids in plan:
+            spaces, wanted = self._request_parts(ids)
+            request = _request(
+                index,
+                step,
+                ids,
+                restrict(observations, ids),
+                restrict(infos, ids),
+                spaces,
+            )
+            try:
+                answer = owner.get_action(request)
+            except BaseException as err:
+                raise Failure(Phase.GET_ACTION, Source.AGENT, err) from err
+            if type(answer) is dict and answer.keys() == wanted:
+                sent.update(answer)
+                continue
+            if not isinstance(answer, Mapping):
+                raise Failure(
+                    Phase.GET_ACTION,
+                    Source.AGENT,
+                    ContractViolation(
+                        [
+                            Finding(
+                                "TC-1",
+                                f"get_action of {type(owner).__name__} must return a mapping "
+                                f"from agent id to action, got {type(answer).__name__}",
+                            )
+                        ]
+                    ),
+                )
+            wrong = joint_action_findings(ids, answer)
+            if wrong:
+                raise Failure(Phase.GET_ACTION, Source.AGENT, ContractViolation(wrong))
+            sent.update(answer)
+        return sent
+
+    def _request_parts(
+        self, ids: tuple[AgentId, ...]
+    ) -> tuple[ReadOnlyDict[AgentId, Any], frozenset[AgentId]]:
+        """The action spaces and the id set of an ActionRequest for ``ids`` (cached)."""
+        parts = self._parts.get(ids)
+        if parts is None:
+            spaces = self._agent_spec.action_spaces
+            parts = (ReadOnlyDict({a: spaces[a] for a in ids}), frozenset(ids))
+            self._parts[ids] = parts
+        return parts
+
+
+def freeze_actions(sent: dict[AgentId, Any]) -> ReadOnlyDict[AgentId, Any]:
+    """The frozen joint action recorded in ``StepData`` (a copy: the env may edit ``sent``).
+
+    Raises:
+        Failure: phase ``get_action``, source ``agent``, for an action that cannot be copied.
+    """
+    try:
+        if set(map(type, sent.values())) <= _PLAIN_ACTIONS:  # ints: nothing to copy
+            return ReadOnlyDict(sent)
+        return ReadOnlyDict({a: freeze(v) for a, v in sent.items()})
+    except BaseException as err:  # an action that cannot even be copied
+        raise Failure(Phase.GET_ACTION, Source.AGENT, err) from err
+
+
+def group_agents(
+    agents: Any, possible: tuple[AgentId, ...]
+) -> tuple[list[tuple[Any, tuple[AgentId, ...]]], dict[AgentId, Any]]:
+    """Resolve ``agents`` into (agent object, its ids) groups in possible-agent order.
+
+    Raises:
+        ValueError: a mapping that does not have one entry per possible agent.
+        TypeError: an agent without ``get_action``.
+    """
+    if isinstance(agents, Mapping):
+        missing = [a for a in possible if a not in agents]
+        extra = [a for a in agents if a not in possible]
+        if missing or extra:
+            raise ValueError(
+                "the agents mapping must have one entry per possible agent; "
+                + (f"missing {missing!r} " if missing else "")
+                + (f"unknown {extra!r}" if extra else "")
+            )
+        owner = {a: agents[a] for a in possible}
+    else:
+        owner = dict.fromkeys(possible, agents)
+    groups: dict[int, tuple[Any, list[AgentId]]] = {}
+    for agent_id, obj in owner.items():
+        if not callable(getattr(obj, "get_action", None)):
+            raise TypeError(
+                f"the agent for {agent_id!r} ({type(obj).__name__}) has no get_action(request) "
+                "method; see marlspec.Agent"
+            )
+        groups.setdefault(id(obj), (obj, []))[1].append(agent_id)
+    return [(obj, tuple(ids)) for obj, ids in groups.values()], owner
+
+
+def restrict(values: Mapping[AgentId, Any], ids: tuple[AgentId, ...]) -> Any:
+    """``values`` (whose keys cover ``ids``) restricted to ``ids``: itself when it has no other
+    key, and ``NOT_CAPTURED`` stays ``NOT_CAPTURED``."""
+    if values is NOT_CAPTURED or len(values) == len(ids):
+        return values
+    return ReadOnlyDict({a: values[a] for a in ids})
