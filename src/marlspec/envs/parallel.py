@@ -31,6 +31,9 @@ from .base import (
 
 __all__ = ["ParallelAdapter"]
 
+_outcome = tuple.__new__
+"""Builds a StepOutcome from all its fields without the NamedTuple's Python-level ``__new__``."""
+
 
 def _possible_agents(env: Any) -> tuple[AgentId, ...]:
     possible = getattr(env, "possible_agents", None)
@@ -234,16 +237,19 @@ class ParallelAdapter(AdapterBase):
         frozen_obs = freeze_mapping(obs) if self._keep_obs else obs
         if probe is not None:
             probe.received(obs, frozen_obs)
-        return StepOutcome(
-            frozen_obs,
-            ReadOnlyDict(rewards),
-            ReadOnlyDict(terms),
-            ReadOnlyDict(truncs),
-            freeze_mapping(infos) if self._keep_infos else infos,
-            live,
-            live,
-            self._state() if self._keep_state else None,
-            collect_extras(env) if self._keep_extras else EMPTY_EXTRAS,
+        return _outcome(
+            StepOutcome,
+            (
+                frozen_obs,
+                ReadOnlyDict(rewards),
+                ReadOnlyDict(terms),
+                ReadOnlyDict(truncs),
+                freeze_mapping(infos) if self._keep_infos else infos,
+                live,
+                live,
+                self._state() if self._keep_state else None,
+                collect_extras(env) if self._keep_extras else EMPTY_EXTRAS,
+            ),
         )
 
     def close(self) -> None:

@@ -90,8 +90,8 @@ class ActionPath:
                 index,
                 step,
                 ids,
-                restrict(observations, ids),
-                restrict(infos, ids),
+                observations if ids is active else restrict(observations, ids),
+                infos if ids is active else restrict(infos, ids),
                 spaces,
             )
             try:

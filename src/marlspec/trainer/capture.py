@@ -31,9 +31,10 @@ class Capture:
 
     Attributes:
         needs: the optional parts captured.
+        keeps: whether observations, infos and state are captured (for the step loop).
     """
 
-    __slots__ = ("_extras", "_infos", "_obs", "_state", "needs")
+    __slots__ = ("_extras", "_infos", "_obs", "_state", "keeps", "needs")
 
     def __init__(self, agents: Iterable[object], listeners: Iterable[object]) -> None:
         needs = Needs.NONE
@@ -46,6 +47,7 @@ class Capture:
         self._infos = Needs.INFOS in needs
         self._state = Needs.STATE in needs
         self._extras = Needs.EXTRAS in needs
+        self.keeps = (self._obs, self._infos, self._state)
 
     def observations(self, outcome: ResetOutcome | StepOutcome) -> Any:
         """The outcome's observations as records carry them."""

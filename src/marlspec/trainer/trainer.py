@@ -8,6 +8,7 @@ typed, frozen transition per step, and closes every scope it opened, whatever fa
 
 from __future__ import annotations
 
+import functools
 import inspect
 import numbers
 import threading
@@ -22,7 +23,7 @@ from marlspec.checks.validators import default_validators
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.events import Event, Phase, Scope, Source
 from marlspec.contracts.frozen import ReadOnlyDict
-from marlspec.contracts.needs import Needs
+from marlspec.contracts.needs import NOT_CAPTURED, Needs
 from marlspec.contracts.records import (
     AgentId,
     EndReason,
@@ -444,16 +445,25 @@ class Trainer:
         possible = self._possible
         dispatcher = self._dispatcher
         capture = self._capture
+        keep_obs, keep_infos, keep_state = capture.keeps
         findings = self.findings
-        step_env = self._adapter.step
+        control = self.control
+        max_steps = self._max_steps
+        ask = self._acting.ask
+        # unbounded env calls are made inline (no CallGuard frame); bounded ones through it
+        step_env = (
+            self._adapter.step
+            if self._guard.timeout is None
+            else functools.partial(self._guard.call, "step", self._adapter.step)
+        )
         starts = dispatcher.listens(Event.BEFORE_STEP)
         records = dispatcher.listens(Event.AFTER_STEP)  # else no StepData is built at all
         guarded = dispatcher.guards(Event.AFTER_STEP)
         step = 0
         while active:
-            if self.control.stop_requested:  # asked for in on_episode_start or on_reset
+            if control.stop_requested:  # asked for in on_episode_start or on_reset
                 return EndReason.STOPPED
-            if self._max_steps is not None and step >= self._max_steps:
+            if max_steps is not None and step >= max_steps:
                 return EndReason.STEP_LIMIT
             findings.episode, findings.step = index, step
             # adapters guarantee every active agent an observation and an info (API-3), so
@@ -466,9 +476,12 @@ class Trainer:
                         capture.step_start(index, step, active, obs_now, infos_now),
                         Phase.BEFORE_STEP,
                     )
-                sent = self._acting.ask(index, step, active, obs_now, infos_now)
+                sent = ask(index, step, active, obs_now, infos_now)
                 actions = freeze_actions(sent) if records else None  # before the env sees sent
-                outcome = self._env_call(Phase.ENV_STEP, "step", step_env, sent)
+                try:
+                    outcome = step_env(sent)
+                except BaseException as err:
+                    raise Failure(Phase.ENV_STEP, Source.ENV, err) from err
                 missing = outcome_findings(
                     active,
                     outcome.rewards,
@@ -508,9 +521,9 @@ class Trainer:
             step += 1
             ep.steps = step
             active = outcome.active
-            observations = capture.observations(outcome)
-            infos = capture.infos(outcome)
-            state = capture.state(outcome)
+            observations = outcome.observations if keep_obs else NOT_CAPTURED
+            infos = outcome.infos if keep_infos else NOT_CAPTURED
+            state = outcome.state if keep_state else NOT_CAPTURED
         return EndReason.DONE
 
 

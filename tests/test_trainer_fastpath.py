@@ -1,0 +1,345 @@
+"""The hot path builds what the plain path builds: records, frozen copies and findings.
+
+* Records made by the positional builders equal (and pickle like) records made by the dataclass
+  ``__init__``; the one-pass freezing of observation dicts gives what freezing value by value
+  gives.
+* A trainer whose listeners declare less (``reads``) hands them records equal to the full
+  records in every declared part, with ``NOT_CAPTURED`` in the others, and its validators find
+  exactly what they find with the full record: on drawn envs (the references and the corpus
+  mutants), seeds and actions.
+* With nobody reading the state, ``env.state()`` is never called; with validators on it is.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import pickle
+from typing import Any
+
+import numpy as np
+import pytest
+from corpus import ENV_MUTANTS, ReferenceAecEnv, ReferenceEnv
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from marlspec import Callback, Needs, NotCapturedError, RandomAgent, ResetData, StepData, Trainer
+from marlspec.contracts import NOT_CAPTURED, ReadOnlyDict, freeze, freeze_mapping
+from marlspec.contracts.builders import builder
+from marlspec.contracts.records import StepStart
+from marlspec.envs.references import BoxControl, DictMulti, MaskedGrid
+from marlspec.envs.rendezvous import RendezvousEnv
+from marlspec.errors import ReadOnlyError
+from marlspec.trainer import ActionRequest
+
+SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+# the mutants that end a run by raising in the env itself, or hang, are no transition sources
+_RUNNABLE_MUTANTS = [m for m in ENV_MUTANTS if m.CLAUSE not in {"EXC-1", "TO-1"}]
+ENVS: list[Any] = [
+    RendezvousEnv,
+    MaskedGrid,
+    BoxControl,
+    DictMulti,
+    ReferenceEnv,
+    ReferenceAecEnv,
+    *_RUNNABLE_MUTANTS,
+]
+
+PARTS = {
+    Needs.OBSERVATIONS: ("observations", "next_observations"),
+    Needs.INFOS: ("infos",),
+    Needs.STATE: ("state", "next_state"),
+    Needs.EXTRAS: ("extras",),
+}
+
+
+class Keep(Callback):
+    """Keeps every ResetData, StepStart and StepData it is handed."""
+
+    def __init__(self, reads: Needs | None = None) -> None:
+        if reads is not None:
+            self.reads = reads
+        self.records: list[Any] = []
+
+    def on_reset(self, data: ResetData) -> None:
+        self.records.append(data)
+
+    def before_step(self, data: StepStart) -> None:
+        self.records.append(data)
+
+    def after_step(self, data: StepData) -> None:
+        self.records.append(data)
+
+
+class Blind(RandomAgent):
+    """A RandomAgent that reads neither observations nor infos (no masks): it declares so."""
+
+    reads = Needs.NONE
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        return {a: self._space(a, request.action_spaces[a]).sample() for a in request.agents}
+
+
+def _findings(summary: Any) -> list[tuple[str, str, Any, Any, Any]]:
+    return [(f.clause, f.message, f.episode, f.step, f.agent) for f in summary.findings]
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal field by field, arrays by dtype and value (copies of records hold new arrays)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and np.array_equal(a, b)
+    if dataclasses.is_dataclass(a):
+        return all(_same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, tuple):
+        return len(a) == len(b) and all(map(_same, a, b))
+    if isinstance(a, float) and a != a:  # NaN (a NaN reward is a TC-5 mutant)
+        return b != b
+    return bool(a == b)
+
+
+# -- builders and freezing ------------------------------------------------------------------
+
+_arrays = st.lists(st.floats(-1e6, 1e6, width=32), min_size=1, max_size=6).map(
+    lambda xs: np.asarray(xs, dtype=np.float32)
+)
+_ids = st.lists(st.sampled_from(["a", "b", "c", "d"]), unique=True, max_size=4).map(tuple)
+
+
+@SETTINGS
+@given(
+    ids=_ids,
+    episode=st.integers(0, 100),
+    step=st.integers(0, 1000),
+    rewards=st.dictionaries(st.sampled_from("abcd"), st.floats(allow_nan=False)),
+    obs=st.dictionaries(st.sampled_from("abcd"), _arrays),
+    state=st.one_of(st.none(), _arrays),
+)
+def test_a_built_record_equals_pickles_and_refuses_writes_like_an_initialised_one(
+    ids: tuple[str, ...],
+    episode: int,
+    step: int,
+    rewards: dict[str, float],
+    obs: dict[str, np.ndarray],
+    state: np.ndarray | None,
+) -> None:
+    frozen_obs = freeze_mapping(obs)
+    values: dict[type[Any], tuple[Any, ...]] = {
+        StepData: (
+            episode,
+            step,
+            ids,
+            frozen_obs,
+            ReadOnlyDict(dict.fromkeys(ids, 1)),
+            ReadOnlyDict(rewards),
+            ReadOnlyDict(dict.fromkeys(ids, False)),
+            ReadOnlyDict(dict.fromkeys(ids, True)),
+            ReadOnlyDict(),
+            frozen_obs,
+            ids,
+            freeze(state),
+            NOT_CAPTURED,
+            NOT_CAPTURED,
+        ),
+        ResetData: (episode, ids, ids, frozen_obs, ReadOnlyDict(), freeze(state), NOT_CAPTURED),
+        StepStart: (episode, step, ids, frozen_obs, ReadOnlyDict()),
+        ActionRequest: (episode, step, ids, frozen_obs, NOT_CAPTURED, ReadOnlyDict()),
+    }
+    for cls, args in values.items():
+        plain = cls(*args)
+        fast = builder(cls)(*args)
+        assert type(fast) is cls
+        assert fast == plain
+        assert _same(pickle.loads(pickle.dumps(fast)), plain)
+        assert _same(copy.deepcopy(fast), plain)
+        assert [getattr(fast, f.name) for f in dataclasses.fields(cls)] == [
+            getattr(plain, f.name) for f in dataclasses.fields(cls)
+        ]
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            fast.episode = 1  # type: ignore[misc]
+
+
+def test_a_builder_refuses_what_it_cannot_build_faithfully() -> None:
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class Checked:
+        x: int
+
+        def __post_init__(self) -> None:
+            pass
+
+    @dataclasses.dataclass(frozen=True)
+    class Unslotted:
+        x: int
+
+    for cls in (Checked, Unslotted, int):
+        with pytest.raises(TypeError):
+            builder(cls)
+
+
+@SETTINGS
+@given(
+    values=st.dictionaries(
+        st.text(min_size=1, max_size=3),
+        st.one_of(_arrays, st.just({}), st.integers(), _arrays.map(lambda a: {"mask": a})),
+        max_size=5,
+    )
+)
+def test_freezing_a_mapping_in_one_pass_gives_what_freezing_each_value_gives(
+    values: dict[str, Any],
+) -> None:
+    fast = freeze_mapping(values)
+    plain = {key: freeze(value) for key, value in values.items()}
+    assert type(fast) is ReadOnlyDict
+    assert fast.keys() == plain.keys()
+    for key, value in fast.items():
+        expected = plain[key]
+        assert type(value) is type(expected)
+        if isinstance(value, np.ndarray):
+            assert value is not values[key]
+            assert not value.flags.writeable
+            assert _same(value, expected)
+        else:
+            assert _same(value, expected)
+    with pytest.raises(ReadOnlyError):
+        fast["new"] = 1
+
+
+# -- declared reads: same records in what is declared, same findings ----------------------
+
+
+@SETTINGS
+@given(
+    env_cls=st.sampled_from(ENVS),
+    seed=st.integers(0, 2**16),
+    reads=st.sampled_from(
+        [Needs.NONE, Needs.OBSERVATIONS, Needs.INFOS | Needs.STATE, Needs.EXTRAS, Needs.ALL]
+    ),
+    validation=st.sampled_from([None, "collect"]),
+)
+def test_what_nobody_declares_is_not_captured_and_the_rest_is_the_full_record(
+    env_cls: Any, seed: int, reads: Needs, validation: str | None
+) -> None:
+    def run(agent: Any, keep: Keep) -> Any:
+        trainer = Trainer(env_cls(), agent, [keep], validation=validation, max_steps=30)
+        summary = trainer.run(episodes=2, seed=seed, raise_on_failure=False)
+        trainer.close()
+        return summary, trainer.needs
+
+    full_keep, lean_keep = Keep(), Keep(reads)
+    full_summary, full_needs = run(Blind(seed), full_keep)
+    lean_summary, needs = run(Blind(seed), lean_keep)
+    assert full_needs == Needs.ALL
+    assert _findings(lean_summary) == _findings(full_summary)
+    assert lean_summary.steps == full_summary.steps
+    assert _same(lean_summary.returns, full_summary.returns)
+    assert lean_summary.status == full_summary.status
+    assert len(lean_keep.records) == len(full_keep.records)
+    validators = (Needs.OBSERVATIONS | Needs.INFOS | Needs.STATE) if validation else Needs.NONE
+    assert needs == reads | validators
+    for lean, full in zip(lean_keep.records, full_keep.records, strict=True):
+        assert type(lean) is type(full)
+        for field in dataclasses.fields(full):
+            name = field.name
+            captured = all(name not in names or part in needs for part, names in PARTS.items())
+            if captured:
+                assert _same(getattr(lean, name), getattr(full, name)), name
+            else:
+                assert getattr(lean, name) is NOT_CAPTURED, name
+
+
+# -- what is not captured is not read, and cannot be used -----------------------------------
+
+
+class CountsState(RendezvousEnv):
+    def __init__(self) -> None:
+        super().__init__(max_cycles=5)
+        self.state_calls = 0
+        self.extras_calls = 0
+
+    def state(self) -> np.ndarray:
+        self.state_calls += 1
+        return super().state()
+
+    def marlspec_extras(self) -> list[object]:
+        self.extras_calls += 1
+        return []
+
+
+class ObsOnly(Callback):
+    reads = Needs.OBSERVATIONS
+
+    def __init__(self) -> None:
+        self.seen: list[StepData] = []
+
+    def get_action(self, request: ActionRequest) -> dict[str, int]:
+        return dict.fromkeys(request.agents, 0)
+
+    def after_step(self, data: StepData) -> None:
+        self.seen.append(data)
+
+
+@pytest.mark.parametrize(
+    ("validation", "reads_state"), [(None, False), ("collect", True), ("strict", True)]
+)
+def test_the_state_is_read_only_when_someone_reads_it(
+    validation: str | None, reads_state: bool
+) -> None:
+    env = CountsState()
+    agent = ObsOnly()
+    Trainer(env, agent, validation=validation).run(episodes=2, seed=0)
+    assert (env.state_calls > 0) is reads_state
+    assert env.extras_calls == 0
+    assert agent.seen
+    assert all(d.next_observations[a].size for d in agent.seen for a in d.agents)
+    assert not agent.seen[0].observations["agent_0"].flags.writeable  # still frozen copies
+    if not reads_state:  # nor infos: validators read them (TC-2), this agent does not
+        with pytest.raises(NotCapturedError):
+            _ = agent.seen[0].state.shape
+        with pytest.raises(NotCapturedError):
+            agent.seen[0].infos["agent_0"]
+    with pytest.raises(NotCapturedError):
+        len(agent.seen[0].extras)
+
+
+def test_not_captured_is_one_value_that_refuses_every_use() -> None:
+    assert pickle.loads(pickle.dumps(NOT_CAPTURED)) is NOT_CAPTURED
+    assert copy.deepcopy(NOT_CAPTURED) is NOT_CAPTURED
+    assert repr(NOT_CAPTURED) == "NOT_CAPTURED"
+    for use in (
+        lambda: NOT_CAPTURED["a"],
+        lambda: bool(NOT_CAPTURED),
+        lambda: list(NOT_CAPTURED),
+        lambda: "a" in NOT_CAPTURED,
+        lambda: NOT_CAPTURED.keys,
+        lambda: NOT_CAPTURED.shape,
+        lambda: np.asarray(NOT_CAPTURED) + 1,
+    ):
+        with pytest.raises(NotCapturedError):
+            use()
+
+
+def test_a_reads_that_is_not_a_needs_flag_is_refused_when_the_trainer_is_made() -> None:
+    class Wrong(ObsOnly):
+        reads = "observations"  # type: ignore[assignment]
+
+    with pytest.raises(TypeError, match="Needs"):
+        Trainer(RendezvousEnv(), Wrong(), validation=None)
+
+
+def test_a_listener_of_no_record_costs_nothing_and_one_without_reads_gets_everything() -> None:
+    class EndsOnly(Callback):
+        def on_episode_end(self, data: Any) -> None:
+            pass
+
+    assert Trainer(RendezvousEnv(), ObsOnly(), [EndsOnly()], validation=None).needs == (
+        Needs.OBSERVATIONS
+    )
+    assert Trainer(RendezvousEnv(), ObsOnly(), [Keep()], validation=None).needs == Needs.ALL
+    # an agent without record hooks is handed only ActionRequests: observations and infos
+    assert Trainer(RendezvousEnv(), RandomAgent(0), validation=None).needs == (
+        Needs.OBSERVATIONS | Needs.INFOS
+    )
