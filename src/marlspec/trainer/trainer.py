@@ -428,6 +428,21 @@ class Trainer:
         except BaseException as err:
             raise Failure(phase, Source.ENV, err) from err
 
+    def _step_call(self) -> Callable[[dict[AgentId, Any]], Any]:
+        """The adapter's ``step``: inline when unbounded (no CallGuard frame), else guarded."""
+        if self._guard.timeout is None:
+            return self._adapter.step
+        return functools.partial(self._guard.call, "step", self._adapter.step)
+
+    def _failed_step(
+        self, failure: Failure, index: int, step: int, ep: _Episode, run: _Run
+    ) -> EndReason:
+        """Report a failed step (step scope) and end the episode."""
+        recoverable = self._is_recoverable(failure)
+        self._report(failure, Scope.STEP, index, step, recoverable=recoverable, run=run)
+        ep.failure, ep.failure_step, ep.reported = failure, step, True
+        return EndReason.FAILED
+
     def _steps(
         self,
         index: int,
@@ -441,24 +456,16 @@ class Trainer:
         observations: Mapping[AgentId, Any] = reset.observations
         infos: Mapping[AgentId, Any] = reset.infos
         state = reset.state
-        returns = ep.returns
-        possible = self._possible
-        dispatcher = self._dispatcher
         capture = self._capture
         keep_obs, keep_infos, keep_state = capture.keeps
         findings = self.findings
         control = self.control
         max_steps = self._max_steps
         ask = self._acting.ask
-        # unbounded env calls are made inline (no CallGuard frame); bounded ones through it
-        step_env = (
-            self._adapter.step
-            if self._guard.timeout is None
-            else functools.partial(self._guard.call, "step", self._adapter.step)
-        )
-        starts = dispatcher.listens(Event.BEFORE_STEP)
-        records = dispatcher.listens(Event.AFTER_STEP)  # else no StepData is built at all
-        guarded = dispatcher.guards(Event.AFTER_STEP)
+        step_env = self._step_call()
+        starts = self._dispatcher.listens(Event.BEFORE_STEP)
+        records = self._dispatcher.listens(Event.AFTER_STEP)  # else no StepData at all
+        guarded = self._dispatcher.guards(Event.AFTER_STEP)
         step = 0
         while active:
             if control.stop_requested:  # asked for in on_episode_start or on_reset
@@ -497,21 +504,8 @@ class Trainer:
                     if guarded:
                         self._check(data)
             except Failure as failure:
-                self._report(
-                    failure,
-                    Scope.STEP,
-                    index,
-                    step,
-                    recoverable=self._is_recoverable(failure),
-                    run=run,
-                )
-                ep.failure, ep.failure_step, ep.reported = failure, step, True
-                return EndReason.FAILED
-            for agent, reward in outcome.rewards.items():
-                if agent in possible and (
-                    type(reward) is float or isinstance(reward, numbers.Real)
-                ):
-                    returns[agent] = returns.get(agent, 0.0) + float(reward)
+                return self._failed_step(failure, index, step, ep, run)
+            _add_returns(ep.returns, outcome.rewards, self._possible)
             if actions is not None:
                 try:
                     self._emit(data, Phase.AFTER_STEP)
@@ -525,6 +519,15 @@ class Trainer:
             infos = outcome.infos if keep_infos else NOT_CAPTURED
             state = outcome.state if keep_state else NOT_CAPTURED
         return EndReason.DONE
+
+
+def _add_returns(
+    returns: dict[AgentId, float], rewards: Mapping[AgentId, Any], possible: frozenset[AgentId]
+) -> None:
+    """Add a step's real-number rewards of possible agents to the episode's returns."""
+    for agent, reward in rewards.items():
+        if agent in possible and (type(reward) is float or isinstance(reward, numbers.Real)):
+            returns[agent] = returns.get(agent, 0.0) + float(reward)
 
 
 def _close_quietly(adapter: EnvAdapter) -> None:
