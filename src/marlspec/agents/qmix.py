@@ -49,8 +49,8 @@ except ImportError as err:  # pragma: no cover - exercised in a subprocess witho
     raise TorchUnavailable(str(err)) from err
 
 from .qmix_buffer import Episode, EpisodeBuffer, EpisodeBuilder, TeamLayout, collate
-from .qmix_learner import ActingParams, Learner, Placement, torch_threads
-from .qmix_nets import AdditiveMixer, AgentNetwork, QMixer
+from .qmix_learner import ActingParams, Learner, Placement
+from .qmix_nets import AdditiveMixer, AgentNetwork, QMixer, numpy_forward
 
 __all__ = [
     "QMIX",
@@ -259,7 +259,7 @@ class QMIX(Callback):
 
     def _reset_acting(self, episode: int | None) -> None:
         self._acting_episode = episode
-        self._hidden = torch.zeros(self.layout.n_agents, self.config.rnn_hidden_dim)
+        self._hidden = np.zeros((self.layout.n_agents, self.config.rnn_hidden_dim), np.float32)
         self._last_action = np.full(self.layout.n_agents, -1, dtype=np.int64)
 
     def _inputs(self, obs: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
@@ -274,6 +274,18 @@ class QMIX(Callback):
             parts.append(eye.expand(*obs.shape[:-1], self.layout.n_agents))
         return torch.cat(parts, dim=-1)
 
+    def _numpy_inputs(self, obs: np.ndarray, prev: np.ndarray) -> np.ndarray:
+        """:meth:`_inputs` for one step, in NumPy (the acting side)."""
+        lay, parts = self.layout, [obs]
+        if self.config.obs_last_action:
+            hot = np.zeros((lay.n_agents, lay.n_actions), np.float32)
+            seen = prev >= 0
+            hot[np.flatnonzero(seen), prev[seen]] = 1.0
+            parts.append(hot)
+        if self.config.obs_agent_id:
+            parts.append(np.eye(lay.n_agents, dtype=np.float32))
+        return np.concatenate(parts, axis=1)
+
     def get_action(self, request: ActionRequest) -> dict[AgentId, int]:
         """Epsilon-greedy over each agent's allowed actions, from the published parameters."""
         lay = self.layout
@@ -285,11 +297,12 @@ class QMIX(Callback):
         obs = lay.obs_rows(request.agents, request.observations)
         masks = lay.mask_rows(request.agents, request.observations, request.infos)
         rows = [lay.index[a] for a in request.agents]
-        inputs = self._inputs(torch.from_numpy(obs), torch.from_numpy(self._last_action))
-        with torch.no_grad(), torch_threads(1), self.acting.reading() as net:
-            q, hidden = net(inputs[rows], self._hidden[rows])
+        inputs = self._numpy_inputs(obs, self._last_action)[rows]
+        with self.acting.reading() as params:
+            values, hidden = numpy_forward(
+                params, self.config.agent_body, inputs, self._hidden[rows]
+            )
         self._hidden[rows] = hidden
-        values = q.numpy()
         eps = self.epsilon()
         actions = {}
         for k, agent in enumerate(request.agents):
@@ -462,7 +475,7 @@ class QMIX(Callback):
             "explore_rng": copy.deepcopy(self.explore_rng.bit_generator.state),
             "sample_rng": copy.deepcopy(self.sample_rng.bit_generator.state),
             "acting_episode": self._acting_episode,
-            "hidden": self._hidden.clone(),
+            "hidden": self._hidden.copy(),
             "last_action": self._last_action.copy(),
             "explore": self.explore,
             "learner": learner,
@@ -476,7 +489,7 @@ class QMIX(Callback):
         self.explore_rng.bit_generator.state = copy.deepcopy(state["explore_rng"])
         self.sample_rng.bit_generator.state = copy.deepcopy(state["sample_rng"])
         self._acting_episode = state["acting_episode"]
-        self._hidden = state["hidden"].clone()
+        self._hidden = np.array(state["hidden"], dtype=np.float32)
         self._last_action = np.array(state["last_action"], dtype=np.int64)
         self.explore = state["explore"]
         learner = state["learner"]
@@ -497,11 +510,11 @@ DEMO_CONFIG = QMIXConfig(
     rnn_hidden_dim=256,
     batch_size=32,
     learning_starts=1,
-    update_every_steps=2,
+    update_every_steps=4,
     epsilon_anneal_steps=200,
 )
 """The gate's demo: real update cost (a GRU of 256 units unrolled over 32 sampled episodes takes
-a few tens of ms per update on one core), one update every 2 transitions, from the first stored
+a few tens of ms per update on one core), one update every 4 transitions, from the first stored
 episode on."""
 
 

@@ -25,6 +25,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Generic, TypeVar
 
+import numpy as np
+
 from .qmix_errors import LearnerFailed, TorchUnavailable
 
 try:
@@ -36,7 +38,6 @@ except ImportError as err:  # pragma: no cover - exercised in a subprocess witho
 __all__ = ["ActingParams", "Learner", "Placement", "torch_threads"]
 
 Job = TypeVar("Job")
-Net = TypeVar("Net", bound=nn.Module)
 
 
 @contextmanager
@@ -65,51 +66,53 @@ class Placement(enum.StrEnum):
     SYNC = "sync"
 
 
-class ActingParams(Generic[Net]):
-    """The parameters acting reads: two copies of the agent network and a version counter.
+class ActingParams:
+    """The parameters acting reads: two NumPy copies of the agent network's parameters and a
+    version counter.
 
     :meth:`publish` copies new parameters into the back copy (no lock: nothing reads it), then
     swaps front and back under the lock; :meth:`reading` holds the lock for one forward pass on
     the front copy. So acting waits at most for a pointer swap, and never sees half a copy.
     """
 
-    def __init__(self, net: Net) -> None:
-        self._nets = [copy.deepcopy(net).cpu(), copy.deepcopy(net).cpu()]
-        for n in self._nets:
-            n.requires_grad_(False)
+    def __init__(self, net: nn.Module) -> None:
+        self._copies = [self._numpy(net), self._numpy(net)]
         self._front = 0
         self._lock = threading.Lock()
         self.version = 0
         """How many times parameters were published."""
 
+    @staticmethod
+    def _numpy(net: nn.Module) -> dict[str, np.ndarray]:
+        return {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()}
+
     def publish(self, source: nn.Module) -> None:
         """Make ``source``'s parameters the ones acting reads."""
-        back = self._nets[1 - self._front]
+        back = self._copies[1 - self._front]
         with torch.no_grad():
-            for mine, theirs in zip(
-                back.state_dict().values(), source.state_dict().values(), strict=True
-            ):
-                mine.copy_(theirs)
+            for name, tensor in source.state_dict().items():
+                np.copyto(back[name], tensor.detach().cpu().numpy())
         with self._lock:
             self._front = 1 - self._front
             self.version += 1
 
     @contextmanager
-    def reading(self) -> Iterator[Net]:
+    def reading(self) -> Iterator[dict[str, np.ndarray]]:
         """The front copy, held for one forward pass."""
         with self._lock:
-            yield self._nets[self._front]
+            yield self._copies[self._front]
 
-    def state(self) -> dict[str, torch.Tensor]:
+    def state(self) -> dict[str, np.ndarray]:
         """A copy of the front parameters."""
-        with self.reading() as net:
-            return copy.deepcopy(net.state_dict())
+        with self.reading() as params:
+            return copy.deepcopy(params)
 
-    def load(self, state: dict[str, torch.Tensor], version: int) -> None:
+    def load(self, state: dict[str, np.ndarray], version: int) -> None:
         """Acting reads ``state`` from now on."""
         with self._lock:
-            for n in self._nets:
-                n.load_state_dict(state)
+            for params in self._copies:
+                for name, array in state.items():
+                    np.copyto(params[name], array)
             self.version = version
 
 

@@ -16,7 +16,9 @@ try:
 except ImportError as err:  # pragma: no cover - exercised in a subprocess without torch
     raise TorchUnavailable(str(err)) from err
 
-__all__ = ["AdditiveMixer", "AgentNetwork", "QMixer"]
+import numpy as np
+
+__all__ = ["AdditiveMixer", "AgentNetwork", "QMixer", "numpy_forward"]
 
 
 class AgentNetwork(nn.Module):
@@ -59,6 +61,35 @@ class AgentNetwork(nn.Module):
             h = functional.relu(self.rnn(x))
         q: torch.Tensor = self.fc2(h)
         return q, h
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    out: np.ndarray = 1.0 / (1.0 + np.exp(-x))
+    return out
+
+
+def numpy_forward(
+    params: dict[str, np.ndarray], body: str, inputs: np.ndarray, hidden: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`AgentNetwork.forward` on a NumPy copy of its parameters (the acting side).
+
+    Small NumPy operations keep the interpreter lock, while each torch operation releases and
+    retakes it: with a learner thread busy in torch, every retake can wait a switch interval
+    (5 ms), so acting in torch costs tens of ms per step and acting in NumPy microseconds.
+    """
+    x = np.maximum(inputs @ params["fc1.weight"].T + params["fc1.bias"], 0.0)
+    if body == "gru":
+        gi = x @ params["rnn.weight_ih"].T + params["rnn.bias_ih"]
+        gh = hidden @ params["rnn.weight_hh"].T + params["rnn.bias_hh"]
+        i_r, i_z, i_n = np.split(gi, 3, axis=1)
+        h_r, h_z, h_n = np.split(gh, 3, axis=1)
+        r, z = _sigmoid(i_r + h_r), _sigmoid(i_z + h_z)
+        n = np.tanh(i_n + r * h_n)
+        h = (1.0 - z) * n + z * hidden
+    else:
+        h = np.maximum(x @ params["rnn.weight"].T + params["rnn.bias"], 0.0)
+    q = h @ params["fc2.weight"].T + params["fc2.bias"]
+    return q, h
 
 
 class QMixer(nn.Module):
