@@ -13,7 +13,7 @@ import torch
 
 from marlspec import EnvSpec, Trainer
 from marlspec.agents.qmix import QMIX, LearnerFailed, QMIXConfig
-from marlspec.agents.qmix_nets import AgentNetwork, numpy_forward
+from marlspec.agents.qmix_nets import AgentNetwork, acting_copy, numpy_forward
 from marlspec.envs.matrix_game import TwoStepGame
 from marlspec.envs.rendezvous import RendezvousEnv
 
@@ -151,7 +151,7 @@ def test_an_error_on_the_learner_thread_surfaces_on_the_acting_thread(learner):
 def test_acting_in_numpy_computes_what_the_torch_network_computes(body):
     torch.manual_seed(0)
     net = AgentNetwork(input_dim=7, hidden_dim=16, n_actions=5, body=body)
-    params = {k: v.detach().numpy() for k, v in net.state_dict().items()}
+    params = acting_copy(net)
     inputs = np.random.default_rng(0).normal(size=(3, 7)).astype(np.float32)
     hidden = np.random.default_rng(1).normal(size=(3, 16)).astype(np.float32)
     with torch.no_grad():

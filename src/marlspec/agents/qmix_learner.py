@@ -28,6 +28,7 @@ from typing import Generic, TypeVar
 import numpy as np
 
 from .qmix_errors import LearnerFailed, TorchUnavailable
+from .qmix_nets import acting_copy
 
 try:
     import torch
@@ -76,22 +77,15 @@ class ActingParams:
     """
 
     def __init__(self, net: nn.Module) -> None:
-        self._copies = [self._numpy(net), self._numpy(net)]
+        self._copies = [acting_copy(net), acting_copy(net)]
         self._front = 0
         self._lock = threading.Lock()
         self.version = 0
         """How many times parameters were published."""
 
-    @staticmethod
-    def _numpy(net: nn.Module) -> dict[str, np.ndarray]:
-        return {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()}
-
     def publish(self, source: nn.Module) -> None:
         """Make ``source``'s parameters the ones acting reads."""
-        back = self._copies[1 - self._front]
-        with torch.no_grad():
-            for name, tensor in source.state_dict().items():
-                np.copyto(back[name], tensor.detach().cpu().numpy())
+        acting_copy(source, into=self._copies[1 - self._front])
         with self._lock:
             self._front = 1 - self._front
             self.version += 1

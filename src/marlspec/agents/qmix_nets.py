@@ -18,7 +18,7 @@ except ImportError as err:  # pragma: no cover - exercised in a subprocess witho
 
 import numpy as np
 
-__all__ = ["AdditiveMixer", "AgentNetwork", "QMixer", "numpy_forward"]
+__all__ = ["AdditiveMixer", "AgentNetwork", "QMixer", "acting_copy", "numpy_forward"]
 
 
 class AgentNetwork(nn.Module):
@@ -68,27 +68,50 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return out
 
 
+def acting_copy(net: nn.Module, into: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """``net``'s parameters as NumPy arrays for :func:`numpy_forward`, weight matrices transposed
+    to ``(in, out)`` (contiguous, so one step's product is a cheap ``einsum``); copied into the
+    arrays of ``into`` when given."""
+    out = {} if into is None else into
+    with torch.no_grad():
+        for name, tensor in net.state_dict().items():
+            array = tensor.detach().cpu().numpy()
+            array = array.T if array.ndim == 2 else array
+            if into is None:
+                out[name] = np.ascontiguousarray(array, dtype=np.float32)
+            else:
+                np.copyto(out[name], array)
+    return out
+
+
+def _dense(x: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    # einsum, not matmul: it never hands a small product to a multithreaded BLAS, whose threads
+    # cost milliseconds per call on a loaded machine (measured: 0.08 ms against 0.2 to 1.4 ms).
+    out: np.ndarray = np.einsum("ij,jk->ik", x, weight) + bias
+    return out
+
+
 def numpy_forward(
     params: dict[str, np.ndarray], body: str, inputs: np.ndarray, hidden: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:meth:`AgentNetwork.forward` on a NumPy copy of its parameters (the acting side).
+    """:meth:`AgentNetwork.forward` on an :func:`acting_copy` of its parameters (the acting side).
 
     Small NumPy operations keep the interpreter lock, while each torch operation releases and
     retakes it: with a learner thread busy in torch, every retake can wait a switch interval
     (5 ms), so acting in torch costs tens of ms per step and acting in NumPy microseconds.
     """
-    x = np.maximum(inputs @ params["fc1.weight"].T + params["fc1.bias"], 0.0)
+    x = np.maximum(_dense(inputs, params["fc1.weight"], params["fc1.bias"]), 0.0)
     if body == "gru":
-        gi = x @ params["rnn.weight_ih"].T + params["rnn.bias_ih"]
-        gh = hidden @ params["rnn.weight_hh"].T + params["rnn.bias_hh"]
+        gi = _dense(x, params["rnn.weight_ih"], params["rnn.bias_ih"])
+        gh = _dense(hidden, params["rnn.weight_hh"], params["rnn.bias_hh"])
         i_r, i_z, i_n = np.split(gi, 3, axis=1)
         h_r, h_z, h_n = np.split(gh, 3, axis=1)
         r, z = _sigmoid(i_r + h_r), _sigmoid(i_z + h_z)
         n = np.tanh(i_n + r * h_n)
         h = (1.0 - z) * n + z * hidden
     else:
-        h = np.maximum(x @ params["rnn.weight"].T + params["rnn.bias"], 0.0)
-    q = h @ params["fc2.weight"].T + params["fc2.bias"]
+        h = np.maximum(_dense(x, params["rnn.weight"], params["rnn.bias"]), 0.0)
+    q = _dense(h, params["fc2.weight"], params["fc2.bias"])
     return q, h
 
 
