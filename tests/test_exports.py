@@ -7,6 +7,8 @@ import pkgutil
 import subprocess
 import sys
 
+import pytest
+
 import marlspec
 
 SUBPACKAGES = ["agents", "checks", "conformance", "contracts", "envs", "spec", "trainer", "traces"]
@@ -54,3 +56,30 @@ def test_import_marlspec_needs_no_optional_dependency():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+QMIX_PARTS = ["qmix_buffer", "qmix_config", "qmix_errors", "qmix_learner", "qmix_nets"]
+
+
+def test_qmix_is_one_public_module_whose_names_come_from_one_part_each():
+    pytest.importorskip("torch")
+    qmix = importlib.import_module("marlspec.agents.qmix")
+    names = qmix.__all__
+    assert names == sorted(
+        names, key=lambda n: (0 if n.isupper() else 1 if n[0].isupper() else 2, n)
+    )
+    owner = {}
+    for part in QMIX_PARTS:
+        module = importlib.import_module(f"marlspec.agents.{part}")
+        for name in module.__all__:
+            assert name not in owner, (name, owner.get(name), part)
+            owner[name] = part
+            if name in names:
+                assert getattr(qmix, name) is getattr(module, name), name
+
+
+def test_import_marlspec_agents_does_not_import_torch():
+    code = "import sys, marlspec.agents\nprint('torch' in sys.modules)\n"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"

@@ -12,8 +12,10 @@ reads a double-buffered copy of the parameters) or ``sync`` (a learner thread wh
 published only in ``on_flush``: deterministic). ``import marlspec`` never imports this module;
 importing it without torch raises :class:`TorchUnavailable` ("install marlspec[torch]").
 
-The module reads top to bottom: the configuration, the agent's acting path, the learning update,
-then the event hooks that tie them to the trainer.
+The module reads top to bottom: the agent's construction, its acting path, the learning update,
+then the event hooks that tie them to the trainer. The settings, with their sources, are in
+``marlspec.agents.qmix_config``; the networks, the episode buffer and the learner placement in
+their own sibling modules.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,6 +42,7 @@ from marlspec.contracts.records import (
 from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback
 
+from .qmix_config import QMIXConfig, team_reward_of
 from .qmix_errors import LearnerFailed, QMIXInputError, TorchUnavailable
 
 try:
@@ -53,110 +56,16 @@ from .qmix_learner import ActingParams, Learner, Placement
 from .qmix_nets import AdditiveMixer, AgentNetwork, QMixer, numpy_forward
 
 __all__ = [
+    "DEMO_CONFIG",
     "QMIX",
     "LearnerFailed",
+    "Placement",
     "QMIXConfig",
     "QMIXInputError",
     "TorchUnavailable",
     "make_async_demo",
     "make_sequential_demo",
 ]
-
-
-# -- configuration --------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class QMIXConfig:
-    """QMIX's settings. Defaults follow the QMIX paper (Rashid et al. 2018, appendix C) and
-    pymarl's ``src/config/algs/qmix.yaml`` with ``default.yaml``, as noted per field."""
-
-    learner: str = "async"
-    """Where updates run: ``"sequential"``, ``"async"`` or ``"sync"`` (see the module doc)."""
-    mixer: str = "qmix"
-    """``"qmix"`` (monotonic hypernetwork mixer) or ``"vdn"`` (a plain sum, the control)."""
-    agent_body: str = "gru"
-    """``"gru"`` (pymarl's ``rnn`` agent) or ``"mlp"``."""
-    rnn_hidden_dim: int = 64
-    """Hidden width of the agent network (pymarl ``rnn_hidden_dim: 64``)."""
-    mixing_embed_dim: int = 32
-    """Width of the mixing layer (paper appendix C; pymarl ``mixing_embed_dim: 32``)."""
-    hypernet_embed: int = 64
-    """Hidden width of the weight hypernetworks (pymarl ``hypernet_embed: 64``,
-    ``hypernet_layers: 2``)."""
-    lr: float = 5e-4
-    """RMSprop learning rate (paper appendix C; pymarl ``lr: 0.0005``)."""
-    optim_alpha: float = 0.99
-    """RMSprop smoothing constant (pymarl ``optim_alpha: 0.99``)."""
-    optim_eps: float = 1e-5
-    """RMSprop epsilon (pymarl ``optim_eps: 0.00001``)."""
-    gamma: float = 0.99
-    """Discount (paper appendix C; pymarl ``gamma: 0.99``)."""
-    grad_norm_clip: float = 10.0
-    """Gradient norm clipping (pymarl ``grad_norm_clip: 10``)."""
-    batch_size: int = 32
-    """Episodes per update (paper appendix C; pymarl ``batch_size: 32``)."""
-    buffer_size: int = 5000
-    """Episodes the replay buffer keeps (paper appendix C; pymarl ``buffer_size: 5000``)."""
-    learning_starts: int | None = None
-    """Episodes stored before the first update; ``None``: ``batch_size`` (pymarl waits until the
-    buffer can sample a batch). With fewer than ``batch_size`` stored, batches are drawn with
-    replacement."""
-    update_every_steps: int | None = None
-    """``None``: one update per finished episode, in ``on_episode_end`` (pymarl's episode
-    runner). An int ``k``: one update every ``k`` transitions, requested in ``after_step``, on
-    the action path (the placement of the paper's Fig. 2 experiment)."""
-    target_update_interval: int = 200
-    """Episodes between target network updates (paper appendix C; pymarl
-    ``target_update_interval: 200``)."""
-    epsilon_start: float = 1.0
-    """Initial exploration rate (paper appendix C; pymarl ``epsilon_start: 1.0``)."""
-    epsilon_finish: float = 0.05
-    """Final exploration rate (paper appendix C; pymarl ``epsilon_finish: 0.05``)."""
-    epsilon_anneal_steps: int = 50_000
-    """Transitions over which epsilon falls linearly (paper appendix C; pymarl
-    ``epsilon_anneal_time: 50000``)."""
-    double_q: bool = True
-    """Double-Q targets: the learning network picks the next action, the target network values
-    it (pymarl ``double_q: True``)."""
-    obs_last_action: bool = True
-    """Add the agent's previous action (one-hot) to its input (pymarl ``obs_last_action``)."""
-    obs_agent_id: bool = True
-    """Add the agent's id (one-hot) to its input (pymarl ``obs_agent_id``)."""
-    team_reward: str | Callable[[Mapping[AgentId, float]], float] = "sum"
-    """The team reward of a step from the per-agent rewards: ``"sum"``, ``"mean"`` or a
-    callable (QMIX learns one team reward; PettingZoo envs give one per agent)."""
-    seed: int | None = None
-    """Seed of the networks and of exploration; ``None``: the run seed (``TrainStart.seed``)."""
-    device: str = "cpu"
-    """Where the learner's networks live (``"cuda"`` runs updates on their own stream)."""
-    learner_threads: int | None = None
-    """The learner thread's cap on torch intra-op threads; ``None``: all cores but one."""
-
-    def __post_init__(self) -> None:
-        choices = {
-            "learner": ("sequential", "async", "sync"),
-            "mixer": ("qmix", "vdn"),
-            "agent_body": ("gru", "mlp"),
-        }
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"QMIXConfig.{name} must be one of {allowed}")
-        if not (callable(self.team_reward) or self.team_reward in ("sum", "mean")):
-            raise ValueError("QMIXConfig.team_reward must be 'sum', 'mean' or a callable")
-        for name in ("batch_size", "buffer_size", "target_update_interval", "rnn_hidden_dim"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"QMIXConfig.{name} must be at least 1")
-        if self.update_every_steps is not None and self.update_every_steps < 1:
-            raise ValueError("QMIXConfig.update_every_steps must be None or at least 1")
-
-
-def _team_reward(config: QMIXConfig) -> Callable[[Mapping[AgentId, float]], float]:
-    if callable(config.team_reward):
-        return config.team_reward
-    if config.team_reward == "mean":
-        return lambda r: float(np.mean(list(r.values()))) if r else 0.0
-    return lambda r: float(sum(r.values()))
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,7 +111,7 @@ class QMIX(Callback):
         self.input_dim = self.layout.obs_dim
         self.input_dim += self.layout.n_actions if cfg.obs_last_action else 0
         self.input_dim += self.layout.n_agents if cfg.obs_agent_id else 0
-        self.builder = EpisodeBuilder(self.layout, _team_reward(cfg))
+        self.builder = EpisodeBuilder(self.layout, team_reward_of(cfg))
         self.buffer = EpisodeBuffer(cfg.buffer_size)
         self.t_env = 0
         self.episodes_seen = 0
