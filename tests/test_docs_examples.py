@@ -54,6 +54,11 @@ EXPECTED_OUTPUT = {
         "fixed: pass, not exercised: ['API-2', 'SP-3']",
     ],
     "pytest_fixtures.py": ["2 passed"],
+    "qmix_agent.py": [
+        "status: completed, steps: 600",
+        "updates: 23, published: 23, pending: 0",
+        "epsilon now: 0.05",
+    ],
     "reading_a_finding.py": [
         "collect: 1 violation(s), 4 warning(s)",
         "strict: ContractViolation TC-5, findings ['TC-5']",
