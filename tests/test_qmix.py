@@ -159,3 +159,13 @@ def test_acting_in_numpy_computes_what_the_torch_network_computes(body):
     q_np, h_np = numpy_forward(params, body, inputs, hidden)
     np.testing.assert_allclose(q_np, q.numpy(), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(h_np, h.numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_an_episode_feeds_back_each_agents_last_action_as_acting_does():
+    agent = train("sync", episodes=1)
+    episode = agent.buffer.sample(agent.sample_rng, 1)[0]
+    assert (episode.prev_actions[0] == -1).all()
+    for t in range(episode.steps):
+        acted = episode.active[t]
+        expected = np.where(acted, episode.actions[t], episode.prev_actions[t])
+        assert (episode.prev_actions[t + 1] == expected).all()

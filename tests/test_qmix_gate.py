@@ -3,7 +3,8 @@ async learner and fails the same agent with the sequential learner on AG-4 (lear
 acting), by the command a user runs.
 
 The demo's update is real work (``DEMO_CONFIG``: a 256-unit GRU unrolled over 32 sampled
-episodes, a few hundred ms per update on this loaded 2-core machine, tens of ms on an idle one),
+episodes: 125 to 210 ms per update on one core of this 2-core machine at load 2, up to 370 ms
+when the cores are shared; the budget is 50 ms),
 requested every 4 transitions from the second episode on. The default 3 episodes are needed:
 check-agent injects a fault at step 2 of the second episode, so the third is the first long
 episode with updates (with `--episodes 2` almost none run).

@@ -422,8 +422,9 @@ DEMO_CONFIG = QMIXConfig(
     update_every_steps=4,
     epsilon_anneal_steps=200,
 )
-"""The gate's demo: real update cost (a GRU of 256 units unrolled over 32 sampled episodes takes
-a few tens of ms per update on one core), one update every 4 transitions, from the first stored
+"""The gate's demo: real update cost (a GRU of 256 units unrolled over 32 sampled 20-step
+episodes: 125 to 210 ms per update on one core of the 2-core CI machine, measured at load 2,
+against the default 50 ms budget of AG-4), one update every 4 transitions, from the first stored
 episode on."""
 
 

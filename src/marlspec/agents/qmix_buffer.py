@@ -158,6 +158,8 @@ class Episode:
     Attributes:
         obs: ``(T + 1, n_agents, obs_dim)``; row ``T`` is what the last step bootstraps from.
         actions: ``(T, n_agents)`` action indices (0 where an agent was not active).
+        prev_actions: ``(T + 1, n_agents)`` each agent's last action before each step (``-1``:
+            none yet), what acting feeds back as the previous action.
         avail: ``(T + 1, n_agents, n_actions)`` the allowed actions.
         active: ``(T + 1, n_agents)`` which rows hold an agent.
         state: ``(T + 1, state_dim)`` the global state.
@@ -167,6 +169,7 @@ class Episode:
 
     obs: np.ndarray
     actions: np.ndarray
+    prev_actions: np.ndarray
     avail: np.ndarray
     active: np.ndarray
     state: np.ndarray
@@ -235,9 +238,15 @@ class EpisodeBuilder:
         # A step bootstraps from the next step's active agents; the last one from ``last``.
         active_next = np.concatenate([active[1:], next_active[None]])
         terminal = np.logical_not(active_next.any(axis=1))
+        held: np.ndarray = np.full(self.layout.n_agents, -1, dtype=np.int64)
+        prev = [held]
+        for t in range(len(rows)):  # an agent's last action holds while it is not active
+            held = np.where(active[t], actions[t], held)
+            prev.append(held)
         return Episode(
             obs=np.concatenate([obs, next_obs[None]]),
             actions=actions,
+            prev_actions=np.stack(prev),
             avail=np.concatenate([avail, next_avail[None]]),
             active=np.concatenate([active, next_active[None]]),
             state=np.concatenate([state, next_state[None]]),
@@ -286,7 +295,8 @@ class Batch:
     Attributes:
         obs: ``(B, T + 1, n_agents, obs_dim)``.
         actions: ``(B, T, n_agents)`` int64.
-        prev_actions: ``(B, T + 1, n_agents)`` the action before each step (``-1`` at step 0).
+        prev_actions: ``(B, T + 1, n_agents)`` each agent's last action before each step
+            (``-1``: none).
         avail: ``(B, T + 1, n_agents, n_actions)`` bool.
         active: ``(B, T + 1, n_agents)`` bool.
         state: ``(B, T + 1, state_dim)``.
@@ -323,7 +333,7 @@ def collate(episodes: Sequence[Episode], device: torch.device) -> Batch:
     for i, e in enumerate(episodes):
         k = e.steps
         obs[i, : k + 1], actions[i, :k], avail[i, : k + 1] = e.obs, e.actions, e.avail
-        prev[i, 1 : k + 1] = np.where(e.active[:k], e.actions, -1)
+        prev[i, : k + 1] = e.prev_actions
         active[i, : k + 1], state[i, : k + 1] = e.active, e.state
         reward[i, :k], terminal[i, :k], filled[i, :k] = e.reward, e.terminal, 1.0
 
