@@ -11,7 +11,7 @@ LOCK   := requirements/dev.lock
 # from the universal lock because that build exists for Linux x86_64 and Python 3.11 only.
 TORCH_LOCK := requirements/torch.lock
 WHEELS ?= /opt/wheels
-EXTRAS := dev ros bag
+EXTRAS := dev ros bag plot
 UV     := uv==0.13.8
 
 .PHONY: setup lock demo test lint typecheck unit bench clean

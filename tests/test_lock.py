@@ -22,7 +22,7 @@ from packaging.version import Version
 
 ROOT = Path(__file__).resolve().parent.parent
 LOCKS = (ROOT / "requirements" / "dev.lock", ROOT / "requirements" / "torch.lock")
-EXTRAS = ("dev", "ros", "bag", "torch")  # the Makefile's EXTRAS, and the torch lock
+EXTRAS = ("dev", "ros", "bag", "plot", "torch")  # the Makefile's EXTRAS, and the torch lock
 PIN = re.compile(r"^([A-Za-z0-9][A-Za-z0-9._-]*)==([^\s;\\]+)\s*(?:;\s*([^\\]+?))?\s*\\?$")
 
 
