@@ -202,6 +202,51 @@ def test_keyboard_interrupt_closes_every_scope_then_propagates():
     assert spy.events[-1] == "on_train_end"
 
 
+def test_keyboard_interrupt_propagates_even_without_raise_on_failure():
+    class Interrupting(Callback):
+        def after_step(self, data):
+            raise KeyboardInterrupt
+
+    spy = Spy()
+    trainer = Trainer(ReferenceEnv, Zeros(), [Interrupting(), spy], validation="collect")
+    with pytest.raises(KeyboardInterrupt):  # a Ctrl-C is the user's stop, never a summary
+        trainer.run(episodes=3, raise_on_failure=False)
+    assert spy.events[-1] == "on_train_end"
+
+
+def test_run_called_from_inside_a_run_is_refused_and_the_outer_run_is_intact():
+    class Reentrant(Callback):
+        def on_train_start(self, data):
+            self.trainer = trainer
+
+        def after_step(self, data):
+            if data.step == 0:
+                try:
+                    self.trainer.run(episodes=1)
+                except RuntimeError as err:
+                    self.refused = err
+
+    reentrant, spy = Reentrant(), Spy()
+    trainer = Trainer(ReferenceEnv, Zeros(), [reentrant, spy])
+    summary = trainer.run(episodes=2, seed=0)
+    assert "already running" in str(reentrant.refused)
+    assert summary.status is RunStatus.COMPLETED
+    assert summary.findings == ()
+    assert spy.events.count("on_train_start") == 1
+    assert trainer.run(episodes=1).status is RunStatus.COMPLETED  # free again after it returns
+
+
+def test_an_uncaught_refused_reentry_is_the_callbacks_failure_not_the_validators():
+    class Reentrant(Callback):
+        def after_step(self, data):
+            trainer.run(episodes=1)
+
+    trainer = Trainer(ReferenceEnv, Zeros(), [Reentrant()], validation="collect")
+    summary = trainer.run(episodes=1, raise_on_failure=False)
+    assert [f.clause for f in summary.findings] == ["EXC-3"]
+    assert isinstance(summary.exceptions[0].error, RuntimeError)
+
+
 def test_request_stop_ends_the_run_after_the_current_step():
     class Stopper(Callback):
         def on_train_start(self, data):

@@ -10,7 +10,10 @@ import contextlib
 import dataclasses
 import enum
 import importlib
+import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -267,24 +270,89 @@ def _ros_demo(args: argparse.Namespace) -> int:
     )
 
 
+_STOP_GRACE_S = 10.0
+"""How long the checker may take to unwind after SIGINT or SIGTERM before it exits anyway."""
+
+
+class _Stop:
+    """SIGINT and SIGTERM while a command runs: every child's process tree is killed at once,
+    the command unwinds (``KeyboardInterrupt``), and :func:`main` exits ``128 + signal`` with
+    one line. Should unwinding take longer than ``_STOP_GRACE_S``, the process exits anyway."""
+
+    def __init__(self, command: str) -> None:
+        self.command = command
+        self.signum: int | None = None
+        self._announced = threading.Lock()
+        self._timer: threading.Timer | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _Stop:
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        from marlspec.conformance.child import stop_all
+
+        stop_all()
+        if self.signum is not None:
+            return  # a second signal while unwinding: the children are dead again, go on
+        self.signum = signum
+        self._timer = threading.Timer(_STOP_GRACE_S, self._force_exit)
+        self._timer.daemon = True
+        self._timer.start()
+        raise KeyboardInterrupt
+
+    def _force_exit(self) -> None:
+        from marlspec.conformance.child import stop_all
+
+        stop_all()
+        os._exit(self.announce())
+
+    def announce(self) -> int:
+        """Print the one line (once); return the exit code."""
+        signum = self.signum or signal.SIGINT
+        if self._announced.acquire(blocking=False):
+            word = (
+                "interrupted"
+                if signum == signal.SIGINT
+                else f"terminated ({signal.Signals(signum).name})"
+            )
+            with contextlib.suppress(OSError, ValueError):
+                print(f"marlspec {self.command}: {word}", file=sys.stderr, flush=True)
+        return 128 + signum
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; return the exit code."""
+    """Run the CLI; return the exit code (``128 + N`` after signal N: 130 for Ctrl-C)."""
     args = _parser().parse_args(argv)
-    try:
-        return int(args.handler(args))
-    except LoadError as err:
-        print(f"marlspec {args.command}: {err}", file=sys.stderr)
-        return ExitCode.USAGE
-    except KeyboardInterrupt:
-        print("marlspec: interrupted", file=sys.stderr)
-        return ExitCode.INTERNAL
-    except Exception as err:
-        print(
-            f"marlspec {args.command}: internal error: {type(err).__name__}: {err} "
-            "(a bug in marlspec; please report it)",
-            file=sys.stderr,
-        )
-        return ExitCode.INTERNAL
+    with _Stop(args.command) as stop:
+        try:
+            code = int(args.handler(args))
+        except KeyboardInterrupt:
+            return stop.announce()
+        except LoadError as err:
+            if stop.signum is not None:
+                return stop.announce()
+            print(f"marlspec {args.command}: {err}", file=sys.stderr)
+            return ExitCode.USAGE
+        except Exception as err:
+            if stop.signum is not None:  # the interrupt, swallowed on the way, broke something
+                return stop.announce()
+            print(
+                f"marlspec {args.command}: internal error: {type(err).__name__}: {err} "
+                "(a bug in marlspec; please report it)",
+                file=sys.stderr,
+            )
+            return ExitCode.INTERNAL
+        return stop.announce() if stop.signum is not None else code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,10 +1,17 @@
-"""A supervised child interpreter: a socket to talk over, bounded waits, kill the whole group.
+"""A supervised child interpreter: a socket to talk over, bounded waits, kill the whole tree.
 
-The child runs ``python -m MODULE FD LOG ARGS...`` in its own session, with stdout and stderr
-sent to a log file (so nothing it prints reaches the checker's stdout) and a connected socket at
-file descriptor ``FD``. :func:`attach` is the child's side; it also puts the parent's
+The child runs ``python -m MODULE FD - ARGS...`` in its own session, with stdout and stderr sent
+to a pipe the parent drains into a bounded buffer (:class:`OutputTail`: the last 64 KiB, so
+nothing it prints reaches the checker's stdout, fills a disk or is read whole), and a connected
+socket at file descriptor ``FD``. :func:`attach` is the child's side; it also puts the parent's
 ``sys.path`` in front of the child's, so a target or factory the parent could import (a test
 module, a directory added at run time) imports there too.
+
+The parent watches the child process itself as well as the socket (a process the env forked
+may hold the socket open after the child died), and killing a child kills everything in its
+session: its process group and any process that moved to a group of its own.
+:func:`stop_all` does that for every live child at once and refuses new ones; the CLI calls it
+on SIGINT and SIGTERM.
 """
 
 from __future__ import annotations
@@ -12,20 +19,29 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
+import threading
+import time
 from collections.abc import Sequence
-from multiprocessing.connection import Connection
+from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Child", "ChildDied", "ChildTimeout", "attach"]
+__all__ = ["Child", "ChildDied", "ChildTimeout", "OutputTail", "attach", "stop_all"]
 
 _SYS_PATH_VAR = "MARLSPEC_PARENT_SYS_PATH"
 """Carries the parent's ``sys.path`` to the child (as ``multiprocessing``'s spawn does)."""
+
+TAIL_BYTES = 64 * 1024
+"""How much of a child's output the parent keeps (the last bytes)."""
+
+_LIVE: set[Child] = set()
+"""Every child started and not yet killed (for :func:`stop_all`)."""
+_STOPPING = threading.Event()
 
 
 class ChildTimeout(Exception):
@@ -56,135 +72,316 @@ def describe_exit(code: int | None) -> str:
     return f"exit code {code}"
 
 
+def stop_all() -> None:
+    """Kill every live child and whatever it started, and refuse to start new ones.
+
+    Safe to call from a signal handler: it only sends signals (it waits for nothing); the
+    children are reaped when their owners close them. Later calls of :meth:`Child.start`,
+    :meth:`Child.send` and :meth:`Child.receive` raise ``KeyboardInterrupt``.
+    """
+    _STOPPING.set()
+    for child in list(_LIVE):
+        child.kill_tree()
+
+
+def _refuse_when_stopping() -> None:
+    if _STOPPING.is_set():
+        raise KeyboardInterrupt("marlspec is stopping")
+
+
+class OutputTail:
+    """Drains a pipe in a thread, keeping only its last ``limit`` bytes."""
+
+    def __init__(self, fd: int, limit: int = TAIL_BYTES) -> None:
+        self._fd = fd
+        self._limit = limit
+        self._buffer = bytearray()
+        self._lock = threading.Lock()
+        self._done = threading.Event()
+        self.total = 0
+        """Bytes read so far."""
+        self._thread = threading.Thread(
+            target=self._pump, name="marlspec-child-output", daemon=True
+        )
+        self._thread.start()
+
+    def _pump(self) -> None:
+        try:
+            while not self._done.is_set():
+                readable, _, _ = select.select([self._fd], [], [], 0.2)
+                if not readable:
+                    continue
+                chunk = os.read(self._fd, 1 << 16)
+                if not chunk:
+                    return
+                with self._lock:
+                    self.total += len(chunk)
+                    self._buffer += chunk
+                    if len(self._buffer) > self._limit:
+                        del self._buffer[: len(self._buffer) - self._limit]
+        except (OSError, ValueError):
+            return
+        finally:
+            os.close(self._fd)
+
+    def finish(self, timeout: float = 1.0) -> None:
+        """Read until every writer has closed the pipe (at most ``timeout`` s), then stop."""
+        self._thread.join(timeout)
+        self._done.set()
+
+    def text(self, chars: int = 2000) -> str:
+        """The last ``chars`` characters read."""
+        with self._lock:
+            data = bytes(self._buffer[-4 * chars :])
+        return data.decode("utf-8", "replace")[-chars:]
+
+
 class Child:
     """One child interpreter running ``module`` (started by :meth:`start`)."""
 
     def __init__(self, module: str, args: Sequence[str] = (), *, prefix: str = "marlspec-") -> None:
         self.module = module
         self.args = list(args)
-        self.log_file = Path(tempfile.mkstemp(prefix=prefix, suffix=".log")[1])
+        self.prefix = prefix
         self._process: subprocess.Popen[bytes] | None = None
         self._conn: Connection | None = None
+        self._pidfd: int | None = None
+        self._tail: OutputTail | None = None
 
     @property
     def alive(self) -> bool:
         """Whether the child runs."""
-        return self._process is not None and self._process.poll() is None
+        return self._process is not None and self._peek() is None
 
     @property
     def output_tail(self) -> str:
-        """The last lines the child wrote."""
+        """The last lines the child (and whatever it started) wrote."""
+        tail = self._tail
+        return "" if tail is None else tail.text()
+
+    def _peek(self) -> int | None:
+        """The exit code once the child has ended, without reaping it (so its process group
+        id cannot be reused while its group is killed); ``None`` while it runs."""
+        process = self._process
+        if process is None or process.returncode is not None:
+            return None if process is None else process.returncode
         try:
-            return self.log_file.read_text(errors="replace")[-2000:]
-        except OSError:
-            return ""
+            info = os.waitid(os.P_PID, process.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
+        except ChildProcessError:  # reaped by someone else
+            return process.poll()
+        if info is None or info.si_pid == 0:
+            return None
+        return info.si_status if info.si_code == os.CLD_EXITED else -info.si_status
+
+    def _await_exit(self, timeout: float) -> int | None:
+        """Wait up to ``timeout`` s for the child to end by itself (not reaping it)."""
+        deadline = time.monotonic() + timeout
+        while (code := self._peek()) is None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            if self._pidfd is not None:
+                select.select([self._pidfd], [], [], left)
+            else:
+                time.sleep(min(left, 0.02))
+        return code
 
     def start(self) -> None:
-        """Start the child (killing a previous one)."""
+        """Start the child (killing a previous one).
+
+        Raises:
+            KeyboardInterrupt: :func:`stop_all` was called.
+        """
         self.kill()
+        _refuse_when_stopping()
         ours, theirs = socket.socketpair()
-        command = [
-            sys.executable,
-            "-m",
-            self.module,
-            str(theirs.fileno()),
-            str(self.log_file),
-            *self.args,
-        ]
+        out_read, out_write = os.pipe()
+        command = [sys.executable, "-m", self.module, str(theirs.fileno()), "-", *self.args]
         try:
             self._process = subprocess.Popen(  # noqa: S603 - our own interpreter and module
                 command,
                 pass_fds=(theirs.fileno(),),
                 env={**os.environ, _SYS_PATH_VAR: json.dumps([str(p) for p in sys.path])},
                 stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
+                stdout=out_write,
+                stderr=out_write,
                 start_new_session=True,
             )
+        except BaseException:
+            ours.close()
+            os.close(out_read)
+            raise
         finally:
             theirs.close()
+            os.close(out_write)
+        _LIVE.add(self)
+        self._tail = OutputTail(out_read)
         self._conn = Connection(ours.detach())
+        with contextlib.suppress(AttributeError, OSError):  # Linux >= 5.3; else poll
+            self._pidfd = os.pidfd_open(self._process.pid)
+        if _STOPPING.is_set():  # stop_all() ran while it started
+            self.kill()
+            _refuse_when_stopping()
 
     def send(self, message: Any) -> None:
         """Send one picklable message.
 
         Raises:
             ChildDied: the child is gone.
+            KeyboardInterrupt: :func:`stop_all` was called.
         """
+        _refuse_when_stopping()
         if self._conn is None:
             raise ChildDied(self.exitcode())
         try:
             self._conn.send(message)
         except (BrokenPipeError, OSError):
-            code = self.exitcode()
-            self.kill()
-            raise ChildDied(code) from None
+            _refuse_when_stopping()
+            raise ChildDied(self.kill(wait=2.0)) from None
 
     def receive(self, timeout: float) -> Any:
         """The next message, waiting at most ``timeout`` seconds.
 
+        The wait ends as soon as a message comes or the child process ends, even when a process
+        it started still holds the socket open.
+
         Raises:
             ChildTimeout: nothing came (the child is killed).
-            ChildDied: the child exited.
+            ChildDied: the child exited (whatever it started is killed).
+            KeyboardInterrupt: :func:`stop_all` was called.
         """
-        conn = self._conn
-        if conn is None:
+        _refuse_when_stopping()
+        conn, process = self._conn, self._process
+        if conn is None or process is None:
             raise ChildDied(self.exitcode())
+        deadline = time.monotonic() + timeout
+        while True:
+            ready = self._wait(conn, deadline - time.monotonic())
+            _refuse_when_stopping()
+            if ready == "message":
+                try:
+                    return conn.recv()
+                except (EOFError, OSError):
+                    raise ChildDied(self.kill(wait=5.0)) from None
+            if ready == "exited":
+                raise ChildDied(self.kill(wait=5.0))
+            if deadline - time.monotonic() <= 0:
+                self.kill()
+                raise ChildTimeout(f"no answer within {timeout:g} s")
+
+    def _wait(self, conn: Connection, left: float) -> str:
+        """``"message"`` (or the socket closed), ``"exited"``, or ``""`` (time is up)."""
+        waits: list[Any] = [conn]
+        if self._pidfd is not None:
+            waits.append(self._pidfd)
+        slice_s = max(0.0, left) if self._pidfd is not None else min(max(0.0, left), 0.1)
         try:
-            ready = conn.poll(timeout)
-        except (EOFError, OSError):
-            ready = True
-        if not ready:
-            self.kill()
-            raise ChildTimeout(f"no answer within {timeout:g} s")
-        try:
-            return conn.recv()
-        except (EOFError, OSError):
-            code = self.exitcode(wait=5.0)
-            self.kill()
-            raise ChildDied(code) from None
+            ready = wait(waits, slice_s)
+        except OSError:
+            return "message"
+        if conn in ready:
+            return "message"
+        if ready or self._peek() is not None:
+            try:
+                last = conn.poll(0)  # a message sent just before it exited
+            except (EOFError, OSError):
+                last = False
+            return "message" if last else "exited"
+        return ""
 
     def exitcode(self, wait: float = 0.0) -> int | None:
         """The exit code, waiting up to ``wait`` seconds for the child to end."""
-        process = self._process
-        if process is None:
-            return None
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            return process.wait(timeout=wait) if wait else process.poll()
-        return None
+        return self._await_exit(wait) if wait else self._peek()
 
-    def kill(self) -> None:
-        """Kill the child and everything it started (idempotent)."""
+    def kill_tree(self) -> None:
+        """Send SIGKILL to the child's process group and to every process of its session
+        (waits for nothing)."""
+        process = self._process
+        if process is None or process.returncode is not None:
+            return  # reaped: its ids may belong to someone else now
+        _kill_session(process.pid)
+
+    def kill(self, wait: float = 0.0) -> int | None:
+        """Kill the child and everything it started (idempotent); return its exit code.
+
+        Args:
+            wait: how long an ending child may take to exit by itself first (so that its own
+                exit code is the one returned, not SIGKILL's).
+        """
         process, conn = self._process, self._conn
-        self._process = self._conn = None
+        code: int | None = None
+        if process is not None:
+            if wait:
+                code = self._await_exit(wait)
+            self.kill_tree()  # also when the child has exited: what it started may live on
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                reaped = process.wait(timeout=5)
+                code = reaped if code is None else code
         if conn is not None:
             conn.close()
-        if process is not None:
-            if process.poll() is None:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(process.pid, signal.SIGKILL)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                process.wait(timeout=5)
+        if self._pidfd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._pidfd)
+        if self._tail is not None:
+            self._tail.finish()
+        self._process = self._conn = self._pidfd = None
+        _LIVE.discard(self)
+        return code
 
     def close(self, quit_message: Any = None) -> None:
-        """Ask the child to quit (if ``quit_message``), make sure it is gone, drop the log."""
-        if quit_message is not None and self._conn is not None and self._process is not None:
-            with contextlib.suppress(BrokenPipeError, OSError, subprocess.TimeoutExpired):
-                self._conn.send(quit_message)
-                self._process.wait(timeout=2)
+        """Ask the child to quit (if ``quit_message``), then make sure it and all it started
+        are gone."""
+        conn = self._conn
+        if quit_message is not None and conn is not None and not _STOPPING.is_set():
+            with contextlib.suppress(BrokenPipeError, OSError):
+                conn.send(quit_message)
+                self._await_exit(2.0)
         self.kill()
-        self.log_file.unlink(missing_ok=True)
+
+
+def _kill_session(leader: int) -> None:
+    """SIGKILL the group ``leader`` leads and every process of its session (Linux ``/proc``).
+
+    The group goes first, at once; then any process of the session that moved to a group of
+    its own. A process that started a session of its own cannot be told from a stranger.
+    """
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(leader, signal.SIGKILL)
+    for pid in _session_members(leader):
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _session_members(sid: int) -> list[int]:
+    members = []
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return []
+    for entry in entries:
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_bytes()
+        except OSError:
+            continue
+        fields = stat[stat.rfind(b")") + 2 :].split()  # after "pid (comm) "
+        if len(fields) > 3 and fields[3] == str(sid).encode():
+            members.append(int(entry))
+    return members
 
 
 def attach(argv: Sequence[str]) -> tuple[Connection, list[str]]:
-    """The child's side: redirect stdout and stderr to the log, put the parent's ``sys.path``
-    first, return the connection and the remaining arguments."""
+    """The child's side: stdout and stderr to the log (``-``: they already are, a pipe the
+    parent drains), the parent's ``sys.path`` first; return the connection and the remaining
+    arguments."""
     fd, log_path, rest = int(argv[0]), argv[1], list(argv[2:])
     parent_path = json.loads(os.environ.pop(_SYS_PATH_VAR, "[]"))
     sys.path[:0] = [p for p in parent_path if p not in sys.path]
-    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
-    os.dup2(log, 1)
-    os.dup2(log, 2)
+    if log_path != "-":
+        log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+        os.dup2(log, 1)
+        os.dup2(log, 2)
     sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
     sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
     return Connection(fd), rest

@@ -179,6 +179,7 @@ class Trainer:
             guards,
         )
         self._unreported: list[BaseException] = []
+        self._running = threading.Lock()
 
     # -- env ownership -------------------------------------------------------------------
 
@@ -293,13 +294,44 @@ class Trainer:
 
         Raises:
             The exception that ended the run, after all scopes are closed, unless
-            ``raise_on_failure`` is false. A recoverable exception (a step timeout) does not end
-            the run; when the env cannot be rebuilt the run ends with status ``timed_out``.
+            ``raise_on_failure`` is false; a ``KeyboardInterrupt`` (Ctrl-C) is raised even then,
+            since it is the user's stop, not a failure to report. A recoverable exception (a
+            step timeout) does not end the run; when the env cannot be rebuilt the run ends with
+            status ``timed_out``.
+            RuntimeError: the trainer is already running (``run`` called from a listener or
+                from another thread); the running run goes on, nothing is emitted.
         """
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 0:
             raise ValueError(f"episodes must be a non-negative int, got {episodes!r}")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise TypeError(f"seed must be an int or None, got {type(seed).__name__}")
+        if not self._running.acquire(blocking=False):
+            raise RuntimeError(
+                "Trainer.run() was called while this trainer is already running (from one of "
+                "its own agents, callbacks or hooks, or from another thread); one trainer runs "
+                "one run at a time: use a second Trainer, or call run() again after it returns"
+            )
+        try:
+            summary, primary = self._run(episodes, seed, options)
+        finally:
+            self._running.release()
+        interrupt = next(
+            (
+                e
+                for e in (primary, *(i.error for i in summary.exceptions), *summary.unreported)
+                if isinstance(e, KeyboardInterrupt)
+            ),
+            None,
+        )
+        if interrupt is not None:
+            raise interrupt
+        if primary is not None and raise_on_failure:
+            raise primary
+        return summary
+
+    def _run(
+        self, episodes: int, seed: int | None, options: Mapping[str, Any] | None
+    ) -> tuple[RunSummary, BaseException | None]:
         self.control = RunControl()
         self.findings.clear()
         self.findings.at(None, None)
@@ -342,9 +374,7 @@ class Trainer:
             stop_reason=self.control.reason,
         )
         self.last_summary = summary
-        if run.primary is not None and raise_on_failure:
-            raise run.primary
-        return summary
+        return summary, run.primary
 
     def _fail(self, run: _Run, failure: _Failure, episode: int | None, step: int | None) -> None:
         """Report ``failure`` at run level and mark the run failed."""

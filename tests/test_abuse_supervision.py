@@ -1,0 +1,256 @@
+"""Abuse of the checker's supervision: signals, envs that start processes, envs that flood.
+
+Each test runs the real CLI in a subprocess on a small hostile env written to ``tmp_path``; the
+env writes the process ids it wants watched to a file, and the test asserts on exit codes,
+clause IDs and which processes are left.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+ENVS = ROOT / "conformance" / "envs"
+
+HEADER = f"""
+import os, subprocess, sys, time
+from pathlib import Path
+sys.path.insert(0, {str(ENVS)!r})
+from reference import ReferenceEnv
+PIDS = Path(__file__).with_name("pids")
+
+def note(pid):
+    with PIDS.open("a") as f:
+        f.write(f"{{pid}}\\n")
+"""
+
+
+def write_env(tmp_path: Path, body: str) -> str:
+    path = tmp_path / "hostile_env.py"
+    path.write_text(HEADER + body, encoding="utf-8")
+    return f"{path}:Env"
+
+
+def cli_env(tmp_path: Path) -> dict[str, str]:
+    tmp = tmp_path / "tmp"
+    tmp.mkdir(exist_ok=True)
+    return {**os.environ, "TMPDIR": str(tmp), "NO_COLOR": "1"}
+
+
+def start(tmp_path: Path, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "marlspec", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=cli_env(tmp_path),
+    )
+
+
+def run(tmp_path: Path, *args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "marlspec", *args],
+        capture_output=True,
+        text=True,
+        env=cli_env(tmp_path),
+        timeout=timeout,
+        check=False,
+    )
+
+
+def wait_for(condition: Callable[[], bool], bound: float = 30.0) -> None:
+    deadline = time.monotonic() + bound
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"not within {bound} s")
+        time.sleep(0.02)
+
+
+def noted(tmp_path: Path) -> list[int]:
+    path = tmp_path / "pids"
+    if not path.exists():
+        return []
+    return [int(line) for line in path.read_text().split()]
+
+
+def exists(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie not yet reaped by init is dead too
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return any(exists(pid) for pid in _members(pgid))
+
+
+def _members(pgid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(") ", 1)[1].split()[2]) == pgid:
+                out.append(int(entry))
+    return out
+
+
+def assert_all_gone(pids: list[int]) -> None:
+    try:
+        wait_for(lambda: not any(exists(p) for p in pids), bound=5)
+    finally:
+        for pid in pids:  # never leave them to the next test
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def stop_with(tmp_path: Path, signum: int, body: str, *extra: str) -> tuple[int, str, int]:
+    """Start ``marlspec check`` on the env, wait until its process noted itself, send
+    ``signum`` to the CLI; return the exit code, stderr and the env child's process group."""
+    target = write_env(tmp_path, body)
+    proc = start(tmp_path, "check", target, *extra)
+    try:
+        wait_for(lambda: bool(noted(tmp_path)) or proc.poll() is not None)
+        assert proc.poll() is None, proc.communicate()
+        pgid = os.getpgid(noted(tmp_path)[0])
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, err, pgid
+
+
+SLOW = """
+class Env(ReferenceEnv):
+    def reset(self, seed=None, options=None):
+        if not PIDS.exists():
+            note(os.getpid())
+        return super().reset(seed, options)
+
+    def step(self, actions):
+        time.sleep(0.05)
+        return super().step(actions)
+"""
+
+
+def test_ctrl_c_stops_the_check_with_one_line_exit_130_and_nothing_left(tmp_path):
+    code, err, pgid = stop_with(tmp_path, signal.SIGINT, SLOW)
+    assert code == 130, err
+    assert err.strip().splitlines() == ["marlspec check: interrupted"]
+    wait_for(lambda: not group_alive(pgid), bound=5)
+    assert not [p.name for p in (tmp_path / "tmp").iterdir() if p.name.startswith("marlspec-")]
+
+
+STUCK = """
+class Env(ReferenceEnv):
+    def step(self, actions):
+        note(os.getpid())
+        time.sleep(1000)  # stuck in a call, far longer than --timeout
+"""
+
+
+def test_sigterm_ends_a_child_stuck_in_a_call_at_once(tmp_path):
+    started = time.monotonic()
+    code, err, pgid = stop_with(tmp_path, signal.SIGTERM, STUCK, "--timeout", "300")
+    assert code == 143, err
+    assert err.strip().splitlines() == ["marlspec check: terminated (SIGTERM)"]
+    assert time.monotonic() - started < 60
+    wait_for(lambda: not group_alive(pgid), bound=5)
+    assert not [p.name for p in (tmp_path / "tmp").iterdir() if p.name.startswith("marlspec-")]
+
+
+FORKS = """
+class Env(ReferenceEnv):
+    def reset(self, seed=None, options=None):
+        # one helper in the env's process group, one that moved to a group of its own
+        for group in (None, 0):
+            helper = subprocess.Popen(["sleep", "1000"], process_group=group)
+            note(helper.pid)
+        return super().reset(seed, options)
+"""
+
+
+def test_processes_the_env_starts_do_not_outlive_the_check(tmp_path):
+    out = run(tmp_path, "check", write_env(tmp_path, FORKS), "--json", "-")
+    assert out.returncode in (0, 1), out.stderr
+    pids = noted(tmp_path)
+    assert len(pids) >= 2
+    assert_all_gone(pids)
+
+
+CRASHES_WITH_A_GRANDCHILD = """
+class Env(ReferenceEnv):
+    def step(self, actions):
+        pid = os.fork()  # the fork inherits the socket to the checker and keeps it open
+        if pid == 0:
+            time.sleep(1000)
+            os._exit(0)
+        note(pid)
+        os._exit(7)
+"""
+
+
+def test_a_crash_with_a_grandchild_alive_is_a_crash_seen_at_once_not_a_hang(tmp_path):
+    started = time.monotonic()
+    out = run(
+        tmp_path,
+        "check",
+        write_env(tmp_path, CRASHES_WITH_A_GRANDCHILD),
+        "--timeout",
+        "60",
+        "--json",
+        "-",
+    )
+    elapsed = time.monotonic() - started
+    assert out.returncode == 1, out.stderr
+    report = json.loads(out.stdout)
+    assert {v["clause"] for v in report["violations"]} == {"EXC-1"}
+    assert elapsed < 30
+    assert_all_gone(noted(tmp_path))
+
+
+FLOODS = """
+class Env(ReferenceEnv):
+    def reset(self, seed=None, options=None):
+        chunk = b"x" * 1023 + b"\\n"
+        for _ in range(50 * 1024):  # 50 MiB
+            os.write(1, chunk)
+        size = os.fstat(1).st_size  # a regular file grows with what was written
+        print(f"flood done; captured on disk: {size} bytes", flush=True)
+        return super().reset(seed, options)
+
+    def step(self, actions):
+        os._exit(5)
+"""
+
+
+def test_a_flooding_env_is_kept_to_a_bounded_tail_that_still_shows_its_last_line(tmp_path):
+    out = run(tmp_path, "check", write_env(tmp_path, FLOODS), "--json", "-")
+    assert out.returncode == 1, out.stderr
+    report = json.loads(out.stdout)
+    crashes = [v for v in report["violations"] if v["clause"] == "EXC-1"]
+    assert crashes, report["violations"]
+    message = crashes[0]["message"]
+    assert "flood done; captured on disk:" in message
+    on_disk = int(message.split("captured on disk: ")[1].split()[0])
+    assert on_disk < 1024 * 1024
