@@ -144,7 +144,11 @@ def test_the_sim_exits_when_its_parent_is_killed(tmp_path):
 def test_a_sim_process_that_cannot_start_says_why():
     from marlspec.ros import SimStartError
 
-    process = SimProcess(SimConfig(robots=2, prefix="bad name "), domain_id=1, ready_timeout=20.0)
+    class Refused(SimConfig):  # SimConfig refuses bad values itself: the sim must too
+        def argv(self):
+            return [*SimConfig.argv(self), "--node-name=bad name"]
+
+    process = SimProcess(Refused(robots=2), domain_id=1, ready_timeout=20.0)
     with pytest.raises(SimStartError, match="exited"):
         process.start()
     process.close()

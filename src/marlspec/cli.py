@@ -10,6 +10,7 @@ import contextlib
 import dataclasses
 import enum
 import importlib
+import math
 import os
 import signal
 import sys
@@ -60,15 +61,20 @@ def _parser() -> argparse.ArgumentParser:
         default="quick",
         help="quick (default, seconds) or full (more examples, longer episodes)",
     )
-    check.add_argument("--seed", type=int, default=0, help="makes the check reproducible")
+    check.add_argument("--seed", type=_seed, default=0, help="makes the check reproducible")
     check.add_argument(
         "--timeout",
-        type=_positive,
+        type=_seconds,
         default=10.0,
         help="bound in seconds for every env call (default 10)",
     )
     check.add_argument("--strict", action="store_true", help="SHOULD clauses fail the run too")
-    check.add_argument("--save-repro", metavar="PATH", help="save the failures' reproducers")
+    check.add_argument(
+        "--save-repro",
+        metavar="PATH",
+        type=_file_output,
+        help="save the failures' reproducers",
+    )
     check.add_argument(
         "--replay-repro",
         metavar="PATH",
@@ -80,8 +86,8 @@ def _parser() -> argparse.ArgumentParser:
     agent.add_argument("agent", help="module:attr or file.py:attr: a factory taking the EnvSpec")
     agent.add_argument("--env", help="an env target (default: the bundled reference envs)")
     _report_options(agent)
-    agent.add_argument("--seed", type=int, default=0, help="makes the check reproducible")
-    agent.add_argument("--episodes", type=int, default=3, help="episodes per env (>= 2)")
+    agent.add_argument("--seed", type=_seed, default=0, help="makes the check reproducible")
+    agent.add_argument("--episodes", type=_at_least(2), default=3, help="episodes per env (>= 2)")
     agent.add_argument(
         "--action-budget-ms",
         type=_positive,
@@ -90,7 +96,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     agent.add_argument(
         "--timeout",
-        type=_positive,
+        type=_seconds,
         default=10.0,
         help="bound in seconds for every agent and env call (default 10)",
     )
@@ -104,19 +110,30 @@ def _parser() -> argparse.ArgumentParser:
     trace.set_defaults(handler=_check_trace)
 
     demo = sub.add_parser("demo", help="run random agents on the bundled env with every validator")
-    demo.add_argument("--episodes", type=int, default=5)
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--trace", default="demo-trace.jsonl", help="where to write the trace")
-    demo.add_argument("--json", metavar="PATH", help="write the trace report as JSON ('-': stdout)")
+    demo.add_argument("--episodes", type=_at_least(1), default=5)
+    demo.add_argument("--seed", type=_seed, default=0)
+    demo.add_argument(
+        "--trace", type=_file_output, default="demo-trace.jsonl", help="where to write the trace"
+    )
+    demo.add_argument(
+        "--json",
+        metavar="PATH",
+        type=_output,
+        help="write the trace report as JSON ('-': stdout)",
+    )
     demo.set_defaults(handler=_demo)
 
     ros_demo = sub.add_parser(
         "demo-ros", help="certify the embedded ROS 2 env, then train random agents on it"
     )
-    ros_demo.add_argument("--episodes", type=int, default=3)
-    ros_demo.add_argument("--seed", type=int, default=0)
-    ros_demo.add_argument("--csv", default="demo-action-age.csv", help="action_age per step")
-    ros_demo.add_argument("--json", metavar="PATH", help="'-': the report and summary as JSON")
+    ros_demo.add_argument("--episodes", type=_at_least(1), default=3)
+    ros_demo.add_argument("--seed", type=_seed, default=0)
+    ros_demo.add_argument(
+        "--csv", type=_file_output, default="demo-action-age.csv", help="action_age per step"
+    )
+    ros_demo.add_argument(
+        "--json", metavar="PATH", type=_output, help="'-': the report and summary as JSON"
+    )
     ros_demo.set_defaults(handler=_ros_demo)
 
     for module_name in COMMAND_MODULES:
@@ -124,21 +141,80 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+_MAX_SECONDS = 1e6
+"""The longest bound a ``--timeout`` may give (about 11 days): waits take finite numbers."""
+
+
 def _positive(text: str) -> float:
+    """A finite number > 0 (``inf`` and ``nan`` are refused: no wait or budget is endless)."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    if not math.isfinite(value) or not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
     return value
+
+
+def _seconds(text: str) -> float:
+    value = _positive(text)
+    if value > _MAX_SECONDS:
+        raise argparse.ArgumentTypeError(f"must be at most {_MAX_SECONDS:g} s, got {text}")
+    return value
+
+
+def _at_least(low: int) -> Callable[[str], int]:
+    """An int >= ``low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {text}")
+        return value
+
+    parse.__name__ = f"int >= {low}"  # argparse names the type in its messages
+    return parse
+
+
+_seed = _at_least(0)
+"""Seeds are non-negative (numpy's generators, and most envs, refuse negative ones)."""
+
+
+def _output(text: str) -> str:
+    """A file path that can be created or overwritten (checked before any work starts)."""
+    if text == "-":
+        return text
+    if not text:
+        raise argparse.ArgumentTypeError("an empty path")
+    target = Path(text)
+    if target.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory")
+    parent = target.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {parent} is not a directory")
+    if not os.access(parent if not target.exists() else target, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {text}: permission denied")
+    return text
+
+
+def _file_output(text: str) -> str:
+    if text == "-":
+        raise argparse.ArgumentTypeError("'-' (stdout) is not a file here")
+    return _output(text)
 
 
 def _report_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--json", metavar="PATH", help="write the JSON report to PATH ('-': stdout)"
+        "--json", metavar="PATH", type=_output, help="write the JSON report to PATH ('-': stdout)"
     )
-    parser.add_argument("--junit", metavar="PATH", help="write a JUnit XML report to PATH")
+    parser.add_argument(
+        "--junit", metavar="PATH", type=_file_output, help="write a JUnit XML report to PATH"
+    )
 
 
 def _emit(report: Report, json_target: str | None, junit: str | None = None) -> int:
@@ -187,13 +263,23 @@ def _check(args: argparse.Namespace) -> int:
             strict=args.strict,
             progress=note,
         )
-    if args.save_repro and report.reproducers:
-        save_reproducers(
-            args.save_repro, [r for r in report.reproducers.values() if isinstance(r, Reproducer)]
-        )
-    code = _emit(report, args.json, args.junit)
+    code = _emit(report, args.json, args.junit)  # the report first: a side file may fail
+    saved = args.save_repro
+    if saved and report.reproducers:
+        try:
+            Path(saved).parent.mkdir(parents=True, exist_ok=True)
+            save_reproducers(
+                saved, [r for r in report.reproducers.values() if isinstance(r, Reproducer)]
+            )
+        except OSError as err:
+            print(
+                f"marlspec check: cannot write {saved}: {err.strerror or err} (the report "
+                "was written; the reproducers are in it)",
+                file=sys.stderr,
+            )
+            return ExitCode.USAGE
     if not quiet:
-        render_check_details(report, console, saved=args.save_repro)
+        render_check_details(report, console, saved=saved)
     return code
 
 

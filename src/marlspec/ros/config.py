@@ -9,6 +9,8 @@ file read by :func:`load_config` (``docs/ros2.md`` has an example).
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import tomllib
 import types
 import typing
@@ -17,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from .kinematics import MAX_ANGULAR, MAX_LINEAR, ROBOT_RADIUS
+from .kinematics import MAX_ANGULAR, MAX_LINEAR, ROBOT_RADIUS, placement_capacity
 
 __all__ = [
     "DEFAULT_ACTIONS",
@@ -40,6 +42,13 @@ DEFAULT_ACTIONS: tuple[tuple[float, float], ...] = (
 )
 """Discrete action ``i`` commands ``(linear m/s, angular rad/s)``: stop, forward, arc left, arc
 right, back up."""
+
+_NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+"""A ROS 2 node name, or a topic name token (no leading digit, no ``/``, ``~`` or space)."""
+_MAX_COMMIT_RATE = 10_000.0
+"""Commits per second the sim can be asked for (far past what it keeps up with)."""
+_MIN_PERIOD = 1e-4
+"""Sim seconds per commit, at least (commits are read back from nanosecond stamps)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,6 +156,11 @@ class ConnectorConfig:
         for name in ("step_timeout", "reset_timeout", "connect_timeout", "commit_period"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not _NAME_TOKEN.fullmatch(self.node_name):
+            raise ValueError(
+                "node_name must be a valid ROS node name (a letter or '_', then letters, digits "
+                f"or '_'), got {self.node_name!r}"
+            )
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ValueError(f"domain_id must be in 0..232, got {self.domain_id}")
 
@@ -172,6 +186,19 @@ class SimFaults:
     die_at: int | None = None
     """Exit the process (status 3) when this commit is reached."""
 
+    def check(self, robots: tuple[str, ...]) -> None:
+        """Raise ``ValueError`` unless every fault names one of ``robots`` and a commit >= 0."""
+        unknown = [r for r in self.silent if r not in robots]
+        if unknown:
+            raise ValueError(
+                f"silent robot(s) {', '.join(unknown)} not in the sim; its robots: "
+                f"{', '.join(robots)}"
+            )
+        for name in ("backwards_at", "stall_at", "die_at"):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise ValueError(f"{name} must be a commit index >= 0, got {value}")
+
 
 @dataclass(frozen=True, slots=True)
 class SimConfig:
@@ -195,12 +222,43 @@ class SimConfig:
     faults: SimFaults = field(default_factory=SimFaults)
 
     def __post_init__(self) -> None:
-        if self.robots < 1:
-            raise ValueError(f"robots must be >= 1, got {self.robots}")
-        if self.rate < 0 or self.latency < 0 or self.jitter < 0:
-            raise ValueError("rate, latency and jitter must be >= 0")
-        if self.dt is not None and not self.dt > 0:
-            raise ValueError(f"dt must be positive, got {self.dt}")
+        if isinstance(self.robots, bool) or not isinstance(self.robots, int) or self.robots < 1:
+            raise ValueError(f"robots must be an int >= 1, got {self.robots!r}")
+        for name in ("rate", "latency", "jitter", "arena_size"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.dt is not None and not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a positive finite number, got {self.dt}")
+        if self.rate > _MAX_COMMIT_RATE:
+            raise ValueError(
+                f"rate must be at most {_MAX_COMMIT_RATE:g} commits per second, got {self.rate}"
+            )
+        if not self.period >= _MIN_PERIOD:
+            raise ValueError(
+                f"dt (sim seconds per commit) must be at least {_MIN_PERIOD:g}, got {self.period}"
+            )
+        if self.seed is not None and self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if not _NAME_TOKEN.fullmatch(self.prefix):
+            raise ValueError(
+                f"prefix must start a valid ROS name (a letter or '_', then letters, digits or "
+                f"'_'), since robot names such as {self.prefix}0 are topic names; got "
+                f"{self.prefix!r}"
+            )
+        if not _NAME_TOKEN.fullmatch(self.node_name):
+            raise ValueError(
+                "node_name must be a valid ROS node name (a letter or '_', then letters, digits "
+                f"or '_'), got {self.node_name!r}"
+            )
+        capacity = placement_capacity(self.arena_size)
+        if capacity < self.robots:
+            raise ValueError(
+                f"an arena of {self.arena_size:g} m holds at most {capacity} robot(s) (each "
+                f"{2 * ROBOT_RADIUS + 0.2:g} m apart, away from the walls); "
+                f"got {self.robots}"
+            )
+        self.faults.check(self.robot_names)
 
     @property
     def robot_names(self) -> tuple[str, ...]:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MAX_ANGULAR", "MAX_LINEAR", "ROBOT_RADIUS", "Arena", "Pose"]
+__all__ = ["MAX_ANGULAR", "MAX_LINEAR", "ROBOT_RADIUS", "Arena", "Pose", "placement_capacity"]
 
 MAX_LINEAR = 0.22
 """TurtleBot3 Burger top speed, m/s."""
@@ -33,6 +33,25 @@ class Pose:
     yaw: float
     v: float
     w: float
+
+
+_PLACEMENT_DRAWS = 1000
+"""Random draws per robot before a reset falls back to grid points."""
+
+
+def _grid(low: float, high: float, spacing: float) -> list[np.ndarray]:
+    if high < low:
+        return []
+    ticks = np.arange(int((high - low) // spacing) + 1) * spacing + low
+    return [np.array([x, y]) for x in ticks for y in ticks]
+
+
+def placement_capacity(size: float, radius: float = ROBOT_RADIUS) -> int:
+    """How many robots a reset can place in an arena of side ``size`` (0 if none fits)."""
+    if not size > 4 * radius:
+        return 0
+    limit = size / 2 - radius
+    return len(_grid(-limit + 0.1, limit - 0.1, 2 * radius + 0.2))
 
 
 class Arena:
@@ -86,14 +105,25 @@ class Arena:
         return np.array([self._v, self._w], dtype=np.float64).T.copy()
 
     def reset(self, rng: np.random.Generator) -> None:
-        """Place the robots at random, at least ``2 radius + 0.2`` m apart, standing still."""
+        """Place the robots at random, at least ``2 radius + 0.2`` m apart, standing still.
+
+        Should random draws not find room (a crowded arena), the robots take shuffled points of
+        a grid with that spacing instead, so a reset always ends.
+        """
         low, high = -self.limit + 0.1, self.limit - 0.1
         spacing = 2 * self.radius + 0.2
         placed: list[np.ndarray] = []
-        while len(placed) < self.n:
+        for _ in range(_PLACEMENT_DRAWS * self.n):
+            if len(placed) == self.n:
+                break
             candidate = rng.uniform(low, high, size=2)
             if all(np.hypot(*(candidate - p)) >= spacing for p in placed):
                 placed.append(candidate)
+        if len(placed) < self.n:
+            grid = _grid(low, high, spacing)
+            if len(grid) < self.n:
+                raise ValueError(f"an arena of {self.size:g} m has no room for {self.n} robots")
+            placed = [grid[i] for i in rng.permutation(len(grid))[: self.n]]
         self.xy = np.array(placed)
         self.yaw = rng.uniform(-math.pi, math.pi, size=self.n)
         self._v = [0.0] * self.n
