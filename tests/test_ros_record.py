@@ -189,3 +189,29 @@ def test_a_mapping_needs_commands_that_carry_their_target():
                 command_fields=CommandFields(stamp="", linear="linear.x", angular="angular.z"),
             )
         )
+
+
+def test_a_run_whose_sim_died_replays_without_commits_going_back(tmp_path, domain):
+    """After a step timeout the trainer rebuilds the env, which cannot connect to the dead sim;
+    neither env's closing stop command may be stamped below the commands sent before it."""
+    from marlspec.ros import SimFaults
+
+    sim = SimConfig(robots=3, rate=0, faults=SimFaults(die_at=5))
+    path = tmp_path / "run"
+    with running_sim(sim, domain):
+        config = sim.connector(
+            domain_id=domain,
+            step_timeout=0.5,
+            connect_timeout=1.0,
+            task=TaskConfig(arena_size=sim.arena_size, max_steps=50),
+        )
+        recorder = BagRecorder(path, storage="mcap")
+        with Trainer(
+            lambda: Ros2ParallelEnv(config, raw_sink=recorder), RandomAgent(1), [recorder]
+        ) as trainer:
+            summary = trainer.run(2, seed=0, raise_on_failure=False)
+    assert "CommitTimeout" in [type(info.error).__name__ for info in summary.exceptions]
+    mapping = tmp_path / "connector.toml"
+    mapping.write_text(replay_mapping(config), encoding="utf-8")
+    assert [f.clause for f in replay_bag(path, mapping).findings] == []
+    assert [f.clause for f in replay_bag(path).findings] == []

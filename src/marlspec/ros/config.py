@@ -222,8 +222,10 @@ class SimConfig:
     faults: SimFaults = field(default_factory=SimFaults)
 
     def __post_init__(self) -> None:
-        if isinstance(self.robots, bool) or not isinstance(self.robots, int) or self.robots < 1:
-            raise ValueError(f"robots must be an int >= 1, got {self.robots!r}")
+        if isinstance(self.robots, bool) or not isinstance(self.robots, int):
+            raise ValueError(f"robots must be an int, got {self.robots!r}")
+        if self.robots < 1:
+            raise ValueError(f"robots must be >= 1, got {self.robots}")
         for name in ("rate", "latency", "jitter", "arena_size"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):

@@ -82,6 +82,8 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self._observed: dict[AgentId, int] = {}
         self._steps = 0
         self._was_reset = False
+        self._sent = -1
+        """The highest target commit this env has commanded (``-1``: none yet)."""
         self._milestone = CommitMilestone(-1)
         self._age = ActionAge()
         self._bridge: Any = None
@@ -195,6 +197,7 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         for agent in active:
             commands[agent] = self._task.command(actions[agent])
         target = self._board.arm_next()
+        self._sent = max(self._sent, target)
         bridge.publish(commands, target)
         samples = self._board.wait(
             active,
@@ -226,7 +229,8 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self._milestone = CommitMilestone(target, {a: samples[a].commit for a in active})
         self.agents = [a for a in active if not (terminations[a] or truncations[a])]
         if not self.agents:  # the episode is over: stop every robot
-            bridge.publish(dict.fromkeys(self.possible_agents, _STOP), self._board.arm_next())
+            self._sent = max(self._sent, self._board.arm_next())
+            bridge.publish(dict.fromkeys(self.possible_agents, _STOP), self._sent)
         return (
             outcome.observations,
             outcome.rewards,
@@ -252,10 +256,14 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self._board.fail(RuntimeError("the env was closed while waiting for a commit"))
         try:
             if bridge is not None:
-                with contextlib.suppress(Exception):  # the graph is gone: nothing to stop
-                    bridge.publish(
-                        dict.fromkeys(self.possible_agents, _STOP), self._board.arm_next()
-                    )
+                # Stop the robots this env commanded, stamped no lower than its last command
+                # (after a reset that saw no commit the newest is -1 again), so a recording
+                # of the run never goes back in commits (BAG-5). An env that never commanded
+                # anything (one that could not even connect, say) has nothing to stop.
+                if self._sent >= 0:
+                    with contextlib.suppress(Exception):  # the graph is gone: nothing to stop
+                        stop_at = max(self._board.arm_next(), self._sent)
+                        bridge.publish(dict.fromkeys(self.possible_agents, _STOP), stop_at)
                 bridge.close()
         finally:
             try:
