@@ -254,3 +254,51 @@ def test_a_flooding_env_is_kept_to_a_bounded_tail_that_still_shows_its_last_line
     assert "flood done; captured on disk:" in message
     on_disk = int(message.split("captured on disk: ")[1].split()[0])
     assert on_disk < 1024 * 1024
+
+
+def descendants(root: int) -> dict[int, str]:
+    """Every live process below ``root``, with its command line."""
+    parents: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            parents[int(entry)] = int(stat.rsplit(") ", 1)[1].split()[1])
+    found: dict[int, str] = {}
+    frontier = [root]
+    while frontier:
+        parent = frontier.pop()
+        for pid, ppid in parents.items():
+            if ppid == parent and pid not in found:
+                try:
+                    found[pid] = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+                except OSError:
+                    continue
+                frontier.append(pid)
+    return {pid: cmd.decode(errors="replace") for pid, cmd in found.items()}
+
+
+def test_ctrl_c_during_demo_ros_stops_it_and_its_sim(tmp_path, domain):
+    proc = start(tmp_path, "demo-ros", "--episodes", "1", "--csv", str(tmp_path / "age.csv"))
+    try:
+        below: dict[int, str] = {}
+
+        def sim_started() -> bool:
+            below.update(descendants(proc.pid))
+            return any("marlspec.ros.sim" in cmd for cmd in below.values())
+
+        wait_for(lambda: sim_started() or proc.poll() is not None, bound=60)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert lines[-1] == "marlspec demo-ros: interrupted"
+    assert "Traceback" not in err
+    assert_all_gone(list(below))
