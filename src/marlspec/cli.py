@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from marlspec.conformance.child import stop_all
 from marlspec.conformance.render import render_report, stderr_console
 from marlspec.conformance.report import Report
 from marlspec.conformance.traces import check_trace
@@ -385,8 +386,6 @@ class _Stop:
             signal.signal(signum, handler)
 
     def _handle(self, signum: int, _frame: object) -> None:
-        from marlspec.conformance.child import stop_all
-
         stop_all()
         if self.signum is not None:
             return  # a second signal while unwinding: the children are dead again, go on
@@ -397,8 +396,6 @@ class _Stop:
         raise KeyboardInterrupt
 
     def _force_exit(self) -> None:
-        from marlspec.conformance.child import stop_all
-
         stop_all()
         os._exit(self.announce())
 
