@@ -139,11 +139,15 @@ def test_a_line_at_the_bound_is_still_read(tmp_path: Path) -> None:
 # -- a huge trace with one repeated bug -------------------------------------------------------
 
 MEASURE = """
-import resource, sys
+import sys
+from pathlib import Path
 from marlspec.cli import main
 code = main(sys.argv[1:])
-print(code, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+hwm = [l for l in Path("/proc/self/status").read_text().splitlines() if l.startswith("VmHWM:")]
+print(code, hwm[0].split()[1])
 """
+"""Peak RSS from ``VmHWM`` (this process image only): ``ru_maxrss`` also counts the parent's
+memory at the fork before ``exec``, so under a big pytest process it read 375 MB for a 48 MB run."""
 
 
 def write_repeated_bug(path: Path, steps: int) -> None:
