@@ -335,13 +335,9 @@ def _check_trace(args: argparse.Namespace) -> int:
     try:
         report = check_trace(args.file)
     except TraceFormatError as err:
-        print(f"marlspec check-trace: {args.file}: {err}", file=sys.stderr)
-        return ExitCode.USAGE
+        raise LoadError(f"{args.file}: {err}") from err
     except OSError as err:
-        print(
-            f"marlspec check-trace: cannot read {args.file}: {err.strerror or err}", file=sys.stderr
-        )
-        return ExitCode.USAGE
+        raise LoadError(f"cannot read {args.file}: {err.strerror or err}") from err
     return _emit(report, args.json, args.junit)
 
 
@@ -417,6 +413,22 @@ class _Stop:
         return 128 + signum
 
 
+def _no_stale_reports(args: argparse.Namespace, message: str) -> None:
+    """After a load error (exit 2) no report file may still say what an earlier run found: the
+    JSON report file is removed and the JUnit file holds one test case in error."""
+    json_path, junit_path = getattr(args, "json", None), getattr(args, "junit", None)
+    with contextlib.suppress(OSError):
+        if json_path and json_path != "-":
+            Path(json_path).unlink(missing_ok=True)
+        if junit_path:
+            from marlspec.conformance.junit import load_error_junit
+
+            target = next(
+                (str(v) for k in ("target", "agent", "file") if (v := getattr(args, k, None))), ""
+            )
+            Path(junit_path).write_text(load_error_junit(target, message), encoding="utf-8")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the exit code (``128 + N`` after signal N: 130 for Ctrl-C)."""
     args = _parser().parse_args(argv)
@@ -429,6 +441,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if stop.signum is not None:
                 return stop.announce()
             print(f"marlspec {args.command}: {err}", file=sys.stderr)
+            _no_stale_reports(args, str(err))
             return ExitCode.USAGE
         except Exception as err:
             if stop.signum is not None:  # the interrupt, swallowed on the way, broke something

@@ -16,7 +16,7 @@ from marlspec.spec.clauses import CLAUSES
 
 from .report import CheckStatus, Report
 
-__all__ = ["to_junit"]
+__all__ = ["load_error_junit", "to_junit"]
 
 _NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 
@@ -80,5 +80,29 @@ def to_junit(report: Report, *, suite: str = "marlspec") -> str:
             ET.SubElement(case, "skipped", message=_xml(check.detail))
         elif lines:  # a SHOULD finding on a passing clause: keep it visible
             ET.SubElement(case, "system-out").text = _xml("\n".join(lines))
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"
+
+
+def load_error_junit(target: str, message: str, *, suite: str = "marlspec") -> str:
+    """A JUnit document for a check that could not run (exit 2): one test case in error.
+
+    Written in place of the report, so a CI job that reads ``--junit`` sees an error, never a
+    file a previous run left there.
+    """
+    root = ET.Element("testsuites", name=suite, tests="1", failures="0", errors="1", skipped="0")
+    suite_el = ET.SubElement(
+        root,
+        "testsuite",
+        name=_xml(f"{suite}: {target}"),
+        tests="1",
+        failures="0",
+        errors="1",
+        skipped="0",
+        time="0",
+    )
+    case = ET.SubElement(suite_el, "testcase", classname="marlspec", name="load", time="0")
+    error = ET.SubElement(case, "error", type="LoadError", message=_xml(message))
+    error.text = _xml(message)
     ET.indent(root)
     return ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"
