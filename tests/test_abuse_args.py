@@ -4,27 +4,18 @@ traceback) before any work starts, and a side file that cannot be written loses 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from cli_run import marlspec as run_cli
 
 ROOT = Path(__file__).resolve().parent.parent
 REFERENCE = f"{ROOT / 'conformance' / 'envs' / 'reference.py'}:ReferenceEnv"
 
 
 def marlspec(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "marlspec", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        check=False,
-        timeout=120,
-        env={**os.environ, "NO_COLOR": "1"},
-    )
+    return run_cli(*args, cwd=cwd, no_color=True)
 
 
 BAD = [

@@ -11,27 +11,17 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import textwrap
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from cli_run import marlspec
 
 GRID = "marlspec.envs.references:MaskedGrid"
 
 ENV_HEADER = "import os, sys\nfrom marlspec.envs.references import MaskedGrid\n\n"
 AGENT_HEADER = "import os, sys\n\n"
-
-
-def marlspec(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "marlspec", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        check=False,
-        timeout=120,
-    )
 
 
 def write(tmp_path: Path, name: str, text: str) -> str:
@@ -176,7 +166,8 @@ def test_check_loads_the_env_target_only_in_the_child(tmp_path, case):
         "check", target, "--timeout", "1", "--json", "-", "--junit", str(junit), cwd=tmp_path
     )
     assert_load_error(out, target, HOSTILE_IMPORTS[case][1])
-    assert not junit.exists()  # no report for a load error, and never a green one
+    root = ET.parse(junit).getroot()  # no verdict for a load error, and never a green one
+    assert (root.attrib["errors"], root.attrib["failures"]) == ("1", "0")
 
 
 @pytest.mark.parametrize("case", ["exit_0", "segfault", "hang"])

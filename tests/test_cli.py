@@ -8,18 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from cli_run import marlspec
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def marlspec(*args, cwd=None):
-    return subprocess.run(
-        [sys.executable, "-m", "marlspec", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        check=False,
-        timeout=120,
-    )
 
 
 def test_demo_prints_a_passing_verdict_and_writes_a_checkable_trace(tmp_path):
