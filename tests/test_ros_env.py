@@ -224,9 +224,12 @@ def test_an_external_style_graph_with_no_reset_service_steps_by_commits(domain):
         command_qos=marlspec.ros.QosConfig(durability="volatile"),
         executor="single",
     ) as env:
+        before = env.newest_commit
         observations, _ = env.reset(seed=0)
         assert set(observations) == {"robot_0", "robot_1"}
-        assert env.marlspec_extras()[0].target == -1
+        reset = env.marlspec_extras()[0]  # no reset: a fresh message past the newest seen
+        assert reset.target > before
+        assert min(reset.observed.values()) >= reset.target
         while env.agents:
             env.step(dict.fromkeys(env.agents, 1))
             milestone = env.marlspec_extras()[0]

@@ -114,7 +114,9 @@ def test_a_dying_sim_is_reported_at_once_not_at_the_timeout():
 def test_reset_waits_bounded_for_a_robot_that_never_reports(domain):
     sim = SimConfig(robots=3, rate=0, faults=SimFaults(silent=("robot_2",)))
     with running_sim(sim, domain):
-        env = Ros2ParallelEnv(sim.connector(domain_id=domain, reset_timeout=1.0))
+        # built without waiting for data (that wait fails the build: test_ros_gazebo.py)
+        config = sim.connector(domain_id=domain, reset_timeout=1.0, await_observations=False)
+        env = Ros2ParallelEnv(config)
         try:
             with timed(3.0), pytest.raises(CommitTimeout) as caught:
                 env.reset(seed=0)

@@ -59,6 +59,8 @@ class CommitBoard:
         self._failure: BaseException | None = None
         self._progress = time.monotonic()
         self._received = self._stale = self._before_reset = self._resends = 0
+        self._restart: dict[AgentId, int] | None = None
+        self._above_restart = 0
 
     # -- executor thread -----------------------------------------------------------------
 
@@ -69,6 +71,15 @@ class CommitBoard:
             if self._floor is not None and sample.commit < self._floor:
                 self._before_reset += 1
                 return
+            restart = self._restart
+            if restart is not None and agent in restart:
+                baseline = restart[agent]
+                # below the baseline (or at it, for a baseline of 0): the clock went back
+                if sample.commit >= baseline and not sample.commit == baseline == 0:
+                    self._before_reset += 1
+                    self._above_restart += 1
+                    return
+                del restart[agent]  # from here on, every message is after the reset
             last = self._latest.get(agent)
             if last is not None and sample.commit < last.commit:
                 if self._violation is None:
@@ -83,7 +94,9 @@ class CommitBoard:
                 self._cond.notify_all()
                 return
             self._latest[agent] = sample
-            self._newest = max(self._newest, sample.commit)
+            if sample.commit > self._newest or last is None:  # wakes wait_newest, wait_seen
+                self._newest = max(self._newest, sample.commit)
+                self._cond.notify_all()
             target = self._target
             if target is not None:
                 if sample.commit >= target:
@@ -113,6 +126,7 @@ class CommitBoard:
         """
         with self._cond:
             self._violation = None
+            self._restart = None
             self._floor = floor
             if floor is None:
                 self._latest = {}
@@ -123,6 +137,78 @@ class CommitBoard:
                 self._newest = max((s.commit for s in self._latest.values()), default=-1)
                 target = floor
             self._arm(target)
+
+    def epoch_fresh(self, settle: int) -> int:
+        """Start an episode at ``settle`` commits past the newest one seen; return that floor.
+
+        For a reset whose commit nobody says and whose clock runs on (``reset_protocol =
+        "fresh"``): called when the reset service answered.
+        """
+        with self._cond:
+            floor = self._newest + settle
+        self.epoch(floor)
+        return floor
+
+    def epoch_restart(self) -> None:
+        """Start an episode whose clock restarts (``reset_protocol = "stamps_back"``).
+
+        Call it before the reset request is sent. Each agent's messages arrive in order, and a
+        late one from before the reset has a commit at or above the newest one received now
+        (the baseline; several messages may share a commit); the sim's restarted clock stamps
+        its messages from 0. So messages at or above the baseline are dropped until the first
+        one below it, and from then on everything is of the new episode. A baseline of 0 (a
+        reset within the first commit of an episode) cannot tell the two apart: a message of
+        commit 0 is then taken.
+
+        Raises:
+            RuntimeError: for an agent with no message yet (the connector waits for one of
+                every robot when it is built).
+        """
+        with self._cond:
+            unseen = [a for a in self.agents if a not in self._latest]
+            if unseen:
+                raise RuntimeError(
+                    f"a stamps_back reset needs a message of every robot first; none yet from "
+                    f"{', '.join(unseen)}"
+                )
+            self._violation = None
+            self._floor = None
+            self._restart = {a: s.commit for a, s in self._latest.items()}
+            self._above_restart = 0
+            self._latest = {}
+            self._newest = -1
+            self._arm(-1)
+
+    def restart_note(self) -> str:
+        """Why a ``stamps_back`` reset is still waiting (``""``: it is not)."""
+        with self._cond:
+            if not self._restart or not self._above_restart:
+                return ""
+            waiting = ", ".join(f"{a} (below {c})" for a, c in sorted(self._restart.items()))
+            return (
+                f"{self._above_restart} messages after the reset request were stamped at or above "
+                f"each robot's newest commit before it and dropped; still waiting for the "
+                f"clock to go back for {waiting}: if this graph's reset keeps its clock "
+                'running, use reset_protocol = "fresh"'
+            )
+
+    def wait_seen(
+        self, agents: Iterable[AgentId], timeout: float, poll: Callable[[], None] | None = None
+    ) -> list[AgentId]:
+        """Wait until every agent has a message in this epoch; the ones still without one."""
+        wanted = tuple(agents)
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._cond:
+                missing = [a for a in wanted if a not in self._latest]
+                now = time.monotonic()
+                if self._failure is not None:
+                    raise self._failure
+                if not missing or now >= deadline:
+                    return missing
+                self._cond.wait(min(_SLICE, deadline - now))
+            if poll is not None:
+                poll()
 
     def arm_next(self) -> int:
         """Arm the next step's target: one more than the newest commit seen; return it."""

@@ -36,6 +36,7 @@ from .commit import CommitCodec
 from .config import ConnectorConfig
 from .errors import CommitTimeout, RosGraphError
 from .graph import GraphInspector
+from .sources import ArrivalCounter, ClockTracker, build_request, commit_reader
 from .task import Sample
 
 if TYPE_CHECKING:
@@ -109,7 +110,9 @@ class Bridge:
         self.codec = CommitCodec.from_seconds(config.commit_period)
         self._observation_type = load_interface(config.observation_type)
         self._command_type = load_interface(config.command_type)
-        self._reset_type = load_interface(config.reset_type) if config.reset_type else None
+        self._prepare_requests()
+        self.clock = ClockTracker() if config.commit_source == "clock" else None
+        self.arrivals = ArrivalCounter() if config.commit_source == "arrival" else None
         self._stop = threading.Event()
         self._closed = False
         self._lock = threading.Lock()
@@ -149,12 +152,7 @@ class Bridge:
                 robot: self.node.create_publisher(self._command_type, topic, self._cmd_qos)
                 for robot, topic in self.command_topics.items()
             }
-            self._reset_client = (
-                self.node.create_client(self._reset_type, config.reset_service)
-                if self._reset_type is not None
-                else None
-            )
-            self._seed_client, self._seed_name = self._seed_parameter_client()
+            self._create_clients()
             self._executor: Any
             if config.executor == "events":
                 self._executor = events_executor(self._context)
@@ -174,6 +172,46 @@ class Bridge:
         self._thread = threading.Thread(target=self._spin, name="marlspec-ros-spin", daemon=True)
         self._thread.start()
         _open_bridges.add(self)
+
+    def _prepare_requests(self) -> None:
+        """The service types and requests the configuration names (checked field by field)."""
+        config = self.config
+        self._reset_type = load_interface(config.reset_type) if config.reset_type else None
+        self._reset_request = (
+            build_request(self._reset_type, config.reset_request, "reset_request")
+            if self._reset_type is not None
+            else None
+        )
+        self._calls = {
+            name: (call, load_interface(call.type))
+            for name, call in (("pause", config.pause), ("unpause", config.unpause))
+            if call.service
+        }
+        self._call_requests = {
+            name: build_request(kind, call.request, f"{name}.request")
+            for name, (call, kind) in self._calls.items()
+        }
+
+    def _create_clients(self) -> None:
+        """Service clients, the seed parameter client and the clock subscription."""
+        config = self.config
+        self._reset_client = (
+            self.node.create_client(self._reset_type, config.reset_service)
+            if self._reset_type is not None
+            else None
+        )
+        self._seed_client, self._seed_name = self._seed_parameter_client()
+        self._call_clients = {
+            name: self.node.create_client(kind, call.service)
+            for name, (call, kind) in self._calls.items()
+        }
+        if self.clock is not None:
+            self._clock_subscription = self.node.create_subscription(
+                load_interface("rosgraph_msgs/msg/Clock"),
+                config.clock_topic,
+                self.clock.on_clock,
+                qos_profile("best_effort", "volatile", 10),  # matches any writer
+            )
 
     def _seed_parameter_client(self) -> tuple[Any, str]:
         """The parameter client and parameter name the seed goes to (``None``: not sent)."""
@@ -202,20 +240,20 @@ class Bridge:
 
     def _reader(self, robot: AgentId, topic: str) -> Callable[[Any], None]:
         fields = self.config.observation_fields
-        stamp_of, x_of, y_of = attrgetter(fields.stamp), attrgetter(fields.x), attrgetter(fields.y)
+        x_of, y_of = attrgetter(fields.x), attrgetter(fields.y)
         q_of, v_of, w_of = (
             attrgetter(fields.orientation),
             attrgetter(fields.linear),
             attrgetter(fields.angular),
         )
-        commit_of, offer = self.codec.commit, self.board.offer
+        commit_of = commit_reader(self.config, self.codec, robot, self.clock, self.arrivals)
+        offer = self.board.offer
 
         def on_observation(message: Any) -> None:
-            stamp = stamp_of(message)
             offer(
                 robot,
                 Sample(
-                    commit_of(stamp.sec, stamp.nanosec),
+                    commit_of(message),
                     float(x_of(message)),
                     float(y_of(message)),
                     _yaw(q_of(message)),
@@ -350,9 +388,9 @@ class Bridge:
                         )
                     ]
                 )
-        if self._reset_client is None or self._reset_type is None:
+        if self._reset_client is None or self._reset_request is None:
             return None
-        answer = self._call(self._reset_client, self._reset_type.Request(), deadline)
+        answer = self._call(self._reset_client, self._reset_request, deadline)
         if answer is None:
             raise CommitTimeout(
                 "reset",
@@ -377,6 +415,33 @@ class Bridge:
                 return int(value)
         return None
 
+    def call(self, name: str, timeout: float) -> Any:
+        """Call the configured ``pause`` or ``unpause`` service; its answer.
+
+        Raises:
+            ValueError: when that service is not configured.
+            CommitTimeout: when it does not answer within ``timeout``.
+            RosGraphError: when it answers ``success = False``.
+        """
+        if name not in self._call_clients:
+            raise ValueError(f"no {name} service is configured ([{name}] service and type)")
+        service = self._calls[name][0].service
+        answer = self._call(
+            self._call_clients[name], self._call_requests[name], time.monotonic() + timeout
+        )
+        if answer is None:
+            raise CommitTimeout(name, timeout, None, {}, f"the service {service} did not answer")
+        if getattr(answer, "success", True) is False:
+            raise RosGraphError(
+                [
+                    Finding(
+                        "ROS-4",
+                        f"{service} answered success = false: {getattr(answer, 'message', '')!r}",
+                    )
+                ]
+            )
+        return answer
+
     # -- the graph -----------------------------------------------------------------------
 
     def await_graph(self, timeout: float, poll: Callable[[], None] | None = None) -> None:
@@ -395,6 +460,7 @@ class Bridge:
             {
                 self.config.reset_service: self._reset_client,
                 self.config.seed_parameter: self._seed_client,
+                **{self._calls[n][0].service: c for n, c in self._call_clients.items()},
             },
         )
         inspector.await_graph(timeout, self._stop, poll)

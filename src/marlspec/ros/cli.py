@@ -31,6 +31,14 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="seed of the first placement")
     parser.add_argument("--prefix", default="robot_", help="robot name prefix (robot_0, ...)")
     parser.add_argument("--node-name", default="marlspec_sim", help="node (and service) name")
+    parser.add_argument(
+        "--style",
+        choices=("marlspec", "gazebo"),
+        default="marlspec",
+        help="topic layout: marlspec (commit-stamped TwistStamped, Trigger reset) or gazebo "
+        "(ros_gz bridge: /model/<robot>/cmd_vel Twist, /model/<robot>/odometry on sim time, "
+        "/clock, Empty /reset_simulation restarting sim time at 0)",
+    )
     faults = parser.add_argument_group("fault injection (tests, demonstrations)")
     faults.add_argument("--silent", action="append", default=[], metavar="ROBOT")
     faults.add_argument("--backwards-at", type=int, default=None, metavar="COMMIT")
@@ -56,6 +64,7 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
         seed=args.seed,
         prefix=args.prefix,
         node_name=args.node_name,
+        style=args.style,
         faults=SimFaults(
             silent=tuple(args.silent),
             backwards_at=args.backwards_at,

@@ -25,11 +25,21 @@ __all__ = [
     "ConnectorConfig",
     "ObservationFields",
     "QosConfig",
+    "RequestFields",
+    "ServiceCall",
     "SimConfig",
     "SimFaults",
     "TaskConfig",
     "load_config",
 ]
+
+RequestFields = tuple[tuple[str, bool | int | float | str], ...]
+"""Fields of a service request as ``(attribute path, value)`` pairs, such as
+``(("reset.all", True),)``; a TOML table (``[reset_request]`` with ``reset.all = true``) or a
+mapping is accepted and flattened to this form."""
+
+_COMMIT_SOURCES = ("stamp", "clock", "field", "arrival")
+_RESET_PROTOCOLS = ("reply", "stamps_back", "fresh")
 
 DEFAULT_ACTIONS: tuple[tuple[float, float], ...] = (
     (0.0, 0.0),
@@ -74,6 +84,52 @@ class CommandFields:
     """Where the target commit goes (as ``target * commit_period``); empty for ``Twist``."""
     linear: str = "twist.linear.x"
     angular: str = "twist.angular.z"
+
+
+def _flatten(value: Any, where: str) -> RequestFields:
+    """``{"reset": {"all": True}}`` or ``{"reset.all": True}`` as ``(("reset.all", True),)``."""
+    if isinstance(value, Mapping):
+        pairs: list[tuple[str, bool | int | float | str]] = []
+        for key, item in value.items():
+            if not isinstance(key, str) or not key:
+                raise ValueError(f"{where}: field names must be non-empty strings, got {key!r}")
+            if isinstance(item, Mapping):
+                pairs += [(f"{key}.{k}", v) for k, v in _flatten(item, f"{where}.{key}")]
+            else:
+                pairs += _flatten(((key, item),), where)
+        return tuple(pairs)
+    if not isinstance(value, tuple | list):
+        raise ValueError(f"{where} must be a table of request fields, got {value!r}")
+    out: list[tuple[str, bool | int | float | str]] = []
+    for pair in value:
+        if not (isinstance(pair, tuple | list) and len(pair) == 2 and isinstance(pair[0], str)):
+            raise ValueError(f"{where} must hold (field, value) pairs, got {pair!r}")
+        path, item = pair
+        if not isinstance(item, bool | int | float | str):
+            raise ValueError(
+                f"{where}.{path} must be a boolean, integer, float or string, got {item!r}"
+            )
+        out.append((path, item))
+    return tuple(out)
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceCall:
+    """A service the connector calls, with the request fields it sets (``""``: none)."""
+
+    service: str = ""
+    type: str = ""
+    """A service type such as ``std_srvs/srv/SetBool`` (any installed ``pkg/srv/Type``)."""
+    request: RequestFields = ()
+    """Request fields by attribute path, such as ``(("data", True),)``."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "request", _flatten(self.request, "request"))
+        if bool(self.service) != bool(self.type):
+            raise ValueError(
+                f"a service call needs both a service and a type, got {self.service!r} and "
+                f"{self.type!r}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,6 +183,32 @@ class ConnectorConfig:
     ``""`` for no reset service (reset then waits for a fresh observation of every robot)."""
     seed_parameter: str = "/marlspec_sim:seed"
     """``node:parameter`` set to the reset seed before each reset (``""``: seeds not sent)."""
+    reset_request: RequestFields = ()
+    """Fields set in the reset request (``reset.all = true`` for a world-control service)."""
+    reset_protocol: Literal["reply", "stamps_back", "fresh"] = "reply"
+    """How a reset is known to have taken effect (``docs/ros2.md``, "Reset protocols"):
+    ``reply``: the answer says ``commit=K`` (a ``Trigger``), older commits are dropped (without
+    it, ``fresh``); ``stamps_back``: the sim restarts its clock, and each robot's first message
+    stamped at or below its newest commit before the reset is the first after it; ``fresh``:
+    each robot's first message ``reset_settle`` commits past the newest seen at the answer."""
+    reset_settle: int = 1
+    """``fresh`` resets: how many commits past the newest one seen at the answer to wait."""
+    pause: ServiceCall = field(default_factory=ServiceCall)
+    """Called by ``env.pause()`` (``[pause]`` with ``service``, ``type``, ``request``)."""
+    unpause: ServiceCall = field(default_factory=ServiceCall)
+    """Called by ``env.unpause()``."""
+    commit_source: Literal["stamp", "clock", "field", "arrival"] = "stamp"
+    """Where a message's commit comes from (``docs/ros2.md``, "Commit sources"): ``stamp``:
+    ``floor(observation_fields.stamp / commit_period)``; ``clock``: the newest ``clock_topic``
+    time received before the message, over ``commit_period``; ``field``: the integer at
+    ``commit_field``; ``arrival``: the count of the robot's messages received since the reset."""
+    commit_field: str = ""
+    """``commit_source = "field"``: the attribute path of an integer commit counter."""
+    clock_topic: str = "/clock"
+    """``commit_source = "clock"``: a ``rosgraph_msgs/msg/Clock`` topic."""
+    await_observations: bool = True
+    """Construction waits (``connect_timeout``) for a first message of every robot; turn off
+    only for a graph that publishes nothing until it is commanded (then no ``stamps_back``)."""
     domain_id: int | None = None
     """ROS domain of the connector's own context (``None``: the ``ROS_DOMAIN_ID`` variable)."""
     step_timeout: float = 2.0
@@ -149,6 +231,27 @@ class ConnectorConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ValueError(f"domain_id must be in 0..232, got {self.domain_id}")
+        self._check_protocols()
+
+    def _check_protocols(self) -> None:
+        object.__setattr__(self, "reset_request", _flatten(self.reset_request, "reset_request"))
+        if self.commit_source not in _COMMIT_SOURCES:
+            raise ValueError(f"commit_source must be one of {_COMMIT_SOURCES}")
+        if self.reset_protocol not in _RESET_PROTOCOLS:
+            raise ValueError(f"reset_protocol must be one of {_RESET_PROTOCOLS}")
+        if self.commit_source == "field" and not self.commit_field:
+            raise ValueError('commit_source = "field" needs commit_field (an attribute path)')
+        if self.reset_settle < 0:
+            raise ValueError(f"reset_settle must be >= 0, got {self.reset_settle}")
+        if self.reset_protocol == "stamps_back" and not self.await_observations:
+            raise ValueError(
+                'reset_protocol = "stamps_back" needs await_observations: the newest commit '
+                "of each robot before the reset is what a restarted clock goes back from"
+            )
+        if self.reset_protocol == "stamps_back" and not self.reset_type:
+            raise ValueError('reset_protocol = "stamps_back" needs a reset service (reset_type)')
+        if self.reset_protocol == "stamps_back" and self.commit_source == "arrival":
+            raise ValueError('reset_protocol = "stamps_back" cannot read arrival counts')
 
     def topic(self, template: str, robot: str) -> str:
         """A topic name for ``robot``."""
@@ -193,6 +296,10 @@ class SimConfig:
     prefix: str = "robot_"
     node_name: str = "marlspec_sim"
     faults: SimFaults = field(default_factory=SimFaults)
+    style: Literal["marlspec", "gazebo"] = "marlspec"
+    """``gazebo``: the ros_gz bridge layout (``/model/<robot>/cmd_vel`` as plain ``Twist``,
+    ``/model/<robot>/odometry`` on sim time, ``/clock``, an ``Empty`` ``/reset_simulation``
+    that restarts sim time at 0); ``examples/ros/gazebo_style.toml`` attaches to it."""
 
     def __post_init__(self) -> None:
         if self.robots < 1:
@@ -225,6 +332,7 @@ class SimConfig:
             f"--jitter-ms={self.jitter * 1e3!r}",
             f"--prefix={self.prefix}",
             f"--node-name={self.node_name}",
+            f"--style={self.style}",
         ]
         if self.seed is not None:
             args.append(f"--seed={self.seed}")
@@ -248,9 +356,27 @@ class SimConfig:
             "seed_parameter": f"/{self.node_name}:seed",
             "task": TaskConfig(arena_size=self.arena_size),
         }
+        if self.style == "gazebo":
+            values.update(GAZEBO_LAYOUT)
         values.update(changes)
         return ConnectorConfig(**values)
 
+
+GAZEBO_LAYOUT: Mapping[str, Any] = types.MappingProxyType(
+    {
+        "observation_topic": "/model/{robot}/odometry",
+        "observation_qos": QosConfig(),
+        "command_topic": "/model/{robot}/cmd_vel",
+        "command_type": "geometry_msgs/msg/Twist",
+        "command_fields": CommandFields(stamp="", linear="linear.x", angular="angular.z"),
+        "command_qos": QosConfig(),
+        "reset_service": "/reset_simulation",
+        "reset_type": "std_srvs/srv/Empty",
+        "reset_protocol": "stamps_back",
+        "seed_parameter": "",
+    }
+)
+"""The connector fields of a Gazebo-style graph (what ``examples/ros/gazebo_style.toml`` sets)."""
 
 # -- TOML ------------------------------------------------------------------------------------
 
@@ -258,6 +384,8 @@ C = TypeVar("C")
 
 
 def _convert(kind: Any, value: Any, where: str) -> Any:
+    if kind == RequestFields:
+        return _flatten(value, where)
     origin = typing.get_origin(kind)
     if dataclasses.is_dataclass(kind) and isinstance(kind, type):
         if not isinstance(value, Mapping):

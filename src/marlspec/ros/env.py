@@ -23,12 +23,13 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv
 
+from marlspec.checks.findings import Finding
 from marlspec.contracts.records import AgentId
 
 from .board import BoardStats, CommitBoard
 from .commit import ActionAge, CommitMilestone, Stability
 from .config import ConnectorConfig
-from .errors import CommitTimeout, SimExited
+from .errors import CommitTimeout, RosGraphError, SimExited
 from .process import DomainLease, SimProcess
 from .task import GoalTask, Sample
 
@@ -89,10 +90,35 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
             from .bridge import Bridge
 
             self._bridge = Bridge(self.config, self._board, raw_sink)
-            self._bridge.await_graph(self.config.connect_timeout, poll=self._sim_alive("build"))
+            self._await_first_observations(self._bridge)
         except BaseException:
             self.close()
             raise
+
+    def _await_first_observations(self, bridge: Any) -> None:
+        """The graph check, then (``await_observations``) a first message of every robot, both
+        within ``connect_timeout``: a publisher that is visible is not yet one that delivers."""
+        bound = self.config.connect_timeout
+        started = time.monotonic()
+        poll = self._sim_alive("build")
+        bridge.await_graph(bound, poll=poll)
+        if not self.config.await_observations:
+            return
+        left = max(0.0, bound - (time.monotonic() - started))
+        missing = self._board.wait_seen(self.possible_agents, left, poll)
+        if missing:
+            raise RosGraphError(
+                [
+                    Finding(
+                        "ROS-4",
+                        f"{bridge.observation_topics[a]} has a matching publisher, but no "
+                        f"message of {a!r} arrived within connect_timeout ({bound:g} s); a graph "
+                        "that publishes only when commanded needs await_observations = false",
+                        agent=a,
+                    )
+                    for a in missing
+                ]
+            )
 
     # -- spaces --------------------------------------------------------------------------
 
@@ -120,6 +146,18 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
             Whether it did. Useful to let a timer-driven sim run on between steps.
         """
         return self._board.wait_newest(commit, timeout)
+
+    def pause(self) -> None:
+        """Call the configured ``pause`` service (bounded by ``reset_timeout``).
+
+        Raises:
+            ValueError: when no pause service is configured.
+        """
+        self._open_bridge().call("pause", self.config.reset_timeout)
+
+    def unpause(self) -> None:
+        """Call the configured ``unpause`` service (bounded by ``reset_timeout``)."""
+        self._open_bridge().call("unpause", self.config.reset_timeout)
 
     @property
     def stats(self) -> BoardStats:
@@ -152,17 +190,17 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         timeout = self.config.reset_timeout
         started = time.monotonic()
         self._sim_alive("reset")()
-        commit = bridge.reset(seed, timeout)
-        self._board.epoch(commit)
+        commit = self._reset_graph(bridge, seed, timeout)
         left = max(0.0, timeout - (time.monotonic() - started))
         samples = self._board.wait(self.possible_agents, left, poll=self._sim_alive("reset"))
         if samples is None:
+            note = self._board.restart_note()
             raise CommitTimeout(
                 "reset",
                 timeout,
                 commit,
                 self._board.missing(self.possible_agents),
-                bridge.describe(),
+                note or bridge.describe(),
             )
         self.agents = list(self.possible_agents)
         self._was_reset = True
@@ -172,6 +210,25 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self._age = ActionAge.waiting(tuple(self.agents))
         observations = self._task.reset(seed, samples)
         return observations, {a: {} for a in self.agents}
+
+    def _reset_graph(self, bridge: Any, seed: int | None, timeout: float) -> int | None:
+        """Reset the graph and start the board's episode by the reset protocol; the reset's
+        commit (``None``: not known)."""
+        config, board = self.config, self._board
+        if config.reset_protocol == "stamps_back":
+            board.epoch_restart()  # before the request: the baseline is what came before it
+            bridge.reset(seed, timeout)
+            return None
+        if bridge.arrivals is not None:  # counts restart at the request: nothing is known
+            bridge.arrivals.restart()
+            board.epoch(None)
+            bridge.reset(seed, timeout)
+            return None
+        commit: int | None = bridge.reset(seed, timeout)
+        if config.reset_protocol == "reply" and commit is not None:
+            board.epoch(commit)
+            return commit
+        return board.epoch_fresh(config.reset_settle)
 
     def step(
         self, actions: Mapping[AgentId, Any]

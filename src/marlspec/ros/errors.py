@@ -63,8 +63,14 @@ class CommitTimeout(StepTimeout):
             for agent, commit in self.missing.items()
         )
         goal = "an observation" if target is None else f"an observation with commit >= {target}"
-        message = f"env.{call}() waited {timeout:g} s for {goal} from {seen}"
-        self.args = (message + (f"; {detail}" if detail else ""),)
+        if seen:
+            message = f"env.{call}() waited {timeout:g} s for {goal} from {seen}"
+            message += f"; {detail}" if detail else ""
+        else:  # no robot to blame: a service that did not answer, say
+            message = f"env.{call}() gave up after {timeout:g} s" + (
+                f": {detail}" if detail else ""
+            )
+        self.args = (message,)
 
 
 class SimExited(StepTimeout):

@@ -30,6 +30,11 @@ _HIDDEN_SERVICES = (
 )
 
 
+def _policy(value: Any) -> str:
+    """A QoS policy by its name (``transient_local``), not its number."""
+    return str(getattr(value, "name", value)).lower()
+
+
 class GraphInspector:
     """Checks the graph against the configuration, from the connector's own node.
 
@@ -72,7 +77,10 @@ class GraphInspector:
                     found.append(
                         Finding(
                             "ROS-4",
-                            f"the service for {name} is not available; " + self._services_note(),
+                            f"the service for {name} is not available ("
+                            + self._servers_of(client.srv_name)
+                            + "); "
+                            + self._services_note(),
                         )
                     )
         return found
@@ -91,8 +99,8 @@ class GraphInspector:
                     "(observation_type)"
                 )
             elif typed and not self._qos_compatible(typed):
-                offered = {str(i.qos_profile.durability).split(".")[-1] for i in typed}
-                offered |= {str(i.qos_profile.reliability).split(".")[-1] for i in typed}
+                offered = {_policy(i.qos_profile.reliability) for i in typed}
+                offered |= {_policy(i.qos_profile.durability) for i in typed}
                 qos = config.observation_qos
                 message = (
                     f"{topic} is published with QoS {sorted(offered)}, which the configured "
@@ -152,10 +160,24 @@ class GraphInspector:
             return f"topics of that type in the graph: {shown} (observation_topic?)"
         return "no topic of that type is in the graph (is the sim running, in this ROS_DOMAIN_ID?)"
 
+    def _servers_of(self, service: str) -> str:
+        """What the graph has of ``service``: servers, or only clients (ours among them)."""
+        servers, clients = self.node.count_services(service), self.node.count_clients(service)
+        if servers:
+            return f"{service} has {servers} server(s), which have not matched our client yet"
+        others = clients - 1
+        return f"{service} has no server; its clients: ours" + (
+            f" and {others} other(s)" if others > 0 else ""
+        )
+
     def _services_note(self) -> str:
-        names = sorted(name for name, _ in self.node.get_service_names_and_types())
-        shown = [n for n in names if not n.endswith(_HIDDEN_SERVICES)]
-        return f"services in the graph: {', '.join(shown[:8]) or 'none'}"
+        """The services that have a server (a name with only clients, ours too, is left out)."""
+        names = sorted(
+            name
+            for name, _ in self.node.get_service_names_and_types()
+            if not name.endswith(_HIDDEN_SERVICES) and self.node.count_services(name) > 0
+        )
+        return f"services with a server in the graph: {', '.join(names[:8]) or 'none'}"
 
     def await_graph(
         self, timeout: float, stop: threading.Event, poll: Callable[[], None] | None = None

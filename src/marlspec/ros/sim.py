@@ -119,9 +119,15 @@ class SimNode:
         self._odometry = load_interface("nav_msgs/msg/Odometry")
         self._messages = [self._odometry() for _ in self._names]
         self._frames = [f"{name}/base_footprint" for name in self._names]
-        twist_stamped = load_interface("geometry_msgs/msg/TwistStamped")
-        trigger = load_interface("std_srvs/srv/Trigger")
-        set_bool = load_interface("std_srvs/srv/SetBool")
+        self._clock_type = (
+            load_interface("rosgraph_msgs/msg/Clock") if config.style == "gazebo" else None
+        )
+        # a Gazebo-style reset goes back to the world's initial state: keep its seed
+        self._initial_seed = (
+            config.seed if config.seed is not None else random.SystemRandom().randrange(2**31)
+        )
+        if config.style == "gazebo":
+            self._arena.reset(np.random.default_rng(self._initial_seed))
 
         self._context = rclpy.Context()
         rclpy.init(
@@ -132,20 +138,7 @@ class SimNode:
         try:
             self.node = rclpy.create_node(config.node_name, context=self._context)
             self.node.declare_parameter("seed", -1 if config.seed is None else config.seed)
-            odom_qos = qos_profile("reliable", "transient_local", 5)
-            cmd_qos = qos_profile("reliable", "volatile", 10)
-            self._publishers = [
-                self.node.create_publisher(self._odometry, f"/{name}/odom", odom_qos)
-                for name in self._names
-            ]
-            self._subscriptions = [
-                self.node.create_subscription(
-                    twist_stamped, f"/{name}/cmd_vel", self._on_command(i), cmd_qos
-                )
-                for i, name in enumerate(self._names)
-            ]
-            self.node.create_service(trigger, f"/{config.node_name}/reset", self._on_reset)
-            self.node.create_service(set_bool, f"/{config.node_name}/pause", self._on_pause)
+            self._create_interfaces()
             self._executor = events_executor(self._context)
             self._executor.add_node(self.node)
         except BaseException:
@@ -163,6 +156,44 @@ class SimNode:
             )
         self._closed = False
 
+    def _create_interfaces(self) -> None:
+        """Publishers, subscriptions and services of the configured layout (``style``)."""
+        config = self.config
+        gazebo = config.style == "gazebo"
+        command_type = load_interface(
+            "geometry_msgs/msg/Twist" if gazebo else "geometry_msgs/msg/TwistStamped"
+        )
+        reset_type = load_interface("std_srvs/srv/Empty" if gazebo else "std_srvs/srv/Trigger")
+        # the ros_gz bridge offers the ROS default QoS (reliable, volatile, depth 10)
+        odom_qos = qos_profile("reliable", "volatile" if gazebo else "transient_local", 5)
+        cmd_qos = qos_profile("reliable", "volatile", 10)
+        odom, cmd = (
+            ("/model/{}/odometry", "/model/{}/cmd_vel") if gazebo else ("/{}/odom", "/{}/cmd_vel")
+        )
+        self._publishers = [
+            self.node.create_publisher(self._odometry, odom.format(name), odom_qos)
+            for name in self._names
+        ]
+        self._subscriptions = [
+            self.node.create_subscription(
+                command_type, cmd.format(name), self._on_command(i), cmd_qos
+            )
+            for i, name in enumerate(self._names)
+        ]
+        self._clock = (
+            self.node.create_publisher(
+                self._clock_type, "/clock", qos_profile("reliable", "volatile", 10)
+            )
+            if self._clock_type is not None
+            else None
+        )
+        if gazebo:
+            self.node.create_service(reset_type, "/reset_simulation", self._on_reset_simulation)
+        else:
+            self.node.create_service(reset_type, f"/{config.node_name}/reset", self._on_reset)
+        set_bool = load_interface("std_srvs/srv/SetBool")
+        self.node.create_service(set_bool, f"/{config.node_name}/pause", self._on_pause)
+
     # -- callbacks (executor thread) -----------------------------------------------------
 
     def _on_command(self, index: int) -> Any:
@@ -170,11 +201,18 @@ class SimNode:
 
         lockstep = self.config.rate <= 0
 
+        stamped = self.config.style != "gazebo"
+
         def on_command(message: Any) -> None:
-            stamp = message.header.stamp
-            target = codec.commit(stamp.sec, stamp.nanosec)
-            twist = message.twist
+            if stamped:
+                stamp = message.header.stamp
+                target = codec.commit(stamp.sec, stamp.nanosec)
+                twist = message.twist
+            else:  # a plain Twist: for the next commit, whatever that is when it arrives
+                target, twist = -1, message
             with self._cond:
+                if target < 0:
+                    target = self.commit + 1
                 if 0 < target <= self._floor:
                     return  # computed before the last reset
                 self._pending[index].append((target, twist.linear.x, twist.angular.z))
@@ -201,6 +239,21 @@ class SimNode:
         self._publish(commit, poses)
         response.success = True
         response.message = f"commit={commit} seed={seed}"
+        return response
+
+    def _on_reset_simulation(self, request: Any, response: Any) -> Any:
+        """Gazebo-style: back to the initial state, sim time restarts at 0 (``Empty``)."""
+        seed = int(self.node.get_parameter("seed").value)
+        with self._cond:
+            self._arena.reset(np.random.default_rng(self._initial_seed if seed < 0 else seed))
+            self._pending = [[] for _ in self._names]
+            self._applied = [(0.0, 0.0)] * self.config.robots
+            self.commit = self._floor = 0
+            if self.config.rate > 0:
+                self._next_tick = time.monotonic() + 1.0 / self.config.rate
+            poses = [self._arena.pose(i) for i in range(self.config.robots)]
+            self._cond.notify_all()
+        self._publish(0, poses)
         return response
 
     def _on_pause(self, request: Any, response: Any) -> Any:
@@ -284,6 +337,10 @@ class SimNode:
 
     def _publish(self, commit: int, poses: Sequence[Pose]) -> None:
         with self._publish_lock:  # the reset callback and the tick thread share the messages
+            if self._clock is not None and self._clock_type is not None:
+                clock = self._clock_type()
+                clock.clock.sec, clock.clock.nanosec = self.codec.stamp(commit)
+                self._clock.publish(clock)
             self._publish_locked(commit, poses)
 
     def _publish_locked(self, commit: int, poses: Sequence[Pose]) -> None:
@@ -311,7 +368,10 @@ class SimNode:
     # -- lifecycle -----------------------------------------------------------------------
 
     def start(self) -> None:
-        """Start spinning and committing."""
+        """Publish the initial state (commit 0), then start spinning and committing."""
+        with self._cond:
+            poses = [self._arena.pose(i) for i in range(self.config.robots)]
+        self._publish(self.commit, poses)
         for thread in self._threads:
             thread.start()
 
