@@ -168,3 +168,26 @@ def test_a_robot_that_never_publishes_fails_the_build_with_ros_4_in_its_bound(do
         assert time.monotonic() - start < 6.0
     assert [(f.clause, f.agent) for f in caught.value.findings] == [("ROS-4", "robot_2")]
     assert "no message of 'robot_2' arrived" in caught.value.findings[0].message
+
+
+def test_graph_errors_name_qos_policies_and_services_that_have_a_server(domain):
+    config = load_config(EXAMPLE).replace(
+        domain_id=domain,
+        connect_timeout=2.0,
+        observation_qos=QosConfig(durability="transient_local"),  # the bridge offers volatile
+    )
+    with running_sim(GAZEBO, domain), pytest.raises(RosGraphError) as caught:
+        Ros2ParallelEnv(config)
+    assert "QoS ['reliable', 'volatile']" in caught.value.findings[0].message
+
+    config = load_config(EXAMPLE).replace(
+        domain_id=domain, connect_timeout=2.0, reset_service="/nope/reset"
+    )
+    with running_sim(GAZEBO, domain), pytest.raises(RosGraphError) as caught:
+        Ros2ParallelEnv(config)
+    (finding,) = caught.value.findings
+    assert finding.clause == "ROS-4"
+    assert "/nope/reset has no server; its clients: ours" in finding.message
+    listed = finding.message.split("services with a server in the graph: ")[1]
+    assert "/reset_simulation" in listed
+    assert "/nope/reset" not in listed
