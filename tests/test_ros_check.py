@@ -25,3 +25,27 @@ def test_marlspec_check_certifies_the_embedded_ros2_demo_env():
     statuses = {c["name"]: c["status"] for c in report["checks"]}
     assert statuses["TC-2"] == statuses["DET-1"] == statuses["TO-1"] == "pass"
     assert report["coverage"]["second_episode"]
+
+
+@pytest.mark.timeout(120)
+def test_check_of_a_ros_target_that_does_not_match_its_graph_reports_the_graph_error(tmp_path):
+    # the connector's own bound is below --timeout, so the check ends with the ROS-4 error,
+    # not with "env.make() did not return within 10 s"
+    target = tmp_path / "wrong_topic.py"
+    target.write_text(
+        "from marlspec.ros import SimConfig, embedded_env\n\n\n"
+        "def make():\n"
+        '    return embedded_env(SimConfig(robots=1, rate=20), observation_topic="/{robot}/nope")\n',
+        encoding="utf-8",
+    )
+    out = subprocess.run(
+        [sys.executable, "-m", "marlspec", "check", f"{target}:make", "--timeout", "10"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=100,
+    )
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert "ROS-4" in out.stderr
+    assert "nothing publishes /robot_0/nope" in out.stderr
+    assert "did not return within" not in out.stderr

@@ -214,8 +214,10 @@ class ConnectorConfig:
     step_timeout: float = 2.0
     """Bound of one step's wait for its commit milestone, s (past it: ``CommitTimeout``)."""
     reset_timeout: float = 5.0
-    connect_timeout: float = 10.0
-    """Bound of the start-up wait for the graph (topics, types, subscribers, services), s."""
+    connect_timeout: float = 6.0
+    """Bound of the start-up wait for the graph (topics, types, subscribers, services, a first
+    message of every robot), s; below ``marlspec check``'s ``--timeout`` (10 s), which bounds
+    building the env as a whole, so a graph that does not match is reported as itself."""
     resend_interval: float = 0.25
     """A step that sees no progress for this long publishes its commands again (same target)."""
     executor: Literal["events", "single"] = "events"
