@@ -12,6 +12,11 @@ One process, one node (``/marlspec_sim`` by default):
   ``commit=K``; the seed is the node's ``seed`` parameter, ``-1`` for a fresh random one) and
   ``/<node>/pause`` (``std_srvs/SetBool``).
 
+With ``style = "gazebo"`` (``marlspec sim --style gazebo``) the same node offers a ros_gz
+bridge layout instead: ``/model/<robot>/cmd_vel`` (plain ``Twist``, for the next commit),
+``/model/<robot>/odometry`` (volatile, stamped with sim time), ``/clock`` and an ``Empty``
+``/reset_simulation`` that restarts sim time at 0.
+
 rclpy is imported inside :func:`serve`, so importing this module needs no ROS.
 """
 

@@ -144,6 +144,7 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("ROS-2", _M, "Commits never go back", "ros.board (CommitBoard, the connector)"),
     Clause("ROS-3", _M, "action_age and stability", "ros.validate (RosValidator), ros.env"),
     Clause("ROS-4", _M, "Graph matches the configuration", "ros.graph (Ros2ParallelEnv start-up)"),
+    Clause("ROS-5", _M, "Reset observations follow the reset", "ros.board (reset protocols)"),
 )
 
 CLAUSES: Final[MappingProxyType[str, Clause]] = MappingProxyType({c.id: c for c in _TABLE})
