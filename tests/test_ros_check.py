@@ -35,7 +35,8 @@ def test_check_of_a_ros_target_that_does_not_match_its_graph_reports_the_graph_e
     target.write_text(
         "from marlspec.ros import SimConfig, embedded_env\n\n\n"
         "def make():\n"
-        '    return embedded_env(SimConfig(robots=1, rate=20), observation_topic="/{robot}/nope")\n',
+        "    sim = SimConfig(robots=1, rate=20)\n"
+        '    return embedded_env(sim, observation_topic="/{robot}/nope")\n',
         encoding="utf-8",
     )
     out = subprocess.run(
