@@ -10,11 +10,16 @@ import contextlib
 import dataclasses
 import enum
 import importlib
+import math
+import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from marlspec.conformance.child import stop_all
 from marlspec.conformance.render import render_report, stderr_console
 from marlspec.conformance.report import Report
 from marlspec.conformance.traces import check_trace
@@ -61,15 +66,20 @@ def _parser() -> argparse.ArgumentParser:
         default="quick",
         help="quick (default, seconds) or full (more examples, longer episodes)",
     )
-    check.add_argument("--seed", type=int, default=0, help="makes the check reproducible")
+    check.add_argument("--seed", type=_seed, default=0, help="makes the check reproducible")
     check.add_argument(
         "--timeout",
-        type=_positive,
+        type=_seconds,
         default=10.0,
         help="bound in seconds for every env call (default 10)",
     )
     check.add_argument("--strict", action="store_true", help="SHOULD clauses fail the run too")
-    check.add_argument("--save-repro", metavar="PATH", help="save the failures' reproducers")
+    check.add_argument(
+        "--save-repro",
+        metavar="PATH",
+        type=_file_output,
+        help="save the failures' reproducers",
+    )
     check.add_argument(
         "--replay-repro",
         metavar="PATH",
@@ -81,8 +91,8 @@ def _parser() -> argparse.ArgumentParser:
     agent.add_argument("agent", help="module:attr or file.py:attr: a factory taking the EnvSpec")
     agent.add_argument("--env", help="an env target (default: the bundled reference envs)")
     _report_options(agent)
-    agent.add_argument("--seed", type=int, default=0, help="makes the check reproducible")
-    agent.add_argument("--episodes", type=int, default=3, help="episodes per env (>= 2)")
+    agent.add_argument("--seed", type=_seed, default=0, help="makes the check reproducible")
+    agent.add_argument("--episodes", type=_at_least(2), default=3, help="episodes per env (>= 2)")
     agent.add_argument(
         "--action-budget-ms",
         type=_positive,
@@ -91,7 +101,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     agent.add_argument(
         "--timeout",
-        type=_positive,
+        type=_seconds,
         default=10.0,
         help="bound in seconds for every agent and env call (default 10)",
     )
@@ -105,19 +115,30 @@ def _parser() -> argparse.ArgumentParser:
     trace.set_defaults(handler=_check_trace)
 
     demo = sub.add_parser("demo", help="run random agents on the bundled env with every validator")
-    demo.add_argument("--episodes", type=int, default=5)
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--trace", default="demo-trace.jsonl", help="where to write the trace")
-    demo.add_argument("--json", metavar="PATH", help="write the trace report as JSON ('-': stdout)")
+    demo.add_argument("--episodes", type=_at_least(1), default=5)
+    demo.add_argument("--seed", type=_seed, default=0)
+    demo.add_argument(
+        "--trace", type=_file_output, default="demo-trace.jsonl", help="where to write the trace"
+    )
+    demo.add_argument(
+        "--json",
+        metavar="PATH",
+        type=_output,
+        help="write the trace report as JSON ('-': stdout)",
+    )
     demo.set_defaults(handler=_demo)
 
     ros_demo = sub.add_parser(
         "demo-ros", help="certify the embedded ROS 2 env, then train random agents on it"
     )
-    ros_demo.add_argument("--episodes", type=int, default=3)
-    ros_demo.add_argument("--seed", type=int, default=0)
-    ros_demo.add_argument("--csv", default="demo-action-age.csv", help="action_age per step")
-    ros_demo.add_argument("--json", metavar="PATH", help="'-': the report and summary as JSON")
+    ros_demo.add_argument("--episodes", type=_at_least(1), default=3)
+    ros_demo.add_argument("--seed", type=_seed, default=0)
+    ros_demo.add_argument(
+        "--csv", type=_file_output, default="demo-action-age.csv", help="action_age per step"
+    )
+    ros_demo.add_argument(
+        "--json", metavar="PATH", type=_output, help="'-': the report and summary as JSON"
+    )
     ros_demo.set_defaults(handler=_ros_demo)
 
     for module_name in COMMAND_MODULES:
@@ -125,21 +146,80 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+_MAX_SECONDS = 1e6
+"""The longest bound a ``--timeout`` may give (about 11 days): waits take finite numbers."""
+
+
 def _positive(text: str) -> float:
+    """A finite number > 0 (``inf`` and ``nan`` are refused: no wait or budget is endless)."""
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    if not math.isfinite(value) or not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
     return value
+
+
+def _seconds(text: str) -> float:
+    value = _positive(text)
+    if value > _MAX_SECONDS:
+        raise argparse.ArgumentTypeError(f"must be at most {_MAX_SECONDS:g} s, got {text}")
+    return value
+
+
+def _at_least(low: int) -> Callable[[str], int]:
+    """An int >= ``low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {text}")
+        return value
+
+    parse.__name__ = f"int >= {low}"  # argparse names the type in its messages
+    return parse
+
+
+_seed = _at_least(0)
+"""Seeds are non-negative (numpy's generators, and most envs, refuse negative ones)."""
+
+
+def _output(text: str) -> str:
+    """A file path that can be created or overwritten (checked before any work starts)."""
+    if text == "-":
+        return text
+    if not text:
+        raise argparse.ArgumentTypeError("an empty path")
+    target = Path(text)
+    if target.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory")
+    parent = target.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {parent} is not a directory")
+    if not os.access(parent if not target.exists() else target, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {text}: permission denied")
+    return text
+
+
+def _file_output(text: str) -> str:
+    if text == "-":
+        raise argparse.ArgumentTypeError("'-' (stdout) is not a file here")
+    return _output(text)
 
 
 def _report_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--json", metavar="PATH", help="write the JSON report to PATH ('-': stdout)"
+        "--json", metavar="PATH", type=_output, help="write the JSON report to PATH ('-': stdout)"
     )
-    parser.add_argument("--junit", metavar="PATH", help="write a JUnit XML report to PATH")
+    parser.add_argument(
+        "--junit", metavar="PATH", type=_file_output, help="write a JUnit XML report to PATH"
+    )
 
 
 def _emit(report: Report, json_target: str | None, junit: str | None = None) -> int:
@@ -188,13 +268,23 @@ def _check(args: argparse.Namespace) -> int:
             strict=args.strict,
             progress=note,
         )
-    if args.save_repro and report.reproducers:
-        save_reproducers(
-            args.save_repro, [r for r in report.reproducers.values() if isinstance(r, Reproducer)]
-        )
-    code = _emit(report, args.json, args.junit)
+    code = _emit(report, args.json, args.junit)  # the report first: a side file may fail
+    saved = args.save_repro
+    if saved and report.reproducers:
+        try:
+            Path(saved).parent.mkdir(parents=True, exist_ok=True)
+            save_reproducers(
+                saved, [r for r in report.reproducers.values() if isinstance(r, Reproducer)]
+            )
+        except OSError as err:
+            print(
+                f"marlspec check: cannot write {saved}: {err.strerror or err} (the report "
+                "was written; the reproducers are in it)",
+                file=sys.stderr,
+            )
+            return ExitCode.USAGE
     if not quiet:
-        render_check_details(report, console, saved=args.save_repro)
+        render_check_details(report, console, saved=saved)
     return code
 
 
@@ -245,13 +335,9 @@ def _check_trace(args: argparse.Namespace) -> int:
     try:
         report = check_trace(args.file)
     except TraceFormatError as err:
-        print(f"marlspec check-trace: {args.file}: {err}", file=sys.stderr)
-        return ExitCode.USAGE
+        raise LoadError(f"{args.file}: {err}") from err
     except OSError as err:
-        print(
-            f"marlspec check-trace: cannot read {args.file}: {err.strerror or err}", file=sys.stderr
-        )
-        return ExitCode.USAGE
+        raise LoadError(f"cannot read {args.file}: {err.strerror or err}") from err
     return _emit(report, args.json, args.junit)
 
 
@@ -271,24 +357,102 @@ def _ros_demo(args: argparse.Namespace) -> int:
     )
 
 
+_STOP_GRACE_S = 10.0
+"""How long the checker may take to unwind after SIGINT or SIGTERM before it exits anyway."""
+
+
+class _Stop:
+    """SIGINT and SIGTERM while a command runs: every child's process tree is killed at once,
+    the command unwinds (``KeyboardInterrupt``), and :func:`main` exits ``128 + signal`` with
+    one line. Should unwinding take longer than ``_STOP_GRACE_S``, the process exits anyway."""
+
+    def __init__(self, command: str) -> None:
+        self.command = command
+        self.signum: int | None = None
+        self._announced = threading.Lock()
+        self._timer: threading.Timer | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _Stop:
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        stop_all()
+        if self.signum is not None:
+            return  # a second signal while unwinding: the children are dead again, go on
+        self.signum = signum
+        self._timer = threading.Timer(_STOP_GRACE_S, self._force_exit)
+        self._timer.daemon = True
+        self._timer.start()
+        raise KeyboardInterrupt
+
+    def _force_exit(self) -> None:
+        stop_all()
+        os._exit(self.announce())
+
+    def announce(self) -> int:
+        """Print the one line (once); return the exit code."""
+        signum = self.signum or signal.SIGINT
+        if self._announced.acquire(blocking=False):
+            word = (
+                "interrupted"
+                if signum == signal.SIGINT
+                else f"terminated ({signal.Signals(signum).name})"
+            )
+            with contextlib.suppress(OSError, ValueError):
+                print(f"marlspec {self.command}: {word}", file=sys.stderr, flush=True)
+        return 128 + signum
+
+
+def _no_stale_reports(args: argparse.Namespace, message: str) -> None:
+    """After a load error (exit 2) no report file may still say what an earlier run found: the
+    JSON report file is removed and the JUnit file holds one test case in error."""
+    json_path, junit_path = getattr(args, "json", None), getattr(args, "junit", None)
+    with contextlib.suppress(OSError):
+        if json_path and json_path != "-":
+            Path(json_path).unlink(missing_ok=True)
+        if junit_path:
+            from marlspec.conformance.junit import load_error_junit
+
+            target = next(
+                (str(v) for k in ("target", "agent", "file") if (v := getattr(args, k, None))), ""
+            )
+            Path(junit_path).write_text(load_error_junit(target, message), encoding="utf-8")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; return the exit code."""
+    """Run the CLI; return the exit code (``128 + N`` after signal N: 130 for Ctrl-C)."""
     args = _parser().parse_args(argv)
-    try:
-        return int(args.handler(args))
-    except LoadError as err:
-        print(f"marlspec {args.command}: {err}", file=sys.stderr)
-        return ExitCode.USAGE
-    except KeyboardInterrupt:
-        print("marlspec: interrupted", file=sys.stderr)
-        return ExitCode.INTERNAL
-    except Exception as err:
-        print(
-            f"marlspec {args.command}: internal error: {type(err).__name__}: {err} "
-            "(a bug in marlspec; please report it)",
-            file=sys.stderr,
-        )
-        return ExitCode.INTERNAL
+    with _Stop(args.command) as stop:
+        try:
+            code = int(args.handler(args))
+        except KeyboardInterrupt:
+            return stop.announce()
+        except LoadError as err:
+            if stop.signum is not None:
+                return stop.announce()
+            print(f"marlspec {args.command}: {err}", file=sys.stderr)
+            _no_stale_reports(args, str(err))
+            return ExitCode.USAGE
+        except Exception as err:
+            if stop.signum is not None:  # the interrupt, swallowed on the way, broke something
+                return stop.announce()
+            print(
+                f"marlspec {args.command}: internal error: {type(err).__name__}: {err} "
+                "(a bug in marlspec; please report it)",
+                file=sys.stderr,
+            )
+            return ExitCode.INTERNAL
+        return stop.announce() if stop.signum is not None else code
 
 
 if __name__ == "__main__":  # pragma: no cover
