@@ -27,6 +27,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "marlspec.replay.cli",
     "marlspec.replay.bag_cli",
     "marlspec.ros.cli",
+    "marlspec.experiment.cli",
 )
 """Modules that add subcommands: each has ``register(subparsers)``, which adds its parser with
 ``set_defaults(handler=fn)`` where ``fn(args) -> int``. They must import optional dependencies
