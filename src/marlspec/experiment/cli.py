@@ -154,6 +154,7 @@ def render_table(results: Sequence[RunResult], console: Any) -> None:
         title_justify="left",
         box=box.SIMPLE_HEAD,
         pad_edge=False,
+        collapse_padding=True,
     )
     for column in ("mode", "Hz", "steps", "age", "p95", "upd age", "-1", "0", "1", "2", "trunc"):
         table.add_column(column, justify="left" if column == "mode" else "right", no_wrap=True)
