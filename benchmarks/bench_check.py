@@ -19,6 +19,15 @@ more timing rounds). Two tables:
    a run still going after ``HANG_S`` seconds is counted as missed (hung) and then released.
    The warnings PettingZoo's tests emit are shown but are not catches.
 
+3. **Time to fail** (issue #14): every single-bug env of the corpus (``conformance/envs``:
+   ``mutants.py``, ``mutants_aec.py``, ``mutants_gym.py``, ``mutants_long.py``), each checked
+   right after its reference env passes (``ReferenceEnv``, ``ReferenceAecEnv``,
+   ``ReferenceGymEnv``, ``RendezvousEnv`` for the 50-step ``mutants_long.py``), so each ratio is
+   measured side by side on the same (shared, noisy) machine. Times are the ``check_env``
+   seconds the report records (the CLI wall, which adds the interpreter start, is shown too).
+   The goals: median time to fail <= 2x the median time to pass, and every fail <= 10 s wall.
+   ``--only time-to-fail`` runs this table alone.
+
 Speed and counts are measured here, never asserted in tests.
 """
 
@@ -231,6 +240,78 @@ def mutant_table() -> None:
     print(f"caught: marlspec {n_ours}/{len(rows)}, PettingZoo {n_theirs}/{len(rows)}")
 
 
+FAIL_RATIO_GOAL = 2.0
+CORPUS_REFERENCES = {
+    "mutants": "conformance/envs/reference.py:ReferenceEnv",
+    "mutants_aec": "conformance/envs/reference_aec.py:ReferenceAecEnv",
+    "mutants_gym": "conformance/envs/reference_gym.py:ReferenceGymEnv",
+    "mutants_long": "marlspec.envs.rendezvous:RendezvousEnv",
+}
+"""Each mutant module of the corpus, and the reference env its mutants are timed against."""
+
+
+def _corpus() -> list[tuple[str, type[Any]]]:
+    import importlib
+
+    found = []
+    for module_name in CORPUS_REFERENCES:
+        module = importlib.import_module(module_name)
+        for obj in vars(module).values():
+            if isinstance(obj, type) and obj.__module__ == module_name and "CLAUSE" in vars(obj):
+                found.append((module_name, obj))
+    return found
+
+
+def _check_mutant(module_name: str, mutant: type[Any]) -> CliRun:
+    extra: list[str] = []
+    if CLAUSES[mutant.CLAUSE].level is Level.SHOULD:
+        extra.append("--strict")
+    if mutant.CLAUSE == "TO-1":
+        extra += ["--timeout", "1"]
+    return marlspec_check(f"conformance/envs/{module_name}.py:{mutant.__name__}", *extra)
+
+
+def time_to_fail_table() -> None:
+    head = ("mutant", "clause", "verdict", "runs", "fail s", "pass s", "ratio", "fail wall")
+    rows = []
+    fails: list[float] = []
+    passes: list[float] = []
+    walls: list[float] = []
+    ratios: list[float] = []
+    for module_name, mutant in _corpus():  # the reference, then its mutant: side by side
+        ref = marlspec_check(CORPUS_REFERENCES[module_name])
+        run = _check_mutant(module_name, mutant)
+        ref_s = float((ref.report or {}).get("seconds", "nan"))
+        fail_s = float((run.report or {}).get("seconds", "nan"))
+        caught = run.returncode == 1 and mutant.CLAUSE in run.failed
+        fails.append(fail_s)
+        passes.append(ref_s)
+        walls.append(run.seconds)
+        ratios.append(fail_s / ref_s)
+        rows.append(
+            (
+                f"{module_name}:{mutant.__name__}",
+                mutant.CLAUSE,
+                "fail" if caught else f"MISSED (exit {run.returncode})",
+                str((run.report or {}).get("runs", "?")),
+                f"{fail_s:.2f}",
+                f"{ref_s:.2f}",
+                f"{fail_s / ref_s:.2f}",
+                f"{run.seconds:.2f}",
+            )
+        )
+    _print_table(head, rows)
+    fail_med, pass_med = statistics.median(fails), statistics.median(passes)
+    ratio = fail_med / pass_med
+    met = ratio <= FAIL_RATIO_GOAL and max(walls) <= GOAL_S
+    print(
+        f"time to fail over {len(rows)} single-bug envs: median fail {fail_med:.2f} s, median "
+        f"pass {pass_med:.2f} s, ratio {ratio:.2f} (median of per-mutant ratios "
+        f"{statistics.median(ratios):.2f}); slowest fail {max(walls):.2f} s wall; goal (ratio <= "
+        f"{FAIL_RATIO_GOAL:.0f}, every fail <= {GOAL_S:.0f} s wall): {'met' if met else 'NOT met'}"
+    )
+
+
 def _print_table(head: tuple[str, ...], rows: list[tuple[str, ...]]) -> None:
     widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
     for i, line in enumerate((head, *rows)):
@@ -242,6 +323,9 @@ def _print_table(head: tuple[str, ...], rows: list[tuple[str, ...]]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=3, help="timing rounds (median)")
+    parser.add_argument(
+        "--only", choices=("timing", "mutants", "time-to-fail"), help="run one table only"
+    )
     args = parser.parse_args()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
@@ -249,10 +333,15 @@ def main() -> None:
         f" + parallel_seed_test(num_cycles={SEED_CYCLES}); {os.cpu_count()} cores, "
         f"load average {load:.1f} at start"
     )
-    print()
-    timing_table(max(1, args.rounds))
-    print()
-    mutant_table()
+    if args.only in (None, "timing"):
+        print()
+        timing_table(max(1, args.rounds))
+    if args.only in (None, "mutants"):
+        print()
+        mutant_table()
+    if args.only in (None, "time-to-fail"):
+        print()
+        time_to_fail_table()
 
 
 if __name__ == "__main__":

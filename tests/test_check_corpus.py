@@ -26,7 +26,7 @@ from typing import Any
 import corpus  # noqa: F401 - puts conformance/envs on sys.path
 import pytest
 
-from marlspec.conformance import ENV_CLAUSES
+from marlspec.conformance import ENV_CLAUSES, PROFILES
 from marlspec.spec.clauses import CLAUSES, Level
 
 pytestmark = pytest.mark.timeout(900)  # the corpus fixture runs ~60 checks on 2 cores
@@ -40,7 +40,7 @@ REFERENCES = (
     ("reference_gym.py", "ReferenceGymEnv"),
     ("chatty.py", "ChattyEnv"),
 )
-MUTANT_MODULES = ("mutants", "mutants_aec", "mutants_gym")
+MUTANT_MODULES = ("mutants", "mutants_aec", "mutants_gym", "mutants_long")
 
 NOT_BREAKABLE_BY_AN_ENV = {
     "TC-4": "the trainer builds each step's observations from the previous step's next "
@@ -237,6 +237,58 @@ def test_a_should_mutant_is_only_a_warning_without_strict():
     assert report["verdict"] == "pass"
     assert {w["clause"] for w in report["warnings"]} == {"SP-5"}
     assert {c["name"]: c["status"] for c in report["checks"]}["SP-5"] == "pass"
+
+
+# -- failing fast, reporting once ---------------------------------------------------------
+
+QUICK = PROFILES["quick"]
+
+
+@pytest.mark.parametrize("mutant", MUTANTS, ids=lambda m: f"{m.clause}-{m.name}")
+def test_a_failing_check_stays_within_its_shrinking_budget(corpus_runs, mutant):
+    """After its first failure the search makes at most ``shrink_runs`` more runs (before the
+    budget, a 50-step env with a dtype bug took 315 runs)."""
+    report = corpus_runs.checks[mutant.name].json()
+    assert report["profile"]["shrink_runs"] == QUICK.shrink_runs
+    assert report["runs"] <= QUICK.examples + QUICK.shrink_runs
+
+
+@pytest.mark.parametrize(
+    "mutant",
+    [m for m in MUTANTS if m.clause != "API-7" and CLAUSES[m.clause].family.value != "DET"],
+    ids=lambda m: f"{m.clause}-{m.name}",
+)
+def test_a_reproducer_is_no_longer_than_its_failing_step(corpus_runs, mutant):
+    """A bug at reset has a reproducer of no step; one first seen at step k, k+1 steps (in the
+    episode where it was first seen: earlier episodes are kept whole)."""
+    report = corpus_runs.checks[mutant.name].json()
+    row = next(v for v in report["violations"] if v["clause"] == mutant.clause)
+    episodes = row["reproducer"]["episodes"]
+    assert len(episodes) == row["episode"] + 1, row
+    assert len(episodes[-1]) == (row["step"] + 1 if "step" in row else 0), row
+
+
+def test_the_reset_bugs_of_the_corpus_have_reproducers_of_no_step(corpus_runs):
+    for name in ("WrongDtype", "LongWrongDtype", "LongWrongShape", "RaisesInReset"):
+        report = corpus_runs.checks[name].json()
+        assert [r["episodes"] for r in map(lambda v: v["reproducer"], report["violations"])] == [
+            [[]]
+        ], name
+
+
+def test_a_repeated_finding_is_one_row_with_its_count_in_every_report(corpus_runs):
+    """A dtype bug at every observation is one JSON row (count, first, last, examples) and one
+    JUnit failure, not one row per agent per step."""
+    report = corpus_runs.checks["LongWrongDtype"].json()
+    rows = [v for v in report["violations"] if v["clause"] == "SP-1"]
+    assert len(rows) == 1
+    assert rows[0]["count"] > 3
+    assert len(rows[0]["examples"]) == 3
+    assert rows[0]["first"]["episode"] == 0
+    assert "step" in rows[0]["last"]
+    root = ET.parse(corpus_runs.work / "LongWrongDtype.xml").getroot()
+    failures = root.findall(".//failure")
+    assert [f.get("type") for f in failures] == ["SP-1"]
 
 
 # -- isolation: hangs, crashes, output -----------------------------------------------------

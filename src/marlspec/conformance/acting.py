@@ -95,6 +95,11 @@ class ScriptAgent(Callback):
     def on_train_start(self, data: Any) -> None:
         self._control = data.control
 
+    def on_reset(self, data: Any) -> None:
+        last = len(self._episodes) - 1
+        if self._stop_at_end and data.episode == last and not self._episodes[last]:
+            self._control.request_stop("end of the reproducer's script (a failure at reset)")
+
     def after_step(self, data: StepData) -> None:
         last = len(self._episodes) - 1
         if (

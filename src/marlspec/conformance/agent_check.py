@@ -21,7 +21,7 @@ from marlspec.spec.clauses import CLAUSES
 from .agent_clauses import GRACE_S
 from .child import Child, ChildDied, ChildTimeout, describe_exit
 from .loading import receive_loaded
-from .report import CheckResult, CheckStatus, Report
+from .report import CheckResult, CheckStatus, Report, group_findings
 
 __all__ = ["AGENT_CLAUSES", "AgentReproducer", "check_agent"]
 
@@ -288,7 +288,7 @@ def check_agent(
         )
     return Report(
         f"{agent} (env: {env or 'bundled references'})",
-        tuple(out.findings),
+        (),
         tuple(checks),
         strict=strict,
         meta={
@@ -297,6 +297,7 @@ def check_agent(
             "seconds": round(time.perf_counter() - started, 2),
         },
         reproducers=out.reproducers,
+        groups=group_findings(out.findings),
     )
 
 

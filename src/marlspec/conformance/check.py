@@ -13,9 +13,11 @@ reached, in :mod:`.session`. This module holds the search and the verdict.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any
+
+import numpy as np
 
 from marlspec.checks.determinism import check_determinism
 from marlspec.checks.findings import Finding
@@ -24,7 +26,7 @@ from marlspec.spec.clauses import CLAUSES, Family, Level
 
 from .acting import DrawingAgent, ScriptAgent
 from .remote import EnvHost, RemoteAdapter
-from .report import CheckResult, CheckStatus, Report
+from .report import CheckResult, CheckStatus, Report, group_findings
 from .script import Reproducer
 from .session import NEEDS, PROFILES, Coverage, Profile, Session
 from .targets import factory_name, one_line
@@ -87,6 +89,77 @@ def _failure_type(clause_id: str) -> type[_Failed]:
     return kind
 
 
+class _Budget(BaseException):
+    """The search's budget after its first failure is spent, or every clause found failing
+    already has a reproducer that cannot get shorter: stops the search, each clause keeping the
+    smallest failure seen. A ``BaseException``, so Hypothesis neither shrinks nor replays it."""
+
+
+def _size(repro: Reproducer) -> tuple[int, int, float]:
+    """How big a reproducer is: steps, then episodes, then how far its actions are from 0."""
+    return repro.steps, len(repro.episodes), _weight(repro.episodes)
+
+
+def _weight(value: Any) -> float:
+    if isinstance(value, Mapping):
+        return sum(_weight(v) for v in value.values())
+    if isinstance(value, list | tuple):
+        return sum(_weight(v) for v in value)
+    try:
+        return float(np.abs(np.asarray(value, dtype=np.float64)).sum())
+    except (TypeError, ValueError):
+        return 0.0
+
+
+class _Search:
+    """What the search has found so far, and whether it may go on.
+
+    Every failing run offers each clause it breaks (not only the one Hypothesis shrinks) a
+    trimmed reproducer; each clause keeps the smallest (:func:`_size`). Once the search has
+    failed, it may make ``shrink_runs`` more runs in ``shrink_seconds``; those runs stop at their
+    first failing step. It stops at once, after the profile's ``examples`` runs, when every
+    clause found has a reproducer of no step (a bug at reset: nothing to shrink).
+    """
+
+    def __init__(self, session: Session) -> None:
+        self.session = session
+        self.best: dict[str, _Failed] = {}
+        self.first_run: int | None = None
+        self.first_time = 0.0
+
+    @property
+    def shrinking(self) -> bool:
+        """Whether the next run is one of the shrinking (it then stops at its first failure)."""
+        return self.first_run is not None and self.session.runs >= self.session.profile.examples
+
+    def offer(self, findings: tuple[Finding, ...], script: Reproducer, bad: list[Finding]) -> None:
+        if self.first_run is None:
+            self.first_run, self.first_time = self.session.runs, time.perf_counter()
+        for clause_id in dict.fromkeys(f.clause for f in bad):
+            failure = _failure_type(clause_id)(findings, _trimmed(script, clause_id, findings))
+            kept = self.best.get(clause_id)
+            if kept is None or _size(failure.reproducer) < _size(kept.reproducer):
+                self.best[clause_id] = failure
+
+    def check_budget(self) -> None:
+        """Raises ``_Budget`` when the search should stop."""
+        if self.first_run is None:
+            return
+        profile, runs = self.session.profile, self.session.runs
+        if (
+            runs - self.first_run >= profile.shrink_runs
+            or time.perf_counter() - self.first_time >= profile.shrink_seconds
+        ):
+            raise _Budget
+        if runs >= profile.examples and all(f.reproducer.steps == 0 for f in self.best.values()):
+            raise _Budget
+
+    def kept(self, failures: list[_Failed]) -> list[_Failed]:
+        """``failures`` (Hypothesis's shrunk ones), then the kept failure of every other clause."""
+        found = {f.clause for f in failures}
+        return failures + [f for c, f in self.best.items() if c not in found]
+
+
 def _hypothesis_phase(
     session: Session, seed: int, progress: Callable[[str], None]
 ) -> list[_Failed]:
@@ -95,9 +168,7 @@ def _hypothesis_phase(
     from hypothesis import strategies as st
 
     profile = session.profile
-    first_failures: dict[str, _Failed] = {}
-    """The first (unshrunk) failure of each clause, kept in case a hang or crash stops the
-    search."""
+    search = _Search(session)
     replay_crashes = True
     """Whether a crash is replayed (to stop the search); not after one that did not recur."""
 
@@ -114,11 +185,12 @@ def _hypothesis_phase(
     )
     @given(st.data())
     def prop(data: st.DataObject) -> None:
+        search.check_budget()
         run_seed = data.draw(st.integers(0, 2**16), label="seed")
         rng_seed = data.draw(st.integers(0, 2**32 - 1), label="rest")
         nonlocal replay_crashes
         agent = DrawingAgent(data, profile.drawn_steps, rng_seed ^ seed)
-        result = session.run(agent, run_seed, profile.episodes)
+        result = session.run(agent, run_seed, profile.episodes, stop_at_failure=search.shrinking)
         progress(f"run {session.runs}")
         if agent.draw_error is not None:  # Hypothesis's own error, not the agent's: hand it back
             raise agent.draw_error
@@ -132,7 +204,7 @@ def _hypothesis_phase(
         if session.any_script is None and not result.crashed:
             session.any_script = script  # for the determinism runs: not one that crashes
         failure = _failure_type(clause_id)(findings, _trimmed(script, clause_id, findings))
-        first_failures.setdefault(clause_id, failure)
+        search.offer(findings, script, bad)
         if any(f.clause == "TO-1" for f in bad):
             raise _Stopped(_failure_type("TO-1")(findings, _trimmed(script, "TO-1", findings)))
         if result.crashed and replay_crashes and any(f.clause == "EXC-1" for f in bad):
@@ -147,31 +219,28 @@ def _hypothesis_phase(
     except _Stopped as stopped:
         clause_id = stopped.failure.clause
         session.hung = clause_id == "TO-1"
-        found = [f for c, f in first_failures.items() if c != clause_id]
-        return [stopped.failure, *found]
+        return search.kept([stopped.failure])
+    except _Budget:
+        return search.kept([])
     except _Failed as failure:
-        return [failure]
+        return search.kept([failure])
     except hypothesis.errors.Flaky:  # the env did not repeat itself (a crash that did not recur)
-        return list(first_failures.values())
+        return search.kept([])
     except BaseExceptionGroup as group:  # several clauses, each shrunk on its own
-        return _group_failures(group, first_failures, hypothesis.errors.Flaky)
-    return []
+        return search.kept(_group_failures(group, hypothesis.errors.Flaky))
+    return search.kept([])
 
 
 def _group_failures(
-    group: BaseExceptionGroup[BaseException],
-    first_failures: dict[str, _Failed],
-    flaky: type[Exception],
+    group: BaseExceptionGroup[BaseException], flaky: type[Exception]
 ) -> list[_Failed]:
-    """The failures of a multiple-bug report; a clause Hypothesis found flaky keeps its first
-    (unshrunk) failure. Anything else in the group is a real error: raised."""
+    """The failures of a multiple-bug report (a clause Hypothesis found flaky keeps the
+    failure the search kept). Anything else in the group is a real error: raised."""
     leaves = _leaves(group)
-    failures = [e for e in leaves if isinstance(e, _Failed)]
     others = [e for e in leaves if not isinstance(e, _Failed | flaky)]
     if others:
         raise others[0] from group
-    found = {f.clause for f in failures}
-    return failures + [f for c, f in first_failures.items() if c not in found]
+    return [e for e in leaves if isinstance(e, _Failed)]
 
 
 def _crashes_again(session: Session, repro: Reproducer) -> bool:
@@ -190,16 +259,16 @@ def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
 def _trimmed(script: Reproducer, clause_id: str, findings: tuple[Finding, ...]) -> Reproducer:
     """The script up to the step where ``clause_id`` is first found (whole if unknown).
 
-    An episode that failed before any action was asked for (at its reset) has no recorded
-    actions; it is kept as an empty episode, so the replay still runs it.
+    A finding with an episode but no step was found at that episode's reset: the episode is
+    kept with no step (a bug at reset has a reproducer of no step), so the replay still runs
+    its reset; likewise an episode that failed before any action was asked for.
     """
     episodes = script.episodes
     first = next((f for f in findings if f.clause == clause_id), None)
     if first is not None and first.episode is not None:
         kept = list(episodes[: first.episode + 1])
         kept += [()] * (first.episode + 1 - len(kept))
-        if first.step is not None:
-            kept[-1] = kept[-1][: first.step + 1]
+        kept[-1] = kept[-1][: first.step + 1] if first.step is not None else ()
         episodes = tuple(kept)
     return Reproducer(script.target, script.seed, episodes, clause_id, script.max_steps)
 
@@ -327,8 +396,8 @@ def check_env(
         note("checking")
         failures = _hypothesis_phase(session, seed, note)
         reproducers.update({f.reproducer.clause or "": f.reproducer for f in failures})
-        for failure in failures:
-            findings += [f for f in failure.findings if f.level is Level.MUST or strict]
+        for failure in failures:  # each clause's findings come from its reproducer's run
+            findings += [f for f in failure.findings if f.clause == failure.clause]
         script = session.passing_script or session.any_script
         # each run of a hanging env costs a timeout; a profile may ask for no determinism runs
         if script is not None and not session.hung and chosen.det_episodes > 0:
@@ -375,7 +444,7 @@ def _report(
     coverage = {c.name.lower(): c in session.seen for c in Coverage}
     return Report(
         name,
-        tuple(unique.values()),
+        (),
         tuple(checks),
         strict=strict,
         meta={
@@ -383,6 +452,8 @@ def _report(
                 "examples": session.profile.examples,
                 "episodes": session.profile.episodes,
                 "max_steps": session.profile.max_steps,
+                "shrink_runs": session.profile.shrink_runs,
+                "shrink_seconds": session.profile.shrink_seconds,
             },
             "coverage": coverage,
             "runs": session.runs,
@@ -390,6 +461,7 @@ def _report(
             "processes": processes,
         },
         reproducers=reproducers,
+        groups=group_findings(unique.values()),
     )
 
 
@@ -474,4 +546,5 @@ def replay_reproducers(
             "processes": sum(r.meta.get("processes", 0) for r in reports),
             "replayed": len(reports),
         },
+        groups=tuple(g for r in reports for g in r.groups),
     )

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from marlspec.checks.findings import Finding
+from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.records import AgentId, StepData
 from marlspec.errors import EnvCrashed
 from marlspec.spec.clauses import Level
@@ -23,7 +23,16 @@ from marlspec.trainer.trainer import Trainer
 from .remote import EnvHost
 from .script import Reproducer
 
-__all__ = ["NEEDS", "PROFILES", "Coverage", "Profile", "RunResult", "Session", "Watcher"]
+__all__ = [
+    "NEEDS",
+    "PROFILES",
+    "Coverage",
+    "Profile",
+    "RunResult",
+    "Session",
+    "StopAtFailure",
+    "Watcher",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +47,9 @@ class Profile:
         drawn_steps: steps per episode whose actions Hypothesis draws (and shrinks); later steps
             take seeded random actions, recorded like the others.
         det_episodes: episodes per run of the determinism check.
+        shrink_runs: runs the search may make after its first failure (the rest of the
+            search and all the shrinking); past it, each clause keeps the smallest failure seen.
+        shrink_seconds: the same budget in seconds, counted from the first failure.
     """
 
     examples: int
@@ -45,11 +57,29 @@ class Profile:
     max_steps: int
     drawn_steps: int
     det_episodes: int
+    shrink_runs: int = 24
+    shrink_seconds: float = 4.0
 
 
 PROFILES: Mapping[str, Profile] = {
-    "quick": Profile(examples=8, episodes=2, max_steps=300, drawn_steps=24, det_episodes=2),
-    "full": Profile(examples=60, episodes=3, max_steps=1000, drawn_steps=96, det_episodes=3),
+    "quick": Profile(
+        examples=8,
+        episodes=2,
+        max_steps=300,
+        drawn_steps=24,
+        det_episodes=2,
+        shrink_runs=24,
+        shrink_seconds=4.0,
+    ),
+    "full": Profile(
+        examples=60,
+        episodes=3,
+        max_steps=1000,
+        drawn_steps=96,
+        det_episodes=3,
+        shrink_runs=300,
+        shrink_seconds=60.0,
+    ),
 }
 
 
@@ -114,6 +144,41 @@ class Watcher(Callback):
             seen.add(Coverage.EPISODE_END)
 
 
+class StopAtFailure(Callback):
+    """Ends a run at the first step (or reset, or env exception) with a failing finding.
+
+    Used for the runs after the search's first failure (the shrinking): such a run is asked
+    only whether its clause still fails, and the first failing step is where its reproducer is
+    trimmed to anyway, so the rest of its episodes would be paid for and thrown away.
+    """
+
+    def __init__(self, strict: bool) -> None:
+        self.strict = strict
+        self.log: FindingLog | None = None
+        self._seen = 0
+        self._control: Any = None
+
+    def on_train_start(self, data: Any) -> None:
+        self._control = data.control
+        self._seen = 0
+
+    def _look(self, data: Any) -> None:
+        log = self.log
+        if log is None or len(log.findings) == self._seen:
+            return
+        new = log.findings[self._seen :]
+        self._seen = len(log.findings)
+        if any(self.strict or f.level is Level.MUST for f in new):
+            self._control.request_stop("a clause failed")
+
+    on_reset = _look
+    after_step = _look
+
+    def on_exception(self, data: Any) -> None:
+        if self._control is not None:
+            self._control.request_stop("the env raised")
+
+
 @dataclass(frozen=True, slots=True)
 class RunResult:
     """What one run gave.
@@ -146,17 +211,23 @@ class Session:
     hung: bool = False
     runs: int = 0
 
-    def run(self, agent: Any, seed: int, episodes: int) -> RunResult:
-        """Run ``episodes`` episodes from ``seed`` with ``agent``."""
+    def run(
+        self, agent: Any, seed: int, episodes: int, *, stop_at_failure: bool = False
+    ) -> RunResult:
+        """Run ``episodes`` episodes from ``seed`` with ``agent`` (with ``stop_at_failure``,
+        only up to the first step with a failing finding)."""
         watcher = Watcher(self.seen)
+        stopper = StopAtFailure(self.strict) if stop_at_failure else None
         trainer = Trainer(
             self.host.make,
             agent,
-            [watcher],
+            [watcher] if stopper is None else [watcher, stopper],
             validation="collect",
             max_steps=self.profile.max_steps,
             recoverable=(),  # a hang ends the run: another episode would cost another timeout
         )
+        if stopper is not None:
+            stopper.log = trainer.findings
         try:
             summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
         finally:
