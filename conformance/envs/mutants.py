@@ -237,12 +237,26 @@ class SeedBlind(ReferenceEnv):
         return np.array([self.t, self.possible_agents.index(agent), 0.0], dtype=np.float32)
 
 
+class KeepsDeparted(ReferenceEnv):
+    """API-8: after agent_2 terminates, step keeps returning an observation and a reward for
+    it (it is no longer in env.agents)."""
+
+    CLAUSE = "API-8"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        if self.t > self.leave_at:
+            obs["agent_2"] = self.observe("agent_2")
+            rewards["agent_2"] = 0.0
+        return obs, rewards, terms, truncs, infos
+
+
 DET_MUTANTS: tuple[type[Any], ...] = (Unseeded, IgnoresResetSeed, SeedBlind)
 
 ENV_MUTANTS: tuple[type[Any], ...] = (
     MissingReward, DoneAgentStays, AgentVanishes, NanReward, EatsActions, ReusesBuffers,
     FourTuple, Revives, UnobservedAgent, ListInfo, IntFlags, SharedKey, WrongDtype,
-    ShiftingSpace, GrowingState, RaisesInStep, HangsInStep,
+    ShiftingSpace, GrowingState, RaisesInStep, HangsInStep, KeepsDeparted,
 )
 
 

@@ -121,3 +121,14 @@ AEC_MUTANTS: tuple[type[Any], ...] = (
     TurnMovesOnObserve, RewardsList, EndlessDeadSteps, NoInfoForTurn, StrangerInfo,
     Float64Observation, ReusesObservation, LeavesWithoutFlag, StepsQuietlyBeforeReset,
 )
+
+
+class InfoAfterDeadStep(ReferenceAecEnv):
+    """API-8: env.infos keeps an entry for agent_2 after its dead step removed it."""
+
+    CLAUSE = "API-8"
+
+    def step(self, action):
+        super().step(action)
+        if self.started and "agent_2" not in self.agents and self.agents:
+            self.infos["agent_2"] = {}

@@ -27,6 +27,7 @@ from .base import (
     collect_extras,
     offers_state,
     read_state,
+    report_departed,
     require_dict,
     strangers,
     violation,
@@ -53,6 +54,10 @@ class AecAdapter(AdapterBase):
             )
         self._possible = tuple(possible)
         self._possible_set = frozenset(self._possible)
+        self._members: set[AgentId] = set()
+        """Agents that were in ``env.agents`` at some point of this episode."""
+        self._gone: set[AgentId] = set()
+        """Agents that were in ``env.agents`` this episode and are no longer (API-8)."""
         self._spec = EnvSpec(
             possible_agents=self._possible,
             observation_spaces=ReadOnlyDict({a: env.observation_space(a) for a in self._possible}),
@@ -129,6 +134,8 @@ class AecAdapter(AdapterBase):
 
     def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:
         self._env.reset(seed=seed, options=None if options is None else dict(options))
+        self._members = set(self._env.agents)
+        self._gone = set()
         _, terms, truncs, _ = self._dicts()
         live = self._live(terms, truncs)
         active, obs, turn_infos = self._next_turn()
@@ -157,6 +164,13 @@ class AecAdapter(AdapterBase):
         sent = self._probe.send(actions) if self._probe is not None else dict(actions)
         env.step(sent[acting])
         rewards, terms, truncs, infos = self._dicts()
+        if self._gone:
+            report_departed(
+                self._log,
+                self._gone,
+                "after step(), the env's",
+                {"rewards": rewards, "terminations": terms, "truncations": truncs, "infos": infos},
+            )
         rewards, terms, truncs, infos = dict(rewards), dict(terms), dict(truncs), dict(infos)
         if acting not in env.agents and terms.get(acting) is False and truncs.get(acting) is False:
             raise violation(
@@ -172,6 +186,10 @@ class AecAdapter(AdapterBase):
                 [Finding("API-6", f"entries for ids that are not possible agents: {extra!r}")]
             )
         self._take_dead_steps()
+        now = set(env.agents)
+        if now != self._members:
+            self._gone |= self._members - now
+            self._members |= now
         active, next_obs, next_infos = self._next_turn()
         obs.update(next_obs)
         for agent, info in next_infos.items():

@@ -11,6 +11,7 @@ transition can be built from them; SHOULD findings go to the finding log.
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from collections.abc import Set as AbstractSet
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -168,6 +169,26 @@ def strangers(possible: frozenset[Any], *dicts: Mapping[Any, Any]) -> list[Any]:
             if key not in possible:
                 seen[key] = None
     return list(seen)
+
+
+def report_departed(
+    log: FindingLog, departed: AbstractSet[Any], what: str, dicts: Mapping[str, Mapping[Any, Any]]
+) -> None:
+    """API-8: one finding naming the dicts of ``dicts`` with entries for ``departed`` agents."""
+    named = {name: [a for a in d if a in departed] for name, d in dicts.items()}
+    gone = list(dict.fromkeys(a for agents in named.values() for a in agents))
+    if gone:
+        which = ", ".join(name for name, agents in named.items() if agents)
+        log.report(
+            [
+                Finding(
+                    "API-8",
+                    f"{what} {which} for {', '.join(map(repr, gone))}, which left the episode at "
+                    "an earlier step; return entries only for the agents that were live",
+                    agent=str(gone[0]),
+                )
+            ]
+        )
 
 
 def offers_state(env: Any) -> bool:

@@ -23,6 +23,7 @@ from .base import (
     check_infos,
     collect_extras,
     offers_state,
+    report_departed,
     require_dict,
     strangers,
     violation,
@@ -158,6 +159,10 @@ class ParallelAdapter(AdapterBase):
                 ]
             )
 
+    def _report_departed(self, **dicts: Mapping[Any, Any]) -> None:
+        """API-8: entries for agents that left the episode at an earlier step."""
+        report_departed(self._log, self._left, "step() returned", dicts)
+
     def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:
         result = self._env.reset(seed=seed, options=None if options is None else dict(options))
         if not isinstance(result, tuple) or len(result) != 2:
@@ -202,6 +207,11 @@ class ParallelAdapter(AdapterBase):
             check_flags(terms, "terminations")
             check_flags(truncs, "truncations")
             check_infos(infos)
+            if self._left:  # before _live() adds those leaving at this step
+                self._report_departed(
+                    observations=obs, rewards=rewards, terminations=terms,
+                    truncations=truncs, infos=infos,
+                )  # fmt: skip
             live = self._live()
             possible = self._possible_set
             if not (
