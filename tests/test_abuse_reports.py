@@ -177,3 +177,20 @@ def test_an_ungrouped_report_keeps_one_json_entry_per_finding() -> None:
     report = Report("t", findings, ())
     assert [v["step"] for v in report.to_json()["violations"]] == [1, 2]
     assert [v["count"] for v in report.to_json()["violations"]] == [1, 1]
+
+
+def test_a_pass_with_unexercised_clauses_never_reads_as_a_plain_pass() -> None:
+    from marlspec.conformance.render import render_text, verdict_word
+
+    checks = (
+        CheckResult("TC-5", CheckStatus.PASS, "Finite rewards"),
+        CheckResult("API-2", CheckStatus.SKIP, "not exercised: no run reached a departure"),
+        CheckResult("SP-3", CheckStatus.SKIP, "not exercised: no run reached state()"),
+    )
+    report = Report("t", (), checks)
+    assert report.to_json()["verdict"] == "pass"  # the JSON contract keeps its two values
+    assert verdict_word(report) == "PASS (2 clauses not exercised)"
+    assert render_text(report).splitlines()[0].startswith("marlspec PASS (2 clauses not")
+    assert verdict_word(Report("t", (), checks[:1])) == "PASS"
+    failing = Report("t", (Finding("TC-5", "nan"),), checks)
+    assert verdict_word(failing) == "FAIL"

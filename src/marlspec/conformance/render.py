@@ -13,7 +13,13 @@ from marlspec.spec.clauses import Family
 
 from .report import Report
 
-__all__ = ["render_check_details", "render_report", "render_text", "stderr_console"]
+__all__ = [
+    "render_check_details",
+    "render_report",
+    "render_text",
+    "stderr_console",
+    "verdict_word",
+]
 
 
 def stderr_console() -> Console:
@@ -61,9 +67,20 @@ def render_report(report: Report, console: Console) -> None:
     warnings = sum(g.count for g in report.warning_groups)
     style = "bold green" if report.passed else "bold red"
     console.print(
-        f"[{style}]{report.verdict.upper()}[/] {escape(report.target)}: {ran} checks, "
+        f"[{style}]{verdict_word(report)}[/] {escape(report.target)}: {ran} checks, "
         f"{failed} failed{not_checked}, {violations} violation(s), {warnings} warning(s)"
     )
+
+
+def verdict_word(report: Report) -> str:
+    """``FAIL``, ``PASS``, or ``PASS (n clauses not exercised)``: not exercised never reads as
+    passed, even in the one word a log shows."""
+    if not report.passed:
+        return "FAIL"
+    skipped = sum(1 for c in report.checks if c.status == "skip")
+    if skipped:
+        return f"PASS ({skipped} clause{'s' if skipped != 1 else ''} not exercised)"
+    return "PASS"
 
 
 def render_check_details(
@@ -95,7 +112,7 @@ def render_check_details(
 
 def render_text(report: Report) -> str:
     """The report as plain text (for pytest failures and logs): verdict, findings, reproducers."""
-    lines = [f"marlspec {report.verdict.upper()}: {report.target}"]
+    lines = [f"marlspec {verdict_word(report)}: {report.target}"]
     for group in report.violation_groups:
         lines.append(f"  {group}")
     for group in report.warning_groups:
