@@ -264,6 +264,24 @@ class SlowPolicy(RandomAgent, Mutant):
         return super().get_action(request)
 
 
+class RarelySlow(RandomAgent, Mutant):
+    """AG-3: one ``get_action`` call in 50 takes longer than the action budget (a p99 over the
+    43 calls an env used to get never saw it)."""
+
+    CLAUSE = "AG-3"
+    ARGS = ("--action-budget-ms", str(BUDGET_MS))
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        self.calls = 0
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        self.calls += 1
+        if self.calls % 50 == 0:
+            time.sleep(SLOW_S)  # a garbage collection, a cache refill
+        return super().get_action(request)
+
+
 class TrainsInline(QLearner, Mutant):
     """AG-4: learns inside ``after_step`` (blocking) instead of handing over to its thread."""
 

@@ -17,7 +17,9 @@ from marlspec.checks.findings import Finding
 from marlspec.errors import LoadError
 
 from .agent_clauses import (
+    EnoughSamples,
     child_processes,
+    few_samples,
     latency_findings,
     later_checks,
     leftover_findings,
@@ -71,11 +73,17 @@ def check_one_env(
     children_before = child_processes()
     agent = fresh_agent()
     probe = Probe(agent, notify, env_name, spec.action_spaces, watch)
+    enough = EnoughSamples(probe, episodes, budget_s)
     trainer = Trainer(
-        build, probe, validation="collect", max_steps=200, recoverable=(ScheduledFault,)
+        build,
+        probe,
+        [enough],
+        validation="collect",
+        max_steps=200,
+        recoverable=(ScheduledFault,),
     )
     notify(("phase", "run"))
-    summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
+    summary = trainer.run(episodes=enough.cap, seed=seed, raise_on_failure=False)
     trainer.close()
     findings = changed + probe.findings + raised_findings(probe, summary, env_name)
     for f in summary.findings:
@@ -85,6 +93,7 @@ def check_one_env(
             )
     timing, latency = latency_findings(probe, budget_s, env_name)
     findings += timing
+    few = few_samples(probe)
     notify(("phase", "leftovers"))
     findings += leftover_findings(threads_before, children_before, env_name)
     exercised = {
@@ -97,6 +106,10 @@ def check_one_env(
     findings, not_judged = later_checks(
         agent, probe, fresh_agent, build, (seed, episodes), env_name, notify, exercised
     )
+    for clause_id in ("AG-3", "AG-4"):
+        if few and not any(f.clause == clause_id for f in timing):
+            exercised[clause_id] = False  # a p99 from too few calls is no pass
+            not_judged.setdefault(clause_id, few)
     return {
         "findings": changed + findings,
         "exercised": exercised,

@@ -25,13 +25,18 @@ from marlspec.contracts.events import Source
 from marlspec.contracts.frozen import ReadOnlyDict
 from marlspec.errors import ReadOnlyError
 from marlspec.trainer.agent import ActionRequest
+from marlspec.trainer.hooks import Callback
 
 from .agent_probe import Probe, ScheduledFault
 
 __all__ = [
     "GRACE_S",
+    "MAX_EPISODES",
+    "MIN_LATENCY_SAMPLES",
+    "EnoughSamples",
     "child_processes",
     "determinism_findings",
+    "few_samples",
     "guarded",
     "is_refused_write",
     "latency_findings",
@@ -167,6 +172,53 @@ def raised_findings(probe: Probe, summary: Any, env_name: str) -> list[Finding]:
             )
         )
     return found
+
+
+MIN_LATENCY_SAMPLES = 200
+"""``get_action`` calls (and hook intervals) per env before AG-3/AG-4 may pass: a p99 of fewer
+is the largest value or next to it, and an agent slow on 1 call in 50 passes 43 calls by chance
+(with 200 calls, it is slow 4 times and the p99 sees it)."""
+
+MAX_EPISODES = 100
+"""Episodes per env at most while the run gathers ``MIN_LATENCY_SAMPLES`` calls."""
+
+
+class EnoughSamples(Callback):
+    """Ends the run after ``episodes`` episodes once the probe has ``MIN_LATENCY_SAMPLES``
+    calls, or once AG-3 or AG-4 already fails (so run the trainer for ``cap`` episodes): the
+    default check is sized by the p99 it claims, not by a fixed number of episodes."""
+
+    def __init__(self, probe: Probe, episodes: int, budget_s: float) -> None:
+        self.probe = probe
+        self.episodes = episodes
+        self.budget_s = budget_s
+        self.cap = max(episodes, MAX_EPISODES)
+        self._control: Any = None
+
+    def on_train_start(self, data: Any) -> None:
+        self._control = data.control
+
+    def on_episode_end(self, data: Any) -> None:
+        if data.episode + 1 < self.episodes or self._control is None:
+            return
+        probe, budget = self.probe, self.budget_s
+        if (
+            len(probe.act_s) >= MIN_LATENCY_SAMPLES
+            or _percentile(probe.act_s, 0.99) > budget
+            or _percentile(probe.hook_s, 0.99) > budget
+        ):
+            self._control.request_stop("enough get_action calls for the p99 of AG-3 and AG-4")
+
+
+def few_samples(probe: Probe) -> str | None:
+    """Why AG-3 and AG-4 cannot pass on this env (too few calls for a p99), if they cannot."""
+    calls = len(probe.act_s)
+    if calls >= MIN_LATENCY_SAMPLES:
+        return None
+    return (
+        f"not exercised: not enough samples, {calls} get_action call(s) in "
+        f"{MAX_EPISODES} episodes at most; a p99 needs {MIN_LATENCY_SAMPLES}"
+    )
 
 
 def latency_findings(
