@@ -7,7 +7,8 @@ joint action of every step). Then the determinism clauses are checked by replayi
 action script on fresh and re-seeded instances. The result is a :class:`~.report.Report`.
 
 The acting agents are in :mod:`.acting`; one run through the trainer, and what the runs
-reached, in :mod:`.session`. This module holds the search and the verdict.
+reached, in :mod:`.session`; the Hypothesis search and its budget in :mod:`.search`. This module
+holds the determinism runs and the verdict.
 """
 
 from __future__ import annotations
@@ -22,10 +23,11 @@ from marlspec.checks.findings import Finding
 from marlspec.errors import EnvCrashed, LoadError, MarlspecError, RemoteError, StepTimeout
 from marlspec.spec.clauses import CLAUSES, Family, Level
 
-from .acting import DrawingAgent, ScriptAgent
+from .acting import ScriptAgent
 from .remote import EnvHost, RemoteAdapter
-from .report import CheckResult, CheckStatus, Report
+from .report import CheckResult, CheckStatus, Report, group_findings
 from .script import Reproducer
+from .search import search
 from .session import NEEDS, PROFILES, Coverage, Profile, Session
 from .targets import factory_name, one_line
 
@@ -52,156 +54,6 @@ ENV_CLAUSES: tuple[str, ...] = (
 )
 """The clauses ``marlspec check`` certifies an env against (SP-4 and TO-2 are the agent's,
 EXC-2/3 the agent's and callbacks', EV the trainer's)."""
-
-
-class _Failed(Exception):
-    """A run broke a MUST clause (one subclass per clause, so Hypothesis shrinks each apart)."""
-
-    clause = ""
-
-    def __init__(self, findings: tuple[Finding, ...], reproducer: Reproducer) -> None:
-        self.findings = findings
-        self.reproducer = reproducer
-        super().__init__(f"{reproducer.clause}: {findings[0].message if findings else ''}")
-
-
-class _Stopped(BaseException):
-    """A run hung (TO-1), or its env process died (EXC-1) and died again on replay: stops the
-    Hypothesis search at once, since every further run that hangs costs a whole timeout and
-    every one that crashes a new process (each shrink attempt would). A ``BaseException``, so
-    Hypothesis neither shrinks nor replays it."""
-
-    def __init__(self, failure: _Failed) -> None:
-        self.failure = failure
-        super().__init__(str(failure))
-
-
-_FAILURE_TYPES: dict[str, type[_Failed]] = {}
-
-
-def _failure_type(clause_id: str) -> type[_Failed]:
-    kind = _FAILURE_TYPES.get(clause_id)
-    if kind is None:
-        kind = type(f"Violates_{clause_id.replace('-', '_')}", (_Failed,), {"clause": clause_id})
-        _FAILURE_TYPES[clause_id] = kind
-    return kind
-
-
-def _hypothesis_phase(
-    session: Session, seed: int, progress: Callable[[str], None]
-) -> list[_Failed]:
-    import hypothesis
-    from hypothesis import HealthCheck, Phase, given, settings
-    from hypothesis import strategies as st
-
-    profile = session.profile
-    first_failures: dict[str, _Failed] = {}
-    """The first (unshrunk) failure of each clause, kept in case a hang or crash stops the
-    search."""
-    replay_crashes = True
-    """Whether a crash is replayed (to stop the search); not after one that did not recur."""
-
-    @hypothesis.seed(seed)
-    @settings(
-        max_examples=profile.examples,
-        deadline=None,
-        database=None,
-        derandomize=False,
-        report_multiple_bugs=True,
-        print_blob=False,
-        phases=(Phase.explicit, Phase.generate, Phase.shrink),
-        suppress_health_check=list(HealthCheck),
-    )
-    @given(st.data())
-    def prop(data: st.DataObject) -> None:
-        run_seed = data.draw(st.integers(0, 2**16), label="seed")
-        rng_seed = data.draw(st.integers(0, 2**32 - 1), label="rest")
-        nonlocal replay_crashes
-        agent = DrawingAgent(data, profile.drawn_steps, rng_seed ^ seed)
-        result = session.run(agent, run_seed, profile.episodes)
-        progress(f"run {session.runs}")
-        if agent.draw_error is not None:  # Hypothesis's own error, not the agent's: hand it back
-            raise agent.draw_error
-        findings, script = result.findings, result.script
-        bad = session.failing(findings)
-        if not bad:
-            if session.passing_script is None:
-                session.passing_script = script
-            return
-        clause_id = bad[0].clause
-        if session.any_script is None and not result.crashed:
-            session.any_script = script  # for the determinism runs: not one that crashes
-        failure = _failure_type(clause_id)(findings, _trimmed(script, clause_id, findings))
-        first_failures.setdefault(clause_id, failure)
-        if any(f.clause == "TO-1" for f in bad):
-            raise _Stopped(_failure_type("TO-1")(findings, _trimmed(script, "TO-1", findings)))
-        if result.crashed and replay_crashes and any(f.clause == "EXC-1" for f in bad):
-            crash = _failure_type("EXC-1")(findings, _trimmed(script, "EXC-1", findings))
-            if _crashes_again(session, crash.reproducer):
-                raise _Stopped(crash)
-            replay_crashes = False  # a crash that does not recur: let Hypothesis shrink it
-        raise failure
-
-    try:
-        prop()
-    except _Stopped as stopped:
-        clause_id = stopped.failure.clause
-        session.hung = clause_id == "TO-1"
-        found = [f for c, f in first_failures.items() if c != clause_id]
-        return [stopped.failure, *found]
-    except _Failed as failure:
-        return [failure]
-    except hypothesis.errors.Flaky:  # the env did not repeat itself (a crash that did not recur)
-        return list(first_failures.values())
-    except BaseExceptionGroup as group:  # several clauses, each shrunk on its own
-        return _group_failures(group, first_failures, hypothesis.errors.Flaky)
-    return []
-
-
-def _group_failures(
-    group: BaseExceptionGroup[BaseException],
-    first_failures: dict[str, _Failed],
-    flaky: type[Exception],
-) -> list[_Failed]:
-    """The failures of a multiple-bug report; a clause Hypothesis found flaky keeps its first
-    (unshrunk) failure. Anything else in the group is a real error: raised."""
-    leaves = _leaves(group)
-    failures = [e for e in leaves if isinstance(e, _Failed)]
-    others = [e for e in leaves if not isinstance(e, _Failed | flaky)]
-    if others:
-        raise others[0] from group
-    found = {f.clause for f in failures}
-    return failures + [f for c, f in first_failures.items() if c not in found]
-
-
-def _crashes_again(session: Session, repro: Reproducer) -> bool:
-    """Whether replaying ``repro`` kills the env process again."""
-    agent = ScriptAgent(repro.episodes, stop_at_end=True)
-    return session.run(agent, repro.seed, len(repro.episodes)).crashed
-
-
-def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
-    out: list[BaseException] = []
-    for e in group.exceptions:
-        out += _leaves(e) if isinstance(e, BaseExceptionGroup) else [e]
-    return out
-
-
-def _trimmed(script: Reproducer, clause_id: str, findings: tuple[Finding, ...]) -> Reproducer:
-    """The script up to the step where ``clause_id`` is first found (whole if unknown).
-
-    An episode that failed before any action was asked for (at its reset) has no recorded
-    actions; it is kept as an empty episode, so the replay still runs it.
-    """
-    episodes = script.episodes
-    first = next((f for f in findings if f.clause == clause_id), None)
-    if first is not None and first.episode is not None:
-        kept = list(episodes[: first.episode + 1])
-        kept += [()] * (first.episode + 1 - len(kept))
-        if first.step is not None:
-            kept[-1] = kept[-1][: first.step + 1]
-        episodes = tuple(kept)
-    return Reproducer(script.target, script.seed, episodes, clause_id, script.max_steps)
 
 
 def _determinism(session: Session, script: Reproducer) -> list[Finding]:
@@ -325,10 +177,10 @@ def check_env(
         if findings and strict:
             reproducers["API-7"] = Reproducer(name, 0, (), "API-7")
         note("checking")
-        failures = _hypothesis_phase(session, seed, note)
+        failures = search(session, seed, note)
         reproducers.update({f.reproducer.clause or "": f.reproducer for f in failures})
-        for failure in failures:
-            findings += [f for f in failure.findings if f.level is Level.MUST or strict]
+        for failure in failures:  # each clause's findings come from its reproducer's run
+            findings += [f for f in failure.findings if f.clause == failure.clause]
         script = session.passing_script or session.any_script
         # each run of a hanging env costs a timeout; a profile may ask for no determinism runs
         if script is not None and not session.hung and chosen.det_episodes > 0:
@@ -375,7 +227,7 @@ def _report(
     coverage = {c.name.lower(): c in session.seen for c in Coverage}
     return Report(
         name,
-        tuple(unique.values()),
+        (),
         tuple(checks),
         strict=strict,
         meta={
@@ -383,6 +235,8 @@ def _report(
                 "examples": session.profile.examples,
                 "episodes": session.profile.episodes,
                 "max_steps": session.profile.max_steps,
+                "shrink_runs": session.profile.shrink_runs,
+                "shrink_seconds": session.profile.shrink_seconds,
             },
             "coverage": coverage,
             "runs": session.runs,
@@ -390,6 +244,7 @@ def _report(
             "processes": processes,
         },
         reproducers=reproducers,
+        groups=group_findings(unique.values()),
     )
 
 
@@ -474,4 +329,5 @@ def replay_reproducers(
             "processes": sum(r.meta.get("processes", 0) for r in reports),
             "replayed": len(reports),
         },
+        groups=tuple(g for r in reports for g in r.groups),
     )
