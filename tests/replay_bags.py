@@ -197,3 +197,53 @@ fields = ["x", "y"]
 topic = "/robot_1/cmd"
 fields = ["linear.x", "angular.z"]
 """
+
+
+def mcap_records(data: bytes | bytearray, start: int = 8) -> list[tuple[int, int, int]]:
+    """``(opcode, offset, body length)`` of the records of an mcap byte string from ``start``
+    (the data section and the summary, up to the footer)."""
+    out = []
+    pos = start
+    while pos + 9 <= len(data):
+        op = data[pos]
+        length = int.from_bytes(data[pos + 1 : pos + 9], "little")
+        out.append((op, pos, length))
+        if op == 0x02:
+            break
+        pos += 9 + length
+    return out
+
+
+def chunk_records_at(data: bytes | bytearray, chunk: int) -> int:
+    """Where the records of the uncompressed chunk record at ``chunk`` start."""
+    body = chunk + 9
+    compression = int.from_bytes(data[body + 28 : body + 32], "little")
+    return body + 32 + compression + 8
+
+
+def store_mcap_crcs(path: Path, *, chunks: bool = True, data_section: bool = True) -> None:
+    """Write the CRCs rosbags' writer leaves at zero ("not computed"), as rosbag2 writes them."""
+    import zlib
+
+    raw = bytearray(path.read_bytes())
+    for op, pos, length in mcap_records(raw):
+        if op == 0x06 and chunks:
+            records = chunk_records_at(raw, pos)
+            crc = zlib.crc32(raw[records : pos + 9 + length])
+            raw[pos + 9 + 24 : pos + 9 + 28] = crc.to_bytes(4, "little")
+        elif op == 0x0F:
+            if data_section:
+                raw[pos + 9 : pos + 13] = zlib.crc32(raw[:pos]).to_bytes(4, "little")
+            break
+    path.write_bytes(bytes(raw))
+
+
+def first_message_payload(data: bytes | bytearray) -> tuple[int, int]:
+    """``(offset, length)`` of the first message's payload in the first chunk of an mcap."""
+    for op, pos, _ in mcap_records(data):
+        if op == 0x06:
+            inner = chunk_records_at(data, pos)
+            for op2, pos2, length2 in mcap_records(data, inner):
+                if op2 == 0x05:
+                    return pos2 + 9 + 22, length2 - 22
+    raise AssertionError("no message in a chunk")

@@ -19,7 +19,10 @@ from replay_bags import (
     JAZZY,
     ODOMETRY_MAPPING,
     commit_bag,
+    first_message_payload,
+    mcap_records,
     record_run,
+    store_mcap_crcs,
     write_bag,
     write_odometry,
 )
@@ -60,6 +63,17 @@ def truncated_mcap(tmp: Path) -> tuple[Path, Path | None]:
     bag = odometry(tmp)
     data = bag / f"{bag.name}.mcap"
     data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    return bag, ODOMETRY_MAPPING
+
+
+def data_section_fails_its_crc(tmp: Path) -> tuple[Path, Path | None]:
+    bag = odometry(tmp)
+    data = bag / f"{bag.name}.mcap"
+    store_mcap_crcs(data, chunks=False)
+    offset, length = first_message_payload(data.read_bytes())
+    raw = bytearray(data.read_bytes())
+    raw[offset + length - 1] ^= 0x01
+    data.write_bytes(bytes(raw))
     return bag, ODOMETRY_MAPPING
 
 
@@ -236,6 +250,15 @@ class NeverEnds(BagRecorder):
         return None
 
 
+def cut_mcap_with_intact_chunks(tmp: Path) -> tuple[Path, Path | None]:
+    bag = tmp / "long"
+    write_odometry(bag, "mcap", seconds=100.0)
+    data = bag / "long.mcap"
+    second = [pos for op, pos, _ in mcap_records(data.read_bytes()) if op == 0x06][1]
+    data.write_bytes(data.read_bytes()[: second + 100])
+    return bag, ODOMETRY_MAPPING
+
+
 def cut_recording(tmp: Path) -> tuple[Path, Path | None]:
     from marlspec import RandomAgent, Trainer
     from marlspec.envs.rendezvous import RendezvousEnv
@@ -248,6 +271,7 @@ def cut_recording(tmp: Path) -> tuple[Path, Path | None]:
 BAD: dict[str, list[Case]] = {
     "BAG-1": [
         truncated_mcap,
+        data_section_fails_its_crc,
         corrupt_sqlite,
         metadata_disagrees_on_qos,
         undecodable_message,
@@ -265,7 +289,7 @@ BAD: dict[str, list[Case]] = {
     "BAG-5": [repeated_commit],
     "BAG-6": [commit_gap],
     "BAG-7": [tampered_recording],
-    "BAG-8": [cut_recording],
+    "BAG-8": [cut_recording, cut_mcap_with_intact_chunks],
 }
 
 CASES = [

@@ -29,6 +29,7 @@ from ._deps import require_rosbags
 from .errors import ReplayError
 from .msgs import marlspec_types
 from .order import StampReader, chronological, stamp_reader
+from .salvage import CorruptMcap, SalvagedReader, data_section_crc_error, mcap_files, salvage_mcap
 
 if TYPE_CHECKING:
     from rosbags.rosbag2 import Reader
@@ -128,10 +129,13 @@ def _parse_definition(msgtype: str, fmt: Any, data: str) -> dict[str, Any]:
 class Bag:
     """An open bag. Use :func:`open_bag` (a context manager) to get one."""
 
-    def __init__(self, path: Path, reader: Reader, storage: Storage, typestore_name: str) -> None:
+    def __init__(
+        self, path: Path, reader: Reader | SalvagedReader, storage: Storage, typestore_name: str
+    ) -> None:
         self.path = path
         self.storage = storage
         self._reader = reader
+        self._crc_checked = isinstance(reader, SalvagedReader)  # the scan checked every CRC
         topics: dict[str, TopicInfo] = {}
         several: dict[str, set[str]] = {}
         for connection in reader.connections:
@@ -191,9 +195,36 @@ class Bag:
         return base, bad
 
     @property
-    def reader(self) -> Reader:
-        """The open rosbags reader (its connections and raw messages)."""
+    def reader(self) -> Reader | SalvagedReader:
+        """The open rosbags reader (its connections and raw messages), or what was salvaged."""
         return self._reader
+
+    @property
+    def salvaged(self) -> SalvagedReader | None:
+        """What was read of a damaged (cut) mcap bag; ``None`` for an intact bag."""
+        return self._reader if isinstance(self._reader, SalvagedReader) else None
+
+    def damage_findings(self, topics: Iterable[str]) -> list[Finding]:
+        """The BAG-8 warning for a cut bag: where it is cut and what the replay of ``topics``
+        lost (none for an intact bag)."""
+        salvaged = self.salvaged
+        if salvaged is None:
+            return []
+        return [Finding("BAG-8", f"the bag is cut short: {salvaged.loss(set(topics))}")]
+
+    def _check_crcs(self) -> None:
+        """BAG-1 when the data section of an mcap file fails its CRC (rosbags checks only the
+        chunks' CRCs)."""
+        if self._crc_checked or self.storage is not Storage.MCAP:
+            return
+        self._crc_checked = True
+        for file in mcap_files(self.path):
+            try:
+                error = data_section_crc_error(file)
+            except OSError as err:
+                raise bag_violation(f"reading {file} failed: {_one_line(err)}") from err
+            if error is not None:
+                raise bag_violation(error)
 
     def require_types(self, topics: Iterable[str]) -> list[Finding]:
         """BAG-3 findings for topics whose message type has no usable definition."""
@@ -237,6 +268,7 @@ class Bag:
         connections = [c for c in self._reader.connections if c.topic in wanted]
         if not connections:
             return []
+        self._check_crcs()
         try:
             messages = [(t, c.topic, bytes(d)) for c, t, d in self._reader.messages(connections)]
         except Exception as err:  # a corrupt chunk, a truncated file, a bad sqlite page...
@@ -334,13 +366,35 @@ def open_bag(path: str | Path, typestore: str = "ros2_jazzy") -> Bag:
         raise ReplayError(
             f"{bag_path}: not a rosbag2 bag (expected a bag directory, or a .mcap or .db3 file)"
         )
+    opened: Reader | SalvagedReader
     try:
-        reader = Reader(bag_path)
-        reader.open()
+        opened = Reader(bag_path)
+        opened.open()
     except Exception as err:
-        raise bag_violation(f"cannot open {bag_path} as a rosbag2 bag: {_one_line(err)}") from err
+        failed = f"cannot open {bag_path} as a rosbag2 bag: {_one_line(err)}"
+        opened = _salvage(bag_path, failed)
     try:
-        return Bag(bag_path, reader, _storage_of(bag_path), typestore)
+        return Bag(bag_path, opened, _storage_of(bag_path), typestore)
     except BaseException:
-        reader.close()
+        opened.close()
         raise
+
+
+def _salvage(path: Path, failed: str) -> SalvagedReader:
+    """The intact chunks of an mcap bag that rosbags cannot open because it is cut short.
+
+    Raises:
+        ContractViolation: BAG-1 (``failed``) when it is not a cut mcap bag, or nothing of it is
+            intact; BAG-1 naming the corruption when a complete record of it is wrong.
+    """
+    try:
+        salvaged = salvage_mcap(path)
+    except CorruptMcap as err:
+        raise bag_violation(f"{failed}; scanning its data: {err}") from err
+    except Exception:  # the scan meets what the reader met: report the reader's error
+        raise bag_violation(failed) from None
+    if salvaged is None or not salvaged.damage:
+        raise bag_violation(failed)
+    if not any(c.msgcount for c in salvaged.connections):
+        raise bag_violation(f"{failed}; no chunk of it is intact ({salvaged.loss(())})")
+    return salvaged

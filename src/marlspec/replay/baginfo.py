@@ -100,6 +100,8 @@ class BagSummary:
     start_ns: int | None
     end_ns: int | None
     topics: tuple[TopicSummary, ...]
+    damage: str | None = None
+    """Where a cut mcap bag is cut and what was read of it (BAG-8); ``None``: intact."""
 
     @property
     def duration_s(self) -> float:
@@ -115,6 +117,8 @@ class BagSummary:
     def warnings(self) -> tuple[str, ...]:
         """What a replay of this bag would trip over."""
         out = []
+        if self.damage is not None:
+            out.append(f"the bag is cut short (BAG-8 if replayed): {self.damage}")
         for t in self.topics:
             if t.read != t.count:
                 out.append(
@@ -243,6 +247,7 @@ def bag_summary(bag: Bag) -> BagSummary:
         min(starts) if starts else None,
         max(ends) if ends else None,
         tuple(topics),
+        None if bag.salvaged is None else bag.salvaged.loss(set(bag.topics)),
     )
 
 

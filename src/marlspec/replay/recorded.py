@@ -260,7 +260,7 @@ def load_recorded_replay(bag: Bag, mapping: RecordedRunMapping) -> Replay:
                 )
             ]
         )
-    findings = []
+    findings = bag.damage_findings(present.values())
     if not complete:
         findings.append(
             Finding(

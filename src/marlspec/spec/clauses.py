@@ -138,7 +138,7 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("BAG-5", _M, "Commit indices increase", "replay.timeline (commit, target rules)"),
     Clause("BAG-6", _S, "No missed commits", "replay.timeline (commit rule)"),
     Clause("BAG-7", _M, "Recorded digests reproduce", "replay.run (replay_bag)"),
-    Clause("BAG-8", _S, "Complete recording", "replay.recorded"),
+    Clause("BAG-8", _S, "Complete recording", "replay.recorded, replay.salvage"),
     Clause("BAG-9", _M, "Chronological order", "replay.order (Bag.read)"),
     Clause("ROS-1", _M, "Commit milestone", "ros.validate (RosValidator), ros.board"),
     Clause("ROS-2", _M, "Commits never go back", "ros.board (CommitBoard, the connector)"),

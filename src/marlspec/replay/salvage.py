@@ -1,0 +1,404 @@
+"""Reading what is intact of a damaged mcap bag, and checking mcap's CRCs.
+
+rosbags opens an mcap file from its footer and summary, so a file cut short (a recorder killed,
+a copy interrupted) does not open at all. :func:`salvage_mcap` scans such a file from its start
+instead, record by record, and keeps every chunk (and every message outside a chunk) that is
+complete and whose CRC, when the writer stored one, matches; it stops at the record the cut
+falls in. The result reads like a rosbags reader (:class:`SalvagedReader`) and says what was lost
+(:class:`Damage`): the replay goes on with a BAG-8 warning.
+
+Damage that is not a cut is corruption, not loss: a chunk whose CRC does not match, a record
+that does not parse although it is complete, or a data section whose CRC (the ``DataEnd``
+record) does not match. A replay that skipped such a chunk would join the steps on either side
+of it into transitions that never happened, so it is a BAG-1 finding (:class:`CorruptMcap`).
+rosbags checks a chunk's CRC itself when it reads the chunk, but not the data section's;
+:func:`data_section_crc_error` does. rosbags' own writer stores no CRC (zero: "not computed"),
+so only bags written by rosbag2 (the C++ ``mcap`` library) or other tools carry them.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Collection, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "CorruptMcap",
+    "Damage",
+    "SalvagedReader",
+    "data_section_crc_error",
+    "mcap_files",
+    "salvage_mcap",
+]
+
+_MAGIC = b"\x89MCAP0\r\n"
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_BLOCK = 1 << 22
+
+
+class CorruptMcap(Exception):
+    """A complete record of the file is wrong (a CRC mismatch, a record that does not parse)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Damage:
+    """Where an mcap file is cut and what the cut record held, as far as it can be read."""
+
+    file: Path
+    size: int
+    """The file's size in bytes."""
+    offset: int
+    """Where the record the cut falls in starts (the intact data ends here)."""
+    record: str
+    """What that record is (``"a chunk"``, ``"a record header"``, ...)."""
+    missing: int | None
+    """How many bytes of that record are missing (``None``: its length is cut too)."""
+    start_ns: int | None = None
+    """The first log time of the cut chunk, when its header survived."""
+    end_ns: int | None = None
+    """The last log time of the cut chunk, when its header survived."""
+
+    def describe(self) -> str:
+        text = f"{self.file.name} ends at byte {self.size}"
+        text += f", inside {self.record} at byte {self.offset}"
+        if self.missing is not None:
+            text += f" ({self.missing} of its bytes missing"
+            if self.start_ns is not None and self.end_ns is not None:
+                text += f"; log times {self.start_ns} to {self.end_ns} ns"
+            text += ")"
+        return text
+
+
+@dataclass(slots=True)
+class _FileScan:
+    schemas: dict[int, tuple[str, str, str]] = field(default_factory=dict)
+    channels: dict[int, tuple[int, str, str, bytes]] = field(default_factory=dict)
+    messages: list[tuple[int, int, bytes]] = field(default_factory=list)
+    chunks: int = 0
+    damage: Damage | None = None
+
+
+def _string(view: memoryview, pos: int) -> tuple[str, int]:
+    (size,) = _U32.unpack_from(view, pos)
+    end = pos + 4 + size
+    if end > len(view):
+        raise CorruptMcap("a string runs past its record")
+    return bytes(view[pos + 4 : end]).decode(), end
+
+
+def _records(view: memoryview, scan: _FileScan, messages: list[tuple[int, int, bytes]]) -> None:
+    """Parse the schema, channel and message records of a complete chunk body (or of one
+    record outside a chunk) into ``scan`` and ``messages``."""
+    pos = 0
+    while pos < len(view):
+        if pos + 9 > len(view):
+            raise CorruptMcap("a record header runs past its chunk")
+        op = view[pos]
+        (length,) = _U64.unpack_from(view, pos + 1)
+        body = view[pos + 9 : pos + 9 + length]
+        if len(body) != length:
+            raise CorruptMcap("a record runs past its chunk")
+        _record(op, body, scan, messages)
+        pos += 9 + length
+
+
+def _record(op: int, body: memoryview, scan: _FileScan, out: list[tuple[int, int, bytes]]) -> None:
+    try:
+        if op == 0x03:
+            (key,) = _U16.unpack_from(body, 0)
+            name, pos = _string(body, 2)
+            encoding, pos = _string(body, pos)
+            (size,) = _U32.unpack_from(body, pos)
+            scan.schemas[key] = (name, encoding, bytes(body[pos + 4 : pos + 4 + size]).decode())
+        elif op == 0x04:
+            key, schema = struct.unpack_from("<HH", body, 0)
+            topic, pos = _string(body, 4)
+            encoding, pos = _string(body, pos)
+            (size,) = _U32.unpack_from(body, pos)
+            scan.channels[key] = (schema, topic, encoding, bytes(body[pos + 4 : pos + 4 + size]))
+        elif op == 0x05:
+            channel, _, log_time, _ = struct.unpack_from("<HIQQ", body, 0)
+            if channel not in scan.channels:
+                raise CorruptMcap(f"a message names channel {channel}, which no record defines")
+            out.append((channel, log_time, bytes(body[22:])))
+    except (struct.error, UnicodeDecodeError) as err:
+        raise CorruptMcap(f"a record (opcode 0x{op:02x}) does not parse: {err}") from err
+
+
+def _decompress(data: bytes, compression: str, size: int) -> bytes:
+    if compression == "":
+        return data
+    try:
+        from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
+
+        return DECOMPRESSORS[compression](data, size)
+    except KeyError:
+        raise CorruptMcap(f"unsupported chunk compression {compression!r}") from None
+    except Exception as err:  # the decompressor's own error for damaged data
+        raise CorruptMcap(f"a chunk does not decompress: {err}") from err
+
+
+def _chunk(view: memoryview, offset: int, scan: _FileScan) -> None:
+    start, end, size, crc = struct.unpack_from("<QQQI", view, 0)
+    compression, pos = _string(view, 28)
+    (compressed,) = _U64.unpack_from(view, pos)
+    data = bytes(view[pos + 8 : pos + 8 + compressed])
+    if len(data) != compressed:
+        raise CorruptMcap(f"the chunk at byte {offset} holds fewer bytes than it says")
+    raw = _decompress(data, compression, size)
+    if len(raw) != size:
+        raise CorruptMcap(f"the chunk at byte {offset} is not the size it says")
+    if crc and zlib.crc32(raw) != crc:
+        raise CorruptMcap(
+            f"the chunk at byte {offset} (log times {start} to {end} ns) fails its CRC check: "
+            "its messages were altered"
+        )
+    messages: list[tuple[int, int, bytes]] = []
+    _records(memoryview(raw), scan, messages)
+    scan.messages += messages
+    scan.chunks += 1
+
+
+def _scan(path: Path) -> _FileScan:
+    data = path.read_bytes()
+    view = memoryview(data)
+    size = len(data)
+    if data[:8] != _MAGIC:
+        raise CorruptMcap(f"{path.name} does not start with the mcap magic")
+    scan = _FileScan()
+    pos = 8
+    while True:
+        if pos + 9 > size:
+            scan.damage = Damage(path, size, pos, "a record header", None)
+            return scan
+        op = data[pos]
+        (length,) = _U64.unpack_from(view, pos + 1)
+        body = view[pos + 9 : pos + 9 + length]
+        if len(body) != length:
+            what = {0x06: "a chunk", 0x05: "a message"}.get(op, f"a record (opcode 0x{op:02x})")
+            first = last = None
+            if op == 0x06 and len(body) >= 16:
+                first, last = struct.unpack_from("<QQ", body, 0)
+            scan.damage = Damage(path, size, pos, what, 9 + length - (size - pos), first, last)
+            return scan
+        if op == 0x0F:
+            (crc,) = _U32.unpack_from(body, 0)
+            if crc and zlib.crc32(view[:pos]) != crc:
+                raise CorruptMcap(f"{path.name}: the data section fails its CRC check")
+            return scan
+        if op == 0x02:  # a footer without a DataEnd record: the data ended here
+            return scan
+        if op == 0x06:
+            _chunk(body, pos, scan)
+        elif op in (0x03, 0x04, 0x05):
+            _record(op, body, scan, scan.messages)
+        pos += 9 + length
+
+
+def data_section_crc_error(path: Path) -> str | None:
+    """Why the data section of the complete mcap file ``path`` fails its CRC check (``None``:
+    it passes, or the file stores no CRC)."""
+    with path.open("rb") as stream:
+        stream.seek(0, 2)
+        size = stream.tell()
+        if size < 8 + 37 + 13:
+            return None
+        stream.seek(size - 37)
+        footer = stream.read(37)
+        if footer[:1] != b"\x02":
+            return None
+        (summary_start,) = _U64.unpack_from(footer, 9)
+        data_end = (summary_start or size - 37) - 13
+        stream.seek(data_end)
+        record = stream.read(13)
+        if record[:1] != b"\x0f" or _U64.unpack_from(record, 1)[0] != 4:
+            return None
+        (crc,) = _U32.unpack_from(record, 9)
+        if not crc:
+            return None
+        stream.seek(0)
+        running, left = 0, data_end
+        while left:
+            block = stream.read(min(_BLOCK, left))
+            if not block:
+                break
+            running = zlib.crc32(block, running)
+            left -= len(block)
+    if running != crc:
+        return f"{path.name}: the data section fails its CRC check (the file was altered)"
+    return None
+
+
+def mcap_files(path: Path) -> list[Path]:
+    """The mcap storage files of the bag at ``path`` (a file, or a directory), in file order."""
+    if path.is_file():
+        return [path] if path.suffix.lower() == ".mcap" else []
+    names: list[str] = []
+    meta = path / "metadata.yaml"
+    if meta.is_file():
+        info = _metadata(meta)
+        names = [Path(str(p)).name for p in info.get("relative_file_paths", [])]
+    files = [path / n for n in names if (path / n).is_file()] or sorted(path.glob("*.mcap"))
+    return [f for f in files if f.suffix.lower() == ".mcap"]
+
+
+def _metadata(meta: Path) -> dict[str, Any]:
+    try:
+        from ruamel.yaml import YAML
+
+        loaded = YAML(typ="safe").load(meta.read_text(encoding="utf-8"))
+        info = loaded["rosbag2_bagfile_information"]
+    except Exception:  # an unreadable metadata.yaml: salvage goes by the files alone
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+def _metadata_counts(path: Path) -> tuple[dict[str, int], int | None]:
+    """The message count metadata.yaml gives each topic, and the last log time it gives."""
+    meta = path / "metadata.yaml"
+    if not path.is_dir() or not meta.is_file():
+        return {}, None
+    counts: dict[str, int] = {}
+    info = _metadata(meta)
+    try:
+        end: int | None = int(info["starting_time"]["nanoseconds_since_epoch"]) + int(
+            info["duration"]["nanoseconds"]
+        )
+    except (KeyError, TypeError, ValueError):
+        end = None
+    for entry in info.get("topics_with_message_count", []) or []:
+        try:
+            name = str(entry["topic_metadata"]["name"])
+            counts[name] = counts.get(name, 0) + int(entry["message_count"])
+        except (KeyError, TypeError, ValueError):
+            continue
+    return counts, end
+
+
+class SalvagedReader:
+    """The intact part of a damaged mcap bag, read like a rosbags ``Reader`` (``connections``,
+    ``messages``, ``close``), and an account of what was lost (:meth:`loss`)."""
+
+    def __init__(self, path: Path, files: list[Path]) -> None:
+        from rosbags.interfaces import (
+            Connection,
+            ConnectionExtRosbag2,
+            MessageDefinition,
+            MessageDefinitionFormat,
+        )
+
+        formats = {
+            "ros2msg": MessageDefinitionFormat.MSG,
+            "ros2idl": MessageDefinitionFormat.IDL,
+            "omgidl": MessageDefinitionFormat.IDL,
+        }
+        self.path = path
+        self.is_open = True
+        self.damage: list[Damage] = []
+        self.chunks = 0
+        keys: dict[tuple[str, str, str], int] = {}
+        meta: dict[int, tuple[str, str, str, str, str, bytes]] = {}
+        counts: dict[int, int] = {}
+        self._messages: list[tuple[int, int, bytes]] = []
+        for file in files:
+            scan = _scan(file)
+            self.chunks += scan.chunks
+            if scan.damage is not None:
+                self.damage.append(scan.damage)
+            ids: dict[int, int] = {}
+            for channel, (schema_id, topic, encoding, metadata) in scan.channels.items():
+                name, fmt, text = scan.schemas.get(schema_id, ("", "", ""))
+                key = (topic, name, encoding)
+                number = keys.setdefault(key, len(keys) + 1)
+                meta.setdefault(number, (topic, name, fmt, text, encoding, metadata))
+                ids[channel] = number
+            for channel, log_time, data in scan.messages:
+                number = ids[channel]
+                counts[number] = counts.get(number, 0) + 1
+                self._messages.append((number, log_time, data))
+        self._messages.sort(key=lambda m: m[1])
+        self.connections: list[Any] = []
+        for number, (topic, name, fmt, text, encoding, metadata) in meta.items():
+            msgdef = MessageDefinition(formats.get(fmt, MessageDefinitionFormat.NONE), text)
+            self.connections.append(
+                Connection(
+                    number,
+                    topic,
+                    name,
+                    msgdef,
+                    "",
+                    counts.get(number, 0),
+                    ConnectionExtRosbag2(encoding, _qos(metadata)),
+                    self,
+                )
+            )
+        self._by_id = {c.id: c for c in self.connections}
+        self._expected, self._end = _metadata_counts(path)
+
+    def messages(self, connections: Collection[Any] = ()) -> Iterator[tuple[Any, int, bytes]]:
+        wanted = {c.id for c in connections} or set(self._by_id)
+        for number, log_time, data in self._messages:
+            if number in wanted:
+                yield self._by_id[number], log_time, data
+
+    def close(self) -> None:
+        self.is_open = False
+
+    def loss(self, topics: Collection[str]) -> str:
+        """What the damage cost the replay of ``topics``: where each file is cut, what was read,
+        and (when metadata.yaml says how many there were) how many messages were lost."""
+        read: dict[str, int] = {}
+        last = None
+        for c in self.connections:
+            if c.topic in topics:
+                read[c.topic] = read.get(c.topic, 0) + c.msgcount
+        for number, log_time, _ in self._messages:
+            if self._by_id[number].topic in topics:
+                last = log_time
+        parts = [d.describe() for d in self.damage] or ["the file's index is unreadable"]
+        text = "; ".join(parts) + (
+            f": replayed the {self.chunks} intact chunk(s), {sum(read.values())} message(s) of "
+            "the mapped topics"
+        )
+        if last is not None:
+            text += f" up to log time {last} ns"
+        lost = {
+            t: self._expected[t] - read.get(t, 0)
+            for t in sorted(topics)
+            if t in self._expected and self._expected[t] > read.get(t, 0)
+        }
+        if lost:
+            text += f"; lost {sum(lost.values())} message(s) that metadata.yaml lists (" + (
+                ", ".join(f"{t}: {n}" for t, n in lost.items()) + ")"
+            )
+            if self._end is not None:
+                text += f", the bag's log times went on to {self._end} ns"
+        elif not self._expected:
+            text += "; how many messages followed the cut is unknown (no metadata.yaml)"
+        return text
+
+
+def _qos(metadata: bytes) -> list[Any]:
+    try:
+        from rosbags.rosbag2.storage_mcap import get_qos
+
+        return list(get_qos(metadata))
+    except Exception:  # QoS that does not parse does not matter to a replay
+        return []
+
+
+def salvage_mcap(path: Path) -> SalvagedReader | None:
+    """The intact part of the mcap bag at ``path`` (``None``: it is not an mcap bag).
+
+    Raises:
+        CorruptMcap: a complete record of it is wrong (a BAG-1 finding, not a loss).
+    """
+    files = mcap_files(path)
+    if not files:
+        return None
+    return SalvagedReader(path, files)
