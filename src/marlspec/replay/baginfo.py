@@ -332,7 +332,10 @@ def starting_mapping(summary: BagSummary, agent: str = "robot") -> str:
         if any("[0]" in f for f in topic.fields):
             notes.append("# `[0]`: a sequence's first element")
         if topic.strings:
-            notes.append("# strings for a `where` condition: " + ", ".join(topic.strings[:6]))
+            notes.append(
+                "# strings (for `where`, or a field { vocabulary = P } / { hash = P, buckets = N }"
+                "): " + ", ".join(topic.strings[:6])
+            )
         body = [
             f"[[agents.{agent}.{kind}]]",
             f"topic = {_quote(topic.name)}",
@@ -350,6 +353,13 @@ def starting_mapping(summary: BagSummary, agent: str = "robot") -> str:
             continue
         if not topic.defined:
             lines += [f"# {topic.name}: {topic.msgtype} has no definition (not mappable)", ""]
+        elif not topic.fields and topic.strings:
+            lines += [
+                f"# {topic.name}: {topic.msgtype} has no numeric field; its strings map as "
+                f'fields = [{{ vocabulary = "{topic.strings[0]}" }}] (or {{ hash = ..., '
+                "buckets = N }): " + ", ".join(topic.strings[:6]),
+                "",
+            ]
         elif not topic.fields:
             lines += [f"# {topic.name}: {topic.msgtype} has no numeric field", ""]
         else:

@@ -40,6 +40,10 @@ DEFAULT_NAMESPACE = "/marlspec"
 DEFAULT_TYPESTORE = "ros2_jazzy"
 
 _PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+\])*(\.[A-Za-z_][A-Za-z0-9_]*(\[\d+\])*)*$")
+_WHERE_PATH = re.compile(
+    r"^[A-Za-z_][A-Za-z0-9_]*(\[(\d+|\*)\])*(\.[A-Za-z_][A-Za-z0-9_]*(\[(\d+|\*)\])*)*$"
+)
+_ENCODINGS = ("length", "slice", "vocabulary", "hash")
 _TOPIC = re.compile(r"^/?[A-Za-z0-9_~{}/]+$")
 
 
@@ -75,14 +79,22 @@ class FieldSource:
     Attributes:
         topic: the topic name, as in the bag.
         fields: field paths such as ``pose.pose.position.x`` or ``transforms[0].header.stamp.sec``;
-            each names a number or a fixed-size array of numbers (flattened in order).
+            each names a number or a fixed-size array of numbers (flattened in order), or an
+            encoding of one (the mapping's inline tables): ``len(P)``, ``P[a:b]``,
+            ``vocab(P)``, ``hash(P,N)`` (:mod:`~marlspec.replay.fields`).
         where: ``(path, value)`` pairs a message must match to count for this source (for
-            example a ``/tf`` message about one ``child_frame_id``).
+            example a ``/tf`` message about one ``child_frame_id``); ``[*]`` in a path matches
+            any element.
+        where_lines: the line of each ``where`` condition in the mapping file (``None``:
+            unknown), for errors about its value.
+        source: the mapping file and the table this source is, for errors.
     """
 
     topic: str
     fields: tuple[str, ...]
     where: tuple[tuple[str, str | int | float | bool], ...] = ()
+    where_lines: tuple[int | None, ...] = field(default=(), compare=False)
+    source: str = field(default="", compare=False)
 
 
 @dataclass(frozen=True, slots=True)
@@ -223,9 +235,9 @@ class _Table:
             raise self.fail(f"{key} must be a string, got {type(value).__name__} {value!r}")
         return value
 
-    def path(self, key: str, value: object | None = None) -> str:
+    def path(self, key: str, value: object | None = None, *, where: bool = False) -> str:
         text = self.get(key) if value is None else value
-        if not isinstance(text, str) or not _PATH.match(text):
+        if not isinstance(text, str) or not (_WHERE_PATH if where else _PATH).match(text):
             raise self.fail(
                 f"{key} must be a field path such as 'pose.pose.position.x' or "
                 f"'transforms[0].transform.translation.x', got {text!r}"
@@ -259,24 +271,80 @@ class _Table:
             raise self.fail(f"unknown key(s) {', '.join(map(repr, extra))} (known here: {known})")
 
 
-def _source(table: _Table) -> FieldSource:
+def _count(table: _Table, key: str, value: object, least: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < least:
+        raise table.fail(f"{key} must be an integer >= {least}, got {value!r}")
+    return value
+
+
+def _encoded_field(table: _Table, value: object) -> str:
+    """The key (``len(P)``, ``P[a:b]``, ``vocab(P)``, ``hash(P,N)``) of an inline field table
+    such as ``{ length = "ranges" }``."""
+    entry = _Table(value, f"{table.where}.fields", table.source)
+    kinds = [k for k in _ENCODINGS if k in entry.data]
+    if len(kinds) != 1:
+        raise entry.fail(
+            "a field table names one encoding: { length = P }, { slice = P, start = a, "
+            "stop = b }, { vocabulary = P } or { hash = P, buckets = N }"
+        )
+    kind = kinds[0]
+    path = entry.path(kind)
+    if kind == "length":
+        key = f"len({path})"
+    elif kind == "vocabulary":
+        key = f"vocab({path})"
+    elif kind == "hash":
+        key = f"hash({path},{_count(entry, 'buckets', entry.get('buckets'), 1)})"
+    else:
+        start = _count(entry, "start", entry.get("start", 0), 0)
+        stop = _count(entry, "stop", entry.get("stop"), start + 1)
+        key = f"{path}[{start}:{stop}]"
+    entry.done()
+    return key
+
+
+def _source(table: _Table, lines: _Lines) -> FieldSource:
     topic = table.topic("topic")
     fields = table.get("fields")
-    if isinstance(fields, str):
+    if isinstance(fields, str | Mapping):
         fields = [fields]
     if not isinstance(fields, list) or not fields:
         raise table.fail("fields must be a non-empty list of field paths")
-    paths = tuple(table.path("fields", f) for f in fields)
+    paths = tuple(
+        _encoded_field(table, f) if isinstance(f, Mapping) else table.path("fields", f)
+        for f in fields
+    )
     where_table = table.table("where")
     where: list[tuple[str, str | int | float | bool]] = []
+    where_lines: list[int | None] = []
     if where_table is not None:
         for key, value in where_table.data.items():
             where_table.used.add(key)
             if not isinstance(value, str | int | float | bool):
                 raise where_table.fail(f"{key} must be a string, number or boolean")
-            where.append((where_table.path(key, key), value))
+            where.append((where_table.path(key, key, where=True), value))
+            where_lines.append(lines.find(key))
     table.done()
-    return FieldSource(topic, paths, tuple(where))
+    return FieldSource(
+        topic, paths, tuple(where), tuple(where_lines), f"{table.source}: {table.where}"
+    )
+
+
+class _Lines:
+    """Finds the line of each ``where`` key in the mapping's text, in document order."""
+
+    def __init__(self, text: str | None) -> None:
+        self._lines = [] if text is None else text.splitlines()
+        self._after: dict[str, int] = {}
+
+    def find(self, key: str) -> int | None:
+        start = self._after.get(key, 0)
+        for number in range(start, len(self._lines)):
+            line = self._lines[number]
+            if f'"{key}"' in line or f"'{key}'" in line or line.lstrip().startswith(key):
+                self._after[key] = number + 1
+                return number + 1
+        return None
 
 
 def _reward(table: _Table | None) -> RewardSource:
@@ -321,11 +389,11 @@ def _bound(table: _Table, key: str, default: float) -> float:
     return float(value)
 
 
-def _agent(name: str, table: _Table) -> AgentMapping:
-    observation = tuple(_source(t) for t in table.tables("observation"))
+def _agent(name: str, table: _Table, lines: _Lines) -> AgentMapping:
+    observation = tuple(_source(t, lines) for t in table.tables("observation"))
     if not observation:
         raise table.fail("needs at least one [[...observation]] source")
-    action = tuple(_source(t) for t in table.tables("action"))
+    action = tuple(_source(t, lines) for t in table.tables("action"))
     agent = AgentMapping(
         name,
         observation,
@@ -372,8 +440,11 @@ def _step(table: _Table | None, source: str) -> StepBoundary:
     return boundary
 
 
-def parse_mapping(data: Mapping[str, object], source: str = "<mapping>") -> ReplayMapping:
-    """The mapping ``data`` (a parsed TOML or YAML document) describes.
+def parse_mapping(
+    data: Mapping[str, object], source: str = "<mapping>", text: str | None = None
+) -> ReplayMapping:
+    """The mapping ``data`` (a parsed TOML or YAML document, from ``text`` when given: its
+    lines are kept for errors about ``where`` values) describes.
 
     Raises:
         ReplayError: naming the key that is wrong and what was expected.
@@ -398,9 +469,12 @@ def parse_mapping(data: Mapping[str, object], source: str = "<mapping>") -> Repl
             "needs [agents.NAME] tables (or a [recorded] table for a marlspec recording)"
         )
     agents = []
+    lines = _Lines(text)
     for name in agents_table.data:
         agents_table.used.add(name)
-        agents.append(_agent(name, _Table(agents_table.data[name], f"agents.{name}", source)))
+        agents.append(
+            _agent(name, _Table(agents_table.data[name], f"agents.{name}", source), lines)
+        )
     step = _step(root.table("step"), source)
     episode_steps = None
     episode = root.table("episode")
@@ -460,4 +534,4 @@ def load_mapping(path: str | Path) -> ReplayMapping:
             raise ReplayError(f"{file}: invalid TOML: {err}") from err
     if not isinstance(data, Mapping):
         raise ReplayError(f"{file}: a mapping file must hold a table at the top level")
-    return parse_mapping(data, str(file))
+    return parse_mapping(data, str(file), text)

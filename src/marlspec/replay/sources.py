@@ -18,8 +18,9 @@ import numpy.typing as npt
 from marlspec.checks.findings import Finding
 
 from .bag import Bag, Message
+from .errors import ReplayError
 from .fastcdr import fixed_layout, frombuffer_messages
-from .fields import FieldInfo, compile_getter, compile_match, resolve
+from .fields import FieldInfo, compile_getter, compile_match, resolve, vocabulary_of
 from .mapping import FieldSource, StepRule, TopicMapping
 
 __all__ = ["Decoded", "Series", "check_sources", "series"]
@@ -70,7 +71,7 @@ def check_sources(
         topic: str, path: str, what: str, *, numeric: bool = True, integer: bool = False
     ) -> None:
         msgtype = bag.topics[topic].msgtype
-        info = resolve(fielddefs, msgtype, path)
+        info = resolve(fielddefs, msgtype, path, where=not numeric)
         if isinstance(info, str):
             findings.append(Finding("BAG-2", f"{what}: {topic} ({msgtype}): {info}"))
         elif numeric and not info.numeric:
@@ -95,8 +96,11 @@ def check_sources(
             for source in sources:
                 for path in source.fields:
                     need(source.topic, path, f"{agent.name} {kind}")
-                for path, _ in source.where:
+                for number, (path, value) in enumerate(source.where):
                     need(source.topic, path, f"{agent.name} {kind} where", numeric=False)
+                    info = resolved.get((source.topic, path))
+                    if info is not None:
+                        _check_where_value(source, number, info, value)
         reward = agent.reward
         if reward.topic is not None and reward.field is not None:
             need(reward.topic, reward.field, f"{agent.name} reward")
@@ -121,6 +125,38 @@ def check_sources(
                 if len(findings) > before:
                     break  # one finding per topic
     return resolved, findings
+
+
+def _check_where_value(
+    source: FieldSource, number: int, info: FieldInfo, value: str | int | float | bool
+) -> None:
+    """A ``where`` value that can never equal its field is a mapping error (exit 2), naming
+    its line, rather than a source that silently matches nothing.
+
+    Raises:
+        ReplayError: the value's type does not fit the field's.
+    """
+    if info.text:
+        fits, wanted = isinstance(value, str), "a string"
+    elif info.base == "bool" and info.size == 1:
+        fits, wanted = isinstance(value, bool), "a boolean (true or false)"
+    elif info.integer:
+        fits, wanted = isinstance(value, int) and not isinstance(value, bool), "an integer"
+    elif info.numeric and info.size == 1:
+        fits, wanted = isinstance(value, int | float) and not isinstance(value, bool), "a number"
+    else:
+        fits, wanted = False, "one string, number or boolean field (not an array)"
+    if fits:
+        return
+    lines = source.where_lines
+    line = lines[number] if number < len(lines) else None
+    where = source.source or "mapping"
+    at = f" (line {line})" if line is not None else ""
+    path = source.where[number][0]
+    raise ReplayError(
+        f"{where}: where {path!r} = {value!r}{at}: {source.topic} {path} is "
+        f"{info.size} x {info.base}, so the value must be {wanted}"
+    )
 
 
 class Decoded:
@@ -184,6 +220,8 @@ class Decoded:
 
 def _column(table: np.ndarray, path: str) -> Floats | None:
     """The numbers ``path`` names in a structured table, as an ``(n, size)`` float array."""
+    if any(c in path for c in "(:*,"):  # an encoding, a slice, any element: not a column
+        return None
     name, _, index = path.partition("[")
     if "[" in index or (table.dtype.names is None or name not in table.dtype.names):
         return None
@@ -227,7 +265,13 @@ def series(
     fast = _fast_series(decoded, source, paths, by_time)
     if fast is not None:
         return fast
-    get = compile_getter([resolved[(source.topic, p)] for p in paths])
+    infos = [resolved[(source.topic, p)] for p in paths]
+    vocabularies = {
+        i.path: vocabulary_of(i, decoded.objects(source.topic))
+        for i in infos
+        if i.encoding == "vocab"
+    }
+    get = compile_getter(infos, vocabularies)
     match = compile_match([(resolved[(source.topic, p)], v) for p, v in source.where])
     ranks = decoded.ranks(source.topic).tolist()
     times = decoded.times(source.topic).tolist()
