@@ -95,6 +95,12 @@ def metadata_disagrees_on_qos(tmp: Path) -> tuple[Path, Path | None]:
     return bag, ODOMETRY_MAPPING
 
 
+def split_bag_without_metadata(tmp: Path) -> tuple[Path, Path | None]:
+    bag = odometry(tmp)
+    (bag / "metadata.yaml").unlink()
+    return bag, ODOMETRY_MAPPING
+
+
 def undecodable_message(tmp: Path) -> tuple[Path, Path | None]:
     good = JAZZY.types["geometry_msgs/msg/Pose2D"](x=1.0, y=2.0, theta=0.0)
     bag = write_bag(
@@ -273,7 +279,6 @@ BAD: dict[str, list[Case]] = {
         truncated_mcap,
         data_section_fails_its_crc,
         corrupt_sqlite,
-        metadata_disagrees_on_qos,
         undecodable_message,
         text_named_mcap,
     ],
@@ -290,6 +295,7 @@ BAD: dict[str, list[Case]] = {
     "BAG-6": [commit_gap],
     "BAG-7": [tampered_recording],
     "BAG-8": [cut_recording, cut_mcap_with_intact_chunks],
+    "BAG-10": [metadata_disagrees_on_qos, split_bag_without_metadata],
 }
 
 CASES = [

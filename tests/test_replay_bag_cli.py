@@ -120,8 +120,8 @@ def test_bag_info_shows_what_the_storage_holds_when_the_metadata_disagrees(tmp_p
     meta.write_text(text.replace("reliability: 1", "reliability: 2", 1), encoding="utf-8")
     info = info_json(capsys, bag)
     odom = {t["name"]: t for t in info["topics"]}["/odom"]
-    assert odom["read"] != odom["count"]
-    assert any("/odom" in w for w in info["warnings"])
+    assert odom["read"] == odom["count"] > 0  # what the storage holds (BAG-10), not 0
+    assert any("/odom" in w and "BAG-10" in w for w in info["warnings"])
 
 
 def test_bag_info_of_a_path_that_is_not_a_bag_exits_2_with_one_line(tmp_path, capsys):

@@ -30,6 +30,7 @@ from .errors import ReplayError
 from .msgs import marlspec_types
 from .order import StampReader, chronological, stamp_reader
 from .salvage import CorruptMcap, SalvagedReader, data_section_crc_error, mcap_files, salvage_mcap
+from .storage_read import FilesReader, storage_files, storage_messages
 
 if TYPE_CHECKING:
     from rosbags.rosbag2 import Reader
@@ -130,12 +131,17 @@ class Bag:
     """An open bag. Use :func:`open_bag` (a context manager) to get one."""
 
     def __init__(
-        self, path: Path, reader: Reader | SalvagedReader, storage: Storage, typestore_name: str
+        self,
+        path: Path,
+        reader: Reader | SalvagedReader | FilesReader,
+        storage: Storage,
+        typestore_name: str,
     ) -> None:
         self.path = path
         self.storage = storage
         self._reader = reader
         self._crc_checked = isinstance(reader, SalvagedReader)  # the scan checked every CRC
+        self._qos_differs: set[str] = set()
         topics: dict[str, TopicInfo] = {}
         several: dict[str, set[str]] = {}
         for connection in reader.connections:
@@ -195,22 +201,49 @@ class Bag:
         return base, bad
 
     @property
-    def reader(self) -> Reader | SalvagedReader:
-        """The open rosbags reader (its connections and raw messages), or what was salvaged."""
+    def reader(self) -> Reader | SalvagedReader | FilesReader:
+        """The open rosbags reader (its connections), what was salvaged of a cut bag, or the
+        files of a directory without metadata.yaml."""
         return self._reader
+
+    def raw_messages(self, connections: Sequence[Any] = ()) -> Iterable[tuple[Any, int, bytes]]:
+        """``(connection, log time, bytes)`` of every message of ``connections`` (all when
+        empty) that the storage holds, whatever QoS ``metadata.yaml`` gives (BAG-10)."""
+        return storage_messages(self._reader, connections, self._qos_differs)
 
     @property
     def salvaged(self) -> SalvagedReader | None:
         """What was read of a damaged (cut) mcap bag; ``None`` for an intact bag."""
         return self._reader if isinstance(self._reader, SalvagedReader) else None
 
-    def damage_findings(self, topics: Iterable[str]) -> list[Finding]:
-        """The BAG-8 warning for a cut bag: where it is cut and what the replay of ``topics``
-        lost (none for an intact bag)."""
+    def load_findings(self, topics: Iterable[str]) -> list[Finding]:
+        """The warnings about how ``topics`` were read (after :meth:`read`): BAG-8 for a cut
+        bag (where, and what was lost), BAG-10 for a ``metadata.yaml`` that is missing or
+        whose QoS differ from the storage files'."""
+        wanted = set(topics)
+        found = []
         salvaged = self.salvaged
-        if salvaged is None:
-            return []
-        return [Finding("BAG-8", f"the bag is cut short: {salvaged.loss(set(topics))}")]
+        if salvaged is not None:
+            found.append(Finding("BAG-8", f"the bag is cut short: {salvaged.loss(wanted)}"))
+        if isinstance(self._reader, FilesReader):
+            names = ", ".join(f.name for f in self._reader.files)
+            found.append(
+                Finding(
+                    "BAG-10",
+                    f"{self.path} has no metadata.yaml: replayed its "
+                    f"{len(self._reader.files)} storage file(s) in file order ({names})",
+                )
+            )
+        differ = sorted(self._qos_differs & wanted)
+        if differ:
+            found.append(
+                Finding(
+                    "BAG-10",
+                    f"metadata.yaml gives other offered QoS than the storage file(s) for "
+                    f"{', '.join(differ)}: replayed what the storage holds, as ros2 bag play does",
+                )
+            )
+        return found
 
     def _check_crcs(self) -> None:
         """BAG-1 when the data section of an mcap file fails its CRC (rosbags checks only the
@@ -270,7 +303,7 @@ class Bag:
             return []
         self._check_crcs()
         try:
-            messages = [(t, c.topic, bytes(d)) for c, t, d in self._reader.messages(connections)]
+            messages = [(t, c.topic, bytes(d)) for c, t, d in self.raw_messages(connections)]
         except Exception as err:  # a corrupt chunk, a truncated file, a bad sqlite page...
             raise bag_violation(f"reading {self.path} failed: {_one_line(err)}") from err
         counts: dict[str, int] = dict.fromkeys(wanted, 0)
@@ -356,16 +389,12 @@ def open_bag(path: str | Path, typestore: str = "ros2_jazzy") -> Bag:
     bag_path = Path(path)
     if not bag_path.exists():
         raise ReplayError(f"{bag_path}: no such file or directory")
-    if bag_path.is_dir():
-        if not (bag_path / "metadata.yaml").is_file():
-            raise ReplayError(
-                f"{bag_path}: not a rosbag2 bag (the directory has no metadata.yaml; for a "
-                "single storage file pass the .mcap or .db3 file itself)"
-            )
-    elif bag_path.suffix.lower() not in _SUFFIXES:
+    if bag_path.is_file() and bag_path.suffix.lower() not in _SUFFIXES:
         raise ReplayError(
             f"{bag_path}: not a rosbag2 bag (expected a bag directory, or a .mcap or .db3 file)"
         )
+    if bag_path.is_dir() and not (bag_path / "metadata.yaml").is_file():
+        return _without_metadata(bag_path, typestore)
     opened: Reader | SalvagedReader
     try:
         opened = Reader(bag_path)
@@ -377,6 +406,30 @@ def open_bag(path: str | Path, typestore: str = "ros2_jazzy") -> Bag:
         return Bag(bag_path, opened, _storage_of(bag_path), typestore)
     except BaseException:
         opened.close()
+        raise
+
+
+def _without_metadata(path: Path, typestore: str) -> Bag:
+    """A directory of storage files without metadata.yaml (BAG-10 when replayed).
+
+    Raises:
+        ReplayError: the directory holds no storage file.
+        ContractViolation: BAG-1 when one of its files cannot be opened.
+    """
+    files = storage_files(path)
+    if not files:
+        raise ReplayError(
+            f"{path}: not a rosbag2 bag (the directory has no metadata.yaml and no .mcap or "
+            ".db3 file)"
+        )
+    try:
+        reader = FilesReader(path, files)
+    except Exception as err:
+        raise bag_violation(f"cannot open {path} file by file: {_one_line(err)}") from err
+    try:
+        return Bag(path, reader, _storage_of(path), typestore)
+    except BaseException:
+        reader.close()
         raise
 
 

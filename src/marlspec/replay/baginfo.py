@@ -100,8 +100,9 @@ class BagSummary:
     start_ns: int | None
     end_ns: int | None
     topics: tuple[TopicSummary, ...]
-    damage: str | None = None
-    """Where a cut mcap bag is cut and what was read of it (BAG-8); ``None``: intact."""
+    notices: tuple[str, ...] = ()
+    """How the bag was read: a cut mcap (BAG-8), a missing metadata.yaml or QoS that differ
+    from the storage's (BAG-10)."""
 
     @property
     def duration_s(self) -> float:
@@ -117,8 +118,7 @@ class BagSummary:
     def warnings(self) -> tuple[str, ...]:
         """What a replay of this bag would trip over."""
         out = []
-        if self.damage is not None:
-            out.append(f"the bag is cut short (BAG-8 if replayed): {self.damage}")
+        out += list(self.notices)
         for t in self.topics:
             if t.read != t.count:
                 out.append(
@@ -202,7 +202,7 @@ def bag_summary(bag: Bag) -> BagSummary:
     read: dict[str, int] = {}
     reader = bag.reader
     try:
-        for connection, t, _ in reader.messages():
+        for connection, t, _ in bag.raw_messages():
             topic = connection.topic
             read[topic] = read.get(topic, 0) + 1
             if topic not in first or t < first[topic]:
@@ -247,7 +247,7 @@ def bag_summary(bag: Bag) -> BagSummary:
         min(starts) if starts else None,
         max(ends) if ends else None,
         tuple(topics),
-        None if bag.salvaged is None else bag.salvaged.loss(set(bag.topics)),
+        tuple(f"{f.message} ({f.clause} if replayed)" for f in bag.load_findings(bag.topics)),
     )
 
 

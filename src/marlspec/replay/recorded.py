@@ -260,7 +260,7 @@ def load_recorded_replay(bag: Bag, mapping: RecordedRunMapping) -> Replay:
                 )
             ]
         )
-    findings = bag.damage_findings(present.values())
+    findings = bag.load_findings(present.values())
     if not complete:
         findings.append(
             Finding(

@@ -452,7 +452,7 @@ def load_topic_replay(bag: Bag, mapping: TopicMapping) -> Replay:
             f"the bag has no message on the mapped topics ({', '.join(mapping.topics())})"
         )
     decoded = Decoded(bag, messages)
-    loaded: list[Finding] = bag.damage_findings(mapping.topics())
+    loaded: list[Finding] = bag.load_findings(mapping.topics())
     commits: Ints | None
     if mapping.step.rule is StepRule.TARGET:
         commits, times = _target_boundaries(mapping, decoded, resolved, loaded)

@@ -140,6 +140,7 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("BAG-7", _M, "Recorded digests reproduce", "replay.run (replay_bag)"),
     Clause("BAG-8", _S, "Complete recording", "replay.recorded, replay.salvage"),
     Clause("BAG-9", _M, "Chronological order", "replay.order (Bag.read)"),
+    Clause("BAG-10", _S, "Metadata describes the storage", "replay.bag, replay.storage_read"),
     Clause("ROS-1", _M, "Commit milestone", "ros.validate (RosValidator), ros.board"),
     Clause("ROS-2", _M, "Commits never go back", "ros.board (CommitBoard, the connector)"),
     Clause("ROS-3", _M, "action_age and stability", "ros.validate (RosValidator), ros.env"),
