@@ -94,3 +94,22 @@ def test_a_directory_without_metadata_or_storage_files_is_a_usage_error(tmp_path
     (tmp_path / "empty" / "notes.txt").write_text("x", encoding="utf-8")
     assert main(["replay", str(tmp_path / "empty"), "--mapping", str(ODOMETRY_MAPPING)]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_a_split_bag_cut_in_a_middle_file_replays_only_the_files_before_the_cut(tmp_path):
+    """The files after the cut are left out: joined to the ones before, they would bridge the
+    lost messages with transitions that never happened."""
+    bag = odometry(tmp_path, "mcap")
+    names = split(bag, tmp_path / "split", 6)
+    before = tmp_path / "before"
+    before.mkdir()
+    for name in names[:3]:
+        shutil.copy(tmp_path / "split" / name, before / name)
+    expected = replay_bag(before, ODOMETRY_MAPPING)
+    assert [f.clause for f in expected.findings] == ["BAG-10"]
+    cut = tmp_path / "split" / names[3]
+    cut.write_bytes(cut.read_bytes()[: cut.stat().st_size // 2])
+    result = replay_bag(tmp_path / "split", ODOMETRY_MAPPING)
+    assert [f.clause for f in result.findings] == ["BAG-8", "BAG-10"]
+    assert "left out" in result.findings[0].message
+    assert (result.transitions, result.digest) == (expected.transitions, expected.digest)

@@ -225,13 +225,18 @@ class Bag:
         salvaged = self.salvaged
         if salvaged is not None:
             found.append(Finding("BAG-8", f"the bag is cut short: {salvaged.loss(wanted)}"))
+        files: list[Path] = []
         if isinstance(self._reader, FilesReader):
-            names = ", ".join(f.name for f in self._reader.files)
+            files = self._reader.files
+        elif self.path.is_dir() and not (self.path / "metadata.yaml").is_file():
+            files = storage_files(self.path)
+        if files:
+            names = ", ".join(f.name for f in files)
             found.append(
                 Finding(
                     "BAG-10",
                     f"{self.path} has no metadata.yaml: replayed its "
-                    f"{len(self._reader.files)} storage file(s) in file order ({names})",
+                    f"{len(files)} storage file(s) in file order ({names})",
                 )
             )
         differ = sorted(self._qos_differs & wanted)
@@ -422,10 +427,11 @@ def _without_metadata(path: Path, typestore: str) -> Bag:
             f"{path}: not a rosbag2 bag (the directory has no metadata.yaml and no .mcap or "
             ".db3 file)"
         )
+    reader: FilesReader | SalvagedReader
     try:
         reader = FilesReader(path, files)
     except Exception as err:
-        raise bag_violation(f"cannot open {path} file by file: {_one_line(err)}") from err
+        reader = _salvage(path, f"cannot open {path} file by file: {_one_line(err)}")
     try:
         return Bag(path, reader, _storage_of(path), typestore)
     except BaseException:

@@ -305,6 +305,7 @@ class SalvagedReader:
         meta: dict[int, tuple[str, str, str, str, str, bytes]] = {}
         counts: dict[int, int] = {}
         self._messages: list[tuple[int, int, bytes]] = []
+        cutoff = 2**64
         for file in files:
             scan = _scan(file)
             self.chunks += scan.chunks
@@ -317,11 +318,17 @@ class SalvagedReader:
                 number = keys.setdefault(key, len(keys) + 1)
                 meta.setdefault(number, (topic, name, fmt, text, encoding, metadata))
                 ids[channel] = number
+            if scan.damage is not None:
+                cutoff = min(cutoff, _cutoff(scan))
             for channel, log_time, data in scan.messages:
-                number = ids[channel]
-                counts[number] = counts.get(number, 0) + 1
-                self._messages.append((number, log_time, data))
-        self._messages.sort(key=lambda m: m[1])
+                self._messages.append((ids[channel], log_time, data))
+        # keep a prefix in time: nothing logged at or after the earliest cut, so messages of
+        # later files (a split bag cut in one of its files) do not bridge the lost ones
+        self.cutoff = cutoff
+        self.dropped = sum(1 for m in self._messages if m[1] >= cutoff)
+        self._messages = sorted((m for m in self._messages if m[1] < cutoff), key=lambda m: m[1])
+        for number, _, _ in self._messages:
+            counts[number] = counts.get(number, 0) + 1
         self.connections: list[Any] = []
         for number, (topic, name, fmt, text, encoding, metadata) in meta.items():
             msgdef = MessageDefinition(formats.get(fmt, MessageDefinitionFormat.NONE), text)
@@ -367,6 +374,11 @@ class SalvagedReader:
         )
         if last is not None:
             text += f" up to log time {last} ns"
+        if self.dropped:
+            text += (
+                f" (and left out {self.dropped} message(s) of the bag logged at or after the "
+                f"cut, {self.cutoff} ns, so that the replay is a prefix of the recording)"
+            )
         lost = {
             t: self._expected[t] - read.get(t, 0)
             for t in sorted(topics)
@@ -381,6 +393,15 @@ class SalvagedReader:
         elif not self._expected:
             text += "; how many messages followed the cut is unknown (no metadata.yaml)"
         return text
+
+
+def _cutoff(scan: _FileScan) -> int:
+    """The log time from which a cut file may have lost messages: the first of its cut chunk
+    when that chunk's header survived, else just after its last intact message."""
+    damage = scan.damage
+    if damage is not None and damage.start_ns is not None:
+        return damage.start_ns
+    return max((m[1] for m in scan.messages), default=-1) + 1
 
 
 def _qos(metadata: bytes) -> list[Any]:
