@@ -100,6 +100,9 @@ class BagSummary:
     start_ns: int | None
     end_ns: int | None
     topics: tuple[TopicSummary, ...]
+    notices: tuple[str, ...] = ()
+    """How the bag was read: a cut mcap (BAG-8), a missing metadata.yaml or QoS that differ
+    from the storage's (BAG-10)."""
 
     @property
     def duration_s(self) -> float:
@@ -115,6 +118,7 @@ class BagSummary:
     def warnings(self) -> tuple[str, ...]:
         """What a replay of this bag would trip over."""
         out = []
+        out += list(self.notices)
         for t in self.topics:
             if t.read != t.count:
                 out.append(
@@ -198,7 +202,7 @@ def bag_summary(bag: Bag) -> BagSummary:
     read: dict[str, int] = {}
     reader = bag.reader
     try:
-        for connection, t, _ in reader.messages():
+        for connection, t, _ in bag.raw_messages():
             topic = connection.topic
             read[topic] = read.get(topic, 0) + 1
             if topic not in first or t < first[topic]:
@@ -243,6 +247,7 @@ def bag_summary(bag: Bag) -> BagSummary:
         min(starts) if starts else None,
         max(ends) if ends else None,
         tuple(topics),
+        tuple(f"{f.message} ({f.clause} if replayed)" for f in bag.load_findings(bag.topics)),
     )
 
 
@@ -327,7 +332,10 @@ def starting_mapping(summary: BagSummary, agent: str = "robot") -> str:
         if any("[0]" in f for f in topic.fields):
             notes.append("# `[0]`: a sequence's first element")
         if topic.strings:
-            notes.append("# strings for a `where` condition: " + ", ".join(topic.strings[:6]))
+            notes.append(
+                "# strings (for `where`, or a field { vocabulary = P } / { hash = P, buckets = N }"
+                "): " + ", ".join(topic.strings[:6])
+            )
         body = [
             f"[[agents.{agent}.{kind}]]",
             f"topic = {_quote(topic.name)}",
@@ -345,6 +353,13 @@ def starting_mapping(summary: BagSummary, agent: str = "robot") -> str:
             continue
         if not topic.defined:
             lines += [f"# {topic.name}: {topic.msgtype} has no definition (not mappable)", ""]
+        elif not topic.fields and topic.strings:
+            lines += [
+                f"# {topic.name}: {topic.msgtype} has no numeric field; its strings map as "
+                f'fields = [{{ vocabulary = "{topic.strings[0]}" }}] (or {{ hash = ..., '
+                "buckets = N }): " + ", ".join(topic.strings[:6]),
+                "",
+            ]
         elif not topic.fields:
             lines += [f"# {topic.name}: {topic.msgtype} has no numeric field", ""]
         else:
