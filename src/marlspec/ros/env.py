@@ -30,7 +30,7 @@ from .board import BoardStats, CommitBoard
 from .commit import ActionAge, CommitMilestone, Stability
 from .config import ConnectorConfig
 from .errors import CommitTimeout, RosGraphError, SimExited
-from .process import DomainLease, SimProcess
+from .process import ChildProcess, DomainLease
 from .task import GoalTask, Sample
 
 if TYPE_CHECKING:
@@ -46,7 +46,8 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
 
     Args:
         config: topics, types, fields, services and bounds (default: the built-in sim's).
-        sim: a started :class:`~marlspec.ros.process.SimProcess` the env owns: it is watched
+        sim: a started :class:`~marlspec.ros.process.SimProcess` (or a fault relay, any
+            :class:`~marlspec.ros.process.ChildProcess`) the env owns: it is watched
             while waiting (its death raises :class:`~marlspec.ros.errors.SimExited` at once)
             and stopped by :meth:`close`.
         domain: a :class:`~marlspec.ros.process.DomainLease` the env owns (released by
@@ -67,7 +68,7 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self,
         config: ConnectorConfig | None = None,
         *,
-        sim: SimProcess | None = None,
+        sim: ChildProcess | None = None,
         domain: DomainLease | None = None,
         raw_sink: RawTopicSink | None = None,
     ) -> None:

@@ -22,12 +22,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Self
 
 from .config import SimConfig
 from .errors import SimStartError
 
-__all__ = ["DomainLease", "SimProcess", "lease_domain", "ros_environment"]
+__all__ = ["ChildProcess", "DomainLease", "SimProcess", "lease_domain", "ros_environment"]
 
 _DOMAINS = range(1, 102)
 """Domain ids safe on Linux (0 is the default everyone else uses)."""
@@ -86,11 +86,10 @@ def ros_environment(domain_id: int, *, localhost: bool = True) -> dict[str, str]
     return env
 
 
-class SimProcess:
-    """The built-in sim running as a child process.
+class ChildProcess:
+    """A marlspec node running as a child process in a session of its own.
 
     Args:
-        config: what to run.
         domain_id: its ROS domain.
         ready_timeout: bound of the wait for the ready line, s.
         localhost: keep discovery on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
@@ -98,27 +97,33 @@ class SimProcess:
 
     def __init__(
         self,
-        config: SimConfig,
         *,
         domain_id: int,
         ready_timeout: float = 30.0,
         localhost: bool = True,
     ) -> None:
-        self.config = config
         self.domain_id = domain_id
         self.ready_timeout = ready_timeout
         self.localhost = localhost
         self._proc: subprocess.Popen[bytes] | None = None
         self._stderr: IO[bytes] | None = None
 
+    _ready_line = b"marlspec-sim ready"
+    """What the child's first stdout line starts with once it is ready."""
+    _what = "the sim"
+
+    def _command(self) -> list[str]:
+        """The child's command line (without ``--announce --watch-stdin``)."""
+        raise NotImplementedError
+
     @property
     def pid(self) -> int:
         """The child's process id (also its process group id)."""
         if self._proc is None:
-            raise RuntimeError("the sim process was not started")
+            raise RuntimeError(f"{self._what} was not started")
         return self._proc.pid
 
-    def start(self) -> SimProcess:
+    def start(self) -> Self:
         """Start the child and wait until it reports ready.
 
         Raises:
@@ -126,9 +131,9 @@ class SimProcess:
                 stopped before raising).
         """
         if self._proc is not None:
-            raise RuntimeError("the sim process was already started")
+            raise RuntimeError(f"{self._what} was already started")
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 - kept open while the child runs
-        argv = [sys.executable, "-m", "marlspec.ros.sim", *self.config.argv()]
+        argv = self._command()
         self._proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
             [*argv, "--announce", "--watch-stdin"],
             stdin=subprocess.PIPE,
@@ -147,14 +152,14 @@ class SimProcess:
     def _await_ready(self) -> None:
         proc = self._proc
         if proc is None or proc.stdout is None:  # pragma: no cover - start() made both
-            raise RuntimeError("the sim process has no stdout pipe")
+            raise RuntimeError("the child has no stdout pipe")
         deadline = time.monotonic() + self.ready_timeout
         line = b""
         while not line.endswith(b"\n"):
             left = deadline - time.monotonic()
             if left <= 0:
                 raise SimStartError(
-                    f"the sim (pid {proc.pid}) did not report ready within "
+                    f"{self._what} (pid {proc.pid}) did not report ready within "
                     f"{self.ready_timeout:g} s{self._tail_note()}"
                 )
             readable, _, _ = select.select([proc.stdout], [], [], min(left, 0.2))
@@ -163,11 +168,12 @@ class SimProcess:
                 if not chunk:
                     proc.wait(timeout=5)
                     raise SimStartError(
-                        f"the sim exited ({proc.returncode}) before it was ready{self._tail_note()}"
+                        f"{self._what} exited ({proc.returncode}) before it was ready"
+                        f"{self._tail_note()}"
                     )
                 line += chunk
-        if not line.startswith(b"marlspec-sim ready"):
-            raise SimStartError(f"unexpected first line from the sim: {line!r}")
+        if not line.startswith(self._ready_line):
+            raise SimStartError(f"unexpected first line from {self._what}: {line!r}")
 
     def poll(self) -> int | None:
         """The exit status, or ``None`` while it runs."""
@@ -239,8 +245,33 @@ class SimProcess:
             self._stderr.close()
             self._stderr = None
 
-    def __enter__(self) -> SimProcess:
+    def __enter__(self) -> Self:
         return self.start() if self._proc is None else self
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+class SimProcess(ChildProcess):
+    """The built-in sim running as a child process.
+
+    Args:
+        config: what to run.
+        domain_id: its ROS domain.
+        ready_timeout: bound of the wait for the ready line, s.
+        localhost: keep discovery on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+    """
+
+    def __init__(
+        self,
+        config: SimConfig,
+        *,
+        domain_id: int,
+        ready_timeout: float = 30.0,
+        localhost: bool = True,
+    ) -> None:
+        super().__init__(domain_id=domain_id, ready_timeout=ready_timeout, localhost=localhost)
+        self.config = config
+
+    def _command(self) -> list[str]:
+        return [sys.executable, "-m", "marlspec.ros.sim", *self.config.argv()]
