@@ -1,0 +1,277 @@
+"""Seeded fault schedules for the relay (``marlspec faults``): typed, loadable from TOML, keyed.
+
+A :class:`FaultSchedule` is a seed and a list of :class:`FaultRule` (the first rule whose
+``topic`` pattern matches a topic applies to it). Every decision about a message is a function
+of ``(seed, topic, seq, kind)`` only, where ``seq`` counts the topic's messages from 0: a
+counter-based generator (BLAKE2b of those four values), not a stream, so a schedule replays
+identically whatever the timing and whatever the other topics carry. The Gilbert-Elliott burst
+state is a chain over the topic's own sequence numbers, hence keyed the same way.
+
+No ROS imports: the schedule is plain data, usable (and tested) without ROS 2.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import hashlib
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .config import _build
+
+__all__ = [
+    "Burst",
+    "Decision",
+    "FaultRule",
+    "FaultSchedule",
+    "RelayConfig",
+    "Stall",
+    "TopicFaults",
+    "keyed_uniform",
+    "load_schedule",
+    "schedule_from_mapping",
+]
+
+
+def keyed_uniform(seed: int, topic: str, seq: int, kind: str) -> float:
+    """A uniform number in [0, 1) that depends on its four arguments only."""
+    digest = hashlib.blake2b(
+        f"{seed}\x00{topic}\x00{seq}\x00{kind}".encode(), digest_size=8
+    ).digest()
+    return int.from_bytes(digest, "little") / 2.0**64
+
+
+def _probability(value: float, where: str) -> None:
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{where} must be a probability in [0, 1], got {value!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Burst:
+    """Gilbert-Elliott loss: a two-state chain (good, bad) stepped once per message."""
+
+    good_to_bad: float = 0.0
+    bad_to_good: float = 1.0
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("good_to_bad", "bad_to_good", "loss_good", "loss_bad"):
+            _probability(getattr(self, name), f"burst.{name}")
+
+
+@dataclass(frozen=True, slots=True)
+class Stall:
+    """From the topic's message ``at`` on, hold everything for ``duration`` seconds."""
+
+    at: int = 0
+    duration: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.at < 0:
+            raise ValueError(f"stall.at must be >= 0, got {self.at}")
+        if not self.duration >= 0:
+            raise ValueError(f"stall.duration must be >= 0 s, got {self.duration!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class FaultRule:
+    """The faults of the topics matching ``topic`` (an ``fnmatch`` pattern on sim-side names).
+
+    Attributes:
+        start: the topic's messages before this one pass untouched (a warm-up).
+        drop: Bernoulli loss probability per message.
+        burst: Gilbert-Elliott loss on top of ``drop`` (``None``: none).
+        delay: fixed extra latency, s.
+        jitter: extra latency drawn uniformly in ``[0, jitter]`` s (order is kept per topic).
+        duplicate: probability that a message is published twice.
+        reorder: probability that a message is held back until ``1..reorder_window`` later
+            messages of its topic went out (at most ``reorder_hold`` s).
+        stall: hold everything of the topic for a while (``None``: never).
+        crash_at: the relay exits (status 3) when the topic's message ``crash_at`` arrives.
+    """
+
+    topic: str = "*"
+    start: int = 0
+    drop: float = 0.0
+    burst: Burst | None = None
+    delay: float = 0.0
+    jitter: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    reorder_window: int = 2
+    reorder_hold: float = 1.0
+    stall: Stall | None = None
+    crash_at: int | None = None
+
+    def __post_init__(self) -> None:
+        if not self.topic:
+            raise ValueError("rule.topic must be a non-empty pattern")
+        for name in ("drop", "duplicate", "reorder"):
+            _probability(getattr(self, name), f"rule.{name}")
+        for name in ("delay", "jitter", "reorder_hold"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"rule.{name} must be >= 0 s, got {getattr(self, name)!r}")
+        if self.start < 0:
+            raise ValueError(f"rule.start must be >= 0, got {self.start}")
+        if self.reorder_window < 1:
+            raise ValueError(f"rule.reorder_window must be >= 1, got {self.reorder_window}")
+        if self.crash_at is not None and self.crash_at < 0:
+            raise ValueError(f"rule.crash_at must be >= 0, got {self.crash_at}")
+
+    def matches(self, topic: str) -> bool:
+        """Whether this rule applies to ``topic``."""
+        return fnmatch.fnmatchcase(topic, self.topic)
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """What the relay does with one message.
+
+    Attributes:
+        seq: the message's sequence number on its topic (from 0).
+        drop: not published at all.
+        copies: how many times it is published (2: duplicated).
+        delay: seconds added to its departure.
+        hold: how many later messages of its topic go out first (0: none; reordering).
+        crash: the relay exits instead of handling it.
+    """
+
+    seq: int
+    drop: bool = False
+    copies: int = 1
+    delay: float = 0.0
+    hold: int = 0
+    crash: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class FaultSchedule:
+    """A seed and rules (the first matching rule applies; none: the topic passes untouched)."""
+
+    seed: int = 0
+    rule: tuple[FaultRule, ...] = field(default_factory=tuple)
+
+    def rule_for(self, topic: str) -> FaultRule | None:
+        """The rule that applies to ``topic``."""
+        return next((r for r in self.rule if r.matches(topic)), None)
+
+    def faults(self, topic: str) -> TopicFaults:
+        """A fresh decider for ``topic`` (its sequence starts at 0)."""
+        return TopicFaults(self.seed, topic, self.rule_for(topic))
+
+
+class TopicFaults:
+    """The decisions of one topic, message after message (not thread-safe: one per topic)."""
+
+    def __init__(self, seed: int, topic: str, rule: FaultRule | None) -> None:
+        self.seed = seed
+        self.topic = topic
+        self.rule = rule
+        self.seq = 0
+        self._bad = False
+
+    def _u(self, seq: int, kind: str) -> float:
+        return keyed_uniform(self.seed, self.topic, seq, kind)
+
+    def next(self) -> Decision:
+        """The decision for the topic's next message."""
+        seq, self.seq = self.seq, self.seq + 1
+        rule = self.rule
+        if rule is None:
+            return Decision(seq)
+        if rule.crash_at is not None and seq >= rule.crash_at:
+            return Decision(seq, crash=True)
+        if seq < rule.start:
+            return Decision(seq)
+        drop = self._u(seq, "drop") < rule.drop
+        if rule.burst is not None:
+            burst = rule.burst
+            flip = self._u(seq, "burst-state")
+            self._bad = flip >= burst.bad_to_good if self._bad else flip < burst.good_to_bad
+            loss = burst.loss_bad if self._bad else burst.loss_good
+            drop = drop or self._u(seq, "burst-loss") < loss
+        if drop:
+            return Decision(seq, drop=True)
+        copies = 2 if self._u(seq, "duplicate") < rule.duplicate else 1
+        delay = rule.delay + rule.jitter * self._u(seq, "jitter")
+        hold = 0
+        if self._u(seq, "reorder") < rule.reorder:
+            hold = 1 + int(self._u(seq, "reorder-window") * rule.reorder_window)
+        return Decision(seq, copies=copies, delay=delay, hold=hold)
+
+    def stall_for(self, seq: int) -> float | None:
+        """How long the stall that begins at message ``seq`` lasts, s (``None``: none)."""
+        stall = self.rule.stall if self.rule is not None else None
+        if stall is None or stall.duration <= 0 or seq != stall.at:
+            return None
+        return stall.duration
+
+
+def schedule_from_mapping(raw: dict[str, Any]) -> FaultSchedule:
+    """A :class:`FaultSchedule` from parsed TOML (keys are the field names).
+
+    Raises:
+        ValueError: for an unknown key, a value of the wrong type or out of range, naming it.
+    """
+    return _build(FaultSchedule, raw, "")
+
+
+def load_schedule(path: str | Path) -> FaultSchedule:
+    """Read a :class:`FaultSchedule` from a TOML file (``seed`` and ``[[rule]]`` tables).
+
+    Raises:
+        ValueError: for an unknown key, a value of the wrong type or out of range, naming it.
+        OSError, tomllib.TOMLDecodeError: when the file cannot be read or parsed.
+    """
+    with Path(path).open("rb") as handle:
+        raw = tomllib.load(handle)
+    return schedule_from_mapping(raw)
+
+
+@dataclass(frozen=True, slots=True)
+class RelayConfig:
+    """Which topics the relay carries and under which names.
+
+    Attributes:
+        prefix: the namespace of the connector's side: the relay publishes sim topic ``T`` as
+            ``prefix + T`` and feeds ``T`` from ``prefix + T``.
+        forward: sim topics carried to the connector (observations, ``/clock``).
+        backward: sim topics the relay feeds from the connector (commands).
+        discover: a name prefix: every other node's topic under it is carried too, forward when
+            it has a publisher, backward when it has subscribers only (found at start).
+        depth: history depth of the relay's subscriptions and publishers.
+        ready_timeout: bound of the start-up wait for the named topics to appear, s.
+        node_name: the relay node's name.
+    """
+
+    prefix: str = "/relay"
+    forward: tuple[str, ...] = ()
+    backward: tuple[str, ...] = ()
+    discover: str = ""
+    depth: int = 10
+    ready_timeout: float = 10.0
+    node_name: str = "marlspec_faults"
+
+    def __post_init__(self) -> None:
+        if not self.prefix.startswith("/") or self.prefix.endswith("/") or len(self.prefix) < 2:
+            raise ValueError(f"prefix must look like '/relay', got {self.prefix!r}")
+        for name in (*self.forward, *self.backward):
+            if not name.startswith("/"):
+                raise ValueError(
+                    f"relayed topics are absolute names ('/robot_0/odom'), got {name!r}"
+                )
+        if set(self.forward) & set(self.backward):
+            raise ValueError("a topic cannot be relayed both forward and backward")
+        if not (self.forward or self.backward or self.discover):
+            raise ValueError("nothing to relay: name forward or backward topics, or discover")
+        if self.depth < 1:
+            raise ValueError(f"depth must be >= 1, got {self.depth}")
+        if not self.ready_timeout > 0:
+            raise ValueError(f"ready_timeout must be positive, got {self.ready_timeout!r}")
+
+    def relayed(self, topic: str) -> str:
+        """The connector-side name of sim topic ``topic``."""
+        return self.prefix + topic

@@ -1,0 +1,143 @@
+"""The relay's fault schedule: keyed decisions (replayable whatever the timing), TOML, errors."""
+
+from __future__ import annotations
+
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from marlspec.ros.schedule import (
+    Burst,
+    FaultRule,
+    FaultSchedule,
+    RelayConfig,
+    Stall,
+    load_schedule,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+SCHEDULE = FaultSchedule(
+    seed=11,
+    rule=(
+        FaultRule(
+            topic="/robot_*/odom",
+            drop=0.1,
+            burst=Burst(good_to_bad=0.1, bad_to_good=0.4),
+            delay=0.01,
+            jitter=0.02,
+            duplicate=0.2,
+            reorder=0.1,
+            reorder_window=3,
+            stall=Stall(at=30, duration=0.5),
+        ),
+    ),
+)
+
+
+def _decisions(topic: str, interleave: int) -> list[object]:
+    """Topic ``topic``'s first 200 decisions, with another topic's traffic in between."""
+    ours, other = SCHEDULE.faults(topic), SCHEDULE.faults("/robot_1/odom")
+    chance = random.Random(interleave)
+    found = []
+    while len(found) < 200:
+        for _ in range(chance.randrange(4)):
+            other.next()
+        found.append(ours.next())
+    return found
+
+
+def test_a_topic_s_decisions_replay_whatever_the_other_topics_carry():
+    first = _decisions("/robot_0/odom", interleave=1)
+    assert first == _decisions("/robot_0/odom", interleave=2)
+    kinds = {(d.drop, d.copies > 1, d.hold > 0) for d in first}  # type: ignore[attr-defined]
+    assert {(True, False, False), (False, True, False), (False, False, True)} <= kinds
+
+
+def test_decisions_are_the_same_in_another_process():
+    code = (
+        "from marlspec.ros.schedule import FaultSchedule, FaultRule\n"
+        "f = FaultSchedule(seed=3, rule=(FaultRule(drop=0.5, jitter=0.1),)).faults('/a')\n"
+        "print([(d.drop, round(d.delay, 9)) for d in (f.next() for _ in range(50))])\n"
+    )
+    runs = {
+        subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+        ).stdout
+        for _ in range(2)
+    }
+    here = FaultSchedule(seed=3, rule=(FaultRule(drop=0.5, jitter=0.1),)).faults("/a")
+    assert runs == {f"{[(d.drop, round(d.delay, 9)) for d in (here.next() for _ in range(50))]}\n"}
+
+
+def test_seeds_and_topics_change_the_decisions():
+    def drops(seed: int, topic: str) -> list[bool]:
+        f = FaultSchedule(seed=seed, rule=(FaultRule(drop=0.5),)).faults(topic)
+        return [f.next().drop for _ in range(64)]
+
+    assert drops(1, "/a") != drops(2, "/a")
+    assert drops(1, "/a") != drops(1, "/b")
+
+
+def test_a_warm_up_a_crash_and_unmatched_topics():
+    rule = FaultRule(topic="/robot_0/*", start=2, drop=1.0, crash_at=5)
+    f = FaultSchedule(rule=(rule,)).faults("/robot_0/odom")
+    got = [f.next() for _ in range(6)]
+    assert [d.drop for d in got[:5]] == [False, False, True, True, True]
+    assert got[5].crash
+    passing = FaultSchedule(rule=(rule,)).faults("/robot_1/odom")
+    assert not any(passing.next().drop for _ in range(10))
+
+
+def test_bursts_come_in_runs():
+    f = FaultSchedule(rule=(FaultRule(burst=Burst(good_to_bad=0.05, bad_to_good=0.2)),)).faults(
+        "/a"
+    )
+    drops = [f.next().drop for _ in range(2000)]
+    runs = "".join("x" if d else "." for d in drops).split(".")
+    assert max(len(r) for r in runs) >= 5  # mean run 1 / 0.2 = 5 messages
+
+
+def test_the_example_schedule_loads(tmp_path):
+    schedule = load_schedule(ROOT / "examples" / "ros" / "faults.toml")
+    assert schedule.seed == 7
+    assert schedule.rule_for("/robot_0/odom") is schedule.rule[0]
+    assert schedule.rule_for("/robot_2/odom") is schedule.rule[1]
+    assert schedule.rule[1].burst is not None
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        ("seed = 1\n[[rule]]\ndrop = 1.5\n", "rule.drop"),
+        ("[[rule]]\ndelay = -1\n", "rule.delay"),
+        ("[[rule]]\nloss = 0.1\n", "loss"),
+        ("[[rule]]\nburst = { good_to_bad = 2 }\n", "burst.good_to_bad"),
+        ("seed = 'x'\n", "seed"),
+        ("seed = [\n", "not TOML"),
+    ],
+)
+def test_a_bad_schedule_is_a_one_line_usage_error(tmp_path, text, named):
+    path = tmp_path / "bad.toml"
+    path.write_text(text, encoding="utf-8")
+    done = subprocess.run(
+        [sys.executable, "-m", "marlspec", "faults", "--forward", "/a", "--schedule", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert named in lines[0]
+
+
+def test_relay_names_are_checked():
+    with pytest.raises(ValueError, match="absolute"):
+        RelayConfig(forward=("robot_0/odom",))
+    with pytest.raises(ValueError, match="nothing to relay"):
+        RelayConfig()
+    assert RelayConfig(forward=("/robot_0/odom",)).relayed("/robot_0/odom") == "/relay/robot_0/odom"
