@@ -11,6 +11,8 @@ connector), and a missing rclpy raises one clear error ("install marlspec[ros]")
 - :class:`CommitMilestone`, :class:`ActionAge`, :class:`Stability` -- the typed extras of every
   reset and step; :class:`ActionAgeMetrics` writes them to CSV; :class:`RosValidator` checks the
   ROS clauses on them.
+- :class:`FaultRelay`, :func:`start_relay` -- the fault relay (``marlspec faults``) between a
+  graph and the connector, applying a seeded :class:`FaultSchedule` (:func:`load_schedule`).
 - :func:`replay_mapping` -- the mapping that replays the raw topics of a run recorded with a
   ``raw_sink`` (``docs/replay.md``).
 """
@@ -42,9 +44,11 @@ from .config import (
 from .demo import demo_env, embedded_env
 from .env import Ros2ParallelEnv
 from .errors import CommitTimeout, RosGraphError, RosUnavailable, SimExited, SimStartError
+from .faults import FaultRelay, start_relay, through_relay
 from .metrics import ActionAgeMetrics, ActionAgeSummary
-from .process import DomainLease, SimProcess, lease_domain
+from .process import ChildProcess, DomainLease, SimProcess, lease_domain
 from .recording import observation_fields, replay_mapping
+from .schedule import Burst, FaultRule, FaultSchedule, RelayConfig, Stall, load_schedule
 from .validate import RosValidator, ros_findings
 
 __all__ = [
@@ -55,14 +59,20 @@ __all__ = [
     "ActionAgeMetrics",
     "ActionAgeSummary",
     "BoardStats",
+    "Burst",
+    "ChildProcess",
     "CommandFields",
     "CommitCodec",
     "CommitMilestone",
     "CommitTimeout",
     "ConnectorConfig",
     "DomainLease",
+    "FaultRelay",
+    "FaultRule",
+    "FaultSchedule",
     "ObservationFields",
     "QosConfig",
+    "RelayConfig",
     "Ros2ParallelEnv",
     "RosGraphError",
     "RosUnavailable",
@@ -74,13 +84,17 @@ __all__ = [
     "SimProcess",
     "SimStartError",
     "Stability",
+    "Stall",
     "TaskConfig",
     "demo_env",
     "embedded_env",
     "lease_domain",
     "load_config",
+    "load_schedule",
     "observation_fields",
     "replay_mapping",
     "ros_findings",
     "stability_of",
+    "start_relay",
+    "through_relay",
 ]

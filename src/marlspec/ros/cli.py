@@ -87,6 +87,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     add_sim_arguments(parser)
     parser.set_defaults(handler=_run)
+    from .faults import register as register_faults
+
+    register_faults(subparsers)
 
 
 def _run(args: argparse.Namespace) -> int:

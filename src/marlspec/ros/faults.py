@@ -1,0 +1,194 @@
+"""Fault injection as a component of its own: the relay process and ``marlspec faults``.
+
+No ROS imports here (the node itself is :mod:`marlspec.ros.relay`).
+
+- :class:`FaultRelay` -- the relay node (:mod:`marlspec.ros.relay`) as a child process, started,
+  watched and stopped like the sim's :class:`~marlspec.ros.process.SimProcess`.
+- :func:`start_relay` -- the relay for a connector configuration: it carries the observation
+  topics (and ``/clock`` when commits come from it) forward and the command topics back, and
+  returns the started relay with the connector configuration that attaches through it.
+- :func:`through_relay` -- that remapped connector configuration alone.
+
+Services and parameters (reset, pause, seed) are not relayed: the connector calls the sim's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+
+from .config import ConnectorConfig
+from .process import ChildProcess
+from .schedule import FaultSchedule, RelayConfig, load_schedule
+
+__all__ = [
+    "FaultRelay",
+    "add_faults_arguments",
+    "register",
+    "relay_arguments",
+    "relay_config_for",
+    "start_relay",
+    "through_relay",
+]
+
+
+class FaultRelay(ChildProcess):
+    """The fault relay running as a child process.
+
+    Args:
+        config: which topics it carries, under which names.
+        schedule: the faults it applies.
+        domain_id: its ROS domain.
+        ready_timeout: bound of the wait for its ready line (it waits for its topics first), s.
+    """
+
+    _ready_line = b"marlspec-faults ready"
+    _what = "the fault relay"
+
+    def __init__(
+        self,
+        config: RelayConfig,
+        schedule: FaultSchedule | None = None,
+        *,
+        domain_id: int,
+        ready_timeout: float | None = None,
+        localhost: bool = True,
+    ) -> None:
+        super().__init__(
+            domain_id=domain_id,
+            ready_timeout=config.ready_timeout + 20.0 if ready_timeout is None else ready_timeout,
+            localhost=localhost,
+        )
+        self.config = config
+        self.schedule = schedule if schedule is not None else FaultSchedule()
+
+    def _command(self) -> list[str]:
+        return [
+            sys.executable,
+            "-m",
+            "marlspec.ros.relay",
+            f"--relay-json={json.dumps(dataclasses.asdict(self.config))}",
+            f"--schedule-json={json.dumps(dataclasses.asdict(self.schedule))}",
+        ]
+
+
+def relay_config_for(connector: ConnectorConfig, prefix: str = "/relay") -> RelayConfig:
+    """The relay that sits between ``connector`` and its graph (observations forward, commands
+    back, ``/clock`` forward when it is the commit source)."""
+    forward = [connector.topic(connector.observation_topic, r) for r in connector.robots]
+    if connector.commit_source == "clock":
+        forward.append(connector.clock_topic)
+    backward = [connector.topic(connector.command_topic, r) for r in connector.robots]
+    return RelayConfig(prefix=prefix, forward=tuple(forward), backward=tuple(backward))
+
+
+def through_relay(connector: ConnectorConfig, prefix: str = "/relay") -> ConnectorConfig:
+    """``connector`` attached to the relay's names instead of the graph's."""
+    changes: dict[str, str] = {
+        "observation_topic": prefix + connector.observation_topic,
+        "command_topic": prefix + connector.command_topic,
+    }
+    if connector.commit_source == "clock":
+        changes["clock_topic"] = prefix + connector.clock_topic
+    return connector.replace(**changes)
+
+
+def start_relay(
+    connector: ConnectorConfig,
+    schedule: FaultSchedule | None = None,
+    *,
+    domain_id: int,
+    prefix: str = "/relay",
+) -> tuple[FaultRelay, ConnectorConfig]:
+    """Start the relay for ``connector`` (the graph must be up); the connector config to use.
+
+    Raises:
+        SimStartError: when the relay exits or does not get ready in time (a topic missing).
+    """
+    relay = FaultRelay(relay_config_for(connector, prefix), schedule, domain_id=domain_id)
+    relay.start()
+    return relay, through_relay(connector, prefix)
+
+
+# -- command line ----------------------------------------------------------------------------
+
+
+def add_faults_arguments(parser: argparse.ArgumentParser) -> None:
+    """The relay's options (shared by ``marlspec faults`` and ``python -m marlspec.ros.relay``)."""
+    parser.add_argument(
+        "--schedule", metavar="FILE", help="fault schedule (TOML: seed, [[rule]]); none: no faults"
+    )
+    parser.add_argument("--prefix", default="/relay", help="connector-side namespace (/relay)")
+    parser.add_argument(
+        "--forward", action="append", default=[], metavar="TOPIC", help="sim topic to carry out"
+    )
+    parser.add_argument(
+        "--backward", action="append", default=[], metavar="TOPIC", help="sim topic to feed"
+    )
+    parser.add_argument(
+        "--discover", default="", metavar="PREFIX", help="carry every topic under PREFIX too"
+    )
+    parser.add_argument("--ready-timeout", type=float, default=10.0, help="topic wait bound, s")
+    parser.add_argument("--node-name", default="marlspec_faults", help="the relay node's name")
+    parser.add_argument("--relay-json", help=argparse.SUPPRESS)
+    parser.add_argument("--schedule-json", help=argparse.SUPPRESS)
+    parser.add_argument("--announce", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--watch-stdin", action="store_true", help=argparse.SUPPRESS)
+
+
+def relay_arguments(args: argparse.Namespace) -> tuple[RelayConfig, FaultSchedule]:
+    """The relay configuration and schedule the parsed options describe.
+
+    Raises:
+        ValueError: for out-of-range values or a bad schedule file, naming them.
+        OSError: when the schedule file cannot be read.
+    """
+    import tomllib
+
+    from .relay import decode_arguments
+
+    if args.relay_json is not None:
+        return decode_arguments(args.relay_json, args.schedule_json or "{}")
+    config = RelayConfig(
+        prefix=args.prefix,
+        forward=tuple(args.forward),
+        backward=tuple(args.backward),
+        discover=args.discover,
+        ready_timeout=args.ready_timeout,
+        node_name=args.node_name,
+    )
+    if args.schedule is None:
+        return config, FaultSchedule()
+    try:
+        return config, load_schedule(args.schedule)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{args.schedule}: not TOML ({err})") from None
+    except ValueError as err:
+        raise ValueError(f"{args.schedule}: {err}") from None
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``marlspec faults`` to the ``marlspec`` command line."""
+    parser = subparsers.add_parser(
+        "faults",
+        help="run the fault relay between a ROS 2 graph and a connector (Ctrl-C stops it)",
+        description="Subscribes each --forward topic T (any type, raw bytes) and republishes it "
+        "as PREFIX+T; subscribes PREFIX+T for each --backward topic T and publishes T; applies "
+        "the schedule's seeded faults per topic (delay, drop, bursts, duplicates, reordering, "
+        "stalls, a crash), each decided by (seed, topic, message number) alone.",
+    )
+    add_faults_arguments(parser)
+    parser.set_defaults(handler=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    try:
+        config, schedule = relay_arguments(args)
+    except (ValueError, OSError) as err:
+        print(f"marlspec faults: {err}", file=sys.stderr)
+        return 2
+    from .relay import serve
+
+    return serve(config, schedule, announce=args.announce, watch_stdin=args.watch_stdin)

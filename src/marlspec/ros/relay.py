@@ -1,0 +1,409 @@
+"""The fault relay node: ``marlspec faults`` or ``python -m marlspec.ros.relay``.
+
+One process, one node (``/marlspec_faults``) between a sim and a connector. For each carried
+topic it subscribes with ``raw=True`` (any message type: the bytes are republished as they came)
+and publishes under the remapped name (:class:`~marlspec.ros.schedule.RelayConfig`), applying the
+topic's :class:`~marlspec.ros.schedule.FaultRule`. Types and QoS are read from the graph: the
+relay waits (bounded) until each named topic is there, mirrors the sim publisher's reliability
+and durability on the way to the connector, and feeds the sim's subscriptions reliably.
+
+Messages leave from one sender thread in order of their due time; per topic, order is kept
+(a delay never overtakes) except for the messages the schedule reorders.
+
+rclpy is imported inside :class:`RelayNode`, so importing this module needs no ROS.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from ._deps import events_executor, load_interface, qos_profile, rclpy_module, ros_module
+from .config import _build
+from .errors import SimStartError
+from .schedule import FaultSchedule, RelayConfig, TopicFaults, schedule_from_mapping
+
+__all__ = ["RelayNode", "main", "serve"]
+
+_SPIN_TIMEOUT = 0.05
+
+
+@dataclass(slots=True)
+class _Route:
+    """One carried topic: where it comes from, where it goes, and its decisions."""
+
+    key: str
+    """The sim-side name (what the schedule's patterns match)."""
+    source: str
+    target: str
+    type_name: str
+    faults: TopicFaults
+    publisher: Any = None
+    last_due: float = 0.0
+    stalled_until: float = 0.0
+    held: list[list[Any]] = field(default_factory=list)
+    """Reordered messages: ``[later messages still to go first, deadline, data]``."""
+    stats: dict[str, int] = field(
+        default_factory=lambda: {"in": 0, "out": 0, "dropped": 0, "duplicated": 0, "held": 0}
+    )
+
+
+class RelayNode:
+    """The relay's node, its spinning thread and its sender thread.
+
+    Args:
+        config: what to carry.
+        schedule: the faults.
+        domain_id: the ROS domain (``None``: ``ROS_DOMAIN_ID``).
+
+    Raises:
+        SimStartError: when a named topic does not appear within ``config.ready_timeout``.
+    """
+
+    def __init__(
+        self, config: RelayConfig, schedule: FaultSchedule, *, domain_id: int | None = None
+    ) -> None:
+        rclpy = rclpy_module()
+        from rclpy.signals import SignalHandlerOptions
+
+        self.config = config
+        self.schedule = schedule
+        self._cond = threading.Condition()
+        self._heap: list[tuple[float, int, _Route, bytes]] = []
+        self._order = itertools.count()
+        self._stop = threading.Event()
+        self._routes: list[_Route] = []
+        self._context = rclpy.Context()
+        rclpy.init(
+            context=self._context,
+            domain_id=domain_id,
+            signal_handler_options=SignalHandlerOptions.NO,
+        )
+        try:
+            self.node = rclpy.create_node(config.node_name, context=self._context)
+            self._executor = events_executor(self._context)
+            self._executor.add_node(self.node)
+            self._spinner = threading.Thread(
+                target=self._spin, name="marlspec-relay-spin", daemon=True
+            )
+            self._spinner.start()
+            self._connect()
+        except BaseException:
+            self.close()
+            raise
+        self._sender = threading.Thread(target=self._send, name="marlspec-relay-send", daemon=True)
+        self._sender.start()
+
+    # -- start-up ------------------------------------------------------------------------
+
+    def _others(self, infos: Sequence[Any]) -> list[Any]:
+        me = self.node.get_name()
+        return [i for i in infos if i.node_name != me]
+
+    def _discovered(self) -> tuple[list[str], list[str]]:
+        prefix, relayed = self.config.discover, self.config.prefix + "/"
+        forward: list[str] = []
+        backward: list[str] = []
+        for name, _ in self.node.get_topic_names_and_types():
+            if not name.startswith(prefix) or name.startswith(relayed):
+                continue
+            if self._others(self.node.get_publishers_info_by_topic(name)):
+                forward.append(name)
+            elif self._others(self.node.get_subscriptions_info_by_topic(name)):
+                backward.append(name)
+        return forward, backward
+
+    def _connect(self) -> None:
+        """Wait (bounded) for every named topic, then subscribe and publish each."""
+        config = self.config
+        forward, backward = list(config.forward), list(config.backward)
+        deadline = time.monotonic() + config.ready_timeout
+        gate = threading.Event()
+        while True:
+            if config.discover:
+                found_f, found_b = self._discovered()
+                forward += [t for t in found_f if t not in forward and t not in backward]
+                backward += [t for t in found_b if t not in forward and t not in backward]
+            types = dict(self.node.get_topic_names_and_types())
+            missing = [t for t in forward if not self._others(self._publishers(t))]
+            missing += [t for t in backward if not self._others(self._subscribers(t))]
+            if not missing and (forward or backward):
+                break
+            if time.monotonic() >= deadline:
+                what = ", ".join(missing) or f"no topic under {config.discover!r}"
+                raise SimStartError(
+                    f"the relay found no peer for {what} within {config.ready_timeout:g} s"
+                )
+            gate.wait(0.05)
+        for topic in forward:
+            self._add_route(topic, topic, config.relayed(topic), types, forward=True)
+        for topic in backward:
+            self._add_route(topic, config.relayed(topic), topic, types, forward=False)
+
+    def _publishers(self, topic: str) -> list[Any]:
+        return list(self.node.get_publishers_info_by_topic(topic))
+
+    def _subscribers(self, topic: str) -> list[Any]:
+        return list(self.node.get_subscriptions_info_by_topic(topic))
+
+    def _add_route(
+        self, key: str, source: str, target: str, types: dict[str, list[str]], *, forward: bool
+    ) -> None:
+        qos = ros_module("rclpy.qos")
+        type_name = types[key][0]
+        message_type = load_interface(type_name)
+        depth = self.config.depth
+        if forward:  # mirror what the sim offers, both ways
+            offered = self._others(self._publishers(key))[0].qos_profile
+            reliable = offered.reliability == qos.ReliabilityPolicy.RELIABLE
+            latched = offered.durability == qos.DurabilityPolicy.TRANSIENT_LOCAL
+            profile = qos_profile(
+                "reliable" if reliable else "best_effort",
+                "transient_local" if latched else "volatile",
+                depth,
+            )
+            sub_profile = pub_profile = profile
+        else:  # take any reliable connector publisher; offer what the sim's readers ask
+            asked = self._others(self._subscribers(key))
+            latched = any(
+                i.qos_profile.durability == qos.DurabilityPolicy.TRANSIENT_LOCAL for i in asked
+            )
+            sub_profile = qos_profile("reliable", "volatile", depth)
+            pub_profile = qos_profile(
+                "reliable", "transient_local" if latched else "volatile", depth
+            )
+        route = _Route(key, source, target, type_name, self.schedule.faults(key))
+        route.publisher = self.node.create_publisher(message_type, target, pub_profile)
+        self.node.create_subscription(
+            message_type, source, self._on_message(route), sub_profile, raw=True
+        )
+        self._routes.append(route)
+
+    @property
+    def routes(self) -> list[tuple[str, str, str]]:
+        """``(source, target, type)`` of each carried topic."""
+        return [(r.source, r.target, r.type_name) for r in self._routes]
+
+    # -- messages ------------------------------------------------------------------------
+
+    def _on_message(self, route: _Route) -> Any:
+        def on_message(data: bytes) -> None:
+            now = time.monotonic()
+            with self._cond:
+                route.stats["in"] += 1
+                decision = route.faults.next()
+                if decision.crash:
+                    self._crash(route, decision.seq)
+                stall = route.faults.stall_for(decision.seq)
+                if stall is not None:
+                    route.stalled_until = now + stall
+                if decision.drop:
+                    route.stats["dropped"] += 1
+                    return
+                if decision.hold:
+                    rule = route.faults.rule
+                    hold_for = rule.reorder_hold if rule is not None else 0.0
+                    route.held.append(
+                        [decision.hold, max(now, route.stalled_until) + hold_for, data]
+                    )
+                    route.stats["held"] += 1
+                    self._cond.notify()
+                    return
+                due = max(now + decision.delay, route.last_due, route.stalled_until)
+                route.last_due = due
+                for _ in range(decision.copies):
+                    heapq.heappush(self._heap, (due, next(self._order), route, data))
+                if decision.copies > 1:
+                    route.stats["duplicated"] += 1
+                self._cond.notify()
+
+        return on_message
+
+    def _crash(self, route: _Route, seq: int) -> None:
+        print(
+            f"marlspec faults: fault: crashing at message {seq} of {route.key}",
+            file=sys.stderr,
+            flush=True,
+        )
+        os._exit(3)
+
+    def _next_event(self) -> float | None:
+        times = [self._heap[0][0]] if self._heap else []
+        times += [h[1] for r in self._routes for h in r.held]
+        return min(times) if times else None
+
+    def _send(self) -> None:
+        """Publish messages at their due times (and reordered ones after their successors)."""
+        while True:
+            with self._cond:
+                while not self._stop.is_set():
+                    due = self._next_event()
+                    if due is not None and due <= time.monotonic():
+                        break
+                    self._cond.wait(None if due is None else due - time.monotonic())
+                if self._stop.is_set():
+                    return
+                out: list[tuple[_Route, bytes]] = []
+                now = time.monotonic()
+                if self._heap and self._heap[0][0] <= now:
+                    _, _, route, data = heapq.heappop(self._heap)
+                    out.append((route, data))
+                    for held in route.held:
+                        held[0] -= 1
+                for route in self._routes:
+                    ready = [h for h in route.held if h[0] <= 0 or h[1] <= now]
+                    route.held = [h for h in route.held if h not in ready]
+                    out += [(route, h[2]) for h in ready]
+                for route, _ in out:
+                    route.stats["out"] += 1
+            for route, data in out:
+                route.publisher.publish(data)
+
+    # -- threads and lifecycle -----------------------------------------------------------
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        while not self._stop.is_set():
+            try:
+                self._executor.spin_once(timeout_sec=_SPIN_TIMEOUT)
+            except ExternalShutdownException:
+                return
+            except Exception as err:
+                print(f"marlspec faults: executor failed: {err!r}", file=sys.stderr, flush=True)
+                self._stop.set()
+                return
+
+    @property
+    def stopped(self) -> bool:
+        """Whether the relay stopped (closed, or its executor failed)."""
+        return self._stop.is_set()
+
+    def stats(self) -> dict[str, dict[str, int]]:
+        """Per sim-side topic: messages in, out, dropped, duplicated, held back."""
+        with self._cond:
+            return {r.key: dict(r.stats) for r in self._routes}
+
+    def close(self) -> None:
+        """Stop the threads, destroy the node, shut the context down (idempotent)."""
+        if self._stop.is_set() and not self._context.ok():
+            return
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        for name in ("_spinner", "_sender"):
+            thread = getattr(self, name, None)
+            if thread is not None and thread.is_alive():
+                thread.join(timeout=2.0)
+        executor = getattr(self, "_executor", None)
+        if executor is not None:
+            try:
+                executor.shutdown(timeout_sec=1.0)
+            except TypeError:  # pragma: no cover - EventsExecutor.shutdown() takes no timeout
+                executor.shutdown()
+        node = getattr(self, "node", None)
+        if node is not None:
+            node.destroy_node()
+        self._context.try_shutdown()
+
+
+def _watch_stdin(stop: threading.Event) -> None:
+    """Stop when the parent closes our stdin (it exited, even by SIGKILL): never an orphan."""
+    try:
+        while sys.stdin.buffer.read(4096):
+            pass
+    except (OSError, ValueError):
+        pass
+    stop.set()
+
+
+def serve(
+    config: RelayConfig,
+    schedule: FaultSchedule,
+    *,
+    announce: bool = False,
+    watch_stdin: bool = False,
+) -> int:
+    """Run the relay in the foreground until SIGINT or SIGTERM (or stdin closing).
+
+    Returns:
+        0 after a clean stop, 1 when the executor failed, 2 when a named topic never appeared.
+    """
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    if watch_stdin:
+        threading.Thread(
+            target=_watch_stdin, args=(stop,), name="marlspec-relay-stdin", daemon=True
+        ).start()
+    relay: RelayNode | None = None
+    try:
+        try:
+            relay = RelayNode(config, schedule)
+        except SimStartError as err:
+            print(f"marlspec faults: {err}", file=sys.stderr, flush=True)
+            return 2
+        routes = "; ".join(f"{s} -> {t} ({ty})" for s, t, ty in relay.routes)
+        if announce:
+            sys.stdout.write(f"marlspec-faults ready pid={os.getpid()} routes={routes}\n")
+            sys.stdout.flush()
+        else:
+            print(f"marlspec faults: {routes} (Ctrl-C stops)", file=sys.stderr, flush=True)
+        while not stop.wait(0.2):
+            if relay.stopped:
+                return 1
+        return 0
+    finally:
+        if relay is not None:
+            relay.close()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def decode_arguments(relay_json: str, schedule_json: str) -> tuple[RelayConfig, FaultSchedule]:
+    """The relay configuration and schedule from their JSON forms (what the parent passes).
+
+    Raises:
+        ValueError: for a value out of range or of the wrong type, naming it.
+    """
+    return _build(RelayConfig, json.loads(relay_json), "relay"), schedule_from_mapping(
+        json.loads(schedule_json)
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m marlspec.ros.relay`` (the options of ``marlspec faults``)."""
+    import argparse
+
+    from .errors import RosUnavailable
+    from .faults import add_faults_arguments, relay_arguments
+
+    parser = argparse.ArgumentParser(prog="python -m marlspec.ros.relay")
+    add_faults_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        config, schedule = relay_arguments(args)
+    except (ValueError, OSError) as err:
+        print(f"marlspec faults: {err}", file=sys.stderr)
+        return 2
+    try:
+        return serve(config, schedule, announce=args.announce, watch_stdin=args.watch_stdin)
+    except RosUnavailable as err:
+        print(f"marlspec faults: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""The fault relay (``marlspec faults``) between the built-in sim and the connector, on real ROS 2:
+no faults steps like direct; a dropped topic times the step out within its bound; duplicates
+never make a transition; a delay shows in action_age; no relay process is left behind."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+import marlspec
+from marlspec.errors import StepTimeout
+from marlspec.ros import (
+    FaultRule,
+    FaultSchedule,
+    Ros2ParallelEnv,
+    RosValidator,
+    SimConfig,
+    TaskConfig,
+    start_relay,
+)
+from marlspec.ros.testing import pid_alive, running_sim, wait_until
+
+pytestmark = pytest.mark.timeout(60)
+
+LOCKSTEP = SimConfig(robots=2, rate=0, seed=3)
+
+
+def _trace(env: Ros2ParallelEnv, steps: int) -> list[np.ndarray]:
+    observations, _ = env.reset(seed=5)
+    trace = [np.concatenate([observations[a] for a in sorted(observations)])]
+    for i in range(steps):
+        observations, *_ = env.step({a: (i + k) % 5 for k, a in enumerate(env.agents)})
+        trace.append(np.concatenate([observations[a] for a in sorted(observations)]))
+    return trace
+
+
+def test_without_faults_the_relay_steps_like_direct_and_leaves_nothing(domain):
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain)
+        with Ros2ParallelEnv(connector) as env:
+            direct = _trace(env, 8)
+        relay, relayed = start_relay(connector, domain_id=domain)
+        assert relayed.observation_topic == "/relay/{robot}/odom"
+        env = Ros2ParallelEnv(relayed, sim=relay)  # the env owns the relay
+        try:
+            through = _trace(env, 8)
+        finally:
+            env.close()
+        assert wait_until(lambda: not pid_alive(relay.pid), 5.0)
+    np.testing.assert_allclose(np.stack(through), np.stack(direct))
+
+
+def test_a_dropped_odometry_times_the_step_out_within_its_bound(domain):
+    # message 0: the start-up commit, 1: the reset's; from 2 on robot_1's odometry is lost
+    schedule = FaultSchedule(seed=1, rule=(FaultRule(topic="/robot_1/odom", start=2, drop=1.0),))
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain, step_timeout=1.0)
+        relay, relayed = start_relay(connector, schedule, domain_id=domain)
+        with Ros2ParallelEnv(relayed, sim=relay) as env:
+            env.reset(seed=1)
+            started = time.monotonic()
+            with pytest.raises(StepTimeout) as caught:
+                env.step(dict.fromkeys(env.agents, 0))
+            took = time.monotonic() - started
+        assert not pid_alive(relay.pid)
+    assert took <= connector.step_timeout + 0.5
+    assert "robot_1" in str(caught.value)
+
+
+def test_duplicated_messages_never_make_a_transition(domain):
+    schedule = FaultSchedule(seed=2, rule=(FaultRule(topic="/robot_*/odom", duplicate=1.0),))
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain, task=TaskConfig(max_steps=15))
+        relay, relayed = start_relay(connector, schedule, domain_id=domain)
+        with relay:
+            envs: list[Ros2ParallelEnv] = []
+
+            def factory() -> Ros2ParallelEnv:
+                envs.append(Ros2ParallelEnv(relayed))
+                return envs[-1]
+
+            with marlspec.Trainer(
+                factory, marlspec.RandomAgent(seed=0), [RosValidator()], validation="strict"
+            ) as trainer:
+                summary = trainer.run(episodes=2, seed=4)
+                stats = envs[-1].stats
+    assert summary.findings == ()
+    assert summary.steps == 30
+    assert stats.received >= 2 * 2 * summary.steps  # two robots, every message twice
+    assert stats.stale > 0  # late copies, refused
+
+
+def test_a_delay_shows_in_action_age(domain):
+    timed = SimConfig(robots=2, rate=20.0, seed=3)
+    schedule = FaultSchedule(seed=3, rule=(FaultRule(topic="/robot_0/odom", delay=0.2),))
+    with running_sim(timed, domain):
+        connector = timed.connector(domain_id=domain)
+        ages: dict[str, list[int]] = {"direct": [], "relay": []}
+        for name in ages:
+            relay, relayed = (
+                start_relay(connector, schedule, domain_id=domain)
+                if name == "relay"
+                else (None, connector)
+            )
+            with Ros2ParallelEnv(relayed, sim=relay) as env:
+                env.reset(seed=1)
+                for _ in range(10):
+                    env.step(dict.fromkeys(env.agents, 0))
+                    age = env.marlspec_extras()[1]
+                    ages[name].append(age.age["robot_0"])
+    assert max(ages["direct"]) <= 2
+    assert min(ages["relay"][3:]) >= 4  # 0.2 s at 20 Hz: four commits behind
