@@ -17,6 +17,8 @@ from marlspec.ros import (
     Ros2ParallelEnv,
     RosValidator,
     SimConfig,
+    SimExited,
+    Stall,
     TaskConfig,
     start_relay,
 )
@@ -112,3 +114,29 @@ def test_a_delay_shows_in_action_age(domain):
                     ages[name].append(age.age["robot_0"])
     assert max(ages["direct"]) <= 2
     assert min(ages["relay"][3:]) >= 4  # 0.2 s at 20 Hz: four commits behind
+
+
+@pytest.mark.parametrize(
+    ("rule", "error"),
+    [
+        (FaultRule(topic="/robot_1/odom", stall=Stall(at=2, duration=30.0)), StepTimeout),
+        (FaultRule(topic="/robot_0/odom", crash_at=3), SimExited),
+    ],
+    ids=["stall", "crash"],
+)
+def test_a_stall_times_out_and_a_relay_crash_is_reported_within_the_bound(domain, rule, error):
+    # messages 0 and 1 (start-up, reset) pass; the stall holds from step 1's message on
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain, step_timeout=1.0)
+        relay, relayed = start_relay(connector, FaultSchedule(rule=(rule,)), domain_id=domain)
+        with Ros2ParallelEnv(relayed, sim=relay) as env:
+            env.reset(seed=1)
+            if error is SimExited:  # step 1 passes, step 2's message crashes the relay
+                env.step(dict.fromkeys(env.agents, 0))
+            started = time.monotonic()
+            with pytest.raises(error):
+                env.step(dict.fromkeys(env.agents, 0))
+            assert time.monotonic() - started <= connector.step_timeout + 0.5
+        if error is SimExited:
+            assert relay.poll() == 3
+        assert not pid_alive(relay.pid)
