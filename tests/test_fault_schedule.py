@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,7 @@ from marlspec.ros.schedule import (
     RelayConfig,
     Stall,
     load_schedule,
+    schedule_from_mapping,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -141,3 +143,10 @@ def test_relay_names_are_checked():
     with pytest.raises(ValueError, match="nothing to relay"):
         RelayConfig()
     assert RelayConfig(forward=("/robot_0/odom",)).relayed("/robot_0/odom") == "/relay/robot_0/odom"
+
+
+def test_the_docs_show_the_example_schedule():
+    page = (ROOT / "docs" / "ros2.md").read_text(encoding="utf-8")
+    block = page.split("`examples/ros/faults.toml`:\n\n```toml\n", 1)[1].split("```", 1)[0]
+    shown = schedule_from_mapping(tomllib.loads(block))
+    assert shown == load_schedule(ROOT / "examples" / "ros" / "faults.toml")
