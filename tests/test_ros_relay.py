@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 
 import marlspec
-from marlspec.errors import StepTimeout
+from marlspec.errors import ContractViolation, StepTimeout
 from marlspec.ros import (
+    FaultRelay,
     FaultRule,
     FaultSchedule,
+    RelayConfig,
     Ros2ParallelEnv,
     RosValidator,
     SimConfig,
@@ -21,6 +23,7 @@ from marlspec.ros import (
     Stall,
     TaskConfig,
     start_relay,
+    through_relay,
 )
 from marlspec.ros.testing import pid_alive, running_sim, wait_until
 
@@ -140,3 +143,22 @@ def test_a_stall_times_out_and_a_relay_crash_is_reported_within_the_bound(domain
         if error is SimExited:
             assert relay.poll() == 3
         assert not pid_alive(relay.pid)
+
+
+def test_reordered_odometry_is_a_ros_2_violation_and_discovery_finds_the_topics(domain):
+    timed = SimConfig(robots=2, rate=20.0, seed=3)
+    schedule = FaultSchedule(seed=5, rule=(FaultRule(topic="/robot_0/odom", start=2, reorder=0.5),))
+    with running_sim(timed, domain):
+        relay = FaultRelay(RelayConfig(discover="/robot_"), schedule, domain_id=domain).start()
+        relayed = through_relay(timed.connector(domain_id=domain))
+        with Ros2ParallelEnv(relayed, sim=relay) as env:
+            env.reset(seed=1)
+
+            def run() -> None:
+                for _ in range(40):
+                    env.step(dict.fromkeys(env.agents, 0))
+
+            with pytest.raises(ContractViolation) as caught:
+                run()
+        assert not pid_alive(relay.pid)
+    assert "ROS-2" in {f.clause for f in caught.value.findings}

@@ -35,6 +35,8 @@ from .schedule import FaultSchedule, RelayConfig, TopicFaults, schedule_from_map
 __all__ = ["RelayNode", "main", "serve"]
 
 _SPIN_TIMEOUT = 0.05
+_SETTLE = 0.5
+"""``discover``: the found topics must stay the same this long, s, before the relay starts."""
 
 
 @dataclass(slots=True)
@@ -90,13 +92,15 @@ class RelayNode:
         )
         try:
             self.node = rclpy.create_node(config.node_name, context=self._context)
+            # every entity exists before the executor has the node: adding subscriptions to an
+            # EventsExecutor spinning in another thread is a race (the graph queries need no spin)
+            self._connect()
             self._executor = events_executor(self._context)
             self._executor.add_node(self.node)
             self._spinner = threading.Thread(
                 target=self._spin, name="marlspec-relay-spin", daemon=True
             )
             self._spinner.start()
-            self._connect()
         except BaseException:
             self.close()
             raise
@@ -128,15 +132,19 @@ class RelayNode:
         forward, backward = list(config.forward), list(config.backward)
         deadline = time.monotonic() + config.ready_timeout
         gate = threading.Event()
+        settled_at, seen = time.monotonic(), 0
         while True:
-            if config.discover:
+            if config.discover:  # take what is there once it stopped growing for _SETTLE s
                 found_f, found_b = self._discovered()
                 forward += [t for t in found_f if t not in forward and t not in backward]
                 backward += [t for t in found_b if t not in forward and t not in backward]
+                if len(forward) + len(backward) != seen:
+                    settled_at, seen = time.monotonic(), len(forward) + len(backward)
+            settled = not config.discover or time.monotonic() - settled_at >= _SETTLE
             types = dict(self.node.get_topic_names_and_types())
             missing = [t for t in forward if not self._others(self._publishers(t))]
             missing += [t for t in backward if not self._others(self._subscribers(t))]
-            if not missing and (forward or backward):
+            if not missing and (forward or backward) and settled:
                 break
             if time.monotonic() >= deadline:
                 what = ", ".join(missing) or f"no topic under {config.discover!r}"
