@@ -4,6 +4,9 @@ never make a transition; a delay shows in action_age; no relay process is left b
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -162,3 +165,32 @@ def test_reordered_odometry_is_a_ros_2_violation_and_discovery_finds_the_topics(
                 run()
         assert not pid_alive(relay.pid)
     assert "ROS-2" in {f.clause for f in caught.value.findings}
+
+
+def test_the_marlspec_faults_command_relays_and_stops_cleanly_on_sigint(domain, tmp_path):
+    schedule = tmp_path / "faults.toml"
+    schedule.write_text('seed = 1\n[[rule]]\ntopic = "/robot_*/odom"\njitter = 0.005\n')
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain, connect_timeout=20.0)
+        routes = [f"--forward=/{r}/odom" for r in connector.robots]
+        routes += [f"--backward=/{r}/cmd_vel" for r in connector.robots]
+        log = (tmp_path / "relay.log").open("wb")
+        relay = subprocess.Popen(
+            [sys.executable, "-m", "marlspec", "faults", "--schedule", str(schedule), *routes],
+            stdout=subprocess.DEVNULL,
+            stderr=log,
+        )
+        try:
+            with Ros2ParallelEnv(through_relay(connector)) as env:
+                env.reset(seed=1)
+                for _ in range(5):
+                    env.step(dict.fromkeys(env.agents, 1))
+                assert env.marlspec_extras()[0].target == 6
+            relay.send_signal(signal.SIGINT)
+            assert relay.wait(timeout=10) == 0, (tmp_path / "relay.log").read_text()
+        finally:
+            if relay.poll() is None:
+                relay.kill()
+                relay.wait(timeout=5)
+            log.close()
+    assert "/robot_0/odom -> /relay/robot_0/odom" in (tmp_path / "relay.log").read_text()
