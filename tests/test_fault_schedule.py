@@ -34,6 +34,7 @@ SCHEDULE = FaultSchedule(
             reorder=0.1,
             reorder_window=3,
             stall=Stall(at=30, duration=0.5),
+            backwards=0.05,
         ),
     ),
 )
@@ -54,8 +55,13 @@ def _decisions(topic: str, interleave: int) -> list[object]:
 def test_a_topic_s_decisions_replay_whatever_the_other_topics_carry():
     first = _decisions("/robot_0/odom", interleave=1)
     assert first == _decisions("/robot_0/odom", interleave=2)
-    kinds = {(d.drop, d.copies > 1, d.hold > 0) for d in first}  # type: ignore[attr-defined]
-    assert {(True, False, False), (False, True, False), (False, False, True)} <= kinds
+    kinds = {(d.drop, d.copies > 1, d.hold > 0, d.backwards > 0) for d in first}  # type: ignore[attr-defined]
+    assert {
+        (True, False, False, False),
+        (False, True, False, False),
+        (False, False, True, False),
+        (False, False, False, True),
+    } <= kinds
 
 
 def test_decisions_are_the_same_in_another_process():

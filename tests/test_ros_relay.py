@@ -148,9 +148,17 @@ def test_a_stall_times_out_and_a_relay_crash_is_reported_within_the_bound(domain
         assert not pid_alive(relay.pid)
 
 
-def test_reordered_odometry_is_a_ros_2_violation_and_discovery_finds_the_topics(domain):
+@pytest.mark.parametrize(
+    "rule",
+    [
+        FaultRule(topic="/robot_0/odom", start=2, reorder=0.5),
+        FaultRule(topic="/robot_0/odom", start=2, backwards=0.3, backwards_by=0.5),
+    ],
+    ids=["reorder", "backwards"],
+)
+def test_reordered_or_backdated_odometry_is_ros_2_and_discovery_finds_the_topics(domain, rule):
     timed = SimConfig(robots=2, rate=20.0, seed=3)
-    schedule = FaultSchedule(seed=5, rule=(FaultRule(topic="/robot_0/odom", start=2, reorder=0.5),))
+    schedule = FaultSchedule(seed=5, rule=(rule,))
     with running_sim(timed, domain):
         relay = FaultRelay(RelayConfig(discover="/robot_"), schedule, domain_id=domain).start()
         relayed = through_relay(timed.connector(domain_id=domain))

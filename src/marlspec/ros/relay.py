@@ -49,6 +49,7 @@ class _Route:
     target: str
     type_name: str
     faults: TopicFaults
+    message_type: Any = None
     publisher: Any = None
     last_due: float = 0.0
     stalled_until: float = 0.0
@@ -189,7 +190,7 @@ class RelayNode:
             pub_profile = qos_profile(
                 "reliable", "transient_local" if latched else "volatile", depth
             )
-        route = _Route(key, source, target, type_name, self.schedule.faults(key))
+        route = _Route(key, source, target, type_name, self.schedule.faults(key), message_type)
         route.publisher = self.node.create_publisher(message_type, target, pub_profile)
         self.node.create_subscription(
             message_type, source, self._on_message(route), sub_profile, raw=True
@@ -217,6 +218,8 @@ class RelayNode:
                 if decision.drop:
                     route.stats["dropped"] += 1
                     return
+                if decision.backwards:
+                    data = _stamped_back(route.message_type, data, decision.backwards)
                 if decision.hold:
                     rule = route.faults.rule
                     hold_for = rule.reorder_hold if rule is not None else 0.0
@@ -322,6 +325,19 @@ class RelayNode:
         if node is not None:
             node.destroy_node()
         self._context.try_shutdown()
+
+
+def _stamped_back(message_type: Any, data: bytes, seconds: float) -> bytes:
+    """``data`` with its ``header.stamp`` moved ``seconds`` back (no header: unchanged)."""
+    serialization = ros_module("rclpy.serialization")
+    message = serialization.deserialize_message(data, message_type)
+    header = getattr(message, "header", None)
+    if header is None:
+        return data
+    stamp = header.stamp
+    nanoseconds = max(0, stamp.sec * 1_000_000_000 + stamp.nanosec - round(seconds * 1e9))
+    stamp.sec, stamp.nanosec = divmod(nanoseconds, 1_000_000_000)
+    return bytes(serialization.serialize_message(message))
 
 
 def _watch_stdin(stop: threading.Event) -> None:

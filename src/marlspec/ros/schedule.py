@@ -90,6 +90,8 @@ class FaultRule:
         reorder: probability that a message is held back until ``1..reorder_window`` later
             messages of its topic went out (at most ``reorder_hold`` s).
         stall: hold everything of the topic for a while (``None``: never).
+        backwards: probability that a message's ``header.stamp`` is moved back by
+            ``backwards_by`` s (messages without a header pass unchanged).
         crash_at: the relay exits (status 3) when the topic's message ``crash_at`` arrives.
     """
 
@@ -104,14 +106,16 @@ class FaultRule:
     reorder_window: int = 2
     reorder_hold: float = 1.0
     stall: Stall | None = None
+    backwards: float = 0.0
+    backwards_by: float = 1.0
     crash_at: int | None = None
 
     def __post_init__(self) -> None:
         if not self.topic:
             raise ValueError("rule.topic must be a non-empty pattern")
-        for name in ("drop", "duplicate", "reorder"):
+        for name in ("drop", "duplicate", "reorder", "backwards"):
             _probability(getattr(self, name), f"rule.{name}")
-        for name in ("delay", "jitter", "reorder_hold"):
+        for name in ("delay", "jitter", "reorder_hold", "backwards_by"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"rule.{name} must be >= 0 s, got {getattr(self, name)!r}")
         if self.start < 0:
@@ -136,6 +140,7 @@ class Decision:
         copies: how many times it is published (2: duplicated).
         delay: seconds added to its departure.
         hold: how many later messages of its topic go out first (0: none; reordering).
+        backwards: seconds its header stamp is moved back (0: untouched).
         crash: the relay exits instead of handling it.
     """
 
@@ -144,6 +149,7 @@ class Decision:
     copies: int = 1
     delay: float = 0.0
     hold: int = 0
+    backwards: float = 0.0
     crash: bool = False
 
 
@@ -200,7 +206,8 @@ class TopicFaults:
         hold = 0
         if self._u(seq, "reorder") < rule.reorder:
             hold = 1 + int(self._u(seq, "reorder-window") * rule.reorder_window)
-        return Decision(seq, copies=copies, delay=delay, hold=hold)
+        backwards = rule.backwards_by if self._u(seq, "backwards") < rule.backwards else 0.0
+        return Decision(seq, copies=copies, delay=delay, hold=hold, backwards=backwards)
 
     def stall_for(self, seq: int) -> float | None:
         """How long the stall that begins at message ``seq`` lasts, s (``None``: none)."""
