@@ -124,6 +124,7 @@ def test_the_example_schedule_loads(tmp_path):
         ("[[rule]]\nloss = 0.1\n", "loss"),
         ("[[rule]]\nburst = { good_to_bad = 2 }\n", "burst.good_to_bad"),
         ("seed = 'x'\n", "seed"),
+        ("[[rule]]\npartition = { at = -1 }\n", "partition.at"),
         ("seed = [\n", "not TOML"),
     ],
 )

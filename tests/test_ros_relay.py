@@ -15,9 +15,11 @@ import pytest
 import marlspec
 from marlspec.errors import ContractViolation, StepTimeout
 from marlspec.ros import (
+    CommitTimeout,
     FaultRelay,
     FaultRule,
     FaultSchedule,
+    Partition,
     RelayConfig,
     Ros2ParallelEnv,
     RosValidator,
@@ -123,14 +125,21 @@ def test_a_delay_shows_in_action_age(domain):
 
 
 @pytest.mark.parametrize(
-    ("rule", "error"),
+    ("rule", "error", "missing"),
     [
-        (FaultRule(topic="/robot_1/odom", stall=Stall(at=2, duration=30.0)), StepTimeout),
-        (FaultRule(topic="/robot_0/odom", crash_at=3), SimExited),
+        (FaultRule(topic="/robot_1/odom", stall=Stall(at=2, duration=30.0)), StepTimeout, {1}),
+        (
+            FaultRule(topic="/robot_0/odom", partition=Partition(at=2, duration=30.0)),
+            StepTimeout,
+            {0, 1},  # robot_0's message starts it, every topic loses everything
+        ),
+        (FaultRule(topic="/robot_0/odom", crash_at=3), SimExited, None),
     ],
-    ids=["stall", "crash"],
+    ids=["stall", "partition", "crash"],
 )
-def test_a_stall_times_out_and_a_relay_crash_is_reported_within_the_bound(domain, rule, error):
+def test_stalls_and_partitions_time_out_and_a_crash_is_reported_within_the_bound(
+    domain, rule, error, missing
+):
     # messages 0 and 1 (start-up, reset) pass; the stall holds from step 1's message on
     with running_sim(LOCKSTEP, domain):
         connector = LOCKSTEP.connector(domain_id=domain, step_timeout=1.0)
@@ -140,11 +149,14 @@ def test_a_stall_times_out_and_a_relay_crash_is_reported_within_the_bound(domain
             if error is SimExited:  # step 1 passes, step 2's message crashes the relay
                 env.step(dict.fromkeys(env.agents, 0))
             started = time.monotonic()
-            with pytest.raises(error):
+            with pytest.raises(error) as caught:
                 env.step(dict.fromkeys(env.agents, 0))
             assert time.monotonic() - started <= connector.step_timeout + 0.5
         if error is SimExited:
             assert relay.poll() == 3
+        else:
+            assert isinstance(caught.value, CommitTimeout)
+            assert set(caught.value.missing) == {f"robot_{i}" for i in missing}
         assert not pid_alive(relay.pid)
 
 

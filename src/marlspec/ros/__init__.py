@@ -48,7 +48,15 @@ from .faults import FaultRelay, start_relay, through_relay
 from .metrics import ActionAgeMetrics, ActionAgeSummary
 from .process import ChildProcess, DomainLease, SimProcess, lease_domain
 from .recording import observation_fields, replay_mapping
-from .schedule import Burst, FaultRule, FaultSchedule, RelayConfig, Stall, load_schedule
+from .schedule import (
+    Burst,
+    FaultRule,
+    FaultSchedule,
+    Partition,
+    RelayConfig,
+    Stall,
+    load_schedule,
+)
 from .validate import RosValidator, ros_findings
 
 __all__ = [
@@ -71,6 +79,7 @@ __all__ = [
     "FaultRule",
     "FaultSchedule",
     "ObservationFields",
+    "Partition",
     "QosConfig",
     "RelayConfig",
     "Ros2ParallelEnv",

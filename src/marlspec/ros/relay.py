@@ -56,7 +56,14 @@ class _Route:
     held: list[list[Any]] = field(default_factory=list)
     """Reordered messages: ``[later messages still to go first, deadline, data]``."""
     stats: dict[str, int] = field(
-        default_factory=lambda: {"in": 0, "out": 0, "dropped": 0, "duplicated": 0, "held": 0}
+        default_factory=lambda: {
+            "in": 0,
+            "out": 0,
+            "dropped": 0,
+            "duplicated": 0,
+            "held": 0,
+            "partitioned": 0,
+        }
     )
 
 
@@ -85,6 +92,8 @@ class RelayNode:
         self._order = itertools.count()
         self._stop = threading.Event()
         self._routes: list[_Route] = []
+        self._partitioned_until = 0.0
+        """Until then (monotonic s) every route drops everything (a partition fault)."""
         self._context = rclpy.Context()
         rclpy.init(
             context=self._context,
@@ -215,6 +224,12 @@ class RelayNode:
                 stall = route.faults.stall_for(decision.seq)
                 if stall is not None:
                     route.stalled_until = now + stall
+                partition = route.faults.partition_for(decision.seq)
+                if partition is not None:
+                    self._partitioned_until = now + partition
+                if now < self._partitioned_until:
+                    route.stats["partitioned"] += 1
+                    return
                 if decision.drop:
                     route.stats["dropped"] += 1
                     return
@@ -274,6 +289,10 @@ class RelayNode:
                     ready = [h for h in route.held if h[0] <= 0 or h[1] <= now]
                     route.held = [h for h in route.held if h not in ready]
                     out += [(route, h[2]) for h in ready]
+                if now < self._partitioned_until:  # what was on its way when it began is lost
+                    for route, _ in out:
+                        route.stats["partitioned"] += 1
+                    out = []
                 for route, _ in out:
                     route.stats["out"] += 1
             for route, data in out:

@@ -17,7 +17,7 @@ import hashlib
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from .config import _build
 
@@ -26,6 +26,7 @@ __all__ = [
     "Decision",
     "FaultRule",
     "FaultSchedule",
+    "Partition",
     "RelayConfig",
     "Stall",
     "TopicFaults",
@@ -69,11 +70,21 @@ class Stall:
     at: int = 0
     duration: float = 0.0
 
+    _label: ClassVar[str] = "stall"
+
     def __post_init__(self) -> None:
         if self.at < 0:
-            raise ValueError(f"stall.at must be >= 0, got {self.at}")
+            raise ValueError(f"{self._label}.at must be >= 0, got {self.at}")
         if not self.duration >= 0:
-            raise ValueError(f"stall.duration must be >= 0 s, got {self.duration!r}")
+            raise ValueError(f"{self._label}.duration must be >= 0 s, got {self.duration!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Partition(Stall):
+    """From the topic's message ``at`` on, every relayed topic, both ways, drops everything for
+    ``duration`` seconds."""
+
+    _label: ClassVar[str] = "partition"
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,6 +101,7 @@ class FaultRule:
         reorder: probability that a message is held back until ``1..reorder_window`` later
             messages of its topic went out (at most ``reorder_hold`` s).
         stall: hold everything of the topic for a while (``None``: never).
+        partition: drop everything of every relayed topic, both ways, for a while.
         backwards: probability that a message's ``header.stamp`` is moved back by
             ``backwards_by`` s (messages without a header pass unchanged).
         crash_at: the relay exits (status 3) when the topic's message ``crash_at`` arrives.
@@ -106,6 +118,7 @@ class FaultRule:
     reorder_window: int = 2
     reorder_hold: float = 1.0
     stall: Stall | None = None
+    partition: Partition | None = None
     backwards: float = 0.0
     backwards_by: float = 1.0
     crash_at: int | None = None
@@ -211,10 +224,17 @@ class TopicFaults:
 
     def stall_for(self, seq: int) -> float | None:
         """How long the stall that begins at message ``seq`` lasts, s (``None``: none)."""
-        stall = self.rule.stall if self.rule is not None else None
-        if stall is None or stall.duration <= 0 or seq != stall.at:
-            return None
-        return stall.duration
+        return _window(self.rule.stall if self.rule is not None else None, seq)
+
+    def partition_for(self, seq: int) -> float | None:
+        """How long the partition that begins at message ``seq`` lasts, s (``None``: none)."""
+        return _window(self.rule.partition if self.rule is not None else None, seq)
+
+
+def _window(window: Stall | None, seq: int) -> float | None:
+    if window is None or window.duration <= 0 or seq != window.at:
+        return None
+    return window.duration
 
 
 def schedule_from_mapping(raw: dict[str, Any]) -> FaultSchedule:
