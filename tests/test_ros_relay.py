@@ -1,0 +1,218 @@
+"""The fault relay (``marlspec faults``) between the built-in sim and the connector, on real ROS 2:
+no faults steps like direct; a dropped topic times the step out within its bound; duplicates
+never make a transition; a delay shows in action_age; no relay process is left behind."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import marlspec
+from marlspec.errors import ContractViolation, StepTimeout
+from marlspec.ros import (
+    CommitTimeout,
+    FaultRelay,
+    FaultRule,
+    FaultSchedule,
+    Partition,
+    RelayConfig,
+    Ros2ParallelEnv,
+    RosValidator,
+    SimConfig,
+    SimExited,
+    Stall,
+    TaskConfig,
+    start_relay,
+    through_relay,
+)
+from marlspec.ros.testing import pid_alive, running_sim, wait_until
+
+pytestmark = pytest.mark.timeout(60)
+
+LOCKSTEP = SimConfig(robots=2, rate=0, seed=3)
+
+
+def _trace(env: Ros2ParallelEnv, steps: int) -> list[np.ndarray]:
+    observations, _ = env.reset(seed=5)
+    trace = [np.concatenate([observations[a] for a in sorted(observations)])]
+    for i in range(steps):
+        observations, *_ = env.step({a: (i + k) % 5 for k, a in enumerate(env.agents)})
+        trace.append(np.concatenate([observations[a] for a in sorted(observations)]))
+    return trace
+
+
+def test_without_faults_the_relay_steps_like_direct_and_leaves_nothing(domain):
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain)
+        with Ros2ParallelEnv(connector) as env:
+            direct = _trace(env, 8)
+        relay, relayed = start_relay(connector, domain_id=domain)
+        assert relayed.observation_topic == "/relay/{robot}/odom"
+        env = Ros2ParallelEnv(relayed, sim=relay)  # the env owns the relay
+        try:
+            through = _trace(env, 8)
+        finally:
+            env.close()
+        assert wait_until(lambda: not pid_alive(relay.pid), 5.0)
+    np.testing.assert_allclose(np.stack(through), np.stack(direct))
+
+
+def test_a_dropped_odometry_times_the_step_out_within_its_bound(domain):
+    # message 0: the start-up commit, 1: the reset's; from 2 on robot_1's odometry is lost
+    schedule = FaultSchedule(seed=1, rule=(FaultRule(topic="/robot_1/odom", start=2, drop=1.0),))
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain, step_timeout=1.0)
+        relay, relayed = start_relay(connector, schedule, domain_id=domain)
+        with Ros2ParallelEnv(relayed, sim=relay) as env:
+            env.reset(seed=1)
+            started = time.monotonic()
+            with pytest.raises(StepTimeout) as caught:
+                env.step(dict.fromkeys(env.agents, 0))
+            took = time.monotonic() - started
+        assert not pid_alive(relay.pid)
+    assert took <= connector.step_timeout + 0.5
+    assert "robot_1" in str(caught.value)
+
+
+def test_duplicated_messages_never_make_a_transition(domain):
+    schedule = FaultSchedule(seed=2, rule=(FaultRule(topic="/robot_*/odom", duplicate=1.0),))
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain, task=TaskConfig(max_steps=15))
+        relay, relayed = start_relay(connector, schedule, domain_id=domain)
+        with relay:
+            envs: list[Ros2ParallelEnv] = []
+
+            def factory() -> Ros2ParallelEnv:
+                envs.append(Ros2ParallelEnv(relayed))
+                return envs[-1]
+
+            with marlspec.Trainer(
+                factory, marlspec.RandomAgent(seed=0), [RosValidator()], validation="strict"
+            ) as trainer:
+                summary = trainer.run(episodes=2, seed=4)
+                stats = envs[-1].stats
+    assert summary.findings == ()
+    assert summary.steps == 30
+    assert stats.received >= 2 * 2 * summary.steps  # two robots, every message twice
+    assert stats.stale > 0  # late copies, refused
+
+
+def test_a_delay_shows_in_action_age(domain):
+    timed = SimConfig(robots=2, rate=20.0, seed=3)
+    schedule = FaultSchedule(seed=3, rule=(FaultRule(topic="/robot_0/odom", delay=0.2),))
+    with running_sim(timed, domain):
+        connector = timed.connector(domain_id=domain)
+        ages: dict[str, list[int]] = {"direct": [], "relay": []}
+        for name in ages:
+            relay, relayed = (
+                start_relay(connector, schedule, domain_id=domain)
+                if name == "relay"
+                else (None, connector)
+            )
+            with Ros2ParallelEnv(relayed, sim=relay) as env:
+                env.reset(seed=1)
+                for _ in range(10):
+                    env.step(dict.fromkeys(env.agents, 0))
+                    age = env.marlspec_extras()[1]
+                    ages[name].append(age.age["robot_0"])
+    assert sorted(ages["direct"])[len(ages["direct"]) // 2] <= 2  # the median: load spikes
+    assert min(ages["relay"][3:]) >= 4  # 0.2 s at 20 Hz: at least four commits behind
+
+
+@pytest.mark.parametrize(
+    ("rule", "error", "missing"),
+    [
+        (FaultRule(topic="/robot_1/odom", stall=Stall(at=2, duration=30.0)), StepTimeout, {1}),
+        (
+            # the first odometry message 2 to reach the relay starts it (either robot's: their
+            # callbacks race), and every topic loses everything from then on
+            FaultRule(topic="/robot_*/odom", partition=Partition(at=2, duration=30.0)),
+            StepTimeout,
+            {0, 1},
+        ),
+        (FaultRule(topic="/robot_0/odom", crash_at=3), SimExited, None),
+    ],
+    ids=["stall", "partition", "crash"],
+)
+def test_stalls_and_partitions_time_out_and_a_crash_is_reported_within_the_bound(
+    domain, rule, error, missing
+):
+    # messages 0 and 1 (start-up, reset) pass; the stall holds from step 1's message on
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain, step_timeout=1.0)
+        relay, relayed = start_relay(connector, FaultSchedule(rule=(rule,)), domain_id=domain)
+        with Ros2ParallelEnv(relayed, sim=relay) as env:
+            env.reset(seed=1)
+            if error is SimExited:  # step 1 passes, step 2's message crashes the relay
+                env.step(dict.fromkeys(env.agents, 0))
+            started = time.monotonic()
+            with pytest.raises(error) as caught:
+                env.step(dict.fromkeys(env.agents, 0))
+            assert time.monotonic() - started <= connector.step_timeout + 0.5
+        if error is SimExited:
+            assert relay.poll() == 3
+        else:
+            assert isinstance(caught.value, CommitTimeout)
+            assert set(caught.value.missing) == {f"robot_{i}" for i in missing}
+        assert not pid_alive(relay.pid)
+
+
+@pytest.mark.parametrize(
+    "rule",
+    [
+        FaultRule(topic="/robot_0/odom", start=2, reorder=0.5),
+        FaultRule(topic="/robot_0/odom", start=2, backwards=0.3, backwards_by=0.5),
+    ],
+    ids=["reorder", "backwards"],
+)
+def test_reordered_or_backdated_odometry_is_ros_2_and_discovery_finds_the_topics(domain, rule):
+    timed = SimConfig(robots=2, rate=20.0, seed=3)
+    schedule = FaultSchedule(seed=5, rule=(rule,))
+    with running_sim(timed, domain):
+        relay = FaultRelay(RelayConfig(discover="/robot_"), schedule, domain_id=domain).start()
+        relayed = through_relay(timed.connector(domain_id=domain))
+        with Ros2ParallelEnv(relayed, sim=relay) as env:
+            env.reset(seed=1)
+
+            def run() -> None:
+                for _ in range(40):
+                    env.step(dict.fromkeys(env.agents, 0))
+
+            with pytest.raises(ContractViolation) as caught:
+                run()
+        assert not pid_alive(relay.pid)
+    assert "ROS-2" in {f.clause for f in caught.value.findings}
+
+
+def test_the_marlspec_faults_command_relays_and_stops_cleanly_on_sigint(domain, tmp_path):
+    schedule = tmp_path / "faults.toml"
+    schedule.write_text('seed = 1\n[[rule]]\ntopic = "/robot_*/odom"\njitter = 0.005\n')
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain, connect_timeout=20.0)
+        routes = [f"--forward=/{r}/odom" for r in connector.robots]
+        routes += [f"--backward=/{r}/cmd_vel" for r in connector.robots]
+        log = (tmp_path / "relay.log").open("wb")
+        relay = subprocess.Popen(
+            [sys.executable, "-m", "marlspec", "faults", "--schedule", str(schedule), *routes],
+            stdout=subprocess.DEVNULL,
+            stderr=log,
+        )
+        try:
+            with Ros2ParallelEnv(through_relay(connector)) as env:
+                env.reset(seed=1)
+                for _ in range(5):
+                    env.step(dict.fromkeys(env.agents, 1))
+                assert env.marlspec_extras()[0].target == 6
+            relay.send_signal(signal.SIGINT)
+            assert relay.wait(timeout=10) == 0, (tmp_path / "relay.log").read_text()
+        finally:
+            if relay.poll() is None:
+                relay.kill()
+                relay.wait(timeout=5)
+            log.close()
+    assert "/robot_0/odom -> /relay/robot_0/odom" in (tmp_path / "relay.log").read_text()
