@@ -177,9 +177,9 @@ def test_reordered_or_backdated_odometry_is_ros_2_and_discovery_finds_the_topics
         relay = FaultRelay(RelayConfig(discover="/robot_"), schedule, domain_id=domain).start()
         relayed = through_relay(timed.connector(domain_id=domain))
         with Ros2ParallelEnv(relayed, sim=relay) as env:
-            env.reset(seed=1)
 
-            def run() -> None:
+            def run() -> None:  # the timed sim streams: the reset may already see the fault
+                env.reset(seed=1)
                 for _ in range(40):
                     env.step(dict.fromkeys(env.agents, 0))
 
