@@ -247,3 +247,55 @@ def first_message_payload(data: bytes | bytearray) -> tuple[int, int]:
                 if op2 == 0x05:
                     return pos2 + 9 + 22, length2 - 22
     raise AssertionError("no message in a chunk")
+
+
+LOG_TYPE = "rcl_interfaces/msg/Log"
+LOG_MAPPING = """\
+version = 1
+
+[step]
+rule = "driver"
+topic = "/rosout"
+
+[agents.robot]
+
+[[agents.robot.observation]]
+topic = "/rosout"
+fields = ["level", "line"]
+"""
+"""A mapping of ``/rosout``: each message a step, its level and line observed."""
+
+
+def stub_log_bag(path: Path, *, storage: str = "sqlite3", count: int = 5) -> Path:
+    """A ``/rosout`` bag as rosbag2's sqlite3 ``talker`` test bag stores it: the definition of
+    ``rcl_interfaces/msg/Log`` a stub (``uint8 level``), the messages full Jazzy ``Log``s (level
+    20, line ``7 + i``)."""
+    log, time = T[LOG_TYPE], T["builtin_interfaces/msg/Time"]
+    messages = [
+        (
+            "/rosout",
+            LOG_TYPE,
+            (i + 1) * 100_000_000,
+            log(
+                stamp=time(sec=1000 + i, nanosec=0),
+                level=20,
+                name="talker",
+                msg=f"Publishing: 'Hello World: {i}'",
+                file="talker.cpp",
+                function="operator()",
+                line=7 + i,
+            ),
+        )
+        for i in range(count)
+    ]
+    stub = ("uint8 level\n", "RIHS01_" + "0" * 64)
+    return write_bag(path, messages, storage=storage, msgdefs={"/rosout": stub})
+
+
+def log_msg_tree(root: Path) -> Path:
+    """A directory tree holding the real ``rcl_interfaces/msg/Log.msg`` (from the typestore)."""
+    msg = root / "rcl_interfaces" / "msg" / "Log.msg"
+    msg.parent.mkdir(parents=True)
+    text = JAZZY.generate_msgdef(LOG_TYPE, ros_version=2)[0].split("=" * 80)[0]
+    msg.write_text(text, encoding="utf-8")
+    return root

@@ -17,12 +17,15 @@ import pytest
 from replay_bags import (
     COMMIT_MAPPING,
     JAZZY,
+    LOG_MAPPING,
     ODOMETRY_MAPPING,
     commit_bag,
     first_message_payload,
+    log_msg_tree,
     mcap_records,
     record_run,
     store_mcap_crcs,
+    stub_log_bag,
     write_bag,
     write_odometry,
 )
@@ -30,7 +33,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from marlspec.cli import main
-from marlspec.replay import BagRecorder, replay_bag
+from marlspec.replay import BagRecorder, TypeChoice, replay_bag
 from marlspec.replay.codec import decode, encode
 from marlspec.replay.msgs import RECORD_TYPE, marlspec_types, record_cdr
 from marlspec.spec.clauses import CLAUSES, Family, Level
@@ -274,6 +277,32 @@ def cut_recording(tmp: Path) -> tuple[Path, Path | None]:
     return bag, None
 
 
+# -- BAG-11 Bag definitions agree with the chosen ones -------------------------------------------
+
+
+def stub_definition_typestore_preferred(tmp: Path) -> tuple[Path, Path | None]:
+    return stub_log_bag(tmp / "talker"), mapping_file(tmp, LOG_MAPPING)
+
+
+def stub_definition_msg_files_given(tmp: Path) -> tuple[Path, Path | None]:
+    log_msg_tree(tmp / "msgs")
+    return stub_log_bag(tmp / "talker"), mapping_file(tmp, LOG_MAPPING)
+
+
+TYPES: dict[Case, Callable[[Path], TypeChoice]] = {
+    stub_definition_typestore_preferred: lambda tmp: TypeChoice(prefer_typestore=True),
+    stub_definition_msg_files_given: lambda tmp: TypeChoice((tmp / "msgs",)),
+}
+"""The definitions a case's replay prefers (``--types``, ``--prefer-typestore``)."""
+
+
+def type_args(choice: TypeChoice | None) -> list[str]:
+    if choice is None:
+        return []
+    args = [a for p in choice.files for a in ("--types", str(p))]
+    return args + (["--prefer-typestore"] if choice.prefer_typestore else [])
+
+
 BAD: dict[str, list[Case]] = {
     "BAG-1": [
         truncated_mcap,
@@ -296,6 +325,7 @@ BAD: dict[str, list[Case]] = {
     "BAG-7": [tampered_recording],
     "BAG-8": [cut_recording, cut_mcap_with_intact_chunks],
     "BAG-10": [metadata_disagrees_on_qos, split_bag_without_metadata],
+    "BAG-11": [stub_definition_typestore_preferred, stub_definition_msg_files_given],
 }
 
 CASES = [
@@ -318,7 +348,8 @@ def test_every_bag_clause_has_a_known_bad_case():
 @pytest.mark.parametrize(("clause_id", "case"), CASES)
 def test_a_known_bad_bag_fails_with_exactly_its_clause(tmp_path, clause_id, case):
     bag, mapping = case(tmp_path)
-    result = replay_bag(bag, mapping)
+    types = TYPES[case](tmp_path) if case in TYPES else None
+    result = replay_bag(bag, mapping, types=types)
     assert {f.clause for f in result.findings} == {clause_id}, [str(f) for f in result.findings]
     assert result.report().passed is (CLAUSES[clause_id].level is Level.SHOULD)
 
@@ -330,6 +361,7 @@ def test_a_known_bad_bag_fails_with_exactly_its_clause(tmp_path, clause_id, case
 def test_the_cli_reports_a_bad_bag_with_its_clause_and_exit_code(tmp_path, capsys, clause_id, case):
     bag, mapping = case(tmp_path)
     argv = ["replay", str(bag), "--json", "-"]
+    argv += type_args(TYPES[case](tmp_path) if case in TYPES else None)
     if mapping is not None:
         argv += ["--mapping", str(mapping)]
     code = main(argv)

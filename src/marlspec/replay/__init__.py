@@ -33,6 +33,7 @@ from .mapping import (
 )
 from .recorder import BagRecorder, RawTopicSink
 from .run import ReplayMode, ReplayResult, replay_bag
+from .typedefs import TypeChoice
 
 __all__ = [
     "ORDER_KEY",
@@ -59,6 +60,7 @@ __all__ = [
     "StepRule",
     "Storage",
     "TopicMapping",
+    "TypeChoice",
     "load_mapping",
     "parse_mapping",
     "replay_bag",

@@ -31,6 +31,7 @@ from .msgs import marlspec_types
 from .order import StampReader, chronological, stamp_reader
 from .salvage import CorruptMcap, SalvagedReader, data_section_crc_error, mcap_files, salvage_mcap
 from .storage_read import FilesReader, storage_files, storage_messages
+from .typedefs import TypeChoice, load_msg_files, used_types
 
 if TYPE_CHECKING:
     from rosbags.rosbag2 import Reader
@@ -74,24 +75,12 @@ def _one_line(err: BaseException) -> str:
 
 
 def _undefined(fielddefs: Mapping[str, Any], msgtype: str) -> str | None:
-    """The first type ``msgtype`` needs (itself or a nested field's) that has no definition."""
-    seen: set[str] = set()
-    todo = [msgtype]
-    while todo:
-        name = todo.pop()
-        if name in seen:
-            continue
-        seen.add(name)
-        definition = fielddefs.get(name)
-        if definition is None:
-            return name
-        for _, field_node in definition[1]:
-            node = field_node
-            while node[0] in (3, 4):  # ARRAY, SEQUENCE: look at the element type
-                node = node[1][0]
-            if node[0] == 2:  # NAME: a nested message type
-                todo.append(node[1])
-    return None
+    """The first type ``msgtype`` needs (itself, else a nested field's, by name) that has no
+    definition."""
+    if msgtype not in fielddefs:
+        return msgtype
+    missing = sorted(n for n in used_types(fielddefs, msgtype) if n not in fielddefs)
+    return missing[0] if missing else None
 
 
 def bag_violation(message: str) -> ContractViolation:
@@ -136,6 +125,7 @@ class Bag:
         reader: Reader | SalvagedReader | FilesReader,
         storage: Storage,
         typestore_name: str,
+        types: TypeChoice | None = None,
     ) -> None:
         self.path = path
         self.storage = storage
@@ -160,10 +150,15 @@ class Bag:
         """Every topic of the bag."""
         self.ambiguous: Mapping[str, frozenset[str]] = {t: frozenset(v) for t, v in several.items()}
         """Topics recorded with more than one message type."""
-        self.typestore, self.bad_definitions = self._build_typestore(typestore_name)
+        self.overridden: dict[str, str] = {}
+        """Types whose bag definition differs from the chosen one: type -> where that is from."""
+        self.typestore, self.bad_definitions = self._build_typestore(
+            typestore_name, types or TypeChoice()
+        )
 
-    def _build_typestore(self, name: str) -> tuple[Typestore, dict[str, str]]:
-        """The named typestore, with the bag's own definitions (which win) and marlspec's."""
+    def _build_typestore(self, name: str, choice: TypeChoice) -> tuple[Typestore, dict[str, str]]:
+        """The named typestore, with the bag's own definitions (which win unless ``choice``
+        overrides them: BAG-11) and marlspec's."""
         from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.typesys import Stores, get_typestore
 
@@ -180,6 +175,21 @@ class Bag:
                 bad[connection.msgtype] = _one_line(err)
         for type_name, definition in marlspec_types().items():
             from_bag.setdefault(type_name, definition)
+        chosen: dict[str, tuple[Any, str]] = {}
+        if choice.prefer_typestore:
+            preferred = f"the {name} typestore (preferred)"
+            for k in from_bag:
+                if k in base.fielddefs:
+                    chosen[k] = (base.fielddefs[k], preferred)
+        chosen.update(
+            (k, (v, "the given .msg files")) for k, v in load_msg_files(choice.files).items()
+        )
+        for type_name, (definition, source) in chosen.items():
+            known = from_bag.get(type_name)
+            if known is not None and list(known[1]) != list(definition[1]):
+                self.overridden[type_name] = source
+            bad.pop(type_name, None)
+            from_bag[type_name] = definition
         new = {k: v for k, v in from_bag.items() if k not in base.fielddefs}
         differ = {
             k: v
@@ -187,7 +197,7 @@ class Bag:
             if k in base.fielddefs and list(base.fielddefs[k][1]) != list(v[1])
         }
         try:
-            if differ:  # the bag's definitions describe its bytes: rebuild with them first
+            if differ:  # the bag's (or the chosen) definitions describe its bytes: rebuild
                 store = get_typestore(Stores.EMPTY)
                 merged = dict(base.fielddefs)
                 merged.update(from_bag)
@@ -239,6 +249,7 @@ class Bag:
                     f"{len(files)} storage file(s) in file order ({names})",
                 )
             )
+        found += self._override_findings(wanted)
         differ = sorted(self._qos_differs & wanted)
         if differ:
             found.append(
@@ -248,6 +259,24 @@ class Bag:
                     f"{', '.join(differ)}: replayed what the storage holds, as ros2 bag play does",
                 )
             )
+        return found
+
+    def _override_findings(self, topics: set[str]) -> list[Finding]:
+        """BAG-11: the types of ``topics`` whose bag definition was overridden."""
+        found = []
+        for topic in sorted(topics & set(self.topics)):
+            msgtype = self.topics[topic].msgtype
+            for type_name in sorted(used_types(self.typestore.fielddefs, msgtype)):
+                if type_name in self.overridden:
+                    used = "" if type_name == msgtype else f" (used by {msgtype})"
+                    found.append(
+                        Finding(
+                            "BAG-11",
+                            f"the bag's definition of {type_name}{used}, topic {topic}, differs "
+                            f"from the one in {self.overridden[type_name]}: replayed with that "
+                            "one",
+                        )
+                    )
         return found
 
     def _check_crcs(self) -> None:
@@ -381,8 +410,11 @@ def _storage_of(path: Path) -> Storage:
     return Storage.SQLITE3
 
 
-def open_bag(path: str | Path, typestore: str = "ros2_jazzy") -> Bag:
-    """Open the bag at ``path`` (a rosbag2 directory, or a single ``.mcap`` or ``.db3`` file).
+def open_bag(
+    path: str | Path, typestore: str = "ros2_jazzy", types: TypeChoice | None = None
+) -> Bag:
+    """Open the bag at ``path`` (a rosbag2 directory, or a single ``.mcap`` or ``.db3`` file);
+    ``types`` names definitions that override the bag's (BAG-11).
 
     Raises:
         ReplayError: the path does not exist or is not a bag; rosbags is not installed.
@@ -399,7 +431,7 @@ def open_bag(path: str | Path, typestore: str = "ros2_jazzy") -> Bag:
             f"{bag_path}: not a rosbag2 bag (expected a bag directory, or a .mcap or .db3 file)"
         )
     if bag_path.is_dir() and not (bag_path / "metadata.yaml").is_file():
-        return _without_metadata(bag_path, typestore)
+        return _without_metadata(bag_path, typestore, types)
     opened: Reader | SalvagedReader
     try:
         opened = Reader(bag_path)
@@ -408,13 +440,13 @@ def open_bag(path: str | Path, typestore: str = "ros2_jazzy") -> Bag:
         failed = f"cannot open {bag_path} as a rosbag2 bag: {_one_line(err)}"
         opened = _salvage(bag_path, failed)
     try:
-        return Bag(bag_path, opened, _storage_of(bag_path), typestore)
+        return Bag(bag_path, opened, _storage_of(bag_path), typestore, types)
     except BaseException:
         opened.close()
         raise
 
 
-def _without_metadata(path: Path, typestore: str) -> Bag:
+def _without_metadata(path: Path, typestore: str, types: TypeChoice | None) -> Bag:
     """A directory of storage files without metadata.yaml (BAG-10 when replayed).
 
     Raises:
@@ -433,7 +465,7 @@ def _without_metadata(path: Path, typestore: str) -> Bag:
     except Exception as err:
         reader = _salvage(path, f"cannot open {path} file by file: {_one_line(err)}")
     try:
-        return Bag(path, reader, _storage_of(path), typestore)
+        return Bag(path, reader, _storage_of(path), typestore, types)
     except BaseException:
         reader.close()
         raise

@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .cli import add_type_options, type_choice
+
 if TYPE_CHECKING:
     from .baginfo import BagSummary, TopicSummary
 
@@ -43,6 +45,7 @@ def register(subparsers: Any) -> None:
     info.add_argument("bag", help="the bag: a rosbag2 directory, or a .mcap or .db3 file")
     info.add_argument("--json", metavar="PATH", help="write the JSON summary to PATH ('-': stdout)")
     info.add_argument("--typestore", default="ros2_jazzy", help="for types the bag lacks")
+    add_type_options(info)
     info.set_defaults(handler=_info)
     mapping = sub.add_parser(
         "mapping",
@@ -55,10 +58,11 @@ def register(subparsers: Any) -> None:
     mapping.add_argument("-o", "--output", metavar="FILE", help="write it to FILE (default stdout)")
     mapping.add_argument("--agent-name", default="robot", help="the agent's name (default robot)")
     mapping.add_argument("--typestore", default="ros2_jazzy", help="for types the bag lacks")
+    add_type_options(mapping)
     mapping.set_defaults(handler=_mapping)
 
 
-def _summary(path: str, typestore: str, command: str) -> BagSummary | int:
+def _summary(args: argparse.Namespace, command: str) -> BagSummary | int:
     """The bag's summary, or the exit code after printing one line."""
     from marlspec.cli import ExitCode
     from marlspec.errors import ContractViolation
@@ -68,7 +72,7 @@ def _summary(path: str, typestore: str, command: str) -> BagSummary | int:
     from .errors import ReplayError
 
     try:
-        with open_bag(path, typestore) as bag:
+        with open_bag(args.bag, args.typestore, type_choice(args)) as bag:
             return bag_summary(bag)
     except ReplayError as err:
         print(f"marlspec bag {command}: {err}", file=sys.stderr)
@@ -121,7 +125,7 @@ def render_info(summary: BagSummary) -> str:
 def _info(args: argparse.Namespace) -> int:
     from marlspec.cli import ExitCode
 
-    summary = _summary(args.bag, args.typestore, "info")
+    summary = _summary(args, "info")
     if isinstance(summary, int):
         return summary
     text = json.dumps(summary.to_json(), indent=2)
@@ -139,7 +143,7 @@ def _mapping(args: argparse.Namespace) -> int:
 
     from .baginfo import starting_mapping
 
-    summary = _summary(args.bag, args.typestore, "mapping")
+    summary = _summary(args, "mapping")
     if isinstance(summary, int):
         return summary
     try:

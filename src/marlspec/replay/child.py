@@ -1,8 +1,9 @@
 """``marlspec replay --agent``: the replay, agent included, in a supervised child process.
 
-``python -m marlspec.replay.child FD LOG BAG MAPPING AGENT DUMP`` (started through
+``python -m marlspec.replay.child FD LOG BAG MAPPING AGENT DUMP TYPES PREFER`` (started through
 :class:`~marlspec.conformance.child.Child`; ``MAPPING`` is empty for a marlspec recording,
-``DUMP`` empty for no ``--dump``)
+``DUMP`` empty for no ``--dump``; ``TYPES`` the ``--types`` paths joined by
+``os.pathsep``, ``PREFER`` ``1`` for ``--prefer-typestore``)
 loads the agent target here, never in the checker's process, telling the parent before the
 import (``("load", target)``, so it bounds the import and the agent factory by ``--timeout``)
 and after (``("loaded",)``); then it replays the bag and sends back ``("result",
@@ -13,6 +14,7 @@ prints goes to the child's log.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -23,12 +25,14 @@ from marlspec.errors import LoadError
 from .dump import TransitionDump
 from .errors import ReplayError
 from .run import replay_bag
+from .typedefs import TypeChoice
 
 __all__: list[str] = []
 
 
 def _child_main(argv: list[str]) -> None:
-    conn, (bag, mapping, agent_target, dump) = attach(argv)
+    conn, (bag, mapping, agent_target, dump, files, prefer) = attach(argv)
+    types = TypeChoice(tuple(Path(p) for p in files.split(os.pathsep) if p), prefer == "1")
     conn.send(("load", agent_target))
     try:
         agent = agent_from(load_in_child(agent_target, load_target), agent_target, None)
@@ -38,7 +42,9 @@ def _child_main(argv: list[str]) -> None:
     conn.send(("loaded",))
     try:
         callbacks = () if not dump else (TransitionDump(Path(dump)),)
-        result = replay_bag(bag, mapping or None, agent=agent, callbacks=callbacks, interrupts=True)
+        result = replay_bag(
+            bag, mapping or None, agent=agent, callbacks=callbacks, interrupts=True, types=types
+        )
     except ReplayError as err:
         conn.send(("replay-error", str(err)))
         return

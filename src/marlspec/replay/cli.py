@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["register"]
+__all__ = ["add_type_options", "register", "type_choice"]
 
 _EPILOG = (
     "exit codes: 0 no violation, 1 violations (BAG findings or the validators'), 2 usage or "
@@ -56,7 +56,32 @@ def register(subparsers: Any) -> None:
         metavar="FILE",
         help="write every replayed transition to FILE: JSON Lines, or NumPy arrays for .npz",
     )
+    add_type_options(parser)
     parser.set_defaults(handler=_replay)
+
+
+def add_type_options(parser: Any) -> None:
+    """``--types FILE_OR_DIR`` (repeatable) and ``--prefer-typestore`` (BAG-11)."""
+    parser.add_argument(
+        "--types",
+        metavar="FILE_OR_DIR",
+        action="append",
+        default=[],
+        help="message definitions that override the bag's: a pkg/msg/Name.msg file, or a "
+        "directory tree of them (repeatable)",
+    )
+    parser.add_argument(
+        "--prefer-typestore",
+        action="store_true",
+        help="the typestore's definitions (ROS 2 Jazzy by default) override the bag's",
+    )
+
+
+def type_choice(args: argparse.Namespace) -> Any:
+    """The TypeChoice of ``--types`` and ``--prefer-typestore``."""
+    from .typedefs import TypeChoice
+
+    return TypeChoice(tuple(Path(p) for p in args.types), bool(args.prefer_typestore))
 
 
 def _positive(text: str) -> float:
@@ -77,7 +102,12 @@ _RUN_S = 24 * 3600.0
 
 
 def _in_child(
-    bag: str, mapping: str | None, agent: str, timeout: float, dump: str | None = None
+    bag: str,
+    mapping: str | None,
+    agent: str,
+    timeout: float,
+    dump: str | None = None,
+    types: Any = None,
 ) -> Any:
     """The replay with ``agent``, run in a supervised child: the agent target is imported
     there (bounded by ``timeout``, with the agent factory), never in this process.
@@ -96,8 +126,12 @@ def _in_child(
     from .errors import ReplayError
     from .run import ReplayMode, ReplayResult
 
+    files = os.pathsep.join(str(p) for p in types.files) if types is not None else ""
+    prefer = "1" if types is not None and types.prefer_typestore else ""
     child = Child(
-        "marlspec.replay.child", [bag, mapping or "", agent, dump or ""], prefix="marlspec-replay-"
+        "marlspec.replay.child",
+        [bag, mapping or "", agent, dump or "", files, prefer],
+        prefix="marlspec-replay-",
     )
     child.start()
     try:
@@ -164,6 +198,7 @@ def _replay(args: argparse.Namespace) -> int:
     from .run import replay_bag
 
     dump = _dump(args.dump)
+    types = type_choice(args)
     if isinstance(dump, str):
         print(f"marlspec replay: {dump}", file=sys.stderr)
         return ExitCode.USAGE
@@ -173,10 +208,11 @@ def _replay(args: argparse.Namespace) -> int:
                 args.bag,
                 None if args.mapping is None else Path(args.mapping),
                 callbacks=() if dump is None else (dump,),
+                types=types,
             )
         else:  # the child writes the dump: the transitions are there
             result = _in_child(
-                args.bag, args.mapping, args.agent, args.timeout, args.dump if dump else None
+                args.bag, args.mapping, args.agent, args.timeout, args.dump if dump else None, types
             )
     except ReplayError as err:
         print(f"marlspec replay: {err}", file=sys.stderr)

@@ -30,6 +30,7 @@ from .frames import Episode, Replay, StepFrame
 from .mapping import RecordedRunMapping, ReplayMapping, TopicMapping, load_mapping
 from .recorded import load_recorded_replay
 from .timeline import load_topic_replay
+from .typedefs import TypeChoice
 
 __all__ = ["BagStep", "LoggedActionAgent", "RosbagReplayEnv", "load_replay"]
 
@@ -53,14 +54,17 @@ class BagStep:
     recorded_extras: Mapping[str, Any] = field(default_factory=lambda: EMPTY)
 
 
-def load_replay(path: str | Path, mapping: ReplayMapping) -> tuple[Replay, Storage]:
-    """Open the bag at ``path`` and load what ``mapping`` reads (the bag is closed after).
+def load_replay(
+    path: str | Path, mapping: ReplayMapping, types: TypeChoice | None = None
+) -> tuple[Replay, Storage]:
+    """Open the bag at ``path`` and load what ``mapping`` reads (the bag is closed after);
+    ``types``: definitions that override the bag's (BAG-11).
 
     Raises:
         ReplayError: bad path, bad mapping, rosbags missing.
         ContractViolation: BAG-1 to BAG-4.
     """
-    with open_bag(path, mapping.typestore) as bag:
+    with open_bag(path, mapping.typestore, types) as bag:
         if isinstance(mapping, RecordedRunMapping):
             return load_recorded_replay(bag, mapping), bag.storage
         return load_topic_replay(bag, mapping), bag.storage
@@ -82,6 +86,7 @@ class RosbagReplayEnv(ParallelEnv[AgentId, Any, Any]):  # type: ignore[misc]
             (the default, what any ParallelEnv consumer expects) the last recorded step of
             such an episode truncates every agent still live, and episodes with no step are
             skipped.
+        types: definitions that override the bag's (``.msg`` files, the typestore's; BAG-11).
 
     Raises:
         ReplayError: bad path, bad mapping, rosbags missing.
@@ -91,7 +96,12 @@ class RosbagReplayEnv(ParallelEnv[AgentId, Any, Any]):  # type: ignore[misc]
     metadata = {"name": "rosbag_replay_v0", "render_modes": []}  # noqa: RUF012
 
     def __init__(
-        self, path: str | Path, mapping: ReplayMapping | str | Path, *, exact: bool = False
+        self,
+        path: str | Path,
+        mapping: ReplayMapping | str | Path,
+        *,
+        exact: bool = False,
+        types: TypeChoice | None = None,
     ) -> None:
         if isinstance(mapping, str | Path):
             mapping = load_mapping(mapping)
@@ -103,7 +113,7 @@ class RosbagReplayEnv(ParallelEnv[AgentId, Any, Any]):  # type: ignore[misc]
         self.path = Path(path)
         self.mapping = mapping
         self.exact = exact
-        replay, self.storage = load_replay(path, mapping)
+        replay, self.storage = load_replay(path, mapping, types)
         self._replay = replay
         episodes = replay.episodes
         if not exact:

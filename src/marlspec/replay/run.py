@@ -20,6 +20,7 @@ from .digest import StepDataDigest
 from .env import LoggedActionAgent, RosbagReplayEnv
 from .errors import EpisodeCut, NotARecording, ReplayError
 from .mapping import RecordedRunMapping, ReplayMapping
+from .typedefs import TypeChoice
 
 __all__ = ["REPLAY_FAMILIES", "ReplayMode", "ReplayResult", "replay_bag"]
 
@@ -128,6 +129,7 @@ def replay_bag(
     atol: float = 1e-6,
     callbacks: Sequence[object] = (),
     interrupts: bool = False,
+    types: TypeChoice | None = None,
 ) -> ReplayResult:
     """Replay the bag at ``path`` through a :class:`~marlspec.Trainer` with every validator.
 
@@ -143,6 +145,7 @@ def replay_bag(
             the bag cannot be loaded.
         interrupts: count a ``SystemExit`` or ``KeyboardInterrupt`` the agent raises as EXC-2
             (true in ``marlspec replay --agent``'s child, where no interrupt comes from the user).
+        types: definitions that override the bag's (``.msg`` files, the typestore's; BAG-11).
 
     Returns:
         The result; a bag that breaks BAG-1 to BAG-4 gives its findings and no transition.
@@ -154,7 +157,7 @@ def replay_bag(
     mode = ReplayMode.LOGGED if agent is None else ReplayMode.EVALUATION
     try:
         env = RosbagReplayEnv(
-            path, RecordedRunMapping() if mapping is None else mapping, exact=True
+            path, RecordedRunMapping() if mapping is None else mapping, exact=True, types=types
         )
     except NotARecording as err:
         if mapping is None:

@@ -142,6 +142,9 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("BAG-8", _S, "Complete recording", "replay.recorded, replay.salvage"),
     Clause("BAG-9", _M, "Chronological order", "replay.order (Bag.read)"),
     Clause("BAG-10", _S, "Metadata describes the storage", "replay.bag, replay.storage_read"),
+    Clause(
+        "BAG-11", _S, "Bag definitions agree with the chosen ones", "replay.bag, replay.typedefs"
+    ),
     Clause("ROS-1", _M, "Commit milestone", "ros.validate (RosValidator), ros.board"),
     Clause("ROS-2", _M, "Commits never go back", "ros.board (CommitBoard, the connector)"),
     Clause("ROS-3", _M, "action_age and stability", "ros.validate (RosValidator), ros.env"),
