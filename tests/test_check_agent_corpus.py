@@ -206,6 +206,21 @@ def test_the_slow_mutant_is_over_the_budget_in_the_latency_figures(case, outcome
     assert all(s["get_action_p99"] > budget for s in outcome.report["latency_ms"].values())
 
 
+@pytest.mark.parametrize("case", ["mutant-AnswersForDeparted"])
+def test_answering_for_departed_ids_fails_on_every_bundled_env(case, outcomes):
+    """The references force a departure in every episode, whatever the policy does."""
+    messages = [v["message"] for v in outcomes[case].report["violations"]]
+    assert {m.partition("]")[0].lstrip("[") for m in messages} == set(REFERENCE_ENVS)
+
+
+@pytest.mark.parametrize("case", ["mutant-NoopWhenForced"])
+def test_a_forced_one_legal_action_mask_is_offered_and_checked(case, outcomes):
+    violations = outcomes[case].report["violations"]
+    envs = {v["message"].partition("]")[0].lstrip("[") for v in violations}
+    assert {"masked_grid", "dict_multi"} <= envs
+    assert all(v["step"] % 4 == 2 for v in violations)
+
+
 # -- bad input ----------------------------------------------------------------------------------
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -88,6 +89,26 @@ class OffByOne(RandomAgent, Mutant):
             if isinstance(space, spaces.Discrete) and action == space.start + space.n - 1:
                 actions[agent] = int(action) + 1
         return actions
+
+
+class AnswersForDeparted(RandomAgent, Mutant):
+    """TC-1: answers for every id the episode began with, departed ones included (it caches
+    the roster of the first request and keeps answering for ids that terminated or were
+    truncated)."""
+
+    CLAUSE = "TC-1"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        self.roster: list[Any] = []
+        self.last: dict[Any, Any] = {}
+
+    def get_action(self, request: ActionRequest) -> dict[Any, Any]:
+        if request.step == 0:
+            self.roster = list(request.agents)
+        actions = super().get_action(request)
+        self.last.update(actions)
+        return {agent: self.last[agent] for agent in self.roster if agent in self.last}
 
 
 # -- EXC-2: hooks that raise --------------------------------------------------------------------
@@ -179,6 +200,30 @@ class IgnoresMask(RandomAgent, Mutant):
             agent: self._space(agent, request.action_spaces[agent]).sample()
             for agent in request.agents
         }
+
+
+class NoopWhenForced(RandomAgent, Mutant):
+    """AG-1: when its mask allows exactly one action it answers the no-op 0 (it reads a
+    one-hot mask as "nothing to choose" instead of as the one legal move)."""
+
+    CLAUSE = "AG-1"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        actions = super().get_action(request)
+        for agent in request.agents:
+            if not isinstance(request.action_spaces[agent], spaces.Discrete):
+                continue
+            observation, info = request.observations[agent], request.infos.get(agent, {})
+            if isinstance(observation, Mapping) and "action_mask" in observation:
+                mask = observation["action_mask"]
+            else:
+                mask = info.get("action_mask")
+            if mask is not None and int(np.sum(mask)) == 1:
+                actions[agent] = 0
+        return actions
 
 
 class ClipsObservationInPlace(RandomAgent, Mutant):

@@ -8,7 +8,15 @@
 * :class:`DictMulti`: ``Dict`` observations with an ``action_mask`` entry, heterogeneous
   ``Discrete`` (masked) and ``MultiDiscrete`` actions.
 
-All are seeded, deterministic PettingZoo ParallelEnvs that refuse to step before reset.
+Departures do not wait for the policy: in every episode, whatever the agent does, one agent
+leaves mid-episode on a schedule drawn at reset from the episode's seed (``MaskedGrid``:
+``agent_0`` terminates and ``agent_1`` is truncated at step 2 or 3, and every agent starts at
+least 4 moves from the goal, so the others are still there;
+``BoxControl``: ``agent_1`` is truncated at a step in 4..10; ``DictMulti``: ``agent_2``
+terminates at a step in 4..10), and the masked envs offer, at every step ``t`` with
+``t % 4 == 2``, a mask with exactly one legal action (never action 0 in ``MaskedGrid``: the move
+towards the goal). All are seeded, deterministic PettingZoo ParallelEnvs that refuse to step
+before reset.
 """
 
 from __future__ import annotations
@@ -20,7 +28,11 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv
 
-__all__ = ["REFERENCE_ENVS", "BoxControl", "DictMulti", "MaskedGrid"]
+__all__ = ["FORCED_EVERY", "REFERENCE_ENVS", "BoxControl", "DictMulti", "MaskedGrid"]
+
+FORCED_EVERY = 4
+"""The masked envs offer exactly one legal action at every step ``t`` (counted from 0) with
+``t % FORCED_EVERY == 2``, whatever the agent did before."""
 
 _Step = tuple[
     dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict[str, Any]]
@@ -68,7 +80,13 @@ class MaskedGrid(_Base):
         return spaces.Discrete(5)
 
     def _mask(self, agent: str) -> np.ndarray:
+        """The moves allowed at step ``self.t``: into no wall; at a forced step only the first
+        move towards the goal (the agent is never on the goal while it is active)."""
         x, y = self.pos[agent]
+        if self.t % FORCED_EVERY == 2:
+            gx, gy = self.goal
+            towards = (int(np.sign(gx - x)), 0) if gx != x else (0, int(np.sign(gy - y)))
+            return np.array([int(move == towards) for move in self._moves], dtype=np.int8)
         return np.array(
             [1]
             + [
@@ -89,9 +107,15 @@ class MaskedGrid(_Base):
         self.pos = {
             a: tuple(int(v) for v in self.rng.integers(0, self.size, 2)) for a in self.agents
         }
-        for a in self.agents:
-            while self.pos[a] == self.goal:
+        for a in self.agents:  # at least 4 moves from the goal: nobody arrives before step 4
+            while abs(self.pos[a][0] - self.goal[0]) + abs(self.pos[a][1] - self.goal[1]) < 4:
                 self.pos[a] = tuple(int(v) for v in self.rng.integers(0, self.size, 2))
+        # forced departures, drawn here from the seed: independent of what the agents do, and
+        # before anybody can arrive, so the others stay on after them
+        first, *rest = self.possible_agents
+        self.term_at = {first: int(self.rng.integers(2, 4))}
+        self.trunc_at = {rest[0]: int(self.rng.integers(2, 4))} if rest else {}
+        self.masks = {a: self._mask(a) for a in self.agents}
         return (
             {a: self._obs(a) for a in self.agents},
             {a: {"action_mask": self._mask(a)} for a in self.agents},
@@ -103,15 +127,17 @@ class MaskedGrid(_Base):
         obs, rew, term, trunc, info = {}, {}, {}, {}, {}
         for a in self.agents:
             move = int(actions[a])
-            if not self._mask(a)[move]:
+            if not self.masks[a][move]:
                 raise ValueError(f"{a} took the masked action {move}")
             dx, dy = self._moves[move]
             self.pos[a] = (self.pos[a][0] + dx, self.pos[a][1] + dy)
             arrived = self.pos[a] == self.goal
             obs[a], rew[a] = self._obs(a), 1.0 if arrived else -0.05
-            term[a], trunc[a] = arrived, not arrived and self.t >= self.max_cycles
-            info[a] = {"action_mask": self._mask(a)}
+            term[a] = arrived or self.term_at.get(a) == self.t
+            trunc[a] = not term[a] and (self.t >= self.max_cycles or self.trunc_at.get(a) == self.t)
         self.agents = [a for a in self.agents if not (term[a] or trunc[a])]
+        self.masks = {a: self._mask(a) for a in obs}
+        info = {a: {"action_mask": self.masks[a]} for a in obs}
         return obs, rew, term, trunc, info
 
 
@@ -134,6 +160,7 @@ class BoxControl(_Base):
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
         self._begin(seed)
         self.point = self.rng.uniform(-5, 5, 2).astype(np.float32)
+        self.trunc_at = {"agent_1": int(self.rng.integers(4, 11))}  # forced, policy-independent
         return {a: self.point.copy() for a in self.agents}, {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, Any]) -> _Step:
@@ -142,13 +169,14 @@ class BoxControl(_Base):
         push = sum(np.asarray(actions[a], dtype=np.float32) for a in self.agents)
         self.point = np.clip(self.point + 0.5 * push, -10, 10).astype(np.float32)
         reward = -float(np.linalg.norm(self.point))
-        done = self.t >= self.max_cycles
-        agents, self.agents = self.agents, [] if done else self.agents
+        agents = self.agents
+        trunc = {a: self.t >= self.max_cycles or self.trunc_at.get(a) == self.t for a in agents}
+        self.agents = [a for a in agents if not trunc[a]]
         return (
             {a: self.point.copy() for a in agents},
             dict.fromkeys(agents, reward),
             dict.fromkeys(agents, False),
-            dict.fromkeys(agents, done),
+            trunc,
             {a: {} for a in agents},
         )
 
@@ -176,36 +204,48 @@ class DictMulti(_Base):
             return spaces.MultiDiscrete([3, 2])
         return spaces.Discrete(3)
 
-    def _obs(self) -> dict[str, Any]:
+    def _mask(self) -> np.ndarray:
+        """The levers allowed at step ``self.t``: all but one; at a forced step only one."""
+        if self.t % FORCED_EVERY == 2:
+            mask = np.zeros(3, dtype=np.int8)
+            mask[(self.t + 2) % 3] = 1
+            return mask
         mask = np.ones(3, dtype=np.int8)
         mask[self.t % 3] = 0
-        return {"level": self.level.copy(), "phase": self.t % 4, "action_mask": mask}
+        return mask
+
+    def _obs(self) -> dict[str, Any]:
+        return {"level": self.level.copy(), "phase": self.t % 4, "action_mask": self._mask()}
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
         self._begin(seed)
         self.level = self.rng.uniform(0, 1, 3).astype(np.float32)
+        self.term_at = {"agent_2": int(self.rng.integers(4, 11))}  # forced, policy-independent
         return {a: self._obs() for a in self.agents}, {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, Any]) -> _Step:
         self._check_started()
         rewards = {}
+        allowed = self._mask()
         for a in self.agents:
             if a == "agent_2":
                 lever, boost = (int(v) for v in np.asarray(actions[a]).reshape(-1)[:2])
             else:
                 lever, boost = int(actions[a]), 0
-                if lever == self.t % 3:
+                if not allowed[lever]:
                     raise ValueError(f"{a} pulled the masked lever {lever}")
             self.level[lever] = min(1.0, self.level[lever] + 0.1 * (1 + boost))
             rewards[a] = float(self.level.mean())
         self.t += 1
         done = self.t >= self.max_cycles
-        agents, self.agents = self.agents, [] if done else self.agents
+        agents = self.agents
+        term = {a: self.term_at.get(a) == self.t and not done for a in agents}
+        self.agents = [] if done else [a for a in agents if not term[a]]
         return (
             {a: self._obs() for a in agents},
             rewards,
-            dict.fromkeys(agents, False),
-            dict.fromkeys(agents, done),
+            term,
+            {a: done for a in agents},
             {a: {} for a in agents},
         )
 
