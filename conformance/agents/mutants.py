@@ -382,6 +382,20 @@ class ClockSeeded(RandomAgent, Mutant):
         self._base = time.perf_counter_ns() % 2**31
 
 
+class HashSeeded(RandomAgent, Mutant):
+    """AG-7: declares ``deterministic = True`` but mixes ``hash()`` of a string into its seed
+    (stable within one process, different in the next one: ``PYTHONHASHSEED``)."""
+
+    CLAUSE = "AG-7"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def on_train_start(self, data: TrainStart) -> None:
+        super().on_train_start(data)
+        self._base = (int(data.seed or 0) + hash("exploration")) % 2**31
+
+
 class ForgetsRngState(QLearner, Mutant):
     """AG-8: ``state_dict()`` saves the policy but not the exploration generators' states."""
 

@@ -19,6 +19,7 @@ from marlspec.errors import LoadError
 from marlspec.spec.clauses import CLAUSES
 
 from .agent_clauses import GRACE_S
+from .agent_rerun import HASH_SEED_VAR, Trace, compare_traces, hash_seeds
 from .child import Child, ChildDied, ChildTimeout, describe_exit
 from .loading import receive_loaded
 from .report import CheckResult, CheckStatus, Report, group_findings
@@ -100,6 +101,8 @@ class _Outcome:
     not_judged: dict[str, str] = field(default_factory=dict)
     """Why a clause whose check began could not be judged (its check stopped)."""
     reproducers: dict[str, AgentReproducer] = field(default_factory=dict)
+    traces: dict[str, Trace] = field(default_factory=dict)
+    """Per env, the first child's actions in the determinism run's episodes (AG-7)."""
 
 
 def _envs(env: str | None) -> list[tuple[str, str]]:
@@ -133,6 +136,7 @@ def _supervise(
                 *(f"{n}={t}" for n, t in remaining),
             ],
             prefix="marlspec-agent-",
+            env={HASH_SEED_VAR: hash_seeds()[0]},
         )
         child.start()
         current: str | None = None
@@ -186,7 +190,69 @@ def _supervise(
             child.close()
 
 
+def _rerun(
+    agent: str,
+    envs: list[tuple[str, str]],
+    seed: int,
+    episodes: int,
+    timeout: float,
+    out: _Outcome,
+) -> None:
+    """AG-7 across processes: the determinism run again in a child with another hash seed,
+    on each env whose first child sent a trace (:mod:`.agent_rerun`)."""
+    wanted = [(name, target) for name, target in envs if name in out.traces]
+    if not wanted:
+        return
+    hash_seed = hash_seeds()[1]
+    child = Child(
+        _CHILD_MODULE,
+        ["--rerun", agent, str(seed), str(episodes), *(f"{n}={t}" for n, t in wanted)],
+        prefix="marlspec-agent-",
+        env={HASH_SEED_VAR: hash_seed},
+    )
+    pending = dict(wanted)
+    why = f"the determinism run in a second process (PYTHONHASHSEED={hash_seed}) did not finish"
+    loading = max(timeout, _LOAD_S)
+    current: str | None = None
+    last: tuple[Any, ...] = ()
+    bound = loading
+    child.start()
+    try:
+        while True:
+            message = receive_loaded(child, bound, timeout)
+            kind = message[0]
+            if kind == "env":
+                current, last, bound = message[1], (), loading
+            elif kind == "call":
+                last = message
+                bound = loading if message[1] == "the agent factory" else timeout
+            elif kind == "done":
+                bound = timeout
+            elif kind == "trace":
+                name = message[1]
+                out.findings += compare_traces(name, out.traces[name], message[2], hash_seed)
+                pending.pop(name, None)
+            elif kind == "error":
+                out.not_judged.setdefault("AG-7", f"[{message[1]}] not judged: {why}: {message[2]}")
+            elif kind == "load-error":
+                why += f": {message[1]}"
+                return
+            elif kind == "finished":
+                return
+    except (ChildTimeout, ChildDied) as err:
+        out.findings.append(_lost_child(err, current, last, last, bound, child.output_tail))
+    except LoadError as err:
+        why += f": {err}"
+    finally:
+        child.close()
+        for name in pending:
+            out.exercised["AG-7"] = False
+            out.not_judged.setdefault("AG-7", f"[{name}] not judged: {why}")
+
+
 def _take_result(out: _Outcome, env_name: str, result: dict[str, Any]) -> None:
+    if "trace" in result:
+        out.traces[env_name] = result["trace"]
     out.findings += result["findings"]
     out.latency[env_name] = result["latency_ms"]
     for key, value in result["exercised"].items():
@@ -264,6 +330,7 @@ def check_agent(
     started = time.perf_counter()
     envs = _envs(env)
     _supervise(agent, envs, seed, max(2, episodes), action_budget_ms / 1e3, timeout, out)
+    _rerun(agent, envs, seed, max(2, episodes), timeout, out)
     failed = {f.clause for f in out.findings}
     checks = []
     for cid in AGENT_CLAUSES:

@@ -3,7 +3,10 @@
 ``python -m marlspec.conformance.agent_child FD LOG AGENT SEED EPISODES BUDGET_S NAME=TARGET...``
 (started through :class:`~.child.Child`) runs the agent on each env through the same trainer and
 validators as in training, sends a message before and after every agent call (so the parent can
-bound it) and sends back each env's findings, exercised clauses and latencies.
+bound it) and sends back each env's findings, exercised clauses and latencies (and, where the
+agent declares determinism, the trace of its actions). With ``--rerun AGENT SEED EPISODES
+NAME=TARGET...`` it runs only the determinism run and sends each env's trace
+(:mod:`.agent_rerun`: the parent starts it with another ``PYTHONHASHSEED``).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from .agent_clauses import (
     raised_findings,
 )
 from .agent_probe import FaultyAdapter, Probe, ScheduledFault, SpaceWatch
+from .agent_rerun import action_trace, rerun_one_env
 from .child import attach
 
 __all__ = ["check_one_env"]
@@ -110,13 +114,23 @@ def check_one_env(
         if few and not any(f.clause == clause_id for f in timing):
             exercised[clause_id] = False  # a p99 from too few calls is no pass
             not_judged.setdefault(clause_id, few)
-    return {
+    result = {
         "findings": changed + findings,
         "exercised": exercised,
         "not_judged": not_judged,
         "latency_ms": latency,
         "steps": summary.steps,
     }
+    if exercised.get("AG-7") and not any(f.clause == "AG-7" for f in findings):
+        # the parent compares it with a second process's (agent_rerun)
+        try:
+            result["trace"] = action_trace(probe.actions, episodes)
+        except Exception as err:  # the agent's action objects: their repr raised
+            exercised["AG-7"] = False
+            not_judged["AG-7"] = (
+                f"not judged: its actions cannot be compared across processes ({err})"
+            )
+    return result
 
 
 def _load(
@@ -145,8 +159,34 @@ def _load(
     return factory, makers
 
 
+def _rerun_main(conn: Any, rest: list[str]) -> None:
+    """``--rerun AGENT SEED EPISODES NAME=TARGET...``: the determinism run only (AG-7 across
+    processes: the parent starts this child with another ``PYTHONHASHSEED``)."""
+    agent_target, seed, episodes = rest[0], int(rest[1]), int(rest[2])
+    envs = [(name, target) for name, _, target in (item.partition("=") for item in rest[3:])]
+    try:
+        factory, makers = _load(agent_target, envs, conn.send)
+    except LoadError as err:
+        conn.send(("load-error", str(err)))
+        return
+    for name, _ in envs:
+        conn.send(("env", name))
+        try:
+            trace = rerun_one_env(
+                agent_target, factory, makers[name], name, seed, episodes, conn.send
+            )
+        except BaseException as err:  # in the child: the agent's or the env's, whatever it is
+            conn.send(("error", name, f"{type(err).__name__}: {err}"))
+            continue
+        conn.send(("trace", name, trace))
+    conn.send(("finished",))
+
+
 def _child_main(argv: list[str]) -> None:
     conn, rest = attach(argv)
+    if rest[:1] == ["--rerun"]:
+        _rerun_main(conn, rest[1:])
+        return
     agent_target, seed, episodes, budget_s = rest[0], int(rest[1]), int(rest[2]), float(rest[3])
     envs = [(name, target) for name, _, target in (item.partition("=") for item in rest[4:])]
     try:

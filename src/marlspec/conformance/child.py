@@ -26,7 +26,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
@@ -139,10 +139,19 @@ class OutputTail:
 class Child:
     """One child interpreter running ``module`` (started by :meth:`start`)."""
 
-    def __init__(self, module: str, args: Sequence[str] = (), *, prefix: str = "marlspec-") -> None:
+    def __init__(
+        self,
+        module: str,
+        args: Sequence[str] = (),
+        *,
+        prefix: str = "marlspec-",
+        env: Mapping[str, str] | None = None,
+    ) -> None:
         self.module = module
         self.args = list(args)
         self.prefix = prefix
+        self.env = dict(env or {})
+        """Variables set in the child's environment on top of this process's."""
         self._process: subprocess.Popen[bytes] | None = None
         self._conn: Connection | None = None
         self._pidfd: int | None = None
@@ -201,7 +210,11 @@ class Child:
             self._process = subprocess.Popen(  # noqa: S603 - our own interpreter and module
                 command,
                 pass_fds=(theirs.fileno(),),
-                env={**os.environ, _SYS_PATH_VAR: json.dumps([str(p) for p in sys.path])},
+                env={
+                    **os.environ,
+                    **self.env,
+                    _SYS_PATH_VAR: json.dumps([str(p) for p in sys.path]),
+                },
                 stdin=subprocess.DEVNULL,
                 stdout=out_write,
                 stderr=out_write,
