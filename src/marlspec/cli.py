@@ -69,6 +69,19 @@ def _parser() -> argparse.ArgumentParser:
     )
     check.add_argument("--seed", type=_seed, default=0, help="makes the check reproducible")
     check.add_argument(
+        "--episodes",
+        type=_at_least(1),
+        metavar="N",
+        help="episodes per run, instead of the profile's (more episodes reach more behaviour)",
+    )
+    check.add_argument(
+        "--max-steps",
+        type=_at_least(1),
+        metavar="N",
+        help="step limit per episode, instead of the profile's: raise it for an env whose "
+        "episodes end (termination, truncation, departures) later than the profile looks",
+    )
+    check.add_argument(
         "--timeout",
         type=_seconds,
         default=10.0,
@@ -169,6 +182,15 @@ def _seconds(text: str) -> float:
     return value
 
 
+def _profile(args: argparse.Namespace) -> Any:
+    """The named profile, with ``--episodes`` and ``--max-steps`` in place of its own."""
+    from marlspec.conformance.session import PROFILES
+
+    profile = PROFILES[args.profile]
+    changes = {k: v for k, v in (("episodes", args.episodes), ("max_steps", args.max_steps)) if v}
+    return dataclasses.replace(profile, **changes) if changes else args.profile
+
+
 def _at_least(low: int) -> Callable[[str], int]:
     """An int >= ``low``."""
 
@@ -263,7 +285,7 @@ def _check(args: argparse.Namespace) -> int:
     with _progress(console, enabled=not quiet and console.is_terminal) as note:
         report = check_env(
             args.target,
-            profile=args.profile,
+            profile=_profile(args),
             seed=args.seed,
             timeout=args.timeout,
             strict=args.strict,
