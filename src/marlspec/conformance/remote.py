@@ -37,7 +37,7 @@ from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteErro
 
 from .child import Child, ChildDied, ChildTimeout, attach, describe_exit
 from .targets import import_label
-from .transfer import send_transferable
+from .transfer import portable_spec, send_transferable
 
 __all__ = ["EnvHost", "RemoteAdapter"]
 
@@ -161,8 +161,8 @@ def _serve(conn: Any, target: str | None, factory_bytes: bytes | None) -> None:
         if kind == "quit":
             return
         try:
-            if kind == "make":
-                result: Any = worker.make()
+            if kind == "make":  # the spaces as gymnasium's own: no user class crosses
+                result: Any = portable_spec(worker.make())
             elif kind == "step_before_reset":
                 result = worker.step_before_reset()
             elif kind == "holds_random_generator":

@@ -23,7 +23,13 @@ from typing import Any
 
 from marlspec.contracts.frozen import ReadOnlyDict
 
-__all__ = ["Unpicklable", "send_transferable", "transferable", "transferable_bytes"]
+__all__ = [
+    "Unpicklable",
+    "portable_spec",
+    "send_transferable",
+    "transferable",
+    "transferable_bytes",
+]
 
 _SAFE_ROOTS = frozenset(
     {"builtins", "collections", "datetime", "numpy", "gymnasium", "marlspec", "_codecs", "copyreg"}
@@ -127,3 +133,76 @@ def send_transferable(conn: Any, message: Any) -> None:
     receiving side needs nothing special.
     """
     conn.send_bytes(transferable_bytes(message))
+
+
+def _portable_space(space: Any, where: str) -> Any:
+    """``space`` as a plain gymnasium space the checker can unpickle and draw from.
+
+    A space of a class defined in the env's own code would import that code in the checker's
+    process when unpickled (and fail there outright for a file target), so a subclass of a
+    gymnasium space is rebuilt as that gymnasium class with the same parameters; composite
+    spaces are rebuilt around their parts.
+
+    Raises:
+        LoadError: ``space`` is of a class that subclasses no gymnasium space marlspec knows.
+    """
+    from gymnasium import spaces
+
+    from marlspec.errors import LoadError
+
+    if isinstance(space, spaces.Dict):
+        parts = {k: _portable_space(v, f"{where}[{k!r}]") for k, v in space.spaces.items()}
+        return (
+            space
+            if type(space) is spaces.Dict and all(parts[k] is v for k, v in space.spaces.items())
+            else spaces.Dict(parts)
+        )
+    if isinstance(space, spaces.Tuple):
+        items = tuple(_portable_space(v, f"{where}[{i}]") for i, v in enumerate(space.spaces))
+        return (
+            space
+            if type(space) is spaces.Tuple
+            and all(a is b for a, b in zip(items, space.spaces, strict=True))
+            else spaces.Tuple(items)
+        )
+    if space is None or _safe(space):
+        return space
+    if isinstance(space, spaces.Box):
+        return spaces.Box(space.low, space.high, space.shape, space.dtype)
+    if isinstance(space, spaces.Discrete):
+        return spaces.Discrete(int(space.n), start=int(space.start))
+    if isinstance(space, spaces.MultiDiscrete):
+        return spaces.MultiDiscrete(space.nvec, dtype=space.dtype, start=space.start)
+    if isinstance(space, spaces.MultiBinary):
+        return spaces.MultiBinary(space.n)
+    raise LoadError(
+        f"{where} is a {_type_name(space)}, a space class of the env's own code that subclasses "
+        "no gymnasium Box, Discrete, MultiDiscrete, MultiBinary, Dict or Tuple: marlspec "
+        "checks spaces outside the env's process and cannot use it there"
+    )
+
+
+def portable_spec(spec: Any) -> Any:
+    """The :class:`~marlspec.EnvSpec` with every space made portable (see
+    :func:`_portable_space`); ``spec`` itself when all its spaces are gymnasium's own.
+
+    Raises:
+        LoadError: a space of the env's own class that marlspec cannot rebuild.
+    """
+    import dataclasses
+
+    observation = {
+        a: _portable_space(s, f"observation_space({a!r})")
+        for a, s in spec.observation_spaces.items()
+    }
+    action = {a: _portable_space(s, f"action_space({a!r})") for a, s in spec.action_spaces.items()}
+    state = _portable_space(spec.state_space, "state_space")
+    if (
+        state is spec.state_space
+        and all(observation[a] is s for a, s in spec.observation_spaces.items())
+        and all(action[a] is s for a, s in spec.action_spaces.items())
+    ):
+        return spec
+    return dataclasses.replace(
+        spec, observation_spaces=observation, action_spaces=action, state_space=state
+    )
