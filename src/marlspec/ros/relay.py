@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from ._deps import events_executor, load_interface, qos_profile, rclpy_module, ros_module
+from ._deps import load_interface, qos_profile, rclpy_module, ros_module
 from .config import _build
 from .errors import SimStartError
 from .schedule import FaultSchedule, RelayConfig, TopicFaults, schedule_from_mapping
@@ -105,7 +105,13 @@ class RelayNode:
             # every entity exists before the executor has the node: adding subscriptions to an
             # EventsExecutor spinning in another thread is a race (the graph queries need no spin)
             self._connect()
-            self._executor = events_executor(self._context)
+            # the single-threaded executor, not the events executor the sim uses: with raw
+            # subscriptions the events executor aborted the relay process at start-up (SIGABRT,
+            # in C, before it was ready: once in development, once in a CI run); a relay
+            # carries tens of messages per second, which the Python executor keeps up with
+            self._executor = ros_module("rclpy.executors").SingleThreadedExecutor(
+                context=self._context
+            )
             self._executor.add_node(self.node)
             self._spinner = threading.Thread(
                 target=self._spin, name="marlspec-relay-spin", daemon=True
