@@ -229,6 +229,9 @@ class EnvHost:
         self.last_findings: list[Finding] = []
         """Findings the child sent with its last answer (also when the call failed)."""
         self.spawned = 0
+        self.close_hang: StepTimeout | None = None
+        """The last ``close()`` of an env instance that did not return in time (TO-1), until
+        :meth:`take_close_hang` takes it."""
 
     @property
     def output_tail(self) -> str:
@@ -315,6 +318,11 @@ class EnvHost:
         raised, _ = self.request("step_before_reset")
         return bool(raised)
 
+    def take_close_hang(self) -> StepTimeout | None:
+        """The ``close()`` that hung since the last call, if one did (cleared)."""
+        hang, self.close_hang = self.close_hang, None
+        return hang
+
     def kill(self) -> None:
         """Stop the child and whatever the env started, now (idempotent)."""
         self._child.kill()
@@ -386,7 +394,10 @@ class RemoteAdapter(AdapterBase):
         self._closed = True
         try:
             self._host.request("close")
-        except (StepTimeout, EnvCrashed, RemoteError, ContractViolation):
+        except StepTimeout as err:  # an env that hangs in close() hangs its user's program
+            self._host.close_hang = err
+            self._host.kill()
+        except (EnvCrashed, RemoteError, ContractViolation):
             return
 
 

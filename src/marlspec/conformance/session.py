@@ -233,6 +233,11 @@ class Session:
         finally:
             trainer.close()
         self.runs += 1
+        findings = summary.findings
+        hang = self.host.take_close_hang()
+        if hang is not None:  # TO-1 covers close(): the trainer closes the env it built
+            last = summary.episodes - 1 if summary.episodes else None
+            findings += (Finding("TO-1", str(hang), last, None),)
         given = getattr(agent, "episodes", None)  # the drawing agent keeps failed steps too
         recorded = given if isinstance(given, list) else watcher.episodes
         script = Reproducer(
@@ -242,7 +247,7 @@ class Session:
             max_steps=self.profile.max_steps,
         )
         crashed = any(isinstance(info.error, EnvCrashed) for info in summary.exceptions)
-        return RunResult(summary.findings, script, crashed)
+        return RunResult(findings, script, crashed)
 
     def failing(self, findings: tuple[Finding, ...]) -> list[Finding]:
         """The findings that fail the verdict; SHOULD findings are kept as warnings too."""
