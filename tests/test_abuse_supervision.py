@@ -302,3 +302,41 @@ def test_ctrl_c_during_demo_ros_stops_it_and_its_sim(tmp_path, domain):
     assert lines[-1] == "marlspec demo-ros: interrupted"
     assert "Traceback" not in err
     assert_all_gone(list(below))
+
+
+DAEMONIZES = """
+class Env(ReferenceEnv):
+    def reset(self, seed=None, options=None):
+        if not PIDS.exists():  # once: a daemon's double fork, out of the child's session
+            pid = os.fork()
+            if pid == 0:
+                os.setsid()
+                if os.fork() == 0:
+                    note(os.getpid())
+                    time.sleep(1000)
+                os._exit(0)
+            os.waitpid(pid, 0)
+        return super().reset(seed, options)
+"""
+
+
+def test_a_daemon_the_env_starts_does_not_outlive_the_check(tmp_path):
+    out = run(tmp_path, "check", write_env(tmp_path, DAEMONIZES), "--json", "-")
+    assert out.returncode == 0, out.stderr
+    wait_for(lambda: len(noted(tmp_path)) == 1)
+    (daemon,) = noted(tmp_path)
+    assert_all_gone([daemon])
+
+
+DAEMONIZES_THEN_CRASHES = DAEMONIZES.replace(
+    "        return super().reset(seed, options)",
+    "        return super().reset(seed, options)\n\n    def step(self, actions):\n        os._exit(3)",
+)
+
+
+def test_a_daemon_left_by_an_env_that_crashed_does_not_outlive_the_check(tmp_path):
+    out = run(tmp_path, "check", write_env(tmp_path, DAEMONIZES_THEN_CRASHES), "--json", "-")
+    assert out.returncode == 1, out.stderr
+    assert "EXC-1" in {v["clause"] for v in json.loads(out.stdout)["violations"]}
+    wait_for(lambda: len(noted(tmp_path)) == 1)
+    assert_all_gone(noted(tmp_path))

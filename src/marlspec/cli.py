@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from marlspec.conformance.child import stop_all
+from marlspec.conformance.child import adopt_orphans, stop_all
 from marlspec.conformance.render import render_report, stderr_console
 from marlspec.conformance.report import Report
 from marlspec.conformance.traces import check_trace
@@ -452,9 +452,16 @@ def _no_stale_reports(args: argparse.Namespace, message: str) -> None:
             Path(junit_path).write_text(load_error_junit(target, message), encoding="utf-8")
 
 
+_SUPERVISING = frozenset({"check", "check-agent", "replay"})
+"""The commands whose only children are supervised ones (:class:`~.conformance.child.Child`):
+the CLI process adopts what those leave behind, to kill it."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the exit code (``128 + N`` after signal N: 130 for Ctrl-C)."""
     args = _parser().parse_args(argv)
+    if args.command in _SUPERVISING and argv is None:  # this process is the CLI's own
+        adopt_orphans()
     with _Stop(args.command) as stop:
         try:
             code = int(args.handler(args))

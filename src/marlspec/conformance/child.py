@@ -8,8 +8,9 @@ socket at file descriptor ``FD``. :func:`attach` is the child's side; it also pu
 module, a directory added at run time) imports there too.
 
 The parent watches the child process itself as well as the socket (a process the env forked
-may hold the socket open after the child died), and killing a child kills everything in its
-session: its process group and any process that moved to a group of its own.
+may hold the socket open after the child died), and killing a child kills everything below it
+(:mod:`.proctree`: the child is a subreaper, so a daemon that left its session is still below
+it), its process group and any process of its session.
 :func:`stop_all` does that for every live child at once and refuses new ones; the CLI calls it
 on SIGINT and SIGTERM.
 """
@@ -28,10 +29,19 @@ import threading
 import time
 from collections.abc import Mapping, Sequence
 from multiprocessing.connection import Connection, wait
-from pathlib import Path
 from typing import Any
 
-__all__ = ["Child", "ChildDied", "ChildTimeout", "OutputTail", "attach", "stop_all"]
+from . import proctree
+
+__all__ = [
+    "Child",
+    "ChildDied",
+    "ChildTimeout",
+    "OutputTail",
+    "adopt_orphans",
+    "attach",
+    "stop_all",
+]
 
 _SYS_PATH_VAR = "MARLSPEC_PARENT_SYS_PATH"
 """Carries the parent's ``sys.path`` to the child (as ``multiprocessing``'s spawn does)."""
@@ -42,6 +52,16 @@ TAIL_BYTES = 64 * 1024
 _LIVE: set[Child] = set()
 """Every child started and not yet killed (for :func:`stop_all`)."""
 _STOPPING = threading.Event()
+_ADOPTING = threading.Event()
+"""Set by :func:`adopt_orphans`: this process is a subreaper whose only children are ours."""
+
+
+def adopt_orphans() -> None:
+    """Make this process (the CLI's) the reaper of what its children leave behind when they
+    exit, so that :meth:`Child.kill_tree` can kill it; only for a process that starts children
+    through :class:`Child` alone."""
+    if proctree.become_subreaper():
+        _ADOPTING.set()
 
 
 class ChildTimeout(Exception):
@@ -156,6 +176,12 @@ class Child:
         self._conn: Connection | None = None
         self._pidfd: int | None = None
         self._tail: OutputTail | None = None
+
+    @property
+    def pid(self) -> int | None:
+        """The child's process id while it is not reaped."""
+        process = self._process
+        return None if process is None or process.returncode is not None else process.pid
 
     @property
     def alive(self) -> bool:
@@ -312,7 +338,9 @@ class Child:
         process = self._process
         if process is None or process.returncode is not None:
             return  # reaped: its ids may belong to someone else now
-        _kill_session(process.pid)
+        proctree.kill_tree(process.pid)
+        if _ADOPTING.is_set():  # what a child that exited left behind came to us
+            proctree.kill_adopted({c.pid for c in list(_LIVE) if c.pid is not None})
 
     def kill(self, wait: float = 0.0) -> int | None:
         """Kill the child and everything it started (idempotent); return its exit code.
@@ -344,7 +372,9 @@ class Child:
     def close(self, quit_message: Any = None) -> None:
         """Ask the child to quit (if ``quit_message``), then make sure it and all it started
         are gone."""
-        conn = self._conn
+        conn, process = self._conn, self._process
+        if process is not None and process.returncode is None:
+            proctree.kill_below(process.pid)  # before it exits, or its orphans escape to init
         if quit_message is not None and conn is not None and not _STOPPING.is_set():
             with contextlib.suppress(BrokenPipeError, OSError):
                 conn.send(quit_message)
@@ -352,42 +382,11 @@ class Child:
         self.kill()
 
 
-def _kill_session(leader: int) -> None:
-    """SIGKILL the group ``leader`` leads and every process of its session (Linux ``/proc``).
-
-    The group goes first, at once; then any process of the session that moved to a group of
-    its own. A process that started a session of its own cannot be told from a stranger.
-    """
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(leader, signal.SIGKILL)
-    for pid in _session_members(leader):
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.kill(pid, signal.SIGKILL)
-
-
-def _session_members(sid: int) -> list[int]:
-    members = []
-    try:
-        entries = os.listdir("/proc")
-    except OSError:
-        return []
-    for entry in entries:
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_bytes()
-        except OSError:
-            continue
-        fields = stat[stat.rfind(b")") + 2 :].split()  # after "pid (comm) "
-        if len(fields) > 3 and fields[3] == str(sid).encode():
-            members.append(int(entry))
-    return members
-
-
 def attach(argv: Sequence[str]) -> tuple[Connection, list[str]]:
     """The child's side: stdout and stderr to the log (``-``: they already are, a pipe the
     parent drains), the parent's ``sys.path`` first; return the connection and the remaining
     arguments."""
+    proctree.become_subreaper()  # before user code: all it starts stays below this process
     fd, log_path, rest = int(argv[0]), argv[1], list(argv[2:])
     parent_path = json.loads(os.environ.pop(_SYS_PATH_VAR, "[]"))
     sys.path[:0] = [p for p in parent_path if p not in sys.path]
