@@ -1,4 +1,5 @@
-"""An env whose ``close()`` hangs is not certified: its user's program would hang at exit.
+"""An env whose ``close()`` hangs or raises is not certified: its user's program would hang or
+crash at its end.
 
 ``marlspec check`` bounds ``close()`` like ``reset`` and ``step`` (clause TO-1); before, the
 bounded call's timeout was swallowed and such an env passed (slowly: one timeout per run).
@@ -23,6 +24,10 @@ from reference import ReferenceEnv
 class HangsInClose(ReferenceEnv):
     def close(self):
         time.sleep(3600)
+
+class RaisesInClose(ReferenceEnv):
+    def close(self):
+        raise RuntimeError("close failed on purpose")
 
 class ClosesSlowly(ReferenceEnv):
     def close(self):
@@ -65,3 +70,12 @@ def test_a_close_within_the_bound_is_no_finding(tmp_path: Path) -> None:
     done = check(tmp_path, "ClosesSlowly", "--json", "-")
     assert done.returncode == 0, done.stdout + done.stderr
     assert json.loads(done.stdout)["verdict"] == "pass"
+
+
+def test_an_env_that_raises_in_close_fails_exc_1(tmp_path: Path) -> None:
+    done = check(tmp_path, "RaisesInClose", "--json", "-")
+    assert done.returncode == 1, done.stderr
+    (violation,) = json.loads(done.stdout)["violations"]
+    assert violation["clause"] == "EXC-1"
+    assert "close failed on purpose" in violation["message"]
+    assert "env.close" in violation["message"]

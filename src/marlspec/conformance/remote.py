@@ -229,9 +229,9 @@ class EnvHost:
         self.last_findings: list[Finding] = []
         """Findings the child sent with its last answer (also when the call failed)."""
         self.spawned = 0
-        self.close_hang: StepTimeout | None = None
-        """The last ``close()`` of an env instance that did not return in time (TO-1), until
-        :meth:`take_close_hang` takes it."""
+        self.close_failure: Finding | None = None
+        """The last ``close()`` of an env instance that hung (TO-1) or raised (EXC-1), until
+        :meth:`take_close_failure` takes it."""
 
     @property
     def output_tail(self) -> str:
@@ -318,10 +318,11 @@ class EnvHost:
         raised, _ = self.request("step_before_reset")
         return bool(raised)
 
-    def take_close_hang(self) -> StepTimeout | None:
-        """The ``close()`` that hung since the last call, if one did (cleared)."""
-        hang, self.close_hang = self.close_hang, None
-        return hang
+    def take_close_failure(self) -> Finding | None:
+        """The finding of a ``close()`` that failed since the last call, if one did (cleared);
+        its episode is unset."""
+        failure, self.close_failure = self.close_failure, None
+        return failure
 
     def kill(self) -> None:
         """Stop the child and whatever the env started, now (idempotent)."""
@@ -395,9 +396,12 @@ class RemoteAdapter(AdapterBase):
         try:
             self._host.request("close")
         except StepTimeout as err:  # an env that hangs in close() hangs its user's program
-            self._host.close_hang = err
+            self._host.close_failure = Finding("TO-1", str(err))
             self._host.kill()
-        except (EnvCrashed, RemoteError, ContractViolation):
+        except RemoteError as err:  # ... and one that raises there crashes it at its end
+            message = f"env raised {err} in env.close"
+            self._host.close_failure = Finding("EXC-1", message)
+        except (EnvCrashed, ContractViolation):
             return
 
 

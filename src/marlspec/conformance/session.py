@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from marlspec.checks.findings import Finding, FindingLog
@@ -234,10 +234,10 @@ class Session:
             trainer.close()
         self.runs += 1
         findings = summary.findings
-        hang = self.host.take_close_hang()
-        if hang is not None:  # TO-1 covers close(): the trainer closes the env it built
+        failure = self.host.take_close_failure()
+        if failure is not None:  # TO-1 and EXC-1 cover close(): the trainer closes its env
             last = summary.episodes - 1 if summary.episodes else None
-            findings += (Finding("TO-1", str(hang), last, None),)
+            findings += (replace(failure, episode=last),)
         given = getattr(agent, "episodes", None)  # the drawing agent keeps failed steps too
         recorded = given if isinstance(given, list) else watcher.episodes
         script = Reproducer(
