@@ -6,19 +6,25 @@ steady clock, until every waited-for agent has a **response**: the first observa
 ``>= target`` received for it. An observation of an older commit is never a response. A commit
 lower than one already seen for the same agent in the same epoch (between two resets) is a ROS-2
 violation; the waiting call raises it.
+
+A robot with several topics (``joined_topics``) offers each message with
+:meth:`CommitBoard.offer_part` as a *stream* of its own: the reset protocol's filters (the
+floor, the restart baselines) and the ROS-2 check apply to each stream, and only the sets its
+join makes of admitted messages are offered as the robot's samples (``joined.py``).
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 from marlspec.checks.findings import Finding
 from marlspec.contracts.records import AgentId
 from marlspec.errors import ContractViolation
 
+from .join import JoinRefused
 from .task import Sample
 
 __all__ = ["BoardStats", "CommitBoard"]
@@ -59,8 +65,12 @@ class CommitBoard:
         self._failure: BaseException | None = None
         self._progress = time.monotonic()
         self._received = self._stale = self._before_reset = self._resends = 0
-        self._restart: dict[AgentId, int] | None = None
+        self._restart: dict[str, int] | None = None
         self._above_restart = 0
+        self._seen: dict[str, int] = {}
+        """The newest commit of each stream (a topic of a joined robot) in this epoch."""
+        self._joined: set[AgentId] = set()
+        self._epoch_hooks: list[Callable[[], None]] = []
 
     # -- executor thread -----------------------------------------------------------------
 
@@ -71,7 +81,7 @@ class CommitBoard:
             if self._floor is not None and sample.commit < self._floor:
                 self._before_reset += 1
                 return
-            restart = self._restart
+            restart = None if agent in self._joined else self._restart  # gated per stream
             if restart is not None and agent in restart:
                 baseline = restart[agent]
                 # below the baseline (or at it, for a baseline of 0): the clock went back
@@ -107,6 +117,69 @@ class CommitBoard:
                 else:
                     self._stale += 1
 
+    def offer_part(
+        self, agent: AgentId, stream: str, commit: int, join: Callable[[], Sequence[Sample]]
+    ) -> None:
+        """One message of ``agent``'s topic ``stream``, of commit ``commit``, for its join.
+
+        The message passes the reset protocol's filters and the ROS-2 check as a stream of its
+        own; if it is admitted, ``join`` is called (under the lock, so no episode starts in
+        between) and each sample it returns is offered as ``agent``'s.
+        """
+        with self._cond:
+            self._joined.add(agent)
+            if not self._admit(agent, stream, commit):
+                return
+            try:
+                samples = join()
+            except JoinRefused as err:
+                self._backwards(agent, f"the stamps of {stream} went back ({err})")
+                return
+            for sample in samples:
+                self.offer(agent, sample)
+
+    def _admit(self, agent: AgentId, stream: str, commit: int) -> bool:
+        """The floor, restart and ROS-2 rules of :meth:`offer`, for one stream (lock held)."""
+        if self._floor is not None and commit < self._floor:
+            self._before_reset += 1
+            return False
+        restart = self._restart
+        if restart is not None and stream in restart:
+            baseline = restart[stream]
+            if commit >= baseline and not commit == baseline == 0:
+                self._before_reset += 1
+                self._above_restart += 1
+                return False
+            del restart[stream]
+        last = self._seen.get(stream)
+        if last is not None and commit < last:
+            self._backwards(
+                agent, f"the commits of {stream} went back: commit {commit} arrived after {last}"
+            )
+            return False
+        self._seen[stream] = commit
+        return True
+
+    def _backwards(self, agent: AgentId, what: str) -> None:
+        if self._violation is None:
+            self._violation = Finding(
+                "ROS-2",
+                f"{what} within one episode; a sim must publish each topic in increasing "
+                "order (a second sim in the same ROS domain does this too: give each its own "
+                "ROS_DOMAIN_ID)",
+                agent=agent,
+            )
+        self._cond.notify_all()
+
+    def on_epoch(self, hook: Callable[[], None]) -> None:
+        """Call ``hook`` (under the lock) whenever an episode starts (the joins clear)."""
+        with self._cond:
+            self._epoch_hooks.append(hook)
+
+    def _new_epoch(self) -> None:
+        for hook in self._epoch_hooks:
+            hook()
+
     def fail(self, error: BaseException) -> None:
         """The executor thread died: every wait raises ``error`` from now on."""
         with self._cond:
@@ -128,11 +201,14 @@ class CommitBoard:
             self._violation = None
             self._restart = None
             self._floor = floor
+            self._new_epoch()
             if floor is None:
                 self._latest = {}
+                self._seen = {}
                 self._newest = -1
                 target = -1
             else:
+                self._seen = {k: c for k, c in self._seen.items() if c >= floor}
                 self._latest = {a: s for a, s in self._latest.items() if s.commit >= floor}
                 self._newest = max((s.commit for s in self._latest.values()), default=-1)
                 target = floor
@@ -173,8 +249,13 @@ class CommitBoard:
                 )
             self._violation = None
             self._floor = None
-            self._restart = {a: s.commit for a, s in self._latest.items()}
+            self._new_epoch()
+            self._restart = {
+                **{a: s.commit for a, s in self._latest.items() if a not in self._joined},
+                **self._seen,
+            }
             self._above_restart = 0
+            self._seen = {}
             self._latest = {}
             self._newest = -1
             self._arm(-1)

@@ -36,6 +36,7 @@ from .commit import CommitCodec
 from .config import ConnectorConfig
 from .errors import CommitTimeout, RosGraphError
 from .graph import GraphInspector
+from .joined import RobotJoins
 from .sources import ArrivalCounter, ClockTracker, build_request, commit_reader
 from .task import Sample
 
@@ -113,6 +114,7 @@ class Bridge:
         self._prepare_requests()
         self.clock = ClockTracker() if config.commit_source == "clock" else None
         self.arrivals = ArrivalCounter() if config.commit_source == "arrival" else None
+        self.joins = self._prepare_joins(raw_sink is not None)
         self._stop = threading.Event()
         self._closed = False
         self._lock = threading.Lock()
@@ -148,6 +150,7 @@ class Bridge:
                 )
                 for robot, topic in self.observation_topics.items()
             ]
+            self._subscriptions += self._joined_subscriptions()
             self._publishers = {
                 robot: self.node.create_publisher(self._command_type, topic, self._cmd_qos)
                 for robot, topic in self.command_topics.items()
@@ -172,6 +175,56 @@ class Bridge:
         self._thread = threading.Thread(target=self._spin, name="marlspec-ros-spin", daemon=True)
         self._thread.start()
         _open_bridges.add(self)
+
+    def _prepare_joins(self, recording: bool) -> RobotJoins | None:
+        """The joins of ``joined_topics`` (``None``: none configured) and their types."""
+        config = self.config
+        if config.joined_topics and recording:
+            raise ValueError("a raw sink (recording) does not record joined_topics yet")
+        self._joined_types = [load_interface(t.type) for t in config.joined_topics]
+        if not config.joined_topics:
+            return None
+        return RobotJoins(config, self.board, self._joined_commit())
+
+    def _joined_commit(self) -> Callable[[int, int], int]:
+        """The commit of a joined topic's message from its stamp (or the clock's newest)."""
+        clock, period = self.clock, self.codec.period_ns
+        if clock is not None:
+            return lambda sec, nanosec: clock.newest_ns // period if clock.newest_ns >= 0 else -1
+        return self.codec.commit
+
+    def _joined_subscriptions(self) -> list[Any]:
+        """One subscription per robot and joined topic (``joined.py``)."""
+        joins = self.joins
+        if joins is None:
+            return []
+        subscriptions = []
+        for index, (joined, kind) in enumerate(
+            zip(self.config.joined_topics, self._joined_types, strict=True)
+        ):
+            qos = joined.qos
+            profile = (
+                qos_profile("reliable", "volatile", 10)
+                if qos is None
+                else qos_profile(qos.reliability, qos.durability, qos.depth)
+            )
+            for robot in self.board.agents:
+                subscriptions.append(
+                    self.node.create_subscription(
+                        kind,
+                        self.config.topic(joined.topic, robot),
+                        self._joined_reader(joins, robot, index),
+                        profile,
+                    )
+                )
+        return subscriptions
+
+    @staticmethod
+    def _joined_reader(joins: RobotJoins, robot: AgentId, index: int) -> Callable[[Any], None]:
+        def on_message(message: Any) -> None:
+            joins.offer_joined(robot, index, message)
+
+        return on_message
 
     def _prepare_requests(self) -> None:
         """The service types and requests the configuration names (checked field by field)."""
@@ -248,19 +301,21 @@ class Bridge:
         )
         commit_of = commit_reader(self.config, self.codec, robot, self.clock, self.arrivals)
         offer = self.board.offer
+        joins = self.joins
 
         def on_observation(message: Any) -> None:
-            offer(
-                robot,
-                Sample(
-                    commit_of(message),
-                    float(x_of(message)),
-                    float(y_of(message)),
-                    _yaw(q_of(message)),
-                    float(v_of(message)),
-                    float(w_of(message)),
-                ),
+            sample = Sample(
+                commit_of(message),
+                float(x_of(message)),
+                float(y_of(message)),
+                _yaw(q_of(message)),
+                float(v_of(message)),
+                float(w_of(message)),
             )
+            if joins is None:
+                offer(robot, sample)
+            else:
+                joins.offer_primary(robot, sample, message)
 
         sink = self._sink
         if sink is None:
@@ -461,6 +516,11 @@ class Bridge:
                 self.config.reset_service: self._reset_client,
                 self.config.seed_parameter: self._seed_client,
                 **{self._calls[n][0].service: c for n, c in self._call_clients.items()},
+            },
+            {
+                self.config.topic(t.topic, robot): (robot, t.type)
+                for t in self.config.joined_topics
+                for robot in self.board.agents
             },
         )
         inspector.await_graph(timeout, self._stop, poll)

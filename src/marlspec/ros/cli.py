@@ -39,6 +39,14 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
         "(ros_gz bridge: /model/<robot>/cmd_vel Twist, /model/<robot>/odometry on sim time, "
         "/clock, Empty /reset_simulation restarting sim time at 0)",
     )
+    parser.add_argument(
+        "--scan-rate",
+        type=float,
+        default=0.0,
+        help="laser scans per second per robot on /<robot>/scan (sensor_msgs/LaserScan, "
+        "stamped with the current commit; default 0: none)",
+    )
+    parser.add_argument("--scan-ms", type=float, default=0.0, help="laser scan latency, ms")
     faults = parser.add_argument_group("fault injection (tests, demonstrations)")
     faults.add_argument("--silent", action="append", default=[], metavar="ROBOT")
     faults.add_argument("--backwards-at", type=int, default=None, metavar="COMMIT")
@@ -65,6 +73,8 @@ def sim_config_from_args(args: argparse.Namespace) -> SimConfig:
         prefix=args.prefix,
         node_name=args.node_name,
         style=args.style,
+        scan_rate=args.scan_rate,
+        scan_latency=args.scan_ms / 1e3,
         faults=SimFaults(
             silent=tuple(args.silent),
             backwards_at=args.backwards_at,

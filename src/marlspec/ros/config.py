@@ -19,12 +19,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
+from .joined import JoinConfig, JoinedTopic
 from .kinematics import MAX_ANGULAR, MAX_LINEAR, ROBOT_RADIUS, placement_capacity
 
 __all__ = [
     "DEFAULT_ACTIONS",
     "CommandFields",
     "ConnectorConfig",
+    "JoinConfig",
+    "JoinedTopic",
     "ObservationFields",
     "QosConfig",
     "RequestFields",
@@ -57,6 +60,8 @@ _NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 """A ROS 2 node name, or a topic name token (no leading digit, no ``/``, ``~`` or space)."""
 _MAX_COMMIT_RATE = 10_000.0
 """Commits per second the sim can be asked for (far past what it keeps up with)."""
+SCAN_BEAMS = 4
+"""Beams of the built-in sim's laser scan: ahead, left, behind, right."""
 _MIN_PERIOD = 1e-4
 """Sim seconds per commit, at least (commits are read back from nanosecond stamps)."""
 
@@ -233,6 +238,14 @@ class ConnectorConfig:
     """``events``: rclpy's C++ EventsExecutor; ``single``: SingleThreadedExecutor (slower)."""
     node_name: str = "marlspec_connector"
     task: TaskConfig = field(default_factory=TaskConfig)
+    task_target: str = ""
+    """A user task (``docs/ros2.md``, "Your own task"): ``package.module:attr`` or
+    ``path/to/file.py:attr``, called with the agent names (``task = "..."`` in TOML)."""
+    joined_topics: tuple[JoinedTopic, ...] = ()
+    """Further topics of every robot joined to ``observation_topic`` by stamp (``docs/ros2.md``,
+    "Several topics per robot"; ``[[joined_topics]]`` in TOML)."""
+    join: JoinConfig = field(default_factory=JoinConfig)
+    """The approximate-time join's slop and queue size."""
 
     def __post_init__(self) -> None:
         if not self.robots or len(set(self.robots)) != len(self.robots):
@@ -268,6 +281,11 @@ class ConnectorConfig:
             raise ValueError('reset_protocol = "stamps_back" needs a reset service (reset_type)')
         if self.reset_protocol == "stamps_back" and self.commit_source == "arrival":
             raise ValueError('reset_protocol = "stamps_back" cannot read arrival counts')
+        if self.joined_topics and self.commit_source not in ("stamp", "clock"):
+            raise ValueError(
+                'joined_topics need commit_source = "stamp" or "clock": the commit of every '
+                "topic's message is what a joined set's commit is made of"
+            )
 
     def topic(self, template: str, robot: str) -> str:
         """A topic name for ``robot``."""
@@ -325,6 +343,12 @@ class SimConfig:
     prefix: str = "robot_"
     node_name: str = "marlspec_sim"
     faults: SimFaults = field(default_factory=SimFaults)
+    scan_rate: float = 0.0
+    """Laser scans per wall-clock second per robot (``0``: none): ``sensor_msgs/LaserScan`` on
+    ``/<robot>/scan`` (``/model/<robot>/scan`` in the gazebo style), stamped with the commit
+    current when it is taken; :meth:`connector` then joins it (``joined_topics``)."""
+    scan_latency: float = 0.0
+    """Latency added before each scan is published, s."""
     style: Literal["marlspec", "gazebo"] = "marlspec"
     """``gazebo``: the ros_gz bridge layout (``/model/<robot>/cmd_vel`` as plain ``Twist``,
     ``/model/<robot>/odometry`` on sim time, ``/clock``, an ``Empty`` ``/reset_simulation``
@@ -335,7 +359,7 @@ class SimConfig:
             raise ValueError(f"robots must be an int, got {self.robots!r}")
         if self.robots < 1:
             raise ValueError(f"robots must be >= 1, got {self.robots}")
-        for name in ("rate", "latency", "jitter", "arena_size"):
+        for name in ("rate", "latency", "jitter", "arena_size", "scan_rate", "scan_latency"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -376,6 +400,17 @@ class SimConfig:
         """``robot_0``, ``robot_1``, ..."""
         return tuple(f"{self.prefix}{i}" for i in range(self.robots))
 
+    def scan_topic(self) -> JoinedTopic:
+        """The joined topic of the sim's laser scans (``SCAN_BEAMS`` ranges, scaled by the
+        arena's diagonal)."""
+        prefix = "/model/{robot}" if self.style == "gazebo" else "/{robot}"
+        return JoinedTopic(
+            f"{prefix}/scan",
+            "sensor_msgs/msg/LaserScan",
+            (f"ranges[0:{SCAN_BEAMS}]",),
+            scale=self.arena_size * math.sqrt(2),
+        )
+
     @property
     def period(self) -> float:
         """Sim seconds per commit."""
@@ -396,6 +431,8 @@ class SimConfig:
             f"--node-name={self.node_name}",
             f"--style={self.style}",
         ]
+        if self.scan_rate > 0:
+            args += [f"--scan-rate={self.scan_rate!r}", f"--scan-ms={self.scan_latency * 1e3!r}"]
         if self.seed is not None:
             args.append(f"--seed={self.seed}")
         faults = self.faults
@@ -420,6 +457,8 @@ class SimConfig:
         }
         if self.style == "gazebo":
             values.update(GAZEBO_LAYOUT)
+        if self.scan_rate > 0:
+            values["joined_topics"] = (self.scan_topic(),)
         values.update(changes)
         return ConnectorConfig(**values)
 
@@ -484,7 +523,7 @@ def _convert(kind: Any, value: Any, where: str) -> Any:
 
 
 def _build(cls: type[C], raw: Mapping[str, Any], where: str) -> C:
-    hints = typing.get_type_hints(cls)
+    hints = typing.get_type_hints(cls, localns=globals())  # JoinedTopic names QosConfig
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(raw) - names)
     if unknown:
@@ -508,4 +547,6 @@ def load_config(path: str | Path) -> ConnectorConfig:
     """
     with Path(path).open("rb") as handle:
         raw = tomllib.load(handle)
+    if isinstance(raw.get("task"), str):  # task = "mypkg.tasks:MyTask"
+        raw["task_target"] = raw.pop("task")
     return _build(ConnectorConfig, raw, "")

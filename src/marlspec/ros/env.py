@@ -77,7 +77,8 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self.agents: list[AgentId] = []
         self.sim = sim
         self._domain = domain
-        self._task = GoalTask(self.config.task, tuple(self.possible_agents))
+        scales = tuple(t.scale for t in self.config.joined_topics for _ in range(t.size))
+        self._task = GoalTask(self.config.task, tuple(self.possible_agents), scales)
         self._board = CommitBoard(self.possible_agents)
         self._lock = threading.Lock()
         self._closed = False

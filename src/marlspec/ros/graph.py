@@ -56,8 +56,11 @@ class GraphInspector:
         command_topics: Mapping[AgentId, str],
         publishers: Mapping[AgentId, Any],
         clients: Mapping[str, Any],
+        joined_topics: Mapping[str, tuple[AgentId, str]] | None = None,
     ) -> None:
         self.node = node
+        self.joined_topics = joined_topics or {}
+        """Each joined topic's robot and type (``joined.py``): each needs a publisher of it."""
         self.config = config
         self.observation_topics = observation_topics
         self.command_topics = command_topics
@@ -70,7 +73,11 @@ class GraphInspector:
         Without ``final`` only definite mismatches are reported (a topic published or subscribed
         with another type, incompatible QoS), since discovery may still be in progress.
         """
-        found = self._observation_findings(final=final) + self._command_findings(final=final)
+        found = (
+            self._observation_findings(final=final)
+            + self._joined_findings(final=final)
+            + self._command_findings(final=final)
+        )
         if final:
             for name, client in self.clients.items():
                 if client is not None and not client.service_is_ready():
@@ -109,6 +116,23 @@ class GraphInspector:
                 )
             elif final and not infos:
                 message = f"nothing publishes {topic} ({expected}); " + self._similar(expected)
+            else:
+                continue
+            found.append(Finding("ROS-4", message, agent=robot))
+        return found
+
+    def _joined_findings(self, *, final: bool) -> list[Finding]:
+        found: list[Finding] = []
+        for topic, (robot, expected) in self.joined_topics.items():
+            infos = self.node.get_publishers_info_by_topic(topic)
+            if infos and not any(i.topic_type == expected for i in infos):
+                kinds = ", ".join(sorted({i.topic_type for i in infos}))
+                message = (
+                    f"{topic} is published as {kinds}, the configuration expects {expected} "
+                    "(joined_topics)"
+                )
+            elif final and not infos:
+                message = f"nothing publishes {topic} ({expected}, joined_topics)"
             else:
                 continue
             found.append(Finding("ROS-4", message, agent=robot))

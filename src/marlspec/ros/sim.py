@@ -37,7 +37,7 @@ import numpy as np
 
 from ._deps import events_executor, load_interface, qos_profile, rclpy_module
 from .commit import CommitCodec
-from .config import SimConfig
+from .config import SCAN_BEAMS, SimConfig
 from .kinematics import Arena, Pose
 
 __all__ = ["SimNode", "main", "serve"]
@@ -86,6 +86,17 @@ class _Delayed:
             self._stop = True
             self._cond.notify()
         self._thread.join(timeout=2.0)
+
+
+def _to_wall(x: float, y: float, angle: float, half: float) -> float:
+    """The distance from ``(x, y)`` along ``angle`` to the wall of a square arena."""
+    distances = []
+    for position, direction in ((x, math.cos(angle)), (y, math.sin(angle))):
+        if direction > 1e-12:
+            distances.append((half - position) / direction)
+        elif direction < -1e-12:
+            distances.append((-half - position) / direction)
+    return max(0.0, min(distances))
 
 
 class SimNode:
@@ -159,6 +170,13 @@ class SimNode:
             self._threads.append(
                 threading.Thread(target=self._tick, name="marlspec-sim-tick", daemon=True)
             )
+        self._scan_delayed = (
+            _Delayed(config.scan_latency, 0.0, config.seed) if config.scan_latency > 0 else None
+        )
+        if config.scan_rate > 0:
+            self._threads.append(
+                threading.Thread(target=self._scan, name="marlspec-sim-scan", daemon=True)
+            )
         self._closed = False
 
     def _create_interfaces(self) -> None:
@@ -196,6 +214,18 @@ class SimNode:
             self.node.create_service(reset_type, "/reset_simulation", self._on_reset_simulation)
         else:
             self.node.create_service(reset_type, f"/{config.node_name}/reset", self._on_reset)
+        self._scan_type = (
+            load_interface("sensor_msgs/msg/LaserScan") if config.scan_rate > 0 else None
+        )
+        scan = "/model/{}/scan" if gazebo else "/{}/scan"
+        self._scan_publishers = (
+            [
+                self.node.create_publisher(self._scan_type, scan.format(name), cmd_qos)
+                for name in self._names
+            ]
+            if self._scan_type is not None
+            else []
+        )
         set_bool = load_interface("std_srvs/srv/SetBool")
         self.node.create_service(set_bool, f"/{config.node_name}/pause", self._on_pause)
 
@@ -314,6 +344,39 @@ class SimNode:
                 committed = self._advance()
             self._emit(*committed)
 
+    def _scan(self) -> None:
+        """Publish every robot's laser scan at ``scan_rate`` (steady clock), stamped with the
+        commit current when the scan is taken."""
+        period = 1.0 / self.config.scan_rate
+        due = time.monotonic()
+        while not self._stop.wait(max(0.0, due - time.monotonic())):
+            due = max(due + period, time.monotonic())
+            with self._cond:
+                commit = self.commit
+                poses = [self._arena.pose(i) for i in range(self.config.robots)]
+            self._publish_scans(commit, poses)
+
+    def _publish_scans(self, commit: int, poses: Sequence[Pose]) -> None:
+        if self._scan_type is None:  # pragma: no cover - the thread runs only with scans
+            return
+        sec, nanosec = self.codec.stamp(commit)
+        half = self.config.arena_size / 2
+        step = 2 * math.pi / SCAN_BEAMS
+        for i, pose in enumerate(poses):
+            message = self._scan_type()
+            message.header.stamp.sec, message.header.stamp.nanosec = sec, nanosec
+            message.header.frame_id = self._frames[i]
+            message.angle_min, message.angle_increment = 0.0, step
+            message.angle_max = step * (SCAN_BEAMS - 1)
+            message.range_min, message.range_max = 0.0, 2 * half * math.sqrt(2)
+            message.ranges = [
+                _to_wall(pose.x, pose.y, pose.yaw + k * step, half) for k in range(SCAN_BEAMS)
+            ]
+            if self._scan_delayed is not None:
+                self._scan_delayed.put(i, self._scan_publishers[i], message)
+            else:
+                self._scan_publishers[i].publish(message)
+
     def _advance(self) -> tuple[int, list[Pose]]:
         """One commit: apply due commands, integrate, count (call with the lock held)."""
         self.commit += 1
@@ -400,8 +463,9 @@ class SimNode:
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(timeout=2.0)
-        if self._delayed is not None:
-            self._delayed.close()
+        for delayed in (self._delayed, self._scan_delayed):
+            if delayed is not None:
+                delayed.close()
         try:
             self._executor.shutdown(timeout_sec=1.0)
         except TypeError:  # pragma: no cover - EventsExecutor.shutdown() takes no timeout

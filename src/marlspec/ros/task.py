@@ -5,7 +5,8 @@ against the built-in sim and against an external Gazebo world. Observation of ro
 (``float32``, every entry scaled into ``[-1, 1]``)::
 
     [x / h, y / h, cos yaw, sin yaw, v / v_max, w / w_max, (gx - x) / L, (gy - y) / L,
-     (xj - x) / L, (yj - y) / L  for every other robot j in possible_agents order]
+     (xj - x) / L, (yj - y) / L  for every other robot j in possible_agents order,
+     e / scale  for every value e of the joined topics' fields (clipped to [-1, 1])]
 
 with ``L`` the arena side and ``h = L / 2``.
 """
@@ -36,6 +37,8 @@ class Sample(NamedTuple):
     yaw: float
     v: float
     w: float
+    extras: tuple[float, ...] = ()
+    """The fields of the robot's ``joined_topics``, in configuration order (``joined.py``)."""
 
 
 class TaskOutcome(NamedTuple):
@@ -50,13 +53,20 @@ class TaskOutcome(NamedTuple):
 class GoalTask:
     """Per-robot goals in a square arena; collisions cost, reaching the goal ends the agent."""
 
-    def __init__(self, config: TaskConfig, agents: tuple[AgentId, ...]) -> None:
+    def __init__(
+        self,
+        config: TaskConfig,
+        agents: tuple[AgentId, ...],
+        extra_scales: tuple[float, ...] = (),
+    ) -> None:
         if not config.actions:
             raise ValueError("the task needs at least one action in its action table")
         self.config = config
         self.agents = agents
+        self.extra_scales = extra_scales
+        """One divisor per value of the joined topics' fields (``JoinedTopic.scale``)."""
         self.observation_space = spaces.Box(
-            -1.0, 1.0, shape=(8 + 2 * (len(agents) - 1),), dtype=np.float32
+            -1.0, 1.0, shape=(8 + 2 * (len(agents) - 1) + len(extra_scales),), dtype=np.float32
         )
         self.action_space = spaces.Discrete(len(config.actions))
         self.goals: dict[AgentId, tuple[float, float]] = {}
@@ -120,6 +130,12 @@ class GoalTask:
             if other != agent:
                 o = samples[other]
                 values += [(o.x - s.x) / side, (o.y - s.y) / side]
+        if len(s.extras) != len(self.extra_scales):
+            raise ValueError(
+                f"{agent}'s observation has {len(s.extras)} joined value(s), the task expects "
+                f"{len(self.extra_scales)}"
+            )
+        values += [e / scale for e, scale in zip(s.extras, self.extra_scales, strict=True)]
         return np.array([-1.0 if v < -1.0 else min(v, 1.0) for v in values], dtype=np.float32)
 
     def contacts(self, samples: Mapping[AgentId, Sample]) -> dict[AgentId, bool]:
