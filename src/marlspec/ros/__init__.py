@@ -13,6 +13,8 @@ connector), and a missing rclpy raises one clear error ("install marlspec[ros]")
   ROS clauses on them.
 - :class:`FaultRelay`, :func:`start_relay` -- the fault relay (``marlspec faults``) between a
   graph and the connector, applying a seeded :class:`FaultSchedule` (:func:`load_schedule`).
+- :class:`RosTask` -- what observations, rewards and terminations come from (the built-in
+  :class:`BuiltinTask`, or yours: ``Ros2ParallelEnv(task=...)``, ``task = "pkg.mod:Task"``).
 - :func:`replay_mapping` -- the mapping that replays the raw topics of a run recorded with a
   ``raw_sink`` (``docs/replay.md``).
 """
@@ -59,6 +61,7 @@ from .schedule import (
     Stall,
     load_schedule,
 )
+from .tasks import BuiltinTask, RosTask, TaskError, TaskResult, TaskStep
 from .validate import RosValidator, ros_findings
 
 __all__ = [
@@ -69,6 +72,7 @@ __all__ = [
     "ActionAgeMetrics",
     "ActionAgeSummary",
     "BoardStats",
+    "BuiltinTask",
     "Burst",
     "ChildProcess",
     "CommandFields",
@@ -88,6 +92,7 @@ __all__ = [
     "RelayConfig",
     "Ros2ParallelEnv",
     "RosGraphError",
+    "RosTask",
     "RosUnavailable",
     "RosValidator",
     "ServiceCall",
@@ -99,6 +104,9 @@ __all__ = [
     "Stability",
     "Stall",
     "TaskConfig",
+    "TaskError",
+    "TaskResult",
+    "TaskStep",
     "demo_env",
     "embedded_env",
     "lease_domain",

@@ -31,7 +31,8 @@ from .commit import ActionAge, CommitMilestone, Stability
 from .config import ConnectorConfig
 from .errors import CommitTimeout, RosGraphError, SimExited
 from .process import ChildProcess, DomainLease
-from .task import GoalTask, Sample
+from .task import Sample
+from .tasks import BuiltinTask, TaskStep, resolve_task
 
 if TYPE_CHECKING:
     from marlspec.replay.recorder import RawTopicSink
@@ -55,11 +56,15 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         raw_sink: where every observation message received and every command sent is
             recorded, serialized, as ``ros2 bag record`` sees them (a
             :class:`~marlspec.replay.BagRecorder`; ``docs/replay.md``).
+        task: a :class:`~marlspec.ros.tasks.RosTask` whose observations, rewards and
+            terminations the env returns (default: ``config.task_target`` if set, else the
+            built-in goal-reaching task); its outputs are checked (``tasks.py``).
 
     Raises:
         RosGraphError: when the graph does not offer what ``config`` names within
             ``config.connect_timeout`` (ROS-4); the env is closed before raising.
         RosUnavailable: without rclpy ("install marlspec[ros]").
+        TaskError: when the task cannot be loaded or built.
     """
 
     metadata = {"name": "marlspec_ros2_v0", "render_modes": []}  # noqa: RUF012
@@ -71,14 +76,21 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         sim: ChildProcess | None = None,
         domain: DomainLease | None = None,
         raw_sink: RawTopicSink | None = None,
+        task: Any = None,
     ) -> None:
         self.config = config if config is not None else ConnectorConfig()
         self.possible_agents: list[AgentId] = list(self.config.robots)
         self.agents: list[AgentId] = []
         self.sim = sim
         self._domain = domain
+        agents = tuple(self.possible_agents)
         scales = tuple(t.scale for t in self.config.joined_topics for _ in range(t.size))
-        self._task = GoalTask(self.config.task, tuple(self.possible_agents), scales)
+        self._task = resolve_task(
+            task,
+            self.config.task_target,
+            agents,
+            lambda: BuiltinTask(self.config.task, agents, scales),
+        )
         self._board = CommitBoard(self.possible_agents)
         self._lock = threading.Lock()
         self._closed = False
@@ -110,6 +122,19 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
             return
         left = max(0.0, bound - (time.monotonic() - started))
         missing = self._board.wait_seen(self.possible_agents, left, poll)
+        if missing and bridge.joins is not None:
+            raise RosGraphError(
+                [
+                    Finding(
+                        "ROS-4",
+                        f"no joined set of {', '.join(bridge.joins.topics(a))} for {a!r} within "
+                        f"connect_timeout ({bound:g} s): does each topic publish, with stamps "
+                        f"within join.slop ({self.config.join.slop:g} s) of the others?",
+                        agent=a,
+                    )
+                    for a in missing
+                ]
+            )
         if missing:
             raise RosGraphError(
                 [
@@ -126,11 +151,11 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
 
     # -- spaces --------------------------------------------------------------------------
 
-    def observation_space(self, agent: AgentId) -> spaces.Box:
-        return self._task.observation_space
+    def observation_space(self, agent: AgentId) -> spaces.Space[Any]:
+        return self._task.observation_spaces[agent]
 
-    def action_space(self, agent: AgentId) -> spaces.Discrete:
-        return self._task.action_space
+    def action_space(self, agent: AgentId) -> spaces.Space[Any]:
+        return self._task.action_spaces[agent]
 
     # -- extras --------------------------------------------------------------------------
 
@@ -254,7 +279,7 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
             raise ValueError(f"step() needs an action for every live agent; missing {missing}")
         commands = dict.fromkeys(self.possible_agents, _STOP)
         for agent in active:
-            commands[agent] = self._task.command(actions[agent])
+            commands[agent] = self._task.command(agent, actions[agent])
         target = self._board.arm_next()
         self._sent = max(self._sent, target)
         bridge.publish(commands, target)
@@ -276,23 +301,27 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         basis = {a: self._observed[a] for a in active}
         self._age = ActionAge.measure(basis, dict.fromkeys(active, target))
         snapshot: dict[AgentId, Sample] = {**self._board.latest(), **samples}
-        outcome = self._task.step(active, snapshot)
+        self._milestone = CommitMilestone(target, {a: samples[a].commit for a in active})
+        outcome = self._task.step(
+            TaskStep(
+                active, snapshot, {a: commands[a] for a in active}, self._milestone, self._steps
+            )
+        )
         self._steps += 1
         cut = self._steps >= self.config.task.max_steps or any(
             s is Stability.TRUNCATION for s in self._age.stability.values()
         )
-        terminations = outcome.terminations
-        truncations = {a: cut and not terminations[a] for a in active}
+        terminations = dict(outcome.terminations)
+        truncations = {a: (cut or outcome.truncations[a]) and not terminations[a] for a in active}
         for agent in active:
             self._observed[agent] = samples[agent].commit
-        self._milestone = CommitMilestone(target, {a: samples[a].commit for a in active})
         self.agents = [a for a in active if not (terminations[a] or truncations[a])]
         if not self.agents:  # the episode is over: stop every robot
             self._sent = max(self._sent, self._board.arm_next())
             bridge.publish(dict.fromkeys(self.possible_agents, _STOP), self._sent)
         return (
-            outcome.observations,
-            outcome.rewards,
+            dict(outcome.observations),
+            dict(outcome.rewards),
             terminations,
             truncations,
             {a: {} for a in active},
