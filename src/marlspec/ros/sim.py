@@ -17,6 +17,10 @@ bridge layout instead: ``/model/<robot>/cmd_vel`` (plain ``Twist``, for the next
 ``/model/<robot>/odometry`` (volatile, stamped with sim time), ``/clock`` and an ``Empty``
 ``/reset_simulation`` that restarts sim time at 0.
 
+With ``scan_rate > 0`` (``--scan-rate``) each robot also publishes a ``sensor_msgs/LaserScan``
+on ``/<robot>/scan`` (``/model/<robot>/scan``) at that wall-clock rate: four ranges to the walls,
+stamped with the commit current when the scan is taken, after ``scan_latency``.
+
 rclpy is imported inside :func:`serve`, so importing this module needs no ROS.
 """
 
