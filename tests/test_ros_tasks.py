@@ -17,6 +17,7 @@ from marlspec.ros import (
     CommitMilestone,
     Ros2ParallelEnv,
     SimConfig,
+    SimProcess,
     TaskError,
     TaskStep,
     load_config,
@@ -223,6 +224,18 @@ def test_a_task_object_given_to_the_env_is_used(domain, task_file):
         with pytest.raises(ContractViolation) as caught:
             env.step(dict.fromkeys(env.agents, 1))
     assert caught.value.clause == "SP-1"
+
+
+def test_a_task_that_cannot_load_fails_the_build_and_stops_the_owned_sim(domain, task_file):
+    sim = SimConfig(robots=2, rate=20)
+    process = SimProcess(sim, domain_id=domain).start()
+    try:
+        config = sim.connector(domain_id=domain, task_target=f"{task_file}:Nope")
+        with pytest.raises(TaskError, match="Nope"):
+            Ros2ParallelEnv(config, sim=process)
+        assert process.poll() is not None  # the env owned it and closed it
+    finally:
+        process.close()
 
 
 def test_marlspec_check_of_an_env_whose_task_raises_names_the_task_without_a_traceback(

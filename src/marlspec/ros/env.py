@@ -83,14 +83,6 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self.agents: list[AgentId] = []
         self.sim = sim
         self._domain = domain
-        agents = tuple(self.possible_agents)
-        scales = tuple(t.scale for t in self.config.joined_topics for _ in range(t.size))
-        self._task = resolve_task(
-            task,
-            self.config.task_target,
-            agents,
-            lambda: BuiltinTask(self.config.task, agents, scales),
-        )
         self._board = CommitBoard(self.possible_agents)
         self._lock = threading.Lock()
         self._closed = False
@@ -102,7 +94,15 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self._milestone = CommitMilestone(-1)
         self._age = ActionAge()
         self._bridge: Any = None
-        try:
+        try:  # the task first: a user task that cannot load still closes the sim
+            agents = tuple(self.possible_agents)
+            scales = tuple(t.scale for t in self.config.joined_topics for _ in range(t.size))
+            self._task = resolve_task(
+                task,
+                self.config.task_target,
+                agents,
+                lambda: BuiltinTask(self.config.task, agents, scales),
+            )
             from .bridge import Bridge
 
             self._bridge = Bridge(self.config, self._board, raw_sink)

@@ -29,10 +29,9 @@ later message can make a better set. It repeats while a decided best set exists.
   back in the hope of a tighter one that ends later (this is where it differs from ROS's
   ApproximateTime, which may wait for a tighter set; a commit-stepped connector prefers the
   earliest set within the slop).
-- A topic keeps at most ``queue_size`` undecided messages (the oldest is dropped past that,
-  counted in :attr:`~ApproximateTimeJoin.dropped`); with a bound this small the policy above
-  holds as long as no queue overflows, which a silent topic makes happen (then its peers' oldest
-  messages go).
+- A topic keeps at most ``queue_size`` messages (past that its oldest is dropped, counted in
+  :attr:`~ApproximateTimeJoin.dropped`). The policy above is exact while no queue overflows; a
+  silent or lagging topic makes its peers' queues overflow, and then their oldest messages go.
 """
 
 from __future__ import annotations
