@@ -196,3 +196,27 @@ def test_the_commit_of_a_joined_set_is_its_oldest_message_s():
     joins.offer_joined("r", 0, _Scan(3 * 50 * MS, [1.0]))  # 50 ms older, within the slop
     joins.offer_joined("r", 0, _Scan(5 * 50 * MS, [2.0]))  # past the odometry: decides it
     assert board.latest()["r"].commit == 3
+
+
+def test_a_reply_reset_drops_each_topic_s_messages_below_its_commit():
+    board = CommitBoard(("r",))
+    joins = _joins(board)
+    board.epoch(10)  # the reset answered commit=10
+    joins.offer_joined("r", 0, _Scan(9 * 50 * MS, [9.0]))  # a scan from before it, late
+    _odom(joins, "r", 10)
+    assert board.wait(("r",), 0.05) is None  # the pre-reset scan is not joined to it
+    joins.offer_joined("r", 0, _Scan(10 * 50 * MS, [10.0]))
+    got = board.wait(("r",), 0.5)
+    assert got is not None
+    assert (got["r"].commit, got["r"].extras) == (10, (10.0,))
+    assert board.stats.before_reset == 1
+
+
+def test_the_sim_s_scan_ranges_reach_the_walls():
+    import math
+
+    from marlspec.ros.scan import to_wall
+
+    assert to_wall(0.0, 0.0, 0.0, 1.5) == pytest.approx(1.5)
+    assert to_wall(1.0, 0.0, math.pi, 1.5) == pytest.approx(2.5)
+    assert to_wall(0.0, 0.0, math.pi / 4, 1.5) == pytest.approx(1.5 * math.sqrt(2))

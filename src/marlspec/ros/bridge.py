@@ -150,7 +150,8 @@ class Bridge:
                 )
                 for robot, topic in self.observation_topics.items()
             ]
-            self._subscriptions += self._joined_subscriptions()
+            if self.joins is not None:
+                self._subscriptions += self.joins.subscribe(self.node)
             self._publishers = {
                 robot: self.node.create_publisher(self._command_type, topic, self._cmd_qos)
                 for robot, topic in self.command_topics.items()
@@ -177,54 +178,20 @@ class Bridge:
         _open_bridges.add(self)
 
     def _prepare_joins(self, recording: bool) -> RobotJoins | None:
-        """The joins of ``joined_topics`` (``None``: none configured) and their types."""
+        """The joins of ``joined_topics`` (``None``: none configured)."""
         config = self.config
-        if config.joined_topics and recording:
-            raise ValueError("a raw sink (recording) does not record joined_topics yet")
-        self._joined_types = [load_interface(t.type) for t in config.joined_topics]
         if not config.joined_topics:
             return None
-        return RobotJoins(config, self.board, self._joined_commit())
-
-    def _joined_commit(self) -> Callable[[int, int], int]:
-        """The commit of a joined topic's message from its stamp (or the clock's newest)."""
+        if recording:
+            raise ValueError("a raw sink (recording) does not record joined_topics yet")
         clock, period = self.clock, self.codec.period_ns
-        if clock is not None:
-            return lambda sec, nanosec: clock.newest_ns // period if clock.newest_ns >= 0 else -1
-        return self.codec.commit
+        commit_of: Callable[[int, int], int] = self.codec.commit
+        if clock is not None:  # the newest /clock time, as for the primary topic
 
-    def _joined_subscriptions(self) -> list[Any]:
-        """One subscription per robot and joined topic (``joined.py``)."""
-        joins = self.joins
-        if joins is None:
-            return []
-        subscriptions = []
-        for index, (joined, kind) in enumerate(
-            zip(self.config.joined_topics, self._joined_types, strict=True)
-        ):
-            qos = joined.qos
-            profile = (
-                qos_profile("reliable", "volatile", 10)
-                if qos is None
-                else qos_profile(qos.reliability, qos.durability, qos.depth)
-            )
-            for robot in self.board.agents:
-                subscriptions.append(
-                    self.node.create_subscription(
-                        kind,
-                        self.config.topic(joined.topic, robot),
-                        self._joined_reader(joins, robot, index),
-                        profile,
-                    )
-                )
-        return subscriptions
+            def commit_of(sec: int, nanosec: int) -> int:
+                return clock.newest_ns // period if clock.newest_ns >= 0 else -1
 
-    @staticmethod
-    def _joined_reader(joins: RobotJoins, robot: AgentId, index: int) -> Callable[[Any], None]:
-        def on_message(message: Any) -> None:
-            joins.offer_joined(robot, index, message)
-
-        return on_message
+        return RobotJoins(config, self.board, commit_of)
 
     def _prepare_requests(self) -> None:
         """The service types and requests the configuration names (checked field by field)."""

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 from marlspec.contracts.records import AgentId
 
+from ._deps import load_interface, qos_profile
 from .join import ApproximateTimeJoin, JoinedSet, seconds_to_ns
 
 if TYPE_CHECKING:
@@ -236,6 +237,34 @@ class RobotJoins:
         stamp = state.stamps[index + 1](message)
         commit = self._commit_of(stamp.sec, stamp.nanosec)
         self._offer(robot, index + 1, message, _Part(commit, values, None))
+
+    def subscribe(self, node: Any) -> list[Any]:
+        """One subscription of ``node`` per robot and joined topic (rclpy is the node's)."""
+        subscriptions = []
+        for index, joined in enumerate(self.config.joined_topics):
+            kind = load_interface(joined.type)
+            qos = joined.qos
+            profile = (
+                qos_profile("reliable", "volatile", 10)  # the ROS default
+                if qos is None
+                else qos_profile(qos.reliability, qos.durability, qos.depth)
+            )
+            for robot in self._robots:
+                subscriptions.append(
+                    node.create_subscription(
+                        kind,
+                        self.config.topic(joined.topic, robot),
+                        self._on_message(robot, index),
+                        profile,
+                    )
+                )
+        return subscriptions
+
+    def _on_message(self, robot: AgentId, index: int) -> Callable[[Any], None]:
+        def on_message(message: Any) -> None:
+            self.offer_joined(robot, index, message)
+
+        return on_message
 
     def stats(self) -> dict[AgentId, tuple[int, int]]:
         """Per robot: messages dropped from a full queue, and discarded as unmatchable."""

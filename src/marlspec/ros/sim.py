@@ -41,8 +41,9 @@ import numpy as np
 
 from ._deps import events_executor, load_interface, qos_profile, rclpy_module
 from .commit import CommitCodec
-from .config import SCAN_BEAMS, SimConfig
+from .config import SimConfig
 from .kinematics import Arena, Pose
+from .scan import fill_scan
 
 __all__ = ["SimNode", "main", "serve"]
 
@@ -90,17 +91,6 @@ class _Delayed:
             self._stop = True
             self._cond.notify()
         self._thread.join(timeout=2.0)
-
-
-def _to_wall(x: float, y: float, angle: float, half: float) -> float:
-    """The distance from ``(x, y)`` along ``angle`` to the wall of a square arena."""
-    distances = []
-    for position, direction in ((x, math.cos(angle)), (y, math.sin(angle))):
-        if direction > 1e-12:
-            distances.append((half - position) / direction)
-        elif direction < -1e-12:
-            distances.append((-half - position) / direction)
-    return max(0.0, min(distances))
 
 
 class SimNode:
@@ -363,19 +353,11 @@ class SimNode:
     def _publish_scans(self, commit: int, poses: Sequence[Pose]) -> None:
         if self._scan_type is None:  # pragma: no cover - the thread runs only with scans
             return
-        sec, nanosec = self.codec.stamp(commit)
-        half = self.config.arena_size / 2
-        step = 2 * math.pi / SCAN_BEAMS
+        stamp = self.codec.stamp(commit)
         for i, pose in enumerate(poses):
-            message = self._scan_type()
-            message.header.stamp.sec, message.header.stamp.nanosec = sec, nanosec
-            message.header.frame_id = self._frames[i]
-            message.angle_min, message.angle_increment = 0.0, step
-            message.angle_max = step * (SCAN_BEAMS - 1)
-            message.range_min, message.range_max = 0.0, 2 * half * math.sqrt(2)
-            message.ranges = [
-                _to_wall(pose.x, pose.y, pose.yaw + k * step, half) for k in range(SCAN_BEAMS)
-            ]
+            message = fill_scan(
+                self._scan_type(), stamp, self._frames[i], pose, self.config.arena_size / 2
+            )
             if self._scan_delayed is not None:
                 self._scan_delayed.put(i, self._scan_publishers[i], message)
             else:
