@@ -330,7 +330,8 @@ def test_a_daemon_the_env_starts_does_not_outlive_the_check(tmp_path):
 
 DAEMONIZES_THEN_CRASHES = DAEMONIZES.replace(
     "        return super().reset(seed, options)",
-    "        return super().reset(seed, options)\n\n    def step(self, actions):\n        os._exit(3)",
+    "        return super().reset(seed, options)\n\n"
+    "    def step(self, actions):\n        os._exit(3)",
 )
 
 
