@@ -1,4 +1,4 @@
-"""What QMIX's learner placement costs the action path: async against sequential.
+"""What QMIX's learner placement costs the action path: async, process and sequential.
 
 Run with ``.venv/bin/python benchmarks/bench_qmix.py`` (``--quick`` for a few-second smoke run).
 The agent is the one ``marlspec experiment action-age`` trains (``TimedQMIX``: a GRU of 64 units,
@@ -13,8 +13,14 @@ Per placement it reports:
   trainer does in between (validators off: the agent's ``after_step``, which runs a sequential
   update inline, and ``get_action``), p50 and p99 over all steps and over the steps whose action
   overlapped an update;
-- ``get_action`` alone while an update runs (the async goal: p99 <= 2 ms on 2 cores);
+- ``get_action`` alone while an update runs (the goal of issue #12: p99 <= 2 ms on 2 cores;
+  ``async`` shares the interpreter lock with its learner thread, ``process`` does not);
 - updates per second, and the mean wall time of one update.
+
+The ``process`` learner is started and waited for before its run (its start-up, mostly
+importing torch, is seconds: the first episode of a training run hides it). All placements run
+in one invocation, one after the other (``--modes`` picks them), so their
+figures are taken at the same load; the machine's load average is printed with them.
 
 It prints the figures and exits 0 whether or not the goal is met; speed is measured here, never
 asserted in tests.
@@ -23,6 +29,7 @@ asserted in tests.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -35,6 +42,7 @@ from pettingzoo.utils.env import ParallelEnv
 import marlspec
 from marlspec import EnvSpec, Trainer
 from marlspec.agents.qmix import QMIXConfig
+from marlspec.agents.qmix_process import ProcessLearner
 from marlspec.experiment.agent import TimedQMIX
 from marlspec.trainer.agent import ActionRequest
 
@@ -145,6 +153,9 @@ def run(mode: str, rate: float, episodes: int, steps: int) -> None:
             learner_threads=1,
         ),
     )
+    if isinstance(agent.learner, ProcessLearner):  # leave its start-up (importing torch) out
+        agent.learner.launch()
+        agent.learner.wait_ready()
     started = time.monotonic()
     with Trainer(env, agent, validation=None) as trainer:
         trainer.run(episodes=episodes, seed=0)
@@ -169,10 +180,10 @@ def run(mode: str, rate: float, episodes: int, steps: int) -> None:
         f"{mode}: {agent.updates} updates in {wall:.1f} s = {agent.updates / wall:.2f} per s; "
         f"one update {mean_update} ms mean; {agent.learner.dropped} requests dropped"
     )
-    if mode == "async" and agent.act_busy:
+    if mode in ("async", "process") and agent.act_busy:
         p99 = float(np.percentile(agent.act_busy, 99) * 1e3)
         verdict = "met" if p99 <= ASYNC_P99_GOAL_MS else "NOT met"
-        print(f"goal async get_action p99 <= {ASYNC_P99_GOAL_MS} ms while updating: {verdict}")
+        print(f"goal {mode} get_action p99 <= {ASYNC_P99_GOAL_MS} ms while updating: {verdict}")
 
 
 def main() -> int:
@@ -181,14 +192,21 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=20.0, help="steps per second (default 20)")
     parser.add_argument("--episodes", type=int, default=4)
     parser.add_argument("--steps", type=int, default=100, help="steps per episode")
+    parser.add_argument(
+        "--modes",
+        default="async,process,sequential",
+        help="placements to run, in order (default async,process,sequential)",
+    )
     args = parser.parse_args()
     episodes, steps = (2, 12) if args.quick else (args.episodes, args.steps)
     print(
         f"marlspec {marlspec.__version__}, Python {platform.python_version()}, "
-        f"{platform.machine()}; {episodes} episodes of {steps} steps at {args.rate:g} Hz"
+        f"{platform.machine()}; {episodes} episodes of {steps} steps at {args.rate:g} Hz; "
+        f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start"
     )
-    for mode in ("async", "sequential"):
-        run(mode, args.rate, episodes, steps)
+    for mode in args.modes.split(","):
+        run(mode.strip(), args.rate, episodes, steps)
+    print(f"load average {os.getloadavg()[0]:.2f} at end")
     return 0
 
 

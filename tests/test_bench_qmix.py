@@ -23,6 +23,6 @@ def test_the_quick_qmix_benchmark_reports_latency_and_updates_per_second() -> No
     )
     assert result.returncode == 0, result.stdout + result.stderr
     out = result.stdout
-    for mode in ("async", "sequential"):
+    for mode in ("async", "process", "sequential"):
         assert re.search(rf"^{mode}: act latency p50 \d+\.\d+ ms, p99 \d+\.\d+ ms", out, re.M), out
         assert re.search(rf"^{mode}: \d+ updates in \d+\.\d+ s = \d+\.\d+ per s", out, re.M), out

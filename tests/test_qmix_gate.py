@@ -1,6 +1,6 @@
 """The CI gate tells the learner placements apart: ``marlspec check-agent`` passes QMIX with the
-async learner and fails the same agent with the sequential learner on AG-4 (learning stalls
-acting), by the command a user runs.
+async learner (a thread) and the process learner, and fails the same agent with the sequential
+learner on AG-4 (learning stalls acting), by the command a user runs.
 
 The demo's update is real work (``DEMO_CONFIG``: a 256-unit GRU unrolled over 32 sampled
 episodes: 125 to 210 ms per update on one core of this 2-core machine at load 2, up to 370 ms
@@ -38,7 +38,7 @@ def check_agent(target: str) -> subprocess.Popen[str]:
 def verdicts() -> dict[str, tuple[int, dict]]:
     runs = {
         mode: check_agent(f"marlspec.agents.qmix:make_{mode}_demo")
-        for mode in ("async", "sequential")
+        for mode in ("async", "process", "sequential")
     }
     out = {}
     for mode, proc in runs.items():
@@ -59,6 +59,15 @@ def test_check_agent_passes_qmix_with_the_async_learner(verdicts):
     assert statuses(report)["AG-4"] == "pass"
     assert statuses(report)["AG-5"] == "pass"  # pending_work() is 0 after every on_flush
     assert statuses(report)["AG-6"] == "pass"  # the learner thread is joined
+
+
+def test_check_agent_passes_qmix_with_the_learner_in_its_own_process(verdicts):
+    code, report = verdicts["process"]
+    assert code == 0, report["violations"]
+    assert report["verdict"] == "pass"
+    assert statuses(report)["AG-4"] == "pass"
+    assert statuses(report)["AG-5"] == "pass"
+    assert statuses(report)["AG-6"] == "pass"  # the learner process and its sender are gone
 
 
 def test_check_agent_fails_qmix_with_the_sequential_learner_on_ag4_only(verdicts):

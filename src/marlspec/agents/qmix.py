@@ -8,9 +8,11 @@ so the greedy joint action is every agent's greedy action. Training minimises th
 
 Where the updates run is one switch, ``QMIXConfig.learner`` (``marlspec.agents.qmix_learner``):
 ``sequential`` (inline: the update blocks the next action), ``async`` (a learner thread; acting
-reads a double-buffered copy of the parameters) or ``sync`` (a learner thread whose result is
-published only in ``on_flush``: deterministic). ``import marlspec`` never imports this module;
-importing it without torch raises :class:`TorchUnavailable` ("install marlspec[torch]").
+reads a double-buffered copy of the parameters), ``sync`` (a learner thread whose result is
+published only in ``on_flush``: deterministic) or ``process`` (as ``async``, in a learner process
+with the double buffer in shared memory: the update never holds acting's interpreter lock).
+``import marlspec`` never imports this module; importing it without torch raises
+:class:`TorchUnavailable` ("install marlspec[torch]").
 
 The module reads top to bottom: the agent's construction, its acting path, the learning update,
 then the event hooks that tie them to the trainer. The settings, with their sources, are in
@@ -21,8 +23,9 @@ their own sibling modules.
 from __future__ import annotations
 
 import copy
-import hashlib
+import dataclasses
 import os
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -43,27 +46,32 @@ from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback
 
 from .qmix_config import QMIXConfig, team_reward_of
-from .qmix_errors import LearnerFailed, QMIXInputError, TorchUnavailable
+from .qmix_errors import LearnerDied, LearnerFailed, QMIXInputError, TorchUnavailable
 
 try:
     import torch
-    from torch.nn import functional
 except ImportError as err:  # pragma: no cover - exercised in a subprocess without torch
     raise TorchUnavailable(str(err)) from err
 
-from .qmix_buffer import Episode, EpisodeBuffer, EpisodeBuilder, TeamLayout, collate
+from .qmix_buffer import Episode, EpisodeBuffer, EpisodeBuilder, TeamLayout
 from .qmix_learner import ActingParams, Learner, Placement
-from .qmix_nets import AdditiveMixer, AgentNetwork, QMixer, numpy_forward
+from .qmix_nets import numpy_forward
+from .qmix_process import LearnerStart, ProcessLearner
+from .qmix_shared import SharedActingParams
+from .qmix_update import QMIXUpdater
 
 __all__ = [
     "DEMO_CONFIG",
     "QMIX",
+    "LearnerDied",
     "LearnerFailed",
     "Placement",
     "QMIXConfig",
     "QMIXInputError",
+    "QMIXUpdater",
     "TorchUnavailable",
     "make_async_demo",
+    "make_process_demo",
     "make_sequential_demo",
 ]
 
@@ -88,15 +96,22 @@ class QMIX(Callback):
 
     Raises:
         QMIXInputError: for an env QMIX cannot learn on (continuous or mixed-size actions).
+
+    ``updater_class`` is what runs the updates (a subclass may change them; with the
+    ``process`` placement it is imported by name in the learner process).
     """
+
+    updater_class: type[QMIXUpdater] = QMIXUpdater
 
     def __init__(self, spec: EnvSpec, config: QMIXConfig | None = None) -> None:
         self.config = cfg = config or QMIXConfig()
         self.layout = TeamLayout(spec)
         self.placement = Placement(cfg.learner)
-        self.deterministic = self.placement is not Placement.ASYNC
-        """AG-7: ``sequential`` and ``sync`` act the same for the same seed; ``async`` does not
-        (its actions depend on when each update is published)."""
+        self.deterministic = self.placement not in (Placement.ASYNC, Placement.PROCESS)
+        """AG-7: ``sequential`` and ``sync`` act the same for the same seed; ``async`` and
+        ``process`` do not (their actions depend on when each update is published)."""
+        if self.placement is Placement.PROCESS and os.name != "posix":
+            raise QMIXInputError("QMIXConfig.learner='process' needs a POSIX system; use 'async'")
         self.explore = True
         """Set ``False`` to act greedily (evaluation)."""
         if cfg.device.startswith("cuda") and not torch.cuda.is_available():
@@ -115,46 +130,45 @@ class QMIX(Callback):
         self.buffer = EpisodeBuffer(cfg.buffer_size)
         self.t_env = 0
         self.episodes_seen = 0
-        self.last_loss: float | None = None
         self._infos: Mapping[AgentId, Mapping[str, Any]] = {}
         self._build(cfg.seed if cfg.seed is not None else 0)
-        threads = cfg.learner_threads or max(1, (os.cpu_count() or 2) - 1)
-        self.learner: Learner[_Job] = Learner(
-            self.placement, self._update, self._publish, threads, self.device.type == "cuda"
-        )
+        self.threads = cfg.learner_threads or max(1, (os.cpu_count() or 2) - 1)
+        self.learner: Learner[_Job] | ProcessLearner
+        if self.placement is Placement.PROCESS:
+            self.learner = ProcessLearner(self._shared_acting, self._learner_start, self._absorb)
+        else:
+            cuda = self.device.type == "cuda"
+            self.learner = Learner(self.placement, self._update, self._publish, self.threads, cuda)
 
     def _build(self, seed: int) -> None:
         """Fresh networks and generators from ``seed`` (torch's global generator is left as is)."""
         lay, cfg = self.layout, self.config
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.agent_net = AgentNetwork(
-                self.input_dim, cfg.rnn_hidden_dim, lay.n_actions, cfg.agent_body
-            ).to(self.device)
-            self.mixer: QMixer | AdditiveMixer | None = None
+            self.updater = self.updater_class(
+                cfg, self.input_dim, lay.n_agents, lay.n_actions, str(self.device)
+            )
             if lay.state_dim is not None:
-                self._build_mixer(lay.state_dim)
-        self.target_agent = copy.deepcopy(self.agent_net)
-        self.acting = ActingParams(self.agent_net)
+                self.updater.build_mixer(lay.state_dim)
+        old = getattr(self, "acting", None)
+        if isinstance(old, SharedActingParams):
+            old.close()
+        self.acting: ActingParams | SharedActingParams
+        if self.placement is Placement.PROCESS:
+            self.acting = SharedActingParams.create(self.updater.agent_net)
+            weakref.finalize(self, self.acting.close)
+        else:
+            self.acting = ActingParams(self.updater.agent_net)
         self.explore_rng = np.random.default_rng([seed, 1])
         self.sample_rng = np.random.default_rng([seed, 2])
         self._seed = seed
         self._reset_acting(None)
-        self._last_target_episode = 0
 
-    def _build_mixer(self, state_dim: int) -> None:
-        cfg = self.config
-        if cfg.mixer == "qmix":
-            self.mixer = QMixer(
-                self.layout.n_agents, state_dim, cfg.mixing_embed_dim, cfg.hypernet_embed
-            ).to(self.device)
-        else:
-            self.mixer = AdditiveMixer()
-        self.target_mixer = copy.deepcopy(self.mixer)
-        self.params = [*self.agent_net.parameters(), *self.mixer.parameters()]
-        self.optimiser = torch.optim.RMSprop(
-            self.params, lr=cfg.lr, alpha=cfg.optim_alpha, eps=cfg.optim_eps
-        )
+    @property
+    def last_loss(self) -> float | None:
+        """The loss of the newest update the agent knows of (``process``: as of the last
+        fetch)."""
+        return self.updater.last_loss
 
     # -- acting -----------------------------------------------------------------------------
 
@@ -170,18 +184,6 @@ class QMIX(Callback):
         self._acting_episode = episode
         self._hidden = np.zeros((self.layout.n_agents, self.config.rnn_hidden_dim), np.float32)
         self._last_action = np.full(self.layout.n_agents, -1, dtype=np.int64)
-
-    def _inputs(self, obs: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
-        """The agent network's input ``(..., n_agents, input_dim)`` from observation rows and
-        previous action indices (``-1``: none), the same on both the acting and learning side."""
-        parts = [obs]
-        if self.config.obs_last_action:
-            hot = functional.one_hot(prev.clamp(min=0), self.layout.n_actions).to(obs.dtype)
-            parts.append(hot * (prev >= 0).unsqueeze(-1).to(obs.dtype))
-        if self.config.obs_agent_id:
-            eye = torch.eye(self.layout.n_agents, dtype=obs.dtype, device=obs.device)
-            parts.append(eye.expand(*obs.shape[:-1], self.layout.n_agents))
-        return torch.cat(parts, dim=-1)
 
     def _numpy_inputs(self, obs: np.ndarray, prev: np.ndarray) -> np.ndarray:
         """:meth:`_inputs` for one step, in NumPy (the acting side)."""
@@ -226,76 +228,48 @@ class QMIX(Callback):
 
     # -- learning (where the placement says: inline or on the learner thread) ----------------
 
-    def _q_values(
-        self, net: AgentNetwork, obs: torch.Tensor, prev: torch.Tensor, active: torch.Tensor
-    ) -> torch.Tensor:
-        """Unroll ``net`` over whole episodes: ``(B, T + 1, n_agents, n_actions)``.
-
-        An agent's hidden state holds still while it is not active, as it does when acting.
-        """
-        b, steps, n = obs.shape[0], obs.shape[1], obs.shape[2]
-        inputs = self._inputs(obs, prev)
-        hidden = net.initial_hidden(b * n)
-        out = []
-        for t in range(steps):
-            q, h = net(inputs[:, t].reshape(b * n, -1), hidden)
-            hidden = torch.where(active[:, t].reshape(b * n, 1), h, hidden)
-            out.append(q.view(b, n, -1))
-        return torch.stack(out, dim=1)
-
     def _update(self, job: _Job) -> None:
-        """One QMIX update on a sampled batch of episodes (pymarl's ``QLearner.train``)."""
-        cfg, mixer = self.config, self.mixer
-        if mixer is None:  # pragma: no cover - built before the first request
-            raise QMIXInputError("QMIX's mixer is built from the first state; none was seen")
-        batch = collate(job.episodes, self.device)
-
-        # 1. The learning network's Q-values; those of the actions taken, per agent.
-        q = self._q_values(self.agent_net, batch.obs, batch.prev_actions, batch.active)
-        chosen = q[:, :-1].gather(3, batch.actions.unsqueeze(3)).squeeze(3)
-        chosen = chosen * batch.active[:, :-1]
-
-        # 2. The targets: each next step's best allowed action, valued by the target networks.
-        with torch.no_grad():
-            target_q = self._q_values(
-                self.target_agent, batch.obs, batch.prev_actions, batch.active
-            )[:, 1:]
-            allowed = batch.avail[:, 1:]
-            if cfg.double_q:
-                best = q[:, 1:].detach().masked_fill(~allowed, -torch.inf).argmax(3, keepdim=True)
-                target_max = target_q.gather(3, best).squeeze(3)
-            else:
-                target_max = target_q.masked_fill(~allowed, -torch.inf).max(3).values
-            target_max = target_max * batch.active[:, 1:]
-            target_tot = self.target_mixer(target_max, batch.state[:, 1:])
-            y = batch.reward + cfg.gamma * (1.0 - batch.terminal) * target_tot
-
-        # 3. The TD error of Q_tot, on the real (unpadded) steps.
-        q_tot = mixer(chosen, batch.state[:, :-1])
-        td = (q_tot - y) * batch.filled
-        loss = (td**2).sum() / batch.filled.sum()
-
-        # 4. One RMSprop step with the gradient norm clipped.
-        self.optimiser.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.params, cfg.grad_norm_clip)
-        self.optimiser.step()
-
-        # 5. The target networks follow every ``target_update_interval`` episodes.
-        if job.episodes_seen - self._last_target_episode >= cfg.target_update_interval:
-            self.target_agent.load_state_dict(self.agent_net.state_dict())
-            self.target_mixer.load_state_dict(mixer.state_dict())
-            self._last_target_episode = job.episodes_seen
-        self.last_loss = float(loss.detach())
+        """One update on the learner's networks (inline or on the learner thread)."""
+        self.updater.update(job.episodes, job.episodes_seen)
 
     def _publish(self) -> None:
-        self.acting.publish(self.agent_net)
+        self.acting.publish(self.updater.agent_net)
+
+    def _shared_acting(self) -> SharedActingParams:
+        acting = self.acting
+        if not isinstance(acting, SharedActingParams):  # pragma: no cover - built together
+            raise QMIXInputError("the process learner needs shared acting parameters")
+        return acting
+
+    def _learner_start(self) -> LearnerStart:
+        """The ``process`` placement's snapshot: what the learner process starts from."""
+        lay = self.layout
+        start = LearnerStart(
+            updater_class=type(self.updater),
+            # the learner reads no team reward; a user's callable need not pickle
+            config=dataclasses.replace(self.config, team_reward="sum"),
+            dims=(self.input_dim, lay.n_agents, lay.n_actions),
+            state_dim=lay.state_dim,
+            device=str(self.device),
+            learning_state=self.updater.learning_state(),
+            episodes=self.buffer.snapshot(),
+            layout=self._shared_acting().layout,
+            threads=self.threads,
+            seed=self._seed,
+        )
+        return start
+
+    def _absorb(self, state: dict[str, Any]) -> None:
+        self.updater.load_learning_state(state, self.layout.state_dim)
 
     def _request_update(self) -> None:
         """Sample a batch (on this thread: the sample is a snapshot) and hand it to the learner."""
         cfg = self.config
         starts = cfg.learning_starts if cfg.learning_starts is not None else cfg.batch_size
         if len(self.buffer) < max(1, starts):
+            return
+        if isinstance(self.learner, ProcessLearner):
+            self.learner.submit(self.episodes_seen)  # it samples from its copy of the buffer
             return
         episodes = self.buffer.sample(self.sample_rng, cfg.batch_size)
         self.learner.submit(_Job(episodes, self.episodes_seen))
@@ -305,6 +279,8 @@ class QMIX(Callback):
     def on_train_start(self, data: TrainStart) -> None:
         if self.config.seed is None and data.seed is not None and self.t_env == 0:
             self._build(data.seed)  # nothing learned yet: take the run seed
+        if isinstance(self.learner, ProcessLearner):
+            self.learner.launch()  # it imports torch while the first episode fills the buffer
 
     def on_reset(self, data: ResetData) -> None:
         self.learner.check()
@@ -324,11 +300,13 @@ class QMIX(Callback):
         episode = self.builder.finish()
         if episode is None:
             return
-        if self.mixer is None and self.layout.state_dim is not None:
+        if self.updater.mixer is None and self.layout.state_dim is not None:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(self._seed + 1)
-                self._build_mixer(self.layout.state_dim)
+                self.updater.build_mixer(self.layout.state_dim)
         self.buffer.add(episode)
+        if isinstance(self.learner, ProcessLearner):
+            self.learner.add_episode(episode)
         self.episodes_seen += 1
         if self.config.update_every_steps is None:
             self._request_update()
@@ -337,7 +315,7 @@ class QMIX(Callback):
         self.learner.barrier()  # AG-5: every update this episode requested has run
 
     def on_train_end(self, data: TrainEnd) -> None:
-        self.learner.close()  # AG-6: the learner thread is joined
+        self.learner.close()  # AG-6: the learner thread (or process) is joined
 
     def pending_work(self) -> int:
         """Updates requested and not yet done (AG-5: 0 when ``on_flush`` returns)."""
@@ -355,27 +333,23 @@ class QMIX(Callback):
         """Updates completed."""
         return self.learner.done
 
+    def _learning_is_here(self) -> None:
+        """Wait for the learner; with ``process``, bring its learning state back here."""
+        if isinstance(self.learner, ProcessLearner):
+            self.learner.fetch()
+        else:
+            self.learner.wait()
+
     def parameter_hash(self) -> str:
         """SHA-256 of the learning networks' parameters (after waiting for the learner)."""
-        self.learner.wait()
-        digest = hashlib.sha256()
-        nets = [self.agent_net, *([self.mixer] if self.mixer is not None else [])]
-        for net in nets:
-            for name, tensor in net.state_dict().items():
-                digest.update(name.encode())
-                digest.update(tensor.detach().cpu().numpy().tobytes())
-        return digest.hexdigest()
+        self._learning_is_here()
+        return self.updater.parameter_hash()
 
     def state_dict(self) -> dict[str, Any]:
         """What acting depends on (published parameters, exploration state, hidden states) and
         the learner's networks and optimiser. The replay buffer is not included."""
-        self.learner.wait()
-        learner: dict[str, Any] = {"agent": copy.deepcopy(self.agent_net.state_dict())}
-        if self.mixer is not None:
-            learner["mixer"] = copy.deepcopy(self.mixer.state_dict())
-            learner["target_mixer"] = copy.deepcopy(self.target_mixer.state_dict())
-            learner["optimiser"] = copy.deepcopy(self.optimiser.state_dict())
-        learner["target_agent"] = copy.deepcopy(self.target_agent.state_dict())
+        self._learning_is_here()
+        learner = self.updater.learning_state()
         return {
             "acting": self.acting.state(),
             "version": self.acting.version,
@@ -391,8 +365,12 @@ class QMIX(Callback):
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        """Restore what :meth:`state_dict` saved."""
-        self.learner.wait()
+        """Restore what :meth:`state_dict` saved (a running learner process is stopped first; the
+        next update starts one from the restored state)."""
+        if isinstance(self.learner, ProcessLearner):
+            self.learner.close()
+        else:
+            self.learner.wait()
         self.acting.load(state["acting"], state["version"])
         self.t_env, self.episodes_seen = state["t_env"], state["episodes_seen"]
         self.explore_rng.bit_generator.state = copy.deepcopy(state["explore_rng"])
@@ -401,16 +379,7 @@ class QMIX(Callback):
         self._hidden = np.array(state["hidden"], dtype=np.float32)
         self._last_action = np.array(state["last_action"], dtype=np.int64)
         self.explore = state["explore"]
-        learner = state["learner"]
-        self.agent_net.load_state_dict(learner["agent"])
-        self.target_agent.load_state_dict(learner["target_agent"])
-        if "mixer" in learner:
-            if self.mixer is None and self.layout.state_dim is not None:
-                self._build_mixer(self.layout.state_dim)
-            if self.mixer is not None:
-                self.mixer.load_state_dict(learner["mixer"])
-                self.target_mixer.load_state_dict(learner["target_mixer"])
-                self.optimiser.load_state_dict(learner["optimiser"])
+        self.updater.load_learning_state(state["learner"], self.layout.state_dim)
 
 
 # -- demo factories for marlspec check-agent ------------------------------------------------
@@ -445,6 +414,11 @@ def make_async_demo(spec: EnvSpec | None = None) -> QMIX:
 
     Called with the env's ``EnvSpec`` (or with none: then for ``MaskedGrid``)."""
     return QMIX(spec or _demo_spec(), _demo(Placement.ASYNC))
+
+
+def make_process_demo(spec: EnvSpec | None = None) -> QMIX:
+    """The same agent with its learner in a process of its own (passes AG-4)."""
+    return QMIX(spec or _demo_spec(), _demo(Placement.PROCESS))
 
 
 def make_sequential_demo(spec: EnvSpec | None = None) -> QMIX:

@@ -278,6 +278,10 @@ class EpisodeBuffer:
             self._episodes[self._next] = episode
         self._next = (self._next + 1) % self.capacity
 
+    def snapshot(self) -> tuple[Episode, ...]:
+        """The stored episodes, in storage order (references: they are immutable)."""
+        return tuple(self._episodes)
+
     def sample(self, rng: np.random.Generator, size: int) -> tuple[Episode, ...]:
         """``size`` episodes, without replacement when the buffer holds that many."""
         n = len(self._episodes)

@@ -21,7 +21,8 @@ class QMIXConfig:
     pymarl's ``src/config/algs/qmix.yaml`` with ``default.yaml``, as noted per field."""
 
     learner: str = "async"
-    """Where updates run: ``"sequential"``, ``"async"`` or ``"sync"`` (see the module doc)."""
+    """Where updates run: ``"sequential"``, ``"async"``, ``"sync"`` or ``"process"`` (see
+    ``marlspec.agents.qmix_learner``)."""
     mixer: str = "qmix"
     """``"qmix"`` (monotonic hypernetwork mixer) or ``"vdn"`` (a plain sum, the control)."""
     agent_body: str = "gru"
@@ -80,11 +81,12 @@ class QMIXConfig:
     device: str = "cpu"
     """Where the learner's networks live (``"cuda"`` runs updates on their own stream)."""
     learner_threads: int | None = None
-    """The learner thread's cap on torch intra-op threads; ``None``: all cores but one."""
+    """The learner thread's (or process's) cap on torch intra-op threads; ``None``: all cores
+    but one."""
 
     def __post_init__(self) -> None:
         choices = {
-            "learner": ("sequential", "async", "sync"),
+            "learner": ("sequential", "async", "sync", "process"),
             "mixer": ("qmix", "vdn"),
             "agent_body": ("gru", "mlp"),
         }

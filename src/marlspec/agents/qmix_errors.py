@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from marlspec.errors import LoadError, MarlspecError
 
-__all__ = ["LearnerFailed", "QMIXInputError", "TorchUnavailable"]
+__all__ = ["LearnerDied", "LearnerFailed", "QMIXInputError", "TorchUnavailable"]
 
 
 class TorchUnavailable(LoadError):
@@ -27,8 +27,31 @@ class QMIXInputError(MarlspecError, ValueError):
 
 
 class LearnerFailed(MarlspecError):
-    """The QMIX learner thread raised; the original exception is the ``__cause__``."""
+    """The QMIX learner (thread or process) raised or died; the original exception (or a
+    :class:`LearnerDied`) is the ``__cause__``."""
 
     def __init__(self, error: BaseException) -> None:
         self.error = error
-        super().__init__(f"the QMIX learner thread raised {type(error).__name__}: {error}")
+        super().__init__(f"the QMIX learner failed: {type(error).__name__}: {error}")
+
+
+class LearnerDied(MarlspecError):
+    """The ``process`` placement's learner process ended without being asked to.
+
+    Attributes:
+        returncode: its exit status (negative: the signal that killed it), ``None`` if unknown.
+    """
+
+    def __init__(self, returncode: int | None, how: str | None = None) -> None:
+        self.returncode = returncode
+        if how is None:
+            if returncode is not None and returncode < 0:
+                how = f"was killed by signal {-returncode}"
+            elif returncode is not None:
+                how = f"exited with status {returncode}"
+            else:
+                how = "stopped answering"
+        super().__init__(
+            f"the QMIX learner process {how} before it was asked to stop (its updates are "
+            "lost; run again, or use learner='async' to see the error in this process)"
+        )

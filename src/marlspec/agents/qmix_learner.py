@@ -10,6 +10,8 @@ publication. One switch (:class:`Placement`); the agent is the same otherwise.
 * ``sync``: the updates run on the learner thread, every one of them, in order; their result is
   published only at the barrier (``on_flush``). Acting does not wait for learning, and the
   actions do not depend on how far the thread has got: same seed, same parameters, same actions.
+* ``process``: as ``async``, in a learner process of its own (``marlspec.agents.qmix_process``),
+  so the update's Python-level work never holds the acting thread's interpreter lock.
 
 The learner thread caps its intra-op threads (``torch.set_num_threads`` is per thread here) so
 acting keeps a core on a small machine; on CUDA it runs the update on its own stream.
@@ -21,6 +23,7 @@ import collections
 import copy
 import enum
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Generic, TypeVar
@@ -65,6 +68,7 @@ class Placement(enum.StrEnum):
     SEQUENTIAL = "sequential"
     ASYNC = "async"
     SYNC = "sync"
+    PROCESS = "process"
 
 
 class ActingParams:
@@ -142,6 +146,7 @@ class Learner(Generic[Job]):
         self.done = 0
         """Updates completed."""
         self._published = 0
+        self._seconds: list[float] = []
         self.dropped = 0
         """Requests replaced by a newer one before they ran (``async`` only)."""
 
@@ -156,7 +161,7 @@ class Learner(Generic[Job]):
         self.check()
         if self.placement is Placement.SEQUENTIAL:
             with torch_threads(self._threads):
-                self._update(job)
+                self._timed(job)
             self.done += 1
             self._publish()
             return
@@ -188,6 +193,11 @@ class Learner(Generic[Job]):
         if self.placement is Placement.SYNC and self._published != self.done:
             self._publish()
             self._published = self.done
+
+    def update_times(self) -> list[float]:
+        """Wall time of each completed update, in order (safe while the thread runs)."""
+        with self._cond:
+            return list(self._seconds)
 
     def pending(self) -> int:
         """Updates requested and not yet done (queued or running)."""
@@ -223,6 +233,12 @@ class Learner(Generic[Job]):
 
     # -- the learner thread ----------------------------------------------------------------
 
+    def _timed(self, job: Job) -> None:
+        started = time.perf_counter()
+        self._update(job)
+        with self._cond:
+            self._seconds.append(time.perf_counter() - started)
+
     def _busy(self) -> bool:
         return bool(self._jobs) or self._running
 
@@ -248,10 +264,10 @@ class Learner(Generic[Job]):
             try:
                 if stream is not None:  # pragma: no cover - no GPU on the CI machines
                     with torch.cuda.stream(stream):
-                        self._update(job)
+                        self._timed(job)
                     stream.synchronize()
                 else:
-                    self._update(job)
+                    self._timed(job)
                 if self.placement is Placement.ASYNC:
                     self._publish()
             except BaseException as err:  # surfaced on the acting thread by check()

@@ -46,7 +46,7 @@ __all__ = [
     "summarise",
 ]
 
-MODES: tuple[str, ...] = ("async", "sequential", "sync")
+MODES: tuple[str, ...] = ("async", "sequential", "sync", "process")
 """The learner placements QMIX offers (``QMIXConfig.learner``)."""
 
 CSV_COLUMNS: tuple[str, ...] = (

@@ -1,16 +1,13 @@
 """``TimedQMIX``: the QMIX agent with what the action-age experiment measures about its learner.
 
 It is :class:`~marlspec.agents.qmix.QMIX` unchanged, plus three observations made on the side:
-how long each update took (wall clock, on whichever thread ran it), whether an update ran or was
+how long each update took (wall clock, as the learner measured it on whichever thread or
+process ran it), whether an update ran or was
 running between a step's observation and its action, and which parameter version the action was
 computed with. Needs torch (imports ``marlspec.agents.qmix``).
 """
 
 from __future__ import annotations
-
-import threading
-import time
-from typing import Any
 
 from marlspec.agents.qmix import QMIX, QMIXConfig
 from marlspec.contracts.env_spec import EnvSpec
@@ -43,18 +40,9 @@ class TimedQMIX(QMIX):
 
     def __init__(self, spec: EnvSpec, config: QMIXConfig | None = None) -> None:
         super().__init__(spec, config)
-        self.update_seconds: list[float] = []
-        """Wall-clock duration of every completed update, in order."""
-        self._times_lock = threading.Lock()
         self._done_at_observation = 0
         self.last_action = ActionContext(False, 0, 0)
         """The context of the newest ``get_action``."""
-
-    def _update(self, job: Any) -> None:  # Any: QMIX's job record is private to it
-        started = time.perf_counter()
-        super()._update(job)
-        with self._times_lock:
-            self.update_seconds.append(time.perf_counter() - started)
 
     def get_action(self, request: ActionRequest) -> dict[AgentId, int]:
         learner = self.learner
@@ -75,6 +63,6 @@ class TimedQMIX(QMIX):
         super().after_step(data)
 
     def update_times(self) -> list[float]:
-        """A copy of :attr:`update_seconds` (safe while the learner thread runs)."""
-        with self._times_lock:
-            return list(self.update_seconds)
+        """Wall-clock duration of every completed update, in order (a copy: safe while the
+        learner runs)."""
+        return self.learner.update_times()
