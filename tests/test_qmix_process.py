@@ -73,6 +73,8 @@ def hostile(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, body: st
 
 
 def run(agent: QMIX, episodes: int = 3, *callbacks: Callback):
+    agent.learner.launch()  # requests made while it imports torch are dropped: let it start
+    agent.learner.wait_ready()
     with Trainer(lambda: RendezvousEnv(max_cycles=10), agent, list(callbacks)) as trainer:
         return trainer.run(episodes=episodes, seed=3, raise_on_failure=False)
 

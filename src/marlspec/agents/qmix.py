@@ -55,7 +55,7 @@ except ImportError as err:  # pragma: no cover - exercised in a subprocess witho
 
 from .qmix_buffer import Episode, EpisodeBuffer, EpisodeBuilder, TeamLayout
 from .qmix_learner import ActingParams, Learner, Placement
-from .qmix_nets import numpy_forward
+from .qmix_nets import acting_copy, numpy_forward
 from .qmix_process import LearnerStart, ProcessLearner
 from .qmix_shared import SharedActingParams
 from .qmix_update import QMIXUpdater
@@ -151,10 +151,12 @@ class QMIX(Callback):
             if lay.state_dim is not None:
                 self.updater.build_mixer(lay.state_dim)
         old = getattr(self, "acting", None)
-        if isinstance(old, SharedActingParams):
-            old.close()
         self.acting: ActingParams | SharedActingParams
-        if self.placement is Placement.PROCESS:
+        if isinstance(old, SharedActingParams):
+            # one shared buffer per agent: a learner process may already be launched with it
+            # (it has learned nothing yet: this rebuild happens only before the first step)
+            old.load(acting_copy(self.updater.agent_net), 0)
+        elif self.placement is Placement.PROCESS:
             self.acting = SharedActingParams.create(self.updater.agent_net)
             weakref.finalize(self, self.acting.close)
         else:

@@ -21,7 +21,9 @@ How it is wired (all started at the first requested update, all gone after :meth
 
 The learner samples its batches from its own copy of the buffer (episodes cross once, not once
 per update). Like ``async``, at most one request waits while one runs: requests that queued up
-during an update collapse into one (the others counted in ``dropped``). A learner process that
+during an update collapse into one (the others counted in ``dropped``), and requests made while
+the learner process is still starting (importing torch: seconds) are dropped too, so neither
+acting nor ``on_flush`` ever waits for the start-up. A learner process that
 dies (killed, ``os._exit``, a crash in native code) closes its end of the pipe; the agent sees the
 end of file and raises :class:`~.qmix_errors.LearnerFailed` on the acting thread, never hangs. A
 learner process whose agent dies sees the end of its input and exits.
@@ -149,6 +151,7 @@ class ProcessLearner:
         self._finalizer: weakref.finalize[Any, Any] | None = None
         self._shared: SharedActingParams | None = None
         self._submitted = 0
+        self._early = 0  # requests dropped while the learner process was starting
         self._error: BaseException | None = None
         self._seconds: list[float] = []
 
@@ -164,8 +167,12 @@ class ProcessLearner:
 
     @property
     def dropped(self) -> int:
-        """Requests collapsed into a newer one before they ran."""
-        return self._counter(DROPPED)
+        """Requests collapsed into a newer one before they ran, or made while the learner
+        process was starting."""
+        return self._counter(DROPPED) + self._early
+
+    def _unserved(self) -> int:
+        return self._submitted - self.done - self._counter(DROPPED)
 
     @property
     def running(self) -> bool:
@@ -184,7 +191,7 @@ class ProcessLearner:
     def pending(self) -> int:
         """Updates requested and not yet done (queued, in flight or running)."""
         self._drain()
-        return max(0, self._submitted - self.done - self.dropped)
+        return max(0, self._unserved())
 
     # -- the acting thread's side ---------------------------------------------------------
 
@@ -196,6 +203,9 @@ class ProcessLearner:
         """
         self.check()
         handle = self._handle or self.launch()
+        if not self._ready:  # still importing torch: it cannot take work yet
+            self._early += 1
+            return
         if not self._begun:
             self._begun = True
             handle.outbox.put(("start", self._start_info()))
@@ -223,13 +233,14 @@ class ProcessLearner:
         while True:
             self.check()
             handle = self._handle
-            if handle is None or self._submitted - self.done - self.dropped <= 0:
+            if handle is None or self._unserved() <= 0:
                 return
             wait([handle.replies])  # a message after every update; end of file if it died
 
     def wait_ready(self) -> None:
-        """Wait until the learner process has imported torch and can take work (benchmarks
-        use it to leave the start-up out of their figures; training needs not).
+        """Wait until the learner process has imported torch and can take work (requests made
+        before are dropped: benchmarks and tests wait so that the first ones run; a training
+        run needs not).
 
         Raises:
             LearnerFailed: the learner process failed to start.
@@ -263,11 +274,12 @@ class ProcessLearner:
         handle = self._handle
         if handle is not None:
             try:
-                if self._error is None:
+                if self._error is None and self._begun:
                     self.wait()
                     handle.outbox.put(("close", None))
-                    if self._begun:
-                        self._absorb(self._until_state(handle))
+                    self._absorb(self._until_state(handle))
+                elif handle.proc.poll() is None:
+                    handle.proc.kill()  # it has learned nothing: no need to wait for its import
             finally:
                 if self._handle is handle:
                     self._stop(handle)
@@ -292,7 +304,7 @@ class ProcessLearner:
             pass_fds=fds,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,  # nothing the learner prints reaches a report stream
-            env={**os.environ, "PYTHONPATH": ":".join(dict.fromkeys(env_path))},
+            env={**os.environ, "PYTHONPATH": os.pathsep.join(dict.fromkeys(env_path))},
         )
         jobs_r.close()
         replies_w.close()

@@ -13,9 +13,9 @@ took the lock: in practice never. Nothing here takes the interpreter lock of the
 
 from __future__ import annotations
 
-import fcntl
 import mmap
 import os
+import sys
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -25,6 +25,9 @@ import numpy as np
 
 from .qmix_errors import TorchUnavailable
 from .qmix_nets import acting_copy
+
+if sys.platform != "win32":  # the ``process`` placement is POSIX only (QMIX says so first)
+    import fcntl
 
 try:
     from torch import nn
