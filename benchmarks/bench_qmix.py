@@ -15,6 +15,9 @@ Per placement it reports:
   overlapped an update;
 - ``get_action`` alone while an update runs (the goal of issue #12: p99 <= 2 ms on 2 cores;
   ``async`` shares the interpreter lock with its learner thread, ``process`` does not);
+  with the share of those calls in which the acting thread blocked (a voluntary context
+  switch: waiting for the interpreter lock) or was preempted by the kernel (an involuntary one:
+  the cores are busy), which tells the lock from the machine's load;
 - updates per second, and the mean wall time of one update.
 
 The ``process`` learner is started and waited for before its run (its start-up, mostly
@@ -31,6 +34,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import resource
 import sys
 import time
 from typing import Any
@@ -117,16 +121,32 @@ class BenchQMIX(TimedQMIX):
         super().__init__(spec, config)
         self.act_busy: list[float] = []
         self.overlapped: list[bool] = []
+        self.switches: list[tuple[int, int]] = []
+        """Per ``get_action`` while updating: the acting thread's voluntary (it waited: for the
+        interpreter lock, say) and involuntary (the kernel preempted it) context switches."""
 
     def get_action(self, request: ActionRequest) -> dict[str, int]:
         running = self.learner.running
+        before = resource.getrusage(resource.RUSAGE_THREAD)
         started = time.perf_counter()
         actions = super().get_action(request)
         if running:
             self.act_busy.append(time.perf_counter() - started)
+            after = resource.getrusage(resource.RUSAGE_THREAD)
+            self.switches.append(
+                (after.ru_nvcsw - before.ru_nvcsw, after.ru_nivcsw - before.ru_nivcsw)
+            )
         if request.step > 0:
             self.overlapped.append(self.last_action.update_in_progress)
         return actions
+
+
+def waits(switches: list[tuple[int, int]]) -> str:
+    if not switches:
+        return "no calls"
+    waited = sum(1 for v, _ in switches if v) / len(switches)
+    preempted = sum(1 for _, i in switches if i) / len(switches)
+    return f"{waited:.0%} of them waited (lock), {preempted:.0%} were preempted (kernel)"
 
 
 def ms(values: list[float], q: float) -> str:
@@ -173,7 +193,8 @@ def run(mode: str, rate: float, episodes: int, steps: int) -> None:
     else:
         print(
             f"{mode}: get_action while an update runs p50 {ms(agent.act_busy, 50)} ms, "
-            f"p99 {ms(agent.act_busy, 99)} ms ({len(agent.act_busy)} calls)"
+            f"p99 {ms(agent.act_busy, 99)} ms ({len(agent.act_busy)} calls); "
+            f"{waits(agent.switches)}"
         )
     mean_update = f"{np.mean(updates) * 1e3:.0f}" if updates else "-"
     print(

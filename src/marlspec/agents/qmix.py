@@ -135,7 +135,9 @@ class QMIX(Callback):
         self.threads = cfg.learner_threads or max(1, (os.cpu_count() or 2) - 1)
         self.learner: Learner[_Job] | ProcessLearner
         if self.placement is Placement.PROCESS:
-            self.learner = ProcessLearner(self._shared_acting, self._learner_start, self._absorb)
+            self.learner = ProcessLearner(
+                self._shared_acting, self._learner_start, self._absorb, cfg.learner_nice
+            )
         else:
             cuda = self.device.type == "cuda"
             self.learner = Learner(self.placement, self._update, self._publish, self.threads, cuda)

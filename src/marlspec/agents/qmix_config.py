@@ -83,6 +83,12 @@ class QMIXConfig:
     learner_threads: int | None = None
     """The learner thread's (or process's) cap on torch intra-op threads; ``None``: all cores
     but one."""
+    learner_nice: int = 10
+    """``process`` only: how much the learner process lowers its scheduling priority
+    (``os.nice``), so that when the cores are busy the acting thread gets one back at once
+    instead of waiting out the learner's time slice (marlspec, measured on 2 shared cores at
+    load 7 to 8: ``get_action`` p99 while updating 1.1 ms at 10 against 8.7 ms at 0, with as
+    many updates per second). It only matters under contention; 0 keeps the agent's priority."""
 
     def __post_init__(self) -> None:
         choices = {
@@ -98,6 +104,8 @@ class QMIXConfig:
         for name in ("batch_size", "buffer_size", "target_update_interval", "rnn_hidden_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"QMIXConfig.{name} must be at least 1")
+        if not 0 <= self.learner_nice <= 19:
+            raise ValueError("QMIXConfig.learner_nice must be between 0 and 19")
         if self.update_every_steps is not None and self.update_every_steps < 1:
             raise ValueError("QMIXConfig.update_every_steps must be None or at least 1")
 

@@ -136,6 +136,7 @@ class ProcessLearner:
         start: the snapshot the learner process starts learning from (taken at the first
             update request after each launch).
         absorb: loads a learning state fetched back from the process into the agent.
+        nice: how much the learner process lowers its priority (``QMIXConfig.learner_nice``).
     """
 
     def __init__(
@@ -143,8 +144,10 @@ class ProcessLearner:
         shared: Callable[[], SharedActingParams],
         start: Callable[[], LearnerStart],
         absorb: Callable[[dict[str, Any]], None],
+        nice: int = 0,
     ) -> None:
         self._shared_of, self._start_info, self._absorb = shared, start, absorb
+        self._nice = nice
         self._handle: _Handle | None = None
         self._begun = False
         self._ready = False
@@ -300,7 +303,7 @@ class ProcessLearner:
         command = [sys.executable, "-m", "marlspec.agents.qmix_process"]
         fds = (jobs_r.fileno(), replies_w.fileno(), shared.fd)
         proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
-            [*command, *map(str, fds)],
+            [*command, *map(str, fds), str(self._nice)],
             pass_fds=fds,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,  # nothing the learner prints reaches a report stream
@@ -402,11 +405,28 @@ def _report(replies: Connection, err: BaseException) -> None:
         _send(replies, ("error", RuntimeError(f"{type(err).__name__}: {err}\n{text}")))
 
 
-def serve(jobs: Connection, replies: Connection, fd: int) -> int:
+def _warm_up() -> None:
+    """One tiny update, so that what torch imports and initialises on first use (the
+    optimiser's dynamo hooks, autograd's engine: seconds here) is done before ``ready``."""
+    net = torch.nn.Sequential(torch.nn.Linear(4, 4), torch.nn.ReLU(), torch.nn.Linear(4, 1))
+    cell = torch.nn.GRUCell(4, 4)
+    params = [*net.parameters(), *cell.parameters()]
+    optimiser = torch.optim.RMSprop(params, lr=1e-3)
+    loss = net(cell(torch.ones(2, 4), torch.zeros(2, 4))).pow(2).sum()
+    optimiser.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(params, 1.0)
+    optimiser.step()
+
+
+def serve(jobs: Connection, replies: Connection, fd: int, nice: int = 0) -> int:
     """The learner process's loop: updates on request until ``close`` or the end of input."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the agent's to handle
     try:
-        _send(replies, ("ready", None))  # this module's imports (torch) are done
+        if nice:
+            os.nice(nice)
+        _warm_up()
+        _send(replies, ("ready", None))  # torch is imported and warm
         try:
             kind, info = _recv(jobs)
         except EOFError:
@@ -459,12 +479,12 @@ def serve(jobs: Connection, replies: Connection, fd: int) -> int:
 
 
 def main(argv: list[str]) -> int:
-    """``python -m marlspec.agents.qmix_process JOBS_FD REPLIES_FD SHARED_FD``."""
-    jobs_fd, replies_fd, shared_fd = (int(a) for a in argv)
+    """``python -m marlspec.agents.qmix_process JOBS_FD REPLIES_FD SHARED_FD NICE``."""
+    jobs_fd, replies_fd, shared_fd, nice = (int(a) for a in argv)
     jobs = Connection(jobs_fd, writable=False)
     replies = Connection(replies_fd, readable=False)
     try:
-        return serve(jobs, replies, shared_fd)
+        return serve(jobs, replies, shared_fd, nice)
     except BrokenPipeError:
         return 0  # the agent went while we were replying
 
