@@ -15,14 +15,18 @@ import textwrap
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("torch")
 
+import torch
 from test_qmix import SMALL, spec_of
 
 from marlspec import Trainer
-from marlspec.agents.qmix import QMIX, LearnerDied, LearnerFailed
+from marlspec.agents.qmix import QMIX, LearnerDied, LearnerFailed, QMIXConfig
+from marlspec.agents.qmix_nets import AgentNetwork, acting_copy
+from marlspec.agents.qmix_shared import SharedActingParams
 from marlspec.envs.rendezvous import RendezvousEnv
 from marlspec.trainer.hooks import Callback
 
@@ -88,6 +92,11 @@ def test_the_process_learner_learns_publishes_and_leaves_nothing_running():
     assert agent.pending_work() == 0
     assert not agent.deterministic
     assert agent.learner.pid is None  # AG-6: joined in on_train_end
+    # acting reads what the learner process published last: the learning state it handed back
+    published, final = agent.acting.state(), acting_copy(agent.updater.agent_net)
+    assert published.keys() == final.keys()
+    for name, array in final.items():
+        np.testing.assert_array_equal(published[name], array)
     assert learner_processes() == []
     assert sender_threads() == []
     # the learning state came back from the process: saved, reloaded, the same parameters
@@ -171,3 +180,26 @@ def test_an_agent_dropped_without_on_train_end_takes_its_learner_process_with_it
     del agent
     gc.collect()
     assert learner_processes() == []
+
+
+def test_the_shared_double_buffer_flips_to_each_published_copy_and_counts_versions():
+    torch.manual_seed(0)
+    first, second = (AgentNetwork(5, 8, 3, "gru") for _ in range(2))
+    shared = SharedActingParams.create(first)
+    mapped = SharedActingParams.attach(shared.fd, shared.layout)  # the learner's side
+    try:
+        assert shared.version == 0
+        for version, net in enumerate([second, first, second], start=1):
+            mapped.publish(net)
+            assert shared.version == version
+            with shared.reading() as params:
+                for name, array in acting_copy(net).items():
+                    np.testing.assert_array_equal(params[name], array)
+    finally:
+        shared.close()
+
+
+@pytest.mark.parametrize("nice", [-1, 20])
+def test_a_learner_niceness_outside_0_to_19_is_refused(nice):
+    with pytest.raises(ValueError, match="learner_nice"):
+        QMIXConfig(learner="process", learner_nice=nice)
