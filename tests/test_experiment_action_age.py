@@ -38,8 +38,8 @@ def png_size(path: Path) -> tuple[int, int]:
 
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
-    """One short run through the real CLI: 10 Hz, async and sequential, 2 episodes of 5 steps,
-    a small network (updates start once the first episode is stored)."""
+    """One short run through the real CLI: 10 Hz, async, process and sequential, 2 episodes of
+    5 steps, a small network (updates start once the first episode is stored)."""
     pytest.importorskip("torch")
     pytest.importorskip("rclpy")
     pytest.importorskip("matplotlib")
@@ -57,7 +57,7 @@ def short_run(tmp_path_factory):
                 "--rates",
                 "10",
                 "--modes",
-                "async,sequential",
+                "async,process,sequential",
                 "--robots",
                 "3",
                 "--episodes",
@@ -92,7 +92,8 @@ def test_the_run_exits_0_and_writes_only_the_json_summary_to_stdout(short_run):
     assert summary == json.loads((out / SUMMARY_NAME).read_text(encoding="utf-8"))
     assert "action-age: QMIX" not in done.stderr  # no table (and no bar) in --json - mode
     rows = summary["runs"]
-    assert [(r["mode"], r["rate"]) for r in rows] == [("async", 10.0), ("sequential", 10.0)]
+    modes = [(r["mode"], r["rate"]) for r in rows]
+    assert modes == [("async", 10.0), ("process", 10.0), ("sequential", 10.0)]
     for row in rows:
         assert row["status"] == "completed"
         assert row["steps"] == EPISODES * STEPS
@@ -129,10 +130,10 @@ def test_each_run_has_a_csv_row_per_reset_and_step_that_agrees_with_the_summary(
         assert {str(k): v for k, v in again["stability"].items()} == row["stability"]
 
 
-def test_the_figure_is_a_png_of_one_row_and_two_columns(short_run):
+def test_the_figure_is_a_png_of_one_row_and_a_column_per_mode(short_run):
     out, done = short_run
     assert done.returncode == 0, done.stderr[-2000:]
-    layout = figure_layout(1, 2)
+    layout = figure_layout(1, 3)
     assert png_size(out / FIGURE_NAME) == (layout.width_px, layout.height_px)
 
 

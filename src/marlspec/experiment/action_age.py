@@ -397,6 +397,7 @@ def run_one(
         RosUnavailable, TorchUnavailable: without rclpy or torch (``LoadError``s).
     """
     from marlspec.agents.qmix import QMIXConfig
+    from marlspec.agents.qmix_process import ProcessLearner
     from marlspec.checks.findings import Mode
     from marlspec.ros import RosValidator, SimConfig, embedded_env
     from marlspec.trainer.trainer import Trainer
@@ -425,6 +426,9 @@ def run_one(
         callbacks.append(
             _Advance(progress(f"{mode} at {rate:g} Hz", config.episodes * config.steps))
         )
+    if isinstance(agent.learner, ProcessLearner):  # it drops requests until torch is in:
+        agent.learner.launch()  # start it before the run, so that the run's updates are real
+        agent.learner.wait_ready()
     started = time.monotonic()
     try:
         with Trainer(
