@@ -1,6 +1,6 @@
 """QMIX's ``process`` placement: the learner in a process of its own, supervised.
 
-Each test starts a real learner process (``python -m marlspec.agents.qmix_process``); hostile
+Each test starts a real learner process (``python -m marlspec.agents.qmix_serve``); hostile
 learners are real ``QMIXUpdater`` subclasses written as files in ``tmp_path``, which the learner
 process imports by name.
 """
@@ -44,7 +44,8 @@ def learner_processes() -> list[int]:
             cmdline = (stat.parent / "cmdline").read_bytes()
         except (OSError, IndexError):
             continue
-        if fields[1] == str(os.getpid()) and fields[0] != "Z" and b"qmix_process" in cmdline:
+        mine = fields[1] == str(os.getpid()) and fields[0] != "Z"
+        if mine and b"marlspec.agents.qmix_serve" in cmdline:
             found.append(int(stat.parent.name))
     return found
 

@@ -56,7 +56,8 @@ except ImportError as err:  # pragma: no cover - exercised in a subprocess witho
 from .qmix_buffer import Episode, EpisodeBuffer, EpisodeBuilder, TeamLayout
 from .qmix_learner import ActingParams, Learner, Placement
 from .qmix_nets import acting_copy, numpy_forward
-from .qmix_process import LearnerStart, ProcessLearner
+from .qmix_process import ProcessLearner
+from .qmix_serve import LearnerStart
 from .qmix_shared import SharedActingParams
 from .qmix_update import QMIXUpdater
 

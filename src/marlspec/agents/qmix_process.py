@@ -8,7 +8,7 @@ then share only the cores.
 
 How it is wired (all started at the first requested update, all gone after :meth:`close`):
 
-* the learner process, ``python -m marlspec.agents.qmix_process``, started with
+* the learner process, ``python -m marlspec.agents.qmix_serve``, started with
   :class:`subprocess.Popen` (not :mod:`multiprocessing`: no main-module re-import, no resource
   tracker process left behind); it ignores SIGINT (Ctrl-C stops the agent, which stops it);
 * a pipe to it, written by a sender thread (so a large episode never blocks acting while the
@@ -32,55 +32,25 @@ learner process whose agent dies sees the end of its input and exits.
 from __future__ import annotations
 
 import os
-import pickle
 import queue
-import signal
 import subprocess
 import sys
 import threading
-import time
-import traceback
 import weakref
 from collections.abc import Callable
-from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from .qmix_buffer import Episode
+from .qmix_errors import LearnerDied, LearnerFailed
+from .qmix_serve import LearnerStart, recv, send
+from .qmix_shared import DONE, DROPPED, RUNNING, SharedActingParams
 
-from .qmix_buffer import Episode, EpisodeBuffer
-from .qmix_config import QMIXConfig
-from .qmix_errors import LearnerDied, LearnerFailed, TorchUnavailable
-from .qmix_shared import DONE, DROPPED, RUNNING, Layout, SharedActingParams
-from .qmix_update import QMIXUpdater
-
-try:
-    import torch
-except ImportError as err:  # pragma: no cover - exercised in a subprocess without torch
-    raise TorchUnavailable(str(err)) from err
-
-__all__ = ["LearnerStart", "ProcessLearner"]
+__all__ = ["ProcessLearner"]
 
 _JOIN_S = 10.0
 """How long :meth:`ProcessLearner.close` waits for the process to exit once told to."""
-
-
-@dataclass(frozen=True)
-class LearnerStart:
-    """What the learner process is started from (a snapshot of the agent's learning side)."""
-
-    updater_class: type[QMIXUpdater]
-    config: QMIXConfig
-    dims: tuple[int, int, int]
-    """``input_dim``, ``n_agents``, ``n_actions``."""
-    state_dim: int | None
-    device: str
-    learning_state: dict[str, Any]
-    episodes: tuple[Episode, ...]
-    layout: Layout
-    threads: int
-    seed: int
 
 
 class _Handle:
@@ -98,7 +68,7 @@ class _Handle:
     def _send(self) -> None:
         while (message := self.outbox.get()) is not None:
             try:
-                _send(self.jobs, message)
+                send(self.jobs, message)
             except OSError:
                 return  # the learner process is gone: the replies pipe says how
             except BaseException as err:  # e.g. an episode that does not pickle
@@ -300,7 +270,7 @@ class ProcessLearner:
         replies_r, replies_w = _pipe()
         package_root = str(Path(__file__).resolve().parents[2])
         env_path = [package_root, *(p for p in sys.path if p)]
-        command = [sys.executable, "-m", "marlspec.agents.qmix_process"]
+        command = [sys.executable, "-m", "marlspec.agents.qmix_serve"]
         fds = (jobs_r.fileno(), replies_w.fileno(), shared.fd)
         proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
             [*command, *map(str, fds), str(self._nice)],
@@ -328,7 +298,7 @@ class ProcessLearner:
             return
         try:
             while handle.replies.poll():
-                kind, payload = _recv(handle.replies)
+                kind, payload = recv(handle.replies)
                 if kind == "progress":
                     self._seconds.append(float(payload))
                 elif kind == "ready":
@@ -346,7 +316,7 @@ class ProcessLearner:
     def _until_state(self, handle: _Handle) -> dict[str, Any]:
         while True:
             try:
-                kind, payload = _recv(handle.replies)
+                kind, payload = recv(handle.replies)
             except (EOFError, OSError):
                 self._fail(LearnerDied(_exit_code(handle.proc)))
                 raise self._failure() from self._error
@@ -372,16 +342,6 @@ class ProcessLearner:
             self._stop(handle)
 
 
-def _send(conn: Connection, message: object) -> None:
-    # plain pickle: multiprocessing's own pickler would hand torch tensors over as shared
-    # storage through a resource-sharer server this process pair does not have
-    conn.send_bytes(pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
-
-
-def _recv(conn: Connection) -> Any:
-    return pickle.loads(conn.recv_bytes())  # noqa: S301 - our own learner process's pipe
-
-
 def _pipe() -> tuple[Connection, Connection]:
     r, w = os.pipe()
     return Connection(r, writable=False), Connection(w, readable=False)
@@ -392,102 +352,3 @@ def _exit_code(proc: subprocess.Popen[bytes]) -> int | None:
         return proc.wait(_JOIN_S)
     except subprocess.TimeoutExpired:
         return None
-
-
-# -- the learner process ------------------------------------------------------------------
-
-
-def _report(replies: Connection, err: BaseException) -> None:
-    text = "".join(traceback.format_exception(err))
-    try:
-        _send(replies, ("error", err))
-    except Exception:  # an exception that does not pickle: send its text
-        _send(replies, ("error", RuntimeError(f"{type(err).__name__}: {err}\n{text}")))
-
-
-def _warm_up() -> None:
-    """One tiny update, so that what torch imports and initialises on first use (the
-    optimiser's dynamo hooks, autograd's engine: seconds here) is done before ``ready``."""
-    net = torch.nn.Sequential(torch.nn.Linear(4, 4), torch.nn.ReLU(), torch.nn.Linear(4, 1))
-    cell = torch.nn.GRUCell(4, 4)
-    params = [*net.parameters(), *cell.parameters()]
-    optimiser = torch.optim.RMSprop(params, lr=1e-3)
-    loss = net(cell(torch.ones(2, 4), torch.zeros(2, 4))).pow(2).sum()
-    optimiser.zero_grad()
-    loss.backward()
-    torch.nn.utils.clip_grad_norm_(params, 1.0)
-    optimiser.step()
-
-
-def serve(jobs: Connection, replies: Connection, fd: int, nice: int = 0) -> int:
-    """The learner process's loop: updates on request until ``close`` or the end of input."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the agent's to handle
-    try:
-        if nice:
-            os.nice(nice)
-        _warm_up()
-        _send(replies, ("ready", None))  # torch is imported and warm
-        try:
-            kind, info = _recv(jobs)
-        except EOFError:
-            return 0  # the agent is gone
-        if kind != "start":
-            return 0  # closed before it learned anything
-        start: LearnerStart = info
-        torch.set_num_threads(start.threads)
-        updater = start.updater_class(start.config, *start.dims, start.device)
-        updater.load_learning_state(start.learning_state, start.state_dim)
-        shared = SharedActingParams.attach(fd, start.layout)
-        buffer = EpisodeBuffer(start.config.buffer_size)
-        for episode in start.episodes:
-            buffer.add(episode)
-        rng = np.random.default_rng([start.seed, 3])
-        while True:
-            try:
-                messages = [_recv(jobs)]
-                while jobs.poll():
-                    messages.append(_recv(jobs))
-            except EOFError:
-                return 0  # the agent is gone
-            requests, reply_state, closing = [], False, False
-            for kind, payload in messages:
-                if kind == "episode":
-                    buffer.add(payload)
-                elif kind == "update":
-                    requests.append(int(payload))
-                elif kind == "fetch":
-                    reply_state = True
-                elif kind == "close":
-                    closing = True
-            if requests:
-                shared.header[DROPPED] += len(requests) - 1
-                shared.header[RUNNING] = 1
-                started = time.perf_counter()
-                updater.update(buffer.sample(rng, start.config.batch_size), requests[-1])
-                shared.publish(updater.agent_net)
-                seconds = time.perf_counter() - started
-                shared.header[RUNNING] = 0
-                shared.header[DONE] += 1
-                _send(replies, ("progress", seconds))
-            if reply_state or closing:
-                _send(replies, ("state", updater.learning_state()))
-            if closing:
-                return 0
-    except BaseException as err:
-        _report(replies, err)
-        return 1
-
-
-def main(argv: list[str]) -> int:
-    """``python -m marlspec.agents.qmix_process JOBS_FD REPLIES_FD SHARED_FD NICE``."""
-    jobs_fd, replies_fd, shared_fd, nice = (int(a) for a in argv)
-    jobs = Connection(jobs_fd, writable=False)
-    replies = Connection(replies_fd, readable=False)
-    try:
-        return serve(jobs, replies, shared_fd, nice)
-    except BrokenPipeError:
-        return 0  # the agent went while we were replying
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))

@@ -2,7 +2,7 @@
 
 A :class:`QMIXUpdater` holds everything an update touches and nothing acting needs, so the same
 object runs inline (``sequential``), on a learner thread (``async``, ``sync``) or in a learner
-process (``process``: :mod:`marlspec.agents.qmix_process` rebuilds it there from
+process (``process``: :mod:`marlspec.agents.qmix_serve` rebuilds it there from
 :meth:`QMIXUpdater.learning_state`).
 """
 
