@@ -99,6 +99,12 @@ def _parser() -> argparse.ArgumentParser:
         metavar="PATH",
         help="replay saved reproducers against TARGET instead of searching",
     )
+    check.add_argument(
+        "--faults",
+        metavar="PROFILE",
+        help="certify a ROS 2 connector env through the fault relay: quick, full, or a "
+        "schedule file (--save-repro writes the failing schedule; replay it with --faults FILE)",
+    )
     check.set_defaults(handler=_check)
 
     agent = sub.add_parser("check-agent", help="certify an agent against the spec")
@@ -276,6 +282,8 @@ def _check(args: argparse.Namespace) -> int:
 
     quiet = args.json == "-"
     console = stderr_console()
+    if args.faults is not None:
+        return _check_faults(args, console, quiet=quiet)
     if args.replay_repro:  # against TARGET: the env after a fix, or the one the file names
         repros = [
             dataclasses.replace(r, target=args.target) for r in load_reproducers(args.replay_repro)
@@ -308,6 +316,37 @@ def _check(args: argparse.Namespace) -> int:
             return ExitCode.USAGE
     if not quiet:
         render_check_details(report, console, saved=saved)
+    return code
+
+
+def _check_faults(args: argparse.Namespace, console: Any, *, quiet: bool) -> int:
+    from marlspec.conformance.fault_matrix import FaultReproducer, schedule_toml
+    from marlspec.conformance.faults import check_faults
+    from marlspec.conformance.render import render_fault_matrix
+
+    if args.replay_repro:
+        raise LoadError("--faults and --replay-repro do not go together (replay: --faults FILE)")
+    with _progress(console, enabled=not quiet and console.is_terminal) as note:
+        report = check_faults(args.target, args.faults, seed=args.seed, progress=note)
+    code = _emit(report, args.json, args.junit)
+    failing = [r for r in report.reproducers.values() if isinstance(r, FaultReproducer)]
+    if args.save_repro and failing:
+        first = failing[0]
+        try:
+            Path(args.save_repro).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.save_repro).write_text(
+                schedule_toml(first.schedule, f"{first.clause} under {first.label}"),
+                encoding="utf-8",
+            )
+        except OSError as err:
+            print(
+                f"marlspec check: cannot write {args.save_repro}: {err.strerror or err} (the "
+                "report was written; the schedule is in it)",
+                file=sys.stderr,
+            )
+            return ExitCode.USAGE
+    if not quiet:
+        render_fault_matrix(report, console)
     return code
 
 

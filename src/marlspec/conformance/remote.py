@@ -196,6 +196,8 @@ class EnvHost:
         target: an env target string (resolved in the child), or ``None`` with ``factory``.
         factory: a picklable zero-argument factory (used when ``target`` is ``None``).
         timeout: bound in seconds for every env call (and for building an instance).
+        env: variables set in the child's environment (``marlspec check --faults`` passes its
+            fault plan so).
     """
 
     def __init__(
@@ -204,6 +206,7 @@ class EnvHost:
         factory: Callable[[], Any] | None = None,
         *,
         timeout: float = 10.0,
+        env: Mapping[str, str] | None = None,
     ) -> None:
         if (target is None) == (factory is None):
             raise ValueError("give exactly one of target and factory")
@@ -225,7 +228,9 @@ class EnvHost:
             os.close(handle)
             self._factory_file = Path(name)
             how, what = "factory", name
-        self._child = Child("marlspec.conformance.remote", [how, what], prefix="marlspec-env-")
+        self._child = Child(
+            "marlspec.conformance.remote", [how, what], prefix="marlspec-env-", env=env
+        )
         self.last_findings: list[Finding] = []
         """Findings the child sent with its last answer (also when the call failed)."""
         self.spawned = 0

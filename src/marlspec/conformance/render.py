@@ -15,6 +15,7 @@ from .report import Report
 
 __all__ = [
     "render_check_details",
+    "render_fault_matrix",
     "render_report",
     "render_text",
     "stderr_console",
@@ -70,6 +71,38 @@ def render_report(report: Report, console: Console) -> None:
         f"[{style}]{verdict_word(report)}[/] {escape(report.target)}: {ran} checks, "
         f"{failed} failed{not_checked}, {violations} violation(s), {warnings} warning(s)"
     )
+
+
+_MATRIX_COLUMNS = (
+    ("fault", "label"),
+    ("steps", "steps"),
+    ("timeouts", "timeouts"),
+    ("hangs", "hangs"),
+    ("refusals", "refusals"),
+    ("incomplete", "incomplete"),
+    ("recovered", "recovered"),
+    ("max step s", "max_step_s"),
+    ("status", "status"),
+)
+
+
+def render_fault_matrix(report: Report, console: Console) -> None:
+    """Print the fault matrix of a ``--faults`` report (its JSON ``fault_matrix`` rows)."""
+    rows = report.meta.get("fault_matrix")
+    if not rows:
+        return
+    table = Table(title="fault matrix", title_justify="left")
+    for title, _ in _MATRIX_COLUMNS:
+        table.add_column(title)
+    table.add_column("violations", overflow="fold")
+    for row in rows:
+        cells = [
+            ("yes" if row[key] else "no") if key == "recovered" else str(row[key])
+            for _, key in _MATRIX_COLUMNS
+        ]
+        violations = ", ".join(f"{c} x{n}" for c, n in row["violations"].items()) or "-"
+        table.add_row(*(escape(c) for c in cells), escape(violations))
+    console.print(table)
 
 
 def verdict_word(report: Report) -> str:

@@ -25,13 +25,15 @@ def embedded_env(
     *,
     max_steps: int = 200,
     raw_sink: RawTopicSink | None = None,
+    env_class: type[Ros2ParallelEnv] = Ros2ParallelEnv,
     **changes: object,
 ) -> Ros2ParallelEnv:
     """Start ``sim`` as a child process on a leased ROS domain and attach a connector to it.
 
     The child, the domain lease and the connector's node all end with ``env.close()``.
     ``changes`` override fields of the connector configuration (``step_timeout=...``);
-    ``raw_sink`` records the raw topics (see :class:`~marlspec.ros.Ros2ParallelEnv`).
+    ``raw_sink`` records the raw topics (see :class:`~marlspec.ros.Ros2ParallelEnv`);
+    ``env_class`` is the connector's class (a subclass: :mod:`marlspec.ros.mutants`).
     """
     lease = lease_domain()
     try:
@@ -45,7 +47,7 @@ def embedded_env(
     task = TaskConfig(arena_size=sim.arena_size, max_steps=max_steps)
     config = sim.connector(domain_id=lease.domain_id, task=task, **changes)
     # closes both if it fails
-    return Ros2ParallelEnv(config, sim=process, domain=lease, raw_sink=raw_sink)
+    return env_class(config, sim=process, domain=lease, raw_sink=raw_sink)
 
 
 def demo_env() -> Ros2ParallelEnv:

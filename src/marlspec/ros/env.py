@@ -17,7 +17,7 @@ import contextlib
 import threading
 import time
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -35,6 +35,8 @@ from .task import GoalTask, Sample
 
 if TYPE_CHECKING:
     from marlspec.replay.recorder import RawTopicSink
+
+    from .injection import FaultProbe
 
 __all__ = ["Ros2ParallelEnv"]
 
@@ -63,6 +65,8 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
     """
 
     metadata = {"name": "marlspec_ros2_v0", "render_modes": []}  # noqa: RUF012
+    _board_class: ClassVar[type[CommitBoard]] = CommitBoard
+    """The board's class (a hook for :mod:`marlspec.ros.mutants`)."""
 
     def __init__(
         self,
@@ -78,7 +82,7 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self.sim = sim
         self._domain = domain
         self._task = GoalTask(self.config.task, tuple(self.possible_agents))
-        self._board = CommitBoard(self.possible_agents)
+        self._board = self._board_class(self.possible_agents)
         self._lock = threading.Lock()
         self._closed = False
         self._observed: dict[AgentId, int] = {}
@@ -89,7 +93,10 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self._milestone = CommitMilestone(-1)
         self._age = ActionAge()
         self._bridge: Any = None
+        self._injection: Any = None
+        self._probe: FaultProbe | None = None
         try:
+            self._insert_relay()
             from .bridge import Bridge
 
             self._bridge = Bridge(self.config, self._board, raw_sink)
@@ -97,6 +104,15 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         except BaseException:
             self.close()
             raise
+
+    def _insert_relay(self) -> None:
+        """Under ``marlspec check --faults``: attach through a fault relay (ros/injection.py)."""
+        from .injection import Injection, active_plan
+
+        plan = active_plan()
+        if plan is not None:
+            self._injection = Injection(self.config, plan)
+            self.config = self._injection.config
 
     def _await_first_observations(self, bridge: Any) -> None:
         """The graph check, then (``await_observations``) a first message of every robot, both
@@ -133,8 +149,13 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
 
     # -- extras --------------------------------------------------------------------------
 
-    def marlspec_extras(self) -> tuple[CommitMilestone, ActionAge]:
-        """The commit milestone and action_age of the last reset or step."""
+    def marlspec_extras(
+        self,
+    ) -> tuple[CommitMilestone, ActionAge] | tuple[CommitMilestone, ActionAge, FaultProbe]:
+        """The commit milestone and action_age of the last reset or step (and, under
+        ``marlspec check --faults``, the fault probe of the last reset)."""
+        if self._probe is not None:
+            return self._milestone, self._age, self._probe
         return self._milestone, self._age
 
     @property
@@ -190,6 +211,8 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[AgentId, np.ndarray], dict[AgentId, dict[str, Any]]]:
         bridge = self._open_bridge()
+        if self._injection is not None:
+            self._probe = self._injection.before_reset(seed)
         timeout = self.config.reset_timeout
         started = time.monotonic()
         self._sim_alive("reset")()
@@ -325,6 +348,9 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
                 bridge.close()
         finally:
             try:
+                if self._injection is not None:
+                    with contextlib.suppress(Exception):  # the sim and the lease still go
+                        self._injection.close()
                 if sim is not None:
                     sim.close()
             finally:

@@ -150,6 +150,8 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("ROS-3", _M, "action_age and stability", "ros.validate (RosValidator), ros.env"),
     Clause("ROS-4", _M, "Graph matches the configuration", "ros.graph (Ros2ParallelEnv start-up)"),
     Clause("ROS-5", _M, "Reset observations follow the reset", "ros.board (reset protocols)"),
+    Clause("ROS-6", _M, "Nothing left running", "conformance.faults, ros.injection"),
+    Clause("ROS-7", _M, "Recovers when the faults stop", "conformance.faults (check_faults)"),
 )
 
 CLAUSES: Final[MappingProxyType[str, Clause]] = MappingProxyType({c.id: c for c in _TABLE})
