@@ -213,6 +213,11 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         bridge = self._open_bridge()
         if self._injection is not None:
             self._probe = self._injection.before_reset(seed)
+            if self._injection.swapped:  # a new relay: its topics match one by one
+                self._board.epoch(None)
+                self._board.wait_seen(
+                    self.possible_agents, self.config.reset_timeout, self._sim_alive("reset")
+                )
         timeout = self.config.reset_timeout
         started = time.monotonic()
         self._sim_alive("reset")()

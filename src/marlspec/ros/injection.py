@@ -200,6 +200,9 @@ class Injection:
         )
         self.cell: int | None = None
         """The cell whose faults the relay applies now (``None``: none)."""
+        self.swapped = False
+        """Whether the last :meth:`before_reset` replaced the relay (the connector then waits
+        for a message of every robot through the new one before it resets the graph)."""
         self.relay: FaultRelay | None = self._start(None)
         self.config = through_relay(config)
         """The configuration the connector attaches with (the relay's names)."""
@@ -219,7 +222,8 @@ class Injection:
         _STATE.resets += 1
         episode = seed - self.plan.seed if seed is not None else _STATE.resets - 1
         cell = self.plan.cell_of(episode)
-        if cell != self.cell:
+        self.swapped = cell != self.cell
+        if self.swapped:
             old, self.relay = self.relay, None
             if old is not None:
                 old.close()

@@ -1,0 +1,97 @@
+"""The fault profiles and matrix of ``marlspec check --faults`` (no ROS): schedules round-trip
+through their file form, the plan through its JSON, and the matrix rows, JSON and JUnit agree."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from marlspec.checks.findings import Finding
+from marlspec.conformance.fault_matrix import (
+    FAULT_PROFILES,
+    CellResult,
+    FaultCell,
+    cell_checks,
+    cells_for,
+    schedule_toml,
+)
+from marlspec.conformance.junit import to_junit
+from marlspec.conformance.report import Report, group_findings
+from marlspec.ros.injection import FaultPlan
+from marlspec.ros.schedule import load_schedule
+
+
+@pytest.mark.parametrize("profile", sorted(FAULT_PROFILES))
+def test_every_cell_schedule_round_trips_through_its_schedule_file(profile, tmp_path):
+    for cell in cells_for(profile, seed=5):
+        path = tmp_path / f"{cell.kind}.toml"
+        path.write_text(schedule_toml(cell.schedule, f"cell {cell.label}"), encoding="utf-8")
+        assert load_schedule(path) == cell.schedule
+
+
+def test_a_schedule_file_is_a_one_cell_profile(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text('seed = 3\n[[rule]]\ntopic = "*"\nduplicate = 0.5\n', encoding="utf-8")
+    (cell,) = cells_for(str(path), seed=0)
+    assert cell.kind == "schedule"
+    assert cell.schedule.seed == 3
+    assert cell.schedule.rule[0].duplicate == 0.5
+
+
+@pytest.mark.parametrize("text", ["slow", "", "quick,full"])
+def test_a_name_that_is_no_profile_and_no_file_is_refused(text):
+    with pytest.raises(ValueError, match="not a profile"):
+        cells_for(text, seed=0)
+
+
+def test_a_bad_schedule_file_is_refused_naming_it(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[[rule]]\ndrop = 2.0\n", encoding="utf-8")
+    with pytest.raises(ValueError, match="drop"):
+        cells_for(str(path), seed=0)
+
+
+def test_the_plan_round_trips_and_alternates_faulty_and_recovery_episodes():
+    cells = cells_for("quick", seed=9)
+    plan = FaultPlan(tuple(c.schedule for c in cells), seed=9, step_timeout=1.0)
+    again = FaultPlan.from_json(plan.to_json())
+    assert again == plan
+    assert [plan.cell_of(e) for e in range(2 * len(cells) + 2)] == [
+        *(x for k in range(len(cells)) for x in (k, None)),
+        None,
+        None,
+    ]
+
+
+def _report(results: list[CellResult], findings: list[Finding]) -> Report:
+    return Report(
+        "t",
+        (),
+        cell_checks(results),
+        meta={"fault_matrix": [r.to_json() for r in results]},
+        groups=group_findings(findings),
+    )
+
+
+def test_matrix_rows_json_and_junit_agree_with_the_verdict():
+    cells = cells_for("quick", seed=0)
+    ok = CellResult(cells[0], steps=10, recovered=True)
+    bad = CellResult(cells[3], steps=4, timeouts=1, violations={"ROS-1": 2})
+    finding = Finding("ROS-1", "under stall=2.5: stale", episode=6)
+    passing = _report([ok], [])
+    failing = _report([ok, bad], [finding])
+    for report, failures in ((passing, 0), (failing, 2)):  # the cell's row and its clause's
+        data = report.to_json()
+        assert data["verdict"] == report.verdict
+        statuses = {c["name"]: c["status"] for c in data["checks"]}
+        for row in data["fault_matrix"]:
+            assert statuses[f"faults {row['label']}"] == row["status"]
+        root = ET.fromstring(to_junit(report))
+        assert int(root.get("failures") or -1) == failures
+    assert passing.passed
+    assert not failing.passed
+
+
+def test_a_cell_label_names_kind_and_intensity():
+    assert FaultCell("stall", 2.5, cells_for("quick", 0)[3].schedule).label == "stall=2.5"
