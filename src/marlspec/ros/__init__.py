@@ -13,6 +13,8 @@ connector), and a missing rclpy raises one clear error ("install marlspec[ros]")
   ROS clauses on them.
 - :class:`FaultRelay`, :func:`start_relay` -- the fault relay (``marlspec faults``) between a
   graph and the connector, applying a seeded :class:`FaultSchedule` (:func:`load_schedule`).
+- :class:`FaultPlan`, :class:`FaultProbe` -- what ``marlspec check --faults`` sets in the env's
+  process (every connector built there attaches through a relay) and what each reset reports.
 - :func:`replay_mapping` -- the mapping that replays the raw topics of a run recorded with a
   ``raw_sink`` (``docs/replay.md``).
 """
@@ -45,6 +47,7 @@ from .demo import demo_env, embedded_env
 from .env import Ros2ParallelEnv
 from .errors import CommitTimeout, RosGraphError, RosUnavailable, SimExited, SimStartError
 from .faults import FaultRelay, start_relay, through_relay
+from .injection import FaultPlan, FaultProbe
 from .metrics import ActionAgeMetrics, ActionAgeSummary
 from .process import ChildProcess, DomainLease, SimProcess, lease_domain
 from .recording import observation_fields, replay_mapping
@@ -75,6 +78,8 @@ __all__ = [
     "CommitTimeout",
     "ConnectorConfig",
     "DomainLease",
+    "FaultPlan",
+    "FaultProbe",
     "FaultRelay",
     "FaultRule",
     "FaultSchedule",

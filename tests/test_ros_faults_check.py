@@ -1,0 +1,68 @@
+"""``marlspec check --faults`` on real ROS 2 (rclpy, FastDDS, the built-in sim started by the
+check): the correct connector passes the quick profile, and every connector mutant with a known
+timeout bug fails with its clause under the one fault kind that shows it."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import pytest
+from cli_run import marlspec as run_cli
+
+from marlspec.conformance.faults import check_faults
+from marlspec.ros.mutants import MUTANTS
+from marlspec.ros.schedule import load_schedule
+
+
+@pytest.mark.timeout(400)
+def test_the_correct_connector_passes_the_quick_profile_and_every_face_agrees(tmp_path):
+    report, junit = tmp_path / "report.json", tmp_path / "report.xml"
+    out = run_cli(
+        "check", "marlspec.ros:demo_env", "--faults", "quick", "--json", str(report),
+        "--junit", str(junit), timeout=380, no_color=True,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    data = json.loads(report.read_text(encoding="utf-8"))
+    assert data["verdict"] == "pass", data["violations"]
+    matrix = {row["fault"]: row for row in data["fault_matrix"]}
+    assert set(matrix) == {"delay", "drop", "duplicate", "stall", "crash"}
+    assert all(row["recovered"] and row["hangs"] == 0 for row in matrix.values())
+    assert all(row["steps"] > 0 for row in matrix.values())
+    # the stall and the crash outlast step_timeout: the connector ends the step itself
+    assert matrix["stall"]["timeouts"] >= 1
+    assert matrix["crash"]["timeouts"] >= 1
+    statuses = {c["name"]: c["status"] for c in data["checks"]}
+    assert {statuses[c] for c in ("TO-1", "ROS-1", "ROS-6", "ROS-7", "EV-2")} == {"pass"}
+    root = ET.fromstring(junit.read_text(encoding="utf-8"))
+    assert root.get("failures") == "0"
+    assert "fault matrix" in out.stderr
+
+
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("name", sorted(MUTANTS))
+def test_each_connector_mutant_fails_with_its_clause(name):
+    _, clause, kind = MUTANTS[name]
+    report = check_faults(f"marlspec.ros.mutants:{name}", "quick", kinds=[kind])
+    failed = {c.name for c in report.checks if c.status == "fail"}
+    assert clause in failed, [str(g) for g in report.groups]
+    assert f"faults {report.meta['fault_matrix'][0]['label']}" in failed
+    assert report.reproducers[clause].clause == clause
+
+
+@pytest.mark.timeout(300)
+def test_a_failing_schedule_is_saved_and_replays_to_the_same_clause(tmp_path):
+    given, saved = tmp_path / "given.toml", tmp_path / "saved.toml"
+    given.write_text('seed = 4\n[[rule]]\ntopic = "*"\nduplicate = 0.5\n', encoding="utf-8")
+    target = "marlspec.ros.mutants:duplicates_env"
+    out = run_cli(
+        "check", target, "--faults", str(given), "--json", "-", "--save-repro", str(saved),
+        timeout=280, no_color=True,
+    )  # fmt: skip
+    assert out.returncode == 1, out.stderr[-3000:]
+    data = json.loads(out.stdout)
+    assert "ROS-1" in {v["clause"] for v in data["violations"]}
+    assert load_schedule(saved) == load_schedule(given)  # the failing cell's schedule
+    again = run_cli("check", target, "--faults", str(saved), "--json", "-", timeout=200)
+    assert again.returncode == 1, again.stderr[-3000:]
+    assert "ROS-1" in {v["clause"] for v in json.loads(again.stdout)["violations"]}
