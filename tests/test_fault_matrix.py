@@ -19,7 +19,7 @@ from marlspec.conformance.fault_matrix import (
 from marlspec.conformance.junit import to_junit
 from marlspec.conformance.report import Report, group_findings
 from marlspec.ros.injection import FaultPlan
-from marlspec.ros.schedule import load_schedule
+from marlspec.ros.schedule import FaultRule, FaultSchedule, load_schedule
 
 
 @pytest.mark.parametrize("profile", sorted(FAULT_PROFILES))
@@ -95,3 +95,43 @@ def test_matrix_rows_json_and_junit_agree_with_the_verdict():
 
 def test_a_cell_label_names_kind_and_intensity():
     assert FaultCell("stall", 2.5, cells_for("quick", 0)[3].schedule).label == "stall=2.5"
+
+
+def test_the_search_shrinks_a_failing_schedule_to_its_one_guilty_rule():
+    from marlspec.conformance.fault_search import SearchBudget, shrink_schedule
+
+    calls: list[FaultSchedule] = []
+
+    def fails(schedule: FaultSchedule) -> bool:  # the bug: duplicates at 30 % or more
+        calls.append(schedule)
+        return any(r.duplicate >= 0.3 or r.stall is not None for r in schedule.rule)
+
+    budget = SearchBudget(examples=40, shrink_runs=200)
+    minimal = shrink_schedule(fails, seed=2, budget=budget)
+    assert minimal is not None
+    assert minimal.seed == 2
+    assert minimal.rule == (FaultRule(duplicate=0.3),)  # duplicate is the simplest kind
+    assert len(calls) == len(set(calls)) == budget.runs  # one run per distinct schedule
+
+
+def test_the_search_keeps_to_its_budget_and_keeps_the_smallest_failure_seen():
+    from marlspec.conformance.fault_search import SearchBudget, shrink_schedule
+
+    runs: list[int] = []
+
+    def fails(schedule: FaultSchedule) -> bool:
+        runs.append(1)
+        return True
+
+    budget = SearchBudget(examples=3, shrink_runs=2)
+    minimal = shrink_schedule(fails, seed=0, budget=budget)
+    assert minimal is not None
+    assert len(runs) == budget.runs <= 1 + 2
+
+
+def test_a_search_that_finds_nothing_stops_at_its_examples():
+    from marlspec.conformance.fault_search import SearchBudget, shrink_schedule
+
+    budget = SearchBudget(examples=4, shrink_runs=4)
+    assert shrink_schedule(lambda _s: False, seed=0, budget=budget) is None
+    assert budget.runs == 4

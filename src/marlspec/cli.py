@@ -102,8 +102,9 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument(
         "--faults",
         metavar="PROFILE",
-        help="certify a ROS 2 connector env through the fault relay: quick, full, or a "
-        "schedule file (--save-repro writes the failing schedule; replay it with --faults FILE)",
+        help="certify a ROS 2 connector env through the fault relay: quick, full, search "
+        "(Hypothesis draws schedules and shrinks a failing one) or a schedule file "
+        "(--save-repro writes the failing schedule; replay it with --faults FILE)",
     )
     check.set_defaults(handler=_check)
 

@@ -138,7 +138,8 @@ def cells_for(profile: str, seed: int) -> tuple[FaultCell, ...]:
     path = Path(profile)
     if not path.is_file():
         raise ValueError(
-            f"--faults {profile}: not a profile ({', '.join(FAULT_PROFILES)}) nor a schedule file"
+            f"--faults {profile}: not a profile ({', '.join(FAULT_PROFILES)}, search) nor a "
+            "schedule file"
         )
     import tomllib
 

@@ -40,7 +40,7 @@ from .remote import EnvHost
 from .report import CheckResult, CheckStatus, Report, group_findings
 from .targets import factory_name, one_line
 
-__all__ = ["FAULT_CLAUSES", "STEP_TIMEOUT", "check_faults"]
+__all__ = ["FAULT_CLAUSES", "STEP_TIMEOUT", "check_cells", "check_faults"]
 
 FAULT_CLAUSES: tuple[str, ...] = (
     "TO-1",
@@ -290,7 +290,9 @@ def check_faults(
     Args:
         target: an env target whose factory returns a :class:`~marlspec.ros.Ros2ParallelEnv`
             (its sim started), or such a picklable factory.
-        profile: ``"quick"``, ``"full"`` or the path of a schedule file (one cell).
+        profile: ``"quick"``, ``"full"``, the path of a schedule file (one cell), or
+            ``"search"``: Hypothesis draws schedules and shrinks the first failing one
+            (:mod:`.fault_search`).
         seed: the schedules' seed and the run seed.
         step_timeout: the connector's ``step_timeout`` during the check, s.
         kinds: run only the cells of these fault kinds (``None``: all of the profile's).
@@ -304,17 +306,41 @@ def check_faults(
         LoadError: a bad profile, a target that cannot be loaded or built, or one that is not
             a ROS 2 connector env.
     """
-    name = target if isinstance(target, str) else factory_name(target)
+    if profile == "search":
+        from .fault_search import search_faults
+
+        return search_faults(target, seed=seed, step_timeout=step_timeout, progress=progress)
     try:
         cells = cells_for(profile, seed)
     except ValueError as err:
         raise LoadError(str(err)) from None
     if kinds is not None:
         cells = tuple(c for c in cells if c.kind in kinds)
-    note = progress or (lambda _msg: None)
-
     if not cells:
         raise LoadError(f"--faults {profile}: no cell of the kinds {', '.join(kinds or ())}")
+    return check_cells(
+        target, cells, seed=seed, step_timeout=step_timeout, profile=profile, progress=progress
+    )
+
+
+def check_cells(
+    target: str | Callable[[], Any],
+    cells: Sequence[FaultCell],
+    *,
+    seed: int = 0,
+    step_timeout: float = STEP_TIMEOUT,
+    profile: str = "",
+    progress: Callable[[str], None] | None = None,
+) -> Report:
+    """Certify a ROS 2 connector env under ``cells`` (in one env process); see
+    :func:`check_faults`.
+
+    Raises:
+        LoadError: a target that cannot be loaded or built, or one that is not a ROS 2
+            connector env.
+    """
+    name = target if isinstance(target, str) else factory_name(target)
+    note = progress or (lambda _msg: None)
     plan = FaultPlan(tuple(c.schedule for c in cells), seed=seed, step_timeout=step_timeout)
     env = {PLAN_VAR: plan.to_json()}
     if isinstance(target, str):
