@@ -9,8 +9,8 @@ latency through the fault relay against direct, and the time from a fault to its
    the relay's; only one steps at a time.
 3. Time from fault to finding: the ``stall`` cell on ``marlspec.ros.mutants:newest_env`` (a
    connector that returns stale observations when its bound runs out): the cell's wall time,
-   and the time from its faulty episode's reset to the failing step (the stall begins about 1 s
-   into the episode; the finding can come no earlier than ``step_timeout`` later).
+   (the stall begins at message 40, 2 s after the faulty relay starts; the finding can come no
+   earlier than ``step_timeout`` later).
 
 Usage: ``python benchmarks/bench_faults.py [--quick] [--steps N] [--rounds N]``
 (``--quick``: the profile's ``stall`` cell alone for part 1, 60 steps per connector).
@@ -101,8 +101,8 @@ def fault_to_finding() -> None:
         f"  verdict {report.verdict} ({', '.join(clauses) or 'no finding'}), cell wall {wall:.1f} s"
     )
     print(
-        f"  the stall begins ~1 s into the faulty episode; step_timeout {STEP_TIMEOUT:g} s "
-        f"bounds how soon the stale step can come"
+        f"  the stall begins at message 40 (2 s after the faulty relay starts); step_timeout "
+        f"{STEP_TIMEOUT:g} s bounds how soon the stale step can come"
     )
 
 

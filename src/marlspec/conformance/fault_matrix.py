@@ -30,9 +30,10 @@ __all__ = [
     "schedule_toml",
 ]
 
-WINDOW_AT = 20
-"""The message (per topic, counted from the faulty episode's reset) at which a stall, a
-partition or a crash begins: about 1 s into the episode on a 20 Hz graph."""
+WINDOW_AT = 40
+"""The message (per topic, counted from the start of the faulty episode's relay) at which a
+stall, a partition or a crash begins: 2 s after the relay starts on a 20 Hz graph, after the
+reset (which takes some of the first messages) and well before a 60-step episode ends."""
 
 FAULT_KINDS: tuple[str, ...] = (
     "none",

@@ -171,6 +171,7 @@ def search_faults(
     if chosen is None:
         raise RuntimeError("the fault search made no run")  # examples >= 1 always runs one
     meta = dict(chosen.meta)
+    meta["faults"] = {**meta.get("faults", {}), "profile": "search"}
     meta["search"] = {
         "runs": spent.runs,
         "examples": spent.examples,

@@ -118,20 +118,28 @@ class _PreresetEnv(Ros2ParallelEnv):
 
 
 class _LeakyEnv(Ros2ParallelEnv):
-    """Bug: each step timeout starts a thread waiting for the late reply, never stopped."""
+    """Bug: each timeout (of a step or a reset) starts a thread waiting for the late reply,
+    never stopped."""
 
     _late = threading.Event()
+
+    def _leak(self) -> None:
+        threading.Thread(
+            target=self._late.wait, args=(_LEAK_S,), name="marlspec-mutant-late-reply", daemon=True
+        ).start()
 
     def step(self, actions: Mapping[AgentId, Any]) -> Any:
         try:
             return super().step(actions)
         except CommitTimeout:
-            threading.Thread(
-                target=self._late.wait,
-                args=(_LEAK_S,),
-                name="marlspec-mutant-late-reply",
-                daemon=True,
-            ).start()
+            self._leak()
+            raise
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        try:
+            return super().reset(seed, options)
+        except CommitTimeout:
+            self._leak()
             raise
 
 
