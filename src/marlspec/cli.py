@@ -348,6 +348,14 @@ def _check_faults(args: argparse.Namespace, console: Any, *, quiet: bool) -> int
             return ExitCode.USAGE
     if not quiet:
         render_fault_matrix(report, console)
+        for label in dict.fromkeys(r.label for r in failing):
+            repro = next(r for r in failing if r.label == label)
+            clauses = ", ".join(r.clause for r in failing if r.label == label)
+            console.print(f"\nschedule that fails {clauses} ({label}):", markup=False)
+            console.print(schedule_toml(repro.schedule).rstrip(), markup=False)
+        if failing:
+            saved = args.save_repro or "FILE (save it with --save-repro FILE)"
+            console.print(f"replay: marlspec check {args.target} --faults {saved}", markup=False)
     return code
 
 

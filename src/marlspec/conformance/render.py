@@ -76,14 +76,21 @@ def render_report(report: Report, console: Console) -> None:
 _MATRIX_COLUMNS = (
     ("fault", "label"),
     ("steps", "steps"),
-    ("timeouts", "timeouts"),
-    ("hangs", "hangs"),
-    ("refusals", "refusals"),
-    ("incomplete", "incomplete"),
-    ("recovered", "recovered"),
-    ("max step s", "max_step_s"),
-    ("status", "status"),
+    ("t/o", "timeouts"),
+    ("hang", "hangs"),
+    ("ref", "refusals"),
+    ("inc", "incomplete"),
+    ("rec", "recovered"),
+    ("max s", "max_step_s"),
 )
+
+
+def _matrix_cell(key: str, value: object) -> str:
+    if key == "recovered":
+        return "yes" if value else "no"
+    if key == "max_step_s" and isinstance(value, float):
+        return f"{value:.3f}"
+    return str(value)
 
 
 def render_fault_matrix(report: Report, console: Console) -> None:
@@ -91,16 +98,16 @@ def render_fault_matrix(report: Report, console: Console) -> None:
     rows = report.meta.get("fault_matrix")
     if not rows:
         return
-    table = Table(title="fault matrix", title_justify="left")
+    table = Table(
+        title="fault matrix (t/o: timeouts, ref: refusals, inc: incomplete, rec: recovered)",
+        title_justify="left",
+    )
     for title, _ in _MATRIX_COLUMNS:
-        table.add_column(title)
-    table.add_column("violations", overflow="fold")
+        table.add_column(title, no_wrap=True)
+    table.add_column("violations", overflow="fold", min_width=10)
     for row in rows:
-        cells = [
-            ("yes" if row[key] else "no") if key == "recovered" else str(row[key])
-            for _, key in _MATRIX_COLUMNS
-        ]
-        violations = ", ".join(f"{c} x{n}" for c, n in row["violations"].items()) or "-"
+        cells = [_matrix_cell(key, row[key]) for _, key in _MATRIX_COLUMNS]
+        violations = ", ".join(f"{c} x{n}" for c, n in row["violations"].items()) or "none"
         table.add_row(*(escape(c) for c in cells), escape(violations))
     console.print(table)
 
