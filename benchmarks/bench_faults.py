@@ -9,7 +9,7 @@ latency through the fault relay against direct, and the time from a fault to its
    the relay's; only one steps at a time.
 3. Time from fault to finding: the ``stall`` cell on ``marlspec.ros.mutants:newest_env`` (a
    connector that returns stale observations when its bound runs out): the cell's wall time,
-   (the stall begins at message 40, 2 s after the faulty relay starts; the finding can come no
+   (the stall begins at message 60, 3 s after the faulty relay starts; the finding can come no
    earlier than ``step_timeout`` later).
 
 Usage: ``python benchmarks/bench_faults.py [--quick] [--steps N] [--rounds N]``
@@ -101,7 +101,7 @@ def fault_to_finding() -> None:
         f"  verdict {report.verdict} ({', '.join(clauses) or 'no finding'}), cell wall {wall:.1f} s"
     )
     print(
-        f"  the stall begins at message 40 (2 s after the faulty relay starts); step_timeout "
+        f"  the stall begins at message 60 (3 s after the faulty relay starts); step_timeout "
         f"{STEP_TIMEOUT:g} s bounds how soon the stale step can come"
     )
 

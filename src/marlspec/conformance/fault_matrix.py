@@ -30,9 +30,9 @@ __all__ = [
     "schedule_toml",
 ]
 
-WINDOW_AT = 40
+WINDOW_AT = 60
 """The message (per topic, counted from the start of the faulty episode's relay) at which a
-stall, a partition or a crash begins: 2 s after the relay starts on a 20 Hz graph, after the
+stall, a partition or a crash begins: 3 s after the relay starts on a 20 Hz graph, after the
 reset (which takes some of the first messages) and well before a 60-step episode ends."""
 
 FAULT_KINDS: tuple[str, ...] = (
