@@ -223,6 +223,8 @@ def _run(
     finally:
         trainer.close()
     found: list[list[Finding]] = [[] for _ in cells]
+    if not watch.not_ros:
+        found[-1] += _after_close(host, seed + 2 * len(cells))
 
     def cell_of(episode: int | None) -> int:
         return min(max(0, (episode or 0) // 2), len(cells) - 1)
@@ -248,6 +250,30 @@ def _run(
         for k, cell_found in enumerate(found)
     ]
     return results, named, watch.not_ros
+
+
+def _after_close(host: _FaultHost, seed: int) -> list[Finding]:
+    """ROS-6 after the last env's ``close()``: build one more instance in the env's process
+    (the previous one is closed first) and read the leftovers its first reset reports."""
+    try:
+        adapter = host.make()
+        try:
+            outcome = adapter.reset(seed, None)
+        finally:
+            adapter.close()
+    except (StepTimeout, EnvCrashed, RemoteError, ContractViolation, LoadError):
+        return []  # building or resetting failed: the cells' runs report what breaks
+    probe = outcome.extras.get(FaultProbe)
+    if probe is None or not probe.leftovers:
+        return []
+    return [
+        Finding(
+            "ROS-6",
+            f"after close(), still running in the env's process: {', '.join(probe.leftovers)}; "
+            "close() must stop what the connector started (join its threads, destroy its "
+            "nodes, stop its processes)",
+        )
+    ]
 
 
 def _recovery(after: _Episode | None, found: Sequence[Finding]) -> list[Finding]:

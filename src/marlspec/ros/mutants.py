@@ -10,6 +10,7 @@ most of the time; under the fault named below it breaks its clause::
     marlspec check marlspec.ros.mutants:duplicates_env --faults quick   # ROS-1 (duplicate)
     marlspec check marlspec.ros.mutants:leaky_env --faults quick        # ROS-6 (stall)
     marlspec check marlspec.ros.mutants:prereset_env --faults quick     # ROS-1 (delay)
+    marlspec check marlspec.ros.mutants:closeleak_env --faults quick    # ROS-6 (after close)
 
 :data:`MUTANTS` maps each factory's name to the clause and the fault kind that catch it.
 """
@@ -30,6 +31,7 @@ from .task import Sample
 
 __all__ = [
     "MUTANTS",
+    "closeleak_env",
     "duplicates_env",
     "leaky_env",
     "newest_env",
@@ -143,6 +145,19 @@ class _LeakyEnv(Ros2ParallelEnv):
             raise
 
 
+class _CloseLeakEnv(Ros2ParallelEnv):
+    """Bug: the thread that watches for late replies is started with the env and never
+    stopped by ``close()``."""
+
+    _late = threading.Event()
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        threading.Thread(
+            target=self._late.wait, args=(_LEAK_S,), name="marlspec-mutant-watcher", daemon=True
+        ).start()
+
+
 def _demo(env_class: type[Ros2ParallelEnv]) -> Ros2ParallelEnv:
     return embedded_env(DEMO_SIM, max_steps=DEMO_MAX_STEPS, env_class=env_class)
 
@@ -167,6 +182,11 @@ def leaky_env() -> Ros2ParallelEnv:
     return _demo(_LeakyEnv)
 
 
+def closeleak_env() -> Ros2ParallelEnv:
+    """Leaves a thread running after ``close()``."""
+    return _demo(_CloseLeakEnv)
+
+
 def prereset_env() -> Ros2ParallelEnv:
     """Treats a late pre-reset message as the reset observation."""
     return _demo(_PreresetEnv)
@@ -178,6 +198,7 @@ MUTANTS: Mapping[str, tuple[Callable[[], Ros2ParallelEnv], str, str]] = {
     "duplicates_env": (duplicates_env, "ROS-1", "duplicate"),
     "leaky_env": (leaky_env, "ROS-6", "stall"),
     "prereset_env": (prereset_env, "ROS-1", "delay"),
+    "closeleak_env": (closeleak_env, "ROS-6", "duplicate"),
 }
 """Each mutant's factory, the clause it breaks and the fault kind of ``--faults quick`` that
 shows it."""
