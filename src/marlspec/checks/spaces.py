@@ -17,7 +17,7 @@ from marlspec.trainer.hooks import Callback
 
 from .findings import Finding, FindingLog
 
-__all__ = ["SpaceValidator", "describe_mismatch", "stability_findings"]
+__all__ = ["SpaceValidator", "describe_mismatch", "space_answers", "stability_findings"]
 
 
 class _SpaceSource(Protocol):
@@ -25,25 +25,32 @@ class _SpaceSource(Protocol):
     def action_space(self, agent: str) -> Any: ...
 
 
+def space_answers(env: _SpaceSource, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
+    """Each agent's ``(observation_space, action_space)`` as ``env`` answers now, asked agent
+    by agent, observation first (the SP-2 queries of one step)."""
+    return [(env.observation_space(agent), env.action_space(agent)) for agent in agents]
+
+
 def stability_findings(
-    spec: EnvSpec, env: _SpaceSource, agents: tuple[str, ...], current: EnvSpec | None = None
+    spec: EnvSpec,
+    env: _SpaceSource,
+    agents: tuple[str, ...],
+    current: EnvSpec | None = None,
+    answers: list[tuple[Any, Any]] | None = None,
 ) -> list[Finding]:
     """SP-2 when an agent's space now differs from the one in ``spec``; SP-5 (a SHOULD) when it
     is an equal but new object compared with ``current`` (the spec of the env instance asked,
-    which differs from ``spec`` after the env was rebuilt; default ``spec``)."""
+    which differs from ``spec`` after the env was rebuilt; default ``spec``). ``answers``: what
+    :func:`space_answers` got from ``env`` this step (asked here when not given)."""
     found = []
     same = current or spec
-    for agent in agents:
-        for kind, ask, first, mine in (
-            (
-                "observation",
-                env.observation_space,
-                spec.observation_spaces,
-                same.observation_spaces,
-            ),
-            ("action", env.action_space, spec.action_spaces, same.action_spaces),
+    if answers is None:
+        answers = space_answers(env, agents)
+    for agent, answer in zip(agents, answers, strict=True):
+        for kind, now, first, mine in (
+            ("observation", answer[0], spec.observation_spaces, same.observation_spaces),
+            ("action", answer[1], spec.action_spaces, same.action_spaces),
         ):
-            now = ask(agent)
             if now is mine.get(agent):
                 continue
             was = first.get(agent)
@@ -145,13 +152,18 @@ class SpaceValidator(Callback):
         self.env = env
         self._state_shape: tuple[tuple[int, ...], Any] | None = None
 
-    def _stable(self, agents: tuple[str, ...]) -> list[Finding]:
+    def current(self) -> EnvSpec | None:
+        """The spec of the env instance asked now (after a rebuild, not ``spec``), if known."""
         current = getattr(self.env, "spec", None)
-        return stability_findings(
-            self.spec, self.env, agents, current if isinstance(current, EnvSpec) else None
-        )
+        return current if isinstance(current, EnvSpec) else None
 
-    def _observations(self, observations: Mapping[str, Any]) -> list[Finding]:
+    def _stable(
+        self, agents: tuple[str, ...], answers: list[tuple[Any, Any]] | None = None
+    ) -> list[Finding]:
+        return stability_findings(self.spec, self.env, agents, self.current(), answers)
+
+    def observation_findings(self, observations: Mapping[str, Any]) -> list[Finding]:
+        """SP-1 for every observation of ``observations`` that has a space."""
         found = []
         for agent, obs in observations.items():
             space = self.spec.observation_spaces.get(agent)
@@ -165,7 +177,8 @@ class SpaceValidator(Callback):
                 )
         return found
 
-    def _state(self, state: np.ndarray | None) -> list[Finding]:
+    def state_findings(self, state: np.ndarray | None) -> list[Finding]:
+        """SP-3 for one state (the first state's shape and dtype are the reference)."""
         if state is None:
             return []
         key = (tuple(state.shape), state.dtype)
@@ -185,13 +198,17 @@ class SpaceValidator(Callback):
         return []
 
     def on_reset(self, data: ResetData) -> None:
-        found = self._stable(data.agents) + self._observations(data.observations)
-        found += self._state(data.state)
+        found = self._stable(data.agents) + self.observation_findings(data.observations)
+        found += self.state_findings(data.state)
         if found:
             self.log.report(replace(f, episode=data.episode) for f in found)
 
     def after_step(self, data: StepData) -> None:
-        found = self._stable(data.agents)
+        self.check_step(data)
+
+    def check_step(self, data: StepData, answers: list[tuple[Any, Any]] | None = None) -> None:
+        """What ``after_step`` checks, with the step's SP-2 ``answers`` when already asked."""
+        found = self._stable(data.agents, answers)
         for agent, action in data.actions.items():
             space = self.spec.action_spaces.get(agent)
             if space is not None and not _contains(space, action):
@@ -202,7 +219,7 @@ class SpaceValidator(Callback):
                         agent=agent,
                     )
                 )
-        found += self._observations(data.next_observations)
-        found += self._state(data.next_state)
+        found += self.observation_findings(data.next_observations)
+        found += self.state_findings(data.next_state)
         if found:
             self.log.report(replace(f, episode=data.episode, step=data.step) for f in found)

@@ -18,9 +18,9 @@ from marlspec.contracts.records import (
 from marlspec.trainer.hooks import Callback
 
 from .findings import FindingLog
+from .fused import StepChecks
 from .order import EventOrderChecker
-from .spaces import SpaceValidator, _SpaceSource
-from .transitions import TransitionValidator
+from .spaces import _SpaceSource
 
 __all__ = ["EventOrderValidator", "default_validators"]
 
@@ -75,6 +75,7 @@ def default_validators(
 
     The event-order validator listens to what is emitted; the transition and space validators
     are guards: they check ``ResetData`` and ``StepData`` before emission, so in strict mode a
-    bad record is never delivered (see :class:`~marlspec.trainer.Dispatcher`).
+    bad record is never delivered (see :class:`~marlspec.trainer.Dispatcher`). They run fused,
+    as one :class:`~marlspec.checks.fused.StepChecks` (same findings, one pass per step).
     """
-    return [EventOrderValidator(log)], [TransitionValidator(log), SpaceValidator(log, spec, env)]
+    return [EventOrderValidator(log)], [StepChecks(log, spec, env)]
