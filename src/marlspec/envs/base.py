@@ -276,37 +276,29 @@ class IntegrityProbe:
     def send(self, actions: Mapping[Any, Any]) -> dict[Any, Any]:
         """The dict to hand the env; remember a frozen copy of it."""
         sent = dict(actions)
-        self._sent = (sent, ReadOnlyDict({k: freeze(v) for k, v in sent.items()}))
+        if set(map(type, sent.values())) <= _SCALAR_ACTIONS:  # immutable: freeze keeps them
+            self._sent = (sent, ReadOnlyDict(sent))
+        else:
+            self._sent = (sent, ReadOnlyDict({k: freeze(v) for k, v in sent.items()}))
         return sent
 
     def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
         """Check the previous outcome against its copies, then remember this one."""
         found: list[Finding] = []
+        last, self._last_obs = (
+            self._last_obs,
+            list(
+                zip(frozen, map(raw_observations.__getitem__, frozen), frozen.values(), strict=True)
+            ),
+        )
         if self._sent is not None:
             sent, copy = self._sent
-            if sent.keys() != copy.keys():
-                found.append(
-                    Finding(
-                        "TC-6",
-                        f"the env changed the keys of the joint action it was given: sent "
-                        f"{sorted(map(str, copy))}, found {sorted(map(str, sent))} after step(); "
-                        "copy the dict before editing it",
-                    )
-                )
-            else:
-                for agent in copy:
-                    if not values_equal(sent[agent], copy[agent]):
-                        found.append(
-                            Finding(
-                                "TC-6",
-                                f"the env mutated the action of {agent!r} in place during "
-                                f"step(): was {copy[agent]!r}, now {sent[agent]!r}",
-                                agent=str(agent),
-                            )
-                        )
             self._sent = None
-        for agent, raw, copy in self._last_obs:
-            if not values_equal(raw, copy):
+            # scalars only, equal by ==: what values_equal says too (it is == for them)
+            if not (set(map(type, sent.values())) <= _SCALAR_ACTIONS and sent == copy):
+                found += _action_findings(sent, copy)
+        for agent, raw, copy in last:
+            if not (_same_array(raw, copy) or values_equal(raw, copy)):
                 found.append(
                     Finding(
                         "TC-7",
@@ -315,5 +307,48 @@ class IntegrityProbe:
                         agent=str(agent),
                     )
                 )
-        self._last_obs = [(a, raw_observations[a], frozen[a]) for a in frozen]
-        self._log.report(found)
+        if found:
+            self._log.report(found)
+
+
+_SCALAR_ACTIONS = frozenset({int, float, bool, np.int64, np.int32, np.float64, np.float32})
+"""Action types that are immutable and whose ``==`` is :func:`values_equal` (TC-6 fast path)."""
+
+
+def _same_array(raw: Any, copy: Any) -> bool:
+    """Whether ``raw`` is a plain array with the bytes, dtype and shape of its copy (the case of
+    nearly every observation; anything else is left to ``values_equal``)."""
+    return bool(
+        type(raw) is np.ndarray
+        and type(copy) is np.ndarray
+        and raw.dtype == copy.dtype
+        and raw.shape == copy.shape
+        and raw.dtype.kind != "O"
+        and raw.tobytes() == copy.tobytes()
+    )
+
+
+def _action_findings(sent: Mapping[Any, Any], copy: Mapping[Any, Any]) -> list[Finding]:
+    """TC-6: how the env changed the joint action it was handed."""
+    found: list[Finding] = []
+    if sent.keys() != copy.keys():
+        found.append(
+            Finding(
+                "TC-6",
+                f"the env changed the keys of the joint action it was given: sent "
+                f"{sorted(map(str, copy))}, found {sorted(map(str, sent))} after step(); "
+                "copy the dict before editing it",
+            )
+        )
+    else:
+        for agent in copy:
+            if not values_equal(sent[agent], copy[agent]):
+                found.append(
+                    Finding(
+                        "TC-6",
+                        f"the env mutated the action of {agent!r} in place during "
+                        f"step(): was {copy[agent]!r}, now {sent[agent]!r}",
+                        agent=str(agent),
+                    )
+                )
+    return found

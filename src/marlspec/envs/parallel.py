@@ -226,7 +226,14 @@ class ParallelAdapter(AdapterBase):
             check_flags(terms, "terminations")
             check_flags(truncs, "truncations")
             check_infos(infos)
-            if self._left:  # before _live() adds those leaving at this step
+            left = self._left  # before _live() adds those leaving at this step
+            if left and not (
+                left.isdisjoint(obs)
+                and left.isdisjoint(rewards)
+                and left.isdisjoint(terms)
+                and left.isdisjoint(truncs)
+                and left.isdisjoint(infos)
+            ):
                 self._report_departed(
                     observations=obs, rewards=rewards, terminations=terms,
                     truncations=truncs, infos=infos,

@@ -8,7 +8,7 @@ action for ``StepData`` is made only when a record is built (:func:`freeze_actio
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -41,7 +41,7 @@ class ActionPath:
         agent_spec: the spec agents are handed (copies of the spaces).
     """
 
-    __slots__ = ("_agent_spec", "_groups", "_owner", "_parts")
+    __slots__ = ("_agent_spec", "_groups", "_one", "_owner", "_parts")
 
     def __init__(
         self,
@@ -52,6 +52,7 @@ class ActionPath:
         self._groups = groups
         self._owner = owner
         self._agent_spec = agent_spec
+        self._one = groups[0][0] if len(groups) == 1 else None  # one object acts for every id
         self._parts: dict[
             tuple[AgentId, ...], tuple[ReadOnlyDict[AgentId, Any], frozenset[AgentId]]
         ] = {}
@@ -75,49 +76,49 @@ class ActionPath:
             Failure: phase ``get_action``, source ``agent``: an agent raised, or its answer was
                 not a mapping covering exactly its ids (TC-1).
         """
+        one = self._one
+        if one is None:
+            return self._ask_each(index, step, active, observations, infos)
+        spaces, wanted = self._parts.get(active) or self._request_parts(active)
+        try:
+            answer = one.get_action(_request(index, step, active, observations, infos, spaces))
+        except BaseException as err:
+            raise Failure(Phase.GET_ACTION, Source.AGENT, err) from err
+        if type(answer) is not dict or answer.keys() != wanted:
+            _check_answer(one, active, answer)
+        return dict(answer)
+
+    def _ask_each(
+        self,
+        index: int,
+        step: int,
+        active: tuple[AgentId, ...],
+        observations: Mapping[AgentId, Any],
+        infos: Mapping[AgentId, Any],
+    ) -> dict[AgentId, Any]:
+        """``ask`` with several agent objects: each is asked for its active ids."""
+        owned: dict[int, tuple[Any, list[AgentId]]] = {}
+        for agent_id in active:
+            owner = self._owner[agent_id]
+            owned.setdefault(id(owner), (owner, []))[1].append(agent_id)
         sent: dict[AgentId, Any] = {}
-        if len(self._groups) == 1:
-            plan: Iterable[tuple[Any, tuple[AgentId, ...]]] = ((self._groups[0][0], active),)
-        else:
-            owned: dict[int, tuple[Any, list[AgentId]]] = {}
-            for agent_id in active:
-                owner = self._owner[agent_id]
-                owned.setdefault(id(owner), (owner, []))[1].append(agent_id)
-            plan = [(owner, tuple(ids)) for owner, ids in owned.values()]
-        for owner, ids in plan:
+        for owner, id_list in owned.values():
+            ids = tuple(id_list)
             spaces, wanted = self._request_parts(ids)
             request = _request(
                 index,
                 step,
                 ids,
-                observations if ids is active else restrict(observations, ids),
-                infos if ids is active else restrict(infos, ids),
+                observations if ids == active else restrict(observations, ids),
+                infos if ids == active else restrict(infos, ids),
                 spaces,
             )
             try:
                 answer = owner.get_action(request)
             except BaseException as err:
                 raise Failure(Phase.GET_ACTION, Source.AGENT, err) from err
-            if type(answer) is dict and answer.keys() == wanted:
-                sent.update(answer)
-                continue
-            if not isinstance(answer, Mapping):
-                raise Failure(
-                    Phase.GET_ACTION,
-                    Source.AGENT,
-                    ContractViolation(
-                        [
-                            Finding(
-                                "TC-1",
-                                f"get_action of {type(owner).__name__} must return a mapping "
-                                f"from agent id to action, got {type(answer).__name__}",
-                            )
-                        ]
-                    ),
-                )
-            wrong = joint_action_findings(ids, answer)
-            if wrong:
-                raise Failure(Phase.GET_ACTION, Source.AGENT, ContractViolation(wrong))
+            if type(answer) is not dict or answer.keys() != wanted:
+                _check_answer(owner, ids, answer)
             sent.update(answer)
         return sent
 
@@ -131,6 +132,32 @@ class ActionPath:
             parts = (ReadOnlyDict({a: spaces[a] for a in ids}), frozenset(ids))
             self._parts[ids] = parts
         return parts
+
+
+def _check_answer(owner: Any, ids: tuple[AgentId, ...], answer: Any) -> None:
+    """TC-1 for an answer that is not a dict with exactly ``ids`` as keys.
+
+    Raises:
+        Failure: phase ``get_action``, source ``agent``, when it is not a mapping covering
+            exactly ``ids``.
+    """
+    if not isinstance(answer, Mapping):
+        raise Failure(
+            Phase.GET_ACTION,
+            Source.AGENT,
+            ContractViolation(
+                [
+                    Finding(
+                        "TC-1",
+                        f"get_action of {type(owner).__name__} must return a mapping "
+                        f"from agent id to action, got {type(answer).__name__}",
+                    )
+                ]
+            ),
+        )
+    wrong = joint_action_findings(ids, answer)
+    if wrong:
+        raise Failure(Phase.GET_ACTION, Source.AGENT, ContractViolation(wrong))
 
 
 def freeze_actions(sent: dict[AgentId, Any]) -> ReadOnlyDict[AgentId, Any]:

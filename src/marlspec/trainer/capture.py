@@ -31,7 +31,8 @@ class Capture:
 
     Attributes:
         needs: the optional parts captured.
-        keeps: whether observations, infos and state are captured (for the step loop).
+        keeps: whether observations, infos, state and extras are captured (for the step loop,
+            which builds its ``StepData`` with :attr:`step_data_builder`).
     """
 
     __slots__ = ("_extras", "_infos", "_obs", "_state", "keeps", "needs")
@@ -47,7 +48,7 @@ class Capture:
         self._infos = Needs.INFOS in needs
         self._state = Needs.STATE in needs
         self._extras = Needs.EXTRAS in needs
-        self.keeps = (self._obs, self._infos, self._state)
+        self.keeps = (self._obs, self._infos, self._state, self._extras)
 
     def observations(self, outcome: ResetOutcome | StepOutcome) -> Any:
         """The outcome's observations as records carry them."""
@@ -100,6 +101,10 @@ class Capture:
             outcome.state if self._state else NOT_CAPTURED,
             outcome.extras if self._extras else NOT_CAPTURED,
         )
+
+    step_data_builder = staticmethod(_step_data)
+    """The positional ``StepData`` builder, every field given (the parts not captured masked by
+    the caller, as :meth:`step_data` does)."""
 
     @staticmethod
     def step_start(

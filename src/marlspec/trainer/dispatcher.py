@@ -13,6 +13,7 @@ Two kinds of subscriber:
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -97,11 +98,7 @@ class Dispatcher:
         Raises:
             ListenerFailed: wrapping the guard's exception; the record must not be emitted.
         """
-        for source, guard, hook in self._guards[record.event]:
-            try:
-                hook(record)
-            except BaseException as err:
-                raise ListenerFailed(source, guard, err) from err
+        _check(self._guards[record.event], record)
 
     def dispatch(self, record: EventRecord) -> None:
         """Deliver ``record`` to every listener of ``record.event``, even after one raised.
@@ -109,15 +106,51 @@ class Dispatcher:
         Raises:
             ListenerFailed: after delivery, wrapping the first exception a listener raised.
         """
-        first: tuple[Source, object, BaseException] | None = None
-        others: list[tuple[Source, BaseException]] = []
-        for source, listener, hook in self._table[record.event]:
-            try:
-                hook(record)
-            except BaseException as err:
-                if first is None:
-                    first = (source, listener, err)
-                else:
-                    others.append((source, err))
-        if first is not None:
-            raise ListenerFailed(*first, others) from first[2]
+        _deliver(self._table[record.event], record)
+
+    def delivery(self, event: Event) -> Callable[[Any], None]:
+        """``dispatch`` for the records of ``event``, resolved once (for the step loop): a
+        single listener is called directly."""
+        row = self._table[event]
+        return _one(row[0]) if len(row) == 1 else functools.partial(_deliver, row)
+
+    def checking(self, event: Event) -> Callable[[Any], None]:
+        """``check`` for the records of ``event``, resolved once (for the step loop)."""
+        row = self._guards[event]
+        return _one(row[0]) if len(row) == 1 else functools.partial(_check, row)
+
+
+def _one(entry: tuple[Source, object, Callable[[Any], object]]) -> Callable[[Any], None]:
+    """Delivery to one subscriber: what ``_deliver`` and ``_check`` do for a row of one."""
+    source, listener, hook = entry
+
+    def deliver(record: Any) -> None:
+        try:
+            hook(record)
+        except BaseException as err:
+            raise ListenerFailed(source, listener, err) from err
+
+    return deliver
+
+
+def _check(row: _Row, record: Any) -> None:
+    for source, guard, hook in row:
+        try:
+            hook(record)
+        except BaseException as err:
+            raise ListenerFailed(source, guard, err) from err
+
+
+def _deliver(row: _Row, record: Any) -> None:
+    first: tuple[Source, object, BaseException] | None = None
+    others: list[tuple[Source, BaseException]] = []
+    for source, listener, hook in row:
+        try:
+            hook(record)
+        except BaseException as err:
+            if first is None:
+                first = (source, listener, err)
+            else:
+                others.append((source, err))
+    if first is not None:
+        raise ListenerFailed(*first, others) from first[2]

@@ -227,15 +227,20 @@ class Trainer:
         try:
             self._dispatcher.dispatch(record)
         except ListenerFailed as err:
-            self._unreported.extend(error for _, error in err.others)
-            raise Failure(phase, err.source, err.error) from err.error
+            raise self._delivery_failure(err, phase) from err.error
+
+    def _delivery_failure(self, err: ListenerFailed, phase: Phase) -> Failure:
+        """The failure to report for a delivery in which listeners raised (the first one; the
+        others are kept as unreported)."""
+        self._unreported.extend(error for _, error in err.others)
+        return Failure(phase, err.source, err.error)
 
     def _check(self, record: EventRecord) -> None:
         """Run the guards (strict validators) on ``record`` before it is emitted."""
         try:
             self._dispatcher.check(record)
         except ListenerFailed as err:
-            raise Failure(Phase.VALIDATION, Source.VALIDATOR, err.error) from err.error
+            raise _rejected(err) from err.error
 
     def _report(
         self,
@@ -464,6 +469,18 @@ class Trainer:
             return self._adapter.step
         return functools.partial(self._guard.call, "step", self._adapter.step)
 
+    def _delivery(self) -> tuple[bool, bool, bool, Callable[[Any], None], Callable[[Any], None]]:
+        """For the step loop: whether anyone listens to ``before_step``, to ``after_step`` (else
+        no StepData is built), whether guards check it, and the resolved delivery and check."""
+        dispatcher = self._dispatcher
+        return (
+            dispatcher.listens(Event.BEFORE_STEP),
+            dispatcher.listens(Event.AFTER_STEP),
+            dispatcher.guards(Event.AFTER_STEP),
+            dispatcher.delivery(Event.AFTER_STEP),
+            dispatcher.checking(Event.AFTER_STEP),
+        )
+
     def _failed_step(
         self, failure: Failure, index: int, step: int, ep: _Episode, run: _Run
     ) -> EndReason:
@@ -482,20 +499,13 @@ class Trainer:
     ) -> EndReason:
         # what is carried from one step to the next is what records carry (NOT_CAPTURED when
         # nobody reads it); the next step's observations are this step's next_observations
-        active = reset.active
-        observations: Mapping[AgentId, Any] = reset.observations
-        infos: Mapping[AgentId, Any] = reset.infos
-        state = reset.state
-        capture = self._capture
-        keep_obs, keep_infos, keep_state = capture.keeps
-        findings = self.findings
-        control = self.control
-        max_steps = self._max_steps
-        ask = self._acting.ask
-        step_env = self._step_call()
-        starts = self._dispatcher.listens(Event.BEFORE_STEP)
-        records = self._dispatcher.listens(Event.AFTER_STEP)  # else no StepData at all
-        guarded = self._dispatcher.guards(Event.AFTER_STEP)
+        active, state = reset.active, reset.state
+        observations, infos = reset.observations, reset.infos
+        capture, findings, control = self._capture, self.findings, self.control
+        max_steps, returns, possible = self._max_steps, ep.returns, self._possible
+        keep_obs, keep_infos, keep_state, keep_extras = capture.keeps
+        build, ask, step_env = capture.step_data_builder, self._acting.ask, self._step_call()
+        starts, records, guarded, deliver, check = self._delivery()
         step = 0
         while active:
             if control.stop_requested:  # asked for in on_episode_start or on_reset
@@ -504,60 +514,75 @@ class Trainer:
                 return EndReason.STEP_LIMIT
             findings.episode, findings.step = index, step
             # adapters guarantee every active agent an observation and an info (API-3), so
-            # equal sizes mean equal key sets: restrict reuses the frozen mapping when it can
-            obs_now = restrict(observations, active)
-            infos_now = restrict(infos, active)
+            # equal sizes mean equal key sets: the frozen mapping itself is reused (restrict)
+            if observations is not NOT_CAPTURED and len(observations) != len(active):
+                observations = restrict(observations, active)
+            if infos is not NOT_CAPTURED and len(infos) != len(active):
+                infos = restrict(infos, active)
             try:
                 if starts:
                     self._emit(
-                        capture.step_start(index, step, active, obs_now, infos_now),
+                        capture.step_start(index, step, active, observations, infos),
                         Phase.BEFORE_STEP,
                     )
-                sent = ask(index, step, active, obs_now, infos_now)
+                sent = ask(index, step, active, observations, infos)
                 actions = freeze_actions(sent) if records else None  # before the env sees sent
                 try:
                     outcome = step_env(sent)
                 except BaseException as err:
                     raise Failure(Phase.ENV_STEP, Source.ENV, err) from err
-                missing = outcome_findings(
-                    active,
-                    outcome.rewards,
-                    outcome.terminations,
-                    outcome.truncations,
-                    outcome.infos,
-                    outcome.observations,
-                )
+                (next_obs, rewards, terms, truncs, next_infos, agents, next_active, next_state,
+                 extras) = outcome  # fmt: skip
+                missing = outcome_findings(active, rewards, terms, truncs, next_infos, next_obs)
                 if missing:
                     raise Failure(Phase.ENV_STEP, Source.ENV, ContractViolation(missing))
+                # the parts nobody declared are NOT_CAPTURED, in the record and carried on
+                next_obs = next_obs if keep_obs else NOT_CAPTURED
+                next_infos = next_infos if keep_infos else NOT_CAPTURED
+                next_state = next_state if keep_state else NOT_CAPTURED
                 if actions is not None:
-                    data = capture.step_data(index, step, active, obs_now, actions, state, outcome)
+                    data = build(
+                        index, step, active, observations, actions, rewards, terms, truncs,
+                        next_infos, next_obs, agents, state, next_state,
+                        extras if keep_extras else NOT_CAPTURED,
+                    )  # fmt: skip
                     if guarded:
-                        self._check(data)
+                        try:
+                            check(data)
+                        except ListenerFailed as err:
+                            raise _rejected(err) from err.error
             except Failure as failure:
                 return self._failed_step(failure, index, step, ep, run)
-            _add_returns(ep.returns, outcome.rewards, self._possible)
+            _add_returns(returns, rewards, possible)
             if actions is not None:
                 try:
-                    self._emit(data, Phase.AFTER_STEP)
-                except Failure as failure:  # every listener has the step: it is complete
-                    ep.failure, ep.failure_step, ep.steps = failure, step, step + 1
+                    deliver(data)
+                except ListenerFailed as err:  # every listener has the step: it is complete
+                    ep.failure = self._delivery_failure(err, Phase.AFTER_STEP)
+                    ep.failure_step, ep.steps = step, step + 1
                     return EndReason.FAILED
             step += 1
             ep.steps = step
-            active = outcome.active
-            observations = outcome.observations if keep_obs else NOT_CAPTURED
-            infos = outcome.infos if keep_infos else NOT_CAPTURED
-            state = outcome.state if keep_state else NOT_CAPTURED
+            active, observations, infos, state = next_active, next_obs, next_infos, next_state
         return EndReason.DONE
+
+
+def _rejected(err: ListenerFailed) -> Failure:
+    """The failure of a record a guard rejected (a strict validator's finding)."""
+    return Failure(Phase.VALIDATION, Source.VALIDATOR, err.error)
 
 
 def _add_returns(
     returns: dict[AgentId, float], rewards: Mapping[AgentId, Any], possible: frozenset[AgentId]
 ) -> None:
     """Add a step's real-number rewards of possible agents to the episode's returns."""
+    get = returns.get
     for agent, reward in rewards.items():
-        if agent in possible and (type(reward) is float or isinstance(reward, numbers.Real)):
-            returns[agent] = returns.get(agent, 0.0) + float(reward)
+        if type(reward) is float:
+            if agent in possible:
+                returns[agent] = get(agent, 0.0) + reward
+        elif agent in possible and isinstance(reward, numbers.Real):
+            returns[agent] = get(agent, 0.0) + float(reward)
 
 
 def _close_quietly(adapter: EnvAdapter) -> None:
