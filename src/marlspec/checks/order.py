@@ -236,6 +236,8 @@ class EventOrderChecker:
     def _check_indices(
         self, ev: Event, scope: Scope, episode: int | None, step: int | None
     ) -> list[Finding]:
+        if scope is Scope.STEP and episode == self._episode:  # every step, in a valid stream
+            return self._check_step(ev, episode, step)
         out: list[Finding] = []
         if scope is Scope.RUN:
             if episode is not None or step is not None:

@@ -27,7 +27,13 @@ class _SpaceSource(Protocol):
 
 def space_answers(env: _SpaceSource, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
     """Each agent's ``(observation_space, action_space)`` as ``env`` answers now, asked agent
-    by agent, observation first (the SP-2 queries of one step)."""
+    by agent, observation first (the SP-2 queries of one step). A source that forwards to
+    another (the trainer's view of the env it holds now) may answer them all at once, with a
+    ``space_answers(agents)`` method that asks the same in the same order."""
+    own = getattr(env, "space_answers", None)
+    if own is not None:
+        answers: list[tuple[Any, Any]] = own(agents)
+        return answers
     return [(env.observation_space(agent), env.action_space(agent)) for agent in agents]
 
 

@@ -20,7 +20,8 @@ from marlspec.trainer.hooks import Callback
 from .findings import FindingLog
 from .fused import StepChecks
 from .order import EventOrderChecker
-from .spaces import _SpaceSource
+from .spaces import SpaceValidator, _SpaceSource
+from .transitions import TransitionValidator
 
 __all__ = ["EventOrderValidator", "default_validators"]
 
@@ -69,13 +70,19 @@ class EventOrderValidator(Callback):
 
 
 def default_validators(
-    log: FindingLog, spec: EnvSpec, env: _SpaceSource
+    log: FindingLog, spec: EnvSpec, env: _SpaceSource, *, fused: bool = True
 ) -> tuple[list[Callback], list[Callback]]:
     """Every runtime validator, as ``(listeners, guards)``.
 
     The event-order validator listens to what is emitted; the transition and space validators
     are guards: they check ``ResetData`` and ``StepData`` before emission, so in strict mode a
     bad record is never delivered (see :class:`~marlspec.trainer.Dispatcher`). They run fused,
-    as one :class:`~marlspec.checks.fused.StepChecks` (same findings, one pass per step).
+    as one :class:`~marlspec.checks.fused.StepChecks` (same findings, one pass per step);
+    ``fused=False`` gives the two validators themselves (what the tests compare it with).
     """
-    return [EventOrderValidator(log)], [StepChecks(log, spec, env)]
+    guards: list[Callback] = (
+        [StepChecks(log, spec, env)]
+        if fused
+        else [TransitionValidator(log), SpaceValidator(log, spec, env)]
+    )
+    return [EventOrderValidator(log)], guards

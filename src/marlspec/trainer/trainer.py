@@ -52,6 +52,9 @@ from .timeout import CallGuard
 __all__ = ["Trainer"]
 
 
+_Deliver = Callable[[Any], None]
+
+
 @dataclass(slots=True)
 class _Episode:
     steps: int = 0
@@ -92,6 +95,12 @@ class _CurrentEnv:
 
     def action_space(self, agent: str) -> Any:
         return self._trainer._adapter.action_space(agent)
+
+    def space_answers(self, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
+        """Each agent's observation and action space, asked of the adapter directly (SP-2)."""
+        adapter = self._trainer._adapter
+        observation_space, action_space = adapter.observation_space, adapter.action_space
+        return [(observation_space(agent), action_space(agent)) for agent in agents]
 
     @property
     def spec(self) -> EnvSpec:
@@ -222,10 +231,14 @@ class Trainer:
 
     # -- events --------------------------------------------------------------------------
 
-    def _emit(self, record: EventRecord, phase: Phase) -> None:
-        """Deliver ``record`` to every listener; raise the first listener failure after."""
+    def _emit(
+        self, record: EventRecord, phase: Phase, deliver: Callable[[Any], None] | None = None
+    ) -> None:
+        """Deliver ``record`` to every listener (through ``deliver``, the dispatcher's resolved
+        :meth:`~Dispatcher.delivery` for its event, when given); raise the first listener
+        failure after."""
         try:
-            self._dispatcher.dispatch(record)
+            (deliver or self._dispatcher.dispatch)(record)
         except ListenerFailed as err:
             raise self._delivery_failure(err, phase) from err.error
 
@@ -469,12 +482,14 @@ class Trainer:
             return self._adapter.step
         return functools.partial(self._guard.call, "step", self._adapter.step)
 
-    def _delivery(self) -> tuple[bool, bool, bool, Callable[[Any], None], Callable[[Any], None]]:
-        """For the step loop: whether anyone listens to ``before_step``, to ``after_step`` (else
-        no StepData is built), whether guards check it, and the resolved delivery and check."""
+    def _delivery(self) -> tuple[bool, _Deliver, bool, bool, _Deliver, _Deliver]:
+        """For the step loop: whether anyone listens to ``before_step`` and its resolved
+        delivery; whether anyone listens to ``after_step`` (else no StepData is built), whether
+        guards check it, and its resolved delivery and check."""
         dispatcher = self._dispatcher
         return (
             dispatcher.listens(Event.BEFORE_STEP),
+            dispatcher.delivery(Event.BEFORE_STEP),
             dispatcher.listens(Event.AFTER_STEP),
             dispatcher.guards(Event.AFTER_STEP),
             dispatcher.delivery(Event.AFTER_STEP),
@@ -505,7 +520,7 @@ class Trainer:
         max_steps, returns, possible = self._max_steps, ep.returns, self._possible
         keep_obs, keep_infos, keep_state, keep_extras = capture.keeps
         build, ask, step_env = capture.step_data_builder, self._acting.ask, self._step_call()
-        starts, records, guarded, deliver, check = self._delivery()
+        starts, begin, records, guarded, deliver, check = self._delivery()
         step = 0
         while active:
             if control.stop_requested:  # asked for in on_episode_start or on_reset
@@ -524,6 +539,7 @@ class Trainer:
                     self._emit(
                         capture.step_start(index, step, active, observations, infos),
                         Phase.BEFORE_STEP,
+                        begin,
                     )
                 sent = ask(index, step, active, observations, infos)
                 actions = freeze_actions(sent) if records else None  # before the env sees sent
