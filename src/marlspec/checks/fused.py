@@ -156,13 +156,14 @@ class StepChecks(Callback):
         self.spaces.on_reset(data)
 
     def _plan(self, agents: tuple[str, ...], current: EnvSpec) -> StepPlan | None:
+        if type(agents) is not tuple:  # StepData built elsewhere: left to the validators
+            return None
         plan = self._plans.get(agents)
         if plan is not None and plan.current is current:
             return plan
         if len(self._plans) >= _MAX_PLANS:
             self._plans.clear()
-        # repeated ids (TC-1 counts them) or a list: left to the validators, never cached
-        if type(agents) is not tuple or len(set(agents)) != len(agents):
+        if len(set(agents)) != len(agents):  # repeated ids (TC-1 counts them): never planned
             return None
         plan = self._plans[agents] = StepPlan(agents, self.spaces.spec, current)
         return plan

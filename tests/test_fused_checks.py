@@ -1,0 +1,337 @@
+"""The fused per-step guards find exactly what the validators they fuse find.
+
+* Record level: every ``ResetData``/``StepData`` of drawn runs (references and the corpus
+  mutants), with drawn damage (missing keys, NaN and non-float rewards, wrong flags, agents that
+  stay or vanish, actions and observations outside their spaces, broken continuity, repeated
+  ids, changed and re-created spaces, a changing state), is fed to a ``StepChecks`` and to a
+  ``TransitionValidator`` + ``SpaceValidator`` pair: the findings (clause, message, place) and,
+  in strict mode, what each raises are the same.
+* Trainer level: a trainer with the fused guards and one with the plain validators give the same
+  summary (findings, exceptions, steps, returns) on the same drawn envs, seeds and modes.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+from typing import Any
+
+import numpy as np
+import pytest
+from gymnasium import spaces
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_trainer_fastpath import ENVS, Blind, Keep
+
+import marlspec.trainer.trainer as trainer_module
+from marlspec import ResetData, StepData, Trainer
+from marlspec.checks import FindingLog, Mode, SpaceValidator, TransitionValidator
+from marlspec.checks.compare import values_equal
+from marlspec.checks.fused import StepChecks
+from marlspec.checks.spaces import space_answers
+from marlspec.checks.validators import default_validators
+from marlspec.contracts import EnvSpec, ReadOnlyDict, freeze
+from marlspec.envs import IntegrityProbe
+from marlspec.envs.rendezvous import RendezvousEnv
+from marlspec.errors import ContractViolation
+
+SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def _records(env_cls: Any, seed: int) -> tuple[EnvSpec, list[Any]]:
+    keep = Keep()
+    trainer = Trainer(env_cls(), Blind(seed), [keep], validation=None, max_steps=12)
+    trainer.run(episodes=2, seed=seed, raise_on_failure=False)
+    trainer.close()
+    return trainer.env_spec, [r for r in keep.records if isinstance(r, ResetData | StepData)]
+
+
+class Spaces:
+    """Answers the space queries with the spec's objects, or as told for one agent: a new equal
+    object (SP-5) or another space (SP-2)."""
+
+    def __init__(self, spec: EnvSpec) -> None:
+        self.spec = spec
+        self.agent: str | None = None
+        self.answer = "same"
+
+    def _ask(self, table: Any, agent: str) -> Any:
+        space = table[agent]
+        if agent != self.agent or self.answer == "same":
+            return space
+        if self.answer == "copy":
+            return copy.deepcopy(space)
+        return spaces.Discrete(97)
+
+    def observation_space(self, agent: str) -> Any:
+        return self._ask(self.spec.observation_spaces, agent)
+
+    def action_space(self, agent: str) -> Any:
+        return self._ask(self.spec.action_spaces, agent)
+
+
+_NAN = float("nan")
+_REWARDS = [_NAN, float("inf"), 2, np.float32(0.5), np.float64(_NAN), True, "x", 10**400, None]
+_DAMAGE = [
+    "none",
+    "drop_reward",
+    "drop_obs",
+    "drop_action",
+    "extra_action",
+    "reward",
+    "flip_done",
+    "stays",
+    "vanishes",
+    "action",
+    "observation",
+    "continuity",
+    "repeat_ids",
+    "state",
+    "list_agents",
+    "copy_obs",
+]
+
+
+def _damaged(data: StepData, how: str, pick: int, value: Any) -> StepData:
+    agents = data.agents
+    if not agents:
+        return data
+    agent = agents[pick % len(agents)]
+
+    def without(mapping: Any) -> Any:
+        return ReadOnlyDict({k: v for k, v in mapping.items() if k != agent})
+
+    def with_(mapping: Any, new: Any) -> Any:
+        return ReadOnlyDict({**mapping, agent: new})
+
+    change: dict[str, Any] = {}
+    if how == "drop_reward":
+        change["rewards"] = without(data.rewards)
+    elif how == "drop_obs":
+        change["next_observations"] = without(data.next_observations)
+    elif how == "drop_action":
+        change["actions"] = without(data.actions)
+    elif how == "extra_action":
+        change["actions"] = ReadOnlyDict({**data.actions, "stranger": 0})
+    elif how == "reward":
+        change["rewards"] = with_(data.rewards, value)
+    elif how == "flip_done":
+        change["terminations"] = with_(data.terminations, not data.terminations[agent])
+    elif how == "stays":
+        change["next_agents"] = tuple(dict.fromkeys((*data.next_agents, agent)))
+    elif how == "vanishes":
+        change["next_agents"] = tuple(a for a in data.next_agents if a != agent)
+    elif how == "action":
+        change["actions"] = with_(data.actions, [99, np.int64(99), 1.5, np.zeros(2)][pick % 4])
+    elif how == "observation":
+        obs = np.asarray(data.next_observations[agent])
+        wrong = [obs.astype(np.float64), obs + 1e6, np.full(obs.shape, np.nan, obs.dtype), 7]
+        change["next_observations"] = with_(data.next_observations, wrong[pick % 4])
+    elif how == "continuity":
+        now = data.observations
+        if now and agent in now and isinstance(now[agent], np.ndarray):
+            change["observations"] = with_(now, now[agent] + 1)
+    elif how == "copy_obs":  # equal values, new objects: no TC-4 finding either way
+        change["observations"] = ReadOnlyDict(
+            {k: copy.copy(v) for k, v in data.observations.items()}
+        )
+    elif how == "repeat_ids":
+        change["agents"] = (*agents, agent)
+    elif how == "state" and isinstance(data.next_state, np.ndarray):
+        change["next_state"] = np.zeros(data.next_state.size + 1, np.float32)
+    elif how == "list_agents":
+        change["agents"] = list(agents)
+    return dataclasses.replace(data, **change)
+
+
+def _feed(guards: list[Any], record: Any) -> tuple[str, ...] | None:
+    """Run the guards on ``record`` as the dispatcher does; the clauses of what one raised."""
+    hook = "on_reset" if isinstance(record, ResetData) else "after_step"
+    for guard in guards:
+        try:
+            getattr(guard, hook)(record)
+        except ContractViolation as err:
+            return tuple(f.clause for f in err.findings)
+    return None
+
+
+def _seen(log: FindingLog) -> list[tuple[Any, ...]]:
+    return [(f.clause, f.message, f.episode, f.step, f.agent) for f in log.findings]
+
+
+@SETTINGS
+@given(
+    env_cls=st.sampled_from(ENVS),
+    seed=st.integers(0, 2**16),
+    mode=st.sampled_from([Mode.COLLECT, Mode.STRICT]),
+    damage=st.lists(
+        st.tuples(
+            st.sampled_from(_DAMAGE),
+            st.integers(0, 7),
+            st.sampled_from(_REWARDS),
+            st.sampled_from(["same", "same", "copy", "other"]),
+        ),
+        min_size=1,
+        max_size=30,
+    ),
+)
+def test_the_fused_guard_finds_and_raises_what_the_two_validators_find_and_raise(
+    env_cls: Any, seed: int, mode: Mode, damage: list[tuple[str, int, Any, str]]
+) -> None:
+    _compare(*_records(env_cls, seed), mode, damage)
+
+
+_SWEEP = [
+    (how, pick, value, answer)
+    for how in _DAMAGE
+    for pick in (0, 1, 2)
+    for value in (_REWARDS if how == "reward" else [None])
+    for answer in (["same", "copy", "other"] if how == "none" else ["same"])
+]
+
+
+def _compare(
+    spec: EnvSpec, records: list[Any], mode: Mode, damage: list[tuple[str, int, Any, str]]
+) -> None:
+    """Feed ``records``, record ``i`` damaged as ``damage[i % len(damage)]``, to both."""
+    fused_log, plain_log = FindingLog(mode), FindingLog(mode)
+    fused_env, plain_env = Spaces(spec), Spaces(spec)
+    fused = [StepChecks(fused_log, spec, fused_env)]
+    plain = [TransitionValidator(plain_log), SpaceValidator(plain_log, spec, plain_env)]
+    for index, kept in enumerate(records):
+        how, pick, value, answer = damage[index % len(damage)]
+        record = _damaged(kept, how, pick, value) if isinstance(kept, StepData) else kept
+        for env in (fused_env, plain_env):
+            env.agent = spec.possible_agents[pick % len(spec.possible_agents)]
+            env.answer = answer
+        try:
+            plain_raised: Any = _feed(plain, record)
+        except Exception as err:  # a damaged value the validator cannot even look at
+            plain_raised = type(err)
+        try:
+            fused_raised: Any = _feed(fused, record)
+        except Exception as err:
+            fused_raised = type(err)
+        assert fused_raised == plain_raised, (index, how, pick, value, answer)
+        assert _seen(fused_log) == _seen(plain_log), (index, how, pick, value, answer)
+        assert fused_log.suppressed == plain_log.suppressed
+
+
+@pytest.mark.parametrize("env_cls", ENVS, ids=lambda e: e.__name__)
+def test_every_kind_of_damage_on_every_record_is_found_alike(env_cls: Any) -> None:
+    """Each record of two episodes gets each damage of the sweep once (one pass per shift)."""
+    spec, records = _records(env_cls, 7)
+    for shift in range(len(_SWEEP)):
+        _compare(spec, records, Mode.COLLECT, _SWEEP[shift:] + _SWEEP[:shift])
+
+
+def test_the_plan_proves_a_correct_step_clean_without_the_validators() -> None:
+    """On a correct env every step after the first of an episode passes the plan's own tests
+    (else the fused guard would only ever be the two validators, slower)."""
+    spec, records = _records(RendezvousEnv, 3)
+    checks = StepChecks(FindingLog(Mode.STRICT), spec, Spaces(spec))
+    proven = 0
+    for record in records:
+        if isinstance(record, ResetData):
+            checks.on_reset(record)
+            continue
+        plan = checks._plan(record.agents, spec)
+        answers = space_answers(checks.spaces.env, record.agents)
+        clean = (
+            plan is not None
+            and plan.keys_clean(record)
+            and plan.transition_clean(record, checks.transitions._last)
+            and plan.spaces_clean(record, answers, checks.spaces)
+        )
+        proven += clean
+        checks.after_step(record)
+    steps = sum(isinstance(r, StepData) for r in records)
+    assert proven >= steps - 2 * len(spec.possible_agents)  # at most the steps agents leave at
+
+
+def _summary(env_cls: Any, seed: int, validation: str, fused: bool) -> Any:
+    keep = Keep()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(
+            trainer_module, "default_validators", functools.partial(default_validators, fused=fused)
+        )
+        trainer = Trainer(env_cls(), Blind(seed), [keep], validation=validation, max_steps=30)
+    summary = trainer.run(episodes=2, seed=seed, raise_on_failure=False)
+    trainer.close()
+    return summary, keep.records
+
+
+@SETTINGS
+@given(
+    env_cls=st.sampled_from(ENVS),
+    seed=st.integers(0, 2**16),
+    validation=st.sampled_from(["collect", "strict"]),
+)
+def test_a_trainer_with_the_fused_guard_reports_what_one_with_the_validators_reports(
+    env_cls: Any, seed: int, validation: str
+) -> None:
+    (fused, fused_records), (plain, plain_records) = (
+        _summary(env_cls, seed, validation, fused=True),
+        _summary(env_cls, seed, validation, fused=False),
+    )
+    assert [(f.clause, f.message, f.episode, f.step, f.agent) for f in fused.findings] == [
+        (f.clause, f.message, f.episode, f.step, f.agent) for f in plain.findings
+    ]
+    assert [(e.phase, e.source, e.episode, e.step, type(e.error)) for e in fused.exceptions] == [
+        (e.phase, e.source, e.episode, e.step, type(e.error)) for e in plain.exceptions
+    ]
+    assert (fused.status, fused.steps, fused.episodes) == (
+        plain.status,
+        plain.steps,
+        plain.episodes,
+    )
+    assert [type(r) for r in fused_records] == [type(r) for r in plain_records]
+
+
+_ACTION_VALUES = st.one_of(
+    st.integers(-3, 3),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.booleans(),
+    st.sampled_from([np.int64(1), np.float32("nan"), np.float64(0.0), np.zeros(2), None, "a"]),
+)
+
+
+@SETTINGS
+@given(
+    sent=st.dictionaries(st.sampled_from(["a", "b", "c"]), _ACTION_VALUES, min_size=1),
+    edits=st.dictionaries(st.sampled_from(["a", "b", "d"]), _ACTION_VALUES, max_size=2),
+    obs=st.lists(st.sampled_from(["same", "bytes", "nan", "dtype", "list"]), min_size=1),
+)
+def test_the_probe_reports_tc6_and_tc7_exactly_when_values_differ(
+    sent: dict[str, Any], edits: dict[str, Any], obs: list[str]
+) -> None:
+    """The probe's fast paths (scalars compared with ==, arrays by their bytes) agree with
+    ``values_equal`` on every drawn edit of the joint action and of the returned buffers."""
+    log = FindingLog(Mode.COLLECT)
+    probe = IntegrityProbe(log)
+    raws = {
+        f"o{i}": np.array([1.0, np.nan if kind == "nan" else 2.0]) for i, kind in enumerate(obs)
+    }
+    raws |= {f"o{i}": [1, 2] for i, kind in enumerate(obs) if kind == "list"}
+    frozen = {key: freeze(value) for key, value in raws.items()}
+    probe.received(raws, frozen)
+    handed = probe.send(sent)
+    copy_of = {key: freeze(value) for key, value in handed.items()}
+    handed.update(edits)  # the env edits what it was handed
+    for index, kind in enumerate(obs):  # and rewrites what it returned
+        raw = raws[f"o{index}"]
+        if kind == "bytes":
+            raw[0] = 5.0
+        elif kind == "nan":
+            raw[1] = np.nan  # a NaN for a NaN: the same value
+        elif kind == "dtype":
+            raws[f"o{index}"] = raw.astype(np.float32)
+    probe.received({}, {})
+    tc6 = handed.keys() != copy_of.keys() or not all(
+        values_equal(handed[k], copy_of[k]) for k in copy_of
+    )
+    tc7 = {f"o{i}" for i, kind in enumerate(obs) if kind == "bytes"}
+    found = [(f.clause, f.agent) for f in log.findings]
+    assert any(clause == "TC-6" for clause, _ in found) == tc6
+    assert {agent for clause, agent in found if clause == "TC-7"} == tc7
