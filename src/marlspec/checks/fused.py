@@ -22,18 +22,18 @@ messages and order, and what strict mode raises, are exactly theirs.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
 
 from .findings import FindingLog
-from .spaces import SpaceValidator, _contains, _SpaceSource, space_answers
+from .spaces import SpaceValidator, _SpaceSource, membership, space_answers
 from .transitions import TransitionValidator
 
 __all__ = ["StepChecks", "StepPlan"]
@@ -52,11 +52,8 @@ def _finite(reward: Any) -> bool:
     return kind in _INTS and -_INT_LIMIT < reward < _INT_LIMIT
 
 
-def _member(space: Any, value: Any) -> bool:
-    """``_contains(space, value)``, with the Discrete-and-int case inline."""
-    if type(value) is int and type(space) is spaces.Discrete:
-        return bool(space.start <= value < space.start + space.n)
-    return _contains(space, value)
+def _test(space: Any) -> Callable[[Any], bool] | None:
+    return None if space is None else membership(space)
 
 
 class StepPlan:
@@ -74,13 +71,13 @@ class StepPlan:
         self.agents = agents
         self.current = current
         self.need = frozenset(agents)
-        # per agent: its id, its action and observation space (checked), and the space
-        # objects the env must answer with (SP-2/SP-5)
+        # per agent: its id, the membership tests of its action and observation space (None:
+        # no space to check against), and the space objects the env must answer with (SP-2/5)
         self.rows = tuple(
             (
                 agent,
-                spec.action_spaces.get(agent),
-                spec.observation_spaces.get(agent),
+                _test(spec.action_spaces.get(agent)),
+                _test(spec.observation_spaces.get(agent)),
                 current.observation_spaces.get(agent),
                 current.action_spaces.get(agent),
             )
@@ -123,14 +120,14 @@ class StepPlan:
         """SP-2 (same objects), SP-4 and SP-1 (keys already clean)."""
         actions, next_obs = data.actions, data.next_observations
         every_obs = len(next_obs) == len(self.rows)  # then its keys are exactly the agents
-        for (agent, act_space, obs_space, obs_was, act_was), (obs_now, act_now) in zip(
+        for (agent, act_in, obs_in, obs_was, act_was), (obs_now, act_now) in zip(
             self.rows, answers, strict=True
         ):
             if obs_now is not obs_was or act_now is not act_was:
                 return False
-            if act_space is not None and not _member(act_space, actions[agent]):
+            if act_in is not None and not act_in(actions[agent]):
                 return False
-            if every_obs and obs_space is not None and not _member(obs_space, next_obs[agent]):
+            if every_obs and obs_in is not None and not obs_in(next_obs[agent]):
                 return False
         return every_obs or not validator.observation_findings(next_obs)
 

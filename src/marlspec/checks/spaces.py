@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Any, Protocol
 
@@ -17,7 +18,13 @@ from marlspec.trainer.hooks import Callback
 
 from .findings import Finding, FindingLog
 
-__all__ = ["SpaceValidator", "describe_mismatch", "space_answers", "stability_findings"]
+__all__ = [
+    "SpaceValidator",
+    "describe_mismatch",
+    "membership",
+    "space_answers",
+    "stability_findings",
+]
 
 
 class _SpaceSource(Protocol):
@@ -109,36 +116,64 @@ def _uniform_bounds(space: Any) -> tuple[float, float] | None:
     return None
 
 
-_BOUNDS: dict[int, tuple[Any, tuple[float, float] | None]] = {}
+_MEMBERS: dict[int, tuple[Any, Callable[[Any], bool]]] = {}
 
 
-def _box_bounds(space: Any) -> tuple[float, float] | None:
-    cached = _BOUNDS.get(id(space))
+def membership(space: Any) -> Callable[[Any], bool]:
+    """The test ``value in space`` (``space.contains``), compiled once per space object.
+
+    ``Box`` and ``Discrete`` get exact fast paths (same answers as gymnasium's ``contains``,
+    which costs several times more); a Box's dtype, shape and bounds are read when it is first
+    tested (spaces do not change: SP-2), a Discrete's ``start`` and ``n`` at every test. Every
+    other space, and every value the fast paths do not cover, is asked ``space.contains``; a
+    space that raises there does not contain the value.
+    """
+    cached = _MEMBERS.get(id(space))
     if cached is None or cached[0] is not space:
-        cached = (space, _uniform_bounds(space))
-        if len(_BOUNDS) > 4096:
-            _BOUNDS.clear()
-        _BOUNDS[id(space)] = cached
+        if len(_MEMBERS) > 4096:
+            _MEMBERS.clear()
+        cached = _MEMBERS[id(space)] = (space, _compile(space))
     return cached[1]
 
 
-def _contains(space: Any, value: Any) -> bool:
-    """``space.contains(value)``, with exact fast paths for the common Box and Discrete cases."""
-    kind = type(space)
-    if kind is spaces.Box:
-        if type(value) is np.ndarray and value.dtype == space.dtype and value.shape == space.shape:
-            bounds = _box_bounds(space) if 0 < value.size <= _SMALL else None
-            if bounds is not None:
-                items = value.ravel().tolist()
-                if not math.isnan(sum(items)):  # no NaN (which min/max would mishandle)
-                    return bool(bounds[0] <= min(items) and max(items) <= bounds[1])
-            return bool(((value >= space.low) & (value <= space.high)).all())
-    elif kind is spaces.Discrete and type(value) is int:
-        return bool(space.start <= value < space.start + space.n)
+def _asked(space: Any, value: Any) -> bool:
     try:
         return bool(space.contains(value))
     except Exception:  # a space that cannot even look at the value: not contained
         return False
+
+
+def _compile(space: Any) -> Callable[[Any], bool]:
+    kind = type(space)
+    if kind is spaces.Discrete:
+
+        def discrete(value: Any) -> bool:
+            if type(value) is int:
+                return bool(space.start <= value < space.start + space.n)
+            return _asked(space, value)
+
+        return discrete
+    if kind is not spaces.Box:
+        return functools.partial(_asked, space)
+    dtype, shape, low, high = space.dtype, space.shape, space.low, space.high
+    bounds = _uniform_bounds(space)
+    flat = len(shape) == 1
+
+    def box(value: Any) -> bool:
+        if type(value) is not np.ndarray or value.dtype != dtype or value.shape != shape:
+            return _asked(space, value)
+        if bounds is not None and 0 < value.size <= _SMALL:
+            items = value.tolist() if flat else value.ravel().tolist()
+            if not math.isnan(sum(items)):  # no NaN (which min/max would mishandle)
+                return bool(bounds[0] <= min(items) and max(items) <= bounds[1])
+        return bool(((value >= low) & (value <= high)).all())
+
+    return box
+
+
+def _contains(space: Any, value: Any) -> bool:
+    """``space.contains(value)``, through the space's compiled :func:`membership` test."""
+    return membership(space)(value)
 
 
 class SpaceValidator(Callback):
