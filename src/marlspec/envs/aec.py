@@ -9,7 +9,7 @@ acting agent's next observation, and the observation and info of the agent that 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from marlspec.checks.findings import Finding, FindingLog
@@ -82,6 +82,11 @@ class AecAdapter(AdapterBase):
 
     def action_space(self, agent: AgentId) -> Any:
         return self._env.action_space(agent)
+
+    def space_queries(self) -> tuple[Callable[[AgentId], Any], Callable[[AgentId], Any]]:
+        """The env's own ``observation_space`` and ``action_space`` (what the two methods above
+        forward to), for the validators' per-step queries (SP-2)."""
+        return self._env.observation_space, self._env.action_space
 
     def _dicts(
         self,

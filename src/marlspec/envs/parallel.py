@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -105,6 +105,11 @@ class ParallelAdapter(AdapterBase):
 
     def action_space(self, agent: AgentId) -> Any:
         return self._env.action_space(agent)
+
+    def space_queries(self) -> tuple[Callable[[AgentId], Any], Callable[[AgentId], Any]]:
+        """The env's own ``observation_space`` and ``action_space`` (what the two methods above
+        forward to), for the validators' per-step queries (SP-2)."""
+        return self._env.observation_space, self._env.action_space
 
     def _live(self) -> tuple[AgentId, ...]:
         agents = getattr(self._env, "agents", None)

@@ -99,7 +99,10 @@ class _CurrentEnv:
     def space_answers(self, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
         """Each agent's observation and action space, asked of the adapter directly (SP-2)."""
         adapter = self._trainer._adapter
-        observation_space, action_space = adapter.observation_space, adapter.action_space
+        queries = getattr(adapter, "space_queries", None)  # the env's own methods, if offered
+        observation_space, action_space = (
+            queries() if queries is not None else (adapter.observation_space, adapter.action_space)
+        )
         return [(observation_space(agent), action_space(agent)) for agent in agents]
 
     @property
