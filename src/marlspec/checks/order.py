@@ -210,6 +210,13 @@ class EventOrderChecker:
                 "EV-2", f"{ev.value} is not allowed here; expected {expected}", episode, step
             )
         self._state, scope = move
+        if scope is Scope.STEP and episode == self._episode:  # every step of a valid stream
+            if ev is Event.AFTER_STEP and step == self._open_step:
+                return []
+            if ev is Event.BEFORE_STEP and step == self._next_step:
+                self._open_step = step
+                self._next_step += 1
+                return []
         return self._check_indices(ev, scope, episode, step)
 
     def finish(self) -> list[Finding]:
@@ -236,8 +243,6 @@ class EventOrderChecker:
     def _check_indices(
         self, ev: Event, scope: Scope, episode: int | None, step: int | None
     ) -> list[Finding]:
-        if scope is Scope.STEP and episode == self._episode:  # every step, in a valid stream
-            return self._check_step(ev, episode, step)
         out: list[Finding] = []
         if scope is Scope.RUN:
             if episode is not None or step is not None:
