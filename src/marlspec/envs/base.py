@@ -10,7 +10,6 @@ transition can be built from them; SHOULD findings go to the finding log.
 
 from __future__ import annotations
 
-import operator
 from collections.abc import Iterable, Mapping
 from collections.abc import Set as AbstractSet
 from typing import Any, NamedTuple, Protocol, runtime_checkable
@@ -266,12 +265,12 @@ class IntegrityProbe:
 
     def __init__(self, log: FindingLog) -> None:
         self._log = log
-        self._last_obs: tuple[list[Any], list[Any], list[Any]] = ([], [], [])
+        self._last_obs: list[tuple[Any, Any, Any]] = []
         self._sent: tuple[dict[Any, Any], ReadOnlyDict[Any, Any]] | None = None
 
     def reset(self) -> None:
         """Forget the previous episode."""
-        self._last_obs = ([], [], [])
+        self._last_obs = []
         self._sent = None
 
     def send(self, actions: Mapping[Any, Any]) -> dict[Any, Any]:
@@ -287,10 +286,8 @@ class IntegrityProbe:
         """Check the previous outcome against its copies, then remember this one."""
         found: list[Finding] = []
         last = self._last_obs
-        self._last_obs = (
-            list(frozen),
-            list(map(raw_observations.__getitem__, frozen)),
-            list(frozen.values()),
+        self._last_obs = list(
+            zip(frozen, map(raw_observations.__getitem__, frozen), frozen.values(), strict=True)
         )
         if self._sent is not None:
             sent, copy = self._sent
@@ -298,40 +295,30 @@ class IntegrityProbe:
             # scalars only, equal by ==: what values_equal says too (it is == for them)
             if not (set(map(type, sent.values())) <= _SCALAR_ACTIONS and sent == copy):
                 found += _action_findings(sent, copy)
-        if not _same_arrays(last[1], last[2]):
-            for agent, raw, copy in zip(*last, strict=True):
-                if not values_equal(raw, copy):
-                    found.append(
-                        Finding(
-                            "TC-7",
-                            f"the env changed the observation of {agent!r} it returned one "
-                            "call earlier (a reused buffer); return a fresh array (obs.copy()) "
-                            "each step",
-                            agent=str(agent),
-                        )
-                    )
+        ndarray = np.ndarray
+        for agent, raw, copy in last:
+            if (  # the case of nearly every observation: a plain array with the same bytes
+                type(raw) is ndarray
+                and type(copy) is ndarray
+                and raw.dtype == copy.dtype
+                and raw.shape == copy.shape
+                and raw.tobytes() == copy.tobytes()
+            ) or values_equal(raw, copy):
+                continue
+            found.append(
+                Finding(
+                    "TC-7",
+                    f"the env changed the observation of {agent!r} it returned one call "
+                    "earlier (a reused buffer); return a fresh array (obs.copy()) each step",
+                    agent=str(agent),
+                )
+            )
         if found:
             self._log.report(found)
 
 
 _SCALAR_ACTIONS = frozenset({int, float, bool, np.int64, np.int32, np.float64, np.float32})
 """Action types that are immutable and whose ``==`` is :func:`values_equal` (TC-6 fast path)."""
-
-
-_DTYPE_SHAPE = operator.attrgetter("dtype", "shape")
-_ARRAY = frozenset({np.ndarray})
-
-
-def _same_arrays(raws: list[Any], copies: list[Any]) -> bool:
-    """Whether every raw object is a plain array with the dtype, shape and bytes of its copy, in
-    C-level passes (the case of nearly every step). Equal bytes mean equal values, even for an
-    object array (the same pointers); anything else is left to ``values_equal``."""
-    return bool(
-        set(map(type, raws)) <= _ARRAY
-        and set(map(type, copies)) <= _ARRAY
-        and list(map(_DTYPE_SHAPE, raws)) == list(map(_DTYPE_SHAPE, copies))
-        and list(map(np.ndarray.tobytes, raws)) == list(map(np.ndarray.tobytes, copies))
-    )
 
 
 def _action_findings(sent: Mapping[Any, Any], copy: Mapping[Any, Any]) -> list[Finding]:
