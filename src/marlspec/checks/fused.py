@@ -103,8 +103,9 @@ class StepPlan:
         # TC-3: an agent is done exactly when it is no longer live
         live = self.need if next_agents == self.agents else frozenset(next_agents)
         for agent in self.agents:
-            if not _finite(rewards[agent]):
-                return False
+            reward = rewards[agent]
+            if not (reward - reward == 0.0 if type(reward) is float else _finite(reward)):
+                return False  # a float is finite when r - r is 0.0 (inf and NaN give NaN)
             if bool(terms[agent] or truncs[agent]) is (agent in live):
                 return False
         if last is None or last.step + 1 != data.step:

@@ -166,6 +166,21 @@ def check_flags(flags: Mapping[Any, Any], what: str) -> None:
             )
 
 
+def check_outcome_types(
+    terms: Mapping[Any, Any], truncs: Mapping[Any, Any], infos: Mapping[Any, Any]
+) -> None:
+    """API-5 and API-4 for a step's flags and infos (one pass each when all is well)."""
+    if (
+        set(map(type, terms.values())) <= _BOOL_TYPES
+        and set(map(type, truncs.values())) <= _BOOL_TYPES
+        and set(map(type, infos.values())) <= _DICT_TYPES
+    ):
+        return
+    check_flags(terms, "terminations")
+    check_flags(truncs, "truncations")
+    check_infos(infos)
+
+
 def check_infos(infos: Mapping[Any, Any]) -> None:
     """API-4: every per-agent info is a dict."""
     if set(map(type, infos.values())) <= _DICT_TYPES:

@@ -20,8 +20,8 @@ from .base import (
     ResetOutcome,
     StepOutcome,
     call_state,
-    check_flags,
     check_infos,
+    check_outcome_types,
     collect_extras,
     offers_state,
     report_departed,
@@ -228,9 +228,7 @@ class ParallelAdapter(AdapterBase):
             truncs = require_dict(truncs, "step() truncations")
             infos = require_dict(infos, "step() infos")
         if self._checks:
-            check_flags(terms, "terminations")
-            check_flags(truncs, "truncations")
-            check_infos(infos)
+            check_outcome_types(terms, truncs, infos)
             left = self._left  # before _live() adds those leaving at this step
             if left and not (
                 left.isdisjoint(obs)

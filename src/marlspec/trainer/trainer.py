@@ -44,6 +44,7 @@ from .acting import ActionPath, freeze_actions, group_agents, restrict
 from .agent import agent_view
 from .capture import Capture
 from .control import RunControl
+from .current import CurrentEnv
 from .dispatcher import Dispatcher, ListenerFailed
 from .failure import Failure
 from .summary import RunSummary
@@ -80,35 +81,6 @@ def _is_factory(env: Any) -> bool:
     if inspect.isclass(env):
         return True
     return callable(env) and not (hasattr(env, "step") and hasattr(env, "reset"))
-
-
-class _CurrentEnv:
-    """Forwards space queries to whatever env the trainer holds now (it may be rebuilt)."""
-
-    __slots__ = ("_trainer",)
-
-    def __init__(self, trainer: Trainer) -> None:
-        self._trainer = trainer
-
-    def observation_space(self, agent: str) -> Any:
-        return self._trainer._adapter.observation_space(agent)
-
-    def action_space(self, agent: str) -> Any:
-        return self._trainer._adapter.action_space(agent)
-
-    def space_answers(self, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
-        """Each agent's observation and action space, asked of the adapter directly (SP-2)."""
-        adapter = self._trainer._adapter
-        queries = getattr(adapter, "space_queries", None)  # the env's own methods, if offered
-        observation_space, action_space = (
-            queries() if queries is not None else (adapter.observation_space, adapter.action_space)
-        )
-        return [(observation_space(agent), action_space(agent)) for agent in agents]
-
-    @property
-    def spec(self) -> EnvSpec:
-        """The spec of the env instance the trainer holds now."""
-        return self._trainer._adapter.spec
 
 
 class Trainer:
@@ -155,6 +127,7 @@ class Trainer:
         self._owns_env = self._factory is not None
         self._adapter: EnvAdapter = self._adapt(self._build() if self._factory else env)
         self.env_spec: EnvSpec = self._adapter.spec
+        self._current = CurrentEnv(self._adapter)  # what the validators ask for spaces
         self._agent_spec = agent_view(self.env_spec)  # agents get copies of the env's spaces
         self._possible = frozenset(self.env_spec.possible_agents)
         self._acting = ActionPath(
@@ -166,7 +139,7 @@ class Trainer:
         self.control = RunControl()
         self.last_summary: RunSummary | None = None
         listeners, guards = (
-            default_validators(self.findings, self.env_spec, _CurrentEnv(self))
+            default_validators(self.findings, self.env_spec, self._current)
             if self._mode is not None
             else ([], [])
         )
@@ -214,6 +187,7 @@ class Trainer:
         self._guard = CallGuard(self._step_timeout)
         self._adapter = self._adapt(self._build())
         self._adapter.capture(self._capture.needs)
+        self._current.bind(self._adapter)
 
     @property
     def needs(self) -> Needs:

@@ -1,0 +1,43 @@
+"""The env the trainer holds now, as the validators see it (it changes when the env is rebuilt)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from marlspec.contracts.env_spec import EnvSpec
+from marlspec.envs import EnvAdapter
+
+__all__ = ["CurrentEnv"]
+
+_Queries = Callable[[], tuple[Callable[[str], Any], Callable[[str], Any]]]
+
+
+class CurrentEnv:
+    """Forwards space queries to the adapter the trainer holds now; :meth:`bind` follows a
+    rebuild. ``spec`` is that adapter's spec (fixed for an adapter's life)."""
+
+    __slots__ = ("_adapter", "_queries", "spec")
+
+    def __init__(self, adapter: EnvAdapter) -> None:
+        self.bind(adapter)
+
+    def bind(self, adapter: EnvAdapter) -> None:
+        """Forward to ``adapter`` from now on."""
+        self._adapter = adapter
+        self.spec: EnvSpec = adapter.spec
+        queries: _Queries | None = getattr(adapter, "space_queries", None)
+        self._queries = queries or (lambda: (adapter.observation_space, adapter.action_space))
+
+    def observation_space(self, agent: str) -> Any:
+        return self._adapter.observation_space(agent)
+
+    def action_space(self, agent: str) -> Any:
+        return self._adapter.action_space(agent)
+
+    def space_answers(self, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
+        """Each agent's observation and action space, asked of the env itself when its adapter
+        offers its methods (``space_queries``, looked up again at every call), in the order of
+        the validators' own queries (SP-2)."""
+        observation_space, action_space = self._queries()
+        return [(observation_space(agent), action_space(agent)) for agent in agents]
