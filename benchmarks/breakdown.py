@@ -1,5 +1,8 @@
 """Where a trainer step's time goes: wall time inside the main pieces, per step.
 
+The pieces are the current step loop's (the StepData builder is resolved once per episode and
+cannot be wrapped: it is the rest of the trainer's own time).
+
 Run: ``.venv/bin/python benchmarks/breakdown.py`` (part of ``make bench``). Each piece is timed
 by wrapping it, which adds a fraction of a microsecond per call, so read the figures as an
 attribution of the overhead, not as exact costs. Nested pieces are included in their callers.
@@ -17,10 +20,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_trainer import make_script, trainer_runner
 
-import marlspec.checks.spaces as spaces_mod
-import marlspec.checks.transitions as transitions_mod
+import marlspec.checks.fused as fused_mod
+import marlspec.checks.order as order_mod
 import marlspec.envs.base as base_mod
 import marlspec.envs.parallel as parallel_mod
+import marlspec.trainer.acting as acting_mod
 import marlspec.trainer.trainer as trainer_mod
 from marlspec.envs.rendezvous import RendezvousEnv
 
@@ -46,14 +50,14 @@ PIECES = [
     (parallel_mod.ParallelAdapter, "step", "ParallelAdapter.step (env.step included)"),
     (parallel_mod, "freeze_mapping", "  freeze_mapping (obs and infos copies)"),
     (parallel_mod.ParallelAdapter, "_state", "  state() read and copied"),
-    (trainer_mod.Trainer, "_actions", "Trainer._actions (get_action included)"),
-    (trainer_mod, "ActionRequest", "  ActionRequest record"),
+    (base_mod.IntegrityProbe, "send", "  IntegrityProbe.send (TC-6 copy)"),
+    (base_mod.IntegrityProbe, "received", "  IntegrityProbe.received (TC-6, TC-7)"),
+    (acting_mod.ActionPath, "ask", "ActionPath.ask (get_action included)"),
+    (acting_mod, "_request", "  ActionRequest record"),
     (trainer_mod, "outcome_findings", "outcome_findings (TC-2 before building)"),
-    (trainer_mod, "StepData", "StepData record"),
-    (transitions_mod.TransitionValidator, "after_step", "TransitionValidator.after_step"),
-    (spaces_mod.SpaceValidator, "after_step", "SpaceValidator.after_step"),
-    (base_mod.IntegrityProbe, "send", "IntegrityProbe.send"),
-    (base_mod.IntegrityProbe, "received", "IntegrityProbe.received"),
+    (trainer_mod, "_add_returns", "returns"),
+    (fused_mod.StepChecks, "after_step", "StepChecks.after_step (TC-1..5, SP-1..4 fused)"),
+    (order_mod.EventOrderChecker, "feed", "EventOrderChecker.feed (before and after step)"),
 ]
 
 
