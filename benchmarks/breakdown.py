@@ -55,7 +55,7 @@ PIECES = [
     (acting_mod.ActionPath, "ask", "ActionPath.ask (get_action included)"),
     (acting_mod, "_request", "  ActionRequest record"),
     (trainer_mod, "outcome_findings", "outcome_findings (TC-2 before building)"),
-    (trainer_mod, "_add_returns", "returns"),
+    (trainer_mod, "add_returns", "returns"),
     (fused_mod.StepChecks, "after_step", "StepChecks.after_step (TC-1..5, SP-1..4 fused)"),
     (order_mod.EventOrderChecker, "feed", "EventOrderChecker.feed (before and after step)"),
 ]

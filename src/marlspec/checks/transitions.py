@@ -69,7 +69,6 @@ def outcome_findings(
     next_observations: Mapping[Any, Any],
 ) -> list[Finding]:
     """TC-2: every active agent has reward, termination, truncation, info and next observation."""
-    parts = (rewards, terminations, truncations, infos, next_observations)
     need = set(active)
     if (
         rewards.keys() >= need
@@ -79,6 +78,7 @@ def outcome_findings(
         and next_observations.keys() >= need
     ):
         return []
+    parts = (rewards, terminations, truncations, infos, next_observations)
     found = []
     for agent in active:
         absent = [name for name, d in zip(_OUTCOME_PARTS, parts, strict=True) if agent not in d]

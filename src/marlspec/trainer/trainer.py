@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import functools
 import inspect
-import numbers
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 from marlspec.checks.exceptions import exception_findings
@@ -47,6 +45,7 @@ from .control import RunControl
 from .current import CurrentEnv
 from .dispatcher import Dispatcher, ListenerFailed
 from .failure import Failure
+from .state import EpisodeState, RunState, add_returns
 from .summary import RunSummary
 from .timeout import CallGuard
 
@@ -54,27 +53,6 @@ __all__ = ["Trainer"]
 
 
 _Deliver = Callable[[Any], None]
-
-
-@dataclass(slots=True)
-class _Episode:
-    steps: int = 0
-    failure: Failure | None = None
-    failure_step: int | None = None
-    reported: bool = False
-    close_failure: Failure | None = None
-    returns: dict[AgentId, float] = field(default_factory=dict)
-
-
-@dataclass(slots=True)
-class _Run:
-    status: RunStatus = RunStatus.COMPLETED
-    primary: BaseException | None = None
-    begun: int = 0
-    steps: int = 0
-    returns: list[Mapping[AgentId, float]] = field(default_factory=list)
-    reported: list[ExceptionInfo] = field(default_factory=list)
-    unreported: list[BaseException] = field(default_factory=list)
 
 
 def _is_factory(env: Any) -> bool:
@@ -240,7 +218,7 @@ class Trainer:
         step: int | None,
         *,
         recoverable: bool,
-        run: _Run,
+        run: RunState,
     ) -> None:
         info = ExceptionInfo(
             scope=scope,
@@ -327,7 +305,7 @@ class Trainer:
         self.control = RunControl()
         self.findings.clear()
         self.findings.at(None, None)
-        run = _Run()
+        run = RunState()
         self._unreported = run.unreported
         try:
             start = TrainStart(episodes, seed, self._agent_spec, self.control)
@@ -369,12 +347,12 @@ class Trainer:
         self.last_summary = summary
         return summary, run.primary
 
-    def _fail(self, run: _Run, failure: Failure, episode: int | None, step: int | None) -> None:
+    def _fail(self, run: RunState, failure: Failure, episode: int | None, step: int | None) -> None:
         """Report ``failure`` at run level and mark the run failed."""
         self._report(failure, Scope.RUN, episode, step, recoverable=False, run=run)
         run.status, run.primary = RunStatus.FAILED, failure.error
 
-    def _go_on(self, run: _Run, index: int, ep: _Episode) -> bool:
+    def _go_on(self, run: RunState, index: int, ep: EpisodeState) -> bool:
         """After an episode: report what is left to report, decide whether the run goes on."""
         if ep.failure is not None and not ep.reported:
             self._fail(run, ep.failure, index, ep.failure_step)
@@ -407,9 +385,9 @@ class Trainer:
         index: int,
         seed: int | None,
         options: Mapping[str, Any] | None,
-        run: _Run,
-    ) -> _Episode:
-        ep = _Episode()
+        run: RunState,
+    ) -> EpisodeState:
+        ep = EpisodeState()
         reason = EndReason.DONE
         self.findings.at(index, None)
         try:
@@ -474,7 +452,7 @@ class Trainer:
         )
 
     def _failed_step(
-        self, failure: Failure, index: int, step: int, ep: _Episode, run: _Run
+        self, failure: Failure, index: int, step: int, ep: EpisodeState, run: RunState
     ) -> EndReason:
         """Report a failed step (step scope) and end the episode."""
         recoverable = self._is_recoverable(failure)
@@ -486,8 +464,8 @@ class Trainer:
         self,
         index: int,
         reset: ResetData,
-        ep: _Episode,
-        run: _Run,
+        ep: EpisodeState,
+        run: RunState,
     ) -> EndReason:
         # what is carried from one step to the next is what records carry (NOT_CAPTURED when
         # nobody reads it); the next step's observations are this step's next_observations
@@ -546,7 +524,7 @@ class Trainer:
                             raise _rejected(err) from err.error
             except Failure as failure:
                 return self._failed_step(failure, index, step, ep, run)
-            _add_returns(returns, rewards, possible)
+            add_returns(returns, rewards, possible)
             if actions is not None:
                 try:
                     deliver(data)
@@ -563,19 +541,6 @@ class Trainer:
 def _rejected(err: ListenerFailed) -> Failure:
     """The failure of a record a guard rejected (a strict validator's finding)."""
     return Failure(Phase.VALIDATION, Source.VALIDATOR, err.error)
-
-
-def _add_returns(
-    returns: dict[AgentId, float], rewards: Mapping[AgentId, Any], possible: frozenset[AgentId]
-) -> None:
-    """Add a step's real-number rewards of possible agents to the episode's returns."""
-    get = returns.get
-    for agent, reward in rewards.items():
-        if type(reward) is float:
-            if agent in possible:
-                returns[agent] = get(agent, 0.0) + reward
-        elif agent in possible and isinstance(reward, numbers.Real):
-            returns[agent] = get(agent, 0.0) + float(reward)
 
 
 def _close_quietly(adapter: EnvAdapter) -> None:

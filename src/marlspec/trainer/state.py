@@ -1,0 +1,52 @@
+"""What the trainer keeps while it runs: the run's and the episode's state, and the returns."""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from marlspec.contracts.records import AgentId, ExceptionInfo, RunStatus
+
+from .failure import Failure
+
+__all__ = ["EpisodeState", "RunState", "add_returns"]
+
+
+@dataclass(slots=True)
+class EpisodeState:
+    """What the trainer keeps about the episode it runs."""
+
+    steps: int = 0
+    failure: Failure | None = None
+    failure_step: int | None = None
+    reported: bool = False
+    close_failure: Failure | None = None
+    returns: dict[AgentId, float] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class RunState:
+    """What the trainer keeps about the run it runs."""
+
+    status: RunStatus = RunStatus.COMPLETED
+    primary: BaseException | None = None
+    begun: int = 0
+    steps: int = 0
+    returns: list[Mapping[AgentId, float]] = field(default_factory=list)
+    reported: list[ExceptionInfo] = field(default_factory=list)
+    unreported: list[BaseException] = field(default_factory=list)
+
+
+def add_returns(
+    returns: dict[AgentId, float], rewards: Mapping[AgentId, Any], possible: frozenset[AgentId]
+) -> None:
+    """Add a step's real-number rewards of possible agents to the episode's returns."""
+    get = returns.get
+    for agent, reward in rewards.items():
+        if type(reward) is float:
+            if agent in possible:
+                returns[agent] = get(agent, 0.0) + reward
+        elif agent in possible and isinstance(reward, numbers.Real):
+            returns[agent] = get(agent, 0.0) + float(reward)
