@@ -175,9 +175,18 @@ def test_a_builder_refuses_what_it_cannot_build_faithfully() -> None:
     class Unslotted:
         x: int
 
-    for cls in (Checked, Unslotted, int):
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class Base:
+        x: int
+
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class Derived(Base):  # its twin could not share the base's slot layout
+        y: int
+
+    for cls in (Checked, Unslotted, Derived, int):
         with pytest.raises(TypeError):
             builder(cls)
+    assert builder(Base)(1) == Base(1)
 
 
 @SETTINGS
