@@ -24,12 +24,22 @@ source trees (before/after) interleaved.
 ``--only VARIANT`` runs one variant for profiling, for example::
 
     .venv/bin/python -m cProfile -s tottime benchmarks/bench_trainer.py --only strict --seconds 10
+
+``--count VARIANT`` runs one variant once for an instruction count, which load does not change
+(wall time on a shared machine does)::
+
+    PYTHONPATH=src:.venv/lib/python3.11/site-packages valgrind --tool=callgrind \
+        --toggle-collect=starmap_next --callgrind-out-file=/tmp/lean.cg \
+        "$(readlink -f .venv/bin/python)" benchmarks/bench_trainer.py --count lean
+
+(the interpreter itself, not the venv's link to it, under which callgrind wrote no profile here).
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import itertools
 import json
 import platform
 import statistics
@@ -264,6 +274,20 @@ def report(
             )
 
 
+def count_one(name: str, *, max_cycles: int, episodes: int, seed: int) -> int:
+    """One run of variant ``name`` after a warm-up, called through ``itertools.starmap`` so that
+    ``valgrind --tool=callgrind --toggle-collect=starmap_next`` counts only its instructions
+    (nothing else in the benchmark goes through ``starmap``). Returns the steps it ran."""
+    env = RendezvousEnv(n_agents=N_AGENTS, max_cycles=max_cycles)
+    agents = list(env.possible_agents)
+    script = make_script(agents, episodes, max_cycles, int(env.action_space(agents[0]).n), seed)
+    run = VARIANTS[name][1]
+    run(env, script[:1], seed)
+    run(env, script, seed)
+    ((_, steps),) = list(itertools.starmap(run, [(env, script, seed)]))
+    return int(steps)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--quick", action="store_true", help="a ~3 s smoke run")
@@ -275,7 +299,17 @@ def main(argv: list[str] | None = None) -> int:
         "--only", choices=sorted(VARIANTS), action="append", help="run only these variants"
     )
     parser.add_argument("--json", metavar="PATH", help="also write the medians (s/step) as JSON")
+    parser.add_argument(
+        "--count",
+        choices=sorted(VARIANTS),
+        help="run this variant once, for callgrind's --toggle-collect=starmap_next (see docs)",
+    )
     args = parser.parse_args(argv)
+    if args.count:
+        episodes = args.episodes or 3
+        steps = count_one(args.count, max_cycles=args.max_cycles, episodes=episodes, seed=args.seed)
+        print(f"{args.count}: {steps} steps counted (divide callgrind's Ir total by them)")
+        return 0
     if args.seconds is None:
         args.seconds = 2.0 if args.quick else 30.0
     if args.episodes is None:

@@ -24,3 +24,16 @@ def test_the_quick_benchmark_reports_both_ratios() -> None:
     assert re.search(r"^ratio trainer\(all validators\)/bare = \d+\.\d+x", out, re.MULTILINE), out
     assert re.search(r"^bare loop: \d+\.\d+ ", out, re.MULTILINE), out
     assert re.search(r"^env\.step alone: \d+\.\d+ ", out, re.MULTILINE), out
+
+
+def test_one_counted_run_reports_its_steps() -> None:
+    result = subprocess.run(
+        [sys.executable, str(BENCH), "--count", "strict", "--episodes", "1"],
+        capture_output=True,
+        text=True,
+        timeout=90,
+        check=False,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "strict: " in result.stdout
+    assert "steps counted" in result.stdout
