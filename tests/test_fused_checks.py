@@ -29,7 +29,7 @@ from marlspec import ResetData, StepData, Trainer
 from marlspec.checks import FindingLog, Mode, SpaceValidator, TransitionValidator
 from marlspec.checks.compare import values_equal
 from marlspec.checks.fused import StepChecks
-from marlspec.checks.spaces import space_answers
+from marlspec.checks.spaces import membership, space_answers
 from marlspec.checks.validators import default_validators
 from marlspec.contracts import EnvSpec, ReadOnlyDict, freeze
 from marlspec.envs import IntegrityProbe
@@ -335,3 +335,46 @@ def test_the_probe_reports_tc6_and_tc7_exactly_when_values_differ(
     found = [(f.clause, f.agent) for f in log.findings]
     assert any(clause == "TC-6" for clause, _ in found) == tc6
     assert {agent for clause, agent in found if clause == "TC-7"} == tc7
+
+
+_BOXES = [
+    spaces.Box(0.0, 1.0, shape=(5,), dtype=np.float32),
+    spaces.Box(-10.0, 10.0, shape=(2, 3), dtype=np.float64),
+    spaces.Box(np.array([0.0, -1.0]), np.array([1.0, 1.0]), dtype=np.float32),  # not uniform
+    spaces.Box(0, 255, shape=(70,), dtype=np.uint8),  # more than the Python-compared size
+    spaces.Box(-1.0, 1.0, shape=(), dtype=np.float32),
+]
+_SPACES = [*_BOXES, spaces.Discrete(5), spaces.Discrete(3, start=-1), spaces.MultiBinary(3)]
+
+
+@st.composite
+def _values(draw: st.DrawFn, space: Any) -> Any:
+    """Mostly arrays of the space's shape and dtype with values inside, sometimes not."""
+    if isinstance(space, spaces.Box):
+        shape = draw(st.sampled_from([space.shape] * 4 + [(*space.shape, 1), (3,)]))
+        dtype = draw(st.sampled_from([space.dtype] * 4 + [np.float64, np.int64]))
+        inside = st.floats(float(np.min(space.low)), float(np.max(space.high)), width=32)
+        odd = st.sampled_from([np.nan, np.inf, -np.inf, -0.5, 1.5, 255.0])
+        size = int(np.prod(shape))
+        items = draw(st.lists(inside, min_size=size, max_size=size))
+        for index in draw(st.lists(st.integers(0, max(size - 1, 0)), max_size=2)):
+            if size:
+                items[index] = draw(odd)
+        array = np.asarray(items, dtype=np.float64).reshape(shape)
+        with np.errstate(invalid="ignore"):
+            return draw(st.sampled_from([array.astype(dtype)] * 4 + [items, 0.5]))
+    return draw(st.one_of(st.integers(-3, 6), st.sampled_from([np.int64(2), 1.0, True, "a"])))
+
+
+@settings(SETTINGS, max_examples=400)
+@given(data=st.data(), space=st.sampled_from(_SPACES))
+def test_a_compiled_membership_test_answers_what_the_space_answers(
+    data: st.DataObject, space: Any
+) -> None:
+    """The validators and the fused plan share ``membership``: it must be ``space.contains``."""
+    value = data.draw(_values(space))
+    try:
+        expected = bool(space.contains(value))
+    except Exception:
+        expected = False
+    assert membership(space)(value) is expected

@@ -157,15 +157,21 @@ def _compile(space: Any) -> Callable[[Any], bool]:
         return functools.partial(_asked, space)
     dtype, shape, low, high = space.dtype, space.shape, space.low, space.high
     bounds = _uniform_bounds(space)
-    flat = len(shape) == 1
+    size = math.prod(shape)
+    # uniform bounds and few elements: compared in Python (faster than numpy's per-call cost)
+    lo, hi = bounds if bounds is not None and 0 < size <= _SMALL else (None, None)
+    flat, isnan = len(shape) == 1, math.isnan
 
     def box(value: Any) -> bool:
-        if type(value) is not np.ndarray or value.dtype != dtype or value.shape != shape:
+        if type(value) is not np.ndarray or value.shape != shape:
             return _asked(space, value)
-        if bounds is not None and 0 < value.size <= _SMALL:
+        kind = value.dtype
+        if kind is not dtype and kind != dtype:
+            return _asked(space, value)
+        if lo is not None:
             items = value.tolist() if flat else value.ravel().tolist()
-            if not math.isnan(sum(items)):  # no NaN (which min/max would mishandle)
-                return bool(bounds[0] <= min(items) and max(items) <= bounds[1])
+            if not isnan(sum(items)):  # no NaN (which min/max would mishandle)
+                return bool(lo <= min(items) and max(items) <= hi)
         return bool(((value >= low) & (value <= high)).all())
 
     return box
