@@ -210,6 +210,13 @@ class EventOrderChecker:
                 "EV-2", f"{ev.value} is not allowed here; expected {expected}", episode, step
             )
         self._state, scope = move
+        if scope is Scope.STEP and episode == self._episode:  # every step of a valid stream
+            if ev is Event.AFTER_STEP and step == self._open_step:
+                return []
+            if ev is Event.BEFORE_STEP and step == self._next_step:
+                self._open_step = step
+                self._next_step += 1
+                return []
         return self._check_indices(ev, scope, episode, step)
 
     def finish(self) -> list[Finding]:

@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import functools
 import inspect
-import numbers
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 from marlspec.checks.exceptions import exception_findings
@@ -44,59 +42,23 @@ from .acting import ActionPath, freeze_actions, group_agents, restrict
 from .agent import agent_view
 from .capture import Capture
 from .control import RunControl
+from .current import CurrentEnv
 from .dispatcher import Dispatcher, ListenerFailed
 from .failure import Failure
+from .state import EpisodeState, RunState, add_returns
 from .summary import RunSummary
 from .timeout import CallGuard
 
 __all__ = ["Trainer"]
 
 
-@dataclass(slots=True)
-class _Episode:
-    steps: int = 0
-    failure: Failure | None = None
-    failure_step: int | None = None
-    reported: bool = False
-    close_failure: Failure | None = None
-    returns: dict[AgentId, float] = field(default_factory=dict)
-
-
-@dataclass(slots=True)
-class _Run:
-    status: RunStatus = RunStatus.COMPLETED
-    primary: BaseException | None = None
-    begun: int = 0
-    steps: int = 0
-    returns: list[Mapping[AgentId, float]] = field(default_factory=list)
-    reported: list[ExceptionInfo] = field(default_factory=list)
-    unreported: list[BaseException] = field(default_factory=list)
+_Deliver = Callable[[Any], None]
 
 
 def _is_factory(env: Any) -> bool:
     if inspect.isclass(env):
         return True
     return callable(env) and not (hasattr(env, "step") and hasattr(env, "reset"))
-
-
-class _CurrentEnv:
-    """Forwards space queries to whatever env the trainer holds now (it may be rebuilt)."""
-
-    __slots__ = ("_trainer",)
-
-    def __init__(self, trainer: Trainer) -> None:
-        self._trainer = trainer
-
-    def observation_space(self, agent: str) -> Any:
-        return self._trainer._adapter.observation_space(agent)
-
-    def action_space(self, agent: str) -> Any:
-        return self._trainer._adapter.action_space(agent)
-
-    @property
-    def spec(self) -> EnvSpec:
-        """The spec of the env instance the trainer holds now."""
-        return self._trainer._adapter.spec
 
 
 class Trainer:
@@ -143,6 +105,7 @@ class Trainer:
         self._owns_env = self._factory is not None
         self._adapter: EnvAdapter = self._adapt(self._build() if self._factory else env)
         self.env_spec: EnvSpec = self._adapter.spec
+        self._current = CurrentEnv(self._adapter)  # what the validators ask for spaces
         self._agent_spec = agent_view(self.env_spec)  # agents get copies of the env's spaces
         self._possible = frozenset(self.env_spec.possible_agents)
         self._acting = ActionPath(
@@ -154,7 +117,7 @@ class Trainer:
         self.control = RunControl()
         self.last_summary: RunSummary | None = None
         listeners, guards = (
-            default_validators(self.findings, self.env_spec, _CurrentEnv(self))
+            default_validators(self.findings, self.env_spec, self._current)
             if self._mode is not None
             else ([], [])
         )
@@ -202,6 +165,7 @@ class Trainer:
         self._guard = CallGuard(self._step_timeout)
         self._adapter = self._adapt(self._build())
         self._adapter.capture(self._capture.needs)
+        self._current.bind(self._adapter)
 
     @property
     def needs(self) -> Needs:
@@ -222,20 +186,29 @@ class Trainer:
 
     # -- events --------------------------------------------------------------------------
 
-    def _emit(self, record: EventRecord, phase: Phase) -> None:
-        """Deliver ``record`` to every listener; raise the first listener failure after."""
+    def _emit(
+        self, record: EventRecord, phase: Phase, deliver: Callable[[Any], None] | None = None
+    ) -> None:
+        """Deliver ``record`` to every listener (through ``deliver``, the dispatcher's resolved
+        :meth:`~Dispatcher.delivery` for its event, when given); raise the first listener
+        failure after."""
         try:
-            self._dispatcher.dispatch(record)
+            (deliver or self._dispatcher.dispatch)(record)
         except ListenerFailed as err:
-            self._unreported.extend(error for _, error in err.others)
-            raise Failure(phase, err.source, err.error) from err.error
+            raise self._delivery_failure(err, phase) from err.error
+
+    def _delivery_failure(self, err: ListenerFailed, phase: Phase) -> Failure:
+        """The failure to report for a delivery in which listeners raised (the first one; the
+        others are kept as unreported)."""
+        self._unreported.extend(error for _, error in err.others)
+        return Failure(phase, err.source, err.error)
 
     def _check(self, record: EventRecord) -> None:
         """Run the guards (strict validators) on ``record`` before it is emitted."""
         try:
             self._dispatcher.check(record)
         except ListenerFailed as err:
-            raise Failure(Phase.VALIDATION, Source.VALIDATOR, err.error) from err.error
+            raise _rejected(err) from err.error
 
     def _report(
         self,
@@ -245,7 +218,7 @@ class Trainer:
         step: int | None,
         *,
         recoverable: bool,
-        run: _Run,
+        run: RunState,
     ) -> None:
         info = ExceptionInfo(
             scope=scope,
@@ -332,7 +305,7 @@ class Trainer:
         self.control = RunControl()
         self.findings.clear()
         self.findings.at(None, None)
-        run = _Run()
+        run = RunState()
         self._unreported = run.unreported
         try:
             start = TrainStart(episodes, seed, self._agent_spec, self.control)
@@ -374,12 +347,12 @@ class Trainer:
         self.last_summary = summary
         return summary, run.primary
 
-    def _fail(self, run: _Run, failure: Failure, episode: int | None, step: int | None) -> None:
+    def _fail(self, run: RunState, failure: Failure, episode: int | None, step: int | None) -> None:
         """Report ``failure`` at run level and mark the run failed."""
         self._report(failure, Scope.RUN, episode, step, recoverable=False, run=run)
         run.status, run.primary = RunStatus.FAILED, failure.error
 
-    def _go_on(self, run: _Run, index: int, ep: _Episode) -> bool:
+    def _go_on(self, run: RunState, index: int, ep: EpisodeState) -> bool:
         """After an episode: report what is left to report, decide whether the run goes on."""
         if ep.failure is not None and not ep.reported:
             self._fail(run, ep.failure, index, ep.failure_step)
@@ -412,9 +385,9 @@ class Trainer:
         index: int,
         seed: int | None,
         options: Mapping[str, Any] | None,
-        run: _Run,
-    ) -> _Episode:
-        ep = _Episode()
+        run: RunState,
+    ) -> EpisodeState:
+        ep = EpisodeState()
         reason = EndReason.DONE
         self.findings.at(index, None)
         try:
@@ -464,8 +437,22 @@ class Trainer:
             return self._adapter.step
         return functools.partial(self._guard.call, "step", self._adapter.step)
 
+    def _delivery(self) -> tuple[bool, _Deliver, bool, bool, _Deliver, _Deliver]:
+        """For the step loop: whether anyone listens to ``before_step`` and its resolved
+        delivery; whether anyone listens to ``after_step`` (else no StepData is built), whether
+        guards check it, and its resolved delivery and check."""
+        dispatcher = self._dispatcher
+        return (
+            dispatcher.listens(Event.BEFORE_STEP),
+            dispatcher.delivery(Event.BEFORE_STEP),
+            dispatcher.listens(Event.AFTER_STEP),
+            dispatcher.guards(Event.AFTER_STEP),
+            dispatcher.delivery(Event.AFTER_STEP),
+            dispatcher.checking(Event.AFTER_STEP),
+        )
+
     def _failed_step(
-        self, failure: Failure, index: int, step: int, ep: _Episode, run: _Run
+        self, failure: Failure, index: int, step: int, ep: EpisodeState, run: RunState
     ) -> EndReason:
         """Report a failed step (step scope) and end the episode."""
         recoverable = self._is_recoverable(failure)
@@ -477,25 +464,18 @@ class Trainer:
         self,
         index: int,
         reset: ResetData,
-        ep: _Episode,
-        run: _Run,
+        ep: EpisodeState,
+        run: RunState,
     ) -> EndReason:
         # what is carried from one step to the next is what records carry (NOT_CAPTURED when
         # nobody reads it); the next step's observations are this step's next_observations
-        active = reset.active
-        observations: Mapping[AgentId, Any] = reset.observations
-        infos: Mapping[AgentId, Any] = reset.infos
-        state = reset.state
-        capture = self._capture
-        keep_obs, keep_infos, keep_state = capture.keeps
-        findings = self.findings
-        control = self.control
-        max_steps = self._max_steps
-        ask = self._acting.ask
-        step_env = self._step_call()
-        starts = self._dispatcher.listens(Event.BEFORE_STEP)
-        records = self._dispatcher.listens(Event.AFTER_STEP)  # else no StepData at all
-        guarded = self._dispatcher.guards(Event.AFTER_STEP)
+        active, state = reset.active, reset.state
+        observations, infos = reset.observations, reset.infos
+        capture, findings, control = self._capture, self.findings, self.control
+        max_steps, returns, possible = self._max_steps, ep.returns, self._possible
+        keep_obs, keep_infos, keep_state, keep_extras = capture.keeps
+        build, ask, step_env = capture.step_data_builder, self._acting.ask, self._step_call()
+        starts, begin, records, guarded, deliver, check = self._delivery()
         step = 0
         while active:
             if control.stop_requested:  # asked for in on_episode_start or on_reset
@@ -504,60 +484,63 @@ class Trainer:
                 return EndReason.STEP_LIMIT
             findings.episode, findings.step = index, step
             # adapters guarantee every active agent an observation and an info (API-3), so
-            # equal sizes mean equal key sets: restrict reuses the frozen mapping when it can
-            obs_now = restrict(observations, active)
-            infos_now = restrict(infos, active)
+            # equal sizes mean equal key sets: the frozen mapping itself is reused (restrict)
+            if observations is not NOT_CAPTURED and len(observations) != len(active):
+                observations = restrict(observations, active)
+            if infos is not NOT_CAPTURED and len(infos) != len(active):
+                infos = restrict(infos, active)
             try:
                 if starts:
                     self._emit(
-                        capture.step_start(index, step, active, obs_now, infos_now),
+                        capture.step_start(index, step, active, observations, infos),
                         Phase.BEFORE_STEP,
+                        begin,
                     )
-                sent = ask(index, step, active, obs_now, infos_now)
+                sent = ask(index, step, active, observations, infos)
                 actions = freeze_actions(sent) if records else None  # before the env sees sent
                 try:
                     outcome = step_env(sent)
                 except BaseException as err:
                     raise Failure(Phase.ENV_STEP, Source.ENV, err) from err
-                missing = outcome_findings(
-                    active,
-                    outcome.rewards,
-                    outcome.terminations,
-                    outcome.truncations,
-                    outcome.infos,
-                    outcome.observations,
-                )
+                (next_obs, rewards, terms, truncs, next_infos, agents, next_active, next_state,
+                 extras) = outcome  # fmt: skip
+                missing = outcome_findings(active, rewards, terms, truncs, next_infos, next_obs)
                 if missing:
                     raise Failure(Phase.ENV_STEP, Source.ENV, ContractViolation(missing))
+                # the parts nobody declared are NOT_CAPTURED, in the record and carried on
+                next_obs = next_obs if keep_obs else NOT_CAPTURED
+                next_infos = next_infos if keep_infos else NOT_CAPTURED
+                next_state = next_state if keep_state else NOT_CAPTURED
                 if actions is not None:
-                    data = capture.step_data(index, step, active, obs_now, actions, state, outcome)
+                    data = build(
+                        index, step, active, observations, actions, rewards, terms, truncs,
+                        next_infos, next_obs, agents, state, next_state,
+                        extras if keep_extras else NOT_CAPTURED,
+                    )  # fmt: skip
                     if guarded:
-                        self._check(data)
+                        try:
+                            check(data)
+                        except ListenerFailed as err:
+                            raise _rejected(err) from err.error
             except Failure as failure:
                 return self._failed_step(failure, index, step, ep, run)
-            _add_returns(ep.returns, outcome.rewards, self._possible)
+            add_returns(returns, rewards, possible)
             if actions is not None:
                 try:
-                    self._emit(data, Phase.AFTER_STEP)
-                except Failure as failure:  # every listener has the step: it is complete
-                    ep.failure, ep.failure_step, ep.steps = failure, step, step + 1
+                    deliver(data)
+                except ListenerFailed as err:  # every listener has the step: it is complete
+                    ep.failure = self._delivery_failure(err, Phase.AFTER_STEP)
+                    ep.failure_step, ep.steps = step, step + 1
                     return EndReason.FAILED
             step += 1
             ep.steps = step
-            active = outcome.active
-            observations = outcome.observations if keep_obs else NOT_CAPTURED
-            infos = outcome.infos if keep_infos else NOT_CAPTURED
-            state = outcome.state if keep_state else NOT_CAPTURED
+            active, observations, infos, state = next_active, next_obs, next_infos, next_state
         return EndReason.DONE
 
 
-def _add_returns(
-    returns: dict[AgentId, float], rewards: Mapping[AgentId, Any], possible: frozenset[AgentId]
-) -> None:
-    """Add a step's real-number rewards of possible agents to the episode's returns."""
-    for agent, reward in rewards.items():
-        if agent in possible and (type(reward) is float or isinstance(reward, numbers.Real)):
-            returns[agent] = returns.get(agent, 0.0) + float(reward)
+def _rejected(err: ListenerFailed) -> Failure:
+    """The failure of a record a guard rejected (a strict validator's finding)."""
+    return Failure(Phase.VALIDATION, Source.VALIDATOR, err.error)
 
 
 def _close_quietly(adapter: EnvAdapter) -> None:
