@@ -21,7 +21,11 @@ def test_the_quick_replay_benchmark_reports_each_variant_against_the_raw_read(
     spec.loader.exec_module(bench)
     assert bench.main(["--quick", "--storage", "mcap"]) == 0
     out = capsys.readouterr().out
-    for variant in ("env", "trainer", "replay_bag"):
-        line = rf"^\[mcap\] {variant}: [\d,]+ transitions/s = \d+\.\d+x raw\+decode"
-        assert re.search(line, out, re.MULTILINE), out
+    for bag, variants in (
+        ("real mcap", ("env", "trainer_obs", "trainer", "replay_bag", "cli")),
+        ("small mcap", ("env", "trainer_obs", "trainer", "replay_bag")),
+    ):
+        for variant in variants:
+            line = rf"^\[{bag}\] {variant}: [\d,]+ transitions/s = \d+\.\d+x raw\+decode"
+            assert re.search(line, out, re.MULTILINE), out
     assert re.search(r"^recording: .* us/step with BagRecorder", out, re.MULTILINE), out

@@ -88,15 +88,15 @@ def bag_violation(message: str) -> ContractViolation:
     return ContractViolation([Finding("BAG-1", message)])
 
 
-def _typestore(name: str) -> Typestore:
-    from rosbags.typesys import Stores, get_typestore
+def _store_name(name: str) -> Any:
+    """The rosbags ``Stores`` member called ``name`` (checked without loading it)."""
+    from rosbags.typesys import Stores
 
     try:
-        store = Stores[name.upper()]
+        return Stores[name.upper()]
     except KeyError:
         names = ", ".join(s.name.lower() for s in Stores)
         raise ReplayError(f"unknown typestore {name!r} (rosbags knows: {names})") from None
-    return get_typestore(store)
 
 
 def _parse_definition(msgtype: str, fmt: Any, data: str) -> dict[str, Any]:
@@ -162,7 +162,7 @@ class Bag:
         from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.typesys import Stores, get_typestore
 
-        base = _typestore(name)
+        store_name = _store_name(name)
         from_bag: dict[str, Any] = {}
         bad: dict[str, str] = {}
         for connection in self._reader.connections:
@@ -176,14 +176,20 @@ class Bag:
         for type_name, definition in marlspec_types().items():
             from_bag.setdefault(type_name, definition)
         chosen: dict[str, tuple[Any, str]] = {}
+        files = load_msg_files(choice.files)
+        if not choice.prefer_typestore and not bad and self._defines_all({**from_bag, **files}):
+            # every type the bag's topics use is defined (by the bag or the given files), so
+            # the named typestore cannot contribute a definition: do not load it (importing a
+            # rosbags store module takes ~0.2 s, most of a small replay's start-up)
+            base = get_typestore(Stores.EMPTY)
+        else:
+            base = get_typestore(store_name)
         if choice.prefer_typestore:
             preferred = f"the {name} typestore (preferred)"
             for k in from_bag:
                 if k in base.fielddefs:
                     chosen[k] = (base.fielddefs[k], preferred)
-        chosen.update(
-            (k, (v, "the given .msg files")) for k, v in load_msg_files(choice.files).items()
-        )
+        chosen.update((k, (v, "the given .msg files")) for k, v in files.items())
         for type_name, (definition, source) in chosen.items():
             known = from_bag.get(type_name)
             if known is not None and list(known[1]) != list(definition[1]):
@@ -209,6 +215,10 @@ class Bag:
             for type_name in {**new, **differ}:
                 bad.setdefault(type_name, _one_line(err))
         return base, bad
+
+    def _defines_all(self, fielddefs: Mapping[str, Any]) -> bool:
+        """Whether ``fielddefs`` define every type (nested ones included) of every topic."""
+        return all(_undefined(fielddefs, c.msgtype) is None for c in self._reader.connections)
 
     @property
     def reader(self) -> Reader | SalvagedReader | FilesReader:

@@ -107,13 +107,22 @@ def _bytes(value: bytes | bytearray) -> bytes:
     return b"b" + _U32.pack(len(value)) + bytes(value)
 
 
+_ARRAY_HEADS: dict[tuple[np.dtype[Any], tuple[int, ...]], bytes] = {}
+
+
 def _array(value: np.ndarray) -> bytes:
     dtype = value.dtype
-    if not _simple_dtype(dtype):
-        return _opaque(value)
-    data = value.tobytes()
-    shape = b"".join([_U64.pack(n) for n in value.shape])
-    return b"a" + _dtype_bytes(dtype) + bytes((value.ndim,)) + shape + _U32.pack(len(data)) + data
+    shape = value.shape
+    head = _ARRAY_HEADS.get((dtype, shape))
+    if head is None:  # dtype, ndim, dims and data length: the same for every step's array
+        if not _simple_dtype(dtype):
+            return _opaque(value)
+        dims = b"".join([_U64.pack(n) for n in shape])
+        size = _U32.pack(value.size * dtype.itemsize)
+        head = b"a" + _dtype_bytes(dtype) + bytes((len(shape),)) + dims + size
+        if len(_ARRAY_HEADS) < 4096:
+            _ARRAY_HEADS[(dtype, shape)] = head
+    return head + value.tobytes()
 
 
 def _scalar(value: np.generic) -> bytes:

@@ -15,10 +15,12 @@ import operator
 from collections.abc import Iterable
 from typing import Any
 
+from marlspec.contracts.frozen import ReadOnlyDict
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import StepData, TrainStart
 from marlspec.trainer.hooks import Callback
 
-from .codec import encode, encode_tuple_parts
+from .codec import encode
 
 __all__ = ["STEP_FIELDS", "StepDataDigest", "step_key"]
 
@@ -42,8 +44,9 @@ STEP_FIELDS = (
 
 
 _fields = operator.attrgetter(*STEP_FIELDS)
-_OBSERVATIONS = STEP_FIELDS.index("observations")
-_STATE = STEP_FIELDS.index("state")
+_TUPLE_HEAD = b"t" + len(STEP_FIELDS).to_bytes(4, "big")  # encode_tuple_parts' head, 13 parts
+_EMPTY_VALUE = object()  # stands for an empty mapping value in a memo key
+_MEMO_LIMIT = 1024
 
 
 def step_key(data: StepData) -> tuple[Any, ...]:
@@ -52,17 +55,46 @@ def step_key(data: StepData) -> tuple[Any, ...]:
     return key
 
 
+def _flags_key(value: Any) -> tuple[tuple[str, object], ...] | None:
+    """A hashable key that determines the encoding of a mapping from ``str`` keys to exact
+    ``bool`` values or empty mappings (the flags and infos of nearly every step), else None.
+
+    Only exact types enter a key, so two values with equal keys encode alike (``True`` and
+    ``1`` compare equal but encode differently: an ``int`` never makes a key)."""
+    if type(value) is not ReadOnlyDict and type(value) is not dict:
+        return None
+    key = []
+    for name, item in value.items():
+        if type(name) is not str:
+            return None
+        kind = type(item)
+        if kind is bool:
+            key.append((name, item))
+        elif (kind is ReadOnlyDict or kind is dict) and not item:
+            key.append((name, _EMPTY_VALUE))
+        else:
+            return None
+    return tuple(key)
+
+
 class StepDataDigest(Callback):
     """Hashes every transition of a run; :attr:`hexdigest` is the digest so far.
 
     The digest of a run is SHA-256 over ``encode(step_key(data))`` of each transition in
-    order. The observations (and state) of a step are usually the very objects of the previous
-    step's next ones, whose encoding is then reused.
+    order. The encoding is never recomputed when it is known: the observations, agents and
+    state of a step are usually the very objects of the previous step's next ones (records
+    are frozen, so the same object encodes to the same bytes), and a flag or info mapping
+    made of exact bools and empty dicts is encoded once per distinct content.
+
+    It reads observations, infos and state, never extras (the digest leaves them out), so a
+    replay that only digests does not make the env build them.
 
     Args:
         at: step counts (transitions since the run began) at which to remember the digest, in
             :attr:`checkpoints` (a recording's checkpoints are checked this way).
     """
+
+    reads = Needs.OBSERVATIONS | Needs.INFOS | Needs.STATE
 
     def __init__(self, at: Iterable[int] = ()) -> None:
         self._hash = hashlib.sha256()
@@ -71,48 +103,102 @@ class StepDataDigest(Callback):
         """Transitions hashed so far."""
         self.checkpoints: dict[int, str] = {}
         """The digest after each count in ``at`` that was reached."""
-        self.parts: dict[str, bytes] = {}
-        """The encoding of each field of the last transition (the recorder reuses them)."""
-        self._previous: tuple[object, bytes, object, bytes] | None = None
+        self._encoded: list[bytes] = []
+        self._previous: tuple[object, bytes, object, bytes, object, bytes] | None = None
+        self._memo: dict[tuple[tuple[str, object], ...], bytes] = {}
 
     @property
     def hexdigest(self) -> str:
         """The digest of the transitions so far."""
         return self._hash.hexdigest()
 
+    @property
+    def parts(self) -> dict[str, bytes]:
+        """The encoding of each field of the last transition (the recorder reuses them)."""
+        return dict(zip(STEP_FIELDS, self._encoded, strict=True)) if self._encoded else {}
+
     def on_train_start(self, data: TrainStart) -> None:
         self._hash = hashlib.sha256()
         self.count = 0
         self.checkpoints = {}
         self._previous = None
+        self._encoded = []
 
     def after_step(self, data: StepData) -> None:
         self.update(data)
 
+    def _flags(self, value: Any) -> bytes:
+        key = _flags_key(value)
+        if key is None:
+            return encode(value)
+        memo = self._memo
+        known = memo.get(key)
+        if known is None:
+            known = encode(value)
+            if len(memo) < _MEMO_LIMIT:
+                memo[key] = known
+        return known
+
     def update(self, data: StepData) -> None:
         """Add one transition (what ``after_step`` does)."""
+        (
+            episode,
+            step,
+            agents,
+            observations,
+            actions,
+            rewards,
+            terminations,
+            truncations,
+            infos,
+            next_observations,
+            next_agents,
+            state,
+            next_state,
+        ) = _fields(data)
         previous = self._previous
-        values = _fields(data)
-        if previous is None:
-            encoded = list(map(encode, values))
-        else:  # the observations and state are usually the last step's next ones: same bytes
-            encoded = [
-                previous[1]
-                if i == _OBSERVATIONS and value is previous[0]
-                else previous[3]
-                if i == _STATE and value is previous[2]
-                else encode(value)
-                for i, value in enumerate(values)
-            ]
-        parts = dict(zip(STEP_FIELDS, encoded, strict=True))
+        # the observations, agents and state are usually the last step's next ones: same bytes
+        if previous is not None and observations is previous[0]:
+            observations_bytes = previous[1]
+        else:
+            observations_bytes = encode(observations)
+        if previous is not None and agents is previous[2]:
+            agents_bytes = previous[3]
+        else:
+            agents_bytes = encode(agents)
+        if previous is not None and state is previous[4]:
+            state_bytes = previous[5]
+        else:
+            state_bytes = encode(state)
+        flags = self._flags
+        encoded = [
+            encode(episode),
+            encode(step),
+            agents_bytes,
+            observations_bytes,
+            encode(actions),
+            encode(rewards),
+            flags(terminations),
+            flags(truncations),
+            flags(infos),
+            encode(next_observations),
+            encode(next_agents),
+            state_bytes,
+            encode(next_state),
+        ]
         self._previous = (
-            data.next_observations,
-            parts["next_observations"],
-            data.next_state,
-            parts["next_state"],
+            next_observations,
+            encoded[9],
+            next_agents,
+            encoded[10],
+            next_state,
+            encoded[12],
         )
-        self.parts = parts
-        self._hash.update(encode_tuple_parts(encoded))
+        self._encoded = encoded
+        update = self._hash.update
+        update(_TUPLE_HEAD)  # the bytes of encode_tuple_parts(encoded), without the copy
+        for part in encoded:
+            update(part)
         self.count += 1
         if self.count in self._at:
             self.checkpoints[self.count] = self._hash.hexdigest()
