@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["fixed_layout", "frombuffer_messages"]
+__all__ = ["SIZES", "fixed_layout", "frombuffer_messages"]
 
-_SIZES = {
+SIZES: dict[str, tuple[str, int]] = {
     "byte": ("u1", 1),
     "char": ("u1", 1),
     "octet": ("u1", 1),
@@ -32,6 +32,9 @@ _SIZES = {
     "float32": ("<f4", 4),
     "float64": ("<f8", 8),
 }
+"""numpy format and size of each primitive CDR type with a fixed size (bool excluded: any byte
+but 0 and 1 would decode differently)."""
+_SIZES = SIZES
 _BASE, _NAME, _ARRAY = 1, 2, 3
 
 

@@ -22,6 +22,7 @@ from .errors import ReplayError
 from .fastcdr import fixed_layout, frombuffer_messages
 from .fields import FieldInfo, compile_getter, compile_match, resolve, vocabulary_of
 from .mapping import FieldSource, StepRule, TopicMapping
+from .varcdr import Group, layout_groups
 
 __all__ = ["Decoded", "Series", "check_sources", "series"]
 
@@ -172,6 +173,7 @@ class Decoded:
         self._ranks = {t: np.array(r, dtype=np.int64) for t, r in by_topic.items()}
         self._objects: dict[str, list[Any]] = {}
         self._tables: dict[str, np.ndarray | None] = {}
+        self._groups: dict[str, tuple[bool, list[Group] | None]] = {}
         self._times: dict[str, Ints] = {}
 
     def ranks(self, topic: str) -> Ints:
@@ -201,6 +203,31 @@ class Decoded:
             )
         return self._tables[topic]
 
+    def groups(self, topic: str) -> tuple[bool, list[Group] | None]:
+        """``(fixed, groups)``: the topic as one table when its type has a fixed layout
+        (``fixed``), else split into layout groups (:mod:`~marlspec.replay.varcdr`);
+        ``None`` when rosbags must decode it."""
+        known = self._groups.get(topic)
+        if known is None:
+            table = self.table(topic)
+            if table is not None:
+                known = (True, [Group(np.arange(len(table), dtype=np.int64), table, {})])
+            else:
+                store = self._bag.typestore
+                messages = self._messages
+                known = (
+                    False,
+                    layout_groups(
+                        [messages[r][2] for r in self.ranks(topic).tolist()],
+                        self._bag.topics[topic].msgtype,
+                        store.fielddefs,
+                        store.deserialize_cdr,
+                        store.max_sequence_length,
+                    ),
+                )
+            self._groups[topic] = known
+        return known
+
     def objects(self, topic: str) -> list[Any]:
         """The topic's messages deserialized by rosbags."""
         objects = self._objects.get(topic)
@@ -219,39 +246,106 @@ class Decoded:
 
 
 def _column(table: np.ndarray, path: str) -> Floats | None:
-    """The numbers ``path`` names in a structured table, as an ``(n, size)`` float array."""
-    if any(c in path for c in "(:*,"):  # an encoding, a slice, any element: not a column
-        return None
-    name, _, index = path.partition("[")
-    if "[" in index or (table.dtype.names is None or name not in table.dtype.names):
-        return None
-    column = table[name]
-    if index:
-        if column.ndim != 2:
+    """The numbers ``path`` names in a structured table, as an ``(n, size)`` float array;
+    ``None`` when the table has no such field, or the index is past an array's end."""
+    names = table.dtype.names or ()
+    if path in names:
+        column = table[path]
+    else:
+        name, _, index = path.rpartition("[")
+        if not name or not index.endswith("]") or name not in names:
             return None
-        column = column[:, int(index.rstrip("]"))]
+        column = table[name]
+        number = int(index[:-1])
+        if column.ndim != 2 or number >= column.shape[1]:
+            return None
+        column = column[:, number]
     return np.asarray(column, dtype=np.float64).reshape(len(table), -1)
+
+
+def _not_columns(paths: Sequence[str]) -> bool:
+    # an encoding, a slice, any element: not a column of a table
+    return any(c in path for path in paths for c in "(:*,")
+
+
+def _text_match(group: Group, path: str, value: str) -> npt.NDArray[np.bool_] | None:
+    """Rows whose string at ``path`` is ``value`` (``None``: ``path`` is no string here)."""
+    size = group.texts.get(path)
+    if size is None:
+        return None
+    data = value.encode()
+    if len(data) != size:
+        return np.zeros(len(group.table), dtype=bool)
+    if not size:
+        return np.ones(len(group.table), dtype=bool)
+    wanted = np.frombuffer(data, dtype=np.uint8)
+    found: npt.NDArray[np.bool_] = np.all(group.table[path] == wanted, axis=1)
+    return found
+
+
+def _past_an_end(group: Group, fixed: bool, path: str) -> bool:
+    """Whether ``path``, absent from the group's table, is one past the end of a sequence of
+    these messages (else the path is no column here, and rosbags must decode the topic).
+
+    The mapping was resolved against the type, so in a variable layout an absent indexed
+    path is a sequence too short in these messages: rosbags' objects say so with an
+    IndexError (the row gives no value, a ``where`` does not match)."""
+    return not fixed and "[" in path and path not in group.texts
+
+
+_NO_ROWS = (np.zeros(0, dtype=np.int64), np.zeros((0, 0), dtype=np.float64))
+
+
+def _group_rows(
+    group: Group, fixed: bool, source: FieldSource, paths: Sequence[str]
+) -> tuple[Ints, Floats] | None:
+    """The positions and rows of the group's messages that give every path and match its
+    ``where``; ``None`` when rosbags must decode the topic."""
+    table = group.table
+    columns = []
+    for path in paths:
+        column = None if path in group.texts else _column(table, path)
+        if column is None:
+            return _NO_ROWS if _past_an_end(group, fixed, path) else None
+        columns.append(column)
+    mask = np.ones(len(table), dtype=bool)
+    for path, value in source.where:
+        if isinstance(value, str):
+            found = _text_match(group, path, value)
+        else:
+            column = None if path in group.texts else _column(table, path)
+            found = None if column is None else column[:, 0] == float(value)
+        if found is None:
+            absent = path not in (table.dtype.names or ()) and path not in group.texts
+            return _NO_ROWS if absent and _past_an_end(group, fixed, path) else None
+        mask &= found
+    return group.positions[mask], np.concatenate(columns, axis=1)[mask]
 
 
 def _fast_series(
     decoded: Decoded, source: FieldSource, paths: Sequence[str], by_time: bool
 ) -> Series | None:
-    table = decoded.table(source.topic)
-    if table is None:
+    if _not_columns([*paths, *(p for p, _ in source.where)]):
         return None
-    columns = [_column(table, p) for p in paths]
-    mask = np.ones(len(table), dtype=bool)
-    for path, value in source.where:
-        if isinstance(value, str):
-            return None
-        found = _column(table, path)
-        if found is None:
-            return None
-        mask &= found[:, 0] == float(value)
-    if any(c is None for c in columns):
+    fixed, groups = decoded.groups(source.topic)
+    if groups is None:
         return None
-    rows = np.concatenate([c for c in columns if c is not None], axis=1)[mask]
-    keys = (decoded.times(source.topic) if by_time else decoded.ranks(source.topic))[mask]
+    parts = []
+    for group in groups:
+        got = _group_rows(group, fixed, source, paths)
+        if got is None:
+            return None
+        if len(got[0]):
+            parts.append(got)
+    if not parts:
+        return None  # nothing matched: rosbags' path says the same, with its own width
+    if len({rows.shape[1] for _, rows in parts}) != 1:
+        return None
+    positions = np.concatenate([p for p, _ in parts])
+    rows = np.concatenate([r for _, r in parts])
+    order = np.argsort(positions, kind="stable")
+    positions, rows = positions[order], rows[order]
+    keys = (decoded.times(source.topic) if by_time else decoded.ranks(source.topic))[positions]
     return Series(np.ascontiguousarray(keys), np.ascontiguousarray(rows))
 
 
@@ -265,6 +359,17 @@ def series(
     fast = _fast_series(decoded, source, paths, by_time)
     if fast is not None:
         return fast
+    return object_series(decoded, source, paths, resolved, by_time)
+
+
+def object_series(
+    decoded: Decoded,
+    source: FieldSource,
+    paths: Sequence[str],
+    resolved: Mapping[tuple[str, str], FieldInfo],
+    by_time: bool,
+) -> Series:
+    """:func:`series` from the messages rosbags deserialized (what the tables must equal)."""
     infos = [resolved[(source.topic, p)] for p in paths]
     vocabularies = {
         i.path: vocabulary_of(i, decoded.objects(source.topic))
