@@ -129,3 +129,26 @@ def test_a_bag_that_defines_its_types_replays_without_loading_a_rosbags_store(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
     )
     assert done.stdout.strip() == "['rosbags.typesys.stores.empty']", done.stdout
+
+
+def test_the_logged_action_agent_alone_makes_the_trainer_capture_nothing(tmp_path: Path) -> None:
+    bag = write_bag(
+        tmp_path / "bag",
+        [
+            ("/pose", "geometry_msgs/msg/Pose2D", 10_000_000 * (i + 1), pose2d(i, 0))
+            for i in range(4)
+        ],
+    )
+    mapping = parse_mapping(
+        {
+            "step": {"rule": "driver", "topic": "/pose"},
+            "agents": {"r": {"observation": [{"topic": "/pose", "fields": ["x"]}]}},
+        },
+        "m",
+    )
+    env = _CountingReplayEnv(bag, mapping)
+    before = _CountingReplayEnv.extras_calls
+    trainer = Trainer(env, LoggedActionAgent(env), validation=None)
+    assert trainer.needs == Needs.NONE
+    assert trainer.run(env.num_episodes, seed=0).steps == env.num_steps
+    assert _CountingReplayEnv.extras_calls == before

@@ -20,6 +20,7 @@ from pettingzoo.utils.env import ParallelEnv
 
 from marlspec.checks.findings import Finding
 from marlspec.contracts.frozen import EMPTY
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import AgentId
 from marlspec.errors import ContractViolation
 from marlspec.trainer.agent import ActionRequest
@@ -270,9 +271,15 @@ def _truncate_live(frame: StepFrame) -> StepFrame:
 class LoggedActionAgent:
     """Acts with the bag's logged actions (logged-action mode).
 
+    It reads nothing of the records (``reads = Needs.NONE``: only the request's agent ids,
+    always captured), so a trainer that only replays captures no observation copies, infos,
+    state or extras for it; a subclass that reads more declares it.
+
     Args:
         env: the replay env whose logged actions to take.
     """
+
+    reads = Needs.NONE
 
     def __init__(self, env: RosbagReplayEnv) -> None:
         self.env = env
