@@ -17,12 +17,14 @@ from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
+from hypothesis import strategies as st
 from strategies import mutated_traces
 
 from marlspec.cli import main
 from marlspec.conformance.traces import EV_CLAUSES, check_trace, check_trace_events
+from marlspec.contracts.events import Event
 from marlspec.errors import TraceFormatError
-from marlspec.traces.format import MAX_LINE_BYTES, dumps_record
+from marlspec.traces.format import MAX_LINE_BYTES, dumps_record, event_line
 
 START = dumps_record("on_train_start", None, None)
 
@@ -192,3 +194,17 @@ def test_a_huge_trace_with_one_repeated_bug_is_one_grouped_finding(tmp_path: Pat
     assert 1 <= len(violation["examples"]) <= 5
     assert [f.attrib["type"] for f in ET.parse(junit).iter("failure")] == ["EV-5"]
     assert max_rss_kib < 200_000, f"{max_rss_kib} KiB for a {trace.stat().st_size} B trace"
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.one_of(
+        st.sampled_from([e.value for e in Event]),
+        st.text(max_size=12),
+    ),
+    st.one_of(st.none(), st.integers(), st.booleans()),
+    st.one_of(st.none(), st.integers(), st.booleans()),
+)
+def test_the_fast_event_line_is_the_json_line_character_for_character(event, episode, step):
+    # digests (EventDigest, recordings) hash these lines: the fast path must never differ
+    assert event_line(event, episode, step) == dumps_record(event, episode, step)

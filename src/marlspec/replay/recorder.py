@@ -36,7 +36,7 @@ from marlspec.contracts.records import (
     TrainStart,
 )
 from marlspec.spec import SPEC_VERSION
-from marlspec.traces.format import dumps_record
+from marlspec.traces.format import dumps_record, event_line
 from marlspec.trainer.hooks import Callback
 from marlspec.version import __version__
 
@@ -163,6 +163,8 @@ def _event_line(data: Any) -> str:
         extra = {"reason": data.reason.value, "steps": data.steps}
     elif isinstance(data, TrainEnd):
         extra = {"status": data.status.value}
+    if not extra:
+        return event_line(data.event.value, data.episode, data.step)
     return dumps_record(data.event.value, data.episode, data.step, **extra)
 
 

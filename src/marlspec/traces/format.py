@@ -26,6 +26,7 @@ __all__ = [
     "TraceLine",
     "TraceRecord",
     "dumps_record",
+    "event_line",
     "iter_trace",
     "parse_line",
 ]
@@ -149,3 +150,23 @@ def dumps_record(event: str, episode: int | None, step: int | None, **extra: Any
     return json.dumps(
         {"event": event, "episode": episode, "step": step, **extra}, separators=(",", ":")
     )
+
+
+_PLAIN = frozenset("abcdefghijklmnopqrstuvwxyz_")
+
+
+def _json_index(value: int | None) -> str | None:
+    if value is None:
+        return "null"
+    if type(value) is int:
+        return str(value)  # what json.dumps writes for an exact int
+    return None
+
+
+def event_line(event: str, episode: int | None, step: int | None) -> str:
+    """``dumps_record(event, episode, step)``, the same characters, built without ``json`` for
+    the lines of nearly every event (a lower-case event name, int or None indices)."""
+    ep, st = _json_index(episode), _json_index(step)
+    if ep is None or st is None or not event or not _PLAIN.issuperset(event):
+        return dumps_record(event, episode, step)
+    return f'{{"event":"{event}","episode":{ep},"step":{st}}}'

@@ -20,7 +20,7 @@ from marlspec.contracts.records import (
 )
 from marlspec.trainer.hooks import Callback
 
-from .format import dumps_record
+from .format import dumps_record, event_line
 
 __all__ = ["EventDigest", "TraceRecorder"]
 
@@ -76,7 +76,12 @@ class TraceRecorder(Callback):
             if self._path is None:  # pragma: no cover - a stream was given and closed by its owner
                 raise ValueError("the trace stream is closed")
             self._out = self._path.open("w", encoding="utf-8")
-        self._out.write(dumps_record(data.event.value, data.episode, data.step, **_extra(data)))
+        extra = _extra(data)
+        self._out.write(
+            dumps_record(data.event.value, data.episode, data.step, **extra)
+            if extra
+            else event_line(data.event.value, data.episode, data.step)
+        )
         self._out.write("\n")
 
     on_train_start = _write
@@ -121,7 +126,7 @@ class EventDigest(Callback):
         return self._hash.hexdigest()
 
     def _feed(self, data: _Record) -> None:
-        self._hash.update(dumps_record(data.event.value, data.episode, data.step).encode())
+        self._hash.update(event_line(data.event.value, data.episode, data.step).encode())
 
     on_episode_start = _feed
     on_reset = _feed
