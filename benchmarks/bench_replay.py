@@ -46,6 +46,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import version
@@ -370,6 +371,24 @@ def report(tag: str, samples: dict[str, Samples], rounds: int, budget: float) ->
         )
 
 
+def run_only(name: str, kind: str, storage: str, messages: int, runs: int) -> int:
+    """Write one bag and run one variant on it ``runs`` times, untimed."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / f"{kind}_{storage}"
+        mapping_file = Path(tmp) / "real.toml"
+        mapping_file.write_text(REAL_MAPPING_TEXT, encoding="utf-8")
+        if kind == "real":
+            write_real_bag(path, storage, messages)
+            mapping = parse_mapping(tomllib.loads(REAL_MAPPING_TEXT), str(mapping_file))
+            bag = BenchBag(f"{kind} {storage}", path, mapping, mapping_file, messages)
+        else:
+            write_small_bag(path, storage, messages)
+            bag = BenchBag(f"{kind} {storage}", path, SMALL_MAPPING, None, messages)
+        for _ in range(runs):
+            VARIANTS[name][1](bag)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--quick", action="store_true", help="a few-second smoke run")
@@ -379,6 +398,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bag", choices=("real", "small"), action="append")
     parser.add_argument("--no-cli", action="store_true", help="leave out the child-process run")
     parser.add_argument("--no-recording", action="store_true", help="leave out BagRecorder")
+    parser.add_argument(
+        "--only",
+        choices=list(VARIANTS),
+        help="run this variant --runs times on the first --bag/--storage, untimed (for "
+        "callgrind: the difference between --runs 2 and --runs 1 is one warm run)",
+    )
+    parser.add_argument("--runs", type=int, default=1, help="runs of --only (default 1)")
     args = parser.parse_args(argv)
     messages = args.messages or (400 if args.quick else 10_000)
     seconds = args.seconds if args.seconds is not None else (0.0 if args.quick else 15.0)
@@ -390,12 +416,12 @@ def main(argv: list[str] | None = None) -> int:
         f"rosbags {version('rosbags')}, Python {platform.python_version()} on "
         f"{platform.machine()}, load average {load:.2f} at the start"
     )
+    if args.only is not None:
+        return run_only(args.only, kinds[0], storages[0], messages, args.runs)
     with tempfile.TemporaryDirectory() as tmp:
         mapping_file = Path(tmp) / "real.toml"
         mapping_file.write_text(REAL_MAPPING_TEXT, encoding="utf-8")
-        real_mapping = parse_mapping(
-            __import__("tomllib").loads(REAL_MAPPING_TEXT), str(mapping_file)
-        )
+        real_mapping = parse_mapping(tomllib.loads(REAL_MAPPING_TEXT), str(mapping_file))
         for kind in kinds:
             for storage in storages:
                 path = Path(tmp) / f"{kind}_{storage}"

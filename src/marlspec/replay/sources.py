@@ -2,8 +2,9 @@
 
 :func:`check_sources` resolves every topic and field path before a message is read (BAG-2,
 BAG-3); :class:`Decoded` decodes each replayed topic at most once (fixed-layout types in one
-vectorized pass, the others through rosbags); :func:`series` turns a source into its values
-in replay order.
+vectorized pass, types with strings and sequences by layout group, the rest through rosbags);
+:func:`series` turns a source into its values in replay order, from the tables where they
+serve and from rosbags' objects (:func:`object_series`, the definition) otherwise.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from .fields import FieldInfo, compile_getter, compile_match, resolve, vocabular
 from .mapping import FieldSource, StepRule, TopicMapping
 from .varcdr import Group, layout_groups
 
-__all__ = ["Decoded", "Series", "check_sources", "series"]
+__all__ = ["Decoded", "Series", "check_sources", "object_series", "series"]
 
 Floats = npt.NDArray[np.float64]
 Ints = npt.NDArray[np.int64]
