@@ -14,6 +14,7 @@ import subprocess
 import textwrap
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Any
 
 import pytest
 from cli_run import marlspec
@@ -296,3 +297,57 @@ def test_replay_with_an_agent_that_exits_fails_exc_2(tmp_path, odometry_bag, sta
     out = replay(odometry_bag, agent, tmp_path)
     assert out.returncode == 1, out.stderr
     assert "EXC-2" in clauses(out)
+
+
+# -- a mapping's reward function is user code too: imported only in the child -------------------
+
+
+def reward_mapping(tmp_path: Path, target: str) -> Path:
+    from replay_bags import ODOMETRY_MAPPING
+
+    text = ODOMETRY_MAPPING.read_text(encoding="utf-8")
+    old = 'reward = { function = "observation_delta_norm", components = [0, 1] }'
+    assert old in text
+    mapping = tmp_path / "rewarded.toml"
+    mapping.write_text(text.replace(old, f'reward = {{ function = "{target}" }}'), "utf-8")
+    return mapping
+
+
+def replay_logged(bag: Path, mapping: Path, cwd: Path, *extra: str) -> Any:
+    return marlspec("replay", str(bag), "--mapping", str(mapping), "--json", "-", *extra, cwd=cwd)
+
+
+@pytest.mark.parametrize("case", ["exit_0", "segfault", "hang"])
+def test_replay_loads_a_reward_function_only_in_the_child(tmp_path, odometry_bag, case):
+    target = hostile_module(tmp_path, case).replace(":Env", ":reward")
+    mapping = reward_mapping(tmp_path, str(tmp_path / target))
+    out = replay_logged(odometry_bag, mapping, tmp_path, "--timeout", "1")
+    assert_load_error(out, target.rpartition(":")[0], HOSTILE_IMPORTS[case][1])
+
+
+def test_a_reward_function_that_kills_the_process_fails_exc_1(tmp_path, odometry_bag):
+    write(
+        tmp_path,
+        "rewards.py",
+        "import os\n\ndef reward(agent, obs, action, nxt):\n    os._exit(0)\n",
+    )
+    mapping = reward_mapping(tmp_path, str(tmp_path / "rewards.py") + ":reward")
+    out = replay_logged(odometry_bag, mapping, tmp_path)
+    assert out.returncode == 1, out.stderr
+    assert clauses(out) == {"EXC-1"}
+
+
+def test_a_reward_function_is_called_in_the_child_and_the_replay_passes(tmp_path, odometry_bag):
+    body = (
+        "import sys\n\ndef reward(agent, obs, action, nxt):\n"
+        "    return float(sys.modules['__main__'].__spec__.name == 'marlspec.replay.child')\n"
+    )
+    write(tmp_path, "rewards.py", body)
+    mapping = reward_mapping(tmp_path, str(tmp_path / "rewards.py") + ":reward")
+    out = replay_logged(odometry_bag, mapping, tmp_path, "--dump", str(tmp_path / "steps.jsonl"))
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["mode"] == "logged"
+    lines = (tmp_path / "steps.jsonl").read_text(encoding="utf-8").splitlines()
+    rewards = [r for line in lines for r in json.loads(line)["rewards"].values()]
+    assert rewards
+    assert set(rewards) == {1.0}  # every call ran in the replay's child

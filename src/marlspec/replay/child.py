@@ -24,6 +24,7 @@ from marlspec.errors import LoadError
 
 from .dump import TransitionDump
 from .errors import ReplayError
+from .mapping import mapping_code
 from .run import replay_bag
 from .typedefs import TypeChoice
 
@@ -33,11 +34,19 @@ __all__: list[str] = []
 def _child_main(argv: list[str]) -> None:
     conn, (bag, mapping, agent_target, dump, files, prefer) = attach(argv)
     types = TypeChoice(tuple(Path(p) for p in files.split(os.pathsep) if p), prefer == "1")
-    conn.send(("load", agent_target))
+    agent = None
     try:
-        agent = agent_from(load_in_child(agent_target, load_target), agent_target, None)
+        for target in mapping_code(mapping or None):  # imported here, each bounded as a load
+            conn.send(("load", target))
+            load_in_child(target, load_target)
+        if agent_target:
+            conn.send(("load", agent_target))
+            agent = agent_from(load_in_child(agent_target, load_target), agent_target, None)
     except LoadError as err:
         conn.send(("load-error", str(err)))
+        return
+    except ReplayError as err:
+        conn.send(("replay-error", str(err)))
         return
     conn.send(("loaded",))
     try:

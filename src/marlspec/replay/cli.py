@@ -109,8 +109,9 @@ def _in_child(
     dump: str | None = None,
     types: Any = None,
 ) -> Any:
-    """The replay with ``agent``, run in a supervised child: the agent target is imported
-    there (bounded by ``timeout``, with the agent factory), never in this process.
+    """The replay with ``agent`` (``""``: logged actions), run in a supervised child: the agent
+    target and the mapping's reward functions are imported there (each bounded by ``timeout``,
+    the agent with its factory), never in this process.
 
     Raises:
         LoadError: the agent target cannot be loaded (one line: it raised, exited, killed the
@@ -139,17 +140,19 @@ def _in_child(
             message = receive_loaded(child, _STARTUP_S, timeout, then=_RUN_S)
         except ChildDied as err:  # after loading: it died while the agent acted
             tail = child.output_tail.strip().splitlines()[-1:] or [""]
+            who = "the agent acted" if agent else "the mapping's reward function ran"
             finding = Finding(
-                "EXC-2",
-                f"the replay's process died ({describe_exit(err.exitcode)}) while the agent "
-                "acted" + (f"; last output: {tail[0][:200]}" if tail[0] else ""),
+                "EXC-2" if agent else "EXC-1",
+                f"the replay's process died ({describe_exit(err.exitcode)}) while {who}"
+                + (f"; last output: {tail[0][:200]}" if tail[0] else ""),
             )
+            mode = ReplayMode.EVALUATION if agent else ReplayMode.LOGGED
             return ReplayResult(
-                bag, "", "", ReplayMode.EVALUATION, 0, 0, StepDataDigest().hexdigest, (finding,),
-                status="crashed",
-            )  # fmt: skip
+                bag, "", "", mode, 0, 0, StepDataDigest().hexdigest, (finding,), status="crashed"
+            )
         except ChildTimeout:
-            raise LoadError(f"{agent}: the replay's child did not answer in time") from None
+            name = agent or mapping or "the replay"
+            raise LoadError(f"{name}: the replay's child did not answer in time") from None
     finally:
         child.close()
     kind = message[0]
@@ -195,6 +198,7 @@ def _replay(args: argparse.Namespace) -> int:
     from marlspec.conformance.render import render_report, stderr_console
 
     from .errors import ReplayError
+    from .mapping import mapping_code
     from .run import replay_bag
 
     dump = _dump(args.dump)
@@ -203,7 +207,8 @@ def _replay(args: argparse.Namespace) -> int:
         print(f"marlspec replay: {dump}", file=sys.stderr)
         return ExitCode.USAGE
     try:
-        if args.agent is None:  # no user code: the bag and the mapping are data
+        code = mapping_code(args.mapping)  # a reward function is user code, as an agent is
+        if args.agent is None and not code:  # no user code: the bag and the mapping are data
             result = replay_bag(
                 args.bag,
                 None if args.mapping is None else Path(args.mapping),
@@ -212,7 +217,12 @@ def _replay(args: argparse.Namespace) -> int:
             )
         else:  # the child writes the dump: the transitions are there
             result = _in_child(
-                args.bag, args.mapping, args.agent, args.timeout, args.dump if dump else None, types
+                args.bag,
+                args.mapping,
+                args.agent or "",
+                args.timeout,
+                args.dump if dump else None,
+                types,
             )
     except ReplayError as err:
         print(f"marlspec replay: {err}", file=sys.stderr)

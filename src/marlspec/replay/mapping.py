@@ -32,6 +32,7 @@ __all__ = [
     "StepRule",
     "TopicMapping",
     "load_mapping",
+    "mapping_code",
     "parse_mapping",
 ]
 
@@ -499,6 +500,20 @@ def _yaml_problem(err: Any) -> str:
     context = getattr(err, "context", None)
     where = "" if mark is None else f" (at line {mark.line + 1}, column {mark.column + 1})"
     return f"{context + ': ' if context else ''}{problem}{where}"
+
+
+def mapping_code(path: str | Path | None) -> tuple[str, ...]:
+    """The user code the mapping file at ``path`` names (``module:attr`` reward functions), to be
+    imported only in a supervised child; ``()`` for no mapping.
+
+    Raises:
+        ReplayError: the mapping cannot be read.
+    """
+    if path is None:
+        return ()
+    mapping = load_mapping(path)
+    names = (getattr(agent.reward, "function", None) for agent in getattr(mapping, "agents", ()))
+    return tuple(dict.fromkeys(n for n in names if isinstance(n, str) and ":" in n))
 
 
 def load_mapping(path: str | Path) -> ReplayMapping:
