@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from marlspec.ros.commit import CommitMilestone
 from marlspec.errors import ContractViolation
+from marlspec.ros.commit import CommitMilestone
 from marlspec.ros.task import Sample
 from marlspec.ros.tasks import CheckedTask, TaskStep, load_task
 
