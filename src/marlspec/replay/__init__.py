@@ -13,27 +13,41 @@ Importing this package needs no rosbags; opening or writing a bag without it rai
 
 from __future__ import annotations
 
-from .agreement import AgentAgreement, AgreementMeter
-from .bag import ORDER_KEY, Storage
-from .digest import StepDataDigest
-from .env import BagStep, LoggedActionAgent, RosbagReplayEnv
-from .errors import EpisodeCut, NotARecording, ReplayError
-from .mapping import (
-    AgentMapping,
-    FieldSource,
-    RecordedRunMapping,
-    ReplayMapping,
-    RewardFunction,
-    RewardSource,
-    StepBoundary,
-    StepRule,
-    TopicMapping,
-    load_mapping,
-    parse_mapping,
-)
-from .recorder import BagRecorder, RawTopicSink
-from .run import ReplayMode, ReplayResult, replay_bag
-from .typedefs import TypeChoice
+from typing import TYPE_CHECKING, Any
+
+from marlspec import _lazy
+
+if TYPE_CHECKING:
+    from .agreement import AgentAgreement, AgreementMeter
+    from .bag import ORDER_KEY, Storage
+    from .digest import StepDataDigest
+    from .env import BagStep, LoggedActionAgent, RosbagReplayEnv
+    from .errors import EpisodeCut, NotARecording, ReplayError
+    from .mapping import (
+        AgentMapping,
+        FieldSource,
+        RecordedRunMapping,
+        ReplayMapping,
+        RewardFunction,
+        RewardSource,
+        StepBoundary,
+        StepRule,
+        TopicMapping,
+        load_mapping,
+        parse_mapping,
+    )
+    from .recorder import BagRecorder, RawTopicSink
+    from .run import ReplayMode, ReplayResult, replay_bag
+    from .typedefs import TypeChoice
+
+
+def __getattr__(name: str) -> Any:  # the names above load on first use (marlspec._lazy)
+    return _lazy.resolve(__name__, name)
+
+
+def __dir__() -> list[str]:
+    return _lazy.names(__name__)
+
 
 __all__ = [
     "ORDER_KEY",

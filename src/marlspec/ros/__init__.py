@@ -23,49 +23,63 @@ connector), and a missing rclpy raises one clear error ("install marlspec[ros]")
 
 from __future__ import annotations
 
-from .board import BoardStats
-from .commit import (
-    TRUNCATION_AGE,
-    WARNING_AGE,
-    ActionAge,
-    CommitCodec,
-    CommitMilestone,
-    Stability,
-    stability_of,
-)
-from .config import (
-    DEFAULT_ACTIONS,
-    CommandFields,
-    ConnectorConfig,
-    JoinConfig,
-    JoinedTopic,
-    ObservationFields,
-    QosConfig,
-    ServiceCall,
-    SimConfig,
-    SimFaults,
-    TaskConfig,
-    load_config,
-)
-from .demo import demo_env, embedded_env
-from .env import Ros2ParallelEnv
-from .errors import CommitTimeout, RosGraphError, RosUnavailable, SimExited, SimStartError
-from .faults import FaultRelay, start_relay, through_relay
-from .injection import FaultPlan, FaultProbe
-from .metrics import ActionAgeMetrics, ActionAgeSummary
-from .process import ChildProcess, DomainLease, SimProcess, lease_domain
-from .recording import observation_fields, replay_mapping
-from .schedule import (
-    Burst,
-    FaultRule,
-    FaultSchedule,
-    Partition,
-    RelayConfig,
-    Stall,
-    load_schedule,
-)
-from .tasks import BuiltinTask, RosTask, TaskError, TaskResult, TaskStep
-from .validate import RosValidator, ros_findings
+from typing import TYPE_CHECKING, Any
+
+from marlspec import _lazy
+
+if TYPE_CHECKING:
+    from .board import BoardStats
+    from .commit import (
+        TRUNCATION_AGE,
+        WARNING_AGE,
+        ActionAge,
+        CommitCodec,
+        CommitMilestone,
+        Stability,
+        stability_of,
+    )
+    from .config import (
+        DEFAULT_ACTIONS,
+        CommandFields,
+        ConnectorConfig,
+        JoinConfig,
+        JoinedTopic,
+        ObservationFields,
+        QosConfig,
+        ServiceCall,
+        SimConfig,
+        SimFaults,
+        TaskConfig,
+        load_config,
+    )
+    from .demo import demo_env, embedded_env
+    from .env import Ros2ParallelEnv
+    from .errors import CommitTimeout, RosGraphError, RosUnavailable, SimExited, SimStartError
+    from .faults import FaultRelay, start_relay, through_relay
+    from .injection import FaultPlan, FaultProbe
+    from .metrics import ActionAgeMetrics, ActionAgeSummary
+    from .process import ChildProcess, DomainLease, SimProcess, lease_domain
+    from .recording import observation_fields, replay_mapping
+    from .schedule import (
+        Burst,
+        FaultRule,
+        FaultSchedule,
+        Partition,
+        RelayConfig,
+        Stall,
+        load_schedule,
+    )
+    from .tasks import BuiltinTask, RosTask, TaskError, TaskResult, TaskStep
+    from .validate import RosValidator, ros_findings
+
+
+def __getattr__(name: str) -> Any:  # the names above load on first use (marlspec._lazy)
+    return _lazy.resolve(__name__, name)
+
+
+def __dir__() -> list[str]:
+    return _lazy.names(__name__)
+
 
 __all__ = [
     "DEFAULT_ACTIONS",
