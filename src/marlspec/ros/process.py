@@ -21,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, Self
 
@@ -93,6 +94,12 @@ class ChildProcess:
         domain_id: its ROS domain.
         ready_timeout: bound of the wait for the ready line, s.
         localhost: keep discovery on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+        launcher: a command the child's command line is handed to, which must ``exec`` it
+            (so the child keeps the launcher's process id): ``("ip", "netns", "exec", NAME)``
+            runs it in a network namespace (another "host", docs/ros2.md).
+        environment: variables set in the child's environment on top of this process's (after
+            ``ROS_DOMAIN_ID`` and the discovery range, so they win): ``ROS_STATIC_PEERS``,
+            ``FASTDDS_BUILTIN_TRANSPORTS``, ...
     """
 
     def __init__(
@@ -101,10 +108,14 @@ class ChildProcess:
         domain_id: int,
         ready_timeout: float = 30.0,
         localhost: bool = True,
+        launcher: Sequence[str] = (),
+        environment: Mapping[str, str] | None = None,
     ) -> None:
         self.domain_id = domain_id
         self.ready_timeout = ready_timeout
         self.localhost = localhost
+        self.launcher = tuple(launcher)
+        self.environment = dict(environment or {})
         self._proc: subprocess.Popen[bytes] | None = None
         self._stderr: IO[bytes] | None = None
 
@@ -133,13 +144,13 @@ class ChildProcess:
         if self._proc is not None:
             raise RuntimeError(f"{self._what} was already started")
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 - kept open while the child runs
-        argv = self._command()
+        argv = [*self.launcher, *self._command(), "--announce", "--watch-stdin"]
         self._proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
-            [*argv, "--announce", "--watch-stdin"],
+            argv,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
-            env=ros_environment(self.domain_id, localhost=self.localhost),
+            env={**ros_environment(self.domain_id, localhost=self.localhost), **self.environment},
             start_new_session=True,
         )
         try:
@@ -260,6 +271,8 @@ class SimProcess(ChildProcess):
         domain_id: its ROS domain.
         ready_timeout: bound of the wait for the ready line, s.
         localhost: keep discovery on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+        launcher: what the command line is handed to (see :class:`ChildProcess`).
+        environment: extra variables of the child (see :class:`ChildProcess`).
     """
 
     def __init__(
@@ -269,8 +282,16 @@ class SimProcess(ChildProcess):
         domain_id: int,
         ready_timeout: float = 30.0,
         localhost: bool = True,
+        launcher: Sequence[str] = (),
+        environment: Mapping[str, str] | None = None,
     ) -> None:
-        super().__init__(domain_id=domain_id, ready_timeout=ready_timeout, localhost=localhost)
+        super().__init__(
+            domain_id=domain_id,
+            ready_timeout=ready_timeout,
+            localhost=localhost,
+            launcher=launcher,
+            environment=environment,
+        )
         self.config = config
 
     def _command(self) -> list[str]:
