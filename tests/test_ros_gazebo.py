@@ -4,12 +4,16 @@ requests and commit sources, on real ROS 2 (rclpy over FastDDS, each test in its
 from __future__ import annotations
 
 import contextlib
+import json
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
+import marlspec.ros.demo
 from marlspec.ros import (
     QosConfig,
     Ros2ParallelEnv,
@@ -191,3 +195,42 @@ def test_graph_errors_name_qos_policies_and_services_that_have_a_server(domain):
     listed = finding.message.split("services with a server in the graph: ")[1]
     assert "/reset_simulation" in listed
     assert "/nope/reset" not in listed
+
+
+def test_the_gazebo_demo_target_reads_the_example_file_and_its_packaged_copy_is_the_same():
+    from marlspec.ros.demo import gazebo_demo_config, gazebo_sim_for
+
+    assert gazebo_demo_config() == EXAMPLE  # a source checkout: the example file itself
+    packaged = Path(marlspec.ros.demo.__file__).with_name("gazebo_style.toml")
+    assert packaged.read_bytes() == EXAMPLE.read_bytes()
+    sim = gazebo_sim_for(load_config(EXAMPLE))
+    assert sim.style == "gazebo"
+    assert sim.connector().robots == load_config(EXAMPLE).robots
+    assert sim.period == load_config(EXAMPLE).commit_period
+    assert sim.seed is not None  # one world: two fresh starts place the robots alike (DET-1)
+
+
+def test_the_built_in_sim_cannot_stand_in_for_robots_it_does_not_name():
+    from marlspec.ros.demo import gazebo_sim_for
+
+    with pytest.raises(ValueError, match="<prefix>0"):
+        gazebo_sim_for(load_config(EXAMPLE).replace(robots=("alpha", "beta")))
+
+
+@pytest.mark.timeout(900)
+def test_marlspec_check_certifies_the_gazebo_style_target_attached_by_its_file_alone():
+    # one fresh start of what docs/ros2.md reports 20 of 20 of
+    out = subprocess.run(
+        [sys.executable, "-m", "marlspec", "check", "marlspec.ros:gazebo_demo_env", "--json", "-"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=800,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    report = json.loads(out.stdout)
+    assert report["verdict"] == "pass"
+    assert report["violations"] == []
+    statuses = {c["name"]: c["status"] for c in report["checks"]}
+    assert statuses["TC-2"] == statuses["DET-1"] == statuses["TO-1"] == "pass"
+    assert report["coverage"]["second_episode"]

@@ -6,7 +6,8 @@ connector), and a missing rclpy raises one clear error ("install marlspec[ros]")
 - :class:`Ros2ParallelEnv` -- the connector env; :class:`ConnectorConfig` (and
   :func:`load_config` for TOML) say which graph it attaches to.
 - :func:`demo_env` -- the embedded default: the built-in sim (3 robots, 20 Hz) as a child process
-  with the connector attached.
+  with the connector attached; :func:`gazebo_demo_env` the same in Gazebo style, attached by
+  ``examples/ros/gazebo_style.toml`` alone.
 - :class:`SimConfig`, :class:`SimProcess` -- the built-in sim (``marlspec sim``).
 - :class:`CommitMilestone`, :class:`ActionAge`, :class:`Stability` -- the typed extras of every
   reset and step; :class:`ActionAgeMetrics` writes them to CSV; :class:`RosValidator` checks the
@@ -41,7 +42,7 @@ from .config import (
     TaskConfig,
     load_config,
 )
-from .demo import demo_env, embedded_env
+from .demo import demo_env, embedded_env, gazebo_demo_env
 from .env import Ros2ParallelEnv
 from .errors import CommitTimeout, RosGraphError, RosUnavailable, SimExited, SimStartError
 from .faults import FaultRelay, start_relay, through_relay
@@ -97,6 +98,7 @@ __all__ = [
     "TaskConfig",
     "demo_env",
     "embedded_env",
+    "gazebo_demo_env",
     "lease_domain",
     "load_config",
     "load_schedule",
