@@ -17,12 +17,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import signal
 import sys
-from typing import Self
 
 from .config import ConnectorConfig
-from .errors import SimStartError
 from .process import ChildProcess
 from .schedule import FaultSchedule, RelayConfig, load_schedule
 
@@ -66,27 +63,6 @@ class FaultRelay(ChildProcess):
         )
         self.config = config
         self.schedule = schedule if schedule is not None else FaultSchedule()
-
-    def start(self) -> Self:
-        """Start the relay and wait until it is ready (see :meth:`ChildProcess.start`).
-
-        A relay killed by SIGABRT before it is ready is started again, twice at most: rclpy
-        aborted in C during the relay's start-up in a few of many starts under load (seen in
-        CI, cause not found); a relay that fails any other way fails at once.
-
-        Raises:
-            SimStartError: it exited first (three aborts, or any other exit) or was not ready
-                in time.
-        """
-        for attempt in range(3):
-            try:
-                return super().start()
-            except SimStartError:
-                aborted = self._proc is not None and self._proc.returncode == -signal.SIGABRT
-                if not aborted or attempt == 2:
-                    raise
-                self._proc = None
-        raise AssertionError("unreachable")  # pragma: no cover
 
     def _command(self) -> list[str]:
         return [

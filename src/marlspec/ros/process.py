@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -28,7 +29,14 @@ from typing import IO, Any, Self
 from .config import SimConfig
 from .errors import SimStartError
 
-__all__ = ["ChildProcess", "DomainLease", "SimProcess", "lease_domain", "ros_environment"]
+__all__ = [
+    "ChildProcess",
+    "DomainLease",
+    "SimProcess",
+    "lease_domain",
+    "ros_environment",
+    "watch_stdin",
+]
 
 _DOMAINS = range(1, 102)
 """Domain ids safe on Linux (0 is the default everyone else uses)."""
@@ -85,6 +93,31 @@ def ros_environment(domain_id: int, *, localhost: bool = True) -> dict[str, str]
     if localhost:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     return env
+
+
+def _read_until_closed(stop: threading.Event) -> None:
+    try:
+        fd = sys.stdin.fileno()
+        while os.read(fd, 4096):
+            pass
+    except (OSError, ValueError):
+        pass
+    stop.set()
+
+
+def watch_stdin(stop: threading.Event, name: str) -> threading.Thread:
+    """Set ``stop`` when the parent closes this process's stdin (it exited, even by SIGKILL).
+
+    The child side of :class:`ChildProcess`: a daemon thread blocked in ``os.read`` on the
+    descriptor, never in ``sys.stdin.buffer.read``: that holds the buffered reader's lock while
+    it waits, and an interpreter that exits meanwhile (a relay giving up on its topics, a sim
+    stopped by SIGTERM) dies in its finalization with "Fatal Python error: _enter_buffered_busy:
+    could not acquire lock for <_io.BufferedReader name='<stdin>'>" -- SIGABRT, exit -6, its
+    real exit status and message lost (docs/ros2.md, "The relay's SIGABRT at start-up").
+    """
+    thread = threading.Thread(target=_read_until_closed, args=(stop,), name=name, daemon=True)
+    thread.start()
+    return thread
 
 
 class ChildProcess:

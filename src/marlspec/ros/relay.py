@@ -30,6 +30,7 @@ from typing import Any
 from ._deps import load_interface, qos_profile, rclpy_module, ros_module
 from .config import _build
 from .errors import SimStartError
+from .process import watch_stdin as watch_stdin_closing
 from .schedule import FaultSchedule, RelayConfig, TopicFaults, schedule_from_mapping
 
 __all__ = ["RelayNode", "main", "serve"]
@@ -105,10 +106,10 @@ class RelayNode:
             # every entity exists before the executor has the node: adding subscriptions to an
             # EventsExecutor spinning in another thread is a race (the graph queries need no spin)
             self._connect()
-            # the single-threaded executor, not the events executor the sim uses: with raw
-            # subscriptions the events executor aborted the relay process at start-up (SIGABRT,
-            # in C, before it was ready: once in development, once in a CI run); a relay
-            # carries tens of messages per second, which the Python executor keeps up with
+            # the single-threaded executor, spun with a timeout (the events executor's spin
+            # burns a core while idle); a relay carries tens of messages per second, which the
+            # Python executor keeps up with. (The SIGABRT once blamed on the events executor
+            # was the stdin watcher's abort at exit: process.watch_stdin.)
             self._executor = ros_module("rclpy.executors").SingleThreadedExecutor(
                 context=self._context
             )
@@ -365,16 +366,6 @@ def _stamped_back(message_type: Any, data: bytes, seconds: float) -> bytes:
     return bytes(serialization.serialize_message(message))
 
 
-def _watch_stdin(stop: threading.Event) -> None:
-    """Stop when the parent closes our stdin (it exited, even by SIGKILL): never an orphan."""
-    try:
-        while sys.stdin.buffer.read(4096):
-            pass
-    except (OSError, ValueError):
-        pass
-    stop.set()
-
-
 def serve(
     config: RelayConfig,
     schedule: FaultSchedule,
@@ -394,9 +385,7 @@ def serve(
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     if watch_stdin:
-        threading.Thread(
-            target=_watch_stdin, args=(stop,), name="marlspec-relay-stdin", daemon=True
-        ).start()
+        watch_stdin_closing(stop, "marlspec-relay-stdin")
     relay: RelayNode | None = None
     try:
         try:

@@ -39,6 +39,7 @@ from ._deps import events_executor, load_interface, qos_profile, rclpy_module
 from .commit import CommitCodec
 from .config import SimConfig
 from .kinematics import Arena, Pose
+from .process import watch_stdin as watch_stdin_closing
 
 __all__ = ["SimNode", "main", "serve"]
 
@@ -410,16 +411,6 @@ class SimNode:
         self._context.try_shutdown()
 
 
-def _watch_stdin(stop: threading.Event) -> None:
-    """Stop when the parent closes our stdin (it exited, even by SIGKILL): never an orphan."""
-    try:
-        while sys.stdin.buffer.read(4096):
-            pass
-    except (OSError, ValueError):
-        pass
-    stop.set()
-
-
 def serve(config: SimConfig, *, announce: bool = False, watch_stdin: bool = False) -> int:
     """Run the sim in the foreground until SIGINT or SIGTERM (or stdin closing).
 
@@ -435,10 +426,8 @@ def serve(config: SimConfig, *, announce: bool = False, watch_stdin: bool = Fals
     sim = SimNode(config)
     try:
         sim.start()
-        if watch_stdin:
-            threading.Thread(
-                target=_watch_stdin, args=(stop,), name="marlspec-sim-stdin", daemon=True
-            ).start()
+        if watch_stdin:  # on the descriptor: see process.watch_stdin (an abort at exit)
+            watch_stdin_closing(stop, "marlspec-sim-stdin")
         domain = os.environ.get("ROS_DOMAIN_ID", "0")
         if announce:
             sys.stdout.write(f"marlspec-sim ready pid={os.getpid()} domain={domain}\n")
