@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from marlspec.conformance.child import stop_all
+from marlspec.conformance.child import adopt_orphans, stop_all
 from marlspec.conformance.render import render_report, stderr_console
 from marlspec.conformance.report import Report
 from marlspec.conformance.traces import check_trace
@@ -98,6 +98,13 @@ def _parser() -> argparse.ArgumentParser:
         "--replay-repro",
         metavar="PATH",
         help="replay saved reproducers against TARGET instead of searching",
+    )
+    check.add_argument(
+        "--faults",
+        metavar="PROFILE",
+        help="certify a ROS 2 connector env through the fault relay: quick, full, search "
+        "(Hypothesis draws schedules and shrinks a failing one) or a schedule file "
+        "(--save-repro writes the failing schedule; replay it with --faults FILE)",
     )
     check.set_defaults(handler=_check)
 
@@ -276,6 +283,8 @@ def _check(args: argparse.Namespace) -> int:
 
     quiet = args.json == "-"
     console = stderr_console()
+    if args.faults is not None:
+        return _check_faults(args, console, quiet=quiet)
     if args.replay_repro:  # against TARGET: the env after a fix, or the one the file names
         repros = [
             dataclasses.replace(r, target=args.target) for r in load_reproducers(args.replay_repro)
@@ -308,6 +317,45 @@ def _check(args: argparse.Namespace) -> int:
             return ExitCode.USAGE
     if not quiet:
         render_check_details(report, console, saved=saved)
+    return code
+
+
+def _check_faults(args: argparse.Namespace, console: Any, *, quiet: bool) -> int:
+    from marlspec.conformance.fault_matrix import FaultReproducer, schedule_toml
+    from marlspec.conformance.faults import check_faults
+    from marlspec.conformance.render import render_fault_matrix
+
+    if args.replay_repro:
+        raise LoadError("--faults and --replay-repro do not go together (replay: --faults FILE)")
+    with _progress(console, enabled=not quiet and console.is_terminal) as note:
+        report = check_faults(args.target, args.faults, seed=args.seed, progress=note)
+    code = _emit(report, args.json, args.junit)
+    failing = [r for r in report.reproducers.values() if isinstance(r, FaultReproducer)]
+    if args.save_repro and failing:
+        first = failing[0]
+        try:
+            Path(args.save_repro).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.save_repro).write_text(
+                schedule_toml(first.schedule, f"{first.clause} under {first.label}"),
+                encoding="utf-8",
+            )
+        except OSError as err:
+            print(
+                f"marlspec check: cannot write {args.save_repro}: {err.strerror or err} (the "
+                "report was written; the schedule is in it)",
+                file=sys.stderr,
+            )
+            return ExitCode.USAGE
+    if not quiet:
+        render_fault_matrix(report, console)
+        for label in dict.fromkeys(r.label for r in failing):
+            repro = next(r for r in failing if r.label == label)
+            clauses = ", ".join(r.clause for r in failing if r.label == label)
+            console.print(f"\nschedule that fails {clauses} ({label}):", markup=False)
+            console.print(schedule_toml(repro.schedule).rstrip(), markup=False)
+        if failing:
+            saved = args.save_repro or "FILE (save it with --save-repro FILE)"
+            console.print(f"replay: marlspec check {args.target} --faults {saved}", markup=False)
     return code
 
 
@@ -452,9 +500,16 @@ def _no_stale_reports(args: argparse.Namespace, message: str) -> None:
             Path(junit_path).write_text(load_error_junit(target, message), encoding="utf-8")
 
 
+_SUPERVISING = frozenset({"check", "check-agent", "replay"})
+"""The commands whose only children are supervised ones (:class:`~.conformance.child.Child`):
+the CLI process adopts what those leave behind, to kill it."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the exit code (``128 + N`` after signal N: 130 for Ctrl-C)."""
     args = _parser().parse_args(argv)
+    if args.command in _SUPERVISING and argv is None:  # this process is the CLI's own
+        adopt_orphans()
     with _Stop(args.command) as stop:
         try:
             code = int(args.handler(args))

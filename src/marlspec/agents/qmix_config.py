@@ -21,7 +21,8 @@ class QMIXConfig:
     pymarl's ``src/config/algs/qmix.yaml`` with ``default.yaml``, as noted per field."""
 
     learner: str = "async"
-    """Where updates run: ``"sequential"``, ``"async"`` or ``"sync"`` (see the module doc)."""
+    """Where updates run: ``"sequential"``, ``"async"``, ``"sync"`` or ``"process"`` (see
+    ``marlspec.agents.qmix_learner``)."""
     mixer: str = "qmix"
     """``"qmix"`` (monotonic hypernetwork mixer) or ``"vdn"`` (a plain sum, the control)."""
     agent_body: str = "gru"
@@ -80,11 +81,18 @@ class QMIXConfig:
     device: str = "cpu"
     """Where the learner's networks live (``"cuda"`` runs updates on their own stream)."""
     learner_threads: int | None = None
-    """The learner thread's cap on torch intra-op threads; ``None``: all cores but one."""
+    """The learner thread's (or process's) cap on torch intra-op threads; ``None``: all cores
+    but one."""
+    learner_nice: int = 10
+    """``process`` only: how much the learner process lowers its scheduling priority
+    (``os.nice``), so that when the cores are busy the acting thread gets one back at once
+    instead of waiting out the learner's time slice (marlspec, measured on 2 shared cores at
+    load 7 to 8: ``get_action`` p99 while updating 1.1 ms at 10 against 8.7 ms at 0, with as
+    many updates per second). It only matters under contention; 0 keeps the agent's priority."""
 
     def __post_init__(self) -> None:
         choices = {
-            "learner": ("sequential", "async", "sync"),
+            "learner": ("sequential", "async", "sync", "process"),
             "mixer": ("qmix", "vdn"),
             "agent_body": ("gru", "mlp"),
         }
@@ -96,6 +104,8 @@ class QMIXConfig:
         for name in ("batch_size", "buffer_size", "target_update_interval", "rnn_hidden_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"QMIXConfig.{name} must be at least 1")
+        if not 0 <= self.learner_nice <= 19:
+            raise ValueError("QMIXConfig.learner_nice must be between 0 and 19")
         if self.update_every_steps is not None and self.update_every_steps < 1:
             raise ValueError("QMIXConfig.update_every_steps must be None or at least 1")
 

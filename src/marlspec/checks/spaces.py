@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Any, Protocol
 
@@ -17,7 +18,13 @@ from marlspec.trainer.hooks import Callback
 
 from .findings import Finding, FindingLog
 
-__all__ = ["SpaceValidator", "describe_mismatch", "stability_findings"]
+__all__ = [
+    "SpaceValidator",
+    "describe_mismatch",
+    "membership",
+    "space_answers",
+    "stability_findings",
+]
 
 
 class _SpaceSource(Protocol):
@@ -25,25 +32,38 @@ class _SpaceSource(Protocol):
     def action_space(self, agent: str) -> Any: ...
 
 
+def space_answers(env: _SpaceSource, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
+    """Each agent's ``(observation_space, action_space)`` as ``env`` answers now, asked agent
+    by agent, observation first (the SP-2 queries of one step). A source that forwards to
+    another (the trainer's view of the env it holds now) may answer them all at once, with a
+    ``space_answers(agents)`` method that asks the same in the same order."""
+    own = getattr(env, "space_answers", None)
+    if own is not None:
+        answers: list[tuple[Any, Any]] = own(agents)
+        return answers
+    return [(env.observation_space(agent), env.action_space(agent)) for agent in agents]
+
+
 def stability_findings(
-    spec: EnvSpec, env: _SpaceSource, agents: tuple[str, ...], current: EnvSpec | None = None
+    spec: EnvSpec,
+    env: _SpaceSource,
+    agents: tuple[str, ...],
+    current: EnvSpec | None = None,
+    answers: list[tuple[Any, Any]] | None = None,
 ) -> list[Finding]:
     """SP-2 when an agent's space now differs from the one in ``spec``; SP-5 (a SHOULD) when it
     is an equal but new object compared with ``current`` (the spec of the env instance asked,
-    which differs from ``spec`` after the env was rebuilt; default ``spec``)."""
+    which differs from ``spec`` after the env was rebuilt; default ``spec``). ``answers``: what
+    :func:`space_answers` got from ``env`` this step (asked here when not given)."""
     found = []
     same = current or spec
-    for agent in agents:
-        for kind, ask, first, mine in (
-            (
-                "observation",
-                env.observation_space,
-                spec.observation_spaces,
-                same.observation_spaces,
-            ),
-            ("action", env.action_space, spec.action_spaces, same.action_spaces),
+    if answers is None:
+        answers = space_answers(env, agents)
+    for agent, answer in zip(agents, answers, strict=True):
+        for kind, now, first, mine in (
+            ("observation", answer[0], spec.observation_spaces, same.observation_spaces),
+            ("action", answer[1], spec.action_spaces, same.action_spaces),
         ):
-            now = ask(agent)
             if now is mine.get(agent):
                 continue
             was = first.get(agent)
@@ -96,36 +116,70 @@ def _uniform_bounds(space: Any) -> tuple[float, float] | None:
     return None
 
 
-_BOUNDS: dict[int, tuple[Any, tuple[float, float] | None]] = {}
+_MEMBERS: dict[int, tuple[Any, Callable[[Any], bool]]] = {}
 
 
-def _box_bounds(space: Any) -> tuple[float, float] | None:
-    cached = _BOUNDS.get(id(space))
+def membership(space: Any) -> Callable[[Any], bool]:
+    """The test ``value in space`` (``space.contains``), compiled once per space object.
+
+    ``Box`` and ``Discrete`` get exact fast paths (same answers as gymnasium's ``contains``,
+    which costs several times more); a Box's dtype, shape and bounds are read when it is first
+    tested (spaces do not change: SP-2), a Discrete's ``start`` and ``n`` at every test. Every
+    other space, and every value the fast paths do not cover, is asked ``space.contains``; a
+    space that raises there does not contain the value.
+    """
+    cached = _MEMBERS.get(id(space))
     if cached is None or cached[0] is not space:
-        cached = (space, _uniform_bounds(space))
-        if len(_BOUNDS) > 4096:
-            _BOUNDS.clear()
-        _BOUNDS[id(space)] = cached
+        if len(_MEMBERS) > 4096:
+            _MEMBERS.clear()
+        cached = _MEMBERS[id(space)] = (space, _compile(space))
     return cached[1]
 
 
-def _contains(space: Any, value: Any) -> bool:
-    """``space.contains(value)``, with exact fast paths for the common Box and Discrete cases."""
-    kind = type(space)
-    if kind is spaces.Box:
-        if type(value) is np.ndarray and value.dtype == space.dtype and value.shape == space.shape:
-            bounds = _box_bounds(space) if 0 < value.size <= _SMALL else None
-            if bounds is not None:
-                items = value.ravel().tolist()
-                if not math.isnan(sum(items)):  # no NaN (which min/max would mishandle)
-                    return bool(bounds[0] <= min(items) and max(items) <= bounds[1])
-            return bool(((value >= space.low) & (value <= space.high)).all())
-    elif kind is spaces.Discrete and type(value) is int:
-        return bool(space.start <= value < space.start + space.n)
+def _asked(space: Any, value: Any) -> bool:
     try:
         return bool(space.contains(value))
     except Exception:  # a space that cannot even look at the value: not contained
         return False
+
+
+def _compile(space: Any) -> Callable[[Any], bool]:
+    kind = type(space)
+    if kind is spaces.Discrete:
+
+        def discrete(value: Any) -> bool:
+            if type(value) is int:
+                return bool(space.start <= value < space.start + space.n)
+            return _asked(space, value)
+
+        return discrete
+    if kind is not spaces.Box:
+        return functools.partial(_asked, space)
+    dtype, shape, low, high = space.dtype, space.shape, space.low, space.high
+    bounds = _uniform_bounds(space)
+    size = math.prod(shape)
+    # uniform bounds and few elements: compared in Python (faster than numpy's per-call cost)
+    lo, hi = bounds if bounds is not None and 0 < size <= _SMALL else (None, None)
+    flat, isnan = len(shape) == 1, math.isnan
+
+    def box(value: Any) -> bool:
+        if type(value) is not np.ndarray or value.shape != shape:
+            return _asked(space, value)
+        kind = value.dtype
+        if kind is not dtype and kind != dtype:
+            return _asked(space, value)
+        if lo is not None:
+            items = value.tolist() if flat else value.ravel().tolist()
+            if not isnan(sum(items)):  # no NaN (which min/max would mishandle)
+                return bool(lo <= min(items) and max(items) <= hi)
+        return bool(((value >= low) & (value <= high)).all())
+
+    return box
+
+
+def _contains(space: Any, value: Any) -> bool:
+    """``space.contains(value)``, through the space's compiled :func:`membership` test."""
+    return membership(space)(value)
 
 
 class SpaceValidator(Callback):
@@ -145,13 +199,18 @@ class SpaceValidator(Callback):
         self.env = env
         self._state_shape: tuple[tuple[int, ...], Any] | None = None
 
-    def _stable(self, agents: tuple[str, ...]) -> list[Finding]:
+    def current(self) -> EnvSpec | None:
+        """The spec of the env instance asked now (after a rebuild, not ``spec``), if known."""
         current = getattr(self.env, "spec", None)
-        return stability_findings(
-            self.spec, self.env, agents, current if isinstance(current, EnvSpec) else None
-        )
+        return current if isinstance(current, EnvSpec) else None
 
-    def _observations(self, observations: Mapping[str, Any]) -> list[Finding]:
+    def _stable(
+        self, agents: tuple[str, ...], answers: list[tuple[Any, Any]] | None = None
+    ) -> list[Finding]:
+        return stability_findings(self.spec, self.env, agents, self.current(), answers)
+
+    def observation_findings(self, observations: Mapping[str, Any]) -> list[Finding]:
+        """SP-1 for every observation of ``observations`` that has a space."""
         found = []
         for agent, obs in observations.items():
             space = self.spec.observation_spaces.get(agent)
@@ -165,7 +224,8 @@ class SpaceValidator(Callback):
                 )
         return found
 
-    def _state(self, state: np.ndarray | None) -> list[Finding]:
+    def state_findings(self, state: np.ndarray | None) -> list[Finding]:
+        """SP-3 for one state (the first state's shape and dtype are the reference)."""
         if state is None:
             return []
         key = (tuple(state.shape), state.dtype)
@@ -185,13 +245,17 @@ class SpaceValidator(Callback):
         return []
 
     def on_reset(self, data: ResetData) -> None:
-        found = self._stable(data.agents) + self._observations(data.observations)
-        found += self._state(data.state)
+        found = self._stable(data.agents) + self.observation_findings(data.observations)
+        found += self.state_findings(data.state)
         if found:
             self.log.report(replace(f, episode=data.episode) for f in found)
 
     def after_step(self, data: StepData) -> None:
-        found = self._stable(data.agents)
+        self.check_step(data)
+
+    def check_step(self, data: StepData, answers: list[tuple[Any, Any]] | None = None) -> None:
+        """What ``after_step`` checks, with the step's SP-2 ``answers`` when already asked."""
+        found = self._stable(data.agents, answers)
         for agent, action in data.actions.items():
             space = self.spec.action_spaces.get(agent)
             if space is not None and not _contains(space, action):
@@ -202,7 +266,7 @@ class SpaceValidator(Callback):
                         agent=agent,
                     )
                 )
-        found += self._observations(data.next_observations)
-        found += self._state(data.next_state)
+        found += self.observation_findings(data.next_observations)
+        found += self.state_findings(data.next_state)
         if found:
             self.log.report(replace(f, episode=data.episode, step=data.step) for f in found)

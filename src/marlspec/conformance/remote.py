@@ -196,6 +196,8 @@ class EnvHost:
         target: an env target string (resolved in the child), or ``None`` with ``factory``.
         factory: a picklable zero-argument factory (used when ``target`` is ``None``).
         timeout: bound in seconds for every env call (and for building an instance).
+        env: variables set in the child's environment (``marlspec check --faults`` passes its
+            fault plan so).
     """
 
     def __init__(
@@ -204,6 +206,7 @@ class EnvHost:
         factory: Callable[[], Any] | None = None,
         *,
         timeout: float = 10.0,
+        env: Mapping[str, str] | None = None,
     ) -> None:
         if (target is None) == (factory is None):
             raise ValueError("give exactly one of target and factory")
@@ -225,10 +228,15 @@ class EnvHost:
             os.close(handle)
             self._factory_file = Path(name)
             how, what = "factory", name
-        self._child = Child("marlspec.conformance.remote", [how, what], prefix="marlspec-env-")
+        self._child = Child(
+            "marlspec.conformance.remote", [how, what], prefix="marlspec-env-", env=env
+        )
         self.last_findings: list[Finding] = []
         """Findings the child sent with its last answer (also when the call failed)."""
         self.spawned = 0
+        self.close_failure: Finding | None = None
+        """The last ``close()`` of an env instance that hung (TO-1) or raised (EXC-1), until
+        :meth:`take_close_failure` takes it."""
 
     @property
     def output_tail(self) -> str:
@@ -315,6 +323,12 @@ class EnvHost:
         raised, _ = self.request("step_before_reset")
         return bool(raised)
 
+    def take_close_failure(self) -> Finding | None:
+        """The finding of a ``close()`` that failed since the last call, if one did (cleared);
+        its episode is unset."""
+        failure, self.close_failure = self.close_failure, None
+        return failure
+
     def kill(self) -> None:
         """Stop the child and whatever the env started, now (idempotent)."""
         self._child.kill()
@@ -386,7 +400,13 @@ class RemoteAdapter(AdapterBase):
         self._closed = True
         try:
             self._host.request("close")
-        except (StepTimeout, EnvCrashed, RemoteError, ContractViolation):
+        except StepTimeout as err:  # an env that hangs in close() hangs its user's program
+            self._host.close_failure = Finding("TO-1", str(err))
+            self._host.kill()
+        except RemoteError as err:  # ... and one that raises there crashes it at its end
+            message = f"env raised {err} in env.close"
+            self._host.close_failure = Finding("EXC-1", message)
+        except (EnvCrashed, ContractViolation):
             return
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from marlspec.checks.findings import Finding, FindingLog
@@ -233,6 +233,11 @@ class Session:
         finally:
             trainer.close()
         self.runs += 1
+        findings = summary.findings
+        failure = self.host.take_close_failure()
+        if failure is not None:  # TO-1 and EXC-1 cover close(): the trainer closes its env
+            last = summary.episodes - 1 if summary.episodes else None
+            findings += (replace(failure, episode=last),)
         given = getattr(agent, "episodes", None)  # the drawing agent keeps failed steps too
         recorded = given if isinstance(given, list) else watcher.episodes
         script = Reproducer(
@@ -242,7 +247,7 @@ class Session:
             max_steps=self.profile.max_steps,
         )
         crashed = any(isinstance(info.error, EnvCrashed) for info in summary.exceptions)
-        return RunResult(summary.findings, script, crashed)
+        return RunResult(findings, script, crashed)
 
     def failing(self, findings: tuple[Finding, ...]) -> list[Finding]:
         """The findings that fail the verdict; SHOULD findings are kept as warnings too."""

@@ -166,6 +166,21 @@ def check_flags(flags: Mapping[Any, Any], what: str) -> None:
             )
 
 
+def check_outcome_types(
+    terms: Mapping[Any, Any], truncs: Mapping[Any, Any], infos: Mapping[Any, Any]
+) -> None:
+    """API-5 and API-4 for a step's flags and infos (one pass each when all is well)."""
+    if (
+        set(map(type, terms.values())) <= _BOOL_TYPES
+        and set(map(type, truncs.values())) <= _BOOL_TYPES
+        and set(map(type, infos.values())) <= _DICT_TYPES
+    ):
+        return
+    check_flags(terms, "terminations")
+    check_flags(truncs, "truncations")
+    check_infos(infos)
+
+
 def check_infos(infos: Mapping[Any, Any]) -> None:
     """API-4: every per-agent info is a dict."""
     if set(map(type, infos.values())) <= _DICT_TYPES:
@@ -276,44 +291,72 @@ class IntegrityProbe:
     def send(self, actions: Mapping[Any, Any]) -> dict[Any, Any]:
         """The dict to hand the env; remember a frozen copy of it."""
         sent = dict(actions)
-        self._sent = (sent, ReadOnlyDict({k: freeze(v) for k, v in sent.items()}))
+        if set(map(type, sent.values())) <= _SCALAR_ACTIONS:  # immutable: freeze keeps them
+            self._sent = (sent, ReadOnlyDict(sent))
+        else:
+            self._sent = (sent, ReadOnlyDict({k: freeze(v) for k, v in sent.items()}))
         return sent
 
     def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
         """Check the previous outcome against its copies, then remember this one."""
         found: list[Finding] = []
+        last = self._last_obs
+        self._last_obs = list(
+            zip(frozen, map(raw_observations.__getitem__, frozen), frozen.values(), strict=True)
+        )
         if self._sent is not None:
             sent, copy = self._sent
-            if sent.keys() != copy.keys():
+            self._sent = None
+            # scalars only, equal by ==: what values_equal says too (it is == for them)
+            if not (set(map(type, sent.values())) <= _SCALAR_ACTIONS and sent == copy):
+                found += _action_findings(sent, copy)
+        ndarray = np.ndarray
+        for agent, raw, copy in last:
+            if (  # the case of nearly every observation: a plain array with the same bytes
+                type(raw) is ndarray
+                and type(copy) is ndarray
+                and raw.dtype == copy.dtype
+                and raw.shape == copy.shape
+                and raw.tobytes() == copy.tobytes()
+            ) or values_equal(raw, copy):
+                continue
+            found.append(
+                Finding(
+                    "TC-7",
+                    f"the env changed the observation of {agent!r} it returned one call "
+                    "earlier (a reused buffer); return a fresh array (obs.copy()) each step",
+                    agent=str(agent),
+                )
+            )
+        if found:
+            self._log.report(found)
+
+
+_SCALAR_ACTIONS = frozenset({int, float, bool, np.int64, np.int32, np.float64, np.float32})
+"""Action types that are immutable and whose ``==`` is :func:`values_equal` (TC-6 fast path)."""
+
+
+def _action_findings(sent: Mapping[Any, Any], copy: Mapping[Any, Any]) -> list[Finding]:
+    """TC-6: how the env changed the joint action it was handed."""
+    found: list[Finding] = []
+    if sent.keys() != copy.keys():
+        found.append(
+            Finding(
+                "TC-6",
+                f"the env changed the keys of the joint action it was given: sent "
+                f"{sorted(map(str, copy))}, found {sorted(map(str, sent))} after step(); "
+                "copy the dict before editing it",
+            )
+        )
+    else:
+        for agent in copy:
+            if not values_equal(sent[agent], copy[agent]):
                 found.append(
                     Finding(
                         "TC-6",
-                        f"the env changed the keys of the joint action it was given: sent "
-                        f"{sorted(map(str, copy))}, found {sorted(map(str, sent))} after step(); "
-                        "copy the dict before editing it",
-                    )
-                )
-            else:
-                for agent in copy:
-                    if not values_equal(sent[agent], copy[agent]):
-                        found.append(
-                            Finding(
-                                "TC-6",
-                                f"the env mutated the action of {agent!r} in place during "
-                                f"step(): was {copy[agent]!r}, now {sent[agent]!r}",
-                                agent=str(agent),
-                            )
-                        )
-            self._sent = None
-        for agent, raw, copy in self._last_obs:
-            if not values_equal(raw, copy):
-                found.append(
-                    Finding(
-                        "TC-7",
-                        f"the env changed the observation of {agent!r} it returned one call "
-                        "earlier (a reused buffer); return a fresh array (obs.copy()) each step",
+                        f"the env mutated the action of {agent!r} in place during "
+                        f"step(): was {copy[agent]!r}, now {sent[agent]!r}",
                         agent=str(agent),
                     )
                 )
-        self._last_obs = [(a, raw_observations[a], frozen[a]) for a in frozen]
-        self._log.report(found)
+    return found

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -20,8 +20,8 @@ from .base import (
     ResetOutcome,
     StepOutcome,
     call_state,
-    check_flags,
     check_infos,
+    check_outcome_types,
     collect_extras,
     offers_state,
     report_departed,
@@ -105,6 +105,11 @@ class ParallelAdapter(AdapterBase):
 
     def action_space(self, agent: AgentId) -> Any:
         return self._env.action_space(agent)
+
+    def space_queries(self) -> tuple[Callable[[AgentId], Any], Callable[[AgentId], Any]]:
+        """The env's own ``observation_space`` and ``action_space`` (what the two methods above
+        forward to), for the validators' per-step queries (SP-2)."""
+        return self._env.observation_space, self._env.action_space
 
     def _live(self) -> tuple[AgentId, ...]:
         agents = getattr(self._env, "agents", None)
@@ -223,10 +228,15 @@ class ParallelAdapter(AdapterBase):
             truncs = require_dict(truncs, "step() truncations")
             infos = require_dict(infos, "step() infos")
         if self._checks:
-            check_flags(terms, "terminations")
-            check_flags(truncs, "truncations")
-            check_infos(infos)
-            if self._left:  # before _live() adds those leaving at this step
+            check_outcome_types(terms, truncs, infos)
+            left = self._left  # before _live() adds those leaving at this step
+            if left and not (
+                left.isdisjoint(obs)
+                and left.isdisjoint(rewards)
+                and left.isdisjoint(terms)
+                and left.isdisjoint(truncs)
+                and left.isdisjoint(infos)
+            ):
                 self._report_departed(
                     observations=obs, rewards=rewards, terminations=terms,
                     truncations=truncs, infos=infos,

@@ -14,6 +14,10 @@ connector), and a missing rclpy raises one clear error ("install marlspec[ros]")
   ROS clauses on them.
 - :class:`FaultRelay`, :func:`start_relay` -- the fault relay (``marlspec faults``) between a
   graph and the connector, applying a seeded :class:`FaultSchedule` (:func:`load_schedule`).
+- :class:`RosTask` -- what observations, rewards and terminations come from (the built-in
+  :class:`BuiltinTask`, or yours: ``Ros2ParallelEnv(task=...)``, ``task = "pkg.mod:Task"``).
+- :class:`FaultPlan`, :class:`FaultProbe` -- what ``marlspec check --faults`` sets in the env's
+  process (every connector built there attaches through a relay) and what each reset reports.
 - :func:`replay_mapping` -- the mapping that replays the raw topics of a run recorded with a
   ``raw_sink`` (``docs/replay.md``).
 """
@@ -34,6 +38,8 @@ from .config import (
     DEFAULT_ACTIONS,
     CommandFields,
     ConnectorConfig,
+    JoinConfig,
+    JoinedTopic,
     ObservationFields,
     QosConfig,
     ServiceCall,
@@ -46,6 +52,7 @@ from .demo import demo_env, embedded_env, gazebo_demo_env
 from .env import Ros2ParallelEnv
 from .errors import CommitTimeout, RosGraphError, RosUnavailable, SimExited, SimStartError
 from .faults import FaultRelay, start_relay, through_relay
+from .injection import FaultPlan, FaultProbe
 from .metrics import ActionAgeMetrics, ActionAgeSummary
 from .process import ChildProcess, DomainLease, SimProcess, lease_domain
 from .recording import observation_fields, replay_mapping
@@ -58,6 +65,7 @@ from .schedule import (
     Stall,
     load_schedule,
 )
+from .tasks import BuiltinTask, RosTask, TaskError, TaskResult, TaskStep
 from .validate import RosValidator, ros_findings
 
 __all__ = [
@@ -68,6 +76,7 @@ __all__ = [
     "ActionAgeMetrics",
     "ActionAgeSummary",
     "BoardStats",
+    "BuiltinTask",
     "Burst",
     "ChildProcess",
     "CommandFields",
@@ -76,15 +85,20 @@ __all__ = [
     "CommitTimeout",
     "ConnectorConfig",
     "DomainLease",
+    "FaultPlan",
+    "FaultProbe",
     "FaultRelay",
     "FaultRule",
     "FaultSchedule",
+    "JoinConfig",
+    "JoinedTopic",
     "ObservationFields",
     "Partition",
     "QosConfig",
     "RelayConfig",
     "Ros2ParallelEnv",
     "RosGraphError",
+    "RosTask",
     "RosUnavailable",
     "RosValidator",
     "ServiceCall",
@@ -96,6 +110,9 @@ __all__ = [
     "Stability",
     "Stall",
     "TaskConfig",
+    "TaskError",
+    "TaskResult",
+    "TaskStep",
     "demo_env",
     "embedded_env",
     "gazebo_demo_env",

@@ -36,6 +36,7 @@ from .commit import CommitCodec
 from .config import ConnectorConfig
 from .errors import CommitTimeout, RosGraphError
 from .graph import GraphInspector
+from .joined import RobotJoins
 from .sources import ArrivalCounter, ClockTracker, build_request, commit_reader
 from .task import Sample
 
@@ -113,6 +114,7 @@ class Bridge:
         self._prepare_requests()
         self.clock = ClockTracker() if config.commit_source == "clock" else None
         self.arrivals = ArrivalCounter() if config.commit_source == "arrival" else None
+        self.joins = self._prepare_joins(raw_sink is not None)
         self._stop = threading.Event()
         self._closed = False
         self._lock = threading.Lock()
@@ -148,6 +150,8 @@ class Bridge:
                 )
                 for robot, topic in self.observation_topics.items()
             ]
+            if self.joins is not None:
+                self._subscriptions += self.joins.subscribe(self.node)
             self._publishers = {
                 robot: self.node.create_publisher(self._command_type, topic, self._cmd_qos)
                 for robot, topic in self.command_topics.items()
@@ -172,6 +176,22 @@ class Bridge:
         self._thread = threading.Thread(target=self._spin, name="marlspec-ros-spin", daemon=True)
         self._thread.start()
         _open_bridges.add(self)
+
+    def _prepare_joins(self, recording: bool) -> RobotJoins | None:
+        """The joins of ``joined_topics`` (``None``: none configured)."""
+        config = self.config
+        if not config.joined_topics:
+            return None
+        if recording:
+            raise ValueError("a raw sink (recording) does not record joined_topics yet")
+        clock, period = self.clock, self.codec.period_ns
+        commit_of: Callable[[int, int], int] = self.codec.commit
+        if clock is not None:  # the newest /clock time, as for the primary topic
+
+            def commit_of(sec: int, nanosec: int) -> int:
+                return clock.newest_ns // period if clock.newest_ns >= 0 else -1
+
+        return RobotJoins(config, self.board, commit_of)
 
     def _prepare_requests(self) -> None:
         """The service types and requests the configuration names (checked field by field)."""
@@ -248,19 +268,21 @@ class Bridge:
         )
         commit_of = commit_reader(self.config, self.codec, robot, self.clock, self.arrivals)
         offer = self.board.offer
+        joins = self.joins
 
         def on_observation(message: Any) -> None:
-            offer(
-                robot,
-                Sample(
-                    commit_of(message),
-                    float(x_of(message)),
-                    float(y_of(message)),
-                    _yaw(q_of(message)),
-                    float(v_of(message)),
-                    float(w_of(message)),
-                ),
+            sample = Sample(
+                commit_of(message),
+                float(x_of(message)),
+                float(y_of(message)),
+                _yaw(q_of(message)),
+                float(v_of(message)),
+                float(w_of(message)),
             )
+            if joins is None:
+                offer(robot, sample)
+            else:
+                joins.offer_primary(robot, sample, message)
 
         sink = self._sink
         if sink is None:
@@ -461,6 +483,11 @@ class Bridge:
                 self.config.reset_service: self._reset_client,
                 self.config.seed_parameter: self._seed_client,
                 **{self._calls[n][0].service: c for n, c in self._call_clients.items()},
+            },
+            {
+                self.config.topic(t.topic, robot): (robot, t.type)
+                for t in self.config.joined_topics
+                for robot in self.board.agents
             },
         )
         inspector.await_graph(timeout, self._stop, poll)

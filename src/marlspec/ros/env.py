@@ -17,7 +17,7 @@ import contextlib
 import threading
 import time
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -31,10 +31,13 @@ from .commit import ActionAge, CommitMilestone, Stability
 from .config import ConnectorConfig
 from .errors import CommitTimeout, RosGraphError, SimExited
 from .process import ChildProcess, DomainLease
-from .task import GoalTask, Sample
+from .task import Sample
+from .tasks import BuiltinTask, TaskStep, resolve_task
 
 if TYPE_CHECKING:
     from marlspec.replay.recorder import RawTopicSink
+
+    from .injection import FaultProbe
 
 __all__ = ["Ros2ParallelEnv"]
 
@@ -55,14 +58,20 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         raw_sink: where every observation message received and every command sent is
             recorded, serialized, as ``ros2 bag record`` sees them (a
             :class:`~marlspec.replay.BagRecorder`; ``docs/replay.md``).
+        task: a :class:`~marlspec.ros.tasks.RosTask` whose observations, rewards and
+            terminations the env returns (default: ``config.task_target`` if set, else the
+            built-in goal-reaching task); its outputs are checked (``tasks.py``).
 
     Raises:
         RosGraphError: when the graph does not offer what ``config`` names within
             ``config.connect_timeout`` (ROS-4); the env is closed before raising.
         RosUnavailable: without rclpy ("install marlspec[ros]").
+        TaskError: when the task cannot be loaded or built.
     """
 
     metadata = {"name": "marlspec_ros2_v0", "render_modes": []}  # noqa: RUF012
+    _board_class: ClassVar[type[CommitBoard]] = CommitBoard
+    """The board's class (a hook for :mod:`marlspec.ros.mutants`)."""
 
     def __init__(
         self,
@@ -71,14 +80,14 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         sim: ChildProcess | None = None,
         domain: DomainLease | None = None,
         raw_sink: RawTopicSink | None = None,
+        task: Any = None,
     ) -> None:
         self.config = config if config is not None else ConnectorConfig()
         self.possible_agents: list[AgentId] = list(self.config.robots)
         self.agents: list[AgentId] = []
         self.sim = sim
         self._domain = domain
-        self._task = GoalTask(self.config.task, tuple(self.possible_agents))
-        self._board = CommitBoard(self.possible_agents)
+        self._board = self._board_class(self.possible_agents)
         self._lock = threading.Lock()
         self._closed = False
         self._observed: dict[AgentId, int] = {}
@@ -89,7 +98,18 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self._milestone = CommitMilestone(-1)
         self._age = ActionAge()
         self._bridge: Any = None
-        try:
+        self._injection: Any = None
+        self._probe: FaultProbe | None = None
+        try:  # the task first: a user task that cannot load still closes the sim
+            agents = tuple(self.possible_agents)
+            scales = tuple(t.scale for t in self.config.joined_topics for _ in range(t.size))
+            self._task = resolve_task(
+                task,
+                self.config.task_target,
+                agents,
+                lambda: BuiltinTask(self.config.task, agents, scales),
+            )
+            self._insert_relay()
             from .bridge import Bridge
 
             self._bridge = Bridge(self.config, self._board, raw_sink)
@@ -97,6 +117,15 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         except BaseException:
             self.close()
             raise
+
+    def _insert_relay(self) -> None:
+        """Under ``marlspec check --faults``: attach through a fault relay (ros/injection.py)."""
+        from .injection import Injection, active_plan
+
+        plan = active_plan()
+        if plan is not None:
+            self._injection = Injection(self.config, plan)
+            self.config = self._injection.config
 
     def _await_first_observations(self, bridge: Any) -> None:
         """The graph check, then (``await_observations``) a first message of every robot, both
@@ -109,6 +138,19 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
             return
         left = max(0.0, bound - (time.monotonic() - started))
         missing = self._board.wait_seen(self.possible_agents, left, poll)
+        if missing and bridge.joins is not None:
+            raise RosGraphError(
+                [
+                    Finding(
+                        "ROS-4",
+                        f"no joined set of {', '.join(bridge.joins.topics(a))} for {a!r} within "
+                        f"connect_timeout ({bound:g} s): does each topic publish, with stamps "
+                        f"within join.slop ({self.config.join.slop:g} s) of the others?",
+                        agent=a,
+                    )
+                    for a in missing
+                ]
+            )
         if missing:
             raise RosGraphError(
                 [
@@ -125,16 +167,21 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
 
     # -- spaces --------------------------------------------------------------------------
 
-    def observation_space(self, agent: AgentId) -> spaces.Box:
-        return self._task.observation_space
+    def observation_space(self, agent: AgentId) -> spaces.Space[Any]:
+        return self._task.observation_spaces[agent]
 
-    def action_space(self, agent: AgentId) -> spaces.Discrete:
-        return self._task.action_space
+    def action_space(self, agent: AgentId) -> spaces.Space[Any]:
+        return self._task.action_spaces[agent]
 
     # -- extras --------------------------------------------------------------------------
 
-    def marlspec_extras(self) -> tuple[CommitMilestone, ActionAge]:
-        """The commit milestone and action_age of the last reset or step."""
+    def marlspec_extras(
+        self,
+    ) -> tuple[CommitMilestone, ActionAge] | tuple[CommitMilestone, ActionAge, FaultProbe]:
+        """The commit milestone and action_age of the last reset or step (and, under
+        ``marlspec check --faults``, the fault probe of the last reset)."""
+        if self._probe is not None:
+            return self._milestone, self._age, self._probe
         return self._milestone, self._age
 
     @property
@@ -190,6 +237,13 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[AgentId, np.ndarray], dict[AgentId, dict[str, Any]]]:
         bridge = self._open_bridge()
+        if self._injection is not None:
+            self._probe = self._injection.before_reset(seed)
+            if self._injection.swapped:  # a new relay: its topics match one by one
+                self._board.epoch(None)
+                self._board.wait_seen(
+                    self.possible_agents, self.config.reset_timeout, self._sim_alive("reset")
+                )
         timeout = self.config.reset_timeout
         started = time.monotonic()
         self._sim_alive("reset")()
@@ -253,7 +307,7 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
             raise ValueError(f"step() needs an action for every live agent; missing {missing}")
         commands = dict.fromkeys(self.possible_agents, _STOP)
         for agent in active:
-            commands[agent] = self._task.command(actions[agent])
+            commands[agent] = self._task.command(agent, actions[agent])
         target = self._board.arm_next()
         self._sent = max(self._sent, target)
         bridge.publish(commands, target)
@@ -275,23 +329,27 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         basis = {a: self._observed[a] for a in active}
         self._age = ActionAge.measure(basis, dict.fromkeys(active, target))
         snapshot: dict[AgentId, Sample] = {**self._board.latest(), **samples}
-        outcome = self._task.step(active, snapshot)
+        self._milestone = CommitMilestone(target, {a: samples[a].commit for a in active})
+        outcome = self._task.step(
+            TaskStep(
+                active, snapshot, {a: commands[a] for a in active}, self._milestone, self._steps
+            )
+        )
         self._steps += 1
         cut = self._steps >= self.config.task.max_steps or any(
             s is Stability.TRUNCATION for s in self._age.stability.values()
         )
-        terminations = outcome.terminations
-        truncations = {a: cut and not terminations[a] for a in active}
+        terminations = dict(outcome.terminations)
+        truncations = {a: (cut or outcome.truncations[a]) and not terminations[a] for a in active}
         for agent in active:
             self._observed[agent] = samples[agent].commit
-        self._milestone = CommitMilestone(target, {a: samples[a].commit for a in active})
         self.agents = [a for a in active if not (terminations[a] or truncations[a])]
         if not self.agents:  # the episode is over: stop every robot
             self._sent = max(self._sent, self._board.arm_next())
             bridge.publish(dict.fromkeys(self.possible_agents, _STOP), self._sent)
         return (
-            outcome.observations,
-            outcome.rewards,
+            dict(outcome.observations),
+            dict(outcome.rewards),
             terminations,
             truncations,
             {a: {} for a in active},
@@ -325,6 +383,9 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
                 bridge.close()
         finally:
             try:
+                if self._injection is not None:
+                    with contextlib.suppress(Exception):  # the sim and the lease still go
+                        self._injection.close()
                 if sim is not None:
                     sim.close()
             finally:

@@ -17,6 +17,10 @@ bridge layout instead: ``/model/<robot>/cmd_vel`` (plain ``Twist``, for the next
 ``/model/<robot>/odometry`` (volatile, stamped with sim time), ``/clock`` and an ``Empty``
 ``/reset_simulation`` that restarts sim time at 0.
 
+With ``scan_rate > 0`` (``--scan-rate``) each robot also publishes a ``sensor_msgs/LaserScan``
+on ``/<robot>/scan`` (``/model/<robot>/scan``) at that wall-clock rate: four ranges to the walls,
+stamped with the commit current when the scan is taken, after ``scan_latency``.
+
 rclpy is imported inside :func:`serve`, so importing this module needs no ROS.
 """
 
@@ -40,6 +44,7 @@ from .commit import CommitCodec
 from .config import SimConfig
 from .kinematics import Arena, Pose
 from .process import watch_stdin as watch_stdin_closing
+from .scan import fill_scan
 
 __all__ = ["SimNode", "main", "serve"]
 
@@ -160,6 +165,13 @@ class SimNode:
             self._threads.append(
                 threading.Thread(target=self._tick, name="marlspec-sim-tick", daemon=True)
             )
+        self._scan_delayed = (
+            _Delayed(config.scan_latency, 0.0, config.seed) if config.scan_latency > 0 else None
+        )
+        if config.scan_rate > 0:
+            self._threads.append(
+                threading.Thread(target=self._scan, name="marlspec-sim-scan", daemon=True)
+            )
         self._closed = False
 
     def _create_interfaces(self) -> None:
@@ -197,6 +209,18 @@ class SimNode:
             self.node.create_service(reset_type, "/reset_simulation", self._on_reset_simulation)
         else:
             self.node.create_service(reset_type, f"/{config.node_name}/reset", self._on_reset)
+        self._scan_type = (
+            load_interface("sensor_msgs/msg/LaserScan") if config.scan_rate > 0 else None
+        )
+        scan = "/model/{}/scan" if gazebo else "/{}/scan"
+        self._scan_publishers = (
+            [
+                self.node.create_publisher(self._scan_type, scan.format(name), cmd_qos)
+                for name in self._names
+            ]
+            if self._scan_type is not None
+            else []
+        )
         set_bool = load_interface("std_srvs/srv/SetBool")
         self.node.create_service(set_bool, f"/{config.node_name}/pause", self._on_pause)
 
@@ -315,6 +339,31 @@ class SimNode:
                 committed = self._advance()
             self._emit(*committed)
 
+    def _scan(self) -> None:
+        """Publish every robot's laser scan at ``scan_rate`` (steady clock), stamped with the
+        commit current when the scan is taken."""
+        period = 1.0 / self.config.scan_rate
+        due = time.monotonic()
+        while not self._stop.wait(max(0.0, due - time.monotonic())):
+            due = max(due + period, time.monotonic())
+            with self._cond:
+                commit = self.commit
+                poses = [self._arena.pose(i) for i in range(self.config.robots)]
+            self._publish_scans(commit, poses)
+
+    def _publish_scans(self, commit: int, poses: Sequence[Pose]) -> None:
+        if self._scan_type is None:  # pragma: no cover - the thread runs only with scans
+            return
+        stamp = self.codec.stamp(commit)
+        for i, pose in enumerate(poses):
+            message = fill_scan(
+                self._scan_type(), stamp, self._frames[i], pose, self.config.arena_size / 2
+            )
+            if self._scan_delayed is not None:
+                self._scan_delayed.put(i, self._scan_publishers[i], message)
+            else:
+                self._scan_publishers[i].publish(message)
+
     def _advance(self) -> tuple[int, list[Pose]]:
         """One commit: apply due commands, integrate, count (call with the lock held)."""
         self.commit += 1
@@ -401,8 +450,9 @@ class SimNode:
         for thread in self._threads:
             if thread.is_alive():
                 thread.join(timeout=2.0)
-        if self._delayed is not None:
-            self._delayed.close()
+        for delayed in (self._delayed, self._scan_delayed):
+            if delayed is not None:
+                delayed.close()
         try:
             self._executor.shutdown(timeout_sec=1.0)
         except TypeError:  # pragma: no cover - EventsExecutor.shutdown() takes no timeout
