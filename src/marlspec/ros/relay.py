@@ -158,9 +158,14 @@ class RelayNode:
                 if len(forward) + len(backward) != seen:
                     settled_at, seen = time.monotonic(), len(forward) + len(backward)
             settled = not config.discover or time.monotonic() - settled_at >= _SETTLE
-            types = dict(self.node.get_topic_names_and_types())
             missing = [t for t in forward if not self._others(self._publishers(t))]
             missing += [t for t in backward if not self._others(self._subscribers(t))]
+            # the types after the peers, and a topic without one is still missing: read before,
+            # a peer discovered in between left its topic untyped, a KeyError in _add_route
+            # (seen: "the fault relay exited (1) before it was ready; ... KeyError:
+            # '/robot_0/cmd_vel'", which used to be the SIGABRT at exit, docs/ros2.md)
+            types = dict(self.node.get_topic_names_and_types())
+            missing += [t for t in (*forward, *backward) if t not in types and t not in missing]
             if not missing and (forward or backward) and settled:
                 break
             if time.monotonic() >= deadline:
