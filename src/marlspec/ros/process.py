@@ -20,14 +20,23 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, Self
 
 from .config import SimConfig
 from .errors import SimStartError
 
-__all__ = ["ChildProcess", "DomainLease", "SimProcess", "lease_domain", "ros_environment"]
+__all__ = [
+    "ChildProcess",
+    "DomainLease",
+    "SimProcess",
+    "lease_domain",
+    "ros_environment",
+    "watch_stdin",
+]
 
 _DOMAINS = range(1, 102)
 """Domain ids safe on Linux (0 is the default everyone else uses)."""
@@ -86,6 +95,31 @@ def ros_environment(domain_id: int, *, localhost: bool = True) -> dict[str, str]
     return env
 
 
+def _read_until_closed(stop: threading.Event) -> None:
+    try:
+        fd = sys.stdin.fileno()
+        while os.read(fd, 4096):
+            pass
+    except (OSError, ValueError):
+        pass
+    stop.set()
+
+
+def watch_stdin(stop: threading.Event, name: str) -> threading.Thread:
+    """Set ``stop`` when the parent closes this process's stdin (it exited, even by SIGKILL).
+
+    The child side of :class:`ChildProcess`: a daemon thread blocked in ``os.read`` on the
+    descriptor, never in ``sys.stdin.buffer.read``: that holds the buffered reader's lock while
+    it waits, and an interpreter that exits meanwhile (a relay giving up on its topics, a sim
+    stopped by SIGTERM) dies in its finalization with "Fatal Python error: _enter_buffered_busy:
+    could not acquire lock for <_io.BufferedReader name='<stdin>'>" -- SIGABRT, exit -6, its
+    real exit status and message lost (docs/ros2.md, "The relay's SIGABRT at start-up").
+    """
+    thread = threading.Thread(target=_read_until_closed, args=(stop,), name=name, daemon=True)
+    thread.start()
+    return thread
+
+
 class ChildProcess:
     """A marlspec node running as a child process in a session of its own.
 
@@ -93,6 +127,12 @@ class ChildProcess:
         domain_id: its ROS domain.
         ready_timeout: bound of the wait for the ready line, s.
         localhost: keep discovery on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+        launcher: a command the child's command line is handed to, which must ``exec`` it
+            (so the child keeps the launcher's process id): ``("ip", "netns", "exec", NAME)``
+            runs it in a network namespace (another "host", docs/ros2.md).
+        environment: variables set in the child's environment on top of this process's (after
+            ``ROS_DOMAIN_ID`` and the discovery range, so they win): ``ROS_STATIC_PEERS``,
+            ``FASTDDS_BUILTIN_TRANSPORTS``, ...
     """
 
     def __init__(
@@ -101,10 +141,14 @@ class ChildProcess:
         domain_id: int,
         ready_timeout: float = 30.0,
         localhost: bool = True,
+        launcher: Sequence[str] = (),
+        environment: Mapping[str, str] | None = None,
     ) -> None:
         self.domain_id = domain_id
         self.ready_timeout = ready_timeout
         self.localhost = localhost
+        self.launcher = tuple(launcher)
+        self.environment = dict(environment or {})
         self._proc: subprocess.Popen[bytes] | None = None
         self._stderr: IO[bytes] | None = None
 
@@ -133,13 +177,13 @@ class ChildProcess:
         if self._proc is not None:
             raise RuntimeError(f"{self._what} was already started")
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 - kept open while the child runs
-        argv = self._command()
+        argv = [*self.launcher, *self._command(), "--announce", "--watch-stdin"]
         self._proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
-            [*argv, "--announce", "--watch-stdin"],
+            argv,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
-            env=ros_environment(self.domain_id, localhost=self.localhost),
+            env={**ros_environment(self.domain_id, localhost=self.localhost), **self.environment},
             start_new_session=True,
         )
         try:
@@ -260,6 +304,8 @@ class SimProcess(ChildProcess):
         domain_id: its ROS domain.
         ready_timeout: bound of the wait for the ready line, s.
         localhost: keep discovery on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+        launcher: what the command line is handed to (see :class:`ChildProcess`).
+        environment: extra variables of the child (see :class:`ChildProcess`).
     """
 
     def __init__(
@@ -269,8 +315,16 @@ class SimProcess(ChildProcess):
         domain_id: int,
         ready_timeout: float = 30.0,
         localhost: bool = True,
+        launcher: Sequence[str] = (),
+        environment: Mapping[str, str] | None = None,
     ) -> None:
-        super().__init__(domain_id=domain_id, ready_timeout=ready_timeout, localhost=localhost)
+        super().__init__(
+            domain_id=domain_id,
+            ready_timeout=ready_timeout,
+            localhost=localhost,
+            launcher=launcher,
+            environment=environment,
+        )
         self.config = config
 
     def _command(self) -> list[str]:
