@@ -17,7 +17,8 @@ from marlspec.conformance.fault_matrix import (
     schedule_toml,
 )
 from marlspec.conformance.junit import to_junit
-from marlspec.conformance.report import Report, group_findings
+from marlspec.conformance.render import verdict_word
+from marlspec.conformance.report import CheckStatus, Report, group_findings
 from marlspec.ros.injection import FaultPlan
 from marlspec.ros.schedule import FaultRule, FaultSchedule, load_schedule
 
@@ -91,6 +92,22 @@ def test_matrix_rows_json_and_junit_agree_with_the_verdict():
         assert int(root.get("failures") or -1) == failures
     assert passing.passed
     assert not failing.passed
+
+
+def test_a_cell_whose_faults_never_fired_is_skipped_not_passed():
+    cells = cells_for("quick", seed=0)
+    idle = CellResult(cells[3], steps=40, recovered=True, injected=0)
+    fired = CellResult(cells[0], steps=40, recovered=True, injected=12)
+    unknown = CellResult(cells[1], steps=40, recovered=True)  # the relay did not say
+    report = _report([idle, fired, unknown], [])
+    statuses = [c.status for c in report.checks]
+    assert statuses == [CheckStatus.SKIP, CheckStatus.PASS, CheckStatus.PASS]
+    assert verdict_word(report) == "PASS (1 clause not exercised)"
+    rows = report.to_json()["fault_matrix"]
+    assert [r["exercised"] for r in rows] == [False, True, True]
+    assert "not exercised" in report.checks[0].detail
+    failing = CellResult(cells[3], steps=4, injected=0, violations={"ROS-1": 1})
+    assert failing.status is CheckStatus.FAIL  # a failure counts whether or not faults fired
 
 
 def test_a_cell_label_names_kind_and_intensity():

@@ -29,6 +29,8 @@ def test_the_correct_connector_passes_the_quick_profile_and_every_face_agrees(tm
     assert set(matrix) == {"delay", "drop", "duplicate", "stall", "crash"}
     assert all(row["recovered"] and row["hangs"] == 0 for row in matrix.values())
     assert all(row["steps"] > 0 for row in matrix.values())
+    # every cell's faults fired: the relay counted messages they touched
+    assert all(row["exercised"] and row["injected"] > 0 for row in matrix.values()), matrix
     # the stall and the crash outlast step_timeout: the connector ends the step itself
     assert matrix["stall"]["timeouts"] >= 1
     assert matrix["crash"]["timeouts"] >= 1
@@ -66,3 +68,23 @@ def test_a_failing_schedule_is_saved_and_replays_to_the_same_clause(tmp_path):
     again = run_cli("check", target, "--faults", str(saved), "--json", "-", timeout=200)
     assert again.returncode == 1, again.stderr[-3000:]
     assert "ROS-1" in {v["clause"] for v in json.loads(again.stdout)["violations"]}
+
+
+@pytest.mark.timeout(200)
+def test_a_cell_whose_faults_never_fire_is_not_exercised_never_passed(tmp_path):
+    never = tmp_path / "never.toml"  # a stall far past any episode's end
+    never.write_text(
+        'seed = 1\n[[rule]]\ntopic = "*"\nstall = { at = 1000000, duration = 2.0 }\n', "utf-8"
+    )
+    junit = tmp_path / "report.xml"
+    out = run_cli(
+        "check", "marlspec.ros:demo_env", "--faults", str(never), "--json", "-",
+        "--junit", str(junit), timeout=180, no_color=True,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    data = json.loads(out.stdout)
+    (row,) = data["fault_matrix"]
+    assert (row["injected"], row["exercised"], row["status"]) == (0, False, "skip")
+    statuses = {c["name"]: c["status"] for c in data["checks"]}
+    assert statuses[f"faults {row['label']}"] == "skip"
+    assert ET.fromstring(junit.read_text(encoding="utf-8")).get("skipped") == "1"

@@ -165,6 +165,10 @@ class CellResult:
         max_step_s: the slowest step call, returned or raised, s.
         violations: the cell's failing findings, by clause.
         seconds: the cell's wall time.
+        injected: messages the cell's faults touched, as the relay counted them (``None``:
+            unknown, such as after the env was rebuilt mid-episode). A cell whose faults never
+            fired (0: its episode ended before a window fault's start) certifies nothing: it is
+            reported not exercised, never passed.
     """
 
     cell: FaultCell
@@ -177,11 +181,25 @@ class CellResult:
     max_step_s: float = 0.0
     violations: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
+    injected: int | None = None
 
     @property
     def passed(self) -> bool:
         """Whether the cell has no failing finding."""
         return not self.violations
+
+    @property
+    def exercised(self) -> bool:
+        """Whether the cell's faults fired (or nothing says they did not)."""
+        return self.injected != 0
+
+    @property
+    def status(self) -> CheckStatus:
+        """Its check row's status: fail, pass, or skip (no failing finding, but no fault fired:
+        not exercised)."""
+        if not self.passed:
+            return CheckStatus.FAIL
+        return CheckStatus.PASS if self.exercised else CheckStatus.SKIP
 
     def summary(self) -> str:
         """One line: the row's figures."""
@@ -191,6 +209,12 @@ class CellResult:
             f"{self.refusals}, incomplete {self.incomplete}, recovered "
             f"{'yes' if self.recovered else 'no'}, max step {self.max_step_s:.3f} s; "
             f"violations: {failed}"
+            + (
+                ""
+                if self.exercised
+                else "; not exercised: none of its faults fired (the episode ended before "
+                "them: lengthen episodes or start the faults earlier)"
+            )
         )
 
     def to_json(self) -> dict[str, Any]:
@@ -207,18 +231,21 @@ class CellResult:
             "recovered": self.recovered,
             "max_step_s": round(self.max_step_s, 4),
             "violations": dict(sorted(self.violations.items())),
-            "status": "pass" if self.passed else "fail",
+            "injected": self.injected,
+            "exercised": self.exercised,
+            "status": self.status.value,
             "seconds": round(self.seconds, 2),
         }
 
 
 def cell_checks(results: Sequence[CellResult]) -> tuple[CheckResult, ...]:
     """One check row per cell (``faults stall=2.5``): failing exactly when the cell has a
-    failing finding, which also fails that finding's clause row."""
+    failing finding, which also fails that finding's clause row; skipped (not exercised) when
+    none of its faults fired."""
     return tuple(
         CheckResult(
             f"faults {r.cell.label}",
-            CheckStatus.PASS if r.passed else CheckStatus.FAIL,
+            r.status,
             r.summary(),
         )
         for r in results

@@ -90,6 +90,8 @@ class _Episode:
     error: BaseException | None = None
     began: float = 0.0
     seconds: float = 0.0
+    injected: int | None = None
+    """Messages its faults touched, as the relay said at the next reset (``None``: unknown)."""
 
 
 class _Watch(Callback):
@@ -126,6 +128,9 @@ class _Watch(Callback):
             self._control.request_stop("not a ROS 2 connector env")
             return
         episode.faulty = probe.faulty
+        before = self.episodes.get(data.episode - 1)
+        if probe.injected is not None and before is not None and before.faulty:
+            before.injected = probe.injected
         if probe.leftovers:
             self._find(
                 Finding(
@@ -239,6 +244,8 @@ def _run(
         result.steps = sum(e.steps for e in episodes)
         result.incomplete = sum(e.incomplete for e in episodes)
         result.max_step_s = max((e.max_step_s for e in episodes), default=0.0)
+        counted = [e.injected for e in episodes if e.faulty and e.injected is not None]
+        result.injected = sum(counted) if counted else None
         found[k] += _recovery(watch.episodes.get(2 * k + 1), found[k])
         for f in found[k]:
             if f.level is Level.MUST:

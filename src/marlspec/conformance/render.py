@@ -107,7 +107,10 @@ def render_fault_matrix(report: Report, console: Console) -> None:
     table.add_column("violations", overflow="fold", min_width=10)
     for row in rows:
         cells = [_matrix_cell(key, row[key]) for _, key in _MATRIX_COLUMNS]
-        violations = ", ".join(f"{c} x{n}" for c, n in row["violations"].items()) or "none"
+        idle = row.get("exercised") is False
+        violations = ", ".join(f"{c} x{n}" for c, n in row["violations"].items()) or (
+            "none; NOT EXERCISED (no fault fired)" if idle else "none"
+        )
         table.add_row(*(escape(c) for c in cells), escape(violations))
     console.print(table)
 

@@ -34,6 +34,14 @@ __all__ = [
 ]
 
 
+STATS_PREFIX = "marlspec-faults stats "
+"""The relay's last stderr line after a clean stop: its per-topic counts as JSON."""
+CRASH_NOTE = "fault: crashing at message"
+"""What the relay prints when a ``crash_at`` rule ends it."""
+FAULT_COUNTS = ("dropped", "duplicated", "held", "partitioned", "delayed", "backdated", "stalled")
+"""The counts of messages a fault touched (the others: ``in``, ``out``)."""
+
+
 class FaultRelay(ChildProcess):
     """The fault relay running as a child process.
 
@@ -63,6 +71,36 @@ class FaultRelay(ChildProcess):
         )
         self.config = config
         self.schedule = schedule if schedule is not None else FaultSchedule()
+
+    applied: int | None = None
+    """After :meth:`close`: how many messages its faults touched (a crash counts one); ``None``
+    when it did not say (it was killed, or never started)."""
+
+    def close(self) -> None:
+        """Stop the relay and read what its faults did (:attr:`applied`) before its output goes."""
+        self.stop()
+        self.applied = self._applied()
+        super().close()
+
+    def _applied(self) -> int | None:
+        stderr = self._stderr
+        if stderr is None:
+            return None
+        try:
+            stderr.seek(0)
+            lines = stderr.read().decode("utf-8", "replace").splitlines()
+        except (OSError, ValueError):
+            return None
+        if any(CRASH_NOTE in line for line in lines):
+            return 1
+        for line in reversed(lines):
+            if line.startswith(STATS_PREFIX):
+                try:
+                    stats = json.loads(line[len(STATS_PREFIX) :])
+                    return sum(int(r.get(k, 0)) for r in stats.values() for k in FAULT_COUNTS)
+                except (ValueError, AttributeError, TypeError):
+                    return None
+        return None
 
     def _command(self) -> list[str]:
         return [

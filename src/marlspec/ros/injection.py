@@ -109,12 +109,16 @@ class FaultProbe:
         episode: the episode, as the plan knows it from the reset's seed.
         leftovers: threads (by name) and child processes alive in the env's process beyond
             those of its first reset, after a bounded wait for closing ones to end.
+        injected: see below.
     """
 
     faulty: bool
     reset: int
     episode: int
     leftovers: tuple[str, ...] = ()
+    injected: int | None = None
+    """When this reset ends a faulty episode: how many messages that episode's faults touched
+    (0: none fired, the episode ended before them); ``None`` otherwise or when unknown."""
 
 
 class _Process:
@@ -223,13 +227,16 @@ class Injection:
         episode = seed - self.plan.seed if seed is not None else _STATE.resets - 1
         cell = self.plan.cell_of(episode)
         self.swapped = cell != self.cell
+        injected = None
         if self.swapped:
             old, self.relay = self.relay, None
             if old is not None:
                 old.close()
+                if self.cell is not None:  # the faulty episode ends: did its faults fire?
+                    injected = old.applied
             self.cell = cell
             self.relay = self._start(None if cell is None else self.plan.schedules[cell])
-        return FaultProbe(cell is not None, _STATE.resets, episode, _leftovers())
+        return FaultProbe(cell is not None, _STATE.resets, episode, _leftovers(), injected)
 
     def poll(self) -> Any:
         """The relay's exit status (``None`` while it runs)."""

@@ -30,6 +30,7 @@ from typing import Any
 from ._deps import load_interface, qos_profile, rclpy_module, ros_module
 from .config import _build
 from .errors import SimStartError
+from .faults import CRASH_NOTE, STATS_PREFIX
 from .process import watch_stdin as watch_stdin_closing
 from .schedule import FaultSchedule, RelayConfig, TopicFaults, schedule_from_mapping
 
@@ -64,6 +65,9 @@ class _Route:
             "duplicated": 0,
             "held": 0,
             "partitioned": 0,
+            "delayed": 0,
+            "backdated": 0,
+            "stalled": 0,
         }
     )
 
@@ -247,6 +251,9 @@ class RelayNode:
                     return
                 if decision.backwards:
                     data = _stamped_back(route.message_type, data, decision.backwards)
+                    route.stats["backdated"] += 1
+                if route.stalled_until > now:
+                    route.stats["stalled"] += 1
                 if decision.hold:
                     rule = route.faults.rule
                     hold_for = rule.reorder_hold if rule is not None else 0.0
@@ -256,6 +263,8 @@ class RelayNode:
                     route.stats["held"] += 1
                     self._cond.notify()
                     return
+                if decision.delay > 0:
+                    route.stats["delayed"] += 1
                 due = max(now + decision.delay, route.last_due, route.stalled_until)
                 route.last_due = due
                 for _ in range(decision.copies):
@@ -268,7 +277,7 @@ class RelayNode:
 
     def _crash(self, route: _Route, seq: int) -> None:
         print(
-            f"marlspec faults: fault: crashing at message {seq} of {route.key}",
+            f"marlspec faults: {CRASH_NOTE} {seq} of {route.key}",
             file=sys.stderr,
             flush=True,
         )
@@ -331,7 +340,8 @@ class RelayNode:
         return self._stop.is_set()
 
     def stats(self) -> dict[str, dict[str, int]]:
-        """Per sim-side topic: messages in, out, dropped, duplicated, held back."""
+        """Per sim-side topic: messages in, out, and those each kind of fault touched (dropped,
+        duplicated, held back, partitioned, delayed, backdated, stalled)."""
         with self._cond:
             return {r.key: dict(r.stats) for r in self._routes}
 
@@ -411,6 +421,8 @@ def serve(
     finally:
         if relay is not None:
             relay.close()
+            if announce:  # what the faults did, for FaultRelay.applied (after stdout closed)
+                print(STATS_PREFIX + json.dumps(relay.stats()), file=sys.stderr, flush=True)
         for signum, handler in previous.items():
             signal.signal(signum, handler)
 
