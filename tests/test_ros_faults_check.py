@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from cli_run import marlspec as run_cli
@@ -41,11 +42,23 @@ def test_the_correct_connector_passes_the_quick_profile_and_every_face_agrees(tm
     assert "fault matrix" in out.stderr
 
 
-@pytest.mark.timeout(200)
+@pytest.fixture(scope="module")
+def mutant_reports():
+    """Every mutant's check, three at a time (each in its own env process, sim, relay and ROS
+    domain; most of a check is waiting on timeouts, so they overlap well on two cores)."""
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        futures = {
+            name: pool.submit(check_faults, f"marlspec.ros.mutants:{name}", "quick", kinds=[kind])
+            for name, (_, _, kind) in MUTANTS.items()
+        }
+        return {name: future.result(timeout=600) for name, future in futures.items()}
+
+
+@pytest.mark.timeout(700)  # the first one waits for all of them
 @pytest.mark.parametrize("name", sorted(MUTANTS))
-def test_each_connector_mutant_fails_with_its_clause(name):
-    _, clause, kind = MUTANTS[name]
-    report = check_faults(f"marlspec.ros.mutants:{name}", "quick", kinds=[kind])
+def test_each_connector_mutant_fails_with_its_clause(name, mutant_reports):
+    _, clause, _ = MUTANTS[name]
+    report = mutant_reports[name]
     failed = {c.name for c in report.checks if c.status == "fail"}
     assert clause in failed, [str(g) for g in report.groups]
     assert f"faults {report.meta['fault_matrix'][0]['label']}" in failed
