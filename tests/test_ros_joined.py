@@ -220,3 +220,19 @@ def test_the_sim_s_scan_ranges_reach_the_walls():
     assert to_wall(0.0, 0.0, 0.0, 1.5) == pytest.approx(1.5)
     assert to_wall(1.0, 0.0, math.pi, 1.5) == pytest.approx(2.5)
     assert to_wall(0.0, 0.0, math.pi / 4, 1.5) == pytest.approx(1.5 * math.sqrt(2))
+
+
+def test_the_fault_relay_carries_the_joined_topics_too(domain):
+    from marlspec.ros import start_relay
+
+    config = load_config(EXAMPLES / "two_topics.toml").replace(domain_id=domain)
+    with running_sim(SCANNING, domain):
+        relay, relayed = start_relay(config, domain_id=domain)
+        assert [j.topic for j in relayed.joined_topics] == ["/relay/{robot}/scan"]
+        base = 8 + 2 * (len(config.robots) - 1)
+        with Ros2ParallelEnv(relayed, sim=relay) as env:  # the env owns the relay
+            env.reset(seed=0)
+            for _ in range(4):
+                observations, *_ = env.step(dict.fromkeys(env.agents, 1))
+            for observation in observations.values():
+                assert np.all(observation[base:] > 0)  # scans came through the relay

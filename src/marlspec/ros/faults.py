@@ -18,6 +18,7 @@ import argparse
 import dataclasses
 import json
 import sys
+from typing import Any
 
 from .config import ConnectorConfig
 from .process import ChildProcess
@@ -113,9 +114,11 @@ class FaultRelay(ChildProcess):
 
 
 def relay_config_for(connector: ConnectorConfig, prefix: str = "/relay") -> RelayConfig:
-    """The relay that sits between ``connector`` and its graph (observations forward, commands
-    back, ``/clock`` forward when it is the commit source)."""
-    forward = [connector.topic(connector.observation_topic, r) for r in connector.robots]
+    """The relay that sits between ``connector`` and its graph (observations and the joined
+    topics forward, commands back, ``/clock`` forward when it is the commit source)."""
+    robots = connector.robots
+    forward = [connector.topic(connector.observation_topic, r) for r in robots]
+    forward += [connector.topic(j.topic, r) for j in connector.joined_topics for r in robots]
     if connector.commit_source == "clock":
         forward.append(connector.clock_topic)
     backward = [connector.topic(connector.command_topic, r) for r in connector.robots]
@@ -124,9 +127,12 @@ def relay_config_for(connector: ConnectorConfig, prefix: str = "/relay") -> Rela
 
 def through_relay(connector: ConnectorConfig, prefix: str = "/relay") -> ConnectorConfig:
     """``connector`` attached to the relay's names instead of the graph's."""
-    changes: dict[str, str] = {
+    changes: dict[str, Any] = {
         "observation_topic": prefix + connector.observation_topic,
         "command_topic": prefix + connector.command_topic,
+        "joined_topics": tuple(
+            dataclasses.replace(j, topic=prefix + j.topic) for j in connector.joined_topics
+        ),
     }
     if connector.commit_source == "clock":
         changes["clock_topic"] = prefix + connector.clock_topic
