@@ -82,7 +82,7 @@ def test_the_command_line_itself_exits_2_in_one_line():
 
 
 def test_the_sim_config_refuses_what_the_sim_command_refuses():
-    from marlspec.ros.config import SimConfig, SimFaults
+    from marlspec.ros.simconfig import SimConfig, SimFaults
 
     with pytest.raises(ValueError, match="node_name"):
         SimConfig(node_name="bad name!")

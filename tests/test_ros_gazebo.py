@@ -22,7 +22,7 @@ from marlspec.ros import (
     SimConfig,
     load_config,
 )
-from marlspec.ros.config import GAZEBO_LAYOUT
+from marlspec.ros.simconfig import GAZEBO_LAYOUT
 from marlspec.ros.testing import leaked_threads, running_sim
 
 pytestmark = pytest.mark.timeout(180)

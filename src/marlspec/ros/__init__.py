@@ -48,8 +48,6 @@ if TYPE_CHECKING:
         ObservationFields,
         QosConfig,
         ServiceCall,
-        SimConfig,
-        SimFaults,
         TaskConfig,
         load_config,
     )
@@ -70,6 +68,7 @@ if TYPE_CHECKING:
         Stall,
         load_schedule,
     )
+    from .simconfig import SimConfig, SimFaults
     from .tasks import BuiltinTask, RosTask, TaskError, TaskResult, TaskStep
     from .validate import RosValidator, ros_findings
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from .config import SimConfig, SimFaults
+from .simconfig import SimConfig, SimFaults
 
 __all__ = ["add_sim_arguments", "register", "sim_config_from_args"]
 

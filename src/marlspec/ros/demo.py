@@ -6,9 +6,10 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .config import ConnectorConfig, SimConfig, TaskConfig, load_config
+from .config import ConnectorConfig, TaskConfig, load_config
 from .env import Ros2ParallelEnv
 from .process import DomainLease, SimProcess, lease_domain
+from .simconfig import SimConfig
 
 if TYPE_CHECKING:
     from marlspec.replay.recorder import RawTopicSink

@@ -26,8 +26,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, Self
 
-from .config import SimConfig
 from .errors import SimStartError
+from .simconfig import SimConfig
 
 __all__ = [
     "ChildProcess",

@@ -41,10 +41,10 @@ import numpy as np
 
 from ._deps import events_executor, load_interface, qos_profile, rclpy_module
 from .commit import CommitCodec
-from .config import SimConfig
 from .kinematics import Arena, Pose
 from .process import watch_stdin as watch_stdin_closing
 from .scan import fill_scan
+from .simconfig import SimConfig
 
 __all__ = ["SimNode", "main", "serve"]
 

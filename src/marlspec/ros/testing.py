@@ -17,8 +17,8 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 from .commit import CommitCodec
-from .config import SimConfig
 from .process import SimProcess, lease_domain
+from .simconfig import SimConfig
 
 __all__ = [
     "OdometryRecorder",
