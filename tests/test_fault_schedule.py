@@ -99,6 +99,24 @@ def test_a_warm_up_a_crash_and_unmatched_topics():
     assert not any(passing.next().drop for _ in range(10))
 
 
+def test_windows_from_the_first_command_count_from_open_windows_only():
+    rule = FaultRule(drop=0.5, stall=Stall(at=2, duration=1.0), crash_at=4)
+    late = FaultSchedule(seed=3, rule=(rule,), windows_from="command").faults("/a")
+    plain = FaultSchedule(seed=3, rule=(FaultRule(drop=0.5),)).faults("/a")
+    before = [late.next() for _ in range(6)]  # no command yet: no window, no crash
+    assert [d.window for d in before] == [None] * 6
+    assert not any(d.crash for d in before)
+    assert all(late.stall_for(d.window) is None for d in before)
+    late.open_windows()
+    late.open_windows()  # a second command does not move the count
+    after = [late.next() for _ in range(5)]
+    assert [d.window for d in after] == [0, 1, 2, 3, 4]
+    assert [late.stall_for(d.window) for d in after[:3]] == [None, None, 1.0]
+    assert after[4].crash
+    # the keyed decisions are the topic's own message numbers, whatever the windows
+    assert [d.drop for d in before + after[:4]] == [plain.next().drop for _ in range(10)]
+
+
 def test_bursts_come_in_runs():
     f = FaultSchedule(rule=(FaultRule(burst=Burst(good_to_bad=0.05, bad_to_good=0.2)),)).faults(
         "/a"
@@ -126,6 +144,7 @@ def test_the_example_schedule_loads(tmp_path):
         ("seed = 'x'\n", "seed"),
         ("[[rule]]\npartition = { at = -1 }\n", "partition.at"),
         ("seed = [\n", "not TOML"),
+        ("windows_from = 'reset'\n", "windows_from"),
     ],
 )
 def test_a_bad_schedule_is_a_one_line_usage_error(tmp_path, text, named):

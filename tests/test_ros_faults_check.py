@@ -60,7 +60,7 @@ def test_each_connector_mutant_fails_with_its_clause(name, mutant_reports):
     _, clause, _ = MUTANTS[name]
     report = mutant_reports[name]
     failed = {c.name for c in report.checks if c.status == "fail"}
-    assert clause in failed, [str(g) for g in report.groups]
+    assert clause in failed, ([str(g) for g in report.groups], report.meta["fault_matrix"])
     assert f"faults {report.meta['fault_matrix'][0]['label']}" in failed
     assert report.reproducers[clause].clause == clause
 

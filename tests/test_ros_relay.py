@@ -25,6 +25,7 @@ from marlspec.ros import (
     RosValidator,
     SimConfig,
     SimExited,
+    SimStartError,
     Stall,
     TaskConfig,
     start_relay,
@@ -99,7 +100,10 @@ def test_duplicated_messages_never_make_a_transition(domain):
     assert summary.findings == ()
     assert summary.steps == 30
     assert stats.received >= 2 * 2 * summary.steps  # two robots, every message twice
-    assert stats.stale > 0  # late copies, refused
+    # the relay duplicated every odometry message; whether a copy lands before the next step
+    # arms its target (ignored: that commit is answered) or after it (counted stale) is timing,
+    # so `stats.stale` may be 0 on a busy machine; either way no copy made a transition
+    assert relay.applied is not None and relay.applied >= 2 * summary.steps
 
 
 def test_a_delay_shows_in_action_age(domain):
@@ -160,6 +164,29 @@ def test_stalls_and_partitions_time_out_and_a_crash_is_reported_within_the_bound
             assert isinstance(caught.value, CommitTimeout)
             assert set(caught.value.missing) == {f"robot_{i}" for i in missing}
         assert not pid_alive(relay.pid)
+
+
+def test_window_faults_counted_from_the_first_command_spare_the_reset(domain):
+    # at message 0: counted from the relay's start, the stall would hold robot_1's reset
+    # observation; counted from the first command, it holds the first step's
+    rule = FaultRule(topic="/robot_1/odom", stall=Stall(at=0, duration=30.0))
+    schedule = FaultSchedule(rule=(rule,), windows_from="command")
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain, step_timeout=1.0)
+        relay, relayed = start_relay(connector, schedule, domain_id=domain)
+        with Ros2ParallelEnv(relayed, sim=relay) as env:
+            env.reset(seed=1)
+            with pytest.raises(CommitTimeout) as caught:
+                env.step(dict.fromkeys(env.agents, 0))
+        assert set(caught.value.missing) == {"robot_1"}
+        assert relay.applied is not None and relay.applied > 0
+        # a relay that carries nothing back has no first command: refused at its start
+        lonely = FaultRelay(
+            RelayConfig(forward=("/robot_0/odom",)), schedule, domain_id=domain, ready_timeout=5.0
+        )
+        with pytest.raises(SimStartError, match="windows_from"):
+            lonely.start()
+        assert not pid_alive(lonely.pid)
 
 
 @pytest.mark.parametrize(

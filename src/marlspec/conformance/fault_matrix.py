@@ -25,15 +25,19 @@ __all__ = [
     "FaultCell",
     "FaultReproducer",
     "cell_checks",
+    "cell_schedule",
     "cells_for",
     "rule_for",
     "schedule_toml",
 ]
 
-WINDOW_AT = 60
-"""The message (per topic, counted from the start of the faulty episode's relay) at which a
-stall, a partition or a crash begins: 3 s after the relay starts on a 20 Hz graph, after the
-reset (which takes some of the first messages) and well before a 60-step episode ends."""
+WINDOW_AT = 20
+"""The message (per topic, counted from the episode's first command: the cells' schedules have
+``windows_from = "command"``) at which a stall, a partition or a crash begins: about 1 s into
+the steps on a 20 Hz graph, a third of the way through a 60-step episode. Counted from the
+relay's start, as it once was (message 60), the window moved with the reset: on busy cores a
+slow reset took all 60 messages, the stall fell inside it, no step met it, and the cell passed a
+connector whose step bound is broken (``marlspec.ros.mutants:newest_env``)."""
 
 FAULT_KINDS: tuple[str, ...] = (
     "none",
@@ -122,6 +126,11 @@ class FaultCell:
         return f"{self.kind}={self.intensity:g}" if self.kind != "schedule" else self.kind
 
 
+def cell_schedule(seed: int, rules: tuple[FaultRule, ...]) -> FaultSchedule:
+    """A cell's schedule: ``rules`` with their windows counted from the first command."""
+    return FaultSchedule(seed=seed, rule=rules, windows_from="command")
+
+
 def cells_for(profile: str, seed: int) -> tuple[FaultCell, ...]:
     """The cells of a profile name or a schedule file.
 
@@ -134,7 +143,7 @@ def cells_for(profile: str, seed: int) -> tuple[FaultCell, ...]:
         for kind, intensity in FAULT_PROFILES[profile]:
             rule = rule_for(kind, intensity)
             rules = () if rule is None else (rule,)
-            cells.append(FaultCell(kind, intensity, FaultSchedule(seed=seed, rule=rules)))
+            cells.append(FaultCell(kind, intensity, cell_schedule(seed, rules)))
         return tuple(cells)
     path = Path(profile)
     if not path.is_file():
@@ -268,6 +277,8 @@ def schedule_toml(schedule: FaultSchedule, comment: str = "") -> str:
     default = asdict(FaultRule())
     lines = [f"# {line}" for line in comment.splitlines()]
     lines.append(f"seed = {schedule.seed}")
+    if schedule.windows_from != FaultSchedule().windows_from:
+        lines.append(f"windows_from = {_toml_value(schedule.windows_from)}")
     for rule in schedule.rule:
         lines += ["", "[[rule]]"]
         for key, value in asdict(rule).items():

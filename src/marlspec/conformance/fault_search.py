@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from marlspec.ros.schedule import FaultRule, FaultSchedule
 
-from .fault_matrix import FaultCell, rule_for
+from .fault_matrix import FaultCell, cell_schedule, rule_for
 from .report import Report
 
 if TYPE_CHECKING:
@@ -44,7 +44,7 @@ _LEVELS: dict[str, tuple[float, ...]] = {
     "drop": (0.1, 0.3, 0.6),
     "delay": (0.02, 0.1, 0.3),
     "stall": (0.5, 1.5, 2.5, 4.0),
-    "crash": (60, 40, 20, 5),
+    "crash": (40, 20, 10, 3),
     "burst": (0.02, 0.1, 0.3),
     "partition": (0.5, 1.5, 3.0),
     "reorder": (0.1, 0.3, 0.6),
@@ -67,7 +67,7 @@ def schedules(seed: int) -> SearchStrategy[FaultSchedule]:
 
     rules = st.sampled_from(SEARCH_KINDS).flatmap(rule)
     return st.lists(rules, min_size=1, max_size=3).map(
-        lambda r: FaultSchedule(seed=seed, rule=tuple(r))
+        lambda r: cell_schedule(seed, tuple(r))
     )
 
 

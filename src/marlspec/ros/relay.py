@@ -52,6 +52,8 @@ class _Route:
     type_name: str
     faults: TopicFaults
     message_type: Any = None
+    back: bool = False
+    """Carried back to the graph (a command topic)."""
     publisher: Any = None
     last_due: float = 0.0
     stalled_until: float = 0.0
@@ -182,6 +184,12 @@ class RelayNode:
             self._add_route(topic, topic, config.relayed(topic), types, forward=True)
         for topic in backward:
             self._add_route(topic, config.relayed(topic), topic, types, forward=False)
+        if self.schedule.windows_from == "command" and not backward:
+            raise SimStartError(
+                "the schedule's windows_from = 'command' counts window faults from the first "
+                "command the relay carries back, but it carries no topic back (name command "
+                "topics, or use windows_from = 'start')"
+            )
 
     def _publishers(self, topic: str) -> list[Any]:
         return list(self.node.get_publishers_info_by_topic(topic))
@@ -215,7 +223,9 @@ class RelayNode:
             pub_profile = qos_profile(
                 "reliable", "transient_local" if latched else "volatile", depth
             )
-        route = _Route(key, source, target, type_name, self.schedule.faults(key), message_type)
+        route = _Route(
+            key, source, target, type_name, self.schedule.faults(key), message_type, not forward
+        )
         route.publisher = self.node.create_publisher(message_type, target, pub_profile)
         self.node.create_subscription(
             message_type, source, self._on_message(route), sub_profile, raw=True
@@ -234,13 +244,16 @@ class RelayNode:
             now = time.monotonic()
             with self._cond:
                 route.stats["in"] += 1
+                if route.back:  # the first command opens every topic's window count
+                    for other in self._routes:
+                        other.faults.open_windows()
                 decision = route.faults.next()
                 if decision.crash:
                     self._crash(route, decision.seq)
-                stall = route.faults.stall_for(decision.seq)
+                stall = route.faults.stall_for(decision.window)
                 if stall is not None:
                     route.stalled_until = now + stall
-                partition = route.faults.partition_for(decision.seq)
+                partition = route.faults.partition_for(decision.window)
                 if partition is not None:
                     self._partitioned_until = now + partition
                 if now < self._partitioned_until:

@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 from .config import _build
 
 __all__ = [
+    "WINDOWS_FROM",
     "Burst",
     "Decision",
     "FaultRule",
@@ -149,6 +150,7 @@ class Decision:
 
     Attributes:
         seq: the message's sequence number on its topic (from 0).
+        window: its number as window faults count it (``None``: before they count).
         drop: not published at all.
         copies: how many times it is published (2: duplicated).
         delay: seconds added to its departure.
@@ -158,6 +160,7 @@ class Decision:
     """
 
     seq: int
+    window: int | None = None
     drop: bool = False
     copies: int = 1
     delay: float = 0.0
@@ -166,45 +169,81 @@ class Decision:
     crash: bool = False
 
 
+WINDOWS_FROM = ("start", "command")
+"""Where the message numbers of the window faults (``stall``, ``partition``, ``crash_at``)
+count from: the relay's start, or the first message it carries back (the first command)."""
+
+
 @dataclass(frozen=True, slots=True)
 class FaultSchedule:
-    """A seed and rules (the first matching rule applies; none: the topic passes untouched)."""
+    """A seed and rules (the first matching rule applies; none: the topic passes untouched).
+
+    Attributes:
+        windows_from: ``"start"``: a window fault's ``at`` (and ``crash_at``) counts each
+            topic's messages from the relay's start; ``"command"``: from the first message the
+            relay carries back to the graph (a connector's first command, so the first step of
+            an episode, however long the reset took); before it no window fault begins.
+    """
 
     seed: int = 0
     rule: tuple[FaultRule, ...] = field(default_factory=tuple)
+    windows_from: str = "start"
+
+    def __post_init__(self) -> None:
+        if self.windows_from not in WINDOWS_FROM:
+            raise ValueError(
+                f"windows_from must be one of {', '.join(map(repr, WINDOWS_FROM))}, "
+                f"got {self.windows_from!r}"
+            )
 
     def rule_for(self, topic: str) -> FaultRule | None:
         """The rule that applies to ``topic``."""
         return next((r for r in self.rule if r.matches(topic)), None)
 
     def faults(self, topic: str) -> TopicFaults:
-        """A fresh decider for ``topic`` (its sequence starts at 0)."""
-        return TopicFaults(self.seed, topic, self.rule_for(topic))
+        """A fresh decider for ``topic`` (its sequence starts at 0; with ``windows_from =
+        "command"`` its window count waits for :meth:`TopicFaults.open_windows`)."""
+        opened = 0 if self.windows_from == "start" else None
+        return TopicFaults(self.seed, topic, self.rule_for(topic), windows_at=opened)
 
 
 class TopicFaults:
-    """The decisions of one topic, message after message (not thread-safe: one per topic)."""
+    """The decisions of one topic, message after message (not thread-safe: one per topic).
 
-    def __init__(self, seed: int, topic: str, rule: FaultRule | None) -> None:
+    Args:
+        windows_at: the message number from which window faults count (``None``: not yet;
+            :meth:`open_windows` sets it).
+    """
+
+    def __init__(
+        self, seed: int, topic: str, rule: FaultRule | None, *, windows_at: int | None = 0
+    ) -> None:
         self.seed = seed
         self.topic = topic
         self.rule = rule
         self.seq = 0
+        self.windows_at = windows_at
         self._bad = False
 
     def _u(self, seq: int, kind: str) -> float:
         return keyed_uniform(self.seed, self.topic, seq, kind)
 
+    def open_windows(self) -> None:
+        """Window faults count from the topic's next message on (once; later calls keep it)."""
+        if self.windows_at is None:
+            self.windows_at = self.seq
+
     def next(self) -> Decision:
         """The decision for the topic's next message."""
         seq, self.seq = self.seq, self.seq + 1
         rule = self.rule
+        window = None if self.windows_at is None else seq - self.windows_at
         if rule is None:
-            return Decision(seq)
-        if rule.crash_at is not None and seq >= rule.crash_at:
-            return Decision(seq, crash=True)
+            return Decision(seq, window=window)
+        if rule.crash_at is not None and window is not None and window >= rule.crash_at:
+            return Decision(seq, window=window, crash=True)
         if seq < rule.start:
-            return Decision(seq)
+            return Decision(seq, window=window)
         drop = self._u(seq, "drop") < rule.drop
         if rule.burst is not None:
             burst = rule.burst
@@ -213,26 +252,30 @@ class TopicFaults:
             loss = burst.loss_bad if self._bad else burst.loss_good
             drop = drop or self._u(seq, "burst-loss") < loss
         if drop:
-            return Decision(seq, drop=True)
+            return Decision(seq, window=window, drop=True)
         copies = 2 if self._u(seq, "duplicate") < rule.duplicate else 1
         delay = rule.delay + rule.jitter * self._u(seq, "jitter")
         hold = 0
         if self._u(seq, "reorder") < rule.reorder:
             hold = 1 + int(self._u(seq, "reorder-window") * rule.reorder_window)
         backwards = rule.backwards_by if self._u(seq, "backwards") < rule.backwards else 0.0
-        return Decision(seq, copies=copies, delay=delay, hold=hold, backwards=backwards)
+        return Decision(
+            seq, window=window, copies=copies, delay=delay, hold=hold, backwards=backwards
+        )
 
-    def stall_for(self, seq: int) -> float | None:
-        """How long the stall that begins at message ``seq`` lasts, s (``None``: none)."""
-        return _window(self.rule.stall if self.rule is not None else None, seq)
+    def stall_for(self, window: int | None) -> float | None:
+        """How long the stall that begins at window message ``window`` lasts, s (``None``:
+        none)."""
+        return _window(self.rule.stall if self.rule is not None else None, window)
 
-    def partition_for(self, seq: int) -> float | None:
-        """How long the partition that begins at message ``seq`` lasts, s (``None``: none)."""
-        return _window(self.rule.partition if self.rule is not None else None, seq)
+    def partition_for(self, window: int | None) -> float | None:
+        """How long the partition that begins at window message ``window`` lasts, s
+        (``None``: none)."""
+        return _window(self.rule.partition if self.rule is not None else None, window)
 
 
-def _window(window: Stall | None, seq: int) -> float | None:
-    if window is None or window.duration <= 0 or seq != window.at:
+def _window(window: Stall | None, at: int | None) -> float | None:
+    if window is None or at is None or window.duration <= 0 or at != window.at:
         return None
     return window.duration
 
