@@ -103,7 +103,8 @@ def test_duplicated_messages_never_make_a_transition(domain):
     # the relay duplicated every odometry message; whether a copy lands before the next step
     # arms its target (ignored: that commit is answered) or after it (counted stale) is timing,
     # so `stats.stale` may be 0 on a busy machine; either way no copy made a transition
-    assert relay.applied is not None and relay.applied >= 2 * summary.steps
+    assert relay.applied is not None
+    assert relay.applied >= 2 * summary.steps
 
 
 def test_a_delay_shows_in_action_age(domain):
@@ -179,7 +180,8 @@ def test_window_faults_counted_from_the_first_command_spare_the_reset(domain):
             with pytest.raises(CommitTimeout) as caught:
                 env.step(dict.fromkeys(env.agents, 0))
         assert set(caught.value.missing) == {"robot_1"}
-        assert relay.applied is not None and relay.applied > 0
+        assert relay.applied is not None
+        assert relay.applied > 0
         # a relay that carries nothing back has no first command: refused at its start
         lonely = FaultRelay(
             RelayConfig(forward=("/robot_0/odom",)), schedule, domain_id=domain, ready_timeout=5.0
