@@ -66,9 +66,7 @@ def schedules(seed: int) -> SearchStrategy[FaultSchedule]:
         return st.sampled_from(_LEVELS[kind]).map(made)
 
     rules = st.sampled_from(SEARCH_KINDS).flatmap(rule)
-    return st.lists(rules, min_size=1, max_size=3).map(
-        lambda r: cell_schedule(seed, tuple(r))
-    )
+    return st.lists(rules, min_size=1, max_size=3).map(lambda r: cell_schedule(seed, tuple(r)))
 
 
 @dataclass(slots=True)
