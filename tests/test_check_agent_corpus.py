@@ -196,6 +196,8 @@ def test_a_hanging_get_action_is_reported_where_it_hung_and_the_check_goes_on(ca
     hangs = [v for v in outcome.report["violations"] if v["clause"] == "TO-2"]
     assert len(hangs) == len(REFERENCE_ENVS)  # one per env: each hang ends only that env
     assert {(v["episode"], v["step"]) for v in hangs} == {(0, 2)}
+    # and where: the agent's own frame, from the hung child's stacks
+    assert all("get_action (agents/mutants.py:" in v["message"] for v in hangs), hangs
     assert outcome.seconds < 60
 
 

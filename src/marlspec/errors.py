@@ -23,7 +23,14 @@ __all__ = [
     "SpecError",
     "StepTimeout",
     "TraceFormatError",
+    "frame_site",
 ]
+
+
+def frame_site(filename: str, line: int | str, function: str) -> str:
+    """One frame of a hung call, as :attr:`StepTimeout.where` lists them:
+    ``step (envs/slow.py:12)`` (the file's last two path parts)."""
+    return f"{function} ({'/'.join(filename.split('/')[-2:])}:{line})"
 
 
 class MarlspecError(Exception):
@@ -61,12 +68,16 @@ class StepTimeout(MarlspecError):
     Attributes:
         call: which env call timed out (``"reset"`` or ``"step"``).
         timeout: the bound in seconds.
+        where: where the call was when it was given up (innermost frames first; empty when
+            not known).
     """
 
-    def __init__(self, call: str, timeout: float) -> None:
+    def __init__(self, call: str, timeout: float, where: str = "") -> None:
         self.call = call
         self.timeout = timeout
-        super().__init__(f"env.{call}() did not return within {timeout:g} s")
+        self.where = where
+        at = f"; it was in {where}" if where else ""
+        super().__init__(f"env.{call}() did not return within {timeout:g} s{at}")
 
 
 class TraceFormatError(MarlspecError):

@@ -281,6 +281,8 @@ def _lost_child(
         elif not in_call and last_call:
             text += f", after the agent's {last_call[1]}{_where(last_call)} returned"
             last = last_call
+        if err.where:
+            text += f"; it was in {err.where}"
     else:
         clause = "EXC-2"
         tail = output.strip().splitlines()[-1:] or [""]

@@ -18,8 +18,10 @@ on SIGINT and SIGTERM.
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import json
 import os
+import re
 import select
 import signal
 import socket
@@ -31,6 +33,8 @@ from collections.abc import Mapping, Sequence
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
+from marlspec.errors import frame_site
+
 from . import proctree
 
 __all__ = [
@@ -40,6 +44,7 @@ __all__ = [
     "OutputTail",
     "adopt_orphans",
     "attach",
+    "hang_site",
     "stop_all",
 ]
 
@@ -48,6 +53,13 @@ _SYS_PATH_VAR = "MARLSPEC_PARENT_SYS_PATH"
 
 TAIL_BYTES = 64 * 1024
 """How much of a child's output the parent keeps (the last bytes)."""
+
+STACKS_SIGNAL = signal.SIGUSR1
+"""Asks a child for its threads' stacks (``faulthandler``, registered by :func:`attach`
+before any user code, which may take the signal over)."""
+STACKS_WAIT_S = 1.0
+"""How long the parent waits for a hung child's stacks before it kills it, s."""
+_FRAME = re.compile(r'^\s+File "(?P<file>.+)", line (?P<line>\d+) in (?P<func>\S+)', re.M)
 
 _LIVE: set[Child] = set()
 """Every child started and not yet killed (for :func:`stop_all`)."""
@@ -65,7 +77,35 @@ def adopt_orphans() -> None:
 
 
 class ChildTimeout(Exception):
-    """The child sent nothing within the bound (it has been killed)."""
+    """The child sent nothing within the bound (it has been killed).
+
+    Attributes:
+        stacks: what the child printed when asked for its stacks before it was killed
+            (``faulthandler``'s dump; empty when it printed nothing in time).
+    """
+
+    def __init__(self, message: str, stacks: str = "") -> None:
+        super().__init__(message)
+        self.stacks = stacks
+
+    @property
+    def where(self) -> str:
+        """Where the child's main thread was: :func:`hang_site` of :attr:`stacks`."""
+        return hang_site(self.stacks)
+
+
+def hang_site(dump: str, frames: int = 3) -> str:
+    """The innermost ``frames`` frames of the main thread in a ``faulthandler`` dump
+    (``"step (envs/slow.py:12) <- run (envs/slow.py:30)"``; empty when there are none).
+
+    The main thread is the dump's last thread: ``faulthandler`` lists the newest thread first.
+    """
+    blocks = re.split(r"^(?=(?:Current thread|Thread) 0x)", dump, flags=re.M)
+    threads = [b for b in blocks if b.startswith(("Thread 0x", "Current thread 0x"))]
+    if not threads:
+        return ""
+    found = list(_FRAME.finditer(threads[-1]))[:frames]
+    return " <- ".join(frame_site(m["file"], m["line"], m["func"]) for m in found)
 
 
 class ChildDied(Exception):
@@ -118,6 +158,8 @@ class OutputTail:
         self._buffer = bytearray()
         self._lock = threading.Lock()
         self._done = threading.Event()
+        self.grew = threading.Event()
+        """Set whenever output arrives (the reader clears it)."""
         self.total = 0
         """Bytes read so far."""
         self._thread = threading.Thread(
@@ -139,6 +181,7 @@ class OutputTail:
                     self._buffer += chunk
                     if len(self._buffer) > self._limit:
                         del self._buffer[: len(self._buffer) - self._limit]
+                self.grew.set()
         except (OSError, ValueError):
             return
         finally:
@@ -148,6 +191,14 @@ class OutputTail:
         """Read until every writer has closed the pipe (at most ``timeout`` s), then stop."""
         self._thread.join(timeout)
         self._done.set()
+
+    def since(self, offset: int) -> str:
+        """What was read after the first ``offset`` bytes (as much of it as is kept)."""
+        with self._lock:
+            kept = len(self._buffer)
+            start = max(0, kept - (self.total - offset))
+            data = bytes(self._buffer[start:])
+        return data.decode("utf-8", "replace")
 
     def text(self, chars: int = 2000) -> str:
         """The last ``chars`` characters read."""
@@ -305,8 +356,32 @@ class Child:
             if ready == "exited":
                 raise ChildDied(self.kill(wait=5.0))
             if deadline - time.monotonic() <= 0:
+                stacks = self._stacks()
                 self.kill()
-                raise ChildTimeout(f"no answer within {timeout:g} s")
+                raise ChildTimeout(f"no answer within {timeout:g} s", stacks)
+
+    def _stacks(self) -> str:
+        """Ask the running child for its stacks; what it printed (bounded by
+        :data:`STACKS_WAIT_S`; empty when nothing came)."""
+        process, tail = self._process, self._tail
+        if process is None or tail is None or self._peek() is not None:
+            return ""
+        before = tail.total
+        try:
+            os.kill(process.pid, STACKS_SIGNAL)
+        except OSError:
+            return ""
+        deadline = time.monotonic() + STACKS_WAIT_S
+        seen, quiet_since = before, time.monotonic()
+        while time.monotonic() < deadline:  # until the dump stops growing for 0.1 s
+            tail.grew.wait(0.02)
+            tail.grew.clear()
+            now = time.monotonic()
+            if tail.total != seen:
+                seen, quiet_since = tail.total, now
+            elif seen > before and now - quiet_since >= 0.1:
+                break
+        return tail.since(before)
 
     def _wait(self, conn: Connection, left: float) -> str:
         """``"message"`` (or the socket closed), ``"exited"``, or ``""`` (time is up)."""
@@ -396,4 +471,5 @@ def attach(argv: Sequence[str]) -> tuple[Connection, list[str]]:
         os.dup2(log, 2)
     sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
     sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
+    faulthandler.register(STACKS_SIGNAL, file=sys.stderr, all_threads=True)
     return Connection(fd), rest

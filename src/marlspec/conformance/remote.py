@@ -275,8 +275,8 @@ class EnvHost:
     def _receive(self, call: str, timeout: float) -> tuple[str, Any, list[Finding]]:
         try:
             message: tuple[str, Any, list[Finding]] = self._child.receive(timeout)
-        except ChildTimeout:
-            raise StepTimeout(call, timeout) from None
+        except ChildTimeout as err:
+            raise StepTimeout(call, timeout, err.where) from None
         except ChildDied as err:
             raise EnvCrashed(call, err.exitcode, self.output_tail) from None
         return message

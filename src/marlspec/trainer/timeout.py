@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-from marlspec.errors import StepTimeout
+from marlspec.errors import StepTimeout, frame_site
 
 __all__ = ["CallGuard"]
 
@@ -35,6 +36,17 @@ def _serve(calls: queue.SimpleQueue[_Call | None]) -> None:
         except BaseException as err:  # handed back to the caller's thread
             call.error = err
         call.done.set()
+
+
+def _where(thread: threading.Thread | None, frames: int = 3) -> str:
+    """The innermost ``frames`` frames of ``thread`` (a stuck worker), for the timeout."""
+    ident = thread.ident if thread is not None else None
+    frame = sys._current_frames().get(ident) if ident is not None else None
+    sites: list[str] = []
+    while frame is not None and len(sites) < frames:
+        sites.append(frame_site(frame.f_code.co_filename, frame.f_lineno, frame.f_code.co_name))
+        frame = frame.f_back
+    return " <- ".join(sites)
 
 
 class CallGuard:
@@ -71,10 +83,11 @@ class CallGuard:
         call = _Call(fn, args)
         self._calls.put(call)
         if not call.done.wait(self.timeout):
+            where = _where(self._worker)
             self._calls.put(None)  # the stuck worker exits after its call, if it ever returns
             self._calls = None
             self._worker = None
-            raise StepTimeout(name, self.timeout)
+            raise StepTimeout(name, self.timeout, where)
         if call.error is not None:
             raise call.error
         return call.result  # type: ignore[no-any-return]
