@@ -4,6 +4,7 @@ never make a transition; a delay shows in action_age; no relay process is left b
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -31,6 +32,7 @@ from marlspec.ros import (
     start_relay,
     through_relay,
 )
+from marlspec.ros.faults import STATS_PREFIX
 from marlspec.ros.testing import pid_alive, running_sim, wait_until
 
 pytestmark = pytest.mark.timeout(60)
@@ -61,6 +63,24 @@ def test_without_faults_the_relay_steps_like_direct_and_leaves_nothing(domain):
             env.close()
         assert wait_until(lambda: not pid_alive(relay.pid), 5.0)
     np.testing.assert_allclose(np.stack(through), np.stack(direct))
+
+
+def test_a_relay_killed_before_a_clean_stop_still_says_what_its_faults_did(domain):
+    # --faults marks a cell whose faults never fired "not exercised"; a relay that had to be
+    # killed used to say nothing, so such a cell kept its status (a possible false PASS)
+    schedule = FaultSchedule(rule=(FaultRule(topic="/robot_*/odom", duplicate=1.0),))
+    with running_sim(LOCKSTEP, domain):
+        connector = LOCKSTEP.connector(domain_id=domain)
+        relay, relayed = start_relay(connector, schedule, domain_id=domain)
+        with Ros2ParallelEnv(relayed) as env:
+            env.reset(seed=1)
+            for _ in range(3):
+                env.step(dict.fromkeys(env.agents, 0))
+            assert wait_until(lambda: STATS_PREFIX in relay.tail(), 5.0)
+            os.kill(relay.pid, signal.SIGKILL)
+            relay.close()
+    assert relay.applied is not None
+    assert relay.applied >= 2 * 3  # two robots' odometry, duplicated at each of 3 steps
 
 
 def test_a_dropped_odometry_times_the_step_out_within_its_bound(domain):

@@ -74,8 +74,10 @@ class FaultRelay(ChildProcess):
         self.schedule = schedule if schedule is not None else FaultSchedule()
 
     applied: int | None = None
-    """After :meth:`close`: how many messages its faults touched (a crash counts one); ``None``
-    when it did not say (it was killed, or never started)."""
+    """After :meth:`close`: how many messages its faults touched (a crash counts one), as it
+    last said: it says so at a clean stop and, while it runs, within 0.2 s of each change, so a
+    relay killed before a clean stop gives a count at most 0.2 s old; ``None`` when it said
+    nothing (it was killed at once, or never started)."""
 
     def close(self) -> None:
         """Stop the relay and read what its faults did (:attr:`applied`) before its output goes."""

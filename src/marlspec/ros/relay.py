@@ -427,17 +427,32 @@ def serve(
             sys.stdout.flush()
         else:
             print(f"marlspec faults: {routes} (Ctrl-C stops)", file=sys.stderr, flush=True)
+        said: dict[str, dict[str, int]] | None = None
         while not stop.wait(0.2):
             if relay.stopped:
                 return 1
+            if announce:  # while it runs too: a relay killed before a clean stop still told
+                said = _say_stats(relay, said)
         return 0
     finally:
         if relay is not None:
+            if announce:
+                _say_stats(relay, None)  # before close(), which may not end in time
             relay.close()
             if announce:  # what the faults did, for FaultRelay.applied (after stdout closed)
-                print(STATS_PREFIX + json.dumps(relay.stats()), file=sys.stderr, flush=True)
+                _say_stats(relay, None)
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+
+
+def _say_stats(
+    relay: RelayNode, said: dict[str, dict[str, int]] | None
+) -> dict[str, dict[str, int]]:
+    """Print the relay's counts (for :attr:`FaultRelay.applied`) unless they are ``said``."""
+    stats = relay.stats()
+    if stats != said:
+        print(STATS_PREFIX + json.dumps(stats), file=sys.stderr, flush=True)
+    return stats
 
 
 def decode_arguments(relay_json: str, schedule_json: str) -> tuple[RelayConfig, FaultSchedule]:
