@@ -18,7 +18,7 @@ from marlspec.conformance.fault_matrix import (
 )
 from marlspec.conformance.junit import to_junit
 from marlspec.conformance.render import verdict_word
-from marlspec.conformance.report import CheckStatus, Report, group_findings
+from marlspec.conformance.report import CheckResult, CheckStatus, Report, group_findings
 from marlspec.ros.injection import FaultPlan
 from marlspec.ros.schedule import FaultRule, FaultSchedule, load_schedule
 
@@ -102,10 +102,14 @@ def test_a_cell_whose_faults_never_fired_is_skipped_not_passed():
     report = _report([idle, fired, unknown], [])
     statuses = [c.status for c in report.checks]
     assert statuses == [CheckStatus.SKIP, CheckStatus.PASS, CheckStatus.PASS]
-    assert verdict_word(report) == "PASS (1 clause not exercised)"
+    assert verdict_word(report) == "PASS (1 fault cell not exercised)"
     rows = report.to_json()["fault_matrix"]
     assert [r["exercised"] for r in rows] == [False, True, True]
     assert "not exercised" in report.checks[0].detail
+    # a skipped clause row is counted apart from the cells
+    rows = (CheckResult("ROS-3", CheckStatus.SKIP, "not reached"), *report.checks)
+    both = Report("t", (), rows, meta=report.meta)
+    assert verdict_word(both) == "PASS (1 clause and 1 fault cell not exercised)"
     failing = CellResult(cells[3], steps=4, injected=0, violations={"ROS-1": 1})
     assert failing.status is CheckStatus.FAIL  # a failure counts whether or not faults fired
 

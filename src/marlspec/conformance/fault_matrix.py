@@ -16,7 +16,7 @@ from typing import Any
 
 from marlspec.ros.schedule import Burst, FaultRule, FaultSchedule, Partition, Stall, load_schedule
 
-from .report import CheckResult, CheckStatus
+from .report import CELL_ROW, CheckResult, CheckStatus
 
 __all__ = [
     "FAULT_KINDS",
@@ -253,7 +253,7 @@ def cell_checks(results: Sequence[CellResult]) -> tuple[CheckResult, ...]:
     none of its faults fired."""
     return tuple(
         CheckResult(
-            f"faults {r.cell.label}",
+            f"{CELL_ROW}{r.cell.label}",
             r.status,
             r.summary(),
         )

@@ -11,7 +11,7 @@ from rich.table import Table
 
 from marlspec.spec.clauses import Family
 
-from .report import Report
+from .report import CELL_ROW, Report
 
 __all__ = [
     "render_check_details",
@@ -116,14 +116,15 @@ def render_fault_matrix(report: Report, console: Console) -> None:
 
 
 def verdict_word(report: Report) -> str:
-    """``FAIL``, ``PASS``, or ``PASS (n clauses not exercised)``: not exercised never reads as
-    passed, even in the one word a log shows."""
+    """``FAIL``, ``PASS``, or ``PASS (n clauses not exercised)`` (``... and m fault cells``, or
+    fault cells alone): not exercised never reads as passed, even in the one word a log shows."""
     if not report.passed:
         return "FAIL"
-    skipped = sum(1 for c in report.checks if c.status == "skip")
-    if skipped:
-        return f"PASS ({skipped} clause{'s' if skipped != 1 else ''} not exercised)"
-    return "PASS"
+    skipped = [c.name for c in report.checks if c.status == "skip"]
+    cells = sum(1 for name in skipped if name.startswith(CELL_ROW))
+    counted = [(len(skipped) - cells, "clause"), (cells, "fault cell")]
+    parts = [f"{n} {what}{'s' if n != 1 else ''}" for n, what in counted if n]
+    return f"PASS ({' and '.join(parts)} not exercised)" if parts else "PASS"
 
 
 def render_check_details(

@@ -45,6 +45,7 @@ class ReproducerLike(Protocol):
 
 
 __all__ = [
+    "CELL_ROW",
     "CheckResult",
     "CheckStatus",
     "FindingGroup",
@@ -55,6 +56,11 @@ __all__ = [
     "group_findings",
     "message_shape",
 ]
+
+
+CELL_ROW = "faults "
+"""How the name of a fault cell's check row begins (``faults stall=2.5``): a row of the fault
+matrix, not a clause."""
 
 
 class CheckStatus(enum.StrEnum):
