@@ -505,11 +505,24 @@ _SUPERVISING = frozenset({"check", "check-agent", "replay"})
 the CLI process adopts what those leave behind, to kill it."""
 
 
+def _keep_hypothesis_out_of_the_cwd() -> None:
+    """Hypothesis keeps its files (a cache of each module's constants) in ``./.hypothesis``;
+    the checks' searches would leave that in the user's project. The CLI's own process and its
+    children keep them in the user's cache instead (unless ``HYPOTHESIS_STORAGE_DIRECTORY``
+    says where)."""
+    cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    os.environ.setdefault(
+        "HYPOTHESIS_STORAGE_DIRECTORY", os.path.join(cache, "marlspec", "hypothesis")
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the exit code (``128 + N`` after signal N: 130 for Ctrl-C)."""
     args = _parser().parse_args(argv)
-    if args.command in _SUPERVISING and argv is None:  # this process is the CLI's own
-        adopt_orphans()
+    if argv is None:  # this process is the CLI's own
+        _keep_hypothesis_out_of_the_cwd()
+        if args.command in _SUPERVISING:
+            adopt_orphans()
     with _Stop(args.command) as stop:
         try:
             code = int(args.handler(args))
