@@ -240,9 +240,8 @@ def test_the_plan_proves_a_correct_step_clean_without_the_validators() -> None:
         answers = space_answers(checks.spaces.env, record.agents)
         clean = (
             plan is not None
-            and plan.keys_clean(record)
-            and plan.transition_clean(record, checks.transitions._last)
-            and plan.spaces_clean(record, answers, checks.spaces)
+            and plan.clean(record, checks.transitions._last, checks.spaces)
+            and plan.stable(answers)
         )
         proven += clean
         checks.after_step(record)

@@ -3,20 +3,23 @@
 :class:`StepChecks` is what the trainer attaches in place of a :class:`TransitionValidator` and
 a :class:`SpaceValidator` (it holds one of each, with their state). For every ``StepData`` it
 runs a :class:`StepPlan`, compiled once per agent set (the ids of ``data.agents``, with their
-spaces), that decides in one loop over the agents whether either validator could find anything:
+spaces), that decides whether either validator could find anything:
 
-* the key sets of TC-1 and TC-2 as C-level set comparisons;
-* per agent TC-5 (a finite float reward), TC-3 (done exactly when it leaves), SP-4 (the action
-  in its space) and SP-1 (the next observation in its space);
+* one loop over the agents: TC-2 (every part present: a missing key ends the loop), TC-5 (a
+  finite float reward), TC-3 (done exactly when it leaves), SP-4 (the action in its space) and
+  SP-1 (the next observation in its space); TC-1 is the loop's keys plus the action count;
 * TC-4 by identity (the trainer hands the previous ``next_observations`` object itself);
-* SP-2/SP-5: the env's spaces asked once per step, each answer the very object first seen.
+* after that, SP-2/SP-5: the env's spaces asked once per step, each answer the very object
+  first seen; SP-3: the state of the first state's shape and dtype, in the state space.
 
 A step that passes is clean by construction of every test (each is the validator's own
 condition, or a stricter one); the plan only keeps the validators' state as they would
-(``TransitionValidator``'s last step, ``SpaceValidator``'s state shape through SP-3, which it
-always runs). Anything else, or any value of a type the plan has no exact test for, goes to the
-validators themselves, with the SP-2 answers already asked, so the findings, their clause IDs,
-messages and order, and what strict mode raises, are exactly theirs.
+(``TransitionValidator``'s last step, ``SpaceValidator``'s state shape through SP-3). The plan
+reads only mappings that are exactly ``dict`` or ``ReadOnlyDict`` (a subscript of any other
+mapping could have effects: a ``defaultdict`` would add the key). Anything else, or any value of
+a type the plan has no exact test for, goes to the validators themselves, both in full, in
+their order, so the findings, their clause IDs, messages and order, what strict mode raises and
+when the env's spaces are asked are exactly theirs.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.frozen import ReadOnlyDict
 from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
 
@@ -42,6 +46,8 @@ _FLOATS = frozenset({float, np.float64, np.float32})
 _INTS = frozenset({int, np.int64, np.int32})
 _INT_LIMIT = 2**1000  # ints beyond float range make math.isfinite raise: the validator decides
 _MAX_PLANS = 1024
+_PLAIN = frozenset({dict, ReadOnlyDict})  # subscripts without effects (no __missing__)
+_ndarray = np.ndarray
 
 
 def _finite(reward: Any) -> bool:
@@ -65,72 +71,91 @@ class StepPlan:
         current: the spec of the env instance asked now (SP-5 compares with its objects).
     """
 
-    __slots__ = ("agents", "current", "need", "rows")
+    __slots__ = ("agents", "current", "need", "rows", "spaces")
 
     def __init__(self, agents: tuple[str, ...], spec: EnvSpec, current: EnvSpec) -> None:
         self.agents = agents
         self.current = current
         self.need = frozenset(agents)
-        # per agent: its id, the membership tests of its action and observation space (None:
-        # no space to check against), and the space objects the env must answer with (SP-2/5)
+        # per agent: its id and the membership tests of its action and observation space
+        # (None: no space to check against)
         self.rows = tuple(
             (
                 agent,
                 _test(spec.action_spaces.get(agent)),
                 _test(spec.observation_spaces.get(agent)),
-                current.observation_spaces.get(agent),
-                current.action_spaces.get(agent),
             )
             for agent in agents
         )
-
-    def keys_clean(self, data: StepData) -> bool:
-        """TC-1 and TC-2: an action and every outcome part for each agent, and no other action."""
-        need = self.need
-        return bool(
-            data.actions.keys() == need
-            and data.rewards.keys() >= need
-            and data.terminations.keys() >= need
-            and data.truncations.keys() >= need
-            and data.infos.keys() >= need
-            and data.next_observations.keys() >= need
+        # per agent, the space objects the env must answer with (SP-2/5)
+        self.spaces = tuple(
+            (current.observation_spaces.get(agent), current.action_spaces.get(agent))
+            for agent in agents
         )
 
-    def transition_clean(self, data: StepData, last: StepData | None) -> bool:
-        """TC-3, TC-4, TC-5 (keys already clean)."""
-        rewards, terms, truncs = data.rewards, data.terminations, data.truncations
+    def clean(self, data: StepData, last: StepData | None, validator: SpaceValidator) -> bool:
+        """TC-1 to TC-5, SP-4 and SP-1: whether the validators would find nothing here
+        (``last``: the transition validator's last step; ``validator`` tests the observations
+        of agents that are not in ``data.agents``)."""
+        actions, rewards, terms = data.actions, data.rewards, data.terminations
+        truncs, infos, next_obs = data.truncations, data.infos, data.next_observations
+        if (
+            not (
+                type(actions) is type(rewards) is type(terms) is type(truncs) is ReadOnlyDict
+                and type(infos) is type(next_obs) is ReadOnlyDict
+            )
+            and not {
+                type(actions),
+                type(rewards),
+                type(terms),
+                type(truncs),
+                type(infos),
+                type(next_obs),
+            }
+            <= _PLAIN
+        ):
+            return False
+        agents = self.agents
+        if len(actions) != len(agents):  # with every agent's action: exactly the agents (TC-1)
+            return False
+        every_obs = len(next_obs) == len(agents)  # then its keys are exactly the agents
+        if not every_obs and not next_obs.keys() >= self.need:
+            return False
         next_agents = data.next_agents
-        # TC-3: an agent is done exactly when it is no longer live
-        live = self.need if next_agents == self.agents else frozenset(next_agents)
-        for agent in self.agents:
-            reward = rewards[agent]
-            if not (reward - reward == 0.0 if type(reward) is float else _finite(reward)):
-                return False  # a float is finite when r - r is 0.0 (inf and NaN give NaN)
-            if bool(terms[agent] or truncs[agent]) is (agent in live):
-                return False
+        live = self.need if next_agents == agents else frozenset(next_agents)
+        try:
+            for agent, act_in, obs_in in self.rows:
+                reward = rewards[agent]
+                # TC-5: a float is finite when r - r is 0.0 (inf and NaN give NaN)
+                if not (reward - reward == 0.0 if type(reward) is float else _finite(reward)):
+                    return False
+                # TC-3: an agent is done exactly when it is no longer live
+                if bool(terms[agent] or truncs[agent]) is (agent in live):
+                    return False
+                action = actions[agent]
+                if agent not in infos or (act_in is not None and not act_in(action)):
+                    return False
+                if every_obs:
+                    observation = next_obs[agent]
+                    if obs_in is not None and not obs_in(observation):
+                        return False
+        except KeyError:  # a part missing for an agent (TC-1, TC-2)
+            return False
+        if not every_obs and validator.observation_findings(next_obs):
+            return False
         if last is None or last.step + 1 != data.step:
             return True
         before, now = last.next_observations, data.observations
         if now is before:  # the trainer hands the same object on: continuity by identity
             return True
-        return all(agent not in before or before[agent] is now.get(agent) for agent in self.agents)
+        return all(agent not in before or before[agent] is now.get(agent) for agent in agents)
 
-    def spaces_clean(
-        self, data: StepData, answers: list[tuple[Any, Any]], validator: SpaceValidator
-    ) -> bool:
-        """SP-2 (same objects), SP-4 and SP-1 (keys already clean)."""
-        actions, next_obs = data.actions, data.next_observations
-        every_obs = len(next_obs) == len(self.rows)  # then its keys are exactly the agents
-        for (agent, act_in, obs_in, obs_was, act_was), (obs_now, act_now) in zip(
-            self.rows, answers, strict=True
-        ):
+    def stable(self, answers: list[tuple[Any, Any]]) -> bool:
+        """SP-2 and SP-5: every answer is the very object the env answered first."""
+        for (obs_now, act_now), (obs_was, act_was) in zip(answers, self.spaces, strict=True):
             if obs_now is not obs_was or act_now is not act_was:
                 return False
-            if act_in is not None and not act_in(actions[agent]):
-                return False
-            if every_obs and obs_in is not None and not obs_in(next_obs[agent]):
-                return False
-        return every_obs or not validator.observation_findings(next_obs)
+        return True
 
 
 class StepChecks(Callback):
@@ -148,6 +173,8 @@ class StepChecks(Callback):
         self.transitions = TransitionValidator(log)
         self.spaces = SpaceValidator(log, spec, env)
         self._plans: dict[tuple[str, ...], StepPlan] = {}
+        self._recent: StepPlan | None = None  # the plan of the last step
+        self._state_in = _test(spec.state_space)
 
     def on_reset(self, data: ResetData) -> None:
         self.transitions.on_reset(data)
@@ -169,19 +196,36 @@ class StepChecks(Callback):
     def after_step(self, data: StepData) -> None:
         transitions, space_checks = self.transitions, self.spaces
         agents = data.agents
-        plan = self._plan(agents, space_checks.current() or space_checks.spec)
-        if plan is None or not plan.keys_clean(data):
+        plan = self._recent  # the same agents, the same env: the same plan (no lookup)
+        if (
+            plan is None
+            or plan.current is not getattr(space_checks.env, "spec", None)
+            or type(agents) is not tuple
+            or (agents is not plan.agents and agents != plan.agents)
+        ):
+            plan = self._recent = self._plan(agents, space_checks.current() or space_checks.spec)
+        if plan is None or not plan.clean(data, transitions._last, space_checks):
             transitions.after_step(data)  # its findings (strict: it raises here)
             space_checks.check_step(data)
             return
-        if plan.transition_clean(data, transitions._last):  # the plan keeps its state
-            transitions._last = data
-        else:
-            transitions.after_step(data)
+        transitions._last = data  # what the validator keeps of a clean step
         answers = space_answers(space_checks.env, agents)  # SP-2: asked once per step
-        if not plan.spaces_clean(data, answers, space_checks):
+        if not plan.stable(answers):
             space_checks.check_step(data, answers)
             return
-        found = space_checks.state_findings(data.next_state)
+        state = data.next_state
+        if state is None:
+            return
+        shape = space_checks._state_shape  # SP-3 of a state like the first: nothing to say
+        state_in = self._state_in
+        if (
+            type(state) is _ndarray
+            and shape is not None
+            and state.shape == shape[0]
+            and state.dtype is shape[1]
+            and (state_in is None or state_in(state))
+        ):
+            return
+        found = space_checks.state_findings(state)
         if found:
             space_checks.log.report(replace(f, episode=data.episode, step=data.step) for f in found)

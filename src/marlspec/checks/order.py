@@ -129,6 +129,16 @@ def compile_grammar() -> Automaton:
     return Automaton(0, accepting, transitions)
 
 
+@cache
+def _step_moves() -> tuple[dict[int, int], dict[int, int]]:
+    """The DFA's ``before_step`` and ``after_step`` moves of step scope, ``state -> next``."""
+    moves: tuple[dict[int, int], dict[int, int]] = ({}, {})
+    for (state, event), (target, scope) in compile_grammar().transitions.items():
+        if scope is Scope.STEP and event in (Event.BEFORE_STEP, Event.AFTER_STEP):
+            moves[event is Event.AFTER_STEP][state] = target
+    return moves
+
+
 class EventOrderChecker:
     """Checks a stream of events against the grammar and the index rules.
 
@@ -142,7 +152,9 @@ class EventOrderChecker:
     """
 
     __slots__ = (
+        "_after",
         "_auto",
+        "_before",
         "_broken",
         "_episode",
         "_line",
@@ -156,6 +168,7 @@ class EventOrderChecker:
 
     def __init__(self) -> None:
         self._auto = compile_grammar()
+        self._before, self._after = _step_moves()
         self._state = self._auto.start
         self._broken = False
         self._seen = 0
@@ -218,6 +231,30 @@ class EventOrderChecker:
                 self._next_step += 1
                 return []
         return self._check_indices(ev, scope, episode, step)
+
+    def before_step(self, episode: int | None, step: int | None) -> bool:
+        """A ``before_step`` of the steady case (allowed here, in the episode, at the step
+        expected next) consumed as :meth:`feed` consumes it, with nothing to report: True.
+        False: nothing was done; :meth:`feed` it."""
+        target = self._before.get(self._state)
+        if target is None or self._broken or episode != self._episode or step != self._next_step:
+            return False
+        self._state = target
+        self._seen += 1
+        self._line = None
+        self._open_step = step
+        self._next_step += 1
+        return True
+
+    def after_step(self, episode: int | None, step: int | None) -> bool:
+        """As :meth:`before_step`, for an ``after_step`` of the step that is open."""
+        target = self._after.get(self._state)
+        if target is None or self._broken or episode != self._episode or step != self._open_step:
+            return False
+        self._state = target
+        self._seen += 1
+        self._line = None
+        return True
 
     def finish(self) -> list[Finding]:
         """Report a run that is not complete (EV-3). Call once, after the last event."""

@@ -124,7 +124,8 @@ def membership(space: Any) -> Callable[[Any], bool]:
 
     ``Box`` and ``Discrete`` get exact fast paths (same answers as gymnasium's ``contains``,
     which costs several times more); a Box's dtype, shape and bounds are read when it is first
-    tested (spaces do not change: SP-2), a Discrete's ``start`` and ``n`` at every test. Every
+    tested (spaces do not change: SP-2), a Discrete's ``start`` and ``n`` when it is compiled, as
+    Python ints, and used while its attributes are still those objects. Every
     other space, and every value the fast paths do not cover, is asked ``space.contains``; a
     space that raises there does not contain the value.
     """
@@ -146,9 +147,13 @@ def _asked(space: Any, value: Any) -> bool:
 def _compile(space: Any) -> Callable[[Any], bool]:
     kind = type(space)
     if kind is spaces.Discrete:
+        start, n = space.start, space.n
+        low, end = int(start), int(start + n)  # Python ints: compared without numpy
 
         def discrete(value: Any) -> bool:
             if type(value) is int:
+                if space.start is start and space.n is n:  # as compiled (not reassigned)
+                    return low <= value < end
                 return bool(space.start <= value < space.start + space.n)
             return _asked(space, value)
 
@@ -158,9 +163,11 @@ def _compile(space: Any) -> Callable[[Any], bool]:
     dtype, shape, low, high = space.dtype, space.shape, space.low, space.high
     bounds = _uniform_bounds(space)
     size = math.prod(shape)
-    # uniform bounds and few elements: compared in Python (faster than numpy's per-call cost)
-    lo, hi = bounds if bounds is not None and 0 < size <= _SMALL else (None, None)
-    flat, isnan = len(shape) == 1, math.isnan
+    # uniform bounds and few real elements: compared in Python (faster than numpy's per-call
+    # cost); tolist() gives each element exactly (a float32 as the float it is)
+    python = bounds is not None and 0 < size <= _SMALL and dtype.kind in "biuf"
+    lo, hi = bounds if python and bounds is not None else (0.0, 0.0)
+    flat = len(shape) == 1
 
     def box(value: Any) -> bool:
         if type(value) is not np.ndarray or value.shape != shape:
@@ -168,10 +175,11 @@ def _compile(space: Any) -> Callable[[Any], bool]:
         kind = value.dtype
         if kind is not dtype and kind != dtype:
             return _asked(space, value)
-        if lo is not None:
-            items = value.tolist() if flat else value.ravel().tolist()
-            if not isnan(sum(items)):  # no NaN (which min/max would mishandle)
-                return bool(lo <= min(items) and max(items) <= hi)
+        if python:
+            for item in value.tolist() if flat else value.ravel().tolist():
+                if not lo <= item <= hi:  # outside, or NaN (no comparison holds)
+                    return False
+            return True
         return bool(((value >= low) & (value <= high)).all())
 
     return box

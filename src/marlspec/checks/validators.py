@@ -56,10 +56,16 @@ class EventOrderValidator(Callback):
         self.checker = EventOrderChecker()  # each run is checked from its start
         self._feed(data)
 
+    def before_step(self, data: StepStart) -> None:
+        if not self.checker.before_step(data.episode, data.step):  # not the steady case
+            self._feed(data)
+
+    def after_step(self, data: StepData) -> None:
+        if not self.checker.after_step(data.episode, data.step):
+            self._feed(data)
+
     on_episode_start = _feed
     on_reset = _feed
-    before_step = _feed
-    after_step = _feed
     on_episode_end = _feed
     on_flush = _feed
     on_exception = _feed

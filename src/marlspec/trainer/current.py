@@ -40,4 +40,5 @@ class CurrentEnv:
         offers its methods (``space_queries``, looked up again at every call), in the order of
         the validators' own queries (SP-2)."""
         observation_space, action_space = self._queries()
-        return [(observation_space(agent), action_space(agent)) for agent in agents]
+        # zip pulls each pair in turn: observation space, then action space, agent by agent
+        return list(zip(map(observation_space, agents), map(action_space, agents), strict=True))
