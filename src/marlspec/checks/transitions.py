@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Collection, Mapping
+from collections.abc import Set as AbstractSet
 from dataclasses import replace
 from typing import Any
 
@@ -67,9 +68,12 @@ def outcome_findings(
     truncations: Mapping[Any, Any],
     infos: Mapping[Any, Any],
     next_observations: Mapping[Any, Any],
+    need: AbstractSet[Any] | None = None,
 ) -> list[Finding]:
-    """TC-2: every active agent has reward, termination, truncation, info and next observation."""
-    need = set(active)
+    """TC-2: every active agent has reward, termination, truncation, info and next observation
+    (``need``: the set of ``active``, when the caller keeps one)."""
+    if need is None:
+        need = set(active)
     if (
         rewards.keys() >= need
         and terminations.keys() >= need

@@ -24,7 +24,7 @@ V = TypeVar("V")
 
 _IMMUTABLE_SCALARS = (int, float, complex, str, bytes, bool, type(None), np.generic)
 _ONLY_DICTS = {dict}
-_ONLY_ARRAYS = {np.ndarray}
+_ndarray = np.ndarray
 _SCALAR_TYPES = frozenset(
     {
         int,
@@ -120,13 +120,16 @@ def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnly
     ``EMPTY``). Anything else goes value by value through :func:`freeze`.
     """
     if type(items) is dict:
-        kinds = set(map(type, items.values()))
-        if kinds == _ONLY_ARRAYS:
-            copies = {key: value.copy() for key, value in items.items()}
-            for frozen in copies.values():
-                frozen.setflags(False)
+        copies: dict[K, Any] = {}
+        for key, value in items.items():  # one pass while every value is a plain array
+            if type(value) is not _ndarray:
+                break
+            frozen: Any = value.copy()
+            frozen.setflags(False)  # write=False, positional
+            copies[key] = frozen
+        else:
             return ReadOnlyDict(copies)
-        if kinds == _ONLY_DICTS and not any(items.values()):
+        if set(map(type, items.values())) == _ONLY_DICTS and not any(items.values()):
             return ReadOnlyDict(dict.fromkeys(items, EMPTY))
     pairs = items.items() if isinstance(items, Mapping) else items
     out: dict[K, Any] = {}

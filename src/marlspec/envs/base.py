@@ -155,7 +155,7 @@ _DICT_TYPES = frozenset({dict, ReadOnlyDict})
 
 def check_flags(flags: Mapping[Any, Any], what: str) -> None:
     """API-5: terminations and truncations are booleans."""
-    if set(map(type, flags.values())) <= _BOOL_TYPES:
+    if _BOOL_TYPES.issuperset(map(type, flags.values())):
         return
     for agent, flag in flags.items():
         if flag is not True and flag is not False and not isinstance(flag, np.bool_):
@@ -171,9 +171,9 @@ def check_outcome_types(
 ) -> None:
     """API-5 and API-4 for a step's flags and infos (one pass each when all is well)."""
     if (
-        set(map(type, terms.values())) <= _BOOL_TYPES
-        and set(map(type, truncs.values())) <= _BOOL_TYPES
-        and set(map(type, infos.values())) <= _DICT_TYPES
+        _BOOL_TYPES.issuperset(map(type, terms.values()))
+        and _BOOL_TYPES.issuperset(map(type, truncs.values()))
+        and _DICT_TYPES.issuperset(map(type, infos.values()))
     ):
         return
     check_flags(terms, "terminations")
@@ -183,7 +183,7 @@ def check_outcome_types(
 
 def check_infos(infos: Mapping[Any, Any]) -> None:
     """API-4: every per-agent info is a dict."""
-    if set(map(type, infos.values())) <= _DICT_TYPES:
+    if _DICT_TYPES.issuperset(map(type, infos.values())):
         return
     for agent, info in infos.items():
         if type(info) is not dict and not isinstance(info, Mapping):
@@ -291,7 +291,7 @@ class IntegrityProbe:
     def send(self, actions: Mapping[Any, Any]) -> dict[Any, Any]:
         """The dict to hand the env; remember a frozen copy of it."""
         sent = dict(actions)
-        if set(map(type, sent.values())) <= _SCALAR_ACTIONS:  # immutable: freeze keeps them
+        if _SCALAR_ACTIONS.issuperset(map(type, sent.values())):  # immutable: freeze keeps them
             self._sent = (sent, ReadOnlyDict(sent))
         else:
             self._sent = (sent, ReadOnlyDict({k: freeze(v) for k, v in sent.items()}))
@@ -308,7 +308,7 @@ class IntegrityProbe:
             sent, copy = self._sent
             self._sent = None
             # scalars only, equal by ==: what values_equal says too (it is == for them)
-            if not (set(map(type, sent.values())) <= _SCALAR_ACTIONS and sent == copy):
+            if not (_SCALAR_ACTIONS.issuperset(map(type, sent.values())) and sent == copy):
                 found += _action_findings(sent, copy)
         ndarray = np.ndarray
         for agent, raw, copy in last:

@@ -73,6 +73,7 @@ class ParallelAdapter(AdapterBase):
         self._possible_set = frozenset(self._possible)
         self._left: set[AgentId] = set()
         self._previous: tuple[AgentId, ...] = ()
+        self._live_set: frozenset[AgentId] = frozenset()  # of _previous
         self._extras_provider = callable(getattr(env, "marlspec_extras", None))
         self._keep_obs = self._keep_infos = self._keep_state = self._keep_extras = True
         self._spec = EnvSpec(
@@ -131,8 +132,9 @@ class ParallelAdapter(AdapterBase):
                     )
         if live != self._previous:
             self._left.update(set(self._previous).difference(live))
-            self._previous = live
-        return live
+            self._previous, self._live_set = live, frozenset(live)
+            return live
+        return self._previous  # the same object while nobody leaves
 
     def _state(self) -> Any:
         if not self._spec.has_state:
@@ -147,7 +149,7 @@ class ParallelAdapter(AdapterBase):
     def _observed(
         self, live: tuple[AgentId, ...], obs: Mapping[Any, Any], infos: Mapping[Any, Any], when: str
     ) -> None:
-        need = set(live)
+        need = self._live_set if live is self._previous else set(live)
         if obs.keys() >= need and infos.keys() >= need:
             return
         for agent in live:
@@ -190,7 +192,7 @@ class ParallelAdapter(AdapterBase):
         obs = require_dict(result[0], "reset() observations")
         infos = require_dict(result[1], "reset() infos")
         self._left = set()
-        self._previous = ()
+        self._previous, self._live_set = (), frozenset()
         live = self._live()
         self._observed(live, obs, infos, "reset()")
         check_infos(infos)
@@ -243,16 +245,20 @@ class ParallelAdapter(AdapterBase):
                 )  # fmt: skip
             live = self._live()
             possible = self._possible_set
-            if not (
-                obs.keys() <= possible
-                and rewards.keys() <= possible
-                and terms.keys() <= possible
-                and truncs.keys() <= possible
-                and infos.keys() <= possible
+            if not (  # issuperset iterates a dict's keys (no view, no set)
+                possible.issuperset(obs)
+                and possible.issuperset(rewards)
+                and possible.issuperset(terms)
+                and possible.issuperset(truncs)
+                and possible.issuperset(infos)
             ):
                 self._warn_strangers(obs, rewards, terms, truncs, infos)
         else:
             live = tuple(env.agents)
+            if live != self._previous:
+                self._previous, self._live_set = live, frozenset(live)
+            else:
+                live = self._previous
         self._observed(live, obs, infos, "step()")
         frozen_obs = freeze_mapping(obs) if self._keep_obs else obs
         if probe is not None:

@@ -167,7 +167,7 @@ def freeze_actions(sent: dict[AgentId, Any]) -> ReadOnlyDict[AgentId, Any]:
         Failure: phase ``get_action``, source ``agent``, for an action that cannot be copied.
     """
     try:
-        if set(map(type, sent.values())) <= _PLAIN_ACTIONS:  # ints: nothing to copy
+        if _PLAIN_ACTIONS.issuperset(map(type, sent.values())):  # ints: nothing to copy
             return ReadOnlyDict(sent)
         return ReadOnlyDict({a: freeze(v) for a, v in sent.items()})
     except BaseException as err:  # an action that cannot even be copied

@@ -106,13 +106,6 @@ class Capture:
     """The positional ``StepData`` builder, every field given (the parts not captured masked by
     the caller, as :meth:`step_data` does)."""
 
-    @staticmethod
-    def step_start(
-        index: int,
-        step: int,
-        active: tuple[AgentId, ...],
-        observations: Mapping[AgentId, Any],
-        infos: Mapping[AgentId, Any],
-    ) -> StepStart:
-        """The ``StepStart`` of one step (observations and infos as carried)."""
-        return _step_start(index, step, active, observations, infos)
+    step_start = staticmethod(_step_start)
+    """The positional ``StepStart`` builder: ``(index, step, active, observations, infos)``,
+    observations and infos as carried."""

@@ -476,7 +476,7 @@ class Trainer:
         keep_obs, keep_infos, keep_state, keep_extras = capture.keeps
         build, ask, step_env = capture.step_data_builder, self._acting.ask, self._step_call()
         starts, begin, records, guarded, deliver, check = self._delivery()
-        step = 0
+        step, need = 0, (active, frozenset(active))  # active and its set, kept while it stays
         while active:
             if control.stop_requested:  # asked for in on_episode_start or on_reset
                 return EndReason.STOPPED
@@ -504,8 +504,10 @@ class Trainer:
                     raise Failure(Phase.ENV_STEP, Source.ENV, err) from err
                 (next_obs, rewards, terms, truncs, next_infos, agents, next_active, next_state,
                  extras) = outcome  # fmt: skip
-                missing = outcome_findings(active, rewards, terms, truncs, next_infos, next_obs)
-                if missing:
+                need = need if need[0] is active else (active, frozenset(active))
+                if missing := outcome_findings(
+                    active, rewards, terms, truncs, next_infos, next_obs, need[1]
+                ):
                     raise Failure(Phase.ENV_STEP, Source.ENV, ContractViolation(missing))
                 # the parts nobody declared are NOT_CAPTURED, in the record and carried on
                 next_obs = next_obs if keep_obs else NOT_CAPTURED
