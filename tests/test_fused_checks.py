@@ -377,3 +377,14 @@ def test_a_compiled_membership_test_answers_what_the_space_answers(
     except Exception:
         expected = False
     assert membership(space)(value) is expected
+
+
+@pytest.mark.parametrize("change", ["n", "start"])
+def test_a_discrete_whose_bounds_are_reassigned_is_tested_with_its_new_bounds(change: str) -> None:
+    """The compiled test keeps a Discrete's bounds as Python ints only while its ``start`` and
+    ``n`` are the objects it was compiled with."""
+    space = spaces.Discrete(5, start=1)
+    test = membership(space)
+    assert [test(v) for v in range(8)] == [bool(space.contains(v)) for v in range(8)]
+    setattr(space, change, np.int64(2) if change == "n" else np.int64(-3))
+    assert [test(v) for v in range(-4, 8)] == [bool(space.contains(v)) for v in range(-4, 8)]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from marlspec.checks import EventOrderChecker, compile_grammar
 from marlspec.contracts import Event, Scope
@@ -89,3 +91,63 @@ def test_an_order_finding_names_what_was_expected():
     checker.feed("on_train_start", None, None)
     (finding,) = checker.feed("on_reset", 0, None)
     assert "expected on_episode_start or on_train_end or on_exception" in finding.message
+
+
+_EVENTS = [e.value for e in Event]
+_INDICES = [None, 0, 1, 2, 3, True, 1.0, "1"]
+
+
+def _steady_run(episodes: int, steps: int) -> list[tuple[str, object, object]]:
+    run: list[tuple[str, object, object]] = [("on_train_start", None, None)]
+    for episode in range(episodes):
+        run += [("on_episode_start", episode, None), ("on_reset", episode, None)]
+        for step in range(steps):
+            run += [("before_step", episode, step), ("after_step", episode, step)]
+        run += [("on_episode_end", episode, None), ("on_flush", episode, None)]
+    return [*run, ("on_train_end", None, None)]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    base=st.tuples(st.integers(0, 3), st.integers(0, 4)),
+    edits=st.lists(
+        st.tuples(
+            st.sampled_from(["drop", "repeat", "event", "episode", "step"]),
+            st.integers(0, 60),
+            st.sampled_from(_EVENTS),
+            st.sampled_from(_INDICES),
+        ),
+        max_size=4,
+    ),
+)
+def test_the_steady_step_path_reports_what_feeding_every_event_reports(base, edits):
+    """``before_step``/``after_step`` (the validator's fast path, falling back to ``feed``)
+    leave the checker as ``feed`` leaves it and report the same findings, on valid runs and on
+    runs with dropped, repeated and changed events and indices."""
+    events = _steady_run(*base)
+    for how, where, event, index in edits:
+        at = where % len(events)
+        name, episode, step = events[at]
+        if how == "drop":
+            del events[at]
+        elif how == "repeat":
+            events.insert(at, events[at])
+        elif how == "event":
+            events[at] = (event, episode, step)
+        elif how == "episode":
+            events[at] = (name, index, step)
+        else:
+            events[at] = (name, episode, index)
+        if not events:
+            break
+    plain, fast = EventOrderChecker(), EventOrderChecker()
+    for event, episode, step in events:
+        expected = plain.feed(event, episode, step)
+        consumed = (event == "before_step" and fast.before_step(episode, step)) or (
+            event == "after_step" and fast.after_step(episode, step)
+        )
+        got = [] if consumed else fast.feed(event, episode, step)
+        assert got == expected, (event, episode, step)
+        assert fast.broken == plain.broken
+    assert fast.finish() == plain.finish()
+    assert fast.stopped == plain.stopped

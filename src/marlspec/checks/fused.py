@@ -175,6 +175,9 @@ class StepChecks(Callback):
         self._plans: dict[tuple[str, ...], StepPlan] = {}
         self._recent: StepPlan | None = None  # the plan of the last step
         self._state_in = _test(spec.state_space)
+        self._answers: Callable[[tuple[str, ...]], list[tuple[Any, Any]]] | None = getattr(
+            env, "space_answers", None
+        )  # the source's own way to answer all at once (see space_answers), resolved once
 
     def on_reset(self, data: ResetData) -> None:
         self.transitions.on_reset(data)
@@ -209,7 +212,8 @@ class StepChecks(Callback):
             space_checks.check_step(data)
             return
         transitions._last = data  # what the validator keeps of a clean step
-        answers = space_answers(space_checks.env, agents)  # SP-2: asked once per step
+        own = self._answers  # SP-2: asked once per step (as space_answers asks)
+        answers = own(agents) if own is not None else space_answers(space_checks.env, agents)
         if not plan.stable(answers):
             space_checks.check_step(data, answers)
             return

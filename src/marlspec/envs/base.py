@@ -281,7 +281,7 @@ class IntegrityProbe:
     def __init__(self, log: FindingLog) -> None:
         self._log = log
         self._last_obs: list[tuple[Any, Any, Any]] = []
-        self._sent: tuple[dict[Any, Any], ReadOnlyDict[Any, Any]] | None = None
+        self._sent: tuple[dict[Any, Any], dict[Any, Any]] | None = None  # (handed, copy)
 
     def reset(self) -> None:
         """Forget the previous episode."""
@@ -292,9 +292,9 @@ class IntegrityProbe:
         """The dict to hand the env; remember a frozen copy of it."""
         sent = dict(actions)
         if _SCALAR_ACTIONS.issuperset(map(type, sent.values())):  # immutable: freeze keeps them
-            self._sent = (sent, ReadOnlyDict(sent))
+            self._sent = (sent, dict(sent))  # the probe's own copy: nobody else holds it
         else:
-            self._sent = (sent, ReadOnlyDict({k: freeze(v) for k, v in sent.items()}))
+            self._sent = (sent, {k: freeze(v) for k, v in sent.items()})
         return sent
 
     def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
@@ -315,7 +315,7 @@ class IntegrityProbe:
             if (  # the case of nearly every observation: a plain array with the same bytes
                 type(raw) is ndarray
                 and type(copy) is ndarray
-                and raw.dtype == copy.dtype
+                and ((dtype := raw.dtype) is copy.dtype or dtype == copy.dtype)
                 and raw.shape == copy.shape
                 and raw.tobytes() == copy.tobytes()
             ) or values_equal(raw, copy):

@@ -143,14 +143,16 @@ def _check(row: _Row, record: Any) -> None:
 
 def _deliver(row: _Row, record: Any) -> None:
     first: tuple[Source, object, BaseException] | None = None
-    others: list[tuple[Source, BaseException]] = []
+    others: list[tuple[Source, BaseException]] | None = None  # made only when needed
     for source, listener, hook in row:
         try:
             hook(record)
         except BaseException as err:
             if first is None:
                 first = (source, listener, err)
+            elif others is None:
+                others = [(source, err)]
             else:
                 others.append((source, err))
     if first is not None:
-        raise ListenerFailed(*first, others) from first[2]
+        raise ListenerFailed(*first, others or ()) from first[2]
