@@ -9,7 +9,7 @@ acting agent's next observation, and the observation and info of the agent that 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 from marlspec.checks.findings import Finding, FindingLog
@@ -47,6 +47,9 @@ class AecAdapter(AdapterBase):
 
     def __init__(self, env: Any, log: FindingLog, probe: IntegrityProbe | None = None) -> None:
         self._env = env
+        self.space_source = env
+        """Whose ``observation_space(agent)`` and ``action_space(agent)`` answer (what the two
+        methods below forward to): the validators ask it directly at every step (SP-2)."""
         self._log = log
         self._probe = probe
         possible = getattr(env, "possible_agents", None)
@@ -82,11 +85,6 @@ class AecAdapter(AdapterBase):
 
     def action_space(self, agent: AgentId) -> Any:
         return self._env.action_space(agent)
-
-    def space_queries(self) -> tuple[Callable[[AgentId], Any], Callable[[AgentId], Any]]:
-        """The env's own ``observation_space`` and ``action_space`` (what the two methods above
-        forward to), for the validators' per-step queries (SP-2)."""
-        return self._env.observation_space, self._env.action_space
 
     def _dicts(
         self,

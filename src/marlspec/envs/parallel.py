@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -66,6 +66,9 @@ class ParallelAdapter(AdapterBase):
         checks: bool = True,
     ) -> None:
         self._env = env
+        self.space_source = env
+        """Whose ``observation_space(agent)`` and ``action_space(agent)`` answer (what the two
+        methods below forward to): the validators ask it directly at every step (SP-2)."""
         self._checks = checks
         self._log = log
         self._probe = probe
@@ -106,11 +109,6 @@ class ParallelAdapter(AdapterBase):
 
     def action_space(self, agent: AgentId) -> Any:
         return self._env.action_space(agent)
-
-    def space_queries(self) -> tuple[Callable[[AgentId], Any], Callable[[AgentId], Any]]:
-        """The env's own ``observation_space`` and ``action_space`` (what the two methods above
-        forward to), for the validators' per-step queries (SP-2)."""
-        return self._env.observation_space, self._env.action_space
 
     def _live(self) -> tuple[AgentId, ...]:
         agents = getattr(self._env, "agents", None)
@@ -259,7 +257,9 @@ class ParallelAdapter(AdapterBase):
                 self._previous, self._live_set = live, frozenset(live)
             else:
                 live = self._previous
-        self._observed(live, obs, infos, "step()")
+        need = self._live_set  # of live (both branches above keep it)
+        if not (obs.keys() >= need and infos.keys() >= need):
+            self._observed(live, obs, infos, "step()")  # API-3: which one is missing
         frozen_obs = freeze_mapping(obs) if self._keep_obs else obs
         if probe is not None:
             probe.received(obs, frozen_obs)

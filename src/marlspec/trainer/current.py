@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 from marlspec.contracts.env_spec import EnvSpec
@@ -10,14 +9,12 @@ from marlspec.envs import EnvAdapter
 
 __all__ = ["CurrentEnv"]
 
-_Queries = Callable[[], tuple[Callable[[str], Any], Callable[[str], Any]]]
-
 
 class CurrentEnv:
     """Forwards space queries to the adapter the trainer holds now; :meth:`bind` follows a
     rebuild. ``spec`` is that adapter's spec (fixed for an adapter's life)."""
 
-    __slots__ = ("_adapter", "_queries", "spec")
+    __slots__ = ("_adapter", "_source", "spec")
 
     def __init__(self, adapter: EnvAdapter) -> None:
         self.bind(adapter)
@@ -26,8 +23,8 @@ class CurrentEnv:
         """Forward to ``adapter`` from now on."""
         self._adapter = adapter
         self.spec: EnvSpec = adapter.spec
-        queries: _Queries | None = getattr(adapter, "space_queries", None)
-        self._queries = queries or (lambda: (adapter.observation_space, adapter.action_space))
+        # the env itself when the adapter names it (space_source), else the adapter's methods
+        self._source: Any = getattr(adapter, "space_source", adapter)
 
     def observation_space(self, agent: str) -> Any:
         return self._adapter.observation_space(agent)
@@ -37,8 +34,9 @@ class CurrentEnv:
 
     def space_answers(self, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
         """Each agent's observation and action space, asked of the env itself when its adapter
-        offers its methods (``space_queries``, looked up again at every call), in the order of
+        names it (``space_source``; its methods looked up again at every call), in the order of
         the validators' own queries (SP-2)."""
-        observation_space, action_space = self._queries()
+        source = self._source
+        observation_space, action_space = source.observation_space, source.action_space
         # zip pulls each pair in turn: observation space, then action space, agent by agent
         return list(zip(map(observation_space, agents), map(action_space, agents), strict=True))
