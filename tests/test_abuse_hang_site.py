@@ -12,12 +12,25 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import marlspec
 from marlspec.conformance.child import hang_site
 from marlspec.errors import StepTimeout
+
+WORKER = "marlspec-env-call"
+
+
+def wait_until(predicate, timeout: float) -> bool:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        threading.Event().wait(0.02)
+    return True
+
 
 ROOT = Path(__file__).resolve().parent.parent
 ENVS = ROOT / "conformance" / "envs"
@@ -90,9 +103,11 @@ def test_the_trainers_own_bound_names_where_the_worker_is_stuck() -> None:
     finally:
         sys.path.remove(str(ENVS))
 
+    released = threading.Event()  # so the abandoned worker thread ends with the test
+
     def wait_for_the_robot() -> None:
-        while True:
-            time.sleep(0.05)
+        while not released.is_set():
+            time.sleep(0.02)
 
     class HangsInStep(ReferenceEnv):  # type: ignore[misc,valid-type]
         def step(self, actions):  # type: ignore[no-untyped-def]
@@ -105,6 +120,8 @@ def test_the_trainers_own_bound_names_where_the_worker_is_stuck() -> None:
     assert isinstance(errors[0], StepTimeout)
     assert errors[0].where.startswith("wait_for_the_robot (tests/test_abuse_hang_site.py:")
     assert "it was in wait_for_the_robot" in str(errors[0])
+    released.set()
+    assert wait_until(lambda: not [t for t in threading.enumerate() if t.name == WORKER], 5.0)
 
 
 def test_hang_site_reads_the_main_thread_of_a_faulthandler_dump() -> None:
