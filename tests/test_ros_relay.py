@@ -4,6 +4,7 @@ never make a transition; a delay shows in action_age; no relay process is left b
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -32,7 +33,7 @@ from marlspec.ros import (
     start_relay,
     through_relay,
 )
-from marlspec.ros.faults import STATS_PREFIX
+from marlspec.ros.faults import FAULT_COUNTS, STATS_PREFIX
 from marlspec.ros.testing import pid_alive, running_sim, wait_until
 
 pytestmark = pytest.mark.timeout(60)
@@ -65,6 +66,15 @@ def test_without_faults_the_relay_steps_like_direct_and_leaves_nothing(domain):
     np.testing.assert_allclose(np.stack(through), np.stack(direct))
 
 
+def _said_count(relay: FaultRelay) -> int:
+    """The fault count on the relay's last stats line so far (0 before its first)."""
+    line = relay.tail()
+    if not line.startswith(STATS_PREFIX):
+        return 0
+    stats = json.loads(line[len(STATS_PREFIX) :])
+    return sum(int(r.get(k, 0)) for r in stats.values() for k in FAULT_COUNTS)
+
+
 def test_a_relay_killed_before_a_clean_stop_still_says_what_its_faults_did(domain):
     # --faults marks a cell whose faults never fired "not exercised"; a relay that had to be
     # killed used to say nothing, so such a cell kept its status (a possible false PASS)
@@ -76,7 +86,8 @@ def test_a_relay_killed_before_a_clean_stop_still_says_what_its_faults_did(domai
             env.reset(seed=1)
             for _ in range(3):
                 env.step(dict.fromkeys(env.agents, 0))
-            assert wait_until(lambda: STATS_PREFIX in relay.tail(), 5.0)
+            # the relay says its counts at most every 0.2 s: kill it once it has said them all
+            assert wait_until(lambda: _said_count(relay) >= 2 * 3, 5.0)
             os.kill(relay.pid, signal.SIGKILL)
             relay.close()
     assert relay.applied is not None
