@@ -114,6 +114,44 @@ def test_a_cell_whose_faults_never_fired_is_skipped_not_passed():
     assert failing.status is CheckStatus.FAIL  # a failure counts whether or not faults fired
 
 
+def test_the_baseline_cell_is_exercised_by_running_it():
+    # the full profile's `none` cell has no fault to fire: it read "PASS (1 fault cell not
+    # exercised)" on a connector that passed every cell
+    (baseline,) = (c for c in cells_for("full", seed=0) if c.kind == "none")
+    result = CellResult(baseline, steps=120, recovered=True, injected=0)
+    assert (result.exercised, result.status) == (True, CheckStatus.PASS)
+    assert verdict_word(_report([result], [])) == "PASS"
+
+
+def test_a_crash_that_ended_no_step_is_not_exercised():
+    # a crash counted by the relay after the faulty episode's last step (full profile's
+    # crash=60 on a 60-step episode, once windows counted from the first command) ended no
+    # step: with no timeout, hang, refusal, incomplete step or finding it tested nothing
+    crash = next(c for c in cells_for("quick", seed=0) if c.kind == "crash")
+    late = CellResult(crash, steps=120, recovered=True, injected=1)
+    assert (late.exercised, late.status) == (False, CheckStatus.SKIP)
+    assert "its crash ended no step" in late.summary()
+    assert verdict_word(_report([late], [])) == "PASS (1 fault cell not exercised)"
+    for met in (
+        CellResult(crash, steps=80, timeouts=1, incomplete=1, recovered=True, injected=1),
+        CellResult(crash, steps=60, hangs=1, recovered=True, injected=1),
+    ):
+        assert (met.exercised, met.status) == (True, CheckStatus.PASS)
+    stale = CellResult(crash, steps=120, injected=1, violations={"ROS-1": 3})
+    assert stale.status is CheckStatus.FAIL
+    # the rule is the crash's own: another kind's faults that fired are exercised as before
+    fired = CellResult(cells_for("quick", seed=0)[0], steps=120, recovered=True, injected=5)
+    assert fired.exercised
+
+
+def test_every_window_fault_of_the_profiles_starts_within_a_60_step_episode():
+    # windows count from the episode's first command; the demo's episodes are 60 steps
+    for profile in FAULT_PROFILES.values():
+        for kind, intensity in profile:
+            if kind == "crash":
+                assert intensity < 60, (kind, intensity)
+
+
 def test_a_cell_label_names_kind_and_intensity():
     assert FaultCell("stall", 2.5, cells_for("quick", 0)[3].schedule).label == "stall=2.5"
 

@@ -78,8 +78,8 @@ _FULL: tuple[tuple[str, float], ...] = (
     ("partition", 3.0),
     ("backwards", 0.05),
     ("backwards", 0.3),
-    ("crash", 20),
-    ("crash", 60),
+    ("crash", WINDOW_AT),
+    ("crash", 2 * WINDOW_AT),
 )
 FAULT_PROFILES: Mapping[str, tuple[tuple[str, float], ...]] = {"quick": _QUICK, "full": _FULL}
 """Each profile's cells as (kind, intensity). Intensities: delay in s (jitter half of it), drop,
@@ -177,7 +177,11 @@ class CellResult:
         injected: messages the cell's faults touched, as the relay counted them (``None``:
             unknown, such as after the env was rebuilt mid-episode). A cell whose faults never
             fired (0: its episode ended before a window fault's start) certifies nothing: it is
-            reported not exercised, never passed.
+            reported not exercised, never passed. So is a ``crash`` cell whose crash ended no
+            step: after the relay is gone no observation can arrive, so a crash that met a step
+            leaves a timeout, a hang, a refusal, an incomplete step or a finding; with none of
+            them it came after the episode's last step (the relay counts it all the same).
+            The ``none`` baseline has nothing to fire and is exercised by running.
     """
 
     cell: FaultCell
@@ -199,8 +203,18 @@ class CellResult:
 
     @property
     def exercised(self) -> bool:
-        """Whether the cell's faults fired (or nothing says they did not)."""
-        return self.injected != 0
+        """Whether the cell's faults fired (or nothing says they did not) where a step met
+        them; the ``none`` baseline always."""
+        if self.cell.kind == "none":
+            return True
+        if self.injected == 0:
+            return False
+        return self.cell.kind != "crash" or self._crash_met_a_step()
+
+    def _crash_met_a_step(self) -> bool:
+        return bool(
+            self.timeouts or self.hangs or self.refusals or self.incomplete or self.violations
+        )
 
     @property
     def status(self) -> CheckStatus:
@@ -221,8 +235,13 @@ class CellResult:
             + (
                 ""
                 if self.exercised
-                else "; not exercised: none of its faults fired (the episode ended before "
-                "them: lengthen episodes or start the faults earlier)"
+                else "; not exercised: "
+                + (
+                    "its crash ended no step (it came after the episode's last step"
+                    if self.injected
+                    else "none of its faults fired (the episode ended before them"
+                )
+                + ": lengthen episodes or start the faults earlier)"
             )
         )
 

@@ -109,7 +109,13 @@ def render_fault_matrix(report: Report, console: Console) -> None:
         cells = [_matrix_cell(key, row[key]) for _, key in _MATRIX_COLUMNS]
         idle = row.get("exercised") is False
         violations = ", ".join(f"{c} x{n}" for c, n in row["violations"].items()) or (
-            "none; NOT EXERCISED (no fault fired)" if idle else "none"
+            (
+                "none; NOT EXERCISED ("
+                + ("no step met it" if row.get("injected") else "no fault fired")
+                + ")"
+            )
+            if idle
+            else "none"
         )
         table.add_row(*(escape(c) for c in cells), escape(violations))
     console.print(table)
