@@ -9,8 +9,8 @@ latency through the fault relay against direct, and the time from a fault to its
    the relay's; only one steps at a time.
 3. Time from fault to finding: the ``stall`` cell on ``marlspec.ros.mutants:newest_env`` (a
    connector that returns stale observations when its bound runs out): the cell's wall time,
-   (the stall begins at message 60, 3 s after the faulty relay starts; the finding can come no
-   earlier than ``step_timeout`` later).
+   (the stall begins at message ``WINDOW_AT`` after the episode's first command, 1 s at the
+   demo's 20 Hz; the finding can come no earlier than ``step_timeout`` later).
 
 Usage: ``python benchmarks/bench_faults.py [--quick] [--steps N] [--rounds N]``
 (``--quick``: the profile's ``stall`` cell alone for part 1, 60 steps per connector).
@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 import marlspec
+from marlspec.conformance.fault_matrix import WINDOW_AT
 from marlspec.conformance.faults import STEP_TIMEOUT, check_faults
 from marlspec.ros import Ros2ParallelEnv, SimConfig, embedded_env, start_relay
 
@@ -101,8 +102,8 @@ def fault_to_finding() -> None:
         f"  verdict {report.verdict} ({', '.join(clauses) or 'no finding'}), cell wall {wall:.1f} s"
     )
     print(
-        f"  the stall begins at message 60 (3 s after the faulty relay starts); step_timeout "
-        f"{STEP_TIMEOUT:g} s bounds how soon the stale step can come"
+        f"  the stall begins at message {WINDOW_AT} after the episode's first command; "
+        f"step_timeout {STEP_TIMEOUT:g} s bounds how soon the stale step can come"
     )
 
 
