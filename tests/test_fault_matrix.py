@@ -142,6 +142,14 @@ def test_a_crash_that_ended_no_step_is_not_exercised():
     # the rule is the crash's own: another kind's faults that fired are exercised as before
     fired = CellResult(cells_for("quick", seed=0)[0], steps=120, recovered=True, injected=5)
     assert fired.exercised
+    # a schedule file of crashes alone is held to it; one that also drops is not
+    for rules, exercised in (
+        ((FaultRule(topic="/robot_*/odom", crash_at=90),), False),
+        ((FaultRule(crash_at=90), FaultRule(topic="/clock", start=3, crash_at=95)), False),
+        ((FaultRule(crash_at=90, drop=0.1),), True),
+    ):
+        cell = FaultCell("schedule", 0.0, FaultSchedule(rule=rules))
+        assert CellResult(cell, steps=120, recovered=True, injected=1).exercised is exercised
 
 
 def test_every_window_fault_of_the_profiles_starts_within_a_60_step_episode():

@@ -10,7 +10,7 @@ cannot disagree.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -177,7 +177,8 @@ class CellResult:
         injected: messages the cell's faults touched, as the relay counted them (``None``:
             unknown, such as after the env was rebuilt mid-episode). A cell whose faults never
             fired (0: its episode ended before a window fault's start) certifies nothing: it is
-            reported not exercised, never passed. So is a ``crash`` cell whose crash ended no
+            reported not exercised, never passed. So is a cell whose only faults are crashes
+            (the ``crash`` cells; a schedule file of ``crash_at`` rules) when no crash ended a
             step: after the relay is gone no observation can arrive, so a crash that met a step
             leaves a timeout, a hang, a refusal, an incomplete step or a finding; with none of
             them it came after the episode's last step (the relay counts it all the same).
@@ -209,7 +210,7 @@ class CellResult:
             return True
         if self.injected == 0:
             return False
-        return self.cell.kind != "crash" or self._crash_met_a_step()
+        return not _crash_only(self.cell.schedule) or self._crash_met_a_step()
 
     def _crash_met_a_step(self) -> bool:
         return bool(
@@ -264,6 +265,16 @@ class CellResult:
             "status": self.status.value,
             "seconds": round(self.seconds, 2),
         }
+
+
+def _crash_only(schedule: FaultSchedule) -> bool:
+    """Whether ``schedule``'s only faults are crashes (a profile's ``crash`` cell, or a
+    schedule file of ``crash_at`` rules alone)."""
+    rules = schedule.rule
+    return bool(rules) and all(
+        r.crash_at is not None and replace(r, crash_at=None, topic="*", start=0) == FaultRule()
+        for r in rules
+    )
 
 
 def cell_checks(results: Sequence[CellResult]) -> tuple[CheckResult, ...]:
