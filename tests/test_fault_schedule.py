@@ -176,3 +176,31 @@ def test_the_docs_show_the_example_schedule():
     block = page.split("`examples/ros/faults.toml`:\n\n```toml\n", 1)[1].split("```", 1)[0]
     shown = schedule_from_mapping(tomllib.loads(block))
     assert shown == load_schedule(ROOT / "examples" / "ros" / "faults.toml")
+
+
+def test_what_a_running_relay_said_is_read_without_moving_its_output_offset():
+    # FaultRelay.said() is read after every step call of a faulty episode (the count that
+    # decides whether a cell was exercised), while the relay writes through the same file
+    # offset: a seek would make its next line land in the middle of the file
+    import json as _json
+    import tempfile
+
+    from marlspec.ros.faults import CRASH_NOTE, STATS_PREFIX, FaultRelay
+
+    relay = FaultRelay(RelayConfig(forward=("/robot_0/odom",)), domain_id=0)
+    with tempfile.TemporaryFile(buffering=0) as out:  # as the child writes: unbuffered
+        relay._stderr = out  # what a started relay writes to (no process in this test)
+        assert relay.said() is None  # nothing said yet
+        out.write(b"marlspec-faults ready\n")
+        out.write((STATS_PREFIX + _json.dumps({"/robot_0/odom": {"in": 9, "held": 2}})).encode())
+        out.write(b"\n")
+        assert relay.said() == 2
+        position = out.tell()
+        out.write((STATS_PREFIX + '{"/robot_0/odom": {"held": 7').encode())  # half written
+        assert relay.said() == 2  # the last complete line
+        assert out.tell() == position + len(STATS_PREFIX) + 28  # the offset never moved
+        out.write(b', "dropped": 1}}\n')
+        assert relay.said() == 8
+        out.write(f"{CRASH_NOTE} 40\n".encode())
+        assert relay.said() == 1  # a crash counts one
+    relay._stderr = None

@@ -42,6 +42,14 @@ if TYPE_CHECKING:
 __all__ = ["Ros2ParallelEnv"]
 
 _STOP = (0.0, 0.0)
+_StepResult = tuple[
+    dict[AgentId, np.ndarray],
+    dict[AgentId, float],
+    dict[AgentId, bool],
+    dict[AgentId, bool],
+    dict[AgentId, dict[str, Any]],
+]
+"""What ``step`` returns: observations, rewards, terminations, truncations, infos."""
 
 
 class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
@@ -287,15 +295,15 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
             return commit
         return board.epoch_fresh(config.reset_settle)
 
-    def step(
-        self, actions: Mapping[AgentId, Any]
-    ) -> tuple[
-        dict[AgentId, np.ndarray],
-        dict[AgentId, float],
-        dict[AgentId, bool],
-        dict[AgentId, bool],
-        dict[AgentId, dict[str, Any]],
-    ]:
+    def step(self, actions: Mapping[AgentId, Any]) -> _StepResult:
+        if self._injection is None:
+            return self._step(actions)
+        try:
+            return self._step(actions)
+        finally:
+            self._injection.stepped()
+
+    def _step(self, actions: Mapping[AgentId, Any]) -> _StepResult:
         bridge = self._open_bridge()
         if not self._was_reset:
             raise RuntimeError("call reset() before step(): no episode has begun")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from typing import Any
 
@@ -39,6 +40,8 @@ STATS_PREFIX = "marlspec-faults stats "
 """The relay's last stderr line after a clean stop: its per-topic counts as JSON."""
 CRASH_NOTE = "fault: crashing at message"
 """What the relay prints when a ``crash_at`` rule ends it."""
+_SAID_TAIL = 1 << 16
+"""How much of the end of its output :meth:`FaultRelay.said` reads (many stats lines)."""
 FAULT_COUNTS = ("dropped", "duplicated", "held", "partitioned", "delayed", "backdated", "stalled")
 """The counts of messages a fault touched (the others: ``in``, ``out``)."""
 
@@ -85,15 +88,25 @@ class FaultRelay(ChildProcess):
         self.applied = self._applied()
         super().close()
 
-    def _applied(self) -> int | None:
+    def said(self) -> int | None:
+        """While it runs: how many messages its faults touched as it last said (at most 0.2 s
+        old; a crash counts one); ``None`` before it said anything."""
+        return self._applied(tail=_SAID_TAIL)
+
+    def _applied(self, tail: int | None = None) -> int | None:
         stderr = self._stderr
         if stderr is None:
             return None
-        try:
-            stderr.seek(0)
-            lines = stderr.read().decode("utf-8", "replace").splitlines()
+        try:  # pread: the child writes through the same file offset, which must not move
+            fd = stderr.fileno()
+            size = os.fstat(fd).st_size
+            start = 0 if tail is None else max(0, size - tail)
+            text = os.pread(fd, size - start, start).decode("utf-8", "replace")
         except (OSError, ValueError):
             return None
+        lines = text.splitlines()
+        if lines and not text.endswith("\n"):
+            lines.pop()  # a line still being written
         if any(CRASH_NOTE in line for line in lines):
             return 1
         for line in reversed(lines):
@@ -102,7 +115,7 @@ class FaultRelay(ChildProcess):
                     stats = json.loads(line[len(STATS_PREFIX) :])
                     return sum(int(r.get(k, 0)) for r in stats.values() for k in FAULT_COUNTS)
                 except (ValueError, AttributeError, TypeError):
-                    return None
+                    continue
         return None
 
     def _command(self) -> list[str]:

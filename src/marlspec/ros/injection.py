@@ -207,6 +207,8 @@ class Injection:
         self.swapped = False
         """Whether the last :meth:`before_reset` replaced the relay (the connector then waits
         for a message of every robot through the new one before it resets the graph)."""
+        self._said: int | None = None
+        """What the faulty relay had said it did when the episode's last step call ended."""
         self.relay: FaultRelay | None = self._start(None)
         self.config = through_relay(config)
         """The configuration the connector attaches with (the relay's names)."""
@@ -233,10 +235,21 @@ class Injection:
             if old is not None:
                 old.close()
                 if self.cell is not None:  # the faulty episode ends: did its faults fire?
-                    injected = old.applied
+                    # as the relay had said by the end of the episode's last step: faults on
+                    # the messages that flow on after it until this reset met no step
+                    injected = self._said if self._said is not None else old.applied
             self.cell = cell
             self.relay = self._start(None if cell is None else self.plan.schedules[cell])
+        self._said = None
         return FaultProbe(cell is not None, _STATE.resets, episode, _leftovers(), injected)
+
+    def stepped(self) -> None:
+        """After each step call (returned or raised) of a faulty episode: note what its faults
+        had done by then."""
+        if self.cell is not None and self.relay is not None:
+            said = self.relay.said()
+            if said is not None:
+                self._said = said
 
     def poll(self) -> Any:
         """The relay's exit status (``None`` while it runs)."""
