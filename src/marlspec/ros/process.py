@@ -227,11 +227,11 @@ class ChildProcess:
         """The last line the child wrote to stderr (for error messages)."""
         if self._stderr is None:
             return ""
-        try:
-            self._stderr.seek(0, os.SEEK_END)
-            size = self._stderr.tell()
-            self._stderr.seek(max(0, size - limit))
-            text = self._stderr.read().decode("utf-8", "replace")
+        try:  # pread: the child writes through the same file offset, which must not move
+            fd = self._stderr.fileno()
+            size = os.fstat(fd).st_size
+            start = max(0, size - limit)
+            text = os.pread(fd, size - start, start).decode("utf-8", "replace")
         except (OSError, ValueError):
             return ""
         lines = [line for line in text.splitlines() if line.strip()]
