@@ -30,7 +30,6 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.frozen import ReadOnlyDict
@@ -63,14 +62,6 @@ def _test(space: Any) -> Callable[[Any], bool] | None:
     return None if space is None else membership(space)
 
 
-def _ints(space: Any) -> tuple[Any, Any, Any, int, int] | None:
-    """A Discrete's ``(space, start, n, low, end)``: an int in ``low <= value < end`` is in it
-    while its ``start`` and ``n`` are those objects (its compiled test, inlined); else None."""
-    if type(space) is not spaces.Discrete:
-        return None
-    return space, space.start, space.n, int(space.start), int(space.start + space.n)
-
-
 class StepPlan:
     """The checks of one agent set, compiled once.
 
@@ -87,13 +78,12 @@ class StepPlan:
         self.current = current
         self.need = frozenset(agents)
         # per agent: its id, the membership tests of its action and observation space (None:
-        # no space to check against), and a Discrete action space's bounds (see _ints)
+        # no space to check against)
         self.rows = tuple(
             (
                 agent,
                 _test(spec.action_spaces.get(agent)),
                 _test(spec.observation_spaces.get(agent)),
-                _ints(spec.action_spaces.get(agent)),
             )
             for agent in agents
         )
@@ -134,7 +124,7 @@ class StepPlan:
         next_agents = data.next_agents
         live = self.need if next_agents == agents else frozenset(next_agents)
         try:
-            for agent, act_in, obs_in, ints in self.rows:
+            for agent, act_in, obs_in in self.rows:
                 reward = rewards[agent]
                 # TC-5: a float is finite when r - r is 0.0 (inf and NaN give NaN)
                 if not (reward - reward == 0.0 if type(reward) is float else _finite(reward)):
@@ -145,16 +135,7 @@ class StepPlan:
                 action = actions[agent]
                 if agent not in infos:
                     return False
-                if ints is not None:  # a Discrete: its compiled test's common case, no call
-                    space, start, n, low, end = ints
-                    if not (
-                        type(action) is int
-                        and space.start is start
-                        and space.n is n
-                        and low <= action < end
-                    ) and (act_in is not None and not act_in(action)):
-                        return False
-                elif act_in is not None and not act_in(action):
+                if act_in is not None and not act_in(action):
                     return False
                 if every_obs:
                     observation = next_obs[agent]

@@ -244,7 +244,8 @@ class RelayNode:
             now = time.monotonic()
             with self._cond:
                 route.stats["in"] += 1
-                if route.back:  # the first command opens every topic's window count
+                if route.back and route.faults.windows_at is None:  # the first command
+                    # opens every topic's window count (once: then this route's is open too)
                     for other in self._routes:
                         other.faults.open_windows()
                 decision = route.faults.next()
