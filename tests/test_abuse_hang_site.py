@@ -9,12 +9,13 @@ kills it; the trainer's own bound reads the stuck worker thread's frames.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
+
+from cli_run import marlspec as run_cli
 
 import marlspec
 from marlspec.conformance.child import hang_site
@@ -61,15 +62,7 @@ class HangsAndTakesTheSignal(ReferenceEnv):
 def check(tmp_path: Path, name: str) -> subprocess.CompletedProcess[str]:
     path = tmp_path / "hang_env.py"
     path.write_text(ENV, encoding="utf-8")
-    command = [sys.executable, "-m", "marlspec", "check", f"{path}:{name}", "--timeout", "1"]
-    return subprocess.run(
-        [*command, "--json", "-"],
-        capture_output=True,
-        text=True,
-        env={**os.environ, "NO_COLOR": "1"},
-        timeout=120,
-        check=False,
-    )
+    return run_cli("check", f"{path}:{name}", "--timeout", "1", "--json", "-", no_color=True)
 
 
 def test_a_hang_in_check_names_the_function_and_file_it_hung_in(tmp_path: Path) -> None:
