@@ -2,7 +2,9 @@
 
 The trainer freezes what an env returns once, at the edge, so no consumer can change a transition
 another consumer (or a replay buffer) already holds, and an env that reuses its buffers cannot
-rewrite history. Arrays are copied and marked read-only; mappings become :class:`ReadOnlyDict`
+rewrite history. Arrays are copied and marked read-only (or, by :func:`take_mapping`, marked
+read-only in place when nothing but the handed-over dict can reach them); mappings become
+:class:`ReadOnlyDict`
 (a ``dict`` subclass, so ``gymnasium`` space checks and user code that expects a ``dict`` still
 work); lists become tuples.
 """
@@ -11,13 +13,14 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Iterable, Mapping
+from sys import getrefcount
 from typing import Any, NoReturn, TypeVar
 
 import numpy as np
 
 from marlspec.errors import ReadOnlyError
 
-__all__ = ["EMPTY", "ReadOnlyDict", "freeze", "freeze_mapping"]
+__all__ = ["EMPTY", "ReadOnlyDict", "freeze", "freeze_mapping", "take_mapping"]
 
 K = TypeVar("K")
 V = TypeVar("V")
@@ -148,3 +151,66 @@ def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnly
 
 EMPTY: ReadOnlyDict[Any, Any] = ReadOnlyDict()
 """The shared empty read-only dict (most infos are empty)."""
+
+
+def take_mapping(items: dict[K, Any]) -> ReadOnlyDict[K, Any]:
+    """:func:`freeze_mapping` of a dict handed over: its arrays are marked read-only in place,
+    not copied, when nobody else can reach them.
+
+    The caller must hold ``items`` in exactly one local variable and nowhere else (an env's
+    step result, unpacked, its tuple dropped). The arrays are then taken, not copied, when the
+    dict has no other holder and each value is a plain array that owns its memory and that only
+    the dict holds: no other object, view or buffer refers to it, so marking it read-only is
+    seen by nobody but the record. Anything else (an env that keeps its dict, its arrays or a
+    view of them, a reused buffer, a value that is not an array) is copied as
+    :func:`freeze_mapping` copies it. Reference counts are what decide; :data:`_SOLE` is measured
+    at import and checked there on a dict that must be taken and on two that must be copied
+    (one held twice, one whose array is held twice); where that check fails nothing is taken.
+    """
+    if type(items) is dict and getrefcount(items) == _SOLE:
+        for value in items.values():  # holders of each value: the dict and ``value``
+            if (
+                type(value) is not _ndarray
+                or getrefcount(value) != _SOLE
+                or value.base is not None
+                or not value.flags.owndata
+            ):
+                return freeze_mapping(items)
+            array: Any = value
+            array.setflags(False)  # write=False, positional
+        return ReadOnlyDict(items)
+    return freeze_mapping(items)
+
+
+def _measured_sole() -> int:
+    """What ``getrefcount`` reads for an object with two holders, one of them the local read."""
+    probe = object()
+    held = [probe]  # a second holder  # noqa: F841 - held for the count
+    return getrefcount(probe)
+
+
+_SOLE = _measured_sole()
+"""``getrefcount`` of an object held by exactly two references (one a local variable)."""
+
+
+def _take_works() -> bool:
+    """Whether :func:`take_mapping` takes a sole dict's arrays and copies a shared one's."""
+    fresh = {0: np.zeros(1)}
+    taken = take_mapping(fresh)
+    shared = np.zeros(1)
+    kept = {0: shared}
+    copied = take_mapping(kept)  # the array has a second holder: ``shared``
+    twice = {0: np.zeros(1)}
+    alias = twice  # the dict has a second holder: its array can be reached through it
+    through = take_mapping(twice)
+    return bool(
+        not taken[0].flags.writeable
+        and copied[0] is not shared
+        and shared.flags.writeable
+        and through[0] is not alias[0]
+        and alias[0].flags.writeable
+    )
+
+
+if not _take_works():  # pragma: no cover - an interpreter whose counts differ: always copy
+    _SOLE = -1

@@ -29,7 +29,8 @@ class Needs(enum.Flag):
     NONE = 0
     """Only the always-captured fields (indices, agents, actions, rewards, flags)."""
     OBSERVATIONS = enum.auto()
-    """``observations`` and ``next_observations``: read-only copies of what the env returned."""
+    """``observations`` and ``next_observations``: read-only copies of what the env returned (or
+    its own arrays, made read-only, when nobody else can reach them: ``take_mapping``)."""
     INFOS = enum.auto()
     """``infos``: read-only copies of the env's info dicts (an ``action_mask`` lives here)."""
     STATE = enum.auto()

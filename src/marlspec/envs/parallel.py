@@ -10,7 +10,7 @@ import numpy as np
 from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
-from marlspec.contracts.frozen import ReadOnlyDict, freeze, freeze_mapping
+from marlspec.contracts.frozen import ReadOnlyDict, freeze, freeze_mapping, take_mapping
 from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import AgentId
 
@@ -221,6 +221,7 @@ class ParallelAdapter(AdapterBase):
                 + (f" of length {len(result)}" if isinstance(result, tuple) else ""),
             )
         obs, rewards, terms, truncs, infos = result
+        del result  # obs is held in one local only: take_mapping may take its arrays
         if not (type(obs) is type(rewards) is type(terms) is type(truncs) is type(infos) is dict):
             obs = require_dict(obs, "step() observations")
             rewards = require_dict(rewards, "step() rewards")
@@ -260,9 +261,11 @@ class ParallelAdapter(AdapterBase):
         need = self._live_set  # of live (both branches above keep it)
         if not (obs.keys() >= need and infos.keys() >= need):
             self._observed(live, obs, infos, "step()")  # API-3: which one is missing
-        frozen_obs = freeze_mapping(obs) if self._keep_obs else obs
-        if probe is not None:
+        if probe is not None:  # the probe compares the env's objects with copies (TC-7)
+            frozen_obs = freeze_mapping(obs) if self._keep_obs else obs
             probe.received(obs, frozen_obs)
+        else:
+            frozen_obs = take_mapping(obs) if self._keep_obs else obs
         return _outcome(
             StepOutcome,
             (

@@ -1,0 +1,260 @@
+"""Observations nobody else can reach are marked read-only in place, not copied; the rest are
+copied (``contracts.frozen.take_mapping``, used by the parallel adapter without the probe).
+
+Each env below returns its observations in one of the ways real envs do; the records must hold
+what the env returned at that step, read-only, whatever the env does with its objects later, and
+the env must keep working (an array it still holds is never made read-only under it).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from marlspec import Callback, Needs, StepData, Trainer
+from marlspec.contracts.frozen import freeze_mapping, take_mapping
+
+AGENTS = ["a", "b"]
+STEPS = 6
+_OBSERVATION_SPACE = spaces.Box(-1.0, 100.0, shape=(2,), dtype=np.float32)
+_ACTION_SPACE = spaces.Discrete(2)
+
+
+class Shaped(ParallelEnv):  # type: ignore[misc]
+    """A two-agent env whose step observation at step t is ``[t, t]``, returned as ``how`` says.
+
+    ``fresh``: new arrays each step (what most envs do); ``keeps_dict``: the same dict object
+    every step, refilled; ``keeps_arrays``: fresh arrays that the env also stores; ``reuses``:
+    one buffer per agent written in place (the TC-7 bug); ``views``: rows of one matrix;
+    ``keeps_tuple``: the env stores the whole step result; ``memoryview``: the env keeps a
+    memoryview of each array; ``foreign``: arrays over a bytearray (they do not own their
+    memory); ``shared``: one array for both agents.
+    """
+
+    metadata: ClassVar[dict[str, str]] = {"name": "shaped"}
+
+    def __init__(self, how: str) -> None:
+        self.how = how
+        self.possible_agents = list(AGENTS)
+        self.agents: list[str] = []
+        self.t = 0
+        self.kept: Any = None
+        self.buffers = {a: np.zeros(2, dtype=np.float32) for a in AGENTS}
+        self.matrix = np.zeros((2, 2), dtype=np.float32)
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return _OBSERVATION_SPACE
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return _ACTION_SPACE
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        t = float(self.t)
+        how = self.how
+        if how in ("fresh", "keeps_arrays", "keeps_tuple", "memoryview"):
+            self._scribble()  # into what it returned a step ago, through what it kept
+            obs = {a: np.full(2, t, dtype=np.float32) for a in self.agents}
+            if how == "keeps_arrays":
+                self.kept = list(obs.values())
+            elif how == "memoryview":
+                self.kept = [memoryview(v) for v in obs.values()]
+            return obs
+        if how == "keeps_dict":
+            if self.kept is None:
+                self.kept = {}
+            for a in self.agents:
+                self.kept[a] = self.buffers[a]
+                self.buffers[a][:] = t
+            return self.kept  # type: ignore[no-any-return]
+        if how == "reuses":
+            for a in self.agents:
+                self.buffers[a][:] = t
+            return {a: self.buffers[a] for a in self.agents}
+        if how == "views":
+            self.matrix[:] = t
+            return {a: self.matrix[i] for i, a in enumerate(self.agents)}
+        if how == "foreign":
+            return {
+                a: np.frombuffer(bytearray(np.full(2, t, dtype=np.float32).tobytes()), np.float32)
+                for a in self.agents
+            }
+        assert how == "shared"
+        one = np.full(2, t, dtype=np.float32)
+        return dict.fromkeys(self.agents, one)
+
+    def _scribble(self) -> None:
+        if self.kept is None:
+            return
+        if self.how == "keeps_arrays":
+            for array in self.kept:
+                array[:] = -1.0
+        elif self.how == "keeps_tuple":
+            for array in self.kept[0].values():
+                array[:] = -1.0
+        elif self.how == "memoryview":
+            for view in self.kept:
+                view[0] = -1.0
+
+    def reset(self, seed: int | None = None, options: Any = None) -> Any:
+        self.agents = list(AGENTS)
+        self.t = 0
+        self.kept = None
+        return self._observations(), {a: {} for a in self.agents}
+
+    def step(self, actions: dict[str, int]) -> Any:
+        self.t += 1
+        obs = self._observations()
+        done = self.t >= STEPS
+        result = (
+            obs,
+            {a: 1.0 for a in self.agents},
+            {a: False for a in self.agents},
+            {a: done for a in self.agents},
+            {a: {} for a in self.agents},
+        )
+        if self.how == "keeps_tuple":
+            self.kept = result
+        if done:
+            self.agents = []
+        return result
+
+
+class Keep(Callback):
+    reads = Needs.OBSERVATIONS
+
+    def __init__(self) -> None:
+        self.steps: list[StepData] = []
+
+    def after_step(self, data: StepData) -> None:
+        self.steps.append(data)
+
+
+class Zero:
+    reads = Needs.OBSERVATIONS
+
+    def get_action(self, request: Any) -> dict[str, int]:
+        return dict.fromkeys(request.agents, 0)
+
+
+def _run(how: str) -> tuple[Shaped, list[StepData]]:
+    env = Shaped(how)
+    keep = Keep()
+    summary = Trainer(env, Zero(), callbacks=[keep], validation=None).run(episodes=1, seed=0)
+    assert not summary.exceptions
+    assert summary.steps == STEPS
+    return env, keep.steps
+
+
+def _assert_history(steps: list[StepData]) -> None:
+    """Each record holds what the env returned at its step, read-only."""
+    for t, data in enumerate(steps, start=1):
+        for agent in AGENTS:
+            value = data.next_observations[agent]
+            assert not value.flags.writeable
+            assert value.tolist() == [float(t), float(t)], (t, agent, value)
+
+
+def _spied(how: str, hold: bool) -> tuple[list[dict[str, int]], list[StepData], list[Any]]:
+    """Run a ``how`` env whose step is wrapped: the ids of the arrays each step returned, the
+    records, and (``hold``) the arrays themselves, kept by the wrapper."""
+    env = Shaped(how)
+    keep = Keep()
+    ids: list[dict[str, int]] = []
+    held: list[Any] = []
+    step = env.step
+
+    def spy(actions: dict[str, int]) -> Any:
+        result = step(actions)
+        ids.append({a: id(v) for a, v in result[0].items()})
+        if hold:
+            held.extend(result[0].values())
+        return result
+
+    env.step = spy  # type: ignore[method-assign]
+    Trainer(env, Zero(), callbacks=[keep], validation=None).run(episodes=1, seed=0)
+    return ids, keep.steps, held
+
+
+def test_fresh_arrays_are_taken_read_only_not_copied() -> None:
+    ids, steps, _ = _spied("fresh", hold=False)
+    _assert_history(steps)
+    assert [{a: id(v) for a, v in d.next_observations.items()} for d in steps] == ids
+    # the same env, but something else holds the arrays: they are copied, left writable
+    ids, steps, held = _spied("fresh", hold=True)
+    _assert_history(steps)
+    assert all(
+        id(d.next_observations[a]) != step_ids[a]
+        for d, step_ids in zip(steps, ids, strict=True)
+        for a in AGENTS
+    )
+    assert all(v.flags.writeable for v in held)
+
+
+@pytest.mark.parametrize(
+    "how",
+    [
+        "keeps_dict",
+        "keeps_arrays",
+        "reuses",
+        "views",
+        "keeps_tuple",
+        "memoryview",
+        "foreign",
+        "shared",
+    ],
+)
+def test_what_the_env_can_still_reach_is_copied_and_the_env_keeps_working(how: str) -> None:
+    env, steps = _run(how)
+    _assert_history(steps)
+    # the env's own objects stay writable: it can go on writing into them
+    if how in ("keeps_dict", "reuses"):
+        assert all(b.flags.writeable for b in env.buffers.values())
+        assert not any(
+            np.shares_memory(d.next_observations[a], env.buffers[a]) for d in steps for a in AGENTS
+        )
+    if how == "views":
+        assert env.matrix.flags.writeable
+    if how == "keeps_arrays":
+        assert all(v.flags.writeable for v in env.kept)
+    if how == "keeps_tuple":
+        assert all(v.flags.writeable for v in env.kept[0].values())
+    if how == "memoryview":
+        assert all(not m.readonly for m in env.kept)
+
+
+def test_take_mapping_takes_only_a_dict_held_once_whose_arrays_it_alone_holds() -> None:
+    fresh = {"a": np.arange(3.0), "b": np.arange(3.0)}
+    ids = {k: id(v) for k, v in fresh.items()}
+    taken = take_mapping(fresh)
+    assert {k: id(v) for k, v in taken.items()} == ids
+    assert not any(v.flags.writeable for v in taken.values())
+
+    held = np.arange(3.0)
+    mixed = {"a": np.arange(3.0), "b": held}
+    copied = take_mapping(mixed)
+    assert copied["b"] is not held
+    assert held.flags.writeable
+    assert not copied["b"].flags.writeable
+    assert copied["b"].tolist() == held.tolist()
+
+    twice = {"a": np.arange(3.0)}
+    alias = twice  # a second holder of the dict: its values could be reached through it
+    out = take_mapping(twice)
+    assert out["a"] is not alias["a"]
+    assert alias["a"].flags.writeable
+
+    other = {"a": [1.0, 2.0], "b": {}}  # not arrays: frozen as freeze_mapping freezes them
+    assert take_mapping(other) == freeze_mapping(other)
+
+
+def test_the_probe_path_still_copies_so_it_can_see_a_reused_buffer() -> None:
+    env = Shaped("reuses")
+    summary = Trainer(env, Zero(), validation="collect").run(episodes=1, seed=0)
+    assert "TC-7" in {f.clause for f in summary.findings}
+    env = Shaped("fresh")
+    summary = Trainer(env, Zero(), validation="collect").run(episodes=1, seed=0)
+    assert [f for f in summary.findings if f.clause.startswith("TC")] == []
