@@ -8,6 +8,7 @@ the env must keep working (an array it still holds is never made read-only under
 
 from __future__ import annotations
 
+import weakref
 from typing import Any, ClassVar
 
 import numpy as np
@@ -31,8 +32,8 @@ class Shaped(ParallelEnv):  # type: ignore[misc]
     every step, refilled; ``keeps_arrays``: fresh arrays that the env also stores; ``reuses``:
     one buffer per agent written in place (the TC-7 bug); ``views``: rows of one matrix;
     ``keeps_tuple``: the env stores the whole step result; ``memoryview``: the env keeps a
-    memoryview of each array; ``foreign``: arrays over a bytearray (they do not own their
-    memory); ``shared``: one array for both agents.
+    memoryview of each array; ``weakref``: a weak reference to each; ``foreign``: arrays over a
+    bytearray (they do not own their memory); ``shared``: one array for both agents.
     """
 
     metadata: ClassVar[dict[str, str]] = {"name": "shaped"}
@@ -55,13 +56,15 @@ class Shaped(ParallelEnv):  # type: ignore[misc]
     def _observations(self) -> dict[str, np.ndarray]:
         t = float(self.t)
         how = self.how
-        if how in ("fresh", "keeps_arrays", "keeps_tuple", "memoryview"):
+        if how in ("fresh", "keeps_arrays", "keeps_tuple", "memoryview", "weakref"):
             self._scribble()  # into what it returned a step ago, through what it kept
             obs = {a: np.full(2, t, dtype=np.float32) for a in self.agents}
             if how == "keeps_arrays":
                 self.kept = list(obs.values())
             elif how == "memoryview":
                 self.kept = [memoryview(v) for v in obs.values()]
+            elif how == "weakref":
+                self.kept = [weakref.ref(v) for v in obs.values()]
             return obs
         if how == "keeps_dict":
             if self.kept is None:
@@ -98,6 +101,11 @@ class Shaped(ParallelEnv):  # type: ignore[misc]
         elif self.how == "memoryview":
             for view in self.kept:
                 view[0] = -1.0
+        elif self.how == "weakref":
+            for ref in self.kept:
+                array = ref()
+                if array is not None:  # alive while a record holds it
+                    array[:] = -1.0
 
     def reset(self, seed: int | None = None, options: Any = None) -> Any:
         self.agents = list(AGENTS)
@@ -203,6 +211,7 @@ def test_fresh_arrays_are_taken_read_only_not_copied() -> None:
         "views",
         "keeps_tuple",
         "memoryview",
+        "weakref",
         "foreign",
         "shared",
     ],
@@ -224,6 +233,8 @@ def test_what_the_env_can_still_reach_is_copied_and_the_env_keeps_working(how: s
         assert all(v.flags.writeable for v in env.kept[0].values())
     if how == "memoryview":
         assert all(not m.readonly for m in env.kept)
+    if how == "weakref":
+        assert all(ref() is None or ref().flags.writeable for ref in env.kept)
 
 
 def test_take_mapping_takes_only_a_dict_held_once_whose_arrays_it_alone_holds() -> None:

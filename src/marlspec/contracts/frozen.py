@@ -15,6 +15,7 @@ import copy
 from collections.abc import Iterable, Mapping
 from sys import getrefcount
 from typing import Any, NoReturn, TypeVar
+from weakref import getweakrefcount
 
 import numpy as np
 
@@ -160,9 +161,9 @@ def take_mapping(items: dict[K, Any]) -> ReadOnlyDict[K, Any]:
     The caller must hold ``items`` in exactly one local variable and nowhere else (an env's
     step result, unpacked, its tuple dropped). The arrays are then taken, not copied, when the
     dict has no other holder and each value is a plain array that owns its memory and that only
-    the dict holds: no other object, view or buffer refers to it, so marking it read-only is
-    seen by nobody but the record. Anything else (an env that keeps its dict, its arrays or a
-    view of them, a reused buffer, a value that is not an array) is copied as
+    the dict holds: no other object, view, buffer or weak reference refers to it, so marking it
+    read-only is seen by nobody but the record. Anything else (an env that keeps its dict, its
+    arrays or a view of them, a reused buffer, a value that is not an array) is copied as
     :func:`freeze_mapping` copies it. Reference counts are what decide; :data:`_SOLE` is measured
     at import and checked there on a dict that must be taken and on two that must be copied
     (one held twice, one whose array is held twice); where that check fails nothing is taken.
@@ -174,6 +175,7 @@ def take_mapping(items: dict[K, Any]) -> ReadOnlyDict[K, Any]:
                 or getrefcount(value) != _SOLE
                 or value.base is not None
                 or not value.flags.owndata
+                or getweakrefcount(value)
             ):
                 return freeze_mapping(items)
             array: Any = value
