@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import gc
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -304,6 +306,26 @@ def test_a_timeout_with_a_factory_rebuilds_the_env_and_goes_on():
     assert summary.status is RunStatus.COMPLETED
     assert len(built) == 3  # the first, then one per timeout
     assert trainer.env is built[-1]
+
+
+def _workers() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == "marlspec-env-call" and t.is_alive()]
+
+
+def test_no_env_call_worker_outlives_a_run_or_an_unclosed_trainer():
+    before = _workers()  # abandoned workers of other tests still stuck are not this test's
+    trainer = Trainer(ReferenceEnv(), Zeros(), step_timeout=5.0)
+    trainer.run(episodes=2, seed=0)  # never closed
+    assert [t for t in _workers() if t not in before] == []
+
+    built = Trainer(ReferenceEnv, Zeros(), step_timeout=5.0)  # the factory ran on a worker
+    assert [t for t in _workers() if t not in before]
+    del built  # dropped unclosed and unrun: its worker is let go with it
+    gc.collect()
+    deadline = time.monotonic() + 5.0
+    while [t for t in _workers() if t not in before] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert [t for t in _workers() if t not in before] == []
 
 
 def test_strict_violation_keeps_the_bad_transition_away_from_agents():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import queue
 import sys
 import threading
+import weakref
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -54,10 +55,11 @@ class CallGuard:
 
     With ``timeout=None`` calls run inline at no cost. A call that times out leaves its worker
     stuck; the guard abandons it (a daemon thread) and starts a new worker for the next call. The
-    env that hung may be unusable: the trainer rebuilds it when it has a factory.
+    env that hung may be unusable: the trainer rebuilds it when it has a factory. The worker
+    exits at :meth:`close`, or when the guard is garbage-collected unclosed.
     """
 
-    __slots__ = ("_calls", "_worker", "timeout")
+    __slots__ = ("__weakref__", "_calls", "_worker", "timeout")
 
     def __init__(self, timeout: float | None) -> None:
         if timeout is not None and not timeout > 0:
@@ -80,6 +82,7 @@ class CallGuard:
                 target=_serve, args=(self._calls,), name="marlspec-env-call", daemon=True
             )
             self._worker.start()
+            weakref.finalize(self, self._calls.put, None)  # an unclosed guard's worker exits
         call = _Call(fn, args)
         self._calls.put(call)
         if not call.done.wait(self.timeout):

@@ -284,6 +284,7 @@ class Trainer:
         try:
             summary, primary = self._run(episodes, seed, options)
         finally:
+            self._guard.close()  # no env-call worker outlives a run (the next call starts one)
             self._running.release()
         interrupt = next(
             (
