@@ -97,6 +97,7 @@ def test_the_trainers_own_bound_names_where_the_worker_is_stuck() -> None:
         sys.path.remove(str(ENVS))
 
     released = threading.Event()  # so the abandoned worker thread ends with the test
+    before = threading.enumerate()  # workers other tests in this process left are not ours
 
     def wait_for_the_robot() -> None:
         while not released.is_set():
@@ -114,7 +115,9 @@ def test_the_trainers_own_bound_names_where_the_worker_is_stuck() -> None:
     assert errors[0].where.startswith("wait_for_the_robot (tests/test_abuse_hang_site.py:")
     assert "it was in wait_for_the_robot" in str(errors[0])
     released.set()
-    assert wait_until(lambda: not [t for t in threading.enumerate() if t.name == WORKER], 5.0)
+    assert wait_until(
+        lambda: not [t for t in threading.enumerate() if t.name == WORKER and t not in before], 5.0
+    )
 
 
 def test_hang_site_reads_the_main_thread_of_a_faulthandler_dump() -> None:

@@ -76,6 +76,7 @@ def play(env: Ros2ParallelEnv, seed: int, actions: list[int]) -> list[np.ndarray
 
 
 def test_the_demo_env_trains_two_strict_episodes_with_no_findings():
+    before = threading.enumerate()  # what other tests in this process left is not ours
     metrics, validator = ActionAgeMetrics(), RosValidator()
     trainer = marlspec.Trainer(
         marlspec.ros.demo_env,
@@ -95,7 +96,7 @@ def test_the_demo_env_trains_two_strict_episodes_with_no_findings():
     assert 1.0 <= result.mean < 2.0
     assert result.stability[Stability.WAITING] == 6
     assert wait_until(lambda: not pid_alive(child), 5.0)
-    assert leaked_threads() == []
+    assert leaked_threads(besides=before) == []
 
 
 def test_the_connector_passes_the_pettingzoo_parallel_api_test(domain):

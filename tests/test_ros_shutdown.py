@@ -50,6 +50,7 @@ class GraphObserver:
 
 
 def test_close_leaves_no_thread_process_or_node():
+    before = threading.enumerate()  # what other tests in this process left is not ours
     env = embedded_env(SimConfig(robots=3, rate=50), max_steps=20)
     child = env.sim.pid
     domain = env.config.domain_id
@@ -69,7 +70,7 @@ def test_close_leaves_no_thread_process_or_node():
         assert leaked_threads("marlspec-ros-spin")
         env.close()
         env.close()  # idempotent
-        assert leaked_threads() == []
+        assert leaked_threads(besides=before) == []
         assert not pid_alive(child)
         assert wait_until(lambda: not (watcher.names() & (ours | {"marlspec_sim"})), 10.0)
     finally:
@@ -78,13 +79,14 @@ def test_close_leaves_no_thread_process_or_node():
 
 
 def test_close_after_a_dead_sim_leaves_nothing_behind():
+    before = threading.enumerate()
     env = embedded_env(SimConfig(robots=2, rate=0, faults=SimFaults(die_at=2)), step_timeout=5.0)
     child = env.sim.pid
     env.reset(seed=0)
     with pytest.raises(SimExited):
         env.step(dict.fromkeys(env.agents, 1))
     env.close()
-    assert leaked_threads() == []
+    assert leaked_threads(besides=before) == []
     assert not pid_alive(child)
 
 

@@ -13,7 +13,7 @@ import contextlib
 import os
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from typing import Any
 
 from .commit import CommitCodec
@@ -83,9 +83,17 @@ def pid_alive(pid: int) -> bool:
     return state != "Z"
 
 
-def leaked_threads(prefix: str = "marlspec-") -> list[threading.Thread]:
-    """Live threads whose name starts with ``prefix``."""
-    return [t for t in threading.enumerate() if t.name.startswith(prefix) and t.is_alive()]
+def leaked_threads(
+    prefix: str = "marlspec-", besides: Collection[threading.Thread] = ()
+) -> list[threading.Thread]:
+    """Live threads whose name starts with ``prefix``, but those in ``besides`` (a snapshot of
+    ``threading.enumerate()`` taken before the code under test ran: threads other code in the
+    same process left, such as a trainer's abandoned worker, are not this code's leak)."""
+    return [
+        t
+        for t in threading.enumerate()
+        if t.name.startswith(prefix) and t.is_alive() and t not in besides
+    ]
 
 
 class OdometryRecorder:
