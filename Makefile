@@ -49,8 +49,9 @@ lint: setup
 typecheck: setup
 	$(BIN)/mypy --strict src
 
+# Two workers, each test file in one of them (its module fixtures run once); see docs/design.md.
 unit: setup
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 test: lint typecheck unit
 
