@@ -8,6 +8,8 @@ the env must keep working (an array it still holds is never made read-only under
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import weakref
 from typing import Any, ClassVar
 
@@ -269,3 +271,22 @@ def test_the_probe_path_still_copies_so_it_can_see_a_reused_buffer() -> None:
     env = Shaped("fresh")
     summary = Trainer(env, Zero(), validation="collect").run(episodes=1, seed=0)
     assert [f for f in summary.findings if f.clause.startswith("TC")] == []
+
+
+def test_an_interpreter_without_reference_counts_copies_everything() -> None:
+    code = (
+        "import sys; del sys.getrefcount\n"
+        "import numpy as np\n"
+        "from marlspec.contracts import frozen\n"
+        "fresh = {'a': np.zeros(2)}\n"
+        "ident = id(fresh['a'])\n"
+        "out = frozen.take_mapping(fresh)\n"
+        "assert frozen._SOLE == -1, frozen._SOLE\n"
+        "assert id(out['a']) != ident and fresh['a'].flags.writeable\n"
+        "print('copied')\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "copied"

@@ -12,8 +12,8 @@ work); lists become tuples.
 from __future__ import annotations
 
 import copy
+import sys
 from collections.abc import Iterable, Mapping
-from sys import getrefcount
 from typing import Any, NoReturn, TypeVar
 from weakref import getweakrefcount
 
@@ -191,7 +191,14 @@ def _measured_sole() -> int:
     return getrefcount(probe)
 
 
-_SOLE = _measured_sole()
+def _no_counts(obj: object) -> int:  # pragma: no cover - only where sys has no getrefcount
+    return 0
+
+
+getrefcount = getattr(sys, "getrefcount", None) or _no_counts
+"""``sys.getrefcount``; an interpreter without it (PyPy) never takes an array (``_SOLE`` -1)."""
+
+_SOLE = _measured_sole() if hasattr(sys, "getrefcount") else -1
 """``getrefcount`` of an object held by exactly two references (one a local variable)."""
 
 
