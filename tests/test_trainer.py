@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import queue
 import threading
 import time
 
@@ -308,6 +309,10 @@ def test_a_timeout_with_a_factory_rebuilds_the_env_and_goes_on():
     assert trainer.env is built[-1]
 
 
+def _queues() -> int:
+    return sum(1 for o in gc.get_objects() if type(o) is queue.SimpleQueue)
+
+
 def _workers() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name == "marlspec-env-call" and t.is_alive()]
 
@@ -321,6 +326,15 @@ def test_no_env_call_worker_outlives_a_run_or_an_unclosed_trainer():
     built = Trainer(ReferenceEnv, Zeros(), step_timeout=5.0)  # the factory ran on a worker
     assert [t for t in _workers() if t not in before]
     del built  # dropped unclosed and unrun: its worker is let go with it
+    # a trainer run many times keeps nothing per run (each run's worker and queue let go once)
+    many = Trainer(ReferenceEnv(), Zeros(), step_timeout=5.0)
+    many.run(episodes=1, seed=0)
+    gc.collect()
+    queues = _queues()
+    for _ in range(20):
+        many.run(episodes=1, seed=0)
+    gc.collect()
+    assert _queues() <= queues
     gc.collect()
     deadline = time.monotonic() + 5.0
     while [t for t in _workers() if t not in before] and time.monotonic() < deadline:

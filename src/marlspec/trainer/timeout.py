@@ -59,7 +59,7 @@ class CallGuard:
     exits at :meth:`close`, or when the guard is garbage-collected unclosed.
     """
 
-    __slots__ = ("__weakref__", "_calls", "_worker", "timeout")
+    __slots__ = ("__weakref__", "_calls", "_release", "_worker", "timeout")
 
     def __init__(self, timeout: float | None) -> None:
         if timeout is not None and not timeout > 0:
@@ -67,6 +67,9 @@ class CallGuard:
         self.timeout = timeout
         self._calls: queue.SimpleQueue[_Call | None] | None = None
         self._worker: threading.Thread | None = None
+        self._release: Callable[[], Any] | None = None
+        """Tells the worker to exit after its call, once: at a timeout, at ``close``, or when
+        the guard is collected unclosed (a ``weakref.finalize``, so none accumulate)."""
 
     def call(self, name: str, fn: Callable[..., T], *args: Any) -> T:
         """``fn(*args)``, bounded by the timeout.
@@ -82,24 +85,27 @@ class CallGuard:
                 target=_serve, args=(self._calls,), name="marlspec-env-call", daemon=True
             )
             self._worker.start()
-            weakref.finalize(self, self._calls.put, None)  # an unclosed guard's worker exits
+            self._release = weakref.finalize(self, self._calls.put, None)
         call = _Call(fn, args)
         self._calls.put(call)
         if not call.done.wait(self.timeout):
             where = _where(self._worker)
-            self._calls.put(None)  # the stuck worker exits after its call, if it ever returns
-            self._calls = None
-            self._worker = None
+            self._let_go()  # the stuck worker exits after its call, if it ever returns
             raise StepTimeout(name, self.timeout, where)
         if call.error is not None:
             raise call.error
         return call.result  # type: ignore[no-any-return]
 
+    def _let_go(self) -> threading.Thread | None:
+        """Tell the worker to exit and forget it; return it."""
+        worker = self._worker
+        if self._release is not None:
+            self._release()
+        self._calls = self._worker = self._release = None
+        return worker
+
     def close(self) -> None:
         """Let the worker thread exit."""
-        if self._calls is not None:
-            self._calls.put(None)
-            if self._worker is not None:
-                self._worker.join(timeout=1.0)
-        self._calls = None
-        self._worker = None
+        worker = self._let_go()
+        if worker is not None:
+            worker.join(timeout=1.0)
