@@ -82,10 +82,11 @@ class Shaped(ParallelEnv):  # type: ignore[misc]
         if how == "views":
             self.matrix[:] = t
             return {a: self.matrix[i] for i, a in enumerate(self.agents)}
-        if how == "foreign":
+        if how == "foreign":  # the env keeps the memory and writes into it a step later
+            self._scribble()
+            self.kept = [bytearray(np.full(2, t, dtype=np.float32).tobytes()) for _ in self.agents]
             return {
-                a: np.frombuffer(bytearray(np.full(2, t, dtype=np.float32).tobytes()), np.float32)
-                for a in self.agents
+                a: np.frombuffer(m, np.float32) for a, m in zip(self.agents, self.kept, strict=True)
             }
         assert how == "shared"
         one = np.full(2, t, dtype=np.float32)
@@ -94,6 +95,9 @@ class Shaped(ParallelEnv):  # type: ignore[misc]
     def _scribble(self) -> None:
         if self.kept is None:
             return
+        if self.how == "foreign":
+            for memory in self.kept:
+                memory[:] = np.full(2, -1.0, dtype=np.float32).tobytes()
         if self.how == "keeps_arrays":
             for array in self.kept:
                 array[:] = -1.0
