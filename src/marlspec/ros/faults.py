@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
 from typing import Any
 
@@ -94,15 +93,8 @@ class FaultRelay(ChildProcess):
         return self._applied(tail=_SAID_TAIL)
 
     def _applied(self, tail: int | None = None) -> int | None:
-        stderr = self._stderr
-        if stderr is None:
-            return None
-        try:  # pread: the child writes through the same file offset, which must not move
-            fd = stderr.fileno()
-            size = os.fstat(fd).st_size
-            start = 0 if tail is None else max(0, size - tail)
-            text = os.pread(fd, size - start, start).decode("utf-8", "replace")
-        except (OSError, ValueError):
+        text = self._stderr_text(tail)
+        if text is None:
             return None
         lines = text.splitlines()
         if lines and not text.endswith("\n"):

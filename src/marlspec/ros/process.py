@@ -225,17 +225,22 @@ class ChildProcess:
 
     def tail(self, limit: int = 2000) -> str:
         """The last line the child wrote to stderr (for error messages)."""
+        text = self._stderr_text(limit)
+        lines = [line for line in (text or "").splitlines() if line.strip()]
+        return lines[-1].strip() if lines else ""
+
+    def _stderr_text(self, limit: int | None = None) -> str | None:
+        """The last ``limit`` bytes (``None``: all) the child wrote to stderr, decoded; ``None``
+        when there is no output to read."""
         if self._stderr is None:
-            return ""
+            return None
         try:  # pread: the child writes through the same file offset, which must not move
             fd = self._stderr.fileno()
             size = os.fstat(fd).st_size
-            start = max(0, size - limit)
-            text = os.pread(fd, size - start, start).decode("utf-8", "replace")
+            start = 0 if limit is None else max(0, size - limit)
+            return os.pread(fd, size - start, start).decode("utf-8", "replace")
         except (OSError, ValueError):
-            return ""
-        lines = [line for line in text.splitlines() if line.strip()]
-        return lines[-1].strip() if lines else ""
+            return None
 
     def _tail_note(self) -> str:
         tail = self.tail()
