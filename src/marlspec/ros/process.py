@@ -6,8 +6,13 @@ The child also watches its stdin: when the parent dies, even by SIGKILL, the pip
 sim exits, so it is never left behind.
 
 :func:`lease_domain` picks a ROS domain id no other marlspec process on this machine holds (a
-lock file per id, released when the lease is or the process ends), so concurrent test runs and
-embedded sims never hear each other.
+lock file per id), so concurrent test runs and embedded sims never hear each other. The lock is
+held as long as anything may still speak on the domain: a child started on a leased domain
+(:class:`ChildProcess`) inherits the lock's descriptor, so the id stays held until the lease is
+released *and* every such child has exited (a sim or relay outliving its parent, even by a
+moment, is never joined by the next holder); and an id given back is handed out again only when
+no other is free for a few seconds (:data:`COOLDOWN`), while late participants of the last
+holder leave the graph.
 """
 
 from __future__ import annotations
@@ -40,20 +45,38 @@ __all__ = [
 
 _DOMAINS = range(1, 102)
 """Domain ids safe on Linux (0 is the default everyone else uses)."""
+COOLDOWN = 5.0
+"""Seconds after its release during which an id is handed out only if no other is free."""
+
+_held: dict[int, IO[bytes]] = {}
+"""The lock files of the leases this process holds, by domain id (children inherit them)."""
+_held_lock = threading.Lock()
 
 
 class DomainLease:
-    """A ROS domain id held by this process until :meth:`release` (or exit)."""
+    """A ROS domain id held by this process until :meth:`release` (or exit), and by the
+    children started on it until they exit."""
 
     def __init__(self, domain_id: int, handle: IO[bytes] | None) -> None:
         self.domain_id = domain_id
         self._handle = handle
+        if handle is not None:
+            with _held_lock:
+                _held[domain_id] = handle
 
     def release(self) -> None:
-        """Give the id back (idempotent)."""
+        """Give the id back (idempotent); it stays held while a child started on it runs."""
         handle, self._handle = self._handle, None
-        if handle is not None:
-            handle.close()
+        if handle is None:
+            return
+        with _held_lock:
+            if _held.get(self.domain_id) is handle:
+                del _held[self.domain_id]
+        with contextlib.suppress(OSError):  # the release time, for the next lease's cooldown
+            if os.fstat(handle.fileno()).st_size == 0:
+                os.write(handle.fileno(), b"r")  # marks the file as released once
+            os.utime(handle.fileno())
+        handle.close()
 
     def __enter__(self) -> DomainLease:
         return self
@@ -74,16 +97,42 @@ def lease_domain(lock_dir: str | Path | None = None) -> DomainLease:
     root = Path(lock_dir or Path(tempfile.gettempdir()) / "marlspec-ros-domains")
     root.mkdir(parents=True, exist_ok=True)
     start = os.getpid() % len(_DOMAINS)
+    now = time.time()
+    cooling: list[tuple[float, int]] = []  # (released at, id): free, but given back just now
     for offset in range(len(_DOMAINS)):
         domain = _DOMAINS[(start + offset) % len(_DOMAINS)]
-        handle = (root / f"{domain}.lock").open("ab")
-        try:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        handle = _lock(root, domain)
+        if handle is None:
+            continue
+        stat = os.fstat(handle.fileno())
+        if stat.st_size > 0 and now - stat.st_mtime < COOLDOWN:
             handle.close()
+            cooling.append((stat.st_mtime, domain))
             continue
         return DomainLease(domain, handle)
+    for _, domain in sorted(cooling):  # none free for longer: the one given back first
+        handle = _lock(root, domain)
+        if handle is not None:
+            return DomainLease(domain, handle)
     raise SimStartError(f"every ROS domain id in 1..101 is held by another process ({root})")
+
+
+def _lock(root: Path, domain: int) -> IO[bytes] | None:
+    """The lock file of ``domain``, locked by this call; ``None`` when another holder has it."""
+    handle = (root / f"{domain}.lock").open("ab")
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        return None
+    return handle
+
+
+def _held_fds(domain_id: int) -> tuple[int, ...]:
+    """The descriptor of this process's lease of ``domain_id``, for a child started on it."""
+    with _held_lock:
+        handle = _held.get(domain_id)
+        return () if handle is None or handle.closed else (handle.fileno(),)
 
 
 def ros_environment(domain_id: int, *, localhost: bool = True) -> dict[str, str]:
@@ -185,6 +234,7 @@ class ChildProcess:
             stderr=self._stderr,
             env={**ros_environment(self.domain_id, localhost=self.localhost), **self.environment},
             start_new_session=True,
+            pass_fds=_held_fds(self.domain_id),  # the lease lives as long as the child does
         )
         try:
             self._await_ready()
