@@ -83,9 +83,14 @@ def test_a_child_that_takes_the_signal_over_still_fails_within_the_bound(tmp_pat
     done = check(tmp_path, "HangsAndTakesTheSignal")
     assert done.returncode == 1, done.stderr
     report = json.loads(done.stdout)
+    # the API-7 probe's step hangs first, before any reset took the signal over: its dump came
     hangs = [v for v in report["violations"] if v["clause"] == "TO-1"]
-    assert hangs, report["violations"]
-    assert "it was in" not in hangs[0]["message"]  # no dump came: nothing made up
+    probe = [v for v in hangs if "for API-7" in v["message"]]
+    assert len(probe) == 1, hangs
+    assert "it was in wait_for_the_robot" in probe[0]["message"]
+    after = [v for v in hangs if v not in probe]  # the search's, after reset took it over
+    assert after, report["violations"]
+    assert "it was in" not in after[0]["message"]  # no dump came: nothing made up
     assert time.monotonic() - started < 60
 
 

@@ -171,6 +171,42 @@ def test_check_loads_the_env_target_only_in_the_child(tmp_path, case):
     assert (root.attrib["errors"], root.attrib["failures"]) == ("1", "0")
 
 
+def slow_build(tmp_path: Path, seconds: float) -> str:
+    """An env target whose first instance takes ``seconds`` to build (a sim starting)."""
+    body = f"""
+import time
+
+BUILT = []
+
+
+class Env(MaskedGrid):
+    def __init__(self):
+        if not BUILT:
+            time.sleep({seconds})
+        BUILT.append(1)
+        super().__init__()
+"""
+    return write(tmp_path, "slow_build.py", ENV_HEADER + body) + ":Env"
+
+
+def test_building_the_env_is_bounded_by_its_own_bound_not_by_the_per_call_one(tmp_path):
+    # --timeout bounds each env call; building an instance gets at least 30 s, so a target that
+    # takes a while to build (a ROS sim and its graph) is checked, not called hung
+    target = slow_build(tmp_path, 2.5)
+    out = marlspec("check", target, "--timeout", "1", "--json", "-", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["verdict"] == "pass"
+
+
+def test_a_build_past_the_build_bound_is_a_load_error_naming_the_bound(tmp_path):
+    target = slow_build(tmp_path, 1000)
+    out = marlspec(
+        "check", target, "--timeout", "1", "--build-timeout", "2", "--json", "-", cwd=tmp_path
+    )
+    assert_load_error(out, target, "building the env failed")
+    assert "env.make() did not return within 2 s" in out.stderr
+
+
 @pytest.mark.parametrize("case", ["exit_0", "segfault", "hang"])
 def test_check_agent_loads_the_agent_target_only_in_the_child(tmp_path, case):
     target = hostile_module(tmp_path, case)

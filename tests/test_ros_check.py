@@ -29,9 +29,10 @@ def test_marlspec_check_certifies_the_embedded_ros2_demo_env():
 
 @pytest.mark.timeout(120)
 def test_check_of_a_ros_target_that_does_not_match_its_graph_reports_the_graph_error(tmp_path):
-    # the connector's own bound (its 6 s connect timeout, then stopping the sim) is below
-    # --timeout, so the check ends with the ROS-4 error, not with "did not return within";
-    # 30 s, not 10: on two busy cores the sim's start and stop took the build past 10 s
+    # with the default bounds, as a user runs it: building gets at least 30 s (BUILD_TIMEOUT),
+    # above the connector's own (its 6 s connect timeout, then stopping the sim), so the check
+    # ends with the ROS-4 error, not with "did not return within" (on two busy cores the sim's
+    # start and stop took the build past the 10 s of one env call)
     target = tmp_path / "wrong_topic.py"
     target.write_text(
         "from marlspec.ros import SimConfig, embedded_env\n\n\n"
@@ -41,7 +42,7 @@ def test_check_of_a_ros_target_that_does_not_match_its_graph_reports_the_graph_e
         encoding="utf-8",
     )
     out = subprocess.run(
-        [sys.executable, "-m", "marlspec", "check", f"{target}:make", "--timeout", "30"],
+        [sys.executable, "-m", "marlspec", "check", f"{target}:make"],
         capture_output=True,
         text=True,
         check=False,

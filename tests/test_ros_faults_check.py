@@ -100,3 +100,32 @@ def test_a_cell_whose_faults_never_fire_is_not_exercised_never_passed(tmp_path):
     statuses = {c["name"]: c["status"] for c in data["checks"]}
     assert statuses[f"faults {row['label']}"] == "skip"
     assert ET.fromstring(junit.read_text(encoding="utf-8")).get("skipped") == "1"
+
+
+@pytest.mark.timeout(200)
+def test_an_instance_that_cannot_be_built_after_close_fails_the_check(tmp_path):
+    # one mild cell: no step times out, so the run builds one instance; the only other build
+    # is the ROS-6 probe's after close(), and that one raises: a finding, never a pass
+    (tmp_path / "once.py").write_text(
+        "from marlspec.ros import demo_env\n\nBUILT = []\n\n\n"
+        "def make():\n"
+        "    if BUILT:\n"
+        '        raise RuntimeError("a second instance cannot be built")\n'
+        "    BUILT.append(1)\n"
+        "    return demo_env()\n",
+        "utf-8",
+    )
+    mild = tmp_path / "mild.toml"
+    mild.write_text('seed = 1\n[[rule]]\ntopic = "*"\ndelay = 0.01\n', "utf-8")
+    out = run_cli(
+        "check", "once.py:make", "--faults", str(mild), "--json", "-", cwd=tmp_path,
+        timeout=180, no_color=True,
+    )  # fmt: skip
+    assert out.returncode == 1, out.stderr[-3000:]
+    data = json.loads(out.stdout)
+    assert data["verdict"] == "fail"
+    found = [(v["clause"], v["message"]) for v in data["violations"]]
+    assert any(
+        c == "EXC-1" and "a second instance cannot be built" in m and "after close()" in m
+        for c, m in found
+    ), found

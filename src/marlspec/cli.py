@@ -87,6 +87,13 @@ def _parser() -> argparse.ArgumentParser:
         default=10.0,
         help="bound in seconds for every env call (default 10)",
     )
+    check.add_argument(
+        "--build-timeout",
+        type=_seconds,
+        metavar="S",
+        help="bound in seconds for building the env (its factory): default --timeout, at "
+        "least 30 (a ROS target starts a sim and waits for its graph)",
+    )
     check.add_argument("--strict", action="store_true", help="SHOULD clauses fail the run too")
     check.add_argument(
         "--save-repro",
@@ -289,7 +296,12 @@ def _check(args: argparse.Namespace) -> int:
         repros = [
             dataclasses.replace(r, target=args.target) for r in load_reproducers(args.replay_repro)
         ]
-        report = replay_reproducers(repros, timeout=args.timeout, strict=args.strict or None)
+        report = replay_reproducers(
+            repros,
+            timeout=args.timeout,
+            strict=args.strict or None,
+            build_timeout=args.build_timeout,
+        )
         return _emit(report, args.json, args.junit)
     with _progress(console, enabled=not quiet and console.is_terminal) as note:
         report = check_env(
@@ -299,6 +311,7 @@ def _check(args: argparse.Namespace) -> int:
             timeout=args.timeout,
             strict=args.strict,
             progress=note,
+            build_timeout=args.build_timeout,
         )
     code = _emit(report, args.json, args.junit)  # the report first: a side file may fail
     saved = args.save_repro

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from marlspec.contracts.records import ResetData, StepData
+from marlspec.errors import StepTimeout
 from marlspec.trainer.hooks import Callback
 
 from .compare import values_equal
@@ -171,6 +172,7 @@ def check_determinism(
     episodes: int = 2,
     max_steps: int | None = None,
     holds_generator: Callable[[Any], bool] | None = None,
+    unjudged: dict[str, str] | None = None,
 ) -> list[Finding]:
     """Run the env through the trainer four times and compare.
 
@@ -191,15 +193,26 @@ def check_determinism(
         holds_generator: asked of instance B, only when the two seeds gave identical episodes,
             whether it holds a random generator (DET-3 is reported only if it does). By default
             :func:`holds_random_generator` searches the env (an adapter's ``raw`` env).
+        unjudged: filled with ``{"DET-3": why}`` when the run with the other seed raised (an
+            agent replaying a fixed script may send actions the other seed's episodes refuse,
+            such as a masked move): DET-3 is then not judged, DET-1 and DET-2 still are.
 
     Raises:
-        Whatever a run raises (a crashing env): there is then nothing to compare.
+        Whatever a run raises (a crashing env, a ``StepTimeout``): there is then nothing to
+        compare.
     """
     from marlspec.trainer.trainer import Trainer
 
     def record(env: Any, run_seed: int) -> Recording:
         recorder = EpisodeRecorder()
-        trainer = Trainer(env, agent_factory(), [recorder], validation=None, max_steps=max_steps)
+        trainer = Trainer(
+            env,
+            agent_factory(),
+            [recorder],
+            validation=None,
+            max_steps=max_steps,
+            recoverable=(),  # a step timeout raises: a run cut short is no run to compare
+        )
         trainer.run(episodes=episodes, seed=run_seed)
         return recorder.recording
 
@@ -212,8 +225,23 @@ def check_determinism(
     try:
         b = record(second, seed)
         c = record(second, seed)
-        d = record(second, seed + 7919)
-        seed_blind = first_difference(b, d) is None and (holds_generator or _searched)(second)
+        try:
+            d: Recording | None = record(second, seed + 7919)
+        except StepTimeout:  # a hang is a hang, whatever the actions
+            raise
+        except Exception as err:  # the env refused what the other seed's episodes were sent
+            d = None
+            if unjudged is not None:
+                raised = getattr(err, "type_name", type(err).__name__)  # the env's, remotely
+                unjudged["DET-3"] = (
+                    f"the run with seed {seed + 7919} raised {raised} (the replayed actions "
+                    "need not be valid under another seed)"
+                )
+        seed_blind = (
+            d is not None
+            and first_difference(b, d) is None
+            and (holds_generator or _searched)(second)
+        )
     finally:
         second.close()
     found = compare_recordings(a, b, clause="DET-1", how=f"two fresh instances, seed {seed}")

@@ -28,7 +28,7 @@ from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report, group_findings
 from .script import Reproducer
 from .search import search
-from .session import NEEDS, PROFILES, Coverage, Profile, Session
+from .session import NEEDS, PROFILES, Coverage, Profile, Session, call_findings
 from .targets import factory_name, one_line
 
 __all__ = [
@@ -56,11 +56,13 @@ ENV_CLAUSES: tuple[str, ...] = (
 EXC-2/3 the agent's and callbacks', EV the trainer's)."""
 
 
-def _determinism(session: Session, script: Reproducer) -> list[Finding]:
+def _determinism(session: Session, script: Reproducer, *, passed: bool = False) -> list[Finding]:
     """The DET findings of replaying ``script`` (its episodes, its seed) four times.
 
     When two seeds give identical episodes and the env holds no random generator, DET-3 is
-    not exercised: the env has nothing for a seed to change.
+    not exercised: the env has nothing for a seed to change. A hang in these runs is TO-1; when
+    ``script`` passed in the search (``passed``), an exception or crash replaying it with its
+    own seed is a finding too (EXC-1): the env did not repeat a run it had passed.
     """
 
     def holds_generator(env: RemoteAdapter) -> bool:
@@ -77,9 +79,15 @@ def _determinism(session: Session, script: Reproducer) -> list[Finding]:
             episodes=len(script.episodes),
             max_steps=script.max_steps,
             holds_generator=holds_generator,
+            unjudged=session.unexercised,
         )
-    except (MarlspecError, RemoteError):  # a crash or hang is reported by the other phase
-        return []
+    except StepTimeout as err:  # a hang only these runs met: whatever the input, TO-1
+        return call_findings(err, "in the determinism runs")
+    except (MarlspecError, RemoteError) as err:  # nothing to compare
+        # (DET-3's run, under another seed, is left unjudged by check_determinism instead)
+        return (
+            call_findings(err, "replaying a passing run in the determinism runs") if passed else []
+        )
     session.seen.add(Coverage.DETERMINISM)
     return found
 
@@ -106,7 +114,9 @@ def _step_before_reset(host: EnvHost) -> list[Finding]:
     try:
         if host.step_before_reset_raises():
             return []
-    except (StepTimeout, EnvCrashed, RemoteError):
+    except StepTimeout as err:  # not quiet, but a hang: TO-1
+        return call_findings(err, "stepping a fresh instance before reset, for API-7")
+    except (EnvCrashed, RemoteError):
         return []  # it did not step quietly: that is all API-7 asks
     return [
         Finding(
@@ -143,6 +153,7 @@ def check_env(
     timeout: float = 10.0,
     strict: bool = False,
     progress: Callable[[str], None] | None = None,
+    build_timeout: float | None = None,
 ) -> Report:
     """Certify an env: every env-side clause, with shrunk reproducers for failures.
 
@@ -154,6 +165,8 @@ def check_env(
         timeout: bound in seconds for every env call.
         strict: SHOULD clauses fail the verdict too.
         progress: called with a short status line after each run (for progress bars).
+        build_timeout: bound in seconds for building an instance (by default ``timeout``, at
+            least ``BUILD_TIMEOUT``, 30 s: a ROS target starts a sim and waits for its graph).
 
     Returns:
         The report; ``report.reproducers`` maps each failing clause to its shrunk reproducer.
@@ -164,9 +177,9 @@ def check_env(
     chosen = PROFILES[profile] if isinstance(profile, str) else profile
     name = target if isinstance(target, str) else factory_name(target)
     if isinstance(target, str):  # resolved in the child only: user code never runs here
-        host = EnvHost(target=target, timeout=timeout)
+        host = EnvHost(target=target, timeout=timeout, build_timeout=build_timeout)
     else:
-        host = EnvHost(factory=target, timeout=timeout)
+        host = EnvHost(factory=target, timeout=timeout, build_timeout=build_timeout)
     started = time.perf_counter()
     note = progress or (lambda _msg: None)
     with host:
@@ -174,7 +187,7 @@ def check_env(
         session = Session(host, name, chosen, strict)
         findings = _step_before_reset(host)
         reproducers: dict[str, Reproducer] = {}
-        if findings and strict:
+        if strict and any(f.clause == "API-7" for f in findings):
             reproducers["API-7"] = Reproducer(name, 0, (), "API-7")
         note("checking")
         failures = search(session, seed, note)
@@ -186,9 +199,11 @@ def check_env(
         if script is not None and not session.hung and chosen.det_episodes > 0:
             note("determinism")
             det_script = _det_script(session, script)
-            found = _determinism(session, det_script)
-            for finding in found:
-                if finding.level is Level.MUST or strict:
+            found = _determinism(session, det_script, passed=script is session.passing_script)
+            for finding in found:  # (a hang or crash there has no reproducer: rerun the check)
+                if CLAUSES[finding.clause].family is Family.DET and (
+                    finding.level is Level.MUST or strict
+                ):
                     reproducers.setdefault(finding.clause, _det_reproducer(det_script, finding))
             findings += found
         findings += session.warnings.values()
@@ -249,7 +264,11 @@ def _report(
 
 
 def replay_reproducer(
-    repro: Reproducer, *, timeout: float = 10.0, strict: bool | None = None
+    repro: Reproducer,
+    *,
+    timeout: float = 10.0,
+    strict: bool | None = None,
+    build_timeout: float | None = None,
 ) -> Report:
     """Replay a reproducer exactly (same seed, same joint actions) and report what it finds.
 
@@ -262,6 +281,7 @@ def replay_reproducer(
         strict: whether SHOULD findings fail the verdict. By default they do when the
             reproducer's own clause is a SHOULD clause (such a reproducer comes from a strict
             check: a warning has none).
+        build_timeout: as for :func:`check_env`.
     """
     clause_spec = CLAUSES.get(repro.clause or "")
     if strict is None:
@@ -273,7 +293,7 @@ def replay_reproducer(
         drawn_steps=0,
         det_episodes=len(repro.episodes),
     )
-    with EnvHost(target=repro.target, timeout=timeout) as host:
+    with EnvHost(target=repro.target, timeout=timeout, build_timeout=build_timeout) as host:
         _load(host, repro.target)
         session = Session(host, repro.target, profile, strict=strict)
         if repro.clause == "API-7":
@@ -287,7 +307,11 @@ def replay_reproducer(
 
 
 def replay_reproducers(
-    repros: Sequence[Reproducer], *, timeout: float = 10.0, strict: bool | None = None
+    repros: Sequence[Reproducer],
+    *,
+    timeout: float = 10.0,
+    strict: bool | None = None,
+    build_timeout: float | None = None,
 ) -> Report:
     """Replay several reproducers (a ``--save-repro`` file) into one report.
 
@@ -298,13 +322,17 @@ def replay_reproducers(
         timeout: bound in seconds for every env call.
         strict: as for :func:`replay_reproducer`; by default, strict when any reproducer is of
             a SHOULD clause (the file then comes from a strict check).
+        build_timeout: as for :func:`check_env`.
     """
     if strict is None:
         strict = any(
             (spec := CLAUSES.get(r.clause or "")) is not None and spec.level is Level.SHOULD
             for r in repros
         )
-    reports = [replay_reproducer(r, timeout=timeout, strict=strict) for r in repros]
+    reports = [
+        replay_reproducer(r, timeout=timeout, strict=strict, build_timeout=build_timeout)
+        for r in repros
+    ]
     targets = list(dict.fromkeys(r.target for r in reports))
     checks = []
     for cid in ENV_CLAUSES:

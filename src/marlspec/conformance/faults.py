@@ -38,6 +38,7 @@ from marlspec.trainer.trainer import Trainer
 from .fault_matrix import CellResult, FaultCell, FaultReproducer, cell_checks, cells_for
 from .remote import EnvHost
 from .report import CheckResult, CheckStatus, Report, group_findings
+from .session import call_findings
 from .targets import factory_name, one_line
 
 __all__ = ["FAULT_CLAUSES", "STEP_TIMEOUT", "check_cells", "check_faults"]
@@ -268,8 +269,9 @@ def _after_close(host: _FaultHost, seed: int) -> list[Finding]:
             outcome = adapter.reset(seed, None)
         finally:
             adapter.close()
-    except (StepTimeout, EnvCrashed, RemoteError, ContractViolation, LoadError):
-        return []  # building or resetting failed: the cells' runs report what breaks
+    except (StepTimeout, EnvCrashed, RemoteError, ContractViolation, LoadError) as err:
+        # the cells' runs built one instance: this may be the first build after a close
+        return call_findings(err, "building and resetting an instance after close(), for ROS-6")
     probe = outcome.extras.get(FaultProbe)
     if probe is None or not probe.leftovers:
         return []

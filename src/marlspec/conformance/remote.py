@@ -42,6 +42,13 @@ from .transfer import portable_spec, send_transferable
 __all__ = ["EnvHost", "RemoteAdapter"]
 
 _STARTUP_TIMEOUT = 60.0
+_BUILDS = frozenset({"make", "make_fresh"})
+"""The requests that build an instance (``make_fresh``: the one API-7's probe steps)."""
+BUILD_TIMEOUT = 30.0
+"""The least bound of building an env instance, s, whatever the per-call ``timeout``: a ROS
+target starts a sim and waits for its graph (its own connect bound, then stopping the sim when
+the graph is wrong), which passed 10 s on two busy cores and turned the target's own clear error
+(ROS-4) into "did not return within"."""
 
 
 # -- the child ---------------------------------------------------------------------------
@@ -71,6 +78,7 @@ class _Worker:
         self._log = FindingLog(Mode.COLLECT)
         self._adapter: Any = None
         self._spec: EnvSpec | None = None
+        self._fresh: tuple[Any, EnvSpec] | None = None
 
     def _drain(self) -> list[Finding]:
         found = list(self._log.findings)
@@ -91,11 +99,18 @@ class _Worker:
         self._spec = self._adapter.spec
         return self._spec
 
-    def step_before_reset(self) -> bool:
-        """Whether stepping a fresh, never reset instance raised (the instance is dropped)."""
+    def make_fresh(self) -> None:
+        """Build the instance :meth:`step_before_reset` steps (its own request: building is
+        bounded as building, the step as a call)."""
         env = self._factory()
-        adapter = self._adapt(env, FindingLog(Mode.COLLECT))
-        spec = adapter.spec
+        self._fresh = (env, self._adapt(env, FindingLog(Mode.COLLECT)).spec)
+
+    def step_before_reset(self) -> bool:
+        """Whether stepping the fresh, never reset instance raised (the instance is dropped)."""
+        fresh, self._fresh = self._fresh, None
+        if fresh is None:
+            raise RuntimeError("no fresh instance (make_fresh() first)")
+        env, spec = fresh
         agents = spec.possible_agents[:1] if spec.kind == "aec" else spec.possible_agents
         try:
             actions = {a: spec.action_spaces[a].sample() for a in agents}
@@ -163,6 +178,9 @@ def _serve(conn: Any, target: str | None, factory_bytes: bytes | None) -> None:
         try:
             if kind == "make":  # the spaces as gymnasium's own: no user class crosses
                 result: Any = portable_spec(worker.make())
+            elif kind == "make_fresh":
+                worker.make_fresh()
+                result = None
             elif kind == "step_before_reset":
                 result = worker.step_before_reset()
             elif kind == "holds_random_generator":
@@ -195,7 +213,9 @@ class EnvHost:
     Args:
         target: an env target string (resolved in the child), or ``None`` with ``factory``.
         factory: a picklable zero-argument factory (used when ``target`` is ``None``).
-        timeout: bound in seconds for every env call (and for building an instance).
+        timeout: bound in seconds for every env call (and for importing the target).
+        build_timeout: bound in seconds for building an instance (the factory and ``make``);
+            by default ``timeout``, but at least :data:`BUILD_TIMEOUT`.
         env: variables set in the child's environment (``marlspec check --faults`` passes its
             fault plan so).
     """
@@ -206,12 +226,14 @@ class EnvHost:
         factory: Callable[[], Any] | None = None,
         *,
         timeout: float = 10.0,
+        build_timeout: float | None = None,
         env: Mapping[str, str] | None = None,
     ) -> None:
         if (target is None) == (factory is None):
             raise ValueError("give exactly one of target and factory")
         self.target = target
         self.timeout = timeout
+        self.build_timeout = max(timeout, BUILD_TIMEOUT) if build_timeout is None else build_timeout
         self._factory_file: Path | None = None
         how, what = "target", target or ""
         if factory is not None:
@@ -300,7 +322,8 @@ class EnvHost:
             self._child.send((kind, args))
         except ChildDied as err:
             raise EnvCrashed(kind, err.exitcode, self.output_tail) from None
-        status, payload, findings = self._receive(kind, self.timeout)
+        bound = self.build_timeout if kind in _BUILDS else self.timeout
+        status, payload, findings = self._receive(kind, bound)
         self.last_findings = findings
         if status == "ok":
             return payload, findings
@@ -319,7 +342,9 @@ class EnvHost:
         return RemoteAdapter(self, spec, findings)
 
     def step_before_reset_raises(self) -> bool:
-        """Whether a fresh instance refuses ``step`` before ``reset`` (clause API-7)."""
+        """Whether a fresh instance refuses ``step`` before ``reset`` (clause API-7): built
+        within the build bound, stepped within the call bound."""
+        self.request("make_fresh")
         raised, _ = self.request("step_before_reset")
         return bool(raised)
 

@@ -15,7 +15,7 @@ from typing import Any
 
 from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.records import AgentId, StepData
-from marlspec.errors import EnvCrashed
+from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 from marlspec.spec.clauses import Level
 from marlspec.trainer.hooks import Callback
 from marlspec.trainer.trainer import Trainer
@@ -32,6 +32,7 @@ __all__ = [
     "Session",
     "StopAtFailure",
     "Watcher",
+    "call_findings",
 ]
 
 
@@ -194,6 +195,21 @@ class RunResult:
     crashed: bool
 
 
+def call_findings(error: BaseException, during: str) -> list[Finding]:
+    """The findings of an env call that failed outside a search run (building a fresh instance,
+    the API-7 probe, the determinism runs): a hang is TO-1, a crash or an exception EXC-1, a
+    contract violation its own findings. An env that hangs or raises only there must not pass."""
+    if isinstance(error, ContractViolation):
+        return list(error.findings)
+    if isinstance(error, LoadError) and error.__cause__ is not None:  # the trainer's wrapping
+        error = error.__cause__
+    if isinstance(error, StepTimeout):
+        return [Finding("TO-1", f"{error} ({during})")]
+    if isinstance(error, RemoteError):
+        return [Finding("EXC-1", f"env raised {error} ({during})")]
+    return [Finding("EXC-1", f"{error} ({during})")]
+
+
 @dataclass(slots=True)
 class Session:
     """The state of one check: its runs, what they reached, the scripts kept for later."""
@@ -218,14 +234,21 @@ class Session:
         only up to the first step with a failing finding)."""
         watcher = Watcher(self.seen)
         stopper = StopAtFailure(self.strict) if stop_at_failure else None
-        trainer = Trainer(
-            self.host.make,
-            agent,
-            [watcher] if stopper is None else [watcher, stopper],
-            validation="collect",
-            max_steps=self.profile.max_steps,
-            recoverable=(),  # a hang ends the run: another episode would cost another timeout
-        )
+        try:
+            trainer = Trainer(
+                self.host.make,
+                agent,
+                [watcher] if stopper is None else [watcher, stopper],
+                validation="collect",
+                max_steps=self.profile.max_steps,
+                recoverable=(),  # a hang ends the run: another episode would cost another timeout
+            )
+        except (StepTimeout, EnvCrashed, LoadError) as err:  # this run's instance: not built
+            self.runs += 1
+            found = tuple(call_findings(err, "building a fresh instance"))
+            unbuilt = Reproducer(self.target, seed, (), max_steps=self.profile.max_steps)
+            cause = err.__cause__ if isinstance(err, LoadError) else err
+            return RunResult(found, unbuilt, isinstance(cause, EnvCrashed))
         if stopper is not None:
             stopper.log = trainer.findings
         try:

@@ -1,0 +1,144 @@
+"""An env that misbehaves only in a call outside the search's runs still fails the check.
+
+Besides the runs the search draws, ``marlspec check`` builds instances (one per run, one for the
+API-7 probe) and runs the determinism comparison. A hang, crash or exception there used to be
+dropped ("reported by the other phase"), so an env whose second instance hangs in its
+constructor, or whose reset hangs for the one seed only the determinism runs use, was certified
+PASS with DET "not exercised". Each case is a real env target checked through the real CLI;
+the verdict, the JSON and the exit code must agree on the failure.
+"""
+
+from __future__ import annotations
+
+import json
+import textwrap
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from cli_run import marlspec
+
+HEADER = "import time\nfrom marlspec.envs.references import MaskedGrid\n\nBUILT = []\n\n"
+
+
+def target(tmp_path: Path, body: str) -> str:
+    (tmp_path / "unsearched.py").write_text(HEADER + textwrap.dedent(body))
+    return "unsearched.py:Env"
+
+
+def check(tmp_path: Path, name: str, *options: str) -> tuple[int, dict[str, object]]:
+    out = marlspec("check", name, "--json", "-", *options, cwd=tmp_path, timeout=300)
+    assert out.returncode in (0, 1), out.stderr
+    report = json.loads(out.stdout)
+    assert report["verdict"] == ("pass" if out.returncode == 0 else "fail")
+    return out.returncode, report
+
+
+def violations(report: dict[str, object]) -> list[tuple[str, str]]:
+    found = report["violations"]
+    assert isinstance(found, list)
+    return [(v["clause"], v["message"]) for v in found]
+
+
+def test_an_env_whose_second_instance_hangs_in_its_constructor_fails_to_1(tmp_path):
+    # every child process builds one instance fine (the check's load), then hangs: each hang
+    # kills the child, so the next child builds one again -- a flaky-looking hang, still a hang
+    name = target(
+        tmp_path,
+        """
+        class Env(MaskedGrid):
+            def __init__(self):
+                if BUILT:
+                    time.sleep(1000)
+                BUILT.append(1)
+                super().__init__()
+        """,
+    )
+    code, report = check(tmp_path, name, "--timeout", "1", "--build-timeout", "2")
+    assert code == 1
+    found = violations(report)
+    assert any(c == "TO-1" and "did not return within" in m for c, m in found), found
+    statuses = {c["name"]: c["status"] for c in report["checks"]}
+    assert statuses["TO-1"] == "fail"
+
+
+def test_an_env_whose_later_instances_raise_in_the_constructor_fails_exc_1(tmp_path):
+    name = target(
+        tmp_path,
+        """
+        class Env(MaskedGrid):
+            def __init__(self):
+                if len(BUILT) >= 2:  # the load's instance and the API-7 probe's are fine
+                    raise RuntimeError("no more instances")
+                BUILT.append(1)
+                super().__init__()
+        """,
+    )
+    code, report = check(tmp_path, name, "--timeout", "5")
+    assert code == 1
+    found = violations(report)
+    assert any(
+        c == "EXC-1" and "no more instances" in m and "building a fresh instance" in m
+        for c, m in found
+    ), found
+
+
+def test_a_reset_that_hangs_only_in_the_determinism_runs_fails_to_1(tmp_path):
+    # the quick profile's search runs two episodes on each fresh instance; the determinism
+    # runs reset instance B three times two (DET-1, DET-2, then DET-3's other seed)
+    name = target(
+        tmp_path,
+        """
+        class Env(MaskedGrid):
+            def reset(self, seed=None, options=None):
+                self.resets = getattr(self, "resets", 0) + 1
+                if self.resets == 5:  # the quick search resets each instance twice
+                    time.sleep(1000)
+                return super().reset(seed=seed, options=options)
+        """,
+    )
+    code, report = check(tmp_path, name, "--timeout", "2")
+    assert code == 1
+    found = violations(report)
+    assert any(c == "TO-1" and "in the determinism runs" in m for c, m in found), found
+
+
+def test_a_correct_masked_env_passes_and_its_determinism_is_judged(tmp_path):
+    # the DET-3 run replays the script under another seed, where MaskedGrid refuses a masked
+    # move (ValueError): that leaves DET-3 unjudged, and DET-1 and DET-2 judged (they were all
+    # skipped before)
+    name = target(tmp_path, "class Env(MaskedGrid):\n    pass\n")
+    code, report = check(tmp_path, name)
+    assert code == 0, violations(report)
+    assert report["coverage"]["determinism"]
+    statuses = {c["name"]: (c["status"], c["detail"]) for c in report["checks"]}
+    assert statuses["DET-1"][0] == statuses["DET-2"][0] == "pass"
+    assert statuses["DET-3"] == (
+        "skip",
+        "not exercised: the run with seed 7919 raised ValueError (the replayed actions need not "
+        "be valid under another seed)",
+    )
+
+
+def test_the_junit_file_agrees_with_the_exit_code_on_a_hang_outside_the_runs(tmp_path):
+    name = target(
+        tmp_path,
+        """
+        class Env(MaskedGrid):
+            def reset(self, seed=None, options=None):
+                self.resets = getattr(self, "resets", 0) + 1
+                if self.resets == 5:  # the quick search resets each instance twice
+                    time.sleep(1000)
+                return super().reset(seed=seed, options=options)
+        """,
+    )
+    junit = tmp_path / "junit.xml"
+    out = marlspec(
+        "check", name, "--timeout", "2", "--junit", str(junit), cwd=tmp_path, timeout=300
+    )
+    assert out.returncode == 1, out.stderr
+    root = ET.parse(junit).getroot()
+    assert int(root.attrib["failures"]) >= 1
+    failed = [
+        case.attrib["name"] for case in root.iter("testcase") if case.find("failure") is not None
+    ]
+    assert any("TO-1" in name for name in failed), failed
