@@ -142,3 +142,35 @@ def test_the_junit_file_agrees_with_the_exit_code_on_a_hang_outside_the_runs(tmp
         case.attrib["name"] for case in root.iter("testcase") if case.find("failure") is not None
     ]
     assert any("TO-1" in name for name in failed), failed
+
+
+def test_an_attribute_that_hangs_when_marlspec_looks_for_a_generator_leaves_det_3_unjudged(
+    tmp_path,
+):
+    # the seeds change nothing (reset re-seeds with 0), so the check looks inside instance B for
+    # a random generator, through env.unwrapped: a property that hangs there is marlspec's
+    # reading, not an env call, so it is no finding, and DET-1 and DET-2 stay judged
+    envs = Path(__file__).resolve().parent.parent / "conformance" / "envs"
+    (tmp_path / "blind.py").write_text(
+        "import sys, time\n"
+        f"sys.path.insert(0, {str(envs)!r})\n"
+        "from reference import ReferenceEnv\n\n\n"
+        "class Env(ReferenceEnv):\n"
+        "    resets = 0\n\n"
+        "    def reset(self, seed=None, options=None):\n"
+        "        self.resets += 1\n"
+        "        return super().reset(seed=0, options=options)\n\n"
+        "    @property\n"
+        "    def unwrapped(self):\n"
+        "        if self.resets >= 6:  # only instance B, after the determinism runs\n"
+        "            time.sleep(1000)\n"
+        "        return self\n",
+        "utf-8",
+    )
+    code, report = check(tmp_path, "blind.py:Env", "--timeout", "2")
+    assert code == 0, violations(report)
+    statuses = {c["name"]: (c["status"], c["detail"]) for c in report["checks"]}
+    assert statuses["DET-1"][0] == statuses["DET-2"][0] == "pass"
+    assert statuses["DET-3"][0] == "skip"
+    assert "searching the env for a random generator failed" in statuses["DET-3"][1]
+    assert "did not return within 2 s" in statuses["DET-3"][1]

@@ -66,7 +66,13 @@ def _determinism(session: Session, script: Reproducer, *, passed: bool = False) 
     """
 
     def holds_generator(env: RemoteAdapter) -> bool:
-        held = env.holds_random_generator()
+        try:  # marlspec reading the env's attributes, not an env call: never the env's finding
+            held = env.holds_random_generator()
+        except (MarlspecError, RemoteError) as err:
+            session.unexercised["DET-3"] = (
+                f"searching the env for a random generator failed ({one_line(str(err))})"
+            )
+            return False
         if not held:
             session.unexercised["DET-3"] = "the env holds no random generator"
         return held
