@@ -26,6 +26,7 @@ from hypothesis import strategies as st
 from marlspec import Callback, Needs, NotCapturedError, RandomAgent, ResetData, StepData, Trainer
 from marlspec.contracts import NOT_CAPTURED, ReadOnlyDict, freeze, freeze_mapping
 from marlspec.contracts.builders import builder
+from marlspec.contracts.frozen import EMPTY, freeze_infos
 from marlspec.contracts.records import StepStart
 from marlspec.envs.references import BoxControl, DictMulti, MaskedGrid
 from marlspec.envs.rendezvous import RendezvousEnv
@@ -215,6 +216,68 @@ def test_freezing_a_mapping_in_one_pass_gives_what_freezing_each_value_gives(
             assert _same(value, expected)
     with pytest.raises(ReadOnlyError):
         fast["new"] = 1
+
+
+_INFO_VALUES = st.one_of(
+    st.just({}), st.integers(), st.none(), st.dictionaries(st.text(max_size=2), st.integers())
+)
+
+
+@SETTINGS
+@given(
+    infos=st.lists(
+        st.dictionaries(st.sampled_from(["a", "b", "c", "d"]), _INFO_VALUES, max_size=4),
+        min_size=1,
+        max_size=6,
+    )
+)
+def test_freezing_infos_one_after_another_gives_what_freezing_each_value_gives(
+    infos: list[dict[str, Any]],
+) -> None:
+    # freeze_infos keeps the last all-empty infos it froze and shares it while the keys stay:
+    # on any sequence of infos it must give what freezing each value gives, in the same order
+    for values in infos:
+        fast = freeze_infos(values)
+        plain = {key: freeze(value) for key, value in values.items()}
+        assert type(fast) is ReadOnlyDict
+        assert fast == plain
+        assert set(fast) == set(values)
+        for key, value in fast.items():
+            assert type(value) is type(plain[key])
+            if isinstance(values[key], dict):  # a copy: the env's own dict never leaks in
+                assert value is not values[key]
+
+
+def test_all_empty_infos_with_the_same_keys_share_one_frozen_mapping_the_env_cannot_reach():
+    env_infos = {"a": {}, "b": {}}  # an env reusing its info dicts, filling one later
+    first = freeze_infos(env_infos)
+    assert first == {"a": {}, "b": {}}
+    assert all(value is EMPTY for value in first.values())
+    second = freeze_infos({"b": {}, "a": {}})  # same keys: the same frozen mapping, shared
+    assert second is first
+    env_infos["a"]["seen"] = 1  # what the env writes into its own dict later
+    assert first == {"a": {}, "b": {}}
+    filled = freeze_infos(env_infos)
+    assert filled == {"a": {"seen": 1}, "b": {}}
+    assert filled is not first
+    fewer = freeze_infos({"a": {}})  # an agent left: a new frozen mapping
+    assert fewer == {"a": {}}
+    assert fewer is not first
+    with pytest.raises(ReadOnlyError):
+        first["c"] = {}
+
+
+def test_an_info_whose_equality_raises_or_lies_is_frozen_like_any_value():
+    class Raises(dict):  # an empty dict subclass whose == raises
+        def __eq__(self, other: object) -> bool:
+            raise RuntimeError("no comparing me")
+
+        __hash__ = None  # type: ignore[assignment]
+
+    freeze_infos({"a": {}})  # the template is now {"a": {}}
+    frozen = freeze_infos({"a": Raises()})
+    assert frozen == {"a": {}}
+    assert type(frozen["a"]) is ReadOnlyDict
 
 
 # -- declared reads: same records in what is declared, same findings ----------------------

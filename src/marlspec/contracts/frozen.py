@@ -21,7 +21,14 @@ import numpy as np
 
 from marlspec.errors import ReadOnlyError
 
-__all__ = ["EMPTY", "ReadOnlyDict", "freeze", "freeze_mapping", "take_mapping"]
+__all__ = [
+    "EMPTY",
+    "ReadOnlyDict",
+    "freeze",
+    "freeze_infos",
+    "freeze_mapping",
+    "take_mapping",
+]
 
 K = TypeVar("K")
 V = TypeVar("V")
@@ -133,8 +140,8 @@ def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnly
             copies[key] = frozen
         else:
             return ReadOnlyDict(copies)
-        if set(map(type, items.values())) == _ONLY_DICTS and not any(items.values()):
-            return ReadOnlyDict(dict.fromkeys(items, EMPTY))
+        if type(value) is dict and not value:  # the first value: infos, most likely all empty
+            return _empty_infos(items)
     pairs = items.items() if isinstance(items, Mapping) else items
     out: dict[K, Any] = {}
     for key, value in pairs:  # the two common cases inline: arrays and empty info dicts
@@ -152,6 +159,40 @@ def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnly
 
 EMPTY: ReadOnlyDict[Any, Any] = ReadOnlyDict()
 """The shared empty read-only dict (most infos are empty)."""
+
+
+class _LastEmpty:
+    """The last all-empty infos :func:`freeze_mapping` froze: a template (each key to ``{}``)
+    and the frozen mapping, shared while an env returns the same keys (one tuple: replaced, never
+    changed, so a reader in another thread sees one or the other)."""
+
+    pair: tuple[dict[Any, Any], ReadOnlyDict[Any, Any]] = ({}, EMPTY)
+
+
+def freeze_infos(items: Mapping[K, Any]) -> ReadOnlyDict[K, Any]:
+    """:func:`freeze_mapping` for an outcome's infos: when every value is an empty dict and the
+    keys are those of the last such infos, the frozen mapping made then, shared (one C-level
+    comparison; building one costs about five times that). Its key order is the first one's:
+    every value is ``EMPTY``, so no key can be paired with the wrong value."""
+    if type(items) is dict:
+        template, frozen = _LastEmpty.pair
+        try:  # dict equality compares each value with {}: a value's own __eq__ may raise
+            same = items == template
+        except Exception:
+            same = False
+        if same:
+            return frozen
+    return freeze_mapping(items)
+
+
+def _empty_infos(items: dict[K, Any]) -> ReadOnlyDict[K, Any]:
+    """:func:`freeze_mapping` of a dict whose first value is an empty dict (kept for
+    :func:`freeze_infos` when every value is one)."""
+    if set(map(type, items.values())) == _ONLY_DICTS and not any(items.values()):
+        frozen = ReadOnlyDict(dict.fromkeys(items, EMPTY))
+        _LastEmpty.pair = ({key: {} for key in items}, frozen)
+        return frozen
+    return ReadOnlyDict({k: freeze(v) for k, v in items.items()})
 
 
 def take_mapping(items: dict[K, Any]) -> ReadOnlyDict[K, Any]:

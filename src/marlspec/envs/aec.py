@@ -15,7 +15,7 @@ from typing import Any
 from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
-from marlspec.contracts.frozen import ReadOnlyDict, freeze_mapping
+from marlspec.contracts.frozen import ReadOnlyDict, freeze_infos, freeze_mapping
 from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import AgentId
 
@@ -147,7 +147,7 @@ class AecAdapter(AdapterBase):
         return freeze_mapping(obs) if keep else obs
 
     def _freeze_infos(self, infos: dict[Any, Any]) -> Mapping[Any, Any]:
-        return freeze_mapping(infos) if Needs.INFOS in self._needs else infos
+        return freeze_infos(infos) if Needs.INFOS in self._needs else infos
 
     def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:
         self._env.reset(seed=seed, options=None if options is None else dict(options))

@@ -10,7 +10,13 @@ import numpy as np
 from marlspec.checks.findings import Finding, FindingLog
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
-from marlspec.contracts.frozen import ReadOnlyDict, freeze, freeze_mapping, take_mapping
+from marlspec.contracts.frozen import (
+    ReadOnlyDict,
+    freeze,
+    freeze_infos,
+    freeze_mapping,
+    take_mapping,
+)
 from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import AgentId
 
@@ -201,7 +207,7 @@ class ParallelAdapter(AdapterBase):
             self._probe.received(obs, frozen_obs)
         return ResetOutcome(
             frozen_obs,
-            freeze_mapping(infos) if self._keep_infos else infos,
+            freeze_infos(infos) if self._keep_infos else infos,
             live,
             live,
             self._state() if self._keep_state else None,
@@ -273,7 +279,7 @@ class ParallelAdapter(AdapterBase):
                 ReadOnlyDict(rewards),
                 ReadOnlyDict(terms),
                 ReadOnlyDict(truncs),
-                freeze_mapping(infos) if self._keep_infos else infos,
+                freeze_infos(infos) if self._keep_infos else infos,
                 live,
                 live,
                 self._state() if self._keep_state else None,
