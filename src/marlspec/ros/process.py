@@ -48,8 +48,9 @@ _DOMAINS = range(1, 102)
 COOLDOWN = 5.0
 """Seconds after its release during which an id is handed out only if no other is free."""
 
-_held: dict[int, IO[bytes]] = {}
-"""The lock files of the leases this process holds, by domain id (children inherit them)."""
+_held: dict[int, list[IO[bytes]]] = {}
+"""The lock files of the leases this process holds, by domain id (children inherit them; one
+id may be held in two lock directories)."""
 _held_lock = threading.Lock()
 
 
@@ -62,7 +63,7 @@ class DomainLease:
         self._handle = handle
         if handle is not None:
             with _held_lock:
-                _held[domain_id] = handle
+                _held.setdefault(domain_id, []).append(handle)
 
     def release(self) -> None:
         """Give the id back (idempotent); it stays held while a child started on it runs."""
@@ -70,8 +71,11 @@ class DomainLease:
         if handle is None:
             return
         with _held_lock:
-            if _held.get(self.domain_id) is handle:
-                del _held[self.domain_id]
+            handles = _held.get(self.domain_id, [])
+            if handle in handles:
+                handles.remove(handle)
+            if not handles:
+                _held.pop(self.domain_id, None)
         with contextlib.suppress(OSError):  # the release time, for the next lease's cooldown
             if os.fstat(handle.fileno()).st_size == 0:
                 os.write(handle.fileno(), b"r")  # marks the file as released once
@@ -129,10 +133,9 @@ def _lock(root: Path, domain: int) -> IO[bytes] | None:
 
 
 def _held_fds(domain_id: int) -> tuple[int, ...]:
-    """The descriptor of this process's lease of ``domain_id``, for a child started on it."""
+    """The descriptors of this process's leases of ``domain_id``, for a child started on it."""
     with _held_lock:
-        handle = _held.get(domain_id)
-        return () if handle is None or handle.closed else (handle.fileno(),)
+        return tuple(h.fileno() for h in _held.get(domain_id, ()) if not h.closed)
 
 
 def ros_environment(domain_id: int, *, localhost: bool = True) -> dict[str, str]:
