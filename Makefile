@@ -14,7 +14,7 @@ WHEELS ?= /opt/wheels
 EXTRAS := dev ros bag plot
 UV     := uv==0.13.8
 
-.PHONY: setup lock demo test test-parallel lint typecheck unit bench clean
+.PHONY: setup lock demo test test-parallel test-serial lint typecheck unit bench clean
 
 setup: $(STAMP)
 
@@ -49,15 +49,17 @@ lint: setup
 typecheck: setup
 	$(BIN)/mypy --strict src
 
+# The suite in two workers, each test file in one of them: 12-13 minutes instead of 18-26 serially
+# on 2 cores (docs/design.md); `make test-serial` runs it in one process.
 unit: setup
-	$(BIN)/python -m pytest
-
-# The suite in two workers, each test file in one of them (about 10 minutes instead of 18-26 on
-# 2 cores); not what CI runs: its timing tests flaked twice in eight runs (docs/design.md).
-test-parallel: lint typecheck setup
 	$(BIN)/python -m pytest -n 2 --dist loadfile
 
+test-serial: lint typecheck setup
+	$(BIN)/python -m pytest
+
 test: lint typecheck unit
+
+test-parallel: test
 
 bench: setup
 	$(BIN)/python benchmarks/bench_trainer.py
