@@ -174,3 +174,28 @@ def test_an_attribute_that_hangs_when_marlspec_looks_for_a_generator_leaves_det_
     assert statuses["DET-3"][0] == "skip"
     assert "searching the env for a random generator failed" in statuses["DET-3"][1]
     assert "did not return within 2 s" in statuses["DET-3"][1]
+
+
+def test_a_close_that_hangs_only_after_the_determinism_runs_fails_to_1(tmp_path):
+    # only instance B of the determinism runs is reset six times before it is closed
+    name = target(
+        tmp_path,
+        """
+        class Env(MaskedGrid):
+            def reset(self, seed=None, options=None):
+                self.resets = getattr(self, "resets", 0) + 1
+                return super().reset(seed=seed, options=options)
+
+            def close(self):
+                if getattr(self, "resets", 0) >= 5:
+                    time.sleep(1000)
+                super().close()
+        """,
+    )
+    code, report = check(tmp_path, name, "--timeout", "2")
+    assert code == 1
+    found = violations(report)
+    assert any(
+        c == "TO-1" and "close() did not return" in m and "in the determinism runs" in m
+        for c, m in found
+    ), found

@@ -88,14 +88,21 @@ def _determinism(session: Session, script: Reproducer, *, passed: bool = False) 
             unjudged=session.unexercised,
         )
     except StepTimeout as err:  # a hang only these runs met: whatever the input, TO-1
-        return call_findings(err, "in the determinism runs")
+        return call_findings(err, "in the determinism runs") + _closing(session)
     except (MarlspecError, RemoteError) as err:  # nothing to compare
         # (DET-3's run, under another seed, is left unjudged by check_determinism instead)
-        return (
-            call_findings(err, "replaying a passing run in the determinism runs") if passed else []
-        )
+        where = "replaying a passing run in the determinism runs"
+        return (call_findings(err, where) if passed else []) + _closing(session)
     session.seen.add(Coverage.DETERMINISM)
-    return found
+    return found + _closing(session)
+
+
+def _closing(session: Session) -> list[Finding]:
+    """The ``close()`` of a determinism run's instance that hung (TO-1) or raised (EXC-1)."""
+    failure = session.host.take_close_failure()
+    if failure is None:
+        return []
+    return [replace(failure, message=f"{failure.message} (in the determinism runs)")]
 
 
 def _det_script(session: Session, script: Reproducer) -> Reproducer:
