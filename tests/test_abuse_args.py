@@ -23,6 +23,8 @@ BAD = [
     ("check", REFERENCE, "--timeout", "nan"),
     ("check", REFERENCE, "--timeout", "-1"),
     ("check", REFERENCE, "--timeout", "1e300"),
+    ("check", REFERENCE, "--build-timeout", "inf"),
+    ("check", REFERENCE, "--build-timeout", "0"),
     ("check", REFERENCE, "--seed", "-1"),
     ("check", REFERENCE, "--save-repro", "/etc/passwd/repro.json"),
     ("check", REFERENCE, "--junit", "/"),
