@@ -7,6 +7,7 @@ import queue
 import threading
 import time
 
+import gymnasium
 import numpy as np
 import pytest
 from corpus import ReferenceEnv, mutants
@@ -307,6 +308,42 @@ def test_a_timeout_with_a_factory_rebuilds_the_env_and_goes_on():
     assert summary.status is RunStatus.COMPLETED
     assert len(built) == 3  # the first, then one per timeout
     assert trainer.env is built[-1]
+
+
+@pytest.mark.parametrize("change", ["agents", "spaces"])
+def test_a_factory_that_rebuilds_an_env_unlike_the_first_ends_the_run_saying_how(change):
+    # the agents were made for the first env's ids and spaces: a rebuilt env with others would
+    # go on silently (fewer agents) or fail far from the cause
+    release = threading.Event()
+    built = []
+
+    def factory():
+        env = mutants.HangsInStep()
+        env.release = release
+        if built and change == "agents":
+            env.possible_agents = env.possible_agents[:2]
+        elif built:
+            env.action_space = lambda agent: gymnasium.spaces.Discrete(5)
+        built.append(env)
+        return env
+
+    try:
+        trainer = Trainer(factory, Zeros(), step_timeout=0.2, validation=None)
+        summary = trainer.run(episodes=3, raise_on_failure=False)
+    finally:
+        release.set()
+    assert summary.status is RunStatus.FAILED
+    assert summary.episodes == 1  # the timed-out one; the rebuilt env never ran
+    assert len(built) == 2
+    (error,) = [i.error for i in summary.exceptions if isinstance(i.error, LoadError)]
+    assert "the env factory built an env unlike the first one" in str(error)
+    if change == "agents":
+        assert "possible agents ['agent_0', 'agent_1'] where the first env had" in str(error)
+    else:
+        assert "action space Discrete(5) for 'agent_0' where the first env had Discrete(3)" in str(
+            error
+        )
+    assert [f.clause for f in summary.findings].count("EXC-1") == 1
 
 
 def _queues() -> int:

@@ -163,7 +163,12 @@ class Trainer:
         stale = self._adapter
         threading.Thread(target=_close_quietly, args=(stale,), daemon=True).start()
         self._guard = CallGuard(self._step_timeout)
-        self._adapter = self._adapt(self._build())
+        adapter = self._adapt(self._build())
+        unlike = self.env_spec.unlike(adapter.spec)
+        if unlike is not None:  # the agents were made for the first env's ids and spaces
+            threading.Thread(target=_close_quietly, args=(adapter,), daemon=True).start()
+            raise LoadError(f"the env factory built an env unlike the first one: {unlike}")
+        self._adapter = adapter
         self._adapter.capture(self._capture.needs)
         self._current.bind(self._adapter)
 
