@@ -199,3 +199,26 @@ def test_a_close_that_hangs_only_after_the_determinism_runs_fails_to_1(tmp_path)
         c == "TO-1" and "close() did not return" in m and "in the determinism runs" in m
         for c, m in found
     ), found
+
+
+def test_a_factory_whose_later_instances_have_other_agents_fails_exc_1(tmp_path):
+    # each instance is consistent on its own; the fourth and later have two agents where the
+    # first had three: a trainer rebuilding it after a step timeout would fail, so the check does
+    name = target(
+        tmp_path,
+        """
+        class Env(MaskedGrid):
+            def __init__(self):
+                super().__init__()
+                BUILT.append(1)
+                if len(BUILT) > 3:
+                    self.possible_agents = self.possible_agents[:2]
+        """,
+    )
+    code, report = check(tmp_path, name, "--timeout", "5")
+    assert code == 1
+    found = violations(report)
+    assert any(
+        c == "EXC-1" and "a fresh instance of the env is unlike the first one: possible agents" in m
+        for c, m in found
+    ), found

@@ -98,9 +98,10 @@ def _determinism(session: Session, script: Reproducer, *, passed: bool = False) 
 
 
 def _closing(session: Session) -> list[Finding]:
-    """The ``close()`` of a determinism run's instance that hung (TO-1) or raised (EXC-1)."""
+    """The ``close()`` of a determinism run's instance that hung (TO-1) or raised (EXC-1), when
+    no run of the search reported the same failure."""
     failure = session.host.take_close_failure()
-    if failure is None:
+    if failure is None or failure.message in session.close_failures:
         return []
     return [replace(failure, message=f"{failure.message} (in the determinism runs)")]
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from marlspec.checks.findings import Finding, FindingLog
+from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.records import AgentId, StepData
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 from marlspec.spec.clauses import Level
@@ -226,6 +227,25 @@ class Session:
     """Clauses the runs reached but that do not apply to this env, with why (DET-3)."""
     hung: bool = False
     runs: int = 0
+    close_failures: set[str] = field(default_factory=set)
+    """The messages of the ``close()`` failures the runs reported (not repeated later)."""
+    first_spec: EnvSpec | None = None
+    """The spec of the first run's instance: every later one must match it (what a trainer
+    rebuilding the env after a step timeout requires)."""
+
+    def _unlike(self, spec: EnvSpec) -> Finding | None:
+        """EXC-1 when a fresh instance's possible agents or spaces differ from the first's."""
+        if self.first_spec is None:
+            self.first_spec = spec
+            return None
+        unlike = self.first_spec.unlike(spec)
+        if unlike is None:
+            return None
+        return Finding(
+            "EXC-1",
+            f"a fresh instance of the env is unlike the first one: {unlike}; a factory must "
+            "build the same env each time (a Trainer rebuilding it after a step timeout fails)",
+        )
 
     def run(
         self, agent: Any, seed: int, episodes: int, *, stop_at_failure: bool = False
@@ -251,16 +271,18 @@ class Session:
             return RunResult(found, unbuilt, isinstance(cause, EnvCrashed))
         if stopper is not None:
             stopper.log = trainer.findings
+        unlike = self._unlike(trainer.env_spec)
         try:
             summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
         finally:
             trainer.close()
         self.runs += 1
-        findings = summary.findings
+        findings = summary.findings if unlike is None else (*summary.findings, unlike)
         failure = self.host.take_close_failure()
         if failure is not None:  # TO-1 and EXC-1 cover close(): the trainer closes its env
             last = summary.episodes - 1 if summary.episodes else None
             findings += (replace(failure, episode=last),)
+            self.close_failures.add(failure.message)
         given = getattr(agent, "episodes", None)  # the drawing agent keeps failed steps too
         recorded = given if isinstance(given, list) else watcher.episodes
         script = Reproducer(
