@@ -97,3 +97,32 @@ def test_an_exception_raised_by_state_is_reported_as_raised_by_state(env):
     exc = [f for f in summary.findings if f.clause == "EXC-1"]
     assert len(exc) == 1, summary.findings
     assert "env.state()" in exc[0].message, exc[0].message
+
+
+class ShortLast(ReferenceAecEnv):
+    """An AEC env whose last() drops the info: every AEC loop's unpacking breaks on it."""
+
+    def last(self, observe=True):
+        return super().last(observe)[:4]
+
+
+@pytest.mark.parametrize("env_cls", [ReferenceAecEnv, tictactoe_v3.env])
+def test_an_aec_env_whose_last_gives_the_five_values_is_not_flagged(env_cls):
+    summary = Trainer(env_cls(), RandomAgent(seed=0), validation="collect").run(
+        episodes=2, seed=0, raise_on_failure=False
+    )
+    assert "API-1" not in {f.clause for f in summary.findings}
+
+
+def test_an_aec_env_whose_last_returns_four_values_fails_api_1_when_validating():
+    summary = Trainer(ShortLast(), RandomAgent(seed=0), validation="collect").run(
+        episodes=1, seed=0, raise_on_failure=False
+    )
+    (finding,) = [f for f in summary.findings if f.clause == "API-1"]
+    assert "last() must return (observation, reward, termination, truncation, info)" in (
+        finding.message
+    )
+    assert "tuple of length 4" in finding.message
+    # without validation nothing asks last(): the trainer itself never unpacks it
+    quiet = Trainer(ShortLast(), RandomAgent(seed=0), validation=None).run(episodes=1, seed=0)
+    assert quiet.steps > 0

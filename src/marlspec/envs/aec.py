@@ -132,6 +132,8 @@ class AecAdapter(AdapterBase):
         infos = require_dict(getattr(env, "infos", None), "env.infos")
         if agent not in infos:
             raise violation("API-3", f"no info for the agent on turn {agent!r}", agent)
+        if self._probe is not None:  # validating: what an AEC loop unpacks from last()
+            _check_last(env, agent)
         return (agent,), {agent: env.observe(agent)}, {agent: infos[agent]}
 
     def _state(self) -> Any:
@@ -231,3 +233,18 @@ class AecAdapter(AdapterBase):
 
     def close(self) -> None:
         self._env.close()
+
+
+def _check_last(env: Any, agent: AgentId) -> None:
+    """API-1: ``env.last()`` gives the five values every AEC loop unpacks, while ``agent`` is on
+    turn (``obs, reward, termination, truncation, info = env.last()``)."""
+    result = env.last()
+    if not isinstance(result, tuple) or len(result) != 5:
+        raise violation(
+            "API-1",
+            "last() must return (observation, reward, termination, truncation, info), got "
+            + type(result).__name__
+            + (f" of length {len(result)}" if isinstance(result, tuple) else "")
+            + f" on the turn of {agent!r}",
+            agent,
+        )
