@@ -20,6 +20,17 @@ from cli_run import marlspec
 HEADER = "import time\nfrom marlspec.envs.references import MaskedGrid\n\nBUILT = []\n\n"
 
 
+HANGS_ON_THE_FIFTH_RESET = """
+class Env(MaskedGrid):
+    def reset(self, seed=None, options=None):
+        self.resets = getattr(self, "resets", 0) + 1
+        if self.resets == 5:  # the quick search resets each instance twice
+            time.sleep(1000)
+        return super().reset(seed=seed, options=options)
+"""
+"""An env whose reset hangs on an instance's fifth reset: only the determinism runs reach it."""
+
+
 def target(tmp_path: Path, body: str) -> str:
     (tmp_path / "unsearched.py").write_text(HEADER + textwrap.dedent(body))
     return "unsearched.py:Env"
@@ -85,17 +96,7 @@ def test_an_env_whose_later_instances_raise_in_the_constructor_fails_exc_1(tmp_p
 def test_a_reset_that_hangs_only_in_the_determinism_runs_fails_to_1(tmp_path):
     # the quick profile's search runs two episodes on each fresh instance; the determinism
     # runs reset instance B three times two (DET-1, DET-2, then DET-3's other seed)
-    name = target(
-        tmp_path,
-        """
-        class Env(MaskedGrid):
-            def reset(self, seed=None, options=None):
-                self.resets = getattr(self, "resets", 0) + 1
-                if self.resets == 5:  # the quick search resets each instance twice
-                    time.sleep(1000)
-                return super().reset(seed=seed, options=options)
-        """,
-    )
+    name = target(tmp_path, HANGS_ON_THE_FIFTH_RESET)
     code, report = check(tmp_path, name, "--timeout", "2")
     assert code == 1
     found = violations(report)
@@ -120,17 +121,7 @@ def test_a_correct_masked_env_passes_and_its_determinism_is_judged(tmp_path):
 
 
 def test_the_junit_file_agrees_with_the_exit_code_on_a_hang_outside_the_runs(tmp_path):
-    name = target(
-        tmp_path,
-        """
-        class Env(MaskedGrid):
-            def reset(self, seed=None, options=None):
-                self.resets = getattr(self, "resets", 0) + 1
-                if self.resets == 5:  # the quick search resets each instance twice
-                    time.sleep(1000)
-                return super().reset(seed=seed, options=options)
-        """,
-    )
+    name = target(tmp_path, HANGS_ON_THE_FIFTH_RESET)
     junit = tmp_path / "junit.xml"
     out = marlspec(
         "check", name, "--timeout", "2", "--junit", str(junit), cwd=tmp_path, timeout=300
@@ -222,3 +213,26 @@ def test_a_factory_whose_later_instances_have_other_agents_fails_exc_1(tmp_path)
         c == "EXC-1" and "a fresh instance of the env is unlike the first one: possible agents" in m
         for c, m in found
     ), found
+
+
+def test_an_instance_that_breaks_a_contract_while_being_built_fails_with_its_clause(tmp_path):
+    # the second instance (the API-7 probe's) and, in the other case, every one from the third
+    # (the search's) have no possible agents: API-1, never an internal error (exit 3) or EXC-1
+    for first_bad, body_cond in ((2, "len(BUILT) == 2"), (3, "len(BUILT) >= 3")):
+        name = target(
+            tmp_path,
+            f"""
+            class Env(MaskedGrid):
+                def __init__(self):
+                    super().__init__()
+                    BUILT.append(1)
+                    if {body_cond}:  # from build {first_bad} on
+                        self.possible_agents = []
+            """,
+        )
+        code, report = check(tmp_path, name, "--timeout", "5")
+        assert code == 1
+        found = violations(report)
+        assert ("API-1", "the env has no possible_agents (a non-empty list of agent ids)") in (
+            found
+        ), found

@@ -20,7 +20,14 @@ from typing import Any
 
 from marlspec.checks.determinism import check_determinism
 from marlspec.checks.findings import Finding
-from marlspec.errors import EnvCrashed, LoadError, MarlspecError, RemoteError, StepTimeout
+from marlspec.errors import (
+    ContractViolation,
+    EnvCrashed,
+    LoadError,
+    MarlspecError,
+    RemoteError,
+    StepTimeout,
+)
 from marlspec.spec.clauses import CLAUSES, Family, Level
 
 from .acting import ScriptAgent
@@ -128,7 +135,7 @@ def _step_before_reset(host: EnvHost) -> list[Finding]:
     try:
         if host.step_before_reset_raises():
             return []
-    except StepTimeout as err:  # not quiet, but a hang: TO-1
+    except (StepTimeout, ContractViolation, LoadError) as err:  # a hang, or a broken instance
         return call_findings(err, "stepping a fresh instance before reset, for API-7")
     except (EnvCrashed, RemoteError):
         return []  # it did not step quietly: that is all API-7 asks

@@ -200,10 +200,10 @@ def call_findings(error: BaseException, during: str) -> list[Finding]:
     """The findings of an env call that failed outside a search run (building a fresh instance,
     the API-7 probe, the determinism runs): a hang is TO-1, a crash or an exception EXC-1, a
     contract violation its own findings. An env that hangs or raises only there must not pass."""
-    if isinstance(error, ContractViolation):
-        return list(error.findings)
     if isinstance(error, LoadError) and error.__cause__ is not None:  # the trainer's wrapping
         error = error.__cause__
+    if isinstance(error, ContractViolation):
+        return list(error.findings)
     if isinstance(error, StepTimeout):
         return [Finding("TO-1", f"{error} ({during})")]
     if isinstance(error, RemoteError):
