@@ -5,6 +5,7 @@ from __future__ import annotations
 import gymnasium
 import pytest
 from corpus import ReferenceAecEnv, ReferenceEnv
+from mutants_aec import ShortLast
 from pettingzoo.classic import rps_v2, tictactoe_v3
 from pettingzoo.utils.conversions import parallel_to_aec
 
@@ -97,13 +98,6 @@ def test_an_exception_raised_by_state_is_reported_as_raised_by_state(env):
     exc = [f for f in summary.findings if f.clause == "EXC-1"]
     assert len(exc) == 1, summary.findings
     assert "env.state()" in exc[0].message, exc[0].message
-
-
-class ShortLast(ReferenceAecEnv):
-    """An AEC env whose last() drops the info: every AEC loop's unpacking breaks on it."""
-
-    def last(self, observe=True):
-        return super().last(observe)[:4]
 
 
 @pytest.mark.parametrize("env_cls", [ReferenceAecEnv, tictactoe_v3.env])

@@ -44,6 +44,16 @@ class EndlessDeadSteps(ReferenceAecEnv):
         self._clear_rewards()
 
 
+class ShortLast(ReferenceAecEnv):
+    """API-1: last() drops the info, so every AEC loop's ``obs, r, term, trunc, info =
+    env.last()`` breaks on it (the adapter reads the dicts and never calls last() to run)."""
+
+    CLAUSE = "API-1"
+
+    def last(self, observe=True):
+        return super().last(observe)[:4]
+
+
 class NoInfoForTurn(ReferenceAecEnv):
     """API-3: env.infos loses the entry of the agent on turn after the first step."""
 
@@ -118,7 +128,7 @@ class StepsQuietlyBeforeReset(ReferenceAecEnv):
 
 
 AEC_MUTANTS: tuple[type[Any], ...] = (
-    TurnMovesOnObserve, RewardsList, EndlessDeadSteps, NoInfoForTurn, StrangerInfo,
+    TurnMovesOnObserve, RewardsList, ShortLast, EndlessDeadSteps, NoInfoForTurn, StrangerInfo,
     Float64Observation, ReusesObservation, LeavesWithoutFlag, StepsQuietlyBeforeReset,
 )
 
