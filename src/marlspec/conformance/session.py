@@ -234,7 +234,8 @@ class Session:
     rebuilding the env after a step timeout requires)."""
 
     def _unlike(self, spec: EnvSpec) -> Finding | None:
-        """EXC-1 when a fresh instance's possible agents or spaces differ from the first's."""
+        """EXC-1 when a fresh instance's possible agents or spaces differ from the first's
+        (the first run's instance is recorded as the first)."""
         if self.first_spec is None:
             self.first_spec = spec
             return None
