@@ -236,3 +236,26 @@ def test_an_instance_that_breaks_a_contract_while_being_built_fails_with_its_cla
         assert ("API-1", "the env has no possible_agents (a non-empty list of agent ids)") in (
             found
         ), found
+
+
+def test_an_env_that_exits_building_the_api_7_probes_instance_fails_exc_1(tmp_path):
+    # the second build is the API-7 probe's: SystemExit there was taken for "step() raised"
+    name = target(
+        tmp_path,
+        """
+        import sys
+
+
+        class Env(MaskedGrid):
+            def __init__(self):
+                BUILT.append(1)
+                if len(BUILT) == 2:
+                    sys.exit(7)
+                super().__init__()
+        """,
+    )
+    code, report = check(tmp_path, name, "--timeout", "5")
+    assert code == 1
+    assert ("EXC-1", "env raised SystemExit: 7 (building a fresh instance, for API-7)") in (
+        violations(report)
+    )

@@ -132,12 +132,16 @@ def _det_reproducer(script: Reproducer, finding: Finding) -> Reproducer:
 
 def _step_before_reset(host: EnvHost) -> list[Finding]:
     """API-7: the finding when a fresh, never reset instance steps without raising."""
+    try:  # building it is like building any instance: a hang, crash or raise is a finding
+        host.make_fresh()
+    except (StepTimeout, EnvCrashed, ContractViolation, LoadError, RemoteError) as err:
+        return call_findings(err, "building a fresh instance, for API-7")
     try:
         if host.step_before_reset_raises():
             return []
-    except (StepTimeout, ContractViolation, LoadError) as err:  # a hang, or a broken instance
+    except StepTimeout as err:  # not quiet, but a hang: TO-1
         return call_findings(err, "stepping a fresh instance before reset, for API-7")
-    except (EnvCrashed, RemoteError):
+    except (EnvCrashed, RemoteError, ContractViolation):
         return []  # it did not step quietly: that is all API-7 asks
     return [
         Finding(

@@ -341,10 +341,14 @@ class EnvHost:
         spec, findings = self.request("make")
         return RemoteAdapter(self, spec, findings)
 
-    def step_before_reset_raises(self) -> bool:
-        """Whether a fresh instance refuses ``step`` before ``reset`` (clause API-7): built
-        within the build bound, stepped within the call bound."""
+    def make_fresh(self) -> None:
+        """Build the never reset instance :meth:`step_before_reset_raises` steps (bounded as
+        building is)."""
         self.request("make_fresh")
+
+    def step_before_reset_raises(self) -> bool:
+        """Whether the instance :meth:`make_fresh` built refuses ``step`` before ``reset``
+        (clause API-7; bounded as a call is)."""
         raised, _ = self.request("step_before_reset")
         return bool(raised)
 
