@@ -106,21 +106,25 @@ class _Worker:
         self._fresh = (env, self._adapt(env, FindingLog(Mode.COLLECT)).spec)
 
     def step_before_reset(self) -> bool:
-        """Whether stepping the fresh, never reset instance raised (the instance is dropped)."""
-        fresh, self._fresh = self._fresh, None
-        if fresh is None:
+        """Whether stepping the fresh, never reset instance raised (:meth:`close_fresh` closes
+        it: its own request, so that a close() that hangs is a close() that hangs)."""
+        if self._fresh is None:
             raise RuntimeError("no fresh instance (make_fresh() first)")
-        env, spec = fresh
+        env, spec = self._fresh
         agents = spec.possible_agents[:1] if spec.kind == "aec" else spec.possible_agents
         try:
             actions = {a: spec.action_spaces[a].sample() for a in agents}
             env.step(actions[agents[0]] if spec.kind != "parallel" else actions)
         except BaseException:  # any exception is the expected answer
             return True
-        finally:
-            with contextlib.suppress(BaseException):  # a never-reset env may not close cleanly
-                env.close()
         return False
+
+    def close_fresh(self) -> None:
+        """Close the fresh instance (a never-reset env may not close cleanly: not reported)."""
+        fresh, self._fresh = self._fresh, None
+        if fresh is not None:
+            with contextlib.suppress(BaseException):
+                fresh[0].close()
 
     def holds_random_generator(self) -> bool:
         """Whether the current env instance holds a random generator (for DET-3)."""
@@ -183,6 +187,9 @@ def _serve(conn: Any, target: str | None, factory_bytes: bytes | None) -> None:
                 result = None
             elif kind == "step_before_reset":
                 result = worker.step_before_reset()
+            elif kind == "close_fresh":
+                worker.close_fresh()
+                result = None
             elif kind == "holds_random_generator":
                 result = worker.holds_random_generator()
             else:
@@ -313,7 +320,7 @@ class EnvHost:
             LoadError: the factory raised or returned something that is not an env.
         """
         if not self._child.alive:
-            if kind != "make":
+            if kind not in _BUILDS:  # a build starts a new child; any other call needs the old
                 raise EnvCrashed(
                     kind, self._child.exitcode(), "the env process is gone; build a new instance"
                 )
@@ -348,9 +355,27 @@ class EnvHost:
 
     def step_before_reset_raises(self) -> bool:
         """Whether the instance :meth:`make_fresh` built refuses ``step`` before ``reset``
-        (clause API-7; bounded as a call is)."""
-        raised, _ = self.request("step_before_reset")
+        (clause API-7; bounded as a call is); the instance is closed after (:meth:`closing`)."""
+        try:
+            raised, _ = self.request("step_before_reset")
+        finally:
+            if self._child.alive:
+                self.closing("close_fresh")
         return bool(raised)
+
+    def closing(self, kind: str) -> None:
+        """Send a close request (``close`` or ``close_fresh``): a close() that hangs (TO-1) or
+        raises (EXC-1) is kept as :attr:`close_failure` for the next run to report, since it
+        hangs or crashes its user's program at its end."""
+        try:
+            self.request(kind)
+        except StepTimeout as err:
+            self.close_failure = Finding("TO-1", str(err))
+            self.kill()
+        except RemoteError as err:
+            self.close_failure = Finding("EXC-1", f"env raised {err} in env.close")
+        except (EnvCrashed, ContractViolation):
+            return
 
     def take_close_failure(self) -> Finding | None:
         """The finding of a ``close()`` that failed since the last call, if one did (cleared);
@@ -427,16 +452,7 @@ class RemoteAdapter(AdapterBase):
         if self._closed:
             return
         self._closed = True
-        try:
-            self._host.request("close")
-        except StepTimeout as err:  # an env that hangs in close() hangs its user's program
-            self._host.close_failure = Finding("TO-1", str(err))
-            self._host.kill()
-        except RemoteError as err:  # ... and one that raises there crashes it at its end
-            message = f"env raised {err} in env.close"
-            self._host.close_failure = Finding("EXC-1", message)
-        except (EnvCrashed, ContractViolation):
-            return
+        self._host.closing("close")
 
 
 if __name__ == "__main__":
