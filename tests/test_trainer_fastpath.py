@@ -15,6 +15,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import pickle
+import types
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -24,14 +26,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from marlspec import Callback, Needs, NotCapturedError, RandomAgent, ResetData, StepData, Trainer
+from marlspec.checks import FindingLog, Mode
+from marlspec.checks.compare import values_equal
 from marlspec.contracts import NOT_CAPTURED, ReadOnlyDict, freeze, freeze_mapping
 from marlspec.contracts.builders import builder
 from marlspec.contracts.frozen import EMPTY, freeze_infos
 from marlspec.contracts.records import StepStart
+from marlspec.envs.base import IntegrityProbe, check_outcome_types
 from marlspec.envs.references import BoxControl, DictMulti, MaskedGrid
 from marlspec.envs.rendezvous import RendezvousEnv
-from marlspec.errors import ReadOnlyError
+from marlspec.errors import ContractViolation, ReadOnlyError
 from marlspec.trainer import ActionRequest
+from marlspec.trainer.acting import freeze_actions
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -278,6 +284,107 @@ def test_an_info_whose_equality_raises_or_lies_is_frozen_like_any_value():
     frozen = freeze_infos({"a": Raises()})
     assert frozen == {"a": {}}
     assert type(frozen["a"]) is ReadOnlyDict
+
+
+class _Lying:
+    """A value whose == says yes to anything (and a hash, so it can sit in a set)."""
+
+    def __eq__(self, other: object) -> bool:
+        return True
+
+    __hash__ = object.__hash__
+
+
+_FLAGS = st.sampled_from(
+    [True, False, np.bool_(True), np.bool_(False), 0, 1, 1.0, np.int8(0), None, "yes", _Lying()]
+)
+_INFO_KINDS = st.sampled_from(
+    [{}, {"k": 1}, ReadOnlyDict(), types.MappingProxyType({}), [], None, (), _Lying()]
+)
+_ACTIONS = st.sampled_from(
+    [0, 3, -1, True, 2.5, np.int64(1), np.int32(2), np.float32(0.5), np.float64(1.5),
+     np.int8(1), np.array([1, 2]), [1], None, _Lying()]
+)  # fmt: skip
+
+
+def _plain_outcome_types(terms: dict[str, Any], truncs: dict[str, Any], infos: dict[str, Any]):
+    """API-5 then API-4, value by value (what check_outcome_types must agree with)."""
+    for what, flags in (("terminations", terms), ("truncations", truncs)):
+        for agent, flag in flags.items():
+            if not isinstance(flag, bool | np.bool_):
+                return ("API-5", what, agent)
+    for agent, info in infos.items():
+        if not isinstance(info, Mapping):
+            return ("API-4", "infos", agent)
+    return None
+
+
+@SETTINGS
+@given(
+    terms=st.dictionaries(st.sampled_from(["a", "b", "c"]), _FLAGS, max_size=3),
+    truncs=st.dictionaries(st.sampled_from(["a", "b", "c"]), _FLAGS, max_size=3),
+    infos=st.dictionaries(st.sampled_from(["a", "b", "c"]), _INFO_KINDS, max_size=3),
+)
+def test_the_outcome_type_checks_find_what_a_check_of_each_value_finds(
+    terms: dict[str, Any], truncs: dict[str, Any], infos: dict[str, Any]
+) -> None:
+    # the identity-first loops of API-5/API-4 against isinstance value by value: the same
+    # clause, for the same dict and agent, or nothing
+    expected = _plain_outcome_types(terms, truncs, infos)
+    try:
+        check_outcome_types(terms, truncs, infos)
+    except ContractViolation as err:
+        (finding,) = err.findings
+        assert expected is not None, finding
+        clause, what, agent = expected
+        assert (finding.clause, finding.agent) == (clause, agent)
+        assert what in finding.message
+    else:
+        assert expected is None
+
+
+@SETTINGS
+@given(
+    sent=st.dictionaries(st.sampled_from(["a", "b", "c"]), _ACTIONS, min_size=1, max_size=3),
+    edit=st.sampled_from(["none", "replace", "swap-type", "lying", "delete", "add"]),
+)
+def test_the_joint_action_copies_keep_what_freezing_each_value_keeps(
+    sent: dict[str, Any], edit: str
+) -> None:
+    # freeze_actions and the probe's copy skip freezing numbers: each must still equal a
+    # value-by-value freeze, and the probe must report TC-6 exactly when the plain path does
+    # (a value whose own == says yes to anything passes both: user code is not sandboxed)
+    frozen = freeze_actions(dict(sent))
+    assert type(frozen) is ReadOnlyDict
+    assert set(frozen) == set(sent)
+    for agent, value in sent.items():
+        assert values_equal(frozen[agent], freeze(value))
+        if isinstance(value, np.ndarray | list):  # mutable: the record holds a frozen copy
+            assert frozen[agent] is not value
+    log = FindingLog(Mode.COLLECT)
+    probe = IntegrityProbe(log)
+    handed = dict(sent)
+    given_env = probe.send(handed)
+    assert given_env is handed  # a dict is handed over, not copied again
+    first = next(iter(given_env))
+    if edit == "replace":
+        given_env[first] = "other"
+    elif edit == "swap-type":  # an equal number of another type: not a change of value
+        value = given_env[first]
+        if type(value) is int and not isinstance(value, bool):
+            given_env[first] = float(value)
+    elif edit == "lying":  # equal to anything by its own ==: still a change
+        given_env[first] = _Lying()
+    elif edit == "delete":
+        del given_env[first]
+    elif edit == "add":
+        given_env["z"] = 1
+    probe.received({}, {})
+    # the plain path: keys, then each value against a value-by-value freeze (values_equal)
+    changed = given_env.keys() != sent.keys() or not all(
+        values_equal(given_env[agent], freeze(value)) for agent, value in sent.items()
+    )
+    assert [f.clause for f in log.findings] == (["TC-6"] if changed else [])
 
 
 # -- declared reads: same records in what is declared, same findings ----------------------

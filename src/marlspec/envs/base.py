@@ -123,7 +123,11 @@ class EnvAdapter(Protocol):
         ...
 
     def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
-        """Apply a joint action and return the frozen outcome."""
+        """Apply a joint action and return the frozen outcome.
+
+        ``actions`` is handed over: a dict may be given to the env itself (the trainer's is
+        its own, made for this call and not read again), so a caller that keeps using its
+        dict passes a copy."""
         ...
 
     def close(self) -> None:
@@ -151,6 +155,7 @@ def require_dict(value: object, what: str) -> Mapping[Any, Any]:
 
 _BOOL_TYPES = frozenset({bool, np.bool_})
 _DICT_TYPES = frozenset({dict, ReadOnlyDict})
+_NP_BOOL = np.bool_
 
 
 def check_flags(flags: Mapping[Any, Any], what: str) -> None:
@@ -169,16 +174,24 @@ def check_flags(flags: Mapping[Any, Any], what: str) -> None:
 def check_outcome_types(
     terms: Mapping[Any, Any], truncs: Mapping[Any, Any], infos: Mapping[Any, Any]
 ) -> None:
-    """API-5 and API-4 for a step's flags and infos (one pass each when all is well)."""
-    if (
-        _BOOL_TYPES.issuperset(map(type, terms.values()))
-        and _BOOL_TYPES.issuperset(map(type, truncs.values()))
-        and _DICT_TYPES.issuperset(map(type, infos.values()))
-    ):
-        return
-    check_flags(terms, "terminations")
-    check_flags(truncs, "truncations")
-    check_infos(infos)
+    """API-5 and API-4 for a step's flags and infos, in that order.
+
+    One loop per dict when all is well: a ``bool`` is one of its two singletons, so identity
+    tests come first (cheaper, measured, than a type set tested with ``issuperset``); the first
+    value that is not plain hands the dict to :func:`check_flags` or :func:`check_infos`.
+    """
+    for flag in terms.values():
+        if flag is not False and flag is not True and type(flag) is not _NP_BOOL:
+            check_flags(terms, "terminations")
+            break
+    for flag in truncs.values():
+        if flag is not False and flag is not True and type(flag) is not _NP_BOOL:
+            check_flags(truncs, "truncations")
+            break
+    for info in infos.values():
+        if type(info) is not dict and type(info) is not ReadOnlyDict:
+            check_infos(infos)
+            break
 
 
 def check_infos(infos: Mapping[Any, Any]) -> None:
@@ -289,12 +302,14 @@ class IntegrityProbe:
         self._sent = None
 
     def send(self, actions: Mapping[Any, Any]) -> dict[Any, Any]:
-        """The dict to hand the env; remember a frozen copy of it."""
-        sent = dict(actions)
-        if _SCALAR_ACTIONS.issuperset(map(type, sent.values())):  # immutable: freeze keeps them
-            self._sent = (sent, dict(sent))  # the probe's own copy: nobody else holds it
-        else:
-            self._sent = (sent, {k: freeze(v) for k, v in sent.items()})
+        """The dict to hand the env (``actions`` itself when it is a dict: the adapter's caller
+        hands it over, see :meth:`EnvAdapter.step`); remember a frozen copy of it."""
+        sent = actions if type(actions) is dict else dict(actions)
+        for value in sent.values():
+            if type(value) is not int and type(value) not in _SCALAR_ACTIONS:
+                self._sent = (sent, {k: freeze(v) for k, v in sent.items()})
+                return sent
+        self._sent = (sent, dict(sent))  # immutable numbers: the probe's own copy keeps them
         return sent
 
     def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
@@ -307,9 +322,14 @@ class IntegrityProbe:
         if self._sent is not None:
             sent, copy = self._sent
             self._sent = None
-            # scalars only, equal by ==: what values_equal says too (it is == for them)
-            if not (_SCALAR_ACTIONS.issuperset(map(type, sent.values())) and sent == copy):
-                found += _action_findings(sent, copy)
+            # numbers only, equal by ==: what values_equal says too (it is == for them)
+            for value in sent.values():
+                if type(value) is not int and type(value) not in _SCALAR_ACTIONS:
+                    found += _action_findings(sent, copy)
+                    break
+            else:
+                if sent != copy:
+                    found += _action_findings(sent, copy)
         ndarray = np.ndarray
         for agent, raw, copy in last:
             if (  # the case of nearly every observation: a plain array with the same bytes

@@ -167,9 +167,10 @@ def freeze_actions(sent: dict[AgentId, Any]) -> ReadOnlyDict[AgentId, Any]:
         Failure: phase ``get_action``, source ``agent``, for an action that cannot be copied.
     """
     try:
-        if _PLAIN_ACTIONS.issuperset(map(type, sent.values())):  # ints: nothing to copy
-            return ReadOnlyDict(sent)
-        return ReadOnlyDict({a: freeze(v) for a, v in sent.items()})
+        for value in sent.values():  # an int first: the common case, one identity test
+            if type(value) is not int and type(value) not in _PLAIN_ACTIONS:
+                return ReadOnlyDict({a: freeze(v) for a, v in sent.items()})
+        return ReadOnlyDict(sent)  # immutable numbers: nothing to copy
     except BaseException as err:  # an action that cannot even be copied
         raise Failure(Phase.GET_ACTION, Source.AGENT, err) from err
 
