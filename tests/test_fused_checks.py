@@ -343,7 +343,14 @@ _BOXES = [
     spaces.Box(0, 255, shape=(70,), dtype=np.uint8),  # more than the Python-compared size
     spaces.Box(-1.0, 1.0, shape=(), dtype=np.float32),
 ]
-_SPACES = [*_BOXES, spaces.Discrete(5), spaces.Discrete(3, start=-1), spaces.MultiBinary(3)]
+_SPACES = [
+    *_BOXES,
+    spaces.Discrete(5),
+    spaces.Discrete(3, start=-1),
+    spaces.Discrete(4, dtype=np.int32),  # an int64 action does not cast safely to it
+    spaces.Discrete(6, dtype=np.uint8),
+    spaces.MultiBinary(3),
+]
 
 
 @st.composite
@@ -362,7 +369,18 @@ def _values(draw: st.DrawFn, space: Any) -> Any:
         array = np.asarray(items, dtype=np.float64).reshape(shape)
         with np.errstate(invalid="ignore"):
             return draw(st.sampled_from([array.astype(dtype)] * 4 + [items, 0.5]))
-    return draw(st.one_of(st.integers(-3, 6), st.sampled_from([np.int64(2), 1.0, True, "a"])))
+    numpy_ints = st.builds(
+        lambda kind, v: kind(v),
+        st.sampled_from([np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint32, np.uint64]),
+        st.integers(0, 6),
+    )
+    signed = st.builds(
+        lambda kind, v: kind(v), st.sampled_from([np.int8, np.int64]), st.integers(-3, 6)
+    )
+    odd = st.sampled_from(
+        [np.int64(2), 1.0, True, "a", np.bool_(True), np.float64(2.0), np.array(2)]
+    )
+    return draw(st.one_of(st.integers(-3, 6), numpy_ints, signed, odd))
 
 
 @settings(SETTINGS, max_examples=400)

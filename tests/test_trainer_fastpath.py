@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import numbers
 import pickle
 import types
 from collections.abc import Mapping
@@ -38,6 +39,7 @@ from marlspec.envs.rendezvous import RendezvousEnv
 from marlspec.errors import ContractViolation, ReadOnlyError
 from marlspec.trainer import ActionRequest
 from marlspec.trainer.acting import freeze_actions
+from marlspec.trainer.state import add_returns
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -385,6 +387,39 @@ def test_the_joint_action_copies_keep_what_freezing_each_value_keeps(
         values_equal(given_env[agent], freeze(value)) for agent, value in sent.items()
     )
     assert [f.clause for f in log.findings] == (["TC-6"] if changed else [])
+
+
+_REWARDS = st.one_of(
+    st.floats(-10, 10),
+    st.integers(-5, 5),
+    st.builds(
+        lambda kind, v: kind(v),
+        st.sampled_from([np.float64, np.float32, np.float16, np.int64, np.int32, np.int8]),
+        st.integers(-5, 5),
+    ),
+    st.sampled_from([True, None, "1", np.bool_(True), complex(1, 0), np.array(1.0)]),
+)
+
+
+@SETTINGS
+@given(
+    steps=st.lists(
+        st.dictionaries(st.sampled_from(["a", "b", "stranger"]), _REWARDS, max_size=3),
+        max_size=5,
+    )
+)
+def test_returns_add_what_a_plain_sum_of_real_rewards_adds(steps: list[dict[str, Any]]) -> None:
+    # add_returns tests float and numpy's scalars by type before numbers.Real: the same sums
+    possible = frozenset({"a", "b"})
+    returns: dict[str, float] = {}
+    plain: dict[str, float] = {}
+    for rewards in steps:
+        add_returns(returns, rewards, possible)
+        for agent, reward in rewards.items():
+            if agent in possible and isinstance(reward, numbers.Real):
+                plain[agent] = plain.get(agent, 0.0) + float(reward)
+    assert returns == plain
+    assert all(type(total) is float for total in returns.values())
 
 
 # -- declared reads: same records in what is declared, same findings ----------------------

@@ -125,7 +125,8 @@ def membership(space: Any) -> Callable[[Any], bool]:
     ``Box`` and ``Discrete`` get exact fast paths (same answers as gymnasium's ``contains``,
     which costs several times more); a Box's dtype, shape and bounds are read when it is first
     tested (spaces do not change: SP-2), a Discrete's ``start`` and ``n`` when it is compiled, as
-    Python ints, and used while its attributes are still those objects. Every
+    Python ints, with the numpy integer types that cast safely to its ``dtype``, and used while
+    its attributes are still those objects. Every
     other space, and every value the fast paths do not cover, is asked ``space.contains``; a
     space that raises there does not contain the value.
     """
@@ -135,6 +136,9 @@ def membership(space: Any) -> Callable[[Any], bool]:
             _MEMBERS.clear()
         cached = _MEMBERS[id(space)] = (space, _compile(space))
     return cached[1]
+
+
+_NUMPY_INTS = (np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64)
 
 
 def _asked(space: Any, value: Any) -> bool:
@@ -147,14 +151,24 @@ def _asked(space: Any, value: Any) -> bool:
 def _compile(space: Any) -> Callable[[Any], bool]:
     kind = type(space)
     if kind is spaces.Discrete:
-        start, n = space.start, space.n
+        start, n, dtype = space.start, space.n, getattr(space, "dtype", None)
         low, end = int(start), int(start + n)  # Python ints: compared without numpy
+        # numpy integer scalars (what RandomAgent and most numpy agents act with) are in the
+        # space when their value is in range and their dtype casts safely to the space's
+        castable = frozenset(t for t in _NUMPY_INTS if dtype is not None and np.can_cast(t, dtype))
 
         def discrete(value: Any) -> bool:
             if type(value) is int:
                 if space.start is start and space.n is n:  # as compiled (not reassigned)
                     return low <= value < end
                 return bool(space.start <= value < space.start + space.n)
+            if (
+                type(value) in castable
+                and space.start is start
+                and space.n is n
+                and getattr(space, "dtype", None) is dtype
+            ):
+                return low <= int(value) < end
             return _asked(space, value)
 
         return discrete

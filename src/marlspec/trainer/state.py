@@ -7,6 +7,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from marlspec.contracts.records import AgentId, ExceptionInfo, RunStatus
 
 from .failure import Failure
@@ -48,5 +50,11 @@ def add_returns(
         if type(reward) is float:
             if agent in possible:
                 returns[agent] = get(agent, 0.0) + reward
-        elif agent in possible and isinstance(reward, numbers.Real):
+        elif agent in possible and (
+            type(reward) in _NUMPY_REALS or isinstance(reward, numbers.Real)
+        ):  # numpy's scalars by type first: an ABC test costs ten times more
             returns[agent] = get(agent, 0.0) + float(reward)
+
+
+_NUMPY_REALS = frozenset({np.float64, np.float32, np.float16, np.int64, np.int32})
+"""numpy scalar types that are ``numbers.Real`` (what many envs reward with)."""
