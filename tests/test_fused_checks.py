@@ -350,12 +350,32 @@ _SPACES = [
     spaces.Discrete(4, dtype=np.int32),  # an int64 action does not cast safely to it
     spaces.Discrete(6, dtype=np.uint8),
     spaces.MultiBinary(3),
+    spaces.Dict(
+        {
+            "observation": spaces.Box(0.0, 1.0, shape=(3,), dtype=np.float32),
+            "action_mask": spaces.Box(0, 1, shape=(4,), dtype=np.int8),
+            "turn": spaces.Discrete(2),
+        }
+    ),
 ]
 
 
 @st.composite
 def _values(draw: st.DrawFn, space: Any) -> Any:
     """Mostly arrays of the space's shape and dtype with values inside, sometimes not."""
+    if isinstance(space, spaces.Dict):  # each key's value drawn for its subspace, sometimes
+        # a key missing or added, or not a dict at all
+        value = {key: draw(_values(sub)) for key, sub in space.spaces.items()}
+        edit = draw(st.sampled_from(["none"] * 4 + ["drop", "add", "readonly", "list"]))
+        if edit == "drop":
+            value.pop(next(iter(value)))
+        elif edit == "add":
+            value["extra"] = 0
+        elif edit == "readonly":
+            return ReadOnlyDict(value)
+        elif edit == "list":
+            return list(value.values())
+        return value
     if isinstance(space, spaces.Box):
         shape = draw(st.sampled_from([space.shape] * 4 + [(*space.shape, 1), (3,)]))
         dtype = draw(st.sampled_from([space.dtype] * 4 + [np.float64, np.int64]))
@@ -406,3 +426,19 @@ def test_a_discrete_whose_bounds_are_reassigned_is_tested_with_its_new_bounds(ch
     assert [test(v) for v in range(8)] == [bool(space.contains(v)) for v in range(8)]
     setattr(space, change, np.int64(2) if change == "n" else np.int64(-3))
     assert [test(v) for v in range(-4, 8)] == [bool(space.contains(v)) for v in range(-4, 8)]
+
+
+@pytest.mark.parametrize("change", ["reassigned", "edited in place"])
+def test_a_dict_space_whose_subspaces_change_is_tested_as_it_is_now(change: str) -> None:
+    """The compiled Dict test holds the subspaces it was compiled with only while
+    ``space.spaces`` is that mapping with that many keys; otherwise the space is asked."""
+    space = spaces.Dict({"a": spaces.Discrete(3), "b": spaces.Discrete(2)})
+    test = membership(space)
+    values = [{"a": 1, "b": 1}, {"a": 1, "b": 2}, {"a": 1, "c": 0}, {"a": 1}, [1, 1]]
+    assert [test(v) for v in values] == [bool(space.contains(v)) for v in values]
+    if change == "reassigned":
+        space.spaces = {"a": spaces.Discrete(3), "b": spaces.Discrete(5)}
+    else:
+        del space.spaces["b"]
+        space.spaces["c"] = spaces.Discrete(1)
+    assert [test(v) for v in values] == [bool(space.contains(v)) for v in values]

@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from marlspec.contracts.env_spec import EnvSpec
+from marlspec.contracts.frozen import ReadOnlyDict
 from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
@@ -122,13 +123,14 @@ _MEMBERS: dict[int, tuple[Any, Callable[[Any], bool]]] = {}
 def membership(space: Any) -> Callable[[Any], bool]:
     """The test ``value in space`` (``space.contains``), compiled once per space object.
 
-    ``Box`` and ``Discrete`` get exact fast paths (same answers as gymnasium's ``contains``,
-    which costs several times more); a Box's dtype, shape and bounds are read when it is first
-    tested (spaces do not change: SP-2), a Discrete's ``start`` and ``n`` when it is compiled, as
-    Python ints, with the numpy integer types that cast safely to its ``dtype``, and used while
-    its attributes are still those objects. Every
-    other space, and every value the fast paths do not cover, is asked ``space.contains``; a
-    space that raises there does not contain the value.
+    ``Box``, ``Discrete`` and ``Dict`` (of any spaces) get exact fast paths (same answers as
+    gymnasium's ``contains``, which costs several times more); a Box's dtype, shape and bounds
+    are read when it is first tested (spaces do not change: SP-2), a Discrete's ``start`` and
+    ``n`` when it is compiled, as Python ints, with the numpy integer types that cast safely to
+    its ``dtype``, and used while its attributes are still those objects; a Dict's subspaces
+    while ``space.spaces`` is the mapping it had. Every other space, and every value the fast
+    paths do not cover, is asked ``space.contains``; a space that raises there does not contain
+    the value.
     """
     cached = _MEMBERS.get(id(space))
     if cached is None or cached[0] is not space:
@@ -172,6 +174,8 @@ def _compile(space: Any) -> Callable[[Any], bool]:
             return _asked(space, value)
 
         return discrete
+    if kind is spaces.Dict:
+        return _compile_dict(space)
     if kind is not spaces.Box:
         return functools.partial(_asked, space)
     dtype, shape, low, high = space.dtype, space.shape, space.low, space.high
@@ -197,6 +201,33 @@ def _compile(space: Any) -> Callable[[Any], bool]:
         return bool(((value >= low) & (value <= high)).all())
 
     return box
+
+
+def _compile_dict(space: Any) -> Callable[[Any], bool]:
+    """A Dict's test: the keys, then each value by its subspace's compiled test (what
+    ``Dict.contains`` does with each subspace's ``contains``), while ``space.spaces`` is still
+    the mapping it was compiled from; a value that is not a plain dict is asked of the space."""
+    subspaces = space.spaces
+    tests = tuple((key, membership(subspace)) for key, subspace in subspaces.items())
+
+    def dict_space(value: Any) -> bool:
+        if (
+            (type(value) is not dict and type(value) is not ReadOnlyDict)
+            or space.spaces is not subspaces
+            or len(subspaces) != len(tests)
+        ):
+            return _asked(space, value)
+        if value.keys() != subspaces.keys():
+            return False
+        try:
+            for key, test in tests:
+                if not test(value[key]):
+                    return False
+        except KeyError:  # the mapping's keys were edited in place since: ask the space
+            return _asked(space, value)
+        return True
+
+    return dict_space
 
 
 def _contains(space: Any, value: Any) -> bool:
