@@ -29,6 +29,7 @@ from hypothesis import strategies as st
 from marlspec import Callback, Needs, NotCapturedError, RandomAgent, ResetData, StepData, Trainer
 from marlspec.checks import FindingLog, Mode
 from marlspec.checks.compare import values_equal
+from marlspec.checks.transitions import outcome_findings
 from marlspec.contracts import NOT_CAPTURED, ReadOnlyDict, freeze, freeze_mapping
 from marlspec.contracts.builders import builder
 from marlspec.contracts.frozen import EMPTY, freeze_infos
@@ -420,6 +421,33 @@ def test_returns_add_what_a_plain_sum_of_real_rewards_adds(steps: list[dict[str,
                 plain[agent] = plain.get(agent, 0.0) + float(reward)
     assert returns == plain
     assert all(type(total) is float for total in returns.values())
+
+
+@SETTINGS
+@given(
+    active=st.lists(st.sampled_from(["a", "b", "c", "d"]), unique=True, max_size=4),
+    parts=st.lists(
+        st.frozensets(st.sampled_from(["a", "b", "c", "d", "x"])), min_size=5, max_size=5
+    ),
+)
+def test_tc2_finds_for_each_active_agent_exactly_the_parts_it_lacks(
+    active: list[str], parts: list[frozenset[str]]
+) -> None:
+    # outcome_findings tests membership agent by agent: one finding per active agent that
+    # lacks a part, naming every part it lacks, and none when every agent has every part
+    dicts = [ReadOnlyDict(dict.fromkeys(keys, 0)) for keys in parts]
+    found = outcome_findings(tuple(active), *dicts)
+    names = ["reward", "termination", "truncation", "info", "next observation"]
+    expected = {
+        agent: [name for name, keys in zip(names, parts, strict=True) if agent not in keys]
+        for agent in active
+    }
+    expected = {agent: lacks for agent, lacks in expected.items() if lacks}
+    assert [f.agent for f in found] == list(expected)
+    for finding in found:
+        assert finding.clause == "TC-2"
+        for name in names:
+            assert (f"no {name}" in finding.message) == (name in expected[finding.agent])
 
 
 # -- declared reads: same records in what is declared, same findings ----------------------

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Collection, Mapping
-from collections.abc import Set as AbstractSet
 from dataclasses import replace
 from typing import Any
 
@@ -68,19 +67,20 @@ def outcome_findings(
     truncations: Mapping[Any, Any],
     infos: Mapping[Any, Any],
     next_observations: Mapping[Any, Any],
-    need: AbstractSet[Any] | None = None,
 ) -> list[Finding]:
     """TC-2: every active agent has reward, termination, truncation, info and next observation
-    (``need``: the set of ``active``, when the caller keeps one)."""
-    if need is None:
-        need = set(active)
-    if (
-        rewards.keys() >= need
-        and terminations.keys() >= need
-        and truncations.keys() >= need
-        and infos.keys() >= need
-        and next_observations.keys() >= need
-    ):
+    (one membership test per agent and part when all is there: cheaper, measured, than five
+    ``keys() >= set`` tests on a few agents)."""
+    for agent in active:
+        if (
+            agent not in rewards
+            or agent not in terminations
+            or agent not in truncations
+            or agent not in infos
+            or agent not in next_observations
+        ):
+            break
+    else:
         return []
     parts = (rewards, terminations, truncations, infos, next_observations)
     found = []

@@ -482,7 +482,7 @@ class Trainer:
         keep_obs, keep_infos, keep_state, keep_extras = capture.keeps
         build, ask, step_env = capture.step_data_builder, self._acting.ask, self._step_call()
         starts, begin, records, guarded, deliver, check = self._delivery()
-        step, need = 0, (active, frozenset(active))  # active and its set, kept while it stays
+        step = 0
         while active:
             if control.stop_requested:  # asked for in on_episode_start or on_reset
                 return EndReason.STOPPED
@@ -510,9 +510,8 @@ class Trainer:
                     raise Failure(Phase.ENV_STEP, Source.ENV, err) from err
                 (next_obs, rewards, terms, truncs, next_infos, agents, next_active, next_state,
                  extras) = outcome  # fmt: skip
-                need = need if need[0] is active else (active, frozenset(active))
                 if missing := outcome_findings(
-                    active, rewards, terms, truncs, next_infos, next_obs, need[1]
+                    active, rewards, terms, truncs, next_infos, next_obs
                 ):
                     raise Failure(Phase.ENV_STEP, Source.ENV, ContractViolation(missing))
                 # the parts nobody declared are NOT_CAPTURED, in the record and carried on
