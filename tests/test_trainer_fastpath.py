@@ -423,18 +423,24 @@ def test_returns_add_what_a_plain_sum_of_real_rewards_adds(steps: list[dict[str,
     assert all(type(total) is float for total in returns.values())
 
 
-@SETTINGS
+@settings(SETTINGS, max_examples=300)  # cheap: no env, no trainer
 @given(
     active=st.lists(st.sampled_from(["a", "b", "c", "d"]), unique=True, max_size=4),
-    parts=st.lists(
-        st.frozensets(st.sampled_from(["a", "b", "c", "d", "x"])), min_size=5, max_size=5
+    # what each of the five parts lacks (mostly nothing, so one missing part is drawn alone)
+    lacking=st.lists(
+        st.one_of(st.just(frozenset()), st.frozensets(st.sampled_from("abcd"), max_size=2)),
+        min_size=5,
+        max_size=5,
     ),
+    extra=st.booleans(),
 )
 def test_tc2_finds_for_each_active_agent_exactly_the_parts_it_lacks(
-    active: list[str], parts: list[frozenset[str]]
+    active: list[str], lacking: list[frozenset[str]], extra: bool
 ) -> None:
     # outcome_findings tests membership agent by agent: one finding per active agent that
     # lacks a part, naming every part it lacks, and none when every agent has every part
+    every = frozenset(active) | ({"x"} if extra else set())  # "x": an agent that is not active
+    parts = [every - lacks for lacks in lacking]
     dicts = [ReadOnlyDict(dict.fromkeys(keys, 0)) for keys in parts]
     found = outcome_findings(tuple(active), *dicts)
     names = ["reward", "termination", "truncation", "info", "next observation"]
@@ -448,6 +454,15 @@ def test_tc2_finds_for_each_active_agent_exactly_the_parts_it_lacks(
         assert finding.clause == "TC-2"
         for name in names:
             assert (f"no {name}" in finding.message) == (name in expected[finding.agent])
+
+
+@pytest.mark.parametrize("missing", range(5))
+def test_tc2_finds_each_part_missing_alone(missing: int) -> None:
+    names = ["reward", "termination", "truncation", "info", "next observation"]
+    dicts = [ReadOnlyDict({"a": 0} if n == missing else {"a": 0, "b": 0}) for n in range(5)]
+    (finding,) = outcome_findings(("a", "b"), *dicts)
+    assert (finding.clause, finding.agent) == ("TC-2", "b")
+    assert f"no {names[missing]} for" in finding.message
 
 
 # -- declared reads: same records in what is declared, same findings ----------------------
