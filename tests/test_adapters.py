@@ -120,3 +120,42 @@ def test_an_aec_env_whose_last_returns_four_values_fails_api_1_when_validating()
     # without validation nothing asks last(): the trainer itself never unpacks it
     quiet = Trainer(ShortLast(), RandomAgent(seed=0), validation=None).run(episodes=1, seed=0)
     assert quiet.steps > 0
+
+
+class _Unobserved(ReferenceEnv):
+    """Drops a live agent's observation or info at one call (``when``: reset or step 2)."""
+
+    def __init__(self, part: str, when: str) -> None:
+        super().__init__()
+        self.part, self.when = part, when
+
+    def _drop(self, obs: dict, infos: dict) -> None:
+        (obs if self.part == "observation" else infos).pop("agent_1")
+
+    def reset(self, seed=None, options=None):
+        obs, infos = super().reset(seed=seed, options=options)
+        if self.when == "reset":
+            self._drop(obs, infos)
+        return obs, infos
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        if self.when == "step" and self.t == 2 and "agent_1" in self.agents:
+            self._drop(obs, infos)
+        return obs, rewards, terms, truncs, infos
+
+
+@pytest.mark.parametrize("validation", ["strict", None])
+@pytest.mark.parametrize("when", ["reset", "step"])
+@pytest.mark.parametrize("part", ["observation", "info"])
+def test_a_live_agent_without_an_observation_or_info_fails_api_3(
+    part: str, when: str, validation: str | None
+) -> None:
+    # API-3 is checked agent by agent in every mode: the message names the part and the agent
+    with Trainer(_Unobserved(part, when), RandomAgent(seed=0), validation=validation) as trainer:
+        summary = trainer.run(episodes=1, seed=0, raise_on_failure=False)
+    findings = [f for f in summary.findings if f.clause == "API-3"]
+    assert len(findings) == 1, summary.findings
+    assert findings[0].agent == "agent_1"
+    assert f"returned no {part} for live agent 'agent_1'" in findings[0].message
+    assert (when + "()") in findings[0].message

@@ -82,7 +82,6 @@ class ParallelAdapter(AdapterBase):
         self._possible_set = frozenset(self._possible)
         self._left: set[AgentId] = set()
         self._previous: tuple[AgentId, ...] = ()
-        self._live_set: frozenset[AgentId] = frozenset()  # of _previous
         self._extras_provider = callable(getattr(env, "marlspec_extras", None))
         self._keep_obs = self._keep_infos = self._keep_state = self._keep_extras = True
         self._spec = EnvSpec(
@@ -136,7 +135,7 @@ class ParallelAdapter(AdapterBase):
                     )
         if live != self._previous:
             self._left.update(set(self._previous).difference(live))
-            self._previous, self._live_set = live, frozenset(live)
+            self._previous = live
             return live
         return self._previous  # the same object while nobody leaves
 
@@ -153,9 +152,6 @@ class ParallelAdapter(AdapterBase):
     def _observed(
         self, live: tuple[AgentId, ...], obs: Mapping[Any, Any], infos: Mapping[Any, Any], when: str
     ) -> None:
-        need = self._live_set if live is self._previous else set(live)
-        if obs.keys() >= need and infos.keys() >= need:
-            return
         for agent in live:
             if agent not in obs:
                 raise violation(
@@ -196,7 +192,7 @@ class ParallelAdapter(AdapterBase):
         obs = require_dict(result[0], "reset() observations")
         infos = require_dict(result[1], "reset() infos")
         self._left = set()
-        self._previous, self._live_set = (), frozenset()
+        self._previous = ()
         live = self._live()
         self._observed(live, obs, infos, "reset()")
         check_infos(infos)
@@ -261,12 +257,13 @@ class ParallelAdapter(AdapterBase):
         else:
             live = tuple(env.agents)
             if live != self._previous:
-                self._previous, self._live_set = live, frozenset(live)
+                self._previous = live
             else:
                 live = self._previous
-        need = self._live_set  # of live (both branches above keep it)
-        if not (obs.keys() >= need and infos.keys() >= need):
-            self._observed(live, obs, infos, "step()")  # API-3: which one is missing
+        for agent in live:  # API-3, agent by agent (cheaper than two keys() >= set tests)
+            if agent not in obs or agent not in infos:
+                self._observed(live, obs, infos, "step()")  # which one is missing
+                break
         if probe is not None:  # the probe compares the env's objects with copies (TC-7)
             frozen_obs = freeze_mapping(obs) if self._keep_obs else obs
             probe.received(obs, frozen_obs)
