@@ -341,6 +341,8 @@ _BOXES = [
     spaces.Box(-10.0, 10.0, shape=(2, 3), dtype=np.float64),
     spaces.Box(np.array([0.0, -1.0]), np.array([1.0, 1.0]), dtype=np.float32),  # not uniform
     spaces.Box(0, 255, shape=(70,), dtype=np.uint8),  # more than the Python-compared size
+    spaces.Box(0, 254, shape=(70,), dtype=np.uint8),  # all but the dtype's top value
+    spaces.Box(-128, 127, shape=(2, 2), dtype=np.int8),  # the full range, few elements
     spaces.Box(-1.0, 1.0, shape=(), dtype=np.float32),
 ]
 _SPACES = [
@@ -442,3 +444,23 @@ def test_a_dict_space_whose_subspaces_change_is_tested_as_it_is_now(change: str)
         del space.spaces["b"]
         space.spaces["c"] = spaces.Discrete(1)
     assert [test(v) for v in values] == [bool(space.contains(v)) for v in values]
+
+
+def test_a_full_range_integer_box_is_decided_by_dtype_and_shape_with_exact_bounds() -> None:
+    """A Box whose bounds hold every value of its integer dtype contains every array of that
+    dtype and shape; a bound short of the range is compared exactly (an int64 bound near
+    2**63 as a float rounded past values it bounds: a false SP-1, and a false pass)."""
+    image = spaces.Box(0, 255, shape=(457, 120, 3), dtype=np.uint8)
+    frame = np.full((457, 120, 3), 255, dtype=np.uint8)
+    assert membership(image)(frame) is True
+    assert membership(image)(frame.astype(np.int16)) is bool(image.contains(frame.astype(np.int16)))
+    top = np.iinfo(np.int64).max
+    short = spaces.Box(low=0, high=top - 1000, shape=(2,), dtype=np.int64)
+    inside, outside = np.array([0, top - 1000]), np.array([0, top - 500])
+    assert membership(short)(inside) is bool(short.contains(inside)) is True
+    assert membership(short)(outside) is bool(short.contains(outside)) is False
+    # a bound that a float rounds up (to 2**63): the value above it must still be refused
+    rounded_up = spaces.Box(low=0, high=top - 500, shape=(2,), dtype=np.int64)
+    above = np.array([0, top - 100])
+    assert float(top - 500) > top - 100  # what the earlier float bounds compared against
+    assert membership(rounded_up)(above) is bool(rounded_up.contains(above)) is False

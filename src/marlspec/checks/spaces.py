@@ -111,10 +111,24 @@ per-call overhead); larger ones with numpy."""
 
 
 def _uniform_bounds(space: Any) -> tuple[float, float] | None:
+    """The Box's one low and one high, as the exact Python numbers of its dtype (``item()``:
+    an int64 bound stays an int; ``float()`` rounded one near 2**63 past values it bounds)."""
     low, high = np.asarray(space.low), np.asarray(space.high)
     if low.size and (low == low.flat[0]).all() and (high == high.flat[0]).all():
-        return float(low.flat[0]), float(high.flat[0])
+        return low.flat[0].item(), high.flat[0].item()
     return None
+
+
+def _full_range(low: Any, high: Any, dtype: Any) -> bool:
+    """Whether every value of the integer ``dtype`` is inside the bounds, element by element
+    (compared as exact ints: a float would round an int64 bound)."""
+    if np.dtype(dtype).kind not in "iu":
+        return False
+    info = np.iinfo(dtype)
+    try:
+        return int(np.max(low)) <= info.min and int(np.min(high)) >= info.max
+    except (TypeError, ValueError, OverflowError):  # empty or non-finite bounds: compare
+        return False
 
 
 _MEMBERS: dict[int, tuple[Any, Callable[[Any], bool]]] = {}
@@ -186,6 +200,7 @@ def _compile(space: Any) -> Callable[[Any], bool]:
     python = bounds is not None and 0 < size <= _SMALL and dtype.kind in "biuf"
     lo, hi = bounds if python and bounds is not None else (0.0, 0.0)
     flat = len(shape) == 1
+    full = _full_range(low, high, dtype)  # a uint8 image in 0..255: dtype and shape decide
 
     def box(value: Any) -> bool:
         if type(value) is not np.ndarray or value.shape != shape:
@@ -193,6 +208,8 @@ def _compile(space: Any) -> Callable[[Any], bool]:
         kind = value.dtype
         if kind is not dtype and kind != dtype:
             return _asked(space, value)
+        if full:
+            return True
         if python:
             for item in value.tolist() if flat else value.ravel().tolist():
                 if not lo <= item <= hi:  # outside, or NaN (no comparison holds)
