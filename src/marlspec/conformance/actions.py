@@ -41,9 +41,11 @@ def _box(space: spaces.Box) -> st.SearchStrategy[Any]:
     high = np.where(np.isfinite(high), high, low + 2 * _FLOAT_SPAN)
     dtype = space.dtype
     elements: list[st.SearchStrategy[Any]]
-    if np.issubdtype(dtype, np.integer):
+    if np.issubdtype(dtype, np.integer):  # the bounds as exact ints (float64 rounds int64's)
+        exact_low = np.broadcast_to(space.low, space.shape).flat
+        exact_high = np.broadcast_to(space.high, space.shape).flat
         elements = [
-            st.integers(int(lo), int(hi)) for lo, hi in zip(low.flat, high.flat, strict=True)
+            st.integers(int(lo), int(hi)) for lo, hi in zip(exact_low, exact_high, strict=True)
         ]
     else:
         width: Literal[32, 64] = 32 if dtype == np.float32 else 64
