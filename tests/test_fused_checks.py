@@ -464,3 +464,10 @@ def test_a_full_range_integer_box_is_decided_by_dtype_and_shape_with_exact_bound
     above = np.array([0, top - 100])
     assert float(top - 500) > top - 100  # what the earlier float bounds compared against
     assert membership(rounded_up)(above) is bool(rounded_up.contains(above)) is False
+
+
+def test_a_discrete_near_the_int64_limit_is_tested_with_exact_bounds() -> None:
+    """start + n past 2**63 wrapped as numpy int64s: every value was refused (a false SP-4)."""
+    space = spaces.Discrete(2**62, start=2**62)
+    values = [2**62 - 1, 2**62, 2**62 + 5, 2**63 - 1, np.int64(2**62 + 5), np.int64(2**63 - 1)]
+    assert [membership(space)(v) for v in values] == [bool(space.contains(v)) for v in values]

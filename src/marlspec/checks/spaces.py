@@ -168,7 +168,8 @@ def _compile(space: Any) -> Callable[[Any], bool]:
     kind = type(space)
     if kind is spaces.Discrete:
         start, n, dtype = space.start, space.n, getattr(space, "dtype", None)
-        low, end = int(start), int(start + n)  # Python ints: compared without numpy
+        # Python ints, added as ints (numpy's int64 start + n wraps past 2**63)
+        low, end = int(start), int(start) + int(n)
         # numpy integer scalars (what RandomAgent and most numpy agents act with) are in the
         # space when their value is in range and their dtype casts safely to the space's
         castable = frozenset(t for t in _NUMPY_INTS if dtype is not None and np.can_cast(t, dtype))
@@ -177,7 +178,7 @@ def _compile(space: Any) -> Callable[[Any], bool]:
             if type(value) is int:
                 if space.start is start and space.n is n:  # as compiled (not reassigned)
                     return low <= value < end
-                return bool(space.start <= value < space.start + space.n)
+                return int(space.start) <= value < int(space.start) + int(space.n)
             if (
                 type(value) in castable
                 and space.start is start
