@@ -23,6 +23,8 @@ SPACES = [
     spaces.Box(low=_TOP - 1000, high=_TOP - 500, shape=(2,), dtype=np.int64),
     spaces.Box(low=-_TOP - 1, high=-_TOP + 500, shape=(1,), dtype=np.int64),
     spaces.MultiDiscrete([3, 4]),
+    spaces.MultiDiscrete([3, 2**62], start=[-1, 2**62]),  # start + n is 2**63: past int64
+    spaces.Discrete(2**62, start=2**62),
     spaces.MultiBinary(4),
 ]
 

@@ -78,7 +78,10 @@ def action_strategy(space: Any, mask: np.ndarray | None = None) -> st.SearchStra
         nvec = np.asarray(space.nvec).reshape(-1)
         starts = np.asarray(space.start).reshape(-1)
         return st.tuples(
-            *[st.integers(int(s), int(s + v - 1)) for s, v in zip(starts, nvec, strict=True)]
+            *[
+                st.integers(int(s), int(s) + int(v) - 1)  # ints: numpy's int64 sum may wrap
+                for s, v in zip(starts, nvec, strict=True)
+            ]
         ).map(lambda values: np.asarray(values, dtype=space.dtype).reshape(space.shape))
     if isinstance(space, spaces.MultiBinary):
         size = int(np.prod(space.shape))
