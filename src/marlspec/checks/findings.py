@@ -9,7 +9,24 @@ from dataclasses import dataclass, replace
 from marlspec.errors import ContractViolation
 from marlspec.spec.clauses import Clause, Level, clause
 
-__all__ = ["Finding", "FindingLog", "Mode"]
+__all__ = ["Finding", "FindingLog", "Mode", "brief"]
+
+
+def brief(value: object, limit: int = 80) -> str:
+    """``repr(value)`` for a finding's message, cut to ``limit`` characters, and never an error
+    of its own: an env's value may have a ``__repr__`` that raises, or be an int too long for
+    Python to print (over 4,300 digits); an int too long to read is given by its size."""
+    try:
+        text = repr(value)
+    except Exception:  # the value's own __repr__ failed: say what it is instead
+        text = f"<{type(value).__name__} whose repr() raised>"
+        if isinstance(value, int):
+            text = f"<an int of {value.bit_length()} bits>"
+    if len(text) <= limit:
+        return text
+    if isinstance(value, int):
+        return f"<an int of {value.bit_length()} bits>"
+    return text[: limit - 3] + "..."
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,7 +17,7 @@ from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
 
-from .findings import Finding, FindingLog
+from .findings import Finding, FindingLog, brief
 
 __all__ = [
     "SpaceValidator",
@@ -98,11 +98,8 @@ def describe_mismatch(space: Any, value: Any) -> str:
             return f"dtype {value.dtype} where the space has {dtype}"
         if tuple(value.shape) != tuple(shape):
             return f"shape {value.shape} where the space has {tuple(shape)}"
-        return f"a value outside the space's bounds ({space})"
-    text = repr(value)
-    if len(text) > 80:
-        text = text[:77] + "..."
-    return f"{type(value).__name__} {text}, not in {space}"
+        return f"a value outside the space's bounds ({brief(space, 200)})"
+    return f"{type(value).__name__} {brief(value)}, not in {brief(space, 200)}"
 
 
 _SMALL = 64

@@ -20,7 +20,7 @@ from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
 
 from .compare import values_equal
-from .findings import Finding, FindingLog
+from .findings import Finding, FindingLog, brief
 
 __all__ = [
     "TransitionValidator",
@@ -43,7 +43,7 @@ def joint_action_findings(active: Collection[Any], actions: Mapping[Any, Any]) -
         found.append(
             Finding(
                 "TC-1",
-                f"no action for active agent(s) {missing!r}; the joint "
+                f"no action for active agent(s) {brief(missing)}; the joint "
                 "action must cover every active agent",
                 agent=str(missing[0]),
             )
@@ -52,7 +52,7 @@ def joint_action_findings(active: Collection[Any], actions: Mapping[Any, Any]) -
         found.append(
             Finding(
                 "TC-1",
-                f"actions for agent(s) {extra!r} that are not active; answer "
+                f"actions for agent(s) {brief(extra)} that are not active; answer "
                 "only for request.agents",
                 agent=str(extra[0]),
             )
@@ -108,19 +108,29 @@ def reward_findings(rewards: Mapping[Any, Any]) -> list[Finding]:
                 Finding(
                     "TC-5",
                     f"reward of {agent!r} must be a real number, got "
-                    f"{type(reward).__name__} {reward!r}",
+                    f"{type(reward).__name__} {brief(reward)}",
                     agent=str(agent),
                 )
             )
-        elif not math.isfinite(reward):
+        elif not _finite_as_float(reward):
             found.append(
                 Finding(
                     "TC-5",
-                    f"reward of {agent!r} is {reward!r}; rewards must be finite",
+                    f"reward of {agent!r} is {brief(reward)}; rewards must be finite, "
+                    "within a float's range (learners add them as floats)",
                     agent=str(agent),
                 )
             )
     return found
+
+
+def _finite_as_float(reward: numbers.Real) -> bool:
+    """Whether ``reward`` is finite as a float: an int or Fraction past a float's range
+    (``math.isfinite`` raises OverflowError for it) is not."""
+    try:
+        return math.isfinite(reward)
+    except OverflowError:
+        return False
 
 
 class TransitionValidator(Callback):

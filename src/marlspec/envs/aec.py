@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from marlspec.checks.findings import Finding, FindingLog
+from marlspec.checks.findings import Finding, FindingLog, brief
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
 from marlspec.contracts.frozen import ReadOnlyDict, freeze_infos, freeze_mapping
@@ -202,7 +202,7 @@ class AecAdapter(AdapterBase):
         extra = strangers(self._possible_set, rewards, terms, truncs, infos)
         if extra:
             self._log.report(
-                [Finding("API-6", f"entries for ids that are not possible agents: {extra!r}")]
+                [Finding("API-6", f"entries for ids that are not possible agents: {brief(extra)}")]
             )
         self._take_dead_steps()
         now = set(env.agents)

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 from marlspec.checks.compare import values_equal
-from marlspec.checks.findings import Finding, FindingLog
+from marlspec.checks.findings import Finding, FindingLog, brief
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS, Extras
 from marlspec.contracts.frozen import ReadOnlyDict, freeze
@@ -166,7 +166,7 @@ def check_flags(flags: Mapping[Any, Any], what: str) -> None:
         if flag is not True and flag is not False and not isinstance(flag, np.bool_):
             raise violation(
                 "API-5",
-                f"{what}[{agent!r}] must be a bool, got {type(flag).__name__} {flag!r}",
+                f"{what}[{agent!r}] must be a bool, got {type(flag).__name__} {brief(flag)}",
                 agent,
             )
 
@@ -375,7 +375,7 @@ def _action_findings(sent: Mapping[Any, Any], copy: Mapping[Any, Any]) -> list[F
                     Finding(
                         "TC-6",
                         f"the env mutated the action of {agent!r} in place during "
-                        f"step(): was {copy[agent]!r}, now {sent[agent]!r}",
+                        f"step(): was {brief(copy[agent])}, now {brief(sent[agent])}",
                         agent=str(agent),
                     )
                 )

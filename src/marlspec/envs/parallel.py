@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from marlspec.checks.findings import Finding, FindingLog
+from marlspec.checks.findings import Finding, FindingLog, brief
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
 from marlspec.contracts.frozen import (
@@ -173,8 +173,8 @@ class ParallelAdapter(AdapterBase):
                 [
                     Finding(
                         "API-6",
-                        f"entries for ids that are not possible agents: {extra!r}; keep shared "
-                        "data out of the per-agent dicts",
+                        f"entries for ids that are not possible agents: {brief(extra)}; keep "
+                        "shared data out of the per-agent dicts",
                     )
                 ]
             )

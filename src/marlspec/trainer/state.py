@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -53,7 +54,11 @@ def add_returns(
         elif agent in possible and (
             type(reward) in _NUMPY_REALS or isinstance(reward, numbers.Real)
         ):  # numpy's scalars by type first: an ABC test costs ten times more
-            returns[agent] = get(agent, 0.0) + float(reward)
+            try:
+                value = float(reward)
+            except OverflowError:  # an int past a float's range: the sum a float reaches
+                value = math.inf if reward > 0 else -math.inf
+            returns[agent] = get(agent, 0.0) + value
 
 
 _NUMPY_REALS = frozenset({np.float64, np.float32, np.float16, np.int64, np.int32})
