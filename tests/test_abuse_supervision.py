@@ -341,3 +341,42 @@ def test_a_daemon_left_by_an_env_that_crashed_does_not_outlive_the_check(tmp_pat
     assert "EXC-1" in {v["clause"] for v in json.loads(out.stdout)["violations"]}
     wait_for(lambda: len(noted(tmp_path)) == 1)
     assert_all_gone(noted(tmp_path))
+
+
+DROPPED = """
+import gc, signal, time
+from marlspec.cli import _Stop
+
+fired = []
+
+
+def callback(phase, info):  # what Hypothesis's gc timing does: Python code inside a collection
+    if phase == "start" and not fired:
+        fired.append(1)
+        signal.raise_signal(signal.SIGINT)  # the handler runs here, inside the callback
+        fired.append(2)
+
+
+with _Stop("check"):
+    gc.callbacks.append(callback)
+    try:
+        gc.collect()
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            pass
+        print("not interrupted")
+    except KeyboardInterrupt:
+        print("interrupted")
+    finally:
+        gc.callbacks.remove(callback)
+"""
+
+
+def test_an_interrupt_python_drops_in_a_gc_callback_is_delivered_again_in_silence():
+    # the CI run of 235db7c printed 'Exception ignored in: gc_callback ... KeyboardInterrupt'
+    # before the one line: the handler had raised inside Hypothesis's gc callback
+    out = subprocess.run(
+        [sys.executable, "-c", DROPPED], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert out.stdout.strip() == "interrupted", out.stdout + out.stderr
+    assert out.stderr == ""

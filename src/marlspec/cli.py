@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import contextlib
 import dataclasses
@@ -444,11 +445,20 @@ def _ros_demo(args: argparse.Namespace) -> int:
 _STOP_GRACE_S = 10.0
 """How long the checker may take to unwind after SIGINT or SIGTERM before it exits anyway."""
 
+_REDELIVER_S = 0.01
+"""How soon an interrupt that Python dropped (raised in a ``gc`` callback) is delivered again."""
+
 
 class _Stop:
     """SIGINT and SIGTERM while a command runs: every child's process tree is killed at once,
     the command unwinds (``KeyboardInterrupt``), and :func:`main` exits ``128 + signal`` with
-    one line. Should unwinding take longer than ``_STOP_GRACE_S``, the process exits anyway."""
+    one line. Should unwinding take longer than ``_STOP_GRACE_S``, the process exits anyway.
+
+    A handler runs wherever the main thread is, a ``gc`` callback or a ``__del__`` included,
+    where Python prints the ``KeyboardInterrupt`` as an "Exception ignored in" traceback and
+    drops it (seen with Hypothesis's gc timing callback): ``sys.unraisablehook`` keeps that
+    silent and has the interrupt delivered again, outside the callback (a second signal that
+    lands in a callback too is dropped and delivered again the same way)."""
 
     def __init__(self, command: str) -> None:
         self.command = command
@@ -456,11 +466,14 @@ class _Stop:
         self._announced = threading.Lock()
         self._timer: threading.Timer | None = None
         self._previous: dict[int, Any] = {}
+        self._previous_hook: Callable[[Any], object] | None = None
+        self._dropped = False  # the KeyboardInterrupt raised went where Python drops it
 
     def __enter__(self) -> _Stop:
         if threading.current_thread() is threading.main_thread():
             for signum in (signal.SIGINT, signal.SIGTERM):
                 self._previous[signum] = signal.signal(signum, self._handle)
+            self._previous_hook, sys.unraisablehook = sys.unraisablehook, self._unraisable
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -468,16 +481,33 @@ class _Stop:
             self._timer.cancel()
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
+        if self._previous_hook is not None:
+            sys.unraisablehook = self._previous_hook
 
     def _handle(self, signum: int, _frame: object) -> None:
         stop_all()
         if self.signum is not None:
+            if self._dropped:  # the first one was dropped in a callback: raise it here
+                self._dropped = False
+                raise KeyboardInterrupt
             return  # a second signal while unwinding: the children are dead again, go on
         self.signum = signum
         self._timer = threading.Timer(_STOP_GRACE_S, self._force_exit)
         self._timer.daemon = True
         self._timer.start()
         raise KeyboardInterrupt
+
+    def _unraisable(self, unraisable: Any) -> None:
+        if self.signum is not None and isinstance(unraisable.exc_value, KeyboardInterrupt):
+            self._dropped = True
+            # from another thread, a moment later: the handler then runs at the main thread's
+            # next step after this hook (run from here, it would raise inside the hook)
+            again = threading.Timer(_REDELIVER_S, _thread.interrupt_main)
+            again.daemon = True
+            again.start()
+            return
+        if self._previous_hook is not None:
+            self._previous_hook(unraisable)
 
     def _force_exit(self) -> None:
         stop_all()
