@@ -12,11 +12,12 @@ import json
 from fractions import Fraction
 from typing import Any
 
+import numpy as np
 import pytest
 from cli_run import marlspec
 from corpus import ReferenceEnv
 
-from marlspec import RandomAgent, RunStatus, Trainer
+from marlspec import Callback, RandomAgent, RunStatus, Trainer
 from marlspec.checks import reward_findings
 from marlspec.checks.findings import brief
 
@@ -148,3 +149,50 @@ def test_a_flag_whose_repr_raises_is_api5_not_a_validator_failure() -> None:
     (finding,) = summary.findings
     assert (finding.clause, finding.agent) == ("API-5", "agent_0")
     assert "_NoRepr whose repr() raised" in finding.message
+
+
+class _ObjectObservations(ReferenceEnv):
+    """Observations that are object arrays holding a list the env keeps and edits later."""
+
+    def reset(self, seed=None, options=None):
+        obs, infos = super().reset(seed=seed, options=options)
+        self.kept = {a: [0] for a in obs}
+        return self._wrap(), infos
+
+    def _wrap(self):
+        out = {}
+        for agent, inner in self.kept.items():
+            array = np.empty(1, dtype=object)
+            array[0] = inner
+            out[agent] = array
+        return out
+
+    def step(self, actions):
+        _, rewards, terms, truncs, infos = super().step(actions)
+        for inner in self.kept.values():
+            inner.append(self.t)  # rewrites what it returned one call earlier
+        self.kept = {a: [self.t] for a in self.agents}
+        return self._wrap(), rewards, terms, truncs, infos
+
+
+class _Keep(Callback):
+    def __init__(self) -> None:
+        self.first: Any = None
+
+    def on_reset(self, data: Any) -> None:
+        self.first = data.observations
+
+
+@pytest.mark.parametrize("validation", [None, "collect"])
+def test_an_object_array_observation_is_frozen_deeply_and_its_rewrite_is_tc7(
+    validation: str | None,
+) -> None:
+    keep = _Keep()
+    with Trainer(_ObjectObservations, RandomAgent(seed=0), validation=validation,
+                 callbacks=[keep]) as trainer:  # fmt: skip
+        summary = trainer.run(episodes=1, seed=0, raise_on_failure=False)
+    for agent, observation in keep.first.items():  # the record kept what reset returned
+        assert list(observation[0]) == [0], agent
+        assert not observation.flags.writeable
+    if validation is not None:  # and the rewrite is seen (SP-1 too: the Box holds no objects)
+        assert "TC-7" in {f.clause for f in summary.findings}

@@ -95,7 +95,7 @@ def freeze(value: Any) -> Any:
     when it cannot be copied (a lock, a generator), kept as it is.
     """
     kind = type(value)
-    if kind is np.ndarray:
+    if kind is np.ndarray and not value.dtype.hasobject:
         frozen = value.copy()
         frozen.setflags(False)  # write=False, positional: the keyword costs a dict per call
         return frozen
@@ -108,6 +108,8 @@ def freeze(value: Any) -> Any:
 
 def _freeze_other(value: Any) -> Any:
     if isinstance(value, np.ndarray):
+        if value.dtype.hasobject:
+            return _freeze_objects(value)
         frozen = value.copy()
         frozen.setflags(write=False)
         return frozen
@@ -123,6 +125,20 @@ def _freeze_other(value: Any) -> Any:
         return value
 
 
+def _freeze_objects(value: np.ndarray) -> np.ndarray:
+    """A read-only copy of an array that holds Python objects, each of them frozen: a plain
+    ``copy()`` would share them (a list in it stays the env's, which it may edit later)."""
+    if value.dtype.names is not None:  # a structured dtype with object fields: a deep copy
+        out: Any = copy.deepcopy(value)
+    else:
+        out = np.empty(value.shape, dtype=value.dtype)
+        flat = out.reshape(-1)  # a view of the new (contiguous) array
+        for index, item in enumerate(value.flat):
+            flat[index] = freeze(item)
+    out.setflags(False)
+    return out  # type: ignore[no-any-return]
+
+
 def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnlyDict[K, Any]:
     """Freeze every value of a mapping (or of ``(key, value)`` pairs) into a ReadOnlyDict.
 
@@ -133,7 +149,7 @@ def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnly
     if type(items) is dict:
         copies: dict[K, Any] = {}
         for key, value in items.items():  # one pass while every value is a plain array
-            if type(value) is not _ndarray:
+            if type(value) is not _ndarray or value.dtype.hasobject:
                 break
             frozen: Any = value.copy()
             frozen.setflags(False)  # write=False, positional
@@ -146,7 +162,7 @@ def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnly
     out: dict[K, Any] = {}
     for key, value in pairs:  # the two common cases inline: arrays and empty info dicts
         kind = type(value)
-        if kind is np.ndarray:
+        if kind is np.ndarray and not value.dtype.hasobject:
             frozen = value.copy()
             frozen.setflags(False)
             out[key] = frozen
@@ -217,6 +233,7 @@ def take_mapping(items: dict[K, Any]) -> ReadOnlyDict[K, Any]:
                 or value.base is not None
                 or not value.flags.owndata
                 or getweakrefcount(value)
+                or value.dtype.hasobject  # its objects may have other holders: frozen, copied
             ):
                 return freeze_mapping(items)
             array: Any = value

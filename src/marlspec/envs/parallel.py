@@ -143,7 +143,7 @@ class ParallelAdapter(AdapterBase):
         if not self._spec.has_state:
             return None
         state = call_state(self._env)
-        if type(state) is np.ndarray:
+        if type(state) is np.ndarray and not state.dtype.hasobject:
             frozen: Any = state.copy()
             frozen.setflags(False)  # write=False, positional (numpy's stub names it only)
             return frozen
