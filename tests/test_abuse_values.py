@@ -17,7 +17,7 @@ import pytest
 from cli_run import marlspec
 from corpus import ReferenceEnv
 
-from marlspec import Callback, RandomAgent, RunStatus, Trainer
+from marlspec import Callback, EventDigest, RandomAgent, RunStatus, Trainer
 from marlspec.checks import reward_findings
 from marlspec.checks.findings import brief
 
@@ -196,3 +196,33 @@ def test_an_object_array_observation_is_frozen_deeply_and_its_rewrite_is_tc7(
         assert not observation.flags.writeable
     if validation is not None:  # and the rewrite is seen (SP-1 too: the Box holds no objects)
         assert "TC-7" in {f.clause for f in summary.findings}
+
+
+class _ScriptedRewards(ReferenceEnv):
+    """Rewards from a list, one per step, the same for every agent."""
+
+    def __init__(self, rewards: list[Any]) -> None:
+        super().__init__()
+        self.script = rewards
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        value = self.script[min(self.t - 1, len(self.script) - 1)]
+        return obs, dict.fromkeys(rewards, value), terms, truncs, infos
+
+
+def _data_digest(rewards: list[Any]) -> str:
+    digest = EventDigest(data=True)
+    with Trainer(lambda: _ScriptedRewards(rewards), RandomAgent(seed=0), [digest],
+                 validation=None) as trainer:  # fmt: skip
+        trainer.run(episodes=1, seed=0)
+    return digest.hexdigest
+
+
+def test_the_data_digest_tells_apart_rewards_a_float_cannot_and_survives_huge_ints() -> None:
+    # rewards a float holds hash as that float, as they always have: an int 1 as 1.0
+    assert _data_digest([1, 2]) == _data_digest([1.0, 2.0])
+    # 2**53 + 1 is no float: as float() it hashed like 2**53
+    assert _data_digest([2**53]) != _data_digest([2**53 + 1])
+    assert _data_digest([10**400]) != _data_digest([10**400 + 1])  # was OverflowError
+    assert _data_digest([10**5000]) == _data_digest([10**5000])

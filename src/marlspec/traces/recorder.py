@@ -6,6 +6,7 @@ import hashlib
 from pathlib import Path
 from typing import IO, Any
 
+from marlspec.checks.findings import brief
 from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import (
     EpisodeEnd,
@@ -106,6 +107,22 @@ class TraceRecorder(Callback):
                 self._out = None
 
 
+def _reward_key(reward: Any) -> object:
+    """A reward as the digest hashes it: the float it equals exactly (what every reward that a
+    float holds has always been hashed as, an int 1 as 1.0), else an exact text of it, so two
+    rewards a float cannot tell apart (ints past 2**53) hash apart and an int past a float's
+    range (10**400) does not stop the digest with OverflowError."""
+    try:
+        as_float = float(reward)
+        if as_float == reward:
+            return as_float
+    except (TypeError, ValueError, OverflowError):
+        pass
+    if isinstance(reward, int):
+        return ("int", hex(reward))  # hex: no 4,300-digit limit
+    return (type(reward).__name__, brief(reward, 200))
+
+
 class EventDigest(Callback):
     """SHA-256 over the canonical ``(event, episode, step)`` lines of a run.
 
@@ -148,7 +165,7 @@ class EventDigest(Callback):
                     repr(
                         (
                             agent,
-                            float(data.rewards[agent]),
+                            _reward_key(data.rewards[agent]),
                             bool(data.terminations[agent]),
                             bool(data.truncations[agent]),
                         )
