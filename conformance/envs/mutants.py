@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import sys
@@ -59,6 +60,35 @@ class NanReward(ReferenceEnv):
         if self.t == 1:
             rewards["agent_0"] = float("nan")
         return obs, rewards, terms, truncs, infos
+
+
+class HugeReward(ReferenceEnv):
+    """TC-5: an int reward of 10**400 at step 1: a real number, but past a float's range (it
+    made marlspec check exit 3, math.isfinite raising OverflowError)."""
+
+    CLAUSE = "TC-5"
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        if self.t == 1:
+            rewards["agent_0"] = 10**400
+        return obs, rewards, terms, truncs, infos
+
+
+class PastIntBound(ReferenceEnv):
+    """SP-1: int64 observations one above a bound near 2**63 (as floats the bound rounded up to
+    2**63 and the check passed them)."""
+
+    CLAUSE = "SP-1"
+    HIGH = 2**63 - 1 - 500
+
+    @functools.cache  # noqa: B019
+    def observation_space(self, agent):
+        return spaces.Box(0, self.HIGH, shape=(3,), dtype=np.int64)
+
+    def observe(self, agent):
+        above = self.HIGH + 400 if self.t == 1 and agent == "agent_0" else self.HIGH
+        return np.array([self.t, 0, above], dtype=np.int64)
 
 
 class EatsActions(ReferenceEnv):
