@@ -471,3 +471,24 @@ def test_a_discrete_near_the_int64_limit_is_tested_with_exact_bounds() -> None:
     space = spaces.Discrete(2**62, start=2**62)
     values = [2**62 - 1, 2**62, 2**62 + 5, 2**63 - 1, np.int64(2**62 + 5), np.int64(2**63 - 1)]
     assert [membership(space)(v) for v in values] == [bool(space.contains(v)) for v in values]
+
+
+def test_a_dict_observation_whose_key_cannot_be_compared_is_not_in_the_space() -> None:
+    """A key whose == raises (its hash the same as a subspace's key) makes the compiled test ask
+    the space, which refuses it; the compiled test raised it before, so the guard failed."""
+
+    class Armed:
+        armed = False
+
+        def __hash__(self) -> int:
+            return hash("a")
+
+        def __eq__(self, other: object) -> bool:
+            if Armed.armed:
+                raise RuntimeError("no comparing me")
+            return self is other
+
+    space = spaces.Dict({"a": spaces.Discrete(3)})
+    value = {Armed(): 1}
+    Armed.armed = True
+    assert membership(space)(value) is False

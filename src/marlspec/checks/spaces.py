@@ -232,13 +232,13 @@ def _compile_dict(space: Any) -> Callable[[Any], bool]:
             or len(subspaces) != len(tests)
         ):
             return _asked(space, value)
-        if value.keys() != subspaces.keys():
-            return False
         try:
+            if value.keys() != subspaces.keys():
+                return False
             for key, test in tests:
                 if not test(value[key]):
                     return False
-        except KeyError:  # the mapping's keys were edited in place since: ask the space
+        except Exception:  # keys edited in place since, or a key whose hash or == raises
             return _asked(space, value)
         return True
 

@@ -114,10 +114,11 @@ def _reward_key(reward: Any) -> object:
     range (10**400) does not stop the digest with OverflowError."""
     try:
         as_float = float(reward)
-        if as_float == reward:
-            return as_float
-    except (TypeError, ValueError, OverflowError):
-        pass
+        exact = bool(as_float == reward)
+    except Exception:  # no float (10**400), or a value whose float() or == raises
+        exact = False
+    if exact:
+        return as_float
     if isinstance(reward, int):
         return ("int", hex(reward))  # hex: no 4,300-digit limit
     return (type(reward).__name__, brief(reward, 200))
