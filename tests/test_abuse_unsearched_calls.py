@@ -50,6 +50,11 @@ def violations(report: dict[str, object]) -> list[tuple[str, str]]:
     return [(v["clause"], v["message"]) for v in found]
 
 
+def reported(found: list[tuple[str, str]], clause: str, *parts: str) -> bool:
+    """Whether one violation of ``clause`` says every one of ``parts``."""
+    return any(c == clause and all(p in m for p in parts) for c, m in found)
+
+
 def test_an_env_whose_second_instance_hangs_in_its_constructor_fails_to_1(tmp_path):
     # every child process builds one instance fine (the check's load), then hangs: each hang
     # kills the child, so the next child builds one again -- a flaky-looking hang, still a hang
@@ -67,7 +72,7 @@ def test_an_env_whose_second_instance_hangs_in_its_constructor_fails_to_1(tmp_pa
     code, report = check(tmp_path, name, "--timeout", "1", "--build-timeout", "2")
     assert code == 1
     found = violations(report)
-    assert any(c == "TO-1" and "did not return within" in m for c, m in found), found
+    assert reported(found, "TO-1", "did not return within"), found
     statuses = {c["name"]: c["status"] for c in report["checks"]}
     assert statuses["TO-1"] == "fail"
 
@@ -87,10 +92,7 @@ def test_an_env_whose_later_instances_raise_in_the_constructor_fails_exc_1(tmp_p
     code, report = check(tmp_path, name, "--timeout", "5")
     assert code == 1
     found = violations(report)
-    assert any(
-        c == "EXC-1" and "no more instances" in m and "building a fresh instance" in m
-        for c, m in found
-    ), found
+    assert reported(found, "EXC-1", "no more instances", "building a fresh instance"), found
 
 
 def test_a_reset_that_hangs_only_in_the_determinism_runs_fails_to_1(tmp_path):
@@ -100,7 +102,7 @@ def test_a_reset_that_hangs_only_in_the_determinism_runs_fails_to_1(tmp_path):
     code, report = check(tmp_path, name, "--timeout", "2")
     assert code == 1
     found = violations(report)
-    assert any(c == "TO-1" and "in the determinism runs" in m for c, m in found), found
+    assert reported(found, "TO-1", "in the determinism runs"), found
 
 
 def test_a_correct_masked_env_passes_and_its_determinism_is_judged(tmp_path):
@@ -186,10 +188,7 @@ def test_a_close_that_hangs_only_after_the_determinism_runs_fails_to_1(tmp_path)
     code, report = check(tmp_path, name, "--timeout", "2")
     assert code == 1
     found = violations(report)
-    assert any(
-        c == "TO-1" and "close() did not return" in m and "in the determinism runs" in m
-        for c, m in found
-    ), found
+    assert reported(found, "TO-1", "close() did not return", "in the determinism runs"), found
 
 
 def test_a_factory_whose_later_instances_have_other_agents_fails_exc_1(tmp_path):
@@ -209,10 +208,8 @@ def test_a_factory_whose_later_instances_have_other_agents_fails_exc_1(tmp_path)
     code, report = check(tmp_path, name, "--timeout", "5")
     assert code == 1
     found = violations(report)
-    assert any(
-        c == "EXC-1" and "a fresh instance of the env is unlike the first one: possible agents" in m
-        for c, m in found
-    ), found
+    unlike = "a fresh instance of the env is unlike the first one: possible agents"
+    assert reported(found, "EXC-1", unlike), found
 
 
 def test_an_instance_that_breaks_a_contract_while_being_built_fails_with_its_clause(tmp_path):
