@@ -1,5 +1,7 @@
 """Observations nobody else can reach are marked read-only in place, not copied; the rest are
-copied (``contracts.frozen.take_mapping``, used by the parallel adapter without the probe).
+copied (``contracts.frozen.take_mapping``, used by the parallel adapter). With validation on,
+the probe compares each copied one with the env's original at the next step (TC-7); a taken one
+the env cannot reach, so it is not compared.
 
 Each env below returns its observations in one of the ways real envs do; the records must hold
 what the env returned at that step, read-only, whatever the env does with its objects later, and
@@ -172,7 +174,9 @@ def _assert_history(steps: list[StepData]) -> None:
             assert value.tolist() == [float(t), float(t)], (t, agent, value)
 
 
-def _spied(how: str, hold: bool) -> tuple[list[dict[str, int]], list[StepData], list[Any]]:
+def _spied(
+    how: str, hold: bool, validation: str | None = None
+) -> tuple[list[dict[str, int]], list[StepData], list[Any]]:
     """Run a ``how`` env whose step is wrapped: the ids of the arrays each step returned, the
     records, and (``hold``) the arrays themselves, kept by the wrapper."""
     env = Shaped(how)
@@ -189,16 +193,18 @@ def _spied(how: str, hold: bool) -> tuple[list[dict[str, int]], list[StepData], 
         return result
 
     env.step = spy  # type: ignore[method-assign]
-    Trainer(env, Zero(), callbacks=[keep], validation=None).run(episodes=1, seed=0)
+    summary = Trainer(env, Zero(), callbacks=[keep], validation=validation).run(episodes=1, seed=0)
+    assert summary.findings == ()
     return ids, keep.steps, held
 
 
-def test_fresh_arrays_are_taken_read_only_not_copied() -> None:
-    ids, steps, _ = _spied("fresh", hold=False)
+@pytest.mark.parametrize("validation", [None, "strict"])
+def test_fresh_arrays_are_taken_read_only_not_copied(validation: str | None) -> None:
+    ids, steps, _ = _spied("fresh", hold=False, validation=validation)
     _assert_history(steps)
     assert [{a: id(v) for a, v in d.next_observations.items()} for d in steps] == ids
     # the same env, but something else holds the arrays: they are copied, left writable
-    ids, steps, held = _spied("fresh", hold=True)
+    ids, steps, held = _spied("fresh", hold=True, validation=validation)
     _assert_history(steps)
     assert all(
         id(d.next_observations[a]) != step_ids[a]
@@ -268,13 +274,34 @@ def test_take_mapping_takes_only_a_dict_held_once_whose_arrays_it_alone_holds() 
     assert take_mapping(other) == freeze_mapping(other)
 
 
-def test_the_probe_path_still_copies_so_it_can_see_a_reused_buffer() -> None:
-    env = Shaped("reuses")
-    summary = Trainer(env, Zero(), validation="collect").run(episodes=1, seed=0)
+@pytest.mark.parametrize(
+    "how",
+    [
+        "keeps_dict",
+        "keeps_arrays",
+        "reuses",
+        "views",
+        "keeps_tuple",
+        "memoryview",
+        "weakref",
+        "foreign",
+    ],
+)
+def test_with_validation_every_observation_the_env_rewrites_later_is_tc7(how: str) -> None:
+    """Each of these envs writes, one step later, into what it returned (through a reference,
+    a view, a buffer or memory it kept): those are copied, and the probe sees the change."""
+    keep = Keep()
+    summary = Trainer(Shaped(how), Zero(), callbacks=[keep], validation="collect").run(
+        episodes=1, seed=0
+    )
     assert "TC-7" in {f.clause for f in summary.findings}
-    env = Shaped("fresh")
-    summary = Trainer(env, Zero(), validation="collect").run(episodes=1, seed=0)
-    assert [f for f in summary.findings if f.clause.startswith("TC")] == []
+    _assert_history(keep.steps)  # the records hold what was returned, whatever the env did
+
+
+def test_with_validation_an_env_that_rewrites_nothing_is_clean() -> None:
+    for how in ("fresh", "shared"):
+        summary = Trainer(Shaped(how), Zero(), validation="collect").run(episodes=1, seed=0)
+        assert [f for f in summary.findings if f.clause.startswith("TC")] == [], how
 
 
 def test_an_interpreter_without_reference_counts_copies_everything() -> None:

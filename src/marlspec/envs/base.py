@@ -313,12 +313,21 @@ class IntegrityProbe:
         return sent
 
     def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
-        """Check the previous outcome against its copies, then remember this one."""
+        """Check the previous outcome against its copies, then remember this one.
+
+        An observation whose frozen value is the raw object itself was taken in place
+        (:func:`~marlspec.contracts.frozen.take_mapping`: nothing but the handed-over dict held
+        it, and it is read-only now), so the env has no way to change it: it is not remembered.
+        Every copied one is, with its copy.
+        """
         found: list[Finding] = []
         last = self._last_obs
-        self._last_obs = list(
-            zip(frozen, map(raw_observations.__getitem__, frozen), frozen.values(), strict=True)
-        )
+        kept: list[tuple[Any, Any, Any]] = []
+        for agent, copy in frozen.items():
+            raw = raw_observations[agent]
+            if raw is not copy:
+                kept.append((agent, raw, copy))
+        self._last_obs = kept
         if self._sent is not None:
             sent, copy = self._sent
             self._sent = None

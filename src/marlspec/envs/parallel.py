@@ -264,11 +264,11 @@ class ParallelAdapter(AdapterBase):
             if agent not in obs or agent not in infos:
                 self._observed(live, obs, infos, "step()")  # which one is missing
                 break
-        if probe is not None:  # the probe compares the env's objects with copies (TC-7)
-            frozen_obs = freeze_mapping(obs) if self._keep_obs else obs
+        # arrays nobody but the dict can reach are taken in place; the probe compares the others
+        # (copies: the env may still hold and rewrite the originals) at the next step (TC-7)
+        frozen_obs = take_mapping(obs) if self._keep_obs else obs
+        if probe is not None:
             probe.received(obs, frozen_obs)
-        else:
-            frozen_obs = take_mapping(obs) if self._keep_obs else obs
         return _outcome(
             StepOutcome,
             (
