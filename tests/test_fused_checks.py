@@ -492,3 +492,62 @@ def test_a_dict_observation_whose_key_cannot_be_compared_is_not_in_the_space() -
     value = {Armed(): 1}
     Armed.armed = True
     assert membership(space)(value) is False
+
+
+class AskedEnv(RendezvousEnv):
+    """Rendezvous, logging every space query; from step ``at`` on, ``agent``'s ``kind`` space
+    is answered as ``answer`` says: ``copy`` a new equal object (SP-5), ``other`` another
+    space (SP-2)."""
+
+    def __init__(self, agent: str, kind: str, answer: str, at: int = 3) -> None:
+        super().__init__(n_agents=3, max_cycles=8)
+        self.target, self.kind, self.answer, self.at = agent, kind, answer, at
+        self.asked: list[tuple[str, str]] = []
+        self.steps = 0
+
+    def reset(self, seed: int | None = None, options: Any = None) -> Any:
+        self.steps = 0
+        return super().reset(seed=seed, options=options)
+
+    def step(self, actions: Any) -> Any:
+        self.steps += 1
+        return super().step(actions)
+
+    def _answer(self, kind: str, agent: str, space: Any) -> Any:
+        self.asked.append((kind, agent))
+        if agent != self.target or kind != self.kind or self.steps < self.at:
+            return space
+        return copy.deepcopy(space) if self.answer == "copy" else spaces.Discrete(97)
+
+    def observation_space(self, agent: str) -> Any:
+        return self._answer("observation", agent, super().observation_space(agent))
+
+    def action_space(self, agent: str) -> Any:
+        return self._answer("action", agent, super().action_space(agent))
+
+
+@pytest.mark.parametrize("answer", ["copy", "other"])
+@pytest.mark.parametrize("kind", ["observation", "action"])
+@pytest.mark.parametrize("agent", ["agent_0", "agent_1", "agent_2"])
+def test_the_fused_space_queries_ask_what_the_validator_asks_and_find_what_it_finds(
+    agent: str, kind: str, answer: str
+) -> None:
+    """SP-2/SP-5 asked one agent at a time (``StepPlan.ask``): the same queries, in the same
+    order, each once, and the same findings as the space validator's own, whichever agent's
+    space changes (first, middle, last) and however."""
+    runs = []
+    for fused in (True, False):
+        env = AskedEnv(agent, kind, answer)
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(
+                trainer_module,
+                "default_validators",
+                functools.partial(default_validators, fused=fused),
+            )
+            trainer = Trainer(env, Blind(0), validation="collect")
+        summary = trainer.run(episodes=2, seed=1)
+        runs.append((env.asked, [(f.clause, f.message, f.step, f.agent) for f in summary.findings]))
+    (fused_asked, fused_found), (plain_asked, plain_found) = runs
+    assert fused_asked == plain_asked
+    assert fused_found == plain_found
+    assert {clause for clause, *_ in fused_found} >= {"SP-5" if answer == "copy" else "SP-2"}

@@ -159,6 +159,23 @@ class StepPlan:
                 return False
         return True
 
+    def ask(
+        self, observation_space: Callable[[str], Any], action_space: Callable[[str], Any]
+    ) -> list[tuple[Any, Any]] | None:
+        """SP-2 and SP-5 asked now, in :func:`space_answers`' order (each agent's observation
+        space, then its action space) and each once: ``None`` when every answer is the very
+        object the env answered first (:meth:`stable`, without building the answers), else
+        every answer of this step, for the validator."""
+        for agent, (obs_was, act_was) in zip(self.agents, self.spaces, strict=True):
+            obs_now = observation_space(agent)
+            act_now = action_space(agent)
+            if obs_now is not obs_was or act_now is not act_was:
+                at = self.agents.index(agent)  # the ids are distinct (plans refuse repeats)
+                answers = [*self.spaces[:at], (obs_now, act_now)]  # those before: as first seen
+                answers += [(observation_space(a), action_space(a)) for a in self.agents[at + 1 :]]
+                return answers
+        return None
+
 
 class StepChecks(Callback):
     """The transition and space validators as one guard, with a compiled plan per agent set.
@@ -177,9 +194,11 @@ class StepChecks(Callback):
         self._plans: dict[tuple[str, ...], StepPlan] = {}
         self._recent: StepPlan | None = None  # the plan of the last step
         self._state_in = _test(spec.state_space)
-        self._answers: Callable[[tuple[str, ...]], list[tuple[Any, Any]]] | None = getattr(
-            env, "space_answers", None
-        )  # the source's own way to answer all at once (see space_answers), resolved once
+        # the source's own way to name its space methods (the trainer's view of the env it
+        # holds now: CurrentEnv.space_methods), resolved once; else space_answers asks it
+        self._methods: Callable[[], tuple[Callable[[str], Any], Callable[[str], Any]]] | None = (
+            getattr(env, "space_methods", None)
+        )
 
     def on_reset(self, data: ResetData) -> None:
         self.transitions.on_reset(data)
@@ -214,11 +233,17 @@ class StepChecks(Callback):
             space_checks.check_step(data)
             return
         transitions._last = data  # what the validator keeps of a clean step
-        own = self._answers  # SP-2: asked once per step (as space_answers asks)
-        answers = own(agents) if own is not None else space_answers(space_checks.env, agents)
-        if not plan.stable(answers):
-            space_checks.check_step(data, answers)
-            return
+        methods = self._methods  # SP-2: asked once per step (as space_answers asks)
+        if methods is not None:
+            changed = plan.ask(*methods())
+            if changed is not None:
+                space_checks.check_step(data, changed)
+                return
+        else:
+            answers = space_answers(space_checks.env, agents)
+            if not plan.stable(answers):
+                space_checks.check_step(data, answers)
+                return
         state = data.next_state
         if state is None:
             return

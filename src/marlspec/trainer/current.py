@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from marlspec.contracts.env_spec import EnvSpec
@@ -32,11 +33,15 @@ class CurrentEnv:
     def action_space(self, agent: str) -> Any:
         return self._adapter.action_space(agent)
 
-    def space_answers(self, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
-        """Each agent's observation and action space, asked of the env itself when its adapter
-        names it (``space_source``; its methods looked up again at every call), in the order of
-        the validators' own queries (SP-2)."""
+    def space_methods(self) -> tuple[Callable[[str], Any], Callable[[str], Any]]:
+        """The ``observation_space`` and ``action_space`` to ask now: the env's own when its
+        adapter names it (``space_source``), looked up again at every call."""
         source = self._source
-        observation_space, action_space = source.observation_space, source.action_space
+        return source.observation_space, source.action_space
+
+    def space_answers(self, agents: tuple[str, ...]) -> list[tuple[Any, Any]]:
+        """Each agent's observation and action space (:meth:`space_methods`), in the order of
+        the validators' own queries (SP-2)."""
+        observation_space, action_space = self.space_methods()
         # zip pulls each pair in turn: observation space, then action space, agent by agent
         return list(zip(map(observation_space, agents), map(action_space, agents), strict=True))
