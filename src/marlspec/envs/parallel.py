@@ -81,6 +81,8 @@ class ParallelAdapter(AdapterBase):
         self._possible = _possible_agents(env)
         self._possible_set = frozenset(self._possible)
         self._left: set[AgentId] = set()
+        # possible agents that have not left: keys outside it are strangers or departed
+        self._allowed: frozenset[AgentId] = self._possible_set
         self._previous: tuple[AgentId, ...] = ()
         self._extras_provider = callable(getattr(env, "marlspec_extras", None))
         self._keep_obs = self._keep_infos = self._keep_state = self._keep_extras = True
@@ -120,7 +122,7 @@ class ParallelAdapter(AdapterBase):
         if agents is None:
             raise violation("API-1", "the env has no agents attribute (the live agent ids)")
         live = tuple(agents)
-        if not self._possible_set.issuperset(live) or not self._left.isdisjoint(live):
+        if not self._allowed.issuperset(live):
             for agent in live:
                 if agent not in self._possible_set:
                     raise violation(
@@ -134,7 +136,10 @@ class ParallelAdapter(AdapterBase):
                         agent,
                     )
         if live != self._previous:
-            self._left.update(set(self._previous).difference(live))
+            gone = set(self._previous).difference(live)
+            if gone:
+                self._left.update(gone)
+                self._allowed = self._possible_set.difference(self._left)
             self._previous = live
             return live
         return self._previous  # the same object while nobody leaves
@@ -183,6 +188,33 @@ class ParallelAdapter(AdapterBase):
         """API-8: entries for agents that left the episode at an earlier step."""
         report_departed(self._log, self._left, "step() returned", dicts)
 
+    def _departed_or_strangers(
+        self,
+        obs: dict[Any, Any],
+        rewards: dict[Any, Any],
+        terms: dict[Any, Any],
+        truncs: dict[Any, Any],
+        infos: dict[Any, Any],
+    ) -> tuple[AgentId, ...]:
+        """A step whose dicts have a key outside ``_allowed``: API-8 for agents that left at an
+        earlier step, then the live agents (``_live``), then API-6 for ids that are not possible
+        agents. Returns the live agents."""
+        left = self._left
+        if left and not (
+            left.isdisjoint(obs)
+            and left.isdisjoint(rewards)
+            and left.isdisjoint(terms)
+            and left.isdisjoint(truncs)
+            and left.isdisjoint(infos)
+        ):
+            self._report_departed(
+                observations=obs, rewards=rewards, terminations=terms, truncations=truncs,
+                infos=infos,
+            )  # fmt: skip
+        live = self._live()
+        self._warn_strangers(obs, rewards, terms, truncs, infos)
+        return live
+
     def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> ResetOutcome:
         result = self._env.reset(seed=seed, options=None if options is None else dict(options))
         if not isinstance(result, tuple) or len(result) != 2:
@@ -192,6 +224,7 @@ class ParallelAdapter(AdapterBase):
         obs = require_dict(result[0], "reset() observations")
         infos = require_dict(result[1], "reset() infos")
         self._left = set()
+        self._allowed = self._possible_set
         self._previous = ()
         live = self._live()
         self._observed(live, obs, infos, "reset()")
@@ -232,28 +265,17 @@ class ParallelAdapter(AdapterBase):
             infos = require_dict(infos, "step() infos")
         if self._checks:
             check_outcome_types(terms, truncs, infos)
-            left = self._left  # before _live() adds those leaving at this step
-            if left and not (
-                left.isdisjoint(obs)
-                and left.isdisjoint(rewards)
-                and left.isdisjoint(terms)
-                and left.isdisjoint(truncs)
-                and left.isdisjoint(infos)
-            ):
-                self._report_departed(
-                    observations=obs, rewards=rewards, terminations=terms,
-                    truncations=truncs, infos=infos,
-                )  # fmt: skip
-            live = self._live()
-            possible = self._possible_set
-            if not (  # issuperset iterates a dict's keys (no view, no set)
-                possible.issuperset(obs)
-                and possible.issuperset(rewards)
-                and possible.issuperset(terms)
-                and possible.issuperset(truncs)
-                and possible.issuperset(infos)
-            ):
-                self._warn_strangers(obs, rewards, terms, truncs, infos)
+            allowed = self._allowed  # before _live() adds those leaving at this step
+            if (  # issuperset iterates a dict's keys (no view, no set)
+                allowed.issuperset(obs)
+                and allowed.issuperset(rewards)
+                and allowed.issuperset(terms)
+                and allowed.issuperset(truncs)
+                and allowed.issuperset(infos)
+            ):  # no key of an agent that left, none of a stranger: one test for both
+                live = self._live()
+            else:
+                live = self._departed_or_strangers(obs, rewards, terms, truncs, infos)
         else:
             live = tuple(env.agents)
             if live != self._previous:
