@@ -496,12 +496,11 @@ class Trainer:
             if infos is not NOT_CAPTURED and len(infos) != len(active):
                 infos = restrict(infos, active)
             try:
-                if starts:
-                    self._emit(
-                        capture.step_start(index, step, active, observations, infos),
-                        Phase.BEFORE_STEP,
-                        begin,
-                    )
+                if starts:  # what _emit does, inline
+                    try:
+                        begin(capture.step_start(index, step, active, observations, infos))
+                    except ListenerFailed as err:
+                        raise self._delivery_failure(err, Phase.BEFORE_STEP) from err.error
                 sent = ask(index, step, active, observations, infos)
                 actions = freeze_actions(sent) if records else None  # before the env sees sent
                 try:
