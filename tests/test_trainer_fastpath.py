@@ -420,6 +420,7 @@ def test_returns_add_what_a_plain_sum_of_real_rewards_adds(steps: list[dict[str,
             if agent in possible and isinstance(reward, numbers.Real):
                 plain[agent] = plain.get(agent, 0.0) + float(reward)
     assert returns == plain
+    assert list(returns) == list(plain)  # the same order: each agent at its first reward
     assert all(type(total) is float for total in returns.values())
 
 

@@ -130,7 +130,10 @@ class StepPlan:
                 if not (reward - reward == 0.0 if type(reward) is float else _finite(reward)):
                     return False
                 # TC-3: an agent is done exactly when it is no longer live
-                if bool(terms[agent] or truncs[agent]) is (agent in live):
+                done = terms[agent] or truncs[agent]
+                if done is not True and done is not False:  # a bool is one of two objects
+                    done = bool(done)
+                if done is (agent in live):
                     return False
                 action = actions[agent]
                 if agent not in infos:

@@ -199,6 +199,8 @@ def _compile(space: Any) -> Callable[[Any], bool]:
     lo, hi = bounds if python and bounds is not None else (0.0, 0.0)
     flat = len(shape) == 1
     full = _full_range(low, high, dtype)  # a uint8 image in 0..255: dtype and shape decide
+    if python and flat and not full:
+        return _small_vector(space, shape, dtype, lo, hi)
 
     def box(value: Any) -> bool:
         if type(value) is not np.ndarray or value.shape != shape:
@@ -216,6 +218,27 @@ def _compile(space: Any) -> Callable[[Any], bool]:
         return bool(((value >= low) & (value <= high)).all())
 
     return box
+
+
+def _small_vector(
+    space: Any, shape: tuple[int, ...], dtype: Any, lo: float, hi: float
+) -> Callable[[Any], bool]:
+    """The Box test of :func:`_compile` for a short vector with uniform bounds (the common
+    observation), with nothing left to decide at call time."""
+    ndarray = np.ndarray
+
+    def small_vector(value: Any) -> bool:
+        if type(value) is not ndarray or value.shape != shape:
+            return _asked(space, value)
+        kind = value.dtype
+        if kind is not dtype and kind != dtype:
+            return _asked(space, value)
+        for item in value.tolist():
+            if not lo <= item <= hi:  # outside, or NaN (no comparison holds)
+                return False
+        return True
+
+    return small_vector
 
 
 def _compile_dict(space: Any) -> Callable[[Any], bool]:

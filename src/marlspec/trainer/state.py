@@ -45,12 +45,15 @@ class RunState:
 def add_returns(
     returns: dict[AgentId, float], rewards: Mapping[AgentId, Any], possible: frozenset[AgentId]
 ) -> None:
-    """Add a step's real-number rewards of possible agents to the episode's returns."""
-    get = returns.get
+    """Add a step's real-number rewards of possible agents to the episode's returns (each
+    return starts at 0.0 with the agent's first reward)."""
     for agent, reward in rewards.items():
         if type(reward) is float:
             if agent in possible:
-                returns[agent] = get(agent, 0.0) + reward
+                try:  # the agent has a return after its first step: one subscript, no get()
+                    returns[agent] += reward
+                except KeyError:
+                    returns[agent] = 0.0 + reward
         elif agent in possible and (
             type(reward) in _NUMPY_REALS or isinstance(reward, numbers.Real)
         ):  # numpy's scalars by type first: an ABC test costs ten times more
@@ -58,7 +61,7 @@ def add_returns(
                 value = float(reward)
             except OverflowError:  # an int past a float's range: the sum a float reaches
                 value = math.inf if reward > 0 else -math.inf
-            returns[agent] = get(agent, 0.0) + value
+            returns[agent] = returns.get(agent, 0.0) + value
 
 
 _NUMPY_REALS = frozenset({np.float64, np.float32, np.float16, np.int64, np.int32})
