@@ -601,3 +601,87 @@ def test_a_listener_of_no_record_costs_nothing_and_one_without_reads_gets_everyt
     assert Trainer(RendezvousEnv(), RandomAgent(0), validation=None).needs == (
         Needs.OBSERVATIONS | Needs.INFOS
     )
+
+
+_PARTS = {
+    "obs": (0, "next observation"),
+    "rewards": (1, "reward"),
+    "terms": (2, "termination"),
+    "truncs": (3, "truncation"),
+    "infos": (4, "info"),
+}
+
+
+class Drops(RendezvousEnv):
+    """Rendezvous whose third step lacks ``part`` for ``who``; with ``leave``, agent_0 also
+    leaves at that step (then the adapter's one-pass API-3/TC-2 test does not apply)."""
+
+    def __init__(self, part: str, leave: bool, who: str) -> None:
+        super().__init__(n_agents=3, max_cycles=12)
+        self.part, self.leave, self.who, self.t = part, leave, who, 0
+
+    def reset(self, seed: int | None = None, options: Any = None) -> Any:
+        self.t = 0
+        return super().reset(seed=seed, options=options)
+
+    def step(self, actions: Any) -> Any:
+        self.t += 1
+        out = [dict(d) for d in super().step(actions)]
+        if self.t == 3:
+            if self.leave:
+                gone, self.agents = self.agents[0], self.agents[1:]
+                out[2][gone] = True
+            out[_PARTS[self.part][0]].pop(self.who, None)
+        return tuple(out)
+
+
+@pytest.mark.parametrize("validation", [None, "collect"])
+@pytest.mark.parametrize("who", ["agent_0", "agent_1", "agent_2"])
+@pytest.mark.parametrize("leave", [False, True])
+@pytest.mark.parametrize("part", list(_PARTS))
+def test_a_missing_part_fails_the_step_whichever_pass_finds_it(
+    part: str, leave: bool, who: str, validation: str | None
+) -> None:
+    """The parallel adapter tests API-3 and TC-2 in one pass when nobody left (and tells the
+    trainer, StepOutcome.complete); every missing part is still the failure it was: API-3 for
+    an observation or info of an agent still live, else TC-2 naming the part."""
+    summary = Trainer(Drops(part, leave, who), RandomAgent(seed=0), validation=validation).run(
+        episodes=1, seed=0, raise_on_failure=False
+    )
+    assert summary.steps == 2
+    (report,) = summary.exceptions
+    assert isinstance(report.error, ContractViolation)
+    (finding,) = report.error.findings
+    live = not (leave and who == "agent_0")
+    if part in ("obs", "infos") and live:
+        what = "observation" if part == "obs" else "info"
+        assert (finding.clause, str(finding.message)) == (
+            "API-3",
+            f"step() returned no {what} for live agent {who!r}",
+        )
+    else:
+        assert (finding.clause, finding.message) == (
+            "TC-2",
+            f"the step returned no {_PARTS[part][1]} for active agent {who!r}",
+        )
+
+
+def test_the_trainer_trusts_the_adapters_tc2_only_for_its_own_active_tuple() -> None:
+    """StepOutcome.complete counts only when it is the very tuple the trainer acted with: an
+    equal copy (what crosses a process boundary) is tested again."""
+    from marlspec.envs.parallel import ParallelAdapter
+
+    class Forged(ParallelAdapter):
+        def step(self, actions: Any) -> Any:
+            outcome = super().step(actions)
+            rewards = ReadOnlyDict({a: r for a, r in outcome.rewards.items() if a != "agent_1"})
+            return outcome._replace(rewards=rewards, complete=tuple(list(outcome.agents)))
+
+    log = FindingLog(Mode.COLLECT)
+    adapter = Forged(RendezvousEnv(n_agents=3, max_cycles=12), log, checks=False)
+    summary = Trainer(adapter, RandomAgent(seed=0), validation=None).run(
+        episodes=1, seed=0, raise_on_failure=False
+    )
+    (report,) = summary.exceptions
+    assert [f.clause for f in report.error.findings] == ["TC-2"]
+    assert summary.steps == 0

@@ -130,7 +130,7 @@ class StepPlan:
                 if not (reward - reward == 0.0 if type(reward) is float else _finite(reward)):
                     return False
                 # TC-3: an agent is done exactly when it is no longer live
-                done = terms[agent] or truncs[agent]
+                done: Any = terms[agent] or truncs[agent]  # np.bool_ too (API-5)
                 if done is not True and done is not False:  # a bool is one of two objects
                     done = bool(done)
                 if done is (agent in live):

@@ -233,7 +233,7 @@ def _small_vector(
         kind = value.dtype
         if kind is not dtype and kind != dtype:
             return _asked(space, value)
-        for item in value.tolist():
+        for item in value.tolist():  # noqa: SIM110 - a loop: all() of a generator costs more
             if not lo <= item <= hi:  # outside, or NaN (no comparison holds)
                 return False
         return True

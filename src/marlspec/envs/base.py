@@ -60,7 +60,12 @@ class ResetOutcome(NamedTuple):
 
 class StepOutcome(NamedTuple):
     """What a step produced, frozen. ``agents`` are live after it, ``active`` act next (parts
-    not captured: as in :class:`ResetOutcome`)."""
+    not captured: as in :class:`ResetOutcome`).
+
+    ``complete`` is the ``active`` tuple of the outcome before (the very object) when the
+    adapter found a reward, termination, truncation, info and observation for each of its
+    agents (TC-2), so the trainer need not test them again; ``None`` when it did not look.
+    """
 
     observations: Mapping[AgentId, Any]
     rewards: ReadOnlyDict[AgentId, Any]
@@ -71,6 +76,7 @@ class StepOutcome(NamedTuple):
     active: tuple[AgentId, ...]
     state: np.ndarray | None = None
     extras: Extras = EMPTY_EXTRAS
+    complete: tuple[AgentId, ...] | None = None
 
 
 class AdapterBase:

@@ -263,6 +263,7 @@ class ParallelAdapter(AdapterBase):
             terms = require_dict(terms, "step() terminations")
             truncs = require_dict(truncs, "step() truncations")
             infos = require_dict(infos, "step() infos")
+        acted = self._previous  # the agents live before the step: the trainer's active
         if self._checks:
             check_outcome_types(terms, truncs, infos)
             allowed = self._allowed  # before _live() adds those leaving at this step
@@ -278,14 +279,28 @@ class ParallelAdapter(AdapterBase):
                 live = self._departed_or_strangers(obs, rewards, terms, truncs, infos)
         else:
             live = tuple(env.agents)
-            if live != self._previous:
+            if live != acted:
                 self._previous = live
             else:
-                live = self._previous
-        for agent in live:  # API-3, agent by agent (cheaper than two keys() >= set tests)
-            if agent not in obs or agent not in infos:
-                self._observed(live, obs, infos, "step()")  # which one is missing
-                break
+                live = acted
+        complete = None
+        if live is acted:  # nobody left: API-3 and TC-2 in one pass, on the env's own dicts
+            for agent in live:
+                if (
+                    agent not in obs
+                    or agent not in infos
+                    or agent not in rewards
+                    or agent not in terms
+                    or agent not in truncs
+                ):
+                    break
+            else:
+                complete = live
+        if complete is None:
+            for agent in live:  # API-3, agent by agent (cheaper than two keys() >= set tests)
+                if agent not in obs or agent not in infos:
+                    self._observed(live, obs, infos, "step()")  # which one is missing
+                    break
         # arrays nobody but the dict can reach are taken in place; the probe compares the others
         # (copies: the env may still hold and rewrite the originals) at the next step (TC-7)
         frozen_obs = take_mapping(obs) if self._keep_obs else obs
@@ -303,6 +318,7 @@ class ParallelAdapter(AdapterBase):
                 live,
                 self._state() if self._keep_state else None,
                 collect_extras(env) if self._keep_extras else EMPTY_EXTRAS,
+                complete,
             ),
         )
 

@@ -496,11 +496,12 @@ class Trainer:
             if infos is not NOT_CAPTURED and len(infos) != len(active):
                 infos = restrict(infos, active)
             try:
-                if starts:  # what _emit does, inline
-                    try:
-                        begin(capture.step_start(index, step, active, observations, infos))
-                    except ListenerFailed as err:
-                        raise self._delivery_failure(err, Phase.BEFORE_STEP) from err.error
+                if starts:
+                    self._emit(
+                        capture.step_start(index, step, active, observations, infos),
+                        Phase.BEFORE_STEP,
+                        begin,
+                    )
                 sent = ask(index, step, active, observations, infos)
                 actions = freeze_actions(sent) if records else None  # before the env sees sent
                 try:
@@ -508,9 +509,12 @@ class Trainer:
                 except BaseException as err:
                     raise Failure(Phase.ENV_STEP, Source.ENV, err) from err
                 (next_obs, rewards, terms, truncs, next_infos, agents, next_active, next_state,
-                 extras) = outcome  # fmt: skip
-                if missing := outcome_findings(
-                    active, rewards, terms, truncs, next_infos, next_obs
+                 extras, complete) = outcome  # fmt: skip
+                # TC-2, unless the adapter found every part for these very agents (StepOutcome)
+                if complete is not active and (
+                    missing := outcome_findings(
+                        active, rewards, terms, truncs, next_infos, next_obs
+                    )
                 ):
                     raise Failure(Phase.ENV_STEP, Source.ENV, ContractViolation(missing))
                 # the parts nobody declared are NOT_CAPTURED, in the record and carried on
