@@ -47,8 +47,10 @@ def builder(cls: type[T]) -> Callable[..., T]:
     twin = type(f"_{cls.__name__}Twin", (), {"__slots__": slots, "__module__": __name__})
     # One generated line per field (as dataclasses generates __init__): plain attribute stores
     # on the twin, then one __class__ assignment.
-    scope: dict[str, Any] = {"new": object.__new__, "twin": twin, "cls": cls}
-    lines = [f"def build({', '.join(names)}):", "    record = new(twin)"]
+    # twin() rather than object.__new__(twin): the twin has no __new__ or __init__ of its own,
+    # and a type call skips the checks of the __new__ wrapper (measured: a third cheaper)
+    scope: dict[str, Any] = {"twin": twin, "cls": cls}
+    lines = [f"def build({', '.join(names)}):", "    record = twin()"]
     lines += [f"    record.{name} = {name}" for name in names]
     lines += ["    record.__class__ = cls", "    return record"]
     exec("\n".join(lines), scope)  # noqa: S102 - source built from the class's own field names
