@@ -35,6 +35,7 @@ from marlspec.contracts import EnvSpec, ReadOnlyDict, freeze
 from marlspec.envs import IntegrityProbe
 from marlspec.envs.rendezvous import RendezvousEnv
 from marlspec.errors import ContractViolation
+from marlspec.trainer.acting import freeze_actions
 
 SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -301,12 +302,15 @@ _ACTION_VALUES = st.one_of(
     sent=st.dictionaries(st.sampled_from(["a", "b", "c"]), _ACTION_VALUES, min_size=1),
     edits=st.dictionaries(st.sampled_from(["a", "b", "d"]), _ACTION_VALUES, max_size=2),
     obs=st.lists(st.sampled_from(["same", "bytes", "nan", "dtype", "list"]), min_size=1),
+    recorded=st.booleans(),
 )
 def test_the_probe_reports_tc6_and_tc7_exactly_when_values_differ(
-    sent: dict[str, Any], edits: dict[str, Any], obs: list[str]
+    sent: dict[str, Any], edits: dict[str, Any], obs: list[str], recorded: bool
 ) -> None:
     """The probe's fast paths (scalars compared with ==, arrays by their bytes) agree with
-    ``values_equal`` on every drawn edit of the joint action and of the returned buffers."""
+    ``values_equal`` on every drawn edit of the joint action and of the returned buffers,
+    whether it copies the joint action itself or keeps the caller's frozen copy (``recorded``:
+    what the trainer hands it, ``StepData.actions``)."""
     log = FindingLog(Mode.COLLECT)
     probe = IntegrityProbe(log)
     raws = {
@@ -315,7 +319,7 @@ def test_the_probe_reports_tc6_and_tc7_exactly_when_values_differ(
     raws |= {f"o{i}": [1, 2] for i, kind in enumerate(obs) if kind == "list"}
     frozen = {key: freeze(value) for key, value in raws.items()}
     probe.received(raws, frozen)
-    handed = probe.send(sent)
+    handed = probe.send(sent, freeze_actions(sent) if recorded else None)
     copy_of = {key: freeze(value) for key, value in handed.items()}
     handed.update(edits)  # the env edits what it was handed
     for index, kind in enumerate(obs):  # and rewrites what it returned

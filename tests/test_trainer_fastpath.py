@@ -672,8 +672,8 @@ def test_the_trainer_trusts_the_adapters_tc2_only_for_its_own_active_tuple() -> 
     from marlspec.envs.parallel import ParallelAdapter
 
     class Forged(ParallelAdapter):
-        def step(self, actions: Any) -> Any:
-            outcome = super().step(actions)
+        def step(self, actions: Any, frozen: Any = None) -> Any:
+            outcome = super().step(actions, frozen)
             rewards = ReadOnlyDict({a: r for a, r in outcome.rewards.items() if a != "agent_1"})
             return outcome._replace(rewards=rewards, complete=tuple(list(outcome.agents)))
 

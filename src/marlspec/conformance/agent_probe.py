@@ -333,12 +333,12 @@ class FaultyAdapter(AdapterBase):
         self._step = 0
         return self._inner.reset(seed, options)
 
-    def step(self, actions: Any) -> Any:
+    def step(self, actions: Any, frozen: Any = None) -> Any:
         self._step += 1
         if self._episode == 1 and self._step == 3 and not self._fired:
             self._fired = True
             raise ScheduledFault("fault injected by marlspec check-agent to exercise on_exception")
-        return self._inner.step(actions)
+        return self._inner.step(actions, frozen)
 
     def close(self) -> None:
         self._inner.close()

@@ -439,7 +439,10 @@ class RemoteAdapter(AdapterBase):
         )
         return outcome
 
-    def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
+    def step(
+        self, actions: Mapping[AgentId, Any], frozen: Mapping[AgentId, Any] | None = None
+    ) -> StepOutcome:
+        # the env runs in the child, whose adapter's probe copies what it hands the env
         outcome: StepOutcome = self._call("step", dict(actions))
         return outcome
 

@@ -171,7 +171,9 @@ class AecAdapter(AdapterBase):
             self._extras(),
         )
 
-    def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
+    def step(
+        self, actions: Mapping[AgentId, Any], frozen: Mapping[AgentId, Any] | None = None
+    ) -> StepOutcome:
         env = self._env
         acting = env.agent_selection
         if set(actions) != {acting}:
@@ -180,7 +182,7 @@ class AecAdapter(AdapterBase):
                 f"an AEC step takes the action of the agent on turn "
                 f"({acting!r}) only, got {sorted(map(str, actions))}",
             )
-        sent = self._probe.send(actions) if self._probe is not None else dict(actions)
+        sent = self._probe.send(actions, frozen) if self._probe is not None else dict(actions)
         env.step(sent[acting])
         rewards, terms, truncs, infos = self._dicts()
         if self._gone:

@@ -128,12 +128,16 @@ class EnvAdapter(Protocol):
         """Reset the env and return the frozen initial outcome."""
         ...
 
-    def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
+    def step(
+        self, actions: Mapping[AgentId, Any], frozen: Mapping[AgentId, Any] | None = None
+    ) -> StepOutcome:
         """Apply a joint action and return the frozen outcome.
 
         ``actions`` is handed over: a dict may be given to the env itself (the trainer's is
         its own, made for this call and not read again), so a caller that keeps using its
-        dict passes a copy."""
+        dict passes a copy. ``frozen``, when given, is a frozen copy of ``actions`` made
+        before the call (the trainer's ``StepData.actions``): the integrity probe compares
+        with it instead of copying ``actions`` itself (TC-6)."""
         ...
 
     def close(self) -> None:
@@ -300,17 +304,23 @@ class IntegrityProbe:
     def __init__(self, log: FindingLog) -> None:
         self._log = log
         self._last_obs: list[tuple[Any, Any, Any]] = []
-        self._sent: tuple[dict[Any, Any], dict[Any, Any]] | None = None  # (handed, copy)
+        self._sent: tuple[dict[Any, Any], Mapping[Any, Any]] | None = None  # (handed, copy)
 
     def reset(self) -> None:
         """Forget the previous episode."""
         self._last_obs = []
         self._sent = None
 
-    def send(self, actions: Mapping[Any, Any]) -> dict[Any, Any]:
+    def send(
+        self, actions: Mapping[Any, Any], frozen: Mapping[Any, Any] | None = None
+    ) -> dict[Any, Any]:
         """The dict to hand the env (``actions`` itself when it is a dict: the adapter's caller
-        hands it over, see :meth:`EnvAdapter.step`); remember a frozen copy of it."""
+        hands it over, see :meth:`EnvAdapter.step`); remember a frozen copy of it: ``frozen``
+        when the caller made one before the call, else one of its own."""
         sent = actions if type(actions) is dict else dict(actions)
+        if frozen is not None:
+            self._sent = (sent, frozen)
+            return sent
         for value in sent.values():
             if type(value) is not int and type(value) not in _SCALAR_ACTIONS:
                 self._sent = (sent, {k: freeze(v) for k, v in sent.items()})

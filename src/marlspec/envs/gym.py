@@ -74,14 +74,16 @@ class GymAdapter(AdapterBase):
             extras=collect_extras(self._env),
         )
 
-    def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
+    def step(
+        self, actions: Mapping[AgentId, Any], frozen: Mapping[AgentId, Any] | None = None
+    ) -> StepOutcome:
         if set(actions) != {GYM_AGENT}:
             raise violation(
                 "TC-1",
                 f"a Gymnasium env takes one action for {GYM_AGENT!r}, got "
                 f"{sorted(map(str, actions))}",
             )
-        sent = self._probe.send(actions) if self._probe is not None else dict(actions)
+        sent = self._probe.send(actions, frozen) if self._probe is not None else dict(actions)
         result = self._env.step(sent[GYM_AGENT])
         if not isinstance(result, tuple) or len(result) != 5:
             raise violation(

@@ -243,11 +243,13 @@ class ParallelAdapter(AdapterBase):
             collect_extras(self._env) if self._keep_extras else EMPTY_EXTRAS,
         )
 
-    def step(self, actions: Mapping[AgentId, Any]) -> StepOutcome:
+    def step(
+        self, actions: Mapping[AgentId, Any], frozen: Mapping[AgentId, Any] | None = None
+    ) -> StepOutcome:
         # the trainer hands over a dict of its own; the probe keeps a copy to compare with
         probe = self._probe
         env = self._env
-        result = env.step(actions if probe is None else probe.send(actions))
+        result = env.step(actions if probe is None else probe.send(actions, frozen))
         if not isinstance(result, tuple) or len(result) != 5:
             raise violation(
                 "API-1",

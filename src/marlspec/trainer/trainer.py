@@ -437,7 +437,7 @@ class Trainer:
         except BaseException as err:
             raise Failure(phase, Source.ENV, err) from err
 
-    def _step_call(self) -> Callable[[dict[AgentId, Any]], Any]:
+    def _step_call(self) -> Callable[[dict[AgentId, Any], Any], Any]:
         """The adapter's ``step``: inline when unbounded (no CallGuard frame), else guarded."""
         if self._guard.timeout is None:
             return self._adapter.step
@@ -505,7 +505,7 @@ class Trainer:
                 sent = ask(index, step, active, observations, infos)
                 actions = freeze_actions(sent) if records else None  # before the env sees sent
                 try:
-                    outcome = step_env(sent)
+                    outcome = step_env(sent, actions)  # actions: the probe's copy too
                 except BaseException as err:
                     raise Failure(Phase.ENV_STEP, Source.ENV, err) from err
                 (next_obs, rewards, terms, truncs, next_infos, agents, next_active, next_state,
