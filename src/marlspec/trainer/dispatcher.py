@@ -109,10 +109,14 @@ class Dispatcher:
         _deliver(self._table[record.event], record)
 
     def delivery(self, event: Event) -> Callable[[Any], None]:
-        """``dispatch`` for the records of ``event``, resolved once (for the step loop): a
-        single listener is called directly."""
+        """``dispatch`` for the records of ``event``, resolved once (for the step loop): one
+        or two listeners are called without a loop."""
         row = self._table[event]
-        return _one(row[0]) if len(row) == 1 else functools.partial(_deliver, row)
+        if len(row) == 1:
+            return _one(row[0])
+        if len(row) == 2:
+            return _two(*row)
+        return functools.partial(_deliver, row)
 
     def checking(self, event: Event) -> Callable[[Any], None]:
         """``check`` for the records of ``event``, resolved once (for the step loop)."""
@@ -129,6 +133,33 @@ def _one(entry: tuple[Source, object, Callable[[Any], object]]) -> Callable[[Any
             hook(record)
         except BaseException as err:
             raise ListenerFailed(source, listener, err) from err
+
+    return deliver
+
+
+def _two(
+    first: tuple[Source, object, Callable[[Any], object]],
+    second: tuple[Source, object, Callable[[Any], object]],
+) -> Callable[[Any], None]:
+    """Delivery to two listeners (the event-order validator and one agent, with validation
+    on): what ``_deliver`` does for a row of two, unrolled."""
+    source, listener, hook = first
+    later_source, later_listener, later_hook = second
+
+    def deliver(record: Any) -> None:
+        try:
+            hook(record)
+        except BaseException as err:
+            others: list[tuple[Source, BaseException]] = []
+            try:
+                later_hook(record)
+            except BaseException as later:
+                others.append((later_source, later))
+            raise ListenerFailed(source, listener, err, others) from err
+        try:
+            later_hook(record)
+        except BaseException as err:
+            raise ListenerFailed(later_source, later_listener, err) from err
 
     return deliver
 
