@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import subprocess
 import sys
@@ -56,17 +57,47 @@ def _step(episode: int, step: int, flags: list[Any], infos: list[Any]) -> StepDa
     )
 
 
+def _varied(
+    records: list[StepData], episodes: list[Any], share: list[bool], leave: list[bool]
+) -> list[StepData]:
+    """The records with drawn episode indices (equal ints are not always the same object),
+    the previous record's very infos object now and then, and agents that leave."""
+    out: list[StepData] = []
+    for data, episode, same, gone in zip(records, episodes, share, leave, strict=False):
+        # a new int object past 256; a numpy int equals an int but encodes otherwise
+        change: dict[str, Any] = {
+            "episode": episode if type(episode) is not int else int(str(episode))
+        }
+        if same and out:
+            change["infos"] = out[-1].infos
+        if gone:
+            change["next_agents"] = data.agents[1:]
+        out.append(dataclasses.replace(data, **change))
+    return out
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     st.lists(
         st.tuples(st.lists(_flag, min_size=1, max_size=2), st.lists(_info, min_size=2, max_size=2)),
         min_size=1,
         max_size=6,
-    )
+    ),
+    st.lists(st.sampled_from([0, 1, 300, 301, 2**40, np.int64(0)]), min_size=6, max_size=6),
+    st.lists(st.booleans(), min_size=6, max_size=6),
+    st.lists(st.booleans(), min_size=6, max_size=6),
 )
-def test_the_digest_equals_the_plain_encoding_whatever_the_flag_types(steps: list[Any]) -> None:
-    # True and 1 compare equal but encode differently: the flag memo must never conflate them
-    records = [_step(0, i, flags, infos) for i, (flags, infos) in enumerate(steps)]
+def test_the_digest_equals_the_plain_encoding_whatever_the_flag_types(
+    steps: list[Any], episodes: list[Any], share: list[bool], leave: list[bool]
+) -> None:
+    # True and 1 compare equal but encode differently: the flag memo must never conflate them;
+    # what the digest reuses by identity (episode, infos, agents) must encode as it did
+    records = _varied(
+        [_step(0, i, flags, infos) for i, (flags, infos) in enumerate(steps)],
+        episodes,
+        share,
+        leave,
+    )
     digest = StepDataDigest()
     for data in records:
         digest.update(data)

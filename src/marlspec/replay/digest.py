@@ -106,6 +106,8 @@ class StepDataDigest(Callback):
         self._encoded: list[bytes] = []
         self._previous: tuple[object, bytes, object, bytes, object, bytes] | None = None
         self._memo: dict[tuple[tuple[str, object], ...], bytes] = {}
+        self._episode: tuple[object, bytes] = (None, encode(None))  # the last episode's bytes
+        self._infos: tuple[object, bytes] = (None, b"")  # the last infos object and its bytes
 
     @property
     def hexdigest(self) -> str:
@@ -123,6 +125,7 @@ class StepDataDigest(Callback):
         self.checkpoints = {}
         self._previous = None
         self._encoded = []
+        self._infos = (None, b"")
 
     def after_step(self, data: StepData) -> None:
         self.update(data)
@@ -170,9 +173,19 @@ class StepDataDigest(Callback):
             state_bytes = previous[5]
         else:
             state_bytes = encode(state)
+        # the same object encodes to the same bytes (records are frozen): an episode's index,
+        # the agents when nobody leaves, the infos frozen once and shared (freeze_infos)
+        last_episode, episode_bytes = self._episode
+        if episode is not last_episode or type(episode) is not int:
+            episode_bytes = encode(episode)
+            self._episode = (episode, episode_bytes)
+        last_infos, infos_bytes = self._infos
+        if infos is not last_infos or type(infos) is not ReadOnlyDict:
+            infos_bytes = self._flags(infos)
+            self._infos = (infos, infos_bytes)
         flags = self._flags
         encoded = [
-            encode(episode),
+            episode_bytes,
             encode(step),
             agents_bytes,
             observations_bytes,
@@ -180,9 +193,9 @@ class StepDataDigest(Callback):
             encode(rewards),
             flags(terminations),
             flags(truncations),
-            flags(infos),
+            infos_bytes,
             encode(next_observations),
-            encode(next_agents),
+            agents_bytes if next_agents is agents else encode(next_agents),
             state_bytes,
             encode(next_state),
         ]
@@ -195,10 +208,8 @@ class StepDataDigest(Callback):
             encoded[12],
         )
         self._encoded = encoded
-        update = self._hash.update
-        update(_TUPLE_HEAD)  # the bytes of encode_tuple_parts(encoded), without the copy
-        for part in encoded:
-            update(part)
+        # the bytes of encode_tuple_parts(encoded): one update (a join costs less than 14)
+        self._hash.update(b"".join([_TUPLE_HEAD, *encoded]))
         self.count += 1
         if self.count in self._at:
             self.checkpoints[self.count] = self._hash.hexdigest()
