@@ -228,7 +228,13 @@ def test_freezing_a_mapping_in_one_pass_gives_what_freezing_each_value_gives(
 
 
 _INFO_VALUES = st.one_of(
-    st.just({}), st.integers(), st.none(), st.dictionaries(st.text(max_size=2), st.integers())
+    st.just({}),
+    st.integers(),
+    st.none(),
+    st.dictionaries(st.text(max_size=2), st.integers()),
+    st.just(EMPTY),  # what marlspec's own envs hand out (the replay env's infos)
+    st.builds(ReadOnlyDict),  # another empty read-only dict
+    st.builds(lambda: ReadOnlyDict({"k": 1})),
 )
 
 
@@ -253,7 +259,7 @@ def test_freezing_infos_one_after_another_gives_what_freezing_each_value_gives(
         assert set(fast) == set(values)
         for key, value in fast.items():
             assert type(value) is type(plain[key])
-            if isinstance(values[key], dict):  # a copy: the env's own dict never leaks in
+            if type(values[key]) is dict:  # a copy: the env's own dict never leaks in
                 assert value is not values[key]
 
 

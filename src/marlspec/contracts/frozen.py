@@ -34,7 +34,6 @@ K = TypeVar("K")
 V = TypeVar("V")
 
 _IMMUTABLE_SCALARS = (int, float, complex, str, bytes, bool, type(None), np.generic)
-_ONLY_DICTS = {dict}
 _ndarray = np.ndarray
 _SCALAR_TYPES = frozenset(
     {
@@ -156,8 +155,8 @@ def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnly
             copies[key] = frozen
         else:
             return ReadOnlyDict(copies)
-        if type(value) is dict and not value:  # the first value: infos, most likely all empty
-            return _empty_infos(items)
+        if (type(value) is dict or type(value) is ReadOnlyDict) and not value:
+            return _empty_infos(items)  # the first value: infos, most likely all empty
     pairs = items.items() if isinstance(items, Mapping) else items
     out: dict[K, Any] = {}
     for key, value in pairs:  # the two common cases inline: arrays and empty info dicts
@@ -175,6 +174,10 @@ def freeze_mapping(items: Mapping[K, Any] | Iterable[tuple[K, Any]]) -> ReadOnly
 
 EMPTY: ReadOnlyDict[Any, Any] = ReadOnlyDict()
 """The shared empty read-only dict (most infos are empty)."""
+
+_EMPTY_KINDS = frozenset({dict, ReadOnlyDict})
+"""The types of an empty info that freezes to :data:`EMPTY` (marlspec's own envs hand out
+``EMPTY`` itself)."""
 
 
 class _LastEmpty:
@@ -204,7 +207,7 @@ def freeze_infos(items: Mapping[K, Any]) -> ReadOnlyDict[K, Any]:
 def _empty_infos(items: dict[K, Any]) -> ReadOnlyDict[K, Any]:
     """:func:`freeze_mapping` of a dict whose first value is an empty dict (kept for
     :func:`freeze_infos` when every value is one)."""
-    if set(map(type, items.values())) == _ONLY_DICTS and not any(items.values()):
+    if _EMPTY_KINDS.issuperset(map(type, items.values())) and not any(items.values()):
         frozen = ReadOnlyDict(dict.fromkeys(items, EMPTY))
         _LastEmpty.pair = ({key: {} for key in items}, frozen)
         return frozen
