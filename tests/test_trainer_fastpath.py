@@ -691,3 +691,52 @@ def test_the_trainer_trusts_the_adapters_tc2_only_for_its_own_active_tuple() -> 
     (report,) = summary.exceptions
     assert [f.clause for f in report.error.findings] == ["TC-2"]
     assert summary.steps == 0
+
+
+class Claims(Mapping[str, Any]):
+    """A mapping whose ``in`` says yes to every key, whatever it holds."""
+
+    def __init__(self, items: dict[str, Any]) -> None:
+        self._items = items
+
+    def __getitem__(self, key: str) -> Any:
+        return self._items[key]
+
+    def __iter__(self) -> Any:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __contains__(self, key: object) -> bool:
+        return True
+
+
+class ClaimsAll(RendezvousEnv):
+    """Rendezvous whose ``part`` lacks agent_1 at every step, in a mapping that claims it."""
+
+    def __init__(self, part: str) -> None:
+        super().__init__(n_agents=3, max_cycles=6)
+        self.part = part
+
+    def step(self, actions: Any) -> Any:
+        out = [dict(d) for d in super().step(actions)]
+        index = _PARTS[self.part][0]
+        out[index].pop("agent_1", None)
+        out[index] = Claims(out[index])
+        return tuple(out)
+
+
+@pytest.mark.parametrize("part", list(_PARTS))
+def test_a_mapping_that_claims_a_missing_part_is_still_tc2_at_the_first_step(part: str) -> None:
+    """The adapter's one-pass TC-2 counts only for exact dicts: a mapping whose ``in`` lies is
+    tested by the trainer on the frozen copy, so no incomplete transition is delivered even with
+    validation off."""
+    summary = Trainer(ClaimsAll(part), RandomAgent(seed=0), validation=None).run(
+        episodes=1, seed=0, raise_on_failure=False
+    )
+    assert summary.steps == 0
+    (report,) = summary.exceptions
+    assert [(f.clause, f.message) for f in report.error.findings] == [
+        ("TC-2", f"the step returned no {_PARTS[part][1]} for active agent 'agent_1'")
+    ]

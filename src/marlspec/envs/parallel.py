@@ -259,7 +259,8 @@ class ParallelAdapter(AdapterBase):
             )
         obs, rewards, terms, truncs, infos = result
         del result  # obs is held in one local only: take_mapping may take its arrays
-        if not (type(obs) is type(rewards) is type(terms) is type(truncs) is type(infos) is dict):
+        exact = type(obs) is type(rewards) is type(terms) is type(truncs) is type(infos) is dict
+        if not exact:
             obs = require_dict(obs, "step() observations")
             rewards = require_dict(rewards, "step() rewards")
             terms = require_dict(terms, "step() terminations")
@@ -286,7 +287,9 @@ class ParallelAdapter(AdapterBase):
             else:
                 live = acted
         complete = None
-        if live is acted:  # nobody left: API-3 and TC-2 in one pass, on the env's own dicts
+        # nobody left, and exact dicts (another mapping's `in` may say yes to a key it lacks):
+        # API-3 and TC-2 in one pass, on the env's own dicts
+        if live is acted and exact:
             for agent in live:
                 if (
                     agent not in obs
