@@ -139,6 +139,19 @@ class Shaped(ParallelEnv):  # type: ignore[misc]
         return result
 
 
+REWRITERS = [
+    "keeps_dict",
+    "keeps_arrays",
+    "reuses",
+    "views",
+    "keeps_tuple",
+    "memoryview",
+    "weakref",
+    "foreign",
+]
+"""The ``Shaped`` envs that can still reach what they returned, and write into it a step later."""
+
+
 class Keep(Callback):
     reads = Needs.OBSERVATIONS
 
@@ -214,20 +227,7 @@ def test_fresh_arrays_are_taken_read_only_not_copied(validation: str | None) -> 
     assert all(v.flags.writeable for v in held)
 
 
-@pytest.mark.parametrize(
-    "how",
-    [
-        "keeps_dict",
-        "keeps_arrays",
-        "reuses",
-        "views",
-        "keeps_tuple",
-        "memoryview",
-        "weakref",
-        "foreign",
-        "shared",
-    ],
-)
+@pytest.mark.parametrize("how", [*REWRITERS, "shared"])
 def test_what_the_env_can_still_reach_is_copied_and_the_env_keeps_working(how: str) -> None:
     env, steps = _run(how)
     _assert_history(steps)
@@ -274,19 +274,7 @@ def test_take_mapping_takes_only_a_dict_held_once_whose_arrays_it_alone_holds() 
     assert take_mapping(other) == freeze_mapping(other)
 
 
-@pytest.mark.parametrize(
-    "how",
-    [
-        "keeps_dict",
-        "keeps_arrays",
-        "reuses",
-        "views",
-        "keeps_tuple",
-        "memoryview",
-        "weakref",
-        "foreign",
-    ],
-)
+@pytest.mark.parametrize("how", REWRITERS)
 def test_with_validation_every_observation_the_env_rewrites_later_is_tc7(how: str) -> None:
     """Each of these envs writes, one step later, into what it returned (through a reference,
     a view, a buffer or memory it kept): those are copied, and the probe sees the change."""

@@ -197,10 +197,9 @@ def _compile(space: Any) -> Callable[[Any], bool]:
     # cost); tolist() gives each element exactly (a float32 as the float it is)
     python = bounds is not None and 0 < size <= _SMALL and dtype.kind in "biuf"
     lo, hi = bounds if python and bounds is not None else (0.0, 0.0)
-    flat = len(shape) == 1
     full = _full_range(low, high, dtype)  # a uint8 image in 0..255: dtype and shape decide
-    if python and flat and not full:
-        return _small_vector(space, shape, dtype, lo, hi)
+    if python and not full:
+        return _small_box(space, shape, dtype, lo, hi)
 
     def box(value: Any) -> bool:
         if type(value) is not np.ndarray or value.shape != shape:
@@ -210,35 +209,31 @@ def _compile(space: Any) -> Callable[[Any], bool]:
             return _asked(space, value)
         if full:
             return True
-        if python:
-            for item in value.tolist() if flat else value.ravel().tolist():
-                if not lo <= item <= hi:  # outside, or NaN (no comparison holds)
-                    return False
-            return True
         return bool(((value >= low) & (value <= high)).all())
 
     return box
 
 
-def _small_vector(
+def _small_box(
     space: Any, shape: tuple[int, ...], dtype: Any, lo: float, hi: float
 ) -> Callable[[Any], bool]:
-    """The Box test of :func:`_compile` for a short vector with uniform bounds (the common
-    observation), with nothing left to decide at call time."""
+    """The Box test of :func:`_compile` for few elements with uniform bounds (the common
+    observation), compared in Python with nothing but the shape left to decide at call time."""
     ndarray = np.ndarray
+    flat = len(shape) == 1
 
-    def small_vector(value: Any) -> bool:
+    def small_box(value: Any) -> bool:
         if type(value) is not ndarray or value.shape != shape:
             return _asked(space, value)
         kind = value.dtype
         if kind is not dtype and kind != dtype:
             return _asked(space, value)
-        for item in value.tolist():  # noqa: SIM110 - a loop: all() of a generator costs more
+        for item in value.tolist() if flat else value.ravel().tolist():
             if not lo <= item <= hi:  # outside, or NaN (no comparison holds)
                 return False
         return True
 
-    return small_vector
+    return small_box
 
 
 def _compile_dict(space: Any) -> Callable[[Any], bool]:
