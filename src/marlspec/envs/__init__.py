@@ -8,7 +8,7 @@ from marlspec.checks.findings import FindingLog
 from marlspec.errors import LoadError
 
 from .aec import AecAdapter
-from .base import AdapterBase, EnvAdapter, IntegrityProbe, ResetOutcome, StepOutcome
+from .base import AdapterBase, EnvAdapter, IntegrityProbe, ResetOutcome, StepOutcome, stepper
 from .gym import GYM_AGENT, GymAdapter
 from .parallel import ParallelAdapter
 
@@ -24,6 +24,7 @@ __all__ = [
     "StepOutcome",
     "adapt",
     "env_kind",
+    "stepper",
 ]
 
 

@@ -10,7 +10,7 @@ transition can be built from them; SHOULD findings go to the finding log.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from collections.abc import Set as AbstractSet
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
@@ -32,6 +32,7 @@ __all__ = [
     "ResetOutcome",
     "StepOutcome",
     "offers_state",
+    "stepper",
 ]
 
 STATE_NOTE = "raised by env.state(), which marlspec reads after every reset() and step()"
@@ -96,6 +97,34 @@ class AdapterBase:
     def bind_log(self, log: FindingLog) -> None:
         """Report SHOULD findings (and remote findings) to ``log`` from now on."""
         self._log = log
+
+
+def stepper(adapter: Any) -> Callable[[Mapping[AgentId, Any], Any], tuple[Any, ...]]:
+    """The call the trainer steps ``adapter`` with: its ``step_fields`` when it has one and the
+    class that defines its ``step`` defines ``step_fields`` too, else its ``step``.
+
+    ``step_fields(actions, frozen)`` is ``step`` returning a plain tuple, the fields in
+    :class:`StepOutcome`'s order: building a NamedTuple and unpacking it cost about 2k
+    instructions more a step than a tuple (UNPACK_SEQUENCE is specialised for exact tuples
+    only). A subclass that overrides ``step`` alone (or an instance given its own ``step``) is
+    stepped through that ``step``, never around it.
+    """
+    kind, step = type(adapter), adapter.step
+    fields = getattr(adapter, "step_fields", None)
+    if (  # the class's own step (not the instance's; its __dict__ is not touched: reading it
+        # makes the attributes' inline values a dict, and attribute reads slower)
+        fields is not None
+        and getattr(step, "__func__", None) is getattr(kind, "step", None)
+        and getattr(fields, "__func__", None) is getattr(kind, "step_fields", None)
+        and _definer(kind, "step") is _definer(kind, "step_fields")
+    ):
+        return fields  # type: ignore[no-any-return]
+    return step  # type: ignore[no-any-return]
+
+
+def _definer(kind: type, name: str) -> type | None:
+    """The first class in ``kind``'s MRO whose own namespace has ``name``."""
+    return next((k for k in kind.__mro__ if name in vars(k)), None)
 
 
 @runtime_checkable

@@ -246,6 +246,13 @@ class ParallelAdapter(AdapterBase):
     def step(
         self, actions: Mapping[AgentId, Any], frozen: Mapping[AgentId, Any] | None = None
     ) -> StepOutcome:
+        return _outcome(StepOutcome, self.step_fields(actions, frozen))
+
+    def step_fields(
+        self, actions: Mapping[AgentId, Any], frozen: Mapping[AgentId, Any] | None = None
+    ) -> tuple[Any, ...]:
+        """:meth:`step`'s outcome as a plain tuple (what the trainer calls: see
+        :func:`~marlspec.envs.base.stepper`)."""
         # the trainer hands over a dict of its own; the probe keeps a copy to compare with
         probe = self._probe
         env = self._env
@@ -311,20 +318,17 @@ class ParallelAdapter(AdapterBase):
         frozen_obs = take_mapping(obs) if self._keep_obs else obs
         if probe is not None:
             probe.received(obs, frozen_obs)
-        return _outcome(
-            StepOutcome,
-            (
-                frozen_obs,
-                ReadOnlyDict(rewards),
-                ReadOnlyDict(terms),
-                ReadOnlyDict(truncs),
-                freeze_infos(infos) if self._keep_infos else infos,
-                live,
-                live,
-                self._state() if self._keep_state else None,
-                collect_extras(env) if self._keep_extras else EMPTY_EXTRAS,
-                complete,
-            ),
+        return (
+            frozen_obs,
+            ReadOnlyDict(rewards),
+            ReadOnlyDict(terms),
+            ReadOnlyDict(truncs),
+            freeze_infos(infos) if self._keep_infos else infos,
+            live,
+            live,
+            self._state() if self._keep_state else None,
+            collect_extras(env) if self._keep_extras else EMPTY_EXTRAS,
+            complete,
         )
 
     def close(self) -> None:

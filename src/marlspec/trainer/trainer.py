@@ -35,7 +35,7 @@ from marlspec.contracts.records import (
     TrainEnd,
     TrainStart,
 )
-from marlspec.envs import EnvAdapter, IntegrityProbe, adapt
+from marlspec.envs import EnvAdapter, IntegrityProbe, adapt, stepper
 from marlspec.errors import ContractViolation, LoadError, StepTimeout
 
 from .acting import ActionPath, freeze_actions, group_agents, restrict
@@ -438,10 +438,12 @@ class Trainer:
             raise Failure(phase, Source.ENV, err) from err
 
     def _step_call(self) -> Callable[[dict[AgentId, Any], Any], Any]:
-        """The adapter's ``step``: inline when unbounded (no CallGuard frame), else guarded."""
+        """The adapter's step (:func:`~marlspec.envs.stepper`: a plain tuple where it can):
+        inline when unbounded (no CallGuard frame), else guarded."""
+        step = stepper(self._adapter)
         if self._guard.timeout is None:
-            return self._adapter.step
-        return functools.partial(self._guard.call, "step", self._adapter.step)
+            return step
+        return functools.partial(self._guard.call, "step", step)
 
     def _delivery(self) -> tuple[bool, _Deliver, bool, bool, _Deliver, _Deliver]:
         """For the step loop: whether anyone listens to ``before_step`` and its resolved
