@@ -740,3 +740,64 @@ def test_a_mapping_that_claims_a_missing_part_is_still_tc2_at_the_first_step(par
     assert [(f.clause, f.message) for f in report.error.findings] == [
         ("TC-2", f"the step returned no {_PARTS[part][1]} for active agent 'agent_1'")
     ]
+
+
+class EditsActions(RendezvousEnv):
+    """Rewrites every action it is handed (a TC-6 violation) and remembers the dict."""
+
+    def __init__(self) -> None:
+        super().__init__(n_agents=2, max_cycles=4)
+        self.handed: list[Any] = []
+
+    def step(self, actions: Any) -> Any:
+        self.handed.append(actions)
+        result = super().step(actions)
+        for agent in list(actions):
+            actions[agent] = 99
+        return result
+
+
+class KeepsAnswers:
+    """Answers with a dict it keeps (a replay buffer of its own actions)."""
+
+    def __init__(self) -> None:
+        self.answers: list[dict[str, int]] = []
+
+    def get_action(self, request: Any) -> dict[str, int]:
+        answer = {a: 1 for a in request.agents}
+        self.answers.append(answer)
+        return answer
+
+
+class ForgetsAnswers:
+    def get_action(self, request: Any) -> dict[str, int]:
+        return {a: 1 for a in request.agents}
+
+
+def test_an_answer_the_agent_keeps_is_copied_before_the_env_has_it() -> None:
+    env, agent, seen = EditsActions(), KeepsAnswers(), Keep()
+    Trainer(env, agent, [seen], validation=None).run(episodes=1, seed=0)
+    steps = [r for r in seen.records if isinstance(r, StepData)]
+    assert len(agent.answers) == len(env.handed) == 4
+    assert all(kept == {"agent_0": 1, "agent_1": 1} for kept in agent.answers)
+    assert not any(kept is handed for kept, handed in zip(agent.answers, env.handed, strict=True))
+    assert [dict(r.actions) for r in steps] == [{"agent_0": 1, "agent_1": 1}] * 4
+
+
+def test_an_answer_nobody_else_holds_is_handed_to_the_env_as_it_is() -> None:
+    """No copy where none is needed, and the record's joint action is still the frozen one made
+    before the env edited the dict."""
+    env, seen = EditsActions(), Keep()
+    handed_ids: list[int] = []
+
+    class Spy(ForgetsAnswers):
+        def get_action(self, request: Any) -> dict[str, int]:
+            answer = super().get_action(request)
+            handed_ids.append(id(answer))
+            return answer
+
+    Trainer(env, Spy(), [seen], validation=None).run(episodes=1, seed=0)
+    assert [id(d) for d in env.handed] == handed_ids
+    assert all(d == {"agent_0": 99, "agent_1": 99} for d in env.handed)
+    steps = [r for r in seen.records if isinstance(r, StepData)]
+    assert [dict(r.actions) for r in steps] == [{"agent_0": 1, "agent_1": 1}] * 4

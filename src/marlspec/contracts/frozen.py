@@ -22,11 +22,13 @@ import numpy as np
 from marlspec.errors import ReadOnlyError
 
 __all__ = [
+    "ALONE",
     "EMPTY",
     "ReadOnlyDict",
     "freeze",
     "freeze_infos",
     "freeze_mapping",
+    "getrefcount",
     "take_mapping",
 ]
 
@@ -263,6 +265,18 @@ _SOLE = _measured_sole() if hasattr(sys, "getrefcount") else -1
 """``getrefcount`` of an object held by exactly two references (one a local variable)."""
 
 
+def _measured_alone() -> int:
+    """What ``getrefcount`` reads for an object held by one local variable only."""
+    probe = object()
+    return getrefcount(probe)
+
+
+ALONE = _measured_alone() if hasattr(sys, "getrefcount") else -1
+"""``getrefcount(x)`` when ``x`` is held by the caller's one local variable and nothing else: such
+an object (a fresh dict a callee returned) can be handed on without a copy, since nobody else can
+reach it. -1 (never) where ``sys`` has no ``getrefcount``; checked at import."""
+
+
 def _take_works() -> bool:
     """Whether :func:`take_mapping` takes a sole dict's arrays and copies a shared one's."""
     fresh = {0: np.zeros(1)}
@@ -284,3 +298,15 @@ def _take_works() -> bool:
 
 if not _take_works():  # pragma: no cover - an interpreter whose counts differ: always copy
     _SOLE = -1
+
+
+def _alone_works() -> bool:
+    """Whether :data:`ALONE` tells a dict held by one local from one held twice."""
+    fresh: dict[int, int] = {}
+    alone = getrefcount(fresh) == ALONE
+    alias = [fresh]  # a second holder
+    return alone and getrefcount(alias[0]) != ALONE and getrefcount(fresh) != ALONE
+
+
+if not _alone_works():  # pragma: no cover - an interpreter whose counts differ: always copy
+    ALONE = -1

@@ -18,7 +18,7 @@ from marlspec.checks.transitions import joint_action_findings
 from marlspec.contracts.builders import builder
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.events import Phase, Source
-from marlspec.contracts.frozen import ReadOnlyDict, freeze
+from marlspec.contracts.frozen import ALONE, ReadOnlyDict, freeze, getrefcount
 from marlspec.contracts.needs import NOT_CAPTURED
 from marlspec.contracts.records import AgentId
 from marlspec.errors import ContractViolation
@@ -70,7 +70,8 @@ class ActionPath:
         observations: Mapping[AgentId, Any],
         infos: Mapping[AgentId, Any],
     ) -> dict[AgentId, Any]:
-        """The joint action for ``active``, as a fresh dict for the env.
+        """The joint action for ``active``, as a dict for the env that nobody else holds: the
+        agent's own answer when it kept no reference to it, else a copy.
 
         Raises:
             Failure: phase ``get_action``, source ``agent``: an agent raised, or its answer was
@@ -86,6 +87,8 @@ class ActionPath:
             raise Failure(Phase.GET_ACTION, Source.AGENT, err) from err
         if type(answer) is not dict or answer.keys() != wanted:
             _check_answer(one, active, answer)
+        elif getrefcount(answer) == ALONE:  # a dict nobody else holds: the env may have it
+            return answer
         return dict(answer)
 
     def _ask_each(
