@@ -801,3 +801,41 @@ def test_an_answer_nobody_else_holds_is_handed_to_the_env_as_it_is() -> None:
     assert all(d == {"agent_0": 99, "agent_1": 99} for d in env.handed)
     steps = [r for r in seen.records if isinstance(r, StepData)]
     assert [dict(r.actions) for r in steps] == [{"agent_0": 1, "agent_1": 1}] * 4
+
+
+def test_a_builder_sets_its_fixed_fields_whatever_it_is_passed() -> None:
+    build = builder(StepStart, {"observations": NOT_CAPTURED, "infos": NOT_CAPTURED})
+    record = build(0, 1, ("a",), {"a": np.zeros(2)}, {"a": {}})
+    assert record == StepStart(0, 1, ("a",), NOT_CAPTURED, NOT_CAPTURED)
+    assert type(record) is StepStart
+    with pytest.raises(TypeError, match="no fields"):
+        builder(StepStart, {"next_state": None})
+
+
+class Requests:
+    """Keeps every request it is handed (and declares ``reads``); always answers 0."""
+
+    def __init__(self, reads: Needs) -> None:
+        self.reads = reads
+        self.requests: list[ActionRequest] = []
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        self.requests.append(request)
+        return dict.fromkeys(request.agents, 0)
+
+
+@pytest.mark.parametrize("reads", [Needs.NONE, Needs.OBSERVATIONS, Needs.INFOS, Needs.ALL])
+def test_a_request_carries_what_its_agent_reads_at_every_step(reads: Needs) -> None:
+    """The step loop carries what nobody reads as the adapter gave it (the env's own dicts):
+    the request builder masks it at every step, not only at the first."""
+    agent = Requests(reads)
+    Trainer(RendezvousEnv(n_agents=3, max_cycles=6), agent, validation=None).run(episodes=2, seed=0)
+    assert len(agent.requests) > 4
+    for request in agent.requests:
+        for part, name in ((Needs.OBSERVATIONS, "observations"), (Needs.INFOS, "infos")):
+            value = getattr(request, name)
+            if part in reads:
+                assert type(value) is ReadOnlyDict, (request.step, name)
+                assert set(value) == set(request.agents)
+            else:
+                assert value is NOT_CAPTURED, (request.step, name)

@@ -19,7 +19,7 @@ cannot reproduce, such as a subclass of another slotted class).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 __all__ = ["builder"]
@@ -27,12 +27,17 @@ __all__ = ["builder"]
 T = TypeVar("T")
 
 
-def builder(cls: type[T]) -> Callable[..., T]:
+def builder(cls: type[T], fixed: Mapping[str, object] | None = None) -> Callable[..., T]:
     """``build(*values)`` equal to ``cls(*values)``, every field given, in field order.
+
+    Args:
+        cls: the record class.
+        fixed: fields set to these values whatever is passed for them (the trainer's masks:
+            ``NOT_CAPTURED`` for a part nobody declared); the builder still takes every field.
 
     Raises:
         TypeError: when ``cls`` is not a slotted dataclass without ``__post_init__`` whose only
-            base is ``object``.
+            base is ``object``, or ``fixed`` names a field it does not have.
     """
     if not dataclasses.is_dataclass(cls) or "__slots__" not in cls.__dict__:
         raise TypeError(f"{cls.__name__} is not a slotted dataclass")
@@ -44,14 +49,22 @@ def builder(cls: type[T]) -> Callable[..., T]:
     slots = tuple(cls.__dict__["__slots__"])
     if sorted(names) != sorted(slots):
         raise TypeError(f"{cls.__name__} has slots that are not its init fields")
+    fixed = dict(fixed or {})
+    unknown = sorted(set(fixed).difference(names))
+    if unknown:
+        raise TypeError(f"{cls.__name__} has no fields {unknown} to fix")
     twin = type(f"_{cls.__name__}Twin", (), {"__slots__": slots, "__module__": __name__})
     # One generated line per field (as dataclasses generates __init__): plain attribute stores
     # on the twin, then one __class__ assignment.
     # twin() rather than object.__new__(twin): the twin has no __new__ or __init__ of its own,
     # and a type call skips the checks of the __new__ wrapper (measured: a third cheaper)
     scope: dict[str, Any] = {"twin": twin, "cls": cls}
+    scope.update((f"fixed_{name}", value) for name, value in fixed.items())
     lines = [f"def build({', '.join(names)}):", "    record = twin()"]
-    lines += [f"    record.{name} = {name}" for name in names]
+    lines += [
+        f"    record.{name} = fixed_{name}" if name in fixed else f"    record.{name} = {name}"
+        for name in names
+    ]
     lines += ["    record.__class__ = cls", "    return record"]
     exec("\n".join(lines), scope)  # noqa: S102 - source built from the class's own field names
     build: Callable[..., T] = scope["build"]

@@ -8,7 +8,7 @@ action for ``StepData`` is made only when a record is built (:func:`freeze_actio
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -29,7 +29,6 @@ from .failure import Failure
 __all__ = ["ActionPath", "freeze_actions", "group_agents", "restrict"]
 
 _PLAIN_ACTIONS = frozenset({int, np.int64, np.int32, float, np.float32, np.float64, bool})
-_request = builder(ActionRequest)
 
 
 class ActionPath:
@@ -39,16 +38,29 @@ class ActionPath:
         groups: ``(agent object, its ids)`` in possible-agent order (:func:`group_agents`).
         owner: the agent object of every possible id.
         agent_spec: the spec agents are handed (copies of the spaces).
+        request: the positional ``ActionRequest`` builder (the trainer's masks the parts nobody
+            reads: :class:`~marlspec.trainer.capture.Capture`); by default every part is kept.
     """
 
-    __slots__ = ("_agent_spec", "_groups", "_one", "_owner", "_parts")
+    __slots__ = (
+        "_agent_spec",
+        "_groups",
+        "_last",
+        "_last_parts",
+        "_one",
+        "_owner",
+        "_parts",
+        "_request",
+    )
 
     def __init__(
         self,
         groups: list[tuple[Any, tuple[AgentId, ...]]],
         owner: dict[AgentId, Any],
         agent_spec: EnvSpec,
+        request: Callable[..., ActionRequest] | None = None,
     ) -> None:
+        self._request = request or builder(ActionRequest)
         self._groups = groups
         self._owner = owner
         self._agent_spec = agent_spec
@@ -56,6 +68,11 @@ class ActionPath:
         self._parts: dict[
             tuple[AgentId, ...], tuple[ReadOnlyDict[AgentId, Any], frozenset[AgentId]]
         ] = {}
+        self._last: tuple[AgentId, ...] | None = None  # the ids of the last request, its parts
+        self._last_parts: tuple[ReadOnlyDict[AgentId, Any], frozenset[AgentId]] = (
+            ReadOnlyDict(),
+            frozenset(),
+        )
 
     @property
     def agents(self) -> list[Any]:
@@ -80,9 +97,13 @@ class ActionPath:
         one = self._one
         if one is None:
             return self._ask_each(index, step, active, observations, infos)
-        spaces, wanted = self._parts.get(active) or self._request_parts(active)
+        if active is self._last:  # the same tuple while nobody leaves: no hash, no lookup
+            spaces, wanted = self._last_parts
+        else:
+            spaces, wanted = self._last_parts = self._request_parts(active)
+            self._last = active
         try:
-            answer = one.get_action(_request(index, step, active, observations, infos, spaces))
+            answer = one.get_action(self._request(index, step, active, observations, infos, spaces))
         except BaseException as err:
             raise Failure(Phase.GET_ACTION, Source.AGENT, err) from err
         if type(answer) is not dict or answer.keys() != wanted:
@@ -108,7 +129,7 @@ class ActionPath:
         for owner, id_list in owned.values():
             ids = tuple(id_list)
             spaces, wanted = self._request_parts(ids)
-            request = _request(
+            request = self._request(
                 index,
                 step,
                 ids,

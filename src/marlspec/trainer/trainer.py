@@ -21,7 +21,7 @@ from marlspec.checks.validators import default_validators
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.events import Event, Phase, Scope, Source
 from marlspec.contracts.frozen import ReadOnlyDict
-from marlspec.contracts.needs import NOT_CAPTURED, Needs
+from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import (
     AgentId,
     EndReason,
@@ -108,9 +108,8 @@ class Trainer:
         self._current = CurrentEnv(self._adapter)  # what the validators ask for spaces
         self._agent_spec = agent_view(self.env_spec)  # agents get copies of the env's spaces
         self._possible = frozenset(self.env_spec.possible_agents)
-        self._acting = ActionPath(
-            *group_agents(agents, self.env_spec.possible_agents), self._agent_spec
-        )
+        groups, owner = group_agents(agents, self.env_spec.possible_agents)
+        acting = [agent for agent, _ in groups]  # each agent object once, in possible order
         self._callbacks = tuple(callbacks)
         self._max_steps = max_steps
         self._recoverable = tuple(recoverable)
@@ -124,14 +123,15 @@ class Trainer:
         self._dispatcher = Dispatcher(
             [
                 (Source.VALIDATOR, listeners),
-                (Source.AGENT, self._acting.agents),
+                (Source.AGENT, acting),
                 (Source.CALLBACK, self._callbacks),
             ],
             guards,
         )
         # capture only what someone reads (see Needs); the adapter is told, records are masked
-        self._capture = Capture(self._acting.agents, [*listeners, *guards, *self._callbacks])
+        self._capture = Capture(acting, [*listeners, *guards, *self._callbacks])
         self._adapter.capture(self._capture.needs)
+        self._acting = ActionPath(groups, owner, self._agent_spec, self._capture.request)
         self._unreported: list[BaseException] = []
         self._running = threading.Lock()
 
@@ -475,13 +475,14 @@ class Trainer:
         ep: EpisodeState,
         run: RunState,
     ) -> EndReason:
-        # what is carried from one step to the next is what records carry (NOT_CAPTURED when
-        # nobody reads it); the next step's observations are this step's next_observations
+        # the next step's observations are this step's next_observations; what nobody reads is
+        # carried as the adapter gave it (the env's own, or nothing), and every builder sets it
+        # to NOT_CAPTURED (Capture), so it is never restricted or handed on
         active, state = reset.active, reset.state
         observations, infos = reset.observations, reset.infos
         capture, findings, control = self._capture, self.findings, self.control
         max_steps, returns, possible = self._max_steps, ep.returns, self._possible
-        keep_obs, keep_infos, keep_state, keep_extras = capture.keeps
+        keep_obs, keep_infos = capture.keeps
         build, ask, step_env = capture.step_data_builder, self._acting.ask, self._step_call()
         starts, begin, records, guarded, deliver, check = self._delivery()
         step = 0
@@ -490,12 +491,12 @@ class Trainer:
                 return EndReason.STOPPED
             if max_steps is not None and step >= max_steps:
                 return EndReason.STEP_LIMIT
-            findings.episode, findings.step = index, step
+            findings.step = step  # its episode is set (findings.at) before the reset
             # adapters guarantee every active agent an observation and an info (API-3), so
             # equal sizes mean equal key sets: the frozen mapping itself is reused (restrict)
-            if observations is not NOT_CAPTURED and len(observations) != len(active):
+            if keep_obs and len(observations) != len(active):
                 observations = restrict(observations, active)
-            if infos is not NOT_CAPTURED and len(infos) != len(active):
+            if keep_infos and len(infos) != len(active):
                 infos = restrict(infos, active)
             try:
                 if starts:
@@ -519,15 +520,10 @@ class Trainer:
                     )
                 ):
                     raise Failure(Phase.ENV_STEP, Source.ENV, ContractViolation(missing))
-                # the parts nobody declared are NOT_CAPTURED, in the record and carried on
-                next_obs = next_obs if keep_obs else NOT_CAPTURED
-                next_infos = next_infos if keep_infos else NOT_CAPTURED
-                next_state = next_state if keep_state else NOT_CAPTURED
-                if actions is not None:
+                if actions is not None:  # the builder masks the parts nobody declared
                     data = build(
                         index, step, active, observations, actions, rewards, terms, truncs,
-                        next_infos, next_obs, agents, state, next_state,
-                        extras if keep_extras else NOT_CAPTURED,
+                        next_infos, next_obs, agents, state, next_state, extras,
                     )  # fmt: skip
                     if guarded:
                         try:
