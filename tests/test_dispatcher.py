@@ -1,10 +1,12 @@
-"""The step loop's resolved deliveries (``Dispatcher.delivery``: one listener called directly,
-two unrolled, more in a loop) do exactly what ``Dispatcher.dispatch`` does: every listener is
-called once, in order, and the failure raised after delivery names the first listener that
-raised, with the later ones' exceptions, whatever raises."""
+"""The step loop's resolved deliveries (``Dispatcher.delivery``: one listener's hook itself, two
+unrolled, more in a loop, each with the function that turns what it raised into a
+``ListenerFailed``) do exactly what ``Dispatcher.dispatch`` does: every listener is called once,
+in order, and the failure after delivery names the first listener that raised, with the later
+ones' exceptions, whatever raises. ``Dispatcher.checking`` does what ``check`` does."""
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import pytest
@@ -29,6 +31,14 @@ class Listener:
 
 
 def _outcome(deliver: Any, record: Any) -> Any:
+    """What a delivery raised: ``dispatch`` itself, or a resolved ``(call, failed)`` pair."""
+    if isinstance(deliver, tuple):
+        call, failing = deliver
+        try:
+            call(record)
+        except BaseException as error:
+            return _outcome(functools.partial(_reraise, failing(error)), record)
+        return None
     try:
         deliver(record)
     except ListenerFailed as failed:
@@ -40,6 +50,10 @@ def _outcome(deliver: Any, record: Any) -> Any:
             [(source, type(e), str(e)) for source, e in failed.others],
         )
     return None
+
+
+def _reraise(failed: ListenerFailed, record: Any) -> None:
+    raise failed
 
 
 @settings(max_examples=200, deadline=None)
@@ -79,3 +93,31 @@ def test_a_resolved_delivery_reports_the_first_listener_that_raised(count: int) 
     else:
         assert outcome[:3] == (Source.AGENT, "l1", ValueError)
         assert outcome[4] == [(Source.AGENT, ValueError, f"l{i}") for i in range(2, count)]
+
+
+@settings(max_examples=100, deadline=None)
+@given(kinds=st.lists(st.sampled_from(list(_ERRORS)), min_size=1, max_size=3))
+def test_a_resolved_check_does_what_check_does(kinds: list[str]) -> None:
+    """Guards: the first that raises stops the check, and is the one named."""
+    runs = []
+    for resolved in (True, False):
+        log: list[str] = []
+        guards = [Listener(f"g{i}", _ERRORS[kind], log) for i, kind in enumerate(kinds)]
+        dispatcher = Dispatcher([], guards)
+        check = dispatcher.checking(Event.FLUSH) if resolved else dispatcher.check
+        runs.append((_outcome(check, Flush(0)), log))
+    assert runs[0] == runs[1]
+    outcome, log = runs[0]
+    first = next((i for i, kind in enumerate(kinds) if kind != "ok"), None)
+    assert log == [f"g{i}" for i in range(len(kinds) if first is None else first + 1)]
+    assert (outcome is None) == (first is None)
+
+
+def test_a_fault_of_a_wrapping_delivery_itself_goes_on_up() -> None:
+    """Only a ListenerFailed is a listener's failure; anything else a wrapping delivery raises
+    (a fault in the dispatcher) is not turned into one."""
+    log: list[str] = []
+    listeners = [Listener(f"l{i}", None, log) for i in range(3)]
+    _, failed = Dispatcher([(Source.AGENT, listeners)]).delivery(Event.FLUSH)
+    with pytest.raises(RuntimeError, match="dispatcher"):
+        failed(RuntimeError("a fault in the dispatcher"))

@@ -22,7 +22,7 @@ from marlspec.contracts.records import EventRecord
 
 from .hooks import hook_of
 
-__all__ = ["Dispatcher", "ListenerFailed"]
+__all__ = ["Delivery", "Dispatcher", "ListenerFailed"]
 
 _Row = tuple[tuple[Source, object, Callable[[Any], object]], ...]
 
@@ -108,33 +108,41 @@ class Dispatcher:
         """
         _deliver(self._table[record.event], record)
 
-    def delivery(self, event: Event) -> Callable[[Any], None]:
+    def delivery(self, event: Event) -> Delivery:
         """``dispatch`` for the records of ``event``, resolved once (for the step loop): one
-        or two listeners are called without a loop."""
+        listener is its hook itself (no frame between), two are unrolled, more go in a loop.
+        See :data:`Delivery`."""
         row = self._table[event]
         if len(row) == 1:
-            return _one(row[0])
+            return _alone(row[0])
         if len(row) == 2:
-            return _two(*row)
-        return functools.partial(_deliver, row)
+            return _two(*row), _failed
+        return functools.partial(_deliver, row), _failed
 
-    def checking(self, event: Event) -> Callable[[Any], None]:
+    def checking(self, event: Event) -> Delivery:
         """``check`` for the records of ``event``, resolved once (for the step loop)."""
         row = self._guards[event]
-        return _one(row[0]) if len(row) == 1 else functools.partial(_check, row)
+        return _alone(row[0]) if len(row) == 1 else (functools.partial(_check, row), _failed)
 
 
-def _one(entry: tuple[Source, object, Callable[[Any], object]]) -> Callable[[Any], None]:
-    """Delivery to one subscriber: what ``_deliver`` and ``_check`` do for a row of one."""
+Delivery = tuple[Callable[[Any], object], Callable[[BaseException], ListenerFailed]]
+"""``(call, failed)``: ``call(record)`` delivers the record; when it raises ``error``,
+``failed(error)`` is the :class:`ListenerFailed` that ``dispatch`` (or ``check``) would have
+raised."""
+
+
+def _alone(entry: tuple[Source, object, Callable[[Any], object]]) -> Delivery:
+    """Delivery to one subscriber: its hook, and whatever it raises is that subscriber's."""
     source, listener, hook = entry
+    return hook, functools.partial(ListenerFailed, source, listener)
 
-    def deliver(record: Any) -> None:
-        try:
-            hook(record)
-        except BaseException as err:
-            raise ListenerFailed(source, listener, err) from err
 
-    return deliver
+def _failed(error: BaseException) -> ListenerFailed:
+    """What a wrapping delivery raised: always a ListenerFailed (anything else, a fault of the
+    dispatcher itself, goes on up)."""
+    if isinstance(error, ListenerFailed):
+        return error
+    raise error
 
 
 def _two(

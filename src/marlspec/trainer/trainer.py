@@ -43,16 +43,13 @@ from .agent import agent_view
 from .capture import Capture
 from .control import RunControl
 from .current import CurrentEnv
-from .dispatcher import Dispatcher, ListenerFailed
+from .dispatcher import Delivery, Dispatcher, ListenerFailed
 from .failure import Failure
 from .state import EpisodeState, RunState, add_returns
 from .summary import RunSummary
 from .timeout import CallGuard
 
 __all__ = ["Trainer"]
-
-
-_Deliver = Callable[[Any], None]
 
 
 def _is_factory(env: Any) -> bool:
@@ -191,16 +188,22 @@ class Trainer:
 
     # -- events --------------------------------------------------------------------------
 
-    def _emit(
-        self, record: EventRecord, phase: Phase, deliver: Callable[[Any], None] | None = None
-    ) -> None:
-        """Deliver ``record`` to every listener (through ``deliver``, the dispatcher's resolved
+    def _emit(self, record: EventRecord, phase: Phase, delivery: Delivery | None = None) -> None:
+        """Deliver ``record`` to every listener (through ``delivery``, the dispatcher's resolved
         :meth:`~Dispatcher.delivery` for its event, when given); raise the first listener
         failure after."""
+        if delivery is None:
+            try:
+                self._dispatcher.dispatch(record)
+            except ListenerFailed as err:
+                raise self._delivery_failure(err, phase) from err.error
+            return
+        call, failed = delivery
         try:
-            (deliver or self._dispatcher.dispatch)(record)
-        except ListenerFailed as err:
-            raise self._delivery_failure(err, phase) from err.error
+            call(record)
+        except BaseException as err:
+            lost = failed(err)
+            raise self._delivery_failure(lost, phase) from lost.error
 
     def _delivery_failure(self, err: ListenerFailed, phase: Phase) -> Failure:
         """The failure to report for a delivery in which listeners raised (the first one; the
@@ -445,7 +448,7 @@ class Trainer:
             return step
         return functools.partial(self._guard.call, "step", step)
 
-    def _delivery(self) -> tuple[bool, _Deliver, bool, bool, _Deliver, _Deliver]:
+    def _delivery(self) -> tuple[bool, Delivery, bool, bool, Delivery, Delivery]:
         """For the step loop: whether anyone listens to ``before_step`` and its resolved
         delivery; whether anyone listens to ``after_step`` (else no StepData is built), whether
         guards check it, and its resolved delivery and check."""
@@ -484,7 +487,7 @@ class Trainer:
         max_steps, returns, possible = self._max_steps, ep.returns, self._possible
         keep_obs, keep_infos = capture.keeps
         build, ask, step_env = capture.step_data_builder, self._acting.ask, self._step_call()
-        starts, begin, records, guarded, deliver, check = self._delivery()
+        starts, begin, records, guarded, (deliver, delivered), (check, checked) = self._delivery()
         step = 0
         while active:
             if control.stop_requested:  # asked for in on_episode_start or on_reset
@@ -528,16 +531,17 @@ class Trainer:
                     if guarded:
                         try:
                             check(data)
-                        except ListenerFailed as err:
-                            raise _rejected(err) from err.error
+                        except BaseException as err:
+                            rejected = checked(err)
+                            raise _rejected(rejected) from rejected.error
             except Failure as failure:
                 return self._failed_step(failure, index, step, ep, run)
             add_returns(returns, rewards, possible)
             if actions is not None:
                 try:
                     deliver(data)
-                except ListenerFailed as err:  # every listener has the step: it is complete
-                    ep.failure = self._delivery_failure(err, Phase.AFTER_STEP)
+                except BaseException as err:  # every listener has the step: it is complete
+                    ep.failure = self._delivery_failure(delivered(err), Phase.AFTER_STEP)
                     ep.failure_step, ep.steps = step, step + 1
                     return EndReason.FAILED
             step += 1
