@@ -235,7 +235,9 @@ def take_mapping(items: dict[K, Any]) -> ReadOnlyDict[K, Any]:
             if (
                 type(value) is not _ndarray
                 or getrefcount(value) != _SOLE
-                or value.base is not None
+                # memory it owns was allocated for it alone (base is then None): a view of it
+                # would hold it, so its count would show it; memory it borrows (a view, a
+                # buffer, foreign memory: base or not) may be written through its owner
                 or not value.flags.owndata
                 or getweakrefcount(value)
                 or value.dtype.hasobject  # its objects may have other holders: frozen, copied
