@@ -73,20 +73,18 @@ def test_the_class_that_defines_both_is_stepped_through_step_fields() -> None:
     assert stepper(adapter) == adapter.step_fields
 
 
-def test_a_subclass_that_overrides_step_is_stepped_through_its_step() -> None:
-    adapter = Counted(RendezvousEnv(n_agents=2, max_cycles=4), FindingLog(Mode.COLLECT))
+@pytest.mark.parametrize("kind", [Counted, Fields])
+def test_a_subclass_that_overrides_one_of_the_two_is_stepped_through_step(
+    kind: type[Counted] | type[Fields],
+) -> None:
+    """``Counted`` overrides ``step`` (its own is called), ``Fields`` ``step_fields`` (called
+    by ``step``): either way the trainer steps through ``step``, and each step calls the
+    override once."""
+    adapter = kind(RendezvousEnv(n_agents=2, max_cycles=4), FindingLog(Mode.COLLECT))
     assert stepper(adapter) == adapter.step
-    Counted.calls = 0
+    kind.calls = 0
     summary = Trainer(adapter, RandomAgent(seed=0), validation=None).run(episodes=1, seed=0)
-    assert Counted.calls == summary.steps == 4
-
-
-def test_a_subclass_that_overrides_step_fields_is_stepped_through_step() -> None:
-    adapter = Fields(RendezvousEnv(n_agents=2, max_cycles=4), FindingLog(Mode.COLLECT))
-    assert stepper(adapter) == adapter.step
-    Fields.calls = 0
-    summary = Trainer(adapter, RandomAgent(seed=0), validation=None).run(episodes=1, seed=0)
-    assert Fields.calls == summary.steps == 4
+    assert kind.calls == summary.steps == 4
 
 
 def test_an_instance_given_its_own_step_is_stepped_through_it() -> None:
