@@ -34,6 +34,7 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from marlspec.errors import frame_site
+from marlspec.ros import shm
 
 from . import proctree
 
@@ -227,6 +228,7 @@ class Child:
         self._conn: Connection | None = None
         self._pidfd: int | None = None
         self._tail: OutputTail | None = None
+        self._segments: frozenset[str] | None = None  # Fast DDS's, before the child started
 
     @property
     def pid(self) -> int | None:
@@ -283,6 +285,7 @@ class Child:
         ours, theirs = socket.socketpair()
         out_read, out_write = os.pipe()
         command = [sys.executable, "-m", self.module, str(theirs.fileno()), "-", *self.args]
+        self._segments = shm.segments()
         try:
             self._process = subprocess.Popen(  # noqa: S603 - our own interpreter and module
                 command,
@@ -433,6 +436,9 @@ class Child:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 reaped = process.wait(timeout=5)
                 code = reaped if code is None else code
+            if self._segments is not None:  # a killed ROS participant leaves its shared memory
+                shm.remove_dead(shm.segments() - self._segments)
+                self._segments = None
         if conn is not None:
             conn.close()
         if self._pidfd is not None:

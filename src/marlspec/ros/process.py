@@ -31,6 +31,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, Self
 
+from . import shm
 from .errors import SimStartError
 from .simconfig import SimConfig
 
@@ -203,6 +204,7 @@ class ChildProcess:
         self.environment = dict(environment or {})
         self._proc: subprocess.Popen[bytes] | None = None
         self._stderr: IO[bytes] | None = None
+        self._segments: frozenset[str] = frozenset()  # Fast DDS's, before the child started
 
     _ready_line = b"marlspec-sim ready"
     """What the child's first stdout line starts with once it is ready."""
@@ -229,6 +231,7 @@ class ChildProcess:
         if self._proc is not None:
             raise RuntimeError(f"{self._what} was already started")
         self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 - kept open while the child runs
+        self._segments = shm.segments()
         argv = [*self.launcher, *self._command(), "--announce", "--watch-stdin"]
         self._proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
             argv,
@@ -334,6 +337,8 @@ class ChildProcess:
             except subprocess.TimeoutExpired:
                 self._signal(signal.SIGKILL)
                 proc.wait(timeout=timeout)
+        if proc.returncode is not None:  # a killed participant leaves its shared memory behind
+            shm.remove_dead(shm.segments() - self._segments)
         for stream in (proc.stdin, proc.stdout):
             if stream is not None:
                 with contextlib.suppress(OSError):

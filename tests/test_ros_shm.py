@@ -1,0 +1,214 @@
+"""Fast DDS shared memory left by killed participants is removed when marlspec reaps the process.
+
+The unit tests make segment and lock files of the shape Fast DDS makes (``fastrtps_`` and 16 hex
+digits, the lock file with ``_el``) in a directory of their own, with the lock held by another
+process or by nobody. The ROS tests kill real participants (the built-in sim over Fast DDS, and
+a node inside the supervised child of ``marlspec check``) with SIGKILL, show that their
+segments outlive them with a free lock, and that reaping the process removes them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from marlspec.ros import SimConfig, SimProcess, shm
+from marlspec.ros.testing import wait_until
+
+pytestmark = pytest.mark.timeout(60)
+
+DEAD, LIVE, FRESH, UNLOCKED = (f"fastrtps_{n:016x}" for n in (0xDEAD, 0x11FE, 0xF2E5, 0x0))
+HOLD = """
+import fcntl, os, sys
+fd = os.open(sys.argv[1], os.O_RDONLY)
+fcntl.flock(fd, fcntl.LOCK_EX)
+print("held", flush=True)
+sys.stdin.read()
+"""
+
+
+def _segment(directory: Path, name: str, *, lock: bool = True, age: float = 60.0) -> None:
+    (directory / name).write_bytes(b"\0" * 64)
+    if lock:
+        path = directory / f"{name}_el"
+        path.touch()
+        then = time.time() - age
+        os.utime(path, (then, then))
+
+
+def _holder(path: Path) -> subprocess.Popen[str]:
+    """Another process holding the exclusive flock on ``path``, as a live participant does."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(path)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    assert proc.stdout.readline() == "held\n"
+    return proc
+
+
+def test_only_segments_with_a_free_old_lock_are_removed(tmp_path):
+    _segment(tmp_path, DEAD)
+    _segment(tmp_path, LIVE)
+    _segment(tmp_path, FRESH, age=0.0)
+    _segment(tmp_path, UNLOCKED, lock=False)  # no lock file: nothing proves its owner dead
+    (tmp_path / "fastrtps_port7411").write_bytes(b"\0")  # a port: reused by name, never ours
+    (tmp_path / "fastrtps_port7411_el").touch()
+    (tmp_path / "notes.txt").write_text("not Fast DDS's")
+    holder = _holder(tmp_path / f"{LIVE}_el")
+    try:
+        assert shm.segments(tmp_path) == {DEAD, LIVE, FRESH, UNLOCKED}
+        names = [*shm.segments(tmp_path), "fastrtps_port7411", "notes.txt"]
+        assert shm.remove_dead(names, tmp_path) == [DEAD]
+        left = {p.name for p in tmp_path.iterdir()}
+        assert DEAD not in left
+        assert f"{DEAD}_el" not in left
+        assert {LIVE, f"{LIVE}_el", FRESH, f"{FRESH}_el", UNLOCKED, "notes.txt"} <= left
+        assert {"fastrtps_port7411", "fastrtps_port7411_el"} <= left
+    finally:
+        holder.communicate("")  # the participant's process ends: its lock goes with it
+    assert shm.remove_dead(shm.segments(tmp_path), tmp_path) == [LIVE]  # FRESH: still young
+    assert shm.remove_dead([FRESH], tmp_path, min_age=0.0) == [FRESH]
+    assert shm.segments(tmp_path) == {UNLOCKED}
+
+
+def test_an_unreadable_directory_holds_no_segments(tmp_path):
+    assert shm.segments(tmp_path / "absent") == frozenset()
+    assert shm.remove_dead([DEAD], tmp_path / "absent") == []
+
+
+def _dead_new(before: frozenset[str]) -> set[str]:
+    """Segments made since ``before`` whose lock nobody holds (a killed participant's)."""
+    import fcntl
+
+    dead = set()
+    for name in shm.segments() - before:
+        try:
+            fd = os.open(shm.SHM_DIR / f"{name}_el", os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            continue
+        else:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            dead.add(name)
+        finally:
+            os.close(fd)
+    return dead
+
+
+def _new_segments(before: frozenset[str], timeout: float = 10.0) -> frozenset[str]:
+    made: frozenset[str] = frozenset()
+
+    def appeared() -> bool:
+        nonlocal made
+        made = shm.segments() - before
+        return bool(made)
+
+    if not wait_until(appeared, timeout):
+        pytest.skip("Fast DDS made no shared-memory segment here (its SHM transport is off)")
+    return made
+
+
+def test_a_killed_sim_leaves_no_segment_once_stopped(domain):
+    before = shm.segments()
+    sim = SimProcess(SimConfig(robots=1, rate=0), domain_id=domain).start()
+    try:
+        made = _new_segments(before)
+        assert wait_until(lambda: _older_than(made, shm.MIN_AGE), 5.0)
+        os.killpg(sim.pid, signal.SIGKILL)  # a crash: Fast DDS cannot clean up
+        with _held(made):  # its locks, free now, held so that no other clean-up takes them first
+            assert made <= shm.segments(), "the killed sim's segment went by itself"
+    finally:
+        sim.stop()
+    assert not made & shm.segments(), "stop() left the killed sim's shared memory"
+
+
+@contextlib.contextmanager
+def _held(names: frozenset[str]) -> Iterator[None]:
+    """Hold the locks of ``names`` once their owner is dead (any other clean-up leaves them)."""
+    import fcntl
+
+    fds = []
+    try:
+        for name in names:
+            fd = os.open(shm.SHM_DIR / f"{name}_el", os.O_RDONLY)
+            fds.append(fd)
+            assert wait_until(lambda fd=fd: _locked(fcntl, fd), 10.0)
+        yield
+    finally:
+        for fd in fds:
+            os.close(fd)  # closing the descriptor drops its flock
+
+
+def _locked(fcntl: Any, fd: int) -> bool:
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False
+    return True
+
+
+def _older_than(names: frozenset[str], age: float) -> bool:
+    now = time.time()
+    for name in names:
+        try:
+            if now - (shm.SHM_DIR / f"{name}_el").stat().st_mtime < age:
+                return False
+        except OSError:
+            continue
+    return True
+
+
+PARTICIPANT = """
+import sys
+from marlspec.conformance.child import attach
+
+conn, rest = attach(sys.argv[1:])
+from marlspec.ros._deps import rclpy_module
+from rclpy.signals import SignalHandlerOptions
+
+rclpy = rclpy_module()
+context = rclpy.Context()
+rclpy.init(context=context, domain_id=int(rest[0]), signal_handler_options=SignalHandlerOptions.NO)
+node = rclpy.create_node("marlspec_shm_probe", context=context)
+conn.send("ready")
+conn.recv()  # never sent: the test kills this process
+"""
+
+
+def test_the_supervised_child_removes_a_killed_participants_segment(domain, tmp_path):
+    from marlspec.conformance.child import Child
+
+    (tmp_path / "shm_participant.py").write_text(textwrap.dedent(PARTICIPANT))
+    before = shm.segments()
+    child = Child(
+        "shm_participant",
+        [str(domain)],
+        env={"PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])},
+    )
+    child.start()
+    try:
+        assert child.receive(timeout=30.0) == "ready"
+        made = _new_segments(before)
+        assert not made & _dead_new(before), "a live participant's lock was free"
+        assert wait_until(lambda: _older_than(made, shm.MIN_AGE), 5.0)
+        assert not made & set(shm.remove_dead(made)), "a live participant's segment was removed"
+        assert made <= shm.segments()
+    finally:
+        child.kill()  # SIGKILL to the tree, then the dead segments that came since start
+    assert not made & shm.segments(), "kill() left the participant's shared memory"
