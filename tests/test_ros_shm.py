@@ -28,6 +28,7 @@ from marlspec.ros.testing import wait_until
 pytestmark = pytest.mark.timeout(60)
 
 DEAD, LIVE, FRESH, UNLOCKED = (f"fastrtps_{n:016x}" for n in (0xDEAD, 0x11FE, 0xF2E5, 0x0))
+DEAD3 = "fastdds_0123456789abcdef"  # Fast DDS 3 names its segments so
 HOLD = """
 import fcntl, os, sys
 fd = os.open(sys.argv[1], os.O_RDONLY)
@@ -61,6 +62,7 @@ def _holder(path: Path) -> subprocess.Popen[str]:
 
 def test_only_segments_with_a_free_old_lock_are_removed(tmp_path):
     _segment(tmp_path, DEAD)
+    _segment(tmp_path, DEAD3)
     _segment(tmp_path, LIVE)
     _segment(tmp_path, FRESH, age=0.0)
     _segment(tmp_path, UNLOCKED, lock=False)  # no lock file: nothing proves its owner dead
@@ -69,10 +71,12 @@ def test_only_segments_with_a_free_old_lock_are_removed(tmp_path):
     (tmp_path / "notes.txt").write_text("not Fast DDS's")
     holder = _holder(tmp_path / f"{LIVE}_el")
     try:
-        assert shm.segments(tmp_path) == {DEAD, LIVE, FRESH, UNLOCKED}
+        assert shm.segments(tmp_path) == {DEAD, DEAD3, LIVE, FRESH, UNLOCKED}
         names = [*shm.segments(tmp_path), "fastrtps_port7411", "notes.txt"]
-        assert shm.remove_dead(names, tmp_path) == [DEAD]
+        assert shm.remove_dead(names, tmp_path) == sorted([DEAD, DEAD3])
         left = {p.name for p in tmp_path.iterdir()}
+        assert DEAD3 not in left
+        assert f"{DEAD3}_el" not in left
         assert DEAD not in left
         assert f"{DEAD}_el" not in left
         assert {LIVE, f"{LIVE}_el", FRESH, f"{FRESH}_el", UNLOCKED, "notes.txt"} <= left

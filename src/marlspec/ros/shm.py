@@ -1,17 +1,18 @@
 """Fast DDS shared-memory segments whose process died without removing them (no ROS imports).
 
 Fast DDS (the middleware marlspec's ROS 2 nodes run on) gives each participant a segment in
-``/dev/shm``, ``fastrtps_`` and sixteen hex digits, and holds an exclusive ``flock`` on its lock
-file (the segment's name and ``_el``) for as long as the participant lives. A participant
-destroyed in order removes both; one whose process is killed leaves them for good (about half a
-megabyte each, in memory: ``/dev/shm`` is a tmpfs). Fast DDS's ``fastdds shm clean`` removes
-them by the same test this module makes: a lock file nobody holds has no live owner.
+``/dev/shm``, ``fastrtps_`` (Fast DDS 2; ``fastdds_`` in 3) and sixteen characters, and holds
+an exclusive ``flock`` on its lock file (the segment's name and ``_el``) for as long as the
+participant lives. A participant destroyed in order removes both; one whose process is killed
+leaves them for good (about half a megabyte each, in memory: ``/dev/shm`` is a tmpfs). Fast
+DDS's own ``fastdds shm clean`` removes them by the test this module makes: a lock file that
+nobody holds has no live owner.
 
 The processes marlspec starts and may have to kill (:class:`~marlspec.ros.process.ChildProcess`,
 the supervised child of ``marlspec check``) note the segments there are when they start and, once
 reaped, remove the dead ones that appeared since (:func:`remove_dead`). A segment whose lock file
 is held, is younger than :data:`MIN_AGE` (between its creation and its lock) or cannot be read is
-left alone; so is every file that is not a segment (Fast DDS's port files are reused by name).
+left alone; so is every file that is not a segment (Fast DDS's ports are reused by name).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ MIN_AGE = 0.5
 """Seconds a lock file must have existed before its free lock counts as a dead owner: Fast DDS
 creates the file and then locks it, microseconds apart."""
 
-_SEGMENT = re.compile(r"fastrtps_[0-9a-f]{16}")
+_SEGMENT = re.compile(r"(?:fastrtps|fastdds)_[0-9a-z]{16}")
 
 
 def segments(directory: Path = SHM_DIR) -> frozenset[str]:
