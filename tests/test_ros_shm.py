@@ -93,34 +93,28 @@ def test_an_unreadable_directory_holds_no_segments(tmp_path):
     assert shm.remove_dead([DEAD], tmp_path / "absent") == []
 
 
-def _dead_new(before: frozenset[str]) -> set[str]:
-    """Segments made since ``before`` whose lock nobody holds (a killed participant's)."""
-    import fcntl
-
-    dead = set()
-    for name in shm.segments() - before:
-        try:
-            fd = os.open(shm.SHM_DIR / f"{name}_el", os.O_RDONLY)
-        except OSError:
-            continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            continue
-        else:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            dead.add(name)
-        finally:
-            os.close(fd)
-    return dead
+def _segments_of(pid: int) -> frozenset[str]:
+    """The segments whose lock ``pid`` holds (``/proc/locks`` names the holder of each flock:
+    other processes, another test worker's among them, make segments at the same time)."""
+    inodes = set()
+    for line in Path("/proc/locks").read_text().splitlines():
+        fields = line.split()
+        if len(fields) >= 6 and fields[1] == "FLOCK" and fields[4] == str(pid):
+            inodes.add(int(fields[5].rsplit(":", 1)[1]))
+    held = set()
+    for name in shm.segments():
+        with contextlib.suppress(OSError):
+            if (shm.SHM_DIR / f"{name}_el").stat().st_ino in inodes:
+                held.add(name)
+    return frozenset(held)
 
 
-def _new_segments(before: frozenset[str], timeout: float = 10.0) -> frozenset[str]:
+def _own_segments(pid: int, timeout: float = 10.0) -> frozenset[str]:
     made: frozenset[str] = frozenset()
 
     def appeared() -> bool:
         nonlocal made
-        made = shm.segments() - before
+        made = _segments_of(pid)
         return bool(made)
 
     if not wait_until(appeared, timeout):
@@ -129,10 +123,9 @@ def _new_segments(before: frozenset[str], timeout: float = 10.0) -> frozenset[st
 
 
 def test_a_killed_sim_leaves_no_segment_once_stopped(domain):
-    before = shm.segments()
     sim = SimProcess(SimConfig(robots=1, rate=0), domain_id=domain).start()
     try:
-        made = _new_segments(before)
+        made = _own_segments(sim.pid)
         assert wait_until(lambda: _older_than(made, shm.MIN_AGE), 5.0)
         os.killpg(sim.pid, signal.SIGKILL)  # a crash: Fast DDS cannot clean up
         with _held(made):  # its locks, free now, held so that no other clean-up takes them first
@@ -150,7 +143,10 @@ def _held(names: frozenset[str]) -> Iterator[None]:
     fds = []
     try:
         for name in names:
-            fd = os.open(shm.SHM_DIR / f"{name}_el", os.O_RDONLY)
+            try:
+                fd = os.open(shm.SHM_DIR / f"{name}_el", os.O_RDONLY)
+            except FileNotFoundError:  # in the moment since the kill
+                pytest.skip("another process's clean-up removed the killed sim's segment first")
             fds.append(fd)
             assert wait_until(lambda fd=fd: _locked(fcntl, fd), 10.0)
         yield
@@ -199,7 +195,6 @@ def test_the_supervised_child_removes_a_killed_participants_segment(domain, tmp_
     from marlspec.conformance.child import Child
 
     (tmp_path / "shm_participant.py").write_text(textwrap.dedent(PARTICIPANT))
-    before = shm.segments()
     child = Child(
         "shm_participant",
         [str(domain)],
@@ -208,8 +203,8 @@ def test_the_supervised_child_removes_a_killed_participants_segment(domain, tmp_
     child.start()
     try:
         assert child.receive(timeout=30.0) == "ready"
-        made = _new_segments(before)
-        assert not made & _dead_new(before), "a live participant's lock was free"
+        assert child.pid is not None
+        made = _own_segments(child.pid)
         assert wait_until(lambda: _older_than(made, shm.MIN_AGE), 5.0)
         assert not made & set(shm.remove_dead(made)), "a live participant's segment was removed"
         assert made <= shm.segments()
