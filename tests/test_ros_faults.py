@@ -114,11 +114,13 @@ def test_a_dying_sim_is_reported_at_once_not_at_the_timeout():
 def test_reset_waits_bounded_for_a_robot_that_never_reports(domain):
     sim = SimConfig(robots=3, rate=0, faults=SimFaults(silent=("robot_2",)))
     with running_sim(sim, domain):
-        # built without waiting for data (that wait fails the build: test_ros_gazebo.py)
-        config = sim.connector(domain_id=domain, reset_timeout=1.0, await_observations=False)
+        # built without waiting for data (that wait fails the build: test_ros_gazebo.py); the
+        # bound also covers finding the sim's services, which took over 1 s on a loaded machine
+        # (then the reset service "did not answer" and no robot is named)
+        config = sim.connector(domain_id=domain, reset_timeout=2.5, await_observations=False)
         env = Ros2ParallelEnv(config)
         try:
-            with timed(3.0), pytest.raises(CommitTimeout) as caught:
+            with timed(5.0), pytest.raises(CommitTimeout) as caught:
                 env.reset(seed=0)
         finally:
             env.close()
