@@ -88,6 +88,15 @@ def test_only_segments_with_a_free_old_lock_are_removed(tmp_path):
     assert shm.segments(tmp_path) == {UNLOCKED}
 
 
+def test_a_lock_file_that_is_no_regular_file_is_left_without_blocking(tmp_path):
+    _segment(tmp_path, DEAD, lock=False)
+    os.mkfifo(tmp_path / f"{DEAD}_el")  # opened plainly, a FIFO blocks until a writer comes
+    (tmp_path / DEAD3).write_bytes(b"\0")
+    (tmp_path / f"{DEAD3}_el").mkdir()
+    assert shm.remove_dead(shm.segments(tmp_path), tmp_path, min_age=0.0) == []
+    assert shm.segments(tmp_path) == {DEAD, DEAD3}
+
+
 def test_an_unreadable_directory_holds_no_segments(tmp_path):
     assert shm.segments(tmp_path / "absent") == frozenset()
     assert shm.remove_dead([DEAD], tmp_path / "absent") == []

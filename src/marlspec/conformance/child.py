@@ -437,7 +437,7 @@ class Child:
                 reaped = process.wait(timeout=5)
                 code = reaped if code is None else code
             if self._segments is not None:  # a killed ROS participant leaves its shared memory
-                shm.remove_dead(shm.segments() - self._segments)
+                shm.remove_dead_since(self._segments)
                 self._segments = None
         if conn is not None:
             conn.close()

@@ -338,7 +338,7 @@ class ChildProcess:
                 self._signal(signal.SIGKILL)
                 proc.wait(timeout=timeout)
         if proc.returncode is not None:  # a killed participant leaves its shared memory behind
-            shm.remove_dead(shm.segments() - self._segments)
+            shm.remove_dead_since(self._segments)
         for stream in (proc.stdin, proc.stdout):
             if stream is not None:
                 with contextlib.suppress(OSError):

@@ -9,10 +9,11 @@ DDS's own ``fastdds shm clean`` removes them by the test this module makes: a lo
 nobody holds has no live owner.
 
 The processes marlspec starts and may have to kill (:class:`~marlspec.ros.process.ChildProcess`,
-the supervised child of ``marlspec check``) note the segments there are when they start and, once
-reaped, remove the dead ones that appeared since (:func:`remove_dead`). A segment whose lock file
-is held, is younger than :data:`MIN_AGE` (between its creation and its lock) or cannot be read is
-left alone; so is every file that is not a segment (Fast DDS's ports are reused by name).
+the supervised child of ``marlspec check``) note the segments there are when they start and,
+once reaped, remove the dead ones that appeared since (:func:`remove_dead_since`). A segment
+whose lock file is held, is younger than :data:`MIN_AGE` (between its creation and its lock),
+is not a regular file or cannot be read is left alone; so is every file that is not a segment
+(Fast DDS's ports are reused by name).
 """
 
 from __future__ import annotations
@@ -21,11 +22,12 @@ import contextlib
 import fcntl
 import os
 import re
+import stat
 import time
 from collections.abc import Iterable
 from pathlib import Path
 
-__all__ = ["MIN_AGE", "SHM_DIR", "remove_dead", "segments"]
+__all__ = ["MIN_AGE", "SHM_DIR", "remove_dead", "remove_dead_since", "segments"]
 
 SHM_DIR = Path("/dev/shm")  # noqa: S108 - where Fast DDS puts its segments on Linux
 """Where Fast DDS keeps its segments on Linux."""
@@ -46,6 +48,12 @@ def segments(directory: Path = SHM_DIR) -> frozenset[str]:
     return frozenset(name for name in names if _SEGMENT.fullmatch(name))
 
 
+def remove_dead_since(before: frozenset[str]) -> list[str]:
+    """:func:`remove_dead` of the segments in :data:`SHM_DIR` that are not in ``before`` (what
+    :func:`segments` listed when a process that may be killed was started)."""
+    return remove_dead(segments() - before)
+
+
 def remove_dead(
     names: Iterable[str], directory: Path = SHM_DIR, min_age: float = MIN_AGE
 ) -> list[str]:
@@ -63,13 +71,14 @@ def remove_dead(
 
 def _remove_if_dead(directory: Path, name: str, min_age: float) -> bool:
     lock = directory / f"{name}_el"
-    try:
-        fd = os.open(lock, os.O_RDONLY | os.O_NOFOLLOW)
+    try:  # never blocks: a FIFO put there (by code in a child, say) would hang a plain open
+        fd = os.open(lock, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except OSError:  # no lock file (or not ours to read): nothing proves its owner dead
         return False
     try:
-        if time.time() - os.fstat(fd).st_mtime < min_age:
-            return False
+        status = os.fstat(fd)
+        if not stat.S_ISREG(status.st_mode) or time.time() - status.st_mtime < min_age:
+            return False  # not a lock file Fast DDS made, or one it may be about to lock
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:  # held: its participant lives
