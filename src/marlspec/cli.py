@@ -527,20 +527,48 @@ class _Stop:
         return 128 + signum
 
 
-def _no_stale_reports(args: argparse.Namespace, message: str) -> None:
-    """After a load error (exit 2) no report file may still say what an earlier run found: the
-    JSON report file is removed and the JUnit file holds one test case in error."""
+def _no_stale_reports(
+    args: argparse.Namespace, message: str, error_type: str = "LoadError", case: str = "load"
+) -> None:
+    """No report file may still say what an earlier run found once this one cannot give its
+    own verdict (exit 2, 3 or ``128 + N``): the JSON report file is removed and the JUnit file
+    holds one test case in error. Also run as a command starts (:func:`main`), so a run that is
+    killed outright leaves the same, and the verdict, when it comes, replaces it."""
     json_path, junit_path = getattr(args, "json", None), getattr(args, "junit", None)
+    inputs = _input_paths(args)
     with contextlib.suppress(OSError):
-        if json_path and json_path != "-":
+        if json_path and json_path != "-" and not _is_input(json_path, inputs):
             Path(json_path).unlink(missing_ok=True)
-        if junit_path:
+        if junit_path and not _is_input(junit_path, inputs):
             from marlspec.conformance.junit import load_error_junit
 
             target = next(
                 (str(v) for k in ("target", "agent", "file") if (v := getattr(args, k, None))), ""
             )
-            Path(junit_path).write_text(load_error_junit(target, message), encoding="utf-8")
+            Path(junit_path).write_text(
+                load_error_junit(target, message, error_type=error_type, case=case),
+                encoding="utf-8",
+            )
+
+
+def _input_paths(args: argparse.Namespace) -> list[str]:
+    """The files the command reads (a file target's path before its ``:NAME``)."""
+    found = []
+    for key, value in vars(args).items():
+        if key in ("json", "junit") or not isinstance(value, str):
+            continue
+        found += [value, value.rpartition(":")[0]] if ":" in value else [value]
+    return [p for p in found if p]
+
+
+def _is_input(path: str, inputs: list[str]) -> bool:
+    """Whether ``path`` is one of the command's inputs (never removed or overwritten before it
+    is read: the run's own report refuses it, or overwrites it, as before)."""
+    for other in inputs:
+        with contextlib.suppress(OSError, ValueError):
+            if os.path.samefile(path, other):
+                return True
+    return False
 
 
 _SUPERVISING = frozenset({"check", "check-agent", "replay"})
@@ -567,26 +595,40 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command in _SUPERVISING:
             adopt_orphans()
     with _Stop(args.command) as stop:
+        # until the command writes its verdict, its report files say it did not finish
+        _no_stale_reports(args, _UNFINISHED, "Unfinished", "run")
         try:
             code = int(args.handler(args))
         except KeyboardInterrupt:
-            return stop.announce()
+            return _interrupted(stop, args)
         except LoadError as err:
             if stop.signum is not None:
-                return stop.announce()
+                return _interrupted(stop, args)
             print(f"marlspec {args.command}: {err}", file=sys.stderr)
             _no_stale_reports(args, str(err))
             return ExitCode.USAGE
         except Exception as err:
             if stop.signum is not None:  # the interrupt, swallowed on the way, broke something
-                return stop.announce()
+                return _interrupted(stop, args)
+            message = f"internal error: {type(err).__name__}: {err}"
             print(
-                f"marlspec {args.command}: internal error: {type(err).__name__}: {err} "
-                "(a bug in marlspec; please report it)",
+                f"marlspec {args.command}: {message} (a bug in marlspec; please report it)",
                 file=sys.stderr,
             )
+            _no_stale_reports(args, message, "InternalError", "run")
             return ExitCode.INTERNAL
-        return stop.announce() if stop.signum is not None else code
+        return _interrupted(stop, args) if stop.signum is not None else code
+
+
+_UNFINISHED = "the run did not finish (it was killed, or is still running)"
+
+
+def _interrupted(stop: _Stop, args: argparse.Namespace) -> int:
+    """Exit ``128 + N`` after signal N, with report files that say so (whatever the run wrote
+    before the signal came: the exit code is not its verdict)."""
+    code = stop.announce()
+    _no_stale_reports(args, f"interrupted by signal {code - 128}", "Interrupted", "run")
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -84,8 +84,16 @@ def to_junit(report: Report, *, suite: str = "marlspec") -> str:
     return ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"
 
 
-def load_error_junit(target: str, message: str, *, suite: str = "marlspec") -> str:
-    """A JUnit document for a check that could not run (exit 2): one test case in error.
+def load_error_junit(
+    target: str,
+    message: str,
+    *,
+    suite: str = "marlspec",
+    error_type: str = "LoadError",
+    case: str = "load",
+) -> str:
+    """A JUnit document for a check that could not run or finish (exit 2, 3, ``128 + N``): one
+    test case in error.
 
     Written in place of the report, so a CI job that reads ``--junit`` sees an error, never a
     file a previous run left there.
@@ -101,8 +109,8 @@ def load_error_junit(target: str, message: str, *, suite: str = "marlspec") -> s
         skipped="0",
         time="0",
     )
-    case = ET.SubElement(suite_el, "testcase", classname="marlspec", name="load", time="0")
-    error = ET.SubElement(case, "error", type="LoadError", message=_xml(message))
+    case_el = ET.SubElement(suite_el, "testcase", classname="marlspec", name=case, time="0")
+    error = ET.SubElement(case_el, "error", type=error_type, message=_xml(message))
     error.text = _xml(message)
     ET.indent(root)
     return ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"
