@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import enum
 import operator
+import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +30,14 @@ from ._deps import require_rosbags
 from .errors import ReplayError
 from .msgs import marlspec_types
 from .order import StampReader, chronological, stamp_reader
-from .salvage import CorruptMcap, SalvagedReader, data_section_crc_error, mcap_files, salvage_mcap
+from .salvage import (
+    CorruptMcap,
+    SalvagedReader,
+    data_section_crc_error,
+    listed_files,
+    mcap_files,
+    salvage_mcap,
+)
 from .storage_read import FilesReader, storage_files, storage_messages
 from .typedefs import TypeChoice, load_msg_files, used_types
 
@@ -289,19 +297,38 @@ class Bag:
                     )
         return found
 
-    def _check_crcs(self) -> None:
+    def check_crcs(self) -> None:
         """BAG-1 when the data section of an mcap file fails its CRC (rosbags checks only the
-        chunks' CRCs)."""
+        chunks' CRCs). A file-compressed bag (``NAME.mcap.zstd``) is checked on the files
+        rosbags decompressed when it opened the bag.
+
+        Raises:
+            ContractViolation: BAG-1 naming the file that fails.
+        """
         if self._crc_checked or self.storage is not Storage.MCAP:
             return
         self._crc_checked = True
-        for file in mcap_files(self.path):
+        for file, name in self._mcap_files():
             try:
-                error = data_section_crc_error(file)
+                error = data_section_crc_error(file, name)
             except OSError as err:
                 raise bag_violation(f"reading {file} failed: {_one_line(err)}") from err
             if error is not None:
                 raise bag_violation(error)
+
+    def _mcap_files(self) -> list[tuple[Path, str]]:
+        """``(path, name to report)`` of each mcap file to check: those rosbags opened for a
+        bag directory (for a file-compressed bag, its decompressed copies), else the files of
+        the path."""
+        directory = getattr(self._reader, "storage", None)
+        storages = getattr(directory, "storages", None)
+        compressed = getattr(getattr(directory, "metadata", None), "compression_mode", None)
+        if not storages:
+            return [(f, f.name) for f in mcap_files(self.path)]
+        files = [Path(s.path) for s in storages]
+        if compressed == "file":  # rosbags names each copy after its file, less ".zstd"
+            return [(f, f"{f.name}.zstd (decompressed)") for f in files if f.suffix == ".mcap"]
+        return [(f, f.name) for f in files if f.suffix.lower() == ".mcap"]
 
     def require_types(self, topics: Iterable[str]) -> list[Finding]:
         """BAG-3 findings for topics whose message type has no usable definition."""
@@ -345,11 +372,13 @@ class Bag:
         connections = [c for c in self._reader.connections if c.topic in wanted]
         if not connections:
             return []
-        self._check_crcs()
+        self.check_crcs()
         try:
             messages = [(t, c.topic, bytes(d)) for c, t, d in self.raw_messages(connections)]
         except Exception as err:  # a corrupt chunk, a truncated file, a bad sqlite page...
             raise bag_violation(f"reading {self.path} failed: {_one_line(err)}") from err
+        if self.storage is Storage.SQLITE3:  # sqlite is dynamically typed; mcap stores a u64
+            _require_int_times(messages)
         counts: dict[str, int] = dict.fromkeys(wanted, 0)
         for _, topic, _ in messages:
             counts[topic] += 1
@@ -411,13 +440,80 @@ class Bag:
         self.close()
 
 
+def _require_int_times(messages: Sequence[Message]) -> None:
+    """BAG-1 for a log time that is not an integer (a sqlite3 row holding TEXT or REAL)."""
+    bad = next((m for m in messages if type(m[0]) is not int), None)
+    if bad is not None:
+        raise bag_violation(
+            f"a message on {bad[1]} has the log time {bad[0]!r} ({type(bad[0]).__name__}): "
+            "a log time is an integer number of ns; the storage holds a row rosbag2 does not write"
+        )
+
+
 def _storage_of(path: Path) -> Storage:
     if path.is_file():
         return Storage(_SUFFIXES[path.suffix.lower()])
     for suffix, storage in _SUFFIXES.items():
-        if any(path.glob(f"*{suffix}")):
+        # a file-compressed bag holds NAME.mcap.zstd (or NAME.db3.zstd)
+        if any(path.glob(f"*{suffix}")) or any(path.glob(f"*{suffix}.zstd")):
             return Storage(storage)
     return Storage.SQLITE3
+
+
+def _listing_error(path: Path) -> str | None:
+    """Why the storage files ``metadata.yaml`` lists cannot be the bag's: a file listed twice
+    (rosbags would read it, and replay its messages, twice; the counts can be doubled to
+    match), or one that is not a regular file (a FIFO would block the reader forever)."""
+    seen: dict[Path, str] = {}
+    for name in listed_files(path):
+        file = path / name
+        if file.exists() and not file.is_file():
+            return (
+                f"{file} is not a regular file (a FIFO, a device or a directory): a storage "
+                "file is read by seeking in it"
+            )
+        key = file.resolve() if file.exists() else file
+        if key in seen:
+            twice = name if seen[key] == name else f"{seen[key]} and {name} (the same file)"
+            return (
+                f"metadata.yaml lists the storage file {twice} more than once: its messages "
+                "would replay once per listing; the metadata does not describe the storage"
+            )
+        seen[key] = name
+    return None
+
+
+class _NoStorage:
+    """A storage plugin that opens nothing: rosbags then checks ``metadata.yaml`` alone."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.connections: list[Any] = []
+
+    def open(self) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+def _metadata_error(path: Path) -> str | None:
+    """What rosbags refuses in the ``metadata.yaml`` of the directory ``path`` itself (not in
+    its storage files): a YAML error, an unknown version, a missing key, a listed file that is
+    missing. ``None`` when it accepts it, or there is none."""
+    if not (path / "metadata.yaml").is_file():
+        return None
+    from rosbags.rosbag2.reader import DirectoryReader
+
+    reader = DirectoryReader(path)
+    plugins: dict[str, Any] = dict.fromkeys(DirectoryReader.STORAGE_PLUGINS, _NoStorage)
+    reader.STORAGE_PLUGINS = plugins  # on this reader only
+    try:
+        reader.open()
+    except Exception as err:  # rosbags raises several kinds for a bad metadata.yaml
+        return _one_line(err)
+    reader.close()
+    return None
 
 
 def open_bag(
@@ -436,12 +532,24 @@ def open_bag(
     bag_path = Path(path)
     if not bag_path.exists():
         raise ReplayError(f"{bag_path}: no such file or directory")
+    if not bag_path.is_dir() and not bag_path.is_file():  # opening a FIFO would block
+        raise ReplayError(
+            f"{bag_path}: not a regular file or a directory (a FIFO or a device cannot be a "
+            "bag: its storage is read by seeking in it)"
+        )
     if bag_path.is_file() and bag_path.suffix.lower() not in _SUFFIXES:
         raise ReplayError(
             f"{bag_path}: not a rosbag2 bag (expected a bag directory, or a .mcap or .db3 file)"
         )
-    if bag_path.is_dir() and not (bag_path / "metadata.yaml").is_file():
+    meta = bag_path / "metadata.yaml"
+    if bag_path.is_dir() and os.path.lexists(meta) and not meta.is_file():
+        # a FIFO, a directory, a dangling or looping link: metadata that cannot be read is
+        # not "no metadata" (BAG-10)
+        raise bag_violation(f"{meta} is not a regular file (or a link to one)")
+    if bag_path.is_dir() and not meta.is_file():
         return _without_metadata(bag_path, typestore, types)
+    if bag_path.is_dir() and (listing := _listing_error(bag_path)) is not None:
+        raise bag_violation(f"cannot open {bag_path} as a rosbag2 bag: {listing}")
     opened: Reader | SalvagedReader
     try:
         opened = Reader(bag_path)
@@ -495,6 +603,10 @@ def _salvage(path: Path, failed: str) -> SalvagedReader:
     except Exception:  # the scan meets what the reader met: report the reader's error
         raise bag_violation(failed) from None
     if salvaged is None or not salvaged.damage:
+        raise bag_violation(failed)
+    if _metadata_error(path) is not None:
+        # rosbags failed on metadata.yaml, not (only) on the cut file: damage must not hide
+        # that, nor turn a bag that fails into a warning
         raise bag_violation(failed)
     if not any(c.msgcount for c in salvaged.connections):
         raise bag_violation(f"{failed}; no chunk of it is intact ({salvaged.loss(())})")

@@ -195,8 +195,10 @@ def bag_summary(bag: Bag) -> BagSummary:
     """Describe ``bag``, reading each message's log time once.
 
     Raises:
-        ContractViolation: BAG-1 when the storage cannot be read.
+        ContractViolation: BAG-1 when the storage cannot be read, or an mcap data section fails
+            its CRC (as a replay would).
     """
+    bag.check_crcs()
     first: dict[str, int] = {}
     last: dict[str, int] = {}
     read: dict[str, int] = {}

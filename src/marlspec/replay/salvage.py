@@ -22,7 +22,7 @@ import struct
 import zlib
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
 __all__ = [
@@ -30,6 +30,7 @@ __all__ = [
     "Damage",
     "SalvagedReader",
     "data_section_crc_error",
+    "listed_files",
     "mcap_files",
     "salvage_mcap",
 ]
@@ -200,9 +201,10 @@ def _scan(path: Path) -> _FileScan:
         pos += 9 + length
 
 
-def data_section_crc_error(path: Path) -> str | None:
-    """Why the data section of the complete mcap file ``path`` fails its CRC check (``None``:
-    it passes, or the file stores no CRC)."""
+def data_section_crc_error(path: Path, name: str | None = None) -> str | None:
+    """Why the data section of the complete mcap file ``path`` (``name`` in the message, its
+    file name by default) fails its CRC check (``None``: it passes, or the file stores no
+    CRC)."""
     with path.open("rb") as stream:
         stream.seek(0, 2)
         size = stream.tell()
@@ -230,7 +232,7 @@ def data_section_crc_error(path: Path) -> str | None:
             running = zlib.crc32(block, running)
             left -= len(block)
     if running != crc:
-        return f"{path.name}: the data section fails its CRC check (the file was altered)"
+        return f"{name or path.name}: the data section fails its CRC check (the file was altered)"
     return None
 
 
@@ -238,13 +240,22 @@ def mcap_files(path: Path) -> list[Path]:
     """The mcap storage files of the bag at ``path`` (a file, or a directory), in file order."""
     if path.is_file():
         return [path] if path.suffix.lower() == ".mcap" else []
-    names: list[str] = []
-    meta = path / "metadata.yaml"
-    if meta.is_file():
-        info = _metadata(meta)
-        names = [Path(str(p)).name for p in info.get("relative_file_paths", [])]
+    names = listed_files(path)
     files = [path / n for n in names if (path / n).is_file()] or sorted(path.glob("*.mcap"))
     return [f for f in files if f.suffix.lower() == ".mcap"]
+
+
+def listed_files(path: Path) -> list[str]:
+    """The names of the storage files the ``metadata.yaml`` of the directory ``path`` lists, in
+    its order, as rosbags reads them (the last part of each path); ``[]`` when it lists none or
+    cannot be read."""
+    meta = path / "metadata.yaml"
+    if not path.is_dir() or not meta.is_file():
+        return []
+    listed = _metadata(meta).get("relative_file_paths", [])
+    if not isinstance(listed, list):
+        return []
+    return [PurePath(str(p)).name for p in listed]
 
 
 def _metadata(meta: Path) -> dict[str, Any]:

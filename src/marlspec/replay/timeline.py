@@ -52,6 +52,14 @@ __all__ = ["load_topic_replay"]
 
 Floats = npt.NDArray[np.float64]
 Ints = npt.NDArray[np.int64]
+Indices = npt.NDArray[np.integer[Any]]
+"""Commit indices, in the field's own integer type (a ``uint64`` index above 2**63 stays exact)."""
+
+MAX_PERIOD_BOUNDARIES = 10_000_000
+"""The most step boundaries the ``period`` rule makes (28 hours at 100 Hz; each boundary costs
+what a message of a driver topic does): a bag whose log times span more than ``period *
+MAX_PERIOD_BOUNDARIES`` (a message logged at 0, say, among wall-clock times) is refused before
+anything is allocated."""
 
 
 @dataclass(slots=True)
@@ -81,7 +89,7 @@ class _Shared:
         agents: tuple[AgentId, ...],
         frames: Mapping[AgentId, _AgentFrames],
         times: Ints,
-        commits: Ints | None,
+        commits: Indices | None,
     ) -> None:
         self.agents = agents
         # lists of read-only row views: indexing a list is far cheaper than slicing an array
@@ -169,12 +177,23 @@ def _boundaries(
     decoded: Decoded,
     messages: Sequence[Message],
     resolved: Mapping[tuple[str, str], FieldInfo],
-) -> tuple[Ints, Ints, Ints | None, bool]:
-    """``(keys, log times, commit indices or None, keyed by time)`` of every boundary."""
+) -> tuple[Ints, Ints, Indices | None, bool]:
+    """``(keys, log times, commit indices or None, keyed by time)`` of every boundary.
+
+    Raises:
+        ReplayError: the ``period`` rule would make more than :data:`MAX_PERIOD_BOUNDARIES`.
+    """
     step = mapping.step
     if step.rule is StepRule.PERIOD:
         period = step.period_ns or 1
         first, last = messages[0][0], messages[-1][0]
+        count = (last - first) // period + 1
+        if count > MAX_PERIOD_BOUNDARIES:
+            raise ReplayError(
+                f"the period rule ({period} ns) would make {count} step boundaries between the "
+                f"log times {first} and {last} ns, more than {MAX_PERIOD_BOUNDARIES}: is a "
+                "log time far from the others (a clock that was not set)? Use a longer period"
+            )
         times = np.arange(first, last + 1, period, dtype=np.int64)
         return times, times, None, True
     topic = step.topic or ""
@@ -190,12 +209,21 @@ def _boundaries(
             if step.field in (table.dtype.names or ())
             else None
         )
-        if column is not None:
+        if column is not None and column.dtype.kind in "iu":  # exact, whatever its width
+            commits = np.asarray(column)
+        elif column is not None:
             commits = np.asarray(column, dtype=np.int64)
         else:
             get = compile_getter([resolved[(topic, step.field)]])
-            commits = np.array([int(get(m)[0]) for m in decoded.objects(topic)], dtype=np.int64)
+            commits = _exact_ints([int(get(m)[0]) for m in decoded.objects(topic)])
     return keys, times, commits, False
+
+
+def _exact_ints(values: list[int]) -> Indices:
+    """``values`` as int64, or as uint64 when one is above int64's range (an unsigned field)."""
+    if values and max(values) > np.iinfo(np.int64).max:
+        return np.array(values, dtype=np.uint64)
+    return np.array(values, dtype=np.int64)
 
 
 def _stamp_commits(rows: Floats, period_ns: int) -> Ints:
@@ -261,12 +289,18 @@ def _target_boundaries(
     return commits[new], raw.keys[new]
 
 
-def _commit_findings(commits: Ints, times: Ints, topic: str) -> list[Finding]:
+def _commit_findings(commits: Indices, times: Ints, topic: str) -> list[Finding]:
+    """BAG-5 where the commit index does not increase, BAG-6 where it skips. Compared, never
+    subtracted: a difference overflows the index's type (``2**63 - 1`` to ``-2**63`` would
+    read as ``+1``; a ``uint64`` index cast to int64 would wrap)."""
     found: list[Finding] = []
     if len(commits) < 2:
         return found
-    steps = np.diff(commits)
-    for i in np.flatnonzero(steps <= 0)[:100]:
+    before, after = commits[:-1], commits[1:]
+    rises = after > before
+    # after - 1 cannot overflow where after > before; where it wraps, ``rises`` masks it out
+    skips = rises & (after - 1 > before)
+    for i in np.flatnonzero(~rises)[:100]:
         found.append(
             Finding(
                 "BAG-5",
@@ -274,12 +308,13 @@ def _commit_findings(commits: Ints, times: Ints, topic: str) -> list[Finding]:
                 f"at log time {times[i + 1]} ns; commit indices must increase",
             )
         )
-    for i in np.flatnonzero(steps > 1)[:100]:
+    for i in np.flatnonzero(skips)[:100]:
+        missing = int(commits[i + 1]) - int(commits[i]) - 1
         found.append(
             Finding(
                 "BAG-6",
                 f"commit index on {topic} jumps from {commits[i]} to "
-                f"{commits[i + 1]} at log time {times[i + 1]} ns: {int(steps[i]) - 1} "
+                f"{commits[i + 1]} at log time {times[i + 1]} ns: {missing} "
                 "commit(s) missing from the bag",
             )
         )
@@ -453,10 +488,10 @@ def load_topic_replay(bag: Bag, mapping: TopicMapping) -> Replay:
         )
     decoded = Decoded(bag, messages)
     loaded: list[Finding] = bag.load_findings(mapping.topics())
-    commits: Ints | None
+    commits: Indices | None
     if mapping.step.rule is StepRule.TARGET:
-        commits, times = _target_boundaries(mapping, decoded, resolved, loaded)
-        keys, by_time = commits, False
+        keys, times = _target_boundaries(mapping, decoded, resolved, loaded)
+        commits, by_time = keys, False
     else:
         keys, times, commits, by_time = _boundaries(mapping, decoded, messages, resolved)
         if commits is not None:
