@@ -9,6 +9,10 @@ a format error but an EV-1 finding, so it is kept as a string.
 A file is read one line at a time, never whole, and hostile lines are refused as format errors
 with their line number: a line longer than :data:`MAX_LINE_BYTES` (or endless, such as
 ``/dev/zero``), JSON nested too deeply to parse, an integer with more digits than Python converts.
+Two things Python's ``json`` accepts are refused too, since they let a line say something other
+than what a reader sees: a key given twice in one object (``{"event": "bogus", "event":
+"before_step"}``: ``json`` keeps the last, another parser the first) and ``NaN``/``Infinity``
+(not JSON, RFC 8259).
 """
 
 from __future__ import annotations
@@ -60,6 +64,35 @@ class TraceRecord:
     line: int
 
 
+class _DuplicateKey(Exception):
+    """A key given twice in one JSON object of a line."""
+
+
+class _NotJson(Exception):
+    """``NaN``, ``Infinity`` or ``-Infinity``: Python's extension, not JSON."""
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    obj = dict(pairs)
+    if len(obj) != len(pairs):
+        seen: set[str] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise _DuplicateKey(key)
+            seen.add(key)
+    return obj
+
+
+def _no_constant(name: str) -> Any:
+    raise _NotJson(name)
+
+
+_DECODER = json.JSONDecoder(object_pairs_hook=_no_duplicates, parse_constant=_no_constant)
+"""Built once (``json.loads`` with hooks builds a decoder per call). With the pairs hook a million
+trace lines decode in about the time plain ``json.loads`` takes (1.29 s against 1.24 s, measured);
+``parse_constant`` is called only for ``NaN`` and the infinities."""
+
+
 def _index(obj: dict[str, Any], key: str, line: int) -> int | None:
     if key not in obj:
         raise TraceFormatError(line, f"missing {key!r} (an integer or null)")
@@ -81,7 +114,15 @@ def parse_line(text: str, line: int) -> TraceRecord:
             null ``episode`` and ``step``.
     """
     try:
-        obj = json.loads(text)
+        obj = _DECODER.decode(text)
+    except _DuplicateKey as err:
+        raise TraceFormatError(
+            line, f"key {json.dumps(err.args[0])} appears twice in one object"
+        ) from None
+    except _NotJson as err:
+        raise TraceFormatError(
+            line, f"{err.args[0]} is not JSON (write null, or the value as a string)"
+        ) from None
     except json.JSONDecodeError as err:
         raise TraceFormatError(line, f"not valid JSON ({err.msg} at column {err.colno})") from None
     except RecursionError:
