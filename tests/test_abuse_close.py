@@ -1,4 +1,4 @@
-"""An env whose ``close()`` hangs or raises is not certified: its user's program would hang or
+"""An env whose ``close()`` hangs, raises or dies is not certified: its user's program would hang or
 crash at its end.
 
 ``marlspec check`` bounds ``close()`` like ``reset`` and ``step`` (clause TO-1); before, the
@@ -13,11 +13,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 ENVS = ROOT / "conformance" / "envs"
 
 ENV = f"""
-import sys, time
+import os, sys, time
 sys.path.insert(0, {str(ENVS)!r})
 from reference import ReferenceEnv
 
@@ -28,6 +30,15 @@ class HangsInClose(ReferenceEnv):
 class RaisesInClose(ReferenceEnv):
     def close(self):
         raise RuntimeError("close failed on purpose")
+
+class ExitsInClose(ReferenceEnv):
+    def close(self):
+        os._exit(0)
+
+class SegfaultsInClose(ReferenceEnv):
+    def close(self):
+        import ctypes
+        ctypes.string_at(0)
 
 class ClosesSlowly(ReferenceEnv):
     def close(self):
@@ -79,3 +90,17 @@ def test_an_env_that_raises_in_close_fails_exc_1(tmp_path: Path) -> None:
     assert violation["clause"] == "EXC-1"
     assert "close failed on purpose" in violation["message"]
     assert "env.close" in violation["message"]
+
+
+@pytest.mark.parametrize(
+    ("name", "how"),
+    [("ExitsInClose", "exit code 0"), ("SegfaultsInClose", "SIGSEGV")],
+)
+def test_an_env_that_dies_in_close_fails_exc_1(tmp_path: Path, name: str, how: str) -> None:
+    # a red team's case: the crash was taken for the child being gone already, and passed
+    done = check(tmp_path, name, "--json", "-")
+    assert done.returncode == 1, done.stderr
+    (violation,) = json.loads(done.stdout)["violations"]
+    assert violation["clause"] == "EXC-1"
+    assert "close()" in violation["message"]
+    assert how in violation["message"]

@@ -1,4 +1,5 @@
-"""Spaces of the env's own classes never cross into the checker's process as themselves."""
+"""Spaces of the env's own classes never cross into the checker's process as themselves, and an env
+without spaces is never certified."""
 
 from __future__ import annotations
 
@@ -61,6 +62,16 @@ class Env(ParallelEnv):
 
 class OpaqueEnv(Env):
     ACTION = "opaque"
+
+
+class NoObservationSpace(Env):
+    def observation_space(self, agent):
+        return None
+
+
+class NoActionSpace(Env):
+    def action_space(self, agent):
+        return None
 '''
 
 
@@ -85,3 +96,20 @@ def test_a_space_class_marlspec_cannot_rebuild_is_a_load_error(env_file, tmp_pat
     (line,) = out.stderr.strip().splitlines()
     assert "action_space('a')" in line
     assert "Opaque" in line
+
+
+def test_an_env_without_observation_spaces_fails_sp_1(env_file, tmp_path):
+    # a red team's case: None was taken for "nothing to check", and any observation passed
+    out = marlspec("check", f"{env_file}:NoObservationSpace", "--json", "-", cwd=tmp_path)
+    assert out.returncode == 1, out.stderr[-2000:]
+    report = json.loads(out.stdout)
+    assert {v["clause"] for v in report["violations"]} == {"SP-1"}
+    assert "observation_space('a') returned None" in report["violations"][0]["message"]
+
+
+def test_an_env_without_action_spaces_is_a_load_error_in_one_line(env_file, tmp_path):
+    out = marlspec("check", f"{env_file}:NoActionSpace", "--json", "-", cwd=tmp_path)
+    assert out.returncode == 2, out.stderr[-2000:]  # was exit 3, an AttributeError
+    assert out.stdout == ""
+    (line,) = out.stderr.strip().splitlines()
+    assert "action_space('a') returned None" in line

@@ -126,7 +126,8 @@ def test_the_envs_own_module_is_never_imported_in_the_checkers_process(env_file,
         adapter.step({a: 0 for a in outcome.active})
         pose = outcome.infos["agent_0"]["pose"]
         adapter.close()
-    assert pose == Unpicklable("odd_infos_module.Pose")
+    assert pose.type_name == "odd_infos_module.Pose"
+    assert pose.digest != ""  # of what it holds (its x), walked in the env's process
     assert "odd_infos_module" not in sys.modules
 
 

@@ -11,6 +11,7 @@ the verdict, the JSON and the exit code must agree on the failure.
 from __future__ import annotations
 
 import json
+import re
 import textwrap
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -115,11 +116,14 @@ def test_a_correct_masked_env_passes_and_its_determinism_is_judged(tmp_path):
     assert report["coverage"]["determinism"]
     statuses = {c["name"]: (c["status"], c["detail"]) for c in report["checks"]}
     assert statuses["DET-1"][0] == statuses["DET-2"][0] == "pass"
-    assert statuses["DET-3"] == (
-        "skip",
-        "not exercised: the run with seed 7919 raised ValueError (the replayed actions need not "
-        "be valid under another seed)",
-    )
+    status, detail = statuses["DET-3"]
+    assert status == "skip"
+    # the seed is the replayed script's + 7919 (the script is the search's most varied passing run)
+    assert re.fullmatch(
+        r"not exercised: the run with seed \d+ raised ValueError \(the replayed actions need "
+        r"not be valid under another seed\)",
+        detail,
+    ), detail
 
 
 def test_the_junit_file_agrees_with_the_exit_code_on_a_hang_outside_the_runs(tmp_path):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from fractions import Fraction
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -226,3 +227,48 @@ def test_the_data_digest_tells_apart_rewards_a_float_cannot_and_survives_huge_in
     assert _data_digest([2**53]) != _data_digest([2**53 + 1])
     assert _data_digest([10**400]) != _data_digest([10**400 + 1])  # was OverflowError
     assert _data_digest([10**5000]) == _data_digest([10**5000])
+
+
+CORRECT_ODD_ENVS = f"""
+import functools, sys
+from fractions import Fraction
+from gymnasium import spaces
+sys.path.insert(0, {str(Path(__file__).resolve().parent.parent / "conformance" / "envs")!r})
+from reference import ReferenceEnv
+
+
+class FractionRewards(ReferenceEnv):
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        return obs, {{a: Fraction(int(v), 2) for a, v in rewards.items()}}, terms, truncs, infos
+
+
+class GraphActions(ReferenceEnv):
+    @functools.cache
+    def action_space(self, agent):
+        return spaces.Graph(spaces.Box(0, 1, (2,)), spaces.Discrete(2))
+
+    def outcome(self, actions):
+        return super().outcome({{a: 1 for a in actions}})
+"""
+
+
+@pytest.mark.parametrize("name", ["FractionRewards", "GraphActions"])
+def test_correct_envs_with_odd_values_pass(tmp_path, name) -> None:
+    # a red team's false FAILs: a Fraction crossed as a placeholder (TC-5: "not a real number"),
+    # and marlspec's own Graph action lost its GraphInstance type when frozen (SP-4)
+    (tmp_path / "odd_envs.py").write_text(CORRECT_ODD_ENVS)
+    out = marlspec("check", f"odd_envs.py:{name}", "--json", "-", cwd=tmp_path)
+    assert out.returncode == 0, out.stdout[-1500:] + out.stderr[-1500:]
+    assert json.loads(out.stdout)["verdict"] == "pass"
+
+
+def test_a_named_tuple_stays_one_when_frozen() -> None:
+    from gymnasium.spaces import GraphInstance
+
+    from marlspec.contracts import freeze
+
+    value = GraphInstance(np.zeros((2, 2)), np.zeros(1, np.int64), np.array([[0, 1]]))
+    frozen = freeze(value)
+    assert type(frozen) is GraphInstance
+    assert not frozen.nodes.flags.writeable

@@ -555,3 +555,36 @@ def test_the_fused_space_queries_ask_what_the_validator_asks_and_find_what_it_fi
     assert fused_asked == plain_asked
     assert fused_found == plain_found
     assert {clause for clause, *_ in fused_found} >= {"SP-5" if answer == "copy" else "SP-2"}
+
+
+@pytest.mark.parametrize("depth", [1, 2, 4])
+@pytest.mark.parametrize("period", [1, 2, 3])
+def test_the_probe_sees_a_buffer_reused_within_its_depth_once(depth: int, period: int) -> None:
+    # a red team's double-buffered env (step t writes into buffer t % 2) passed marlspec check:
+    # the probe compared one outcome back; with depth d it sees a buffer reused within d steps,
+    # and reports each rewritten observation once
+    log = FindingLog(Mode.COLLECT)
+    probe = IntegrityProbe(log, depth=depth)
+    buffers = [np.zeros(2) for _ in range(period)]
+    for t in range(8):
+        buffer = buffers[t % period]
+        buffer[:] = t
+        probe.received({"a": buffer}, {"a": freeze(buffer)})
+    tc7 = [f for f in log.findings if f.clause == "TC-7"]
+    if period > depth:
+        assert tc7 == []
+    else:
+        assert len(tc7) == 8 - period  # each rewrite once, at the step that made it
+        calls = "one call" if period == 1 else f"{period} calls"
+        assert all(f"returned {calls} earlier" in f.message for f in tc7)
+
+
+def test_a_fresh_array_each_step_is_no_finding_at_any_depth() -> None:
+    log = FindingLog(Mode.COLLECT)
+    probe = IntegrityProbe(log, depth=4)
+    for t in range(10):
+        fresh = np.full(2, t)
+        probe.received({"a": fresh}, {"a": freeze(fresh)})
+        if t == 5:
+            probe.reset()
+    assert log.findings == []

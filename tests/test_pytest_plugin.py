@@ -116,3 +116,21 @@ def test_an_agent_module_on_the_test_path_is_importable_in_the_checking_child(py
     )
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
     result.assert_outcomes(passed=1)
+
+
+def test_check_agent_given_a_class_fails_the_test_in_one_line(pytester):
+    # a red team passed the agent class itself: a raw TypeError from deep in subprocess
+    pytester.makepyfile(
+        f"""
+        class Agent:
+            def get_action(self, request):
+                return {{}}
+
+        def test_class(marlspec_check_agent):
+            marlspec_check_agent(Agent, env={GRID!r})
+        """
+    )
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(failed=1)
+    result.stdout.fnmatch_lines(["*marlspec: check_agent takes target strings*not agent=*"])
+    result.stdout.no_fnmatch_line("*TypeError*")

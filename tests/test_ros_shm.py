@@ -195,7 +195,7 @@ rclpy = rclpy_module()
 context = rclpy.Context()
 rclpy.init(context=context, domain_id=int(rest[0]), signal_handler_options=SignalHandlerOptions.NO)
 node = rclpy.create_node("marlspec_shm_probe", context=context)
-conn.send("ready")
+conn.send(("ready",))  # every message of a child is a (kind, ...) tuple
 conn.recv()  # never sent: the test kills this process
 """
 
@@ -211,7 +211,7 @@ def test_the_supervised_child_removes_a_killed_participants_segment(domain, tmp_
     )
     child.start()
     try:
-        assert child.receive(timeout=30.0) == "ready"
+        assert child.receive(timeout=30.0) == ("ready",)
         assert child.pid is not None
         made = _own_segments(child.pid)
         assert wait_until(lambda: _older_than(made, shm.MIN_AGE), 5.0)

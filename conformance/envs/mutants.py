@@ -315,6 +315,25 @@ class FreshSpaces(ReferenceEnv):
         return spaces.Box(-10.0, 10.0, shape=(3,), dtype=np.float32)
 
 
+class DoubleBuffers(ReferenceEnv):
+    """TC-7: two arrays per agent, taking turns: step t writes into buffer t % 2, so what a step
+    returned is rewritten two steps later (the trainer's strict probe, one step back, misses it;
+    marlspec check looks four back)."""
+
+    CLAUSE = "TC-7"
+
+    def reset(self, seed=None, options=None):
+        self.pairs: dict[str, list[np.ndarray]] = {}
+        return super().reset(seed, options)
+
+    def observe(self, agent):
+        fresh = super().observe(agent)
+        pair = getattr(self, "pairs", {}).setdefault(agent, [fresh.copy(), fresh.copy()])
+        buf = pair[self.t % 2]
+        buf[:] = fresh
+        return buf
+
+
 class RaisesInReset(ReferenceEnv):
     """EXC-1: reset raises."""
 
@@ -379,7 +398,7 @@ class HangsInReset(ReferenceEnv):
 
 
 HOST_MUTANTS: tuple[type[Any], ...] = (
-    StepsBeforeReset, FreshSpaces, RaisesInReset, ExitsInStep, SegfaultsInStep, CallsSysExit,
+    StepsBeforeReset, FreshSpaces, DoubleBuffers, RaisesInReset, ExitsInStep, SegfaultsInStep, CallsSysExit,
     HangsForeverInStep, HangsInReset,
 )
 """Mutants only ``marlspec check`` (the isolated env host) can run and catch."""

@@ -113,14 +113,17 @@ class EnvCrashed(MarlspecError):
         output: the last lines the process wrote.
     """
 
-    def __init__(self, call: str, exitcode: int | None, output: str = "") -> None:
+    def __init__(
+        self, call: str, exitcode: int | None, output: str = "", how: str | None = None
+    ) -> None:
         self.exitcode = exitcode
         self.output = output
-        how = (
-            "unknown"
-            if exitcode is None
-            else (f"signal {-exitcode}" if exitcode < 0 else f"exit code {exitcode}")
-        )
+        if how is None:  # else: the supervisor killed it, and says why
+            how = (
+                "unknown"
+                if exitcode is None
+                else (f"signal {-exitcode}" if exitcode < 0 else f"exit code {exitcode}")
+            )
         tail = f"; last output: {output.strip().splitlines()[-1][:200]}" if output.strip() else ""
         super().__init__(f"the env process died during {call}() ({how}){tail}")
 

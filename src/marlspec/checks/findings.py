@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import operator
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
@@ -29,6 +31,12 @@ def brief(value: object, limit: int = 80) -> str:
     return text[: limit - 3] + "..."
 
 
+def _plain_str(value: object) -> str:
+    """``value`` as an exact ``str`` (``str.__str__`` copies a subclass's characters without
+    calling anything the subclass overrides)."""
+    return str.__str__(value if isinstance(value, str) else str(value))
+
+
 @dataclass(frozen=True, slots=True)
 class Finding:
     """One violation of one clause.
@@ -51,6 +59,26 @@ class Finding:
 
     def __post_init__(self) -> None:
         clause(self.clause)  # unknown IDs are a bug in the check that made the finding
+        # plain str and int only: a finding crosses from the checked child to the checker's
+        # process, where an instance of the user's str subclass (an agent id an agent made up)
+        # would import the user's module to unpickle (and is refused there: conformance.transfer)
+        for name in ("clause", "message", "agent"):
+            value = getattr(self, name)
+            if value is not None and type(value) is not str:
+                object.__setattr__(self, name, _plain_str(value))
+        for name in ("episode", "step", "line"):
+            value = getattr(self, name)
+            if value is not None and type(value) is not int:
+                with contextlib.suppress(TypeError):  # an exact int since Python 3.10
+                    object.__setattr__(self, name, operator.index(value))
+
+    def __reduce__(self) -> tuple[type[Finding], tuple[object, ...]]:
+        # unpickled through __init__, so __post_init__ checks what a child sent (a frozen
+        # dataclass's own state would be set as is: an unknown clause, a str subclass)
+        return (
+            Finding,
+            (self.clause, self.message, self.episode, self.step, self.agent, self.line),
+        )
 
     @property
     def spec(self) -> Clause:

@@ -296,11 +296,22 @@ class SpaceValidator(Callback):
         return stability_findings(self.spec, self.env, agents, self.current(), answers)
 
     def observation_findings(self, observations: Mapping[str, Any]) -> list[Finding]:
-        """SP-1 for every observation of ``observations`` that has a space."""
+        """SP-1 for every observation of ``observations`` not in its agent's space (a possible
+        agent whose ``observation_space`` is ``None`` has no space to be in)."""
         found = []
+        spaces = self.spec.observation_spaces
         for agent, obs in observations.items():
-            space = self.spec.observation_spaces.get(agent)
-            if space is not None and not _contains(space, obs):
+            space = spaces.get(agent)
+            if space is None and agent in spaces:
+                found.append(
+                    Finding(
+                        "SP-1",
+                        f"observation of {agent!r} has no space to be in: "
+                        f"observation_space({agent!r}) returned None",
+                        agent=agent,
+                    )
+                )
+            elif space is not None and not _contains(space, obs):
                 found.append(
                     Finding(
                         "SP-1",

@@ -19,8 +19,8 @@ from marlspec.errors import LoadError
 from marlspec.spec.clauses import CLAUSES
 
 from .agent_clauses import GRACE_S
-from .agent_rerun import HASH_SEED_VAR, Trace, compare_traces, hash_seeds
-from .child import Child, ChildDied, ChildTimeout, describe_exit
+from .agent_rerun import Trace, compare_traces
+from .child import HASH_SEED_VAR, Child, ChildDied, ChildTimeout, hash_seeds
 from .loading import receive_loaded
 from .report import CheckResult, CheckStatus, Report, group_findings
 
@@ -145,7 +145,7 @@ def _supervise(
         bound = loading  # the interpreter starts; then each target is imported (timeout)
         try:
             while True:
-                message = receive_loaded(child, bound, timeout)
+                message = receive_loaded(child, bound, timeout, shape=_message_shape)
                 kind = message[0]
                 if kind == "env":
                     current, last, last_call, bound = message[1], (), (), loading
@@ -190,6 +190,76 @@ def _supervise(
             child.close()
 
 
+_OPTIONAL_INT = (int, type(None))
+_PARTS: dict[str, tuple[Any, ...]] = {
+    "env": (str,),
+    "call": (str, _OPTIONAL_INT, _OPTIONAL_INT),
+    "done": (),
+    "phase": (str,),
+    "findings": (str, list),
+    "result": (str, dict),
+    "error": (str, str),
+    "load-error": (str,),
+    "finished": (),
+    "trace": (str, list),
+}
+"""The parts of each message an agent child sends, after its kind."""
+_RESULT: dict[str, type] = {
+    "findings": list,
+    "exercised": dict,
+    "not_judged": dict,
+    "latency_ms": dict,
+    "steps": int,
+}
+
+
+def _message_shape(message: tuple[Any, ...]) -> str | None:
+    """What is wrong with a message of the agent child (``None``: nothing; Child.receive)."""
+    kind, parts = message[0], message[1:]
+    wanted = _PARTS.get(kind)
+    if wanted is None:
+        return f"a message of unknown kind {kind[:40]!r}"
+    if len(parts) != len(wanted) or not all(
+        _part_is(p, w) for p, w in zip(parts, wanted, strict=True)
+    ):
+        return f"a malformed {kind!r} message"
+    if kind == "findings" and not all(type(f) is Finding for f in parts[1]):
+        return "findings that are not findings"
+    if kind == "result":
+        result = parts[1]
+        for key, kind_of in _RESULT.items():
+            if type(result.get(key)) is not kind_of:
+                return f"a result whose {key!r} is not a {kind_of.__name__}"
+        if not all(type(f) is Finding for f in result["findings"]):
+            return "a result whose findings are not findings"
+        if not all(type(k) is str and type(v) is bool for k, v in result["exercised"].items()):
+            return "a result whose exercised clauses are not (str, bool)"
+        if not all(type(k) is str and type(v) is str for k, v in result["not_judged"].items()):
+            return "a result whose not-judged clauses are not (str, str)"
+        if "trace" in result and not _is_trace(result["trace"]):
+            return "a result whose trace is not a trace"
+    if kind == "trace" and not _is_trace(parts[1]):
+        return "a trace that is not a trace"
+    return None
+
+
+def _part_is(part: Any, wanted: Any) -> bool:
+    """Exactly a str where a str is wanted (no subclass); else an instance, never a bool."""
+    if wanted is str:
+        return type(part) is str
+    return isinstance(part, wanted) and type(part) is not bool
+
+
+def _is_trace(trace: Any) -> bool:
+    return type(trace) is list and all(
+        type(entry) is tuple
+        and len(entry) == 4
+        and all(type(i) in (int, type(None)) for i in entry[:2])
+        and all(type(t) is str for t in entry[2:])
+        for entry in trace
+    )
+
+
 def _rerun(
     agent: str,
     envs: list[tuple[str, str]],
@@ -219,7 +289,7 @@ def _rerun(
     child.start()
     try:
         while True:
-            message = receive_loaded(child, bound, timeout)
+            message = receive_loaded(child, bound, timeout, shape=_message_shape)
             kind = message[0]
             if kind == "env":
                 current, last, bound = message[1], (), loading
@@ -287,7 +357,7 @@ def _lost_child(
         clause = "EXC-2"
         tail = output.strip().splitlines()[-1:] or [""]
         text = (
-            f"[{current}] the process died ({describe_exit(err.exitcode)}) during "
+            f"[{current}] the process died ({err.how}) during "
             f"{last[1] if in_call else 'the run'}{where}"
             + (f"; last output: {tail[0][:200]}" if tail[0] else "")
         )
@@ -328,6 +398,12 @@ def check_agent(
     Raises:
         LoadError: a target cannot be loaded, the factory raises or returns a non-agent.
     """
+    for what, given in (("agent", agent), ("env", env)):
+        if given is not None and not isinstance(given, str):
+            raise LoadError(
+                f"check_agent takes target strings ('module:attr' or 'file.py:attr'), not "
+                f"{what}={given!r}: the targets are imported only in the child process"
+            )
     out = _Outcome()  # the targets are resolved in the child only: no user code runs here
     started = time.perf_counter()
     envs = _envs(env)

@@ -29,14 +29,14 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from marlspec.errors import frame_site
 from marlspec.ros import shm
 
-from . import proctree
+from . import proctree, transfer
 
 __all__ = [
     "Child",
@@ -109,16 +109,52 @@ def hang_site(dump: str, frames: int = 3) -> str:
     return " <- ".join(frame_site(m["file"], m["line"], m["func"]) for m in found)
 
 
+HASH_SEED_VAR = "PYTHONHASHSEED"
+MAX_MESSAGE_BYTES = 1 << 30
+"""The longest message the parent reads from a child (a longer one: the child is lost)."""
+
+
+def hash_seeds(environ: Mapping[str, str] = os.environ) -> tuple[str, str]:
+    """The hash seeds of a check's child and of the child that runs it again to compare: the
+    one this process was given (``1`` when none or ``random``), and the next one (they always
+    differ). ``hash()`` of a str, and so the order of a set of strings, is the same within one
+    process and differs between processes with different seeds."""
+    given = environ.get(HASH_SEED_VAR, "")
+    first = int(given) if given.isdigit() and int(given) <= 4294967295 else 1
+    return str(first), str((first + 1) % 4294967296)
+
+
 class ChildDied(Exception):
     """The child's end closed: it exited or was killed.
 
     Attributes:
         exitcode: its exit code (negative: the signal that killed it), if known.
+        reason: why the parent killed it, when it did so for what it sent (``None`` otherwise).
     """
 
-    def __init__(self, exitcode: int | None) -> None:
+    def __init__(self, exitcode: int | None, reason: str | None = None) -> None:
         self.exitcode = exitcode
-        super().__init__(f"the child process died ({describe_exit(exitcode)})")
+        self.reason = reason
+        super().__init__(f"the child process died ({self.how})")
+
+    @property
+    def how(self) -> str:
+        """``exit code 3``, ``signal 9 (SIGKILL)``, or the reason the parent killed it."""
+        if self.reason is not None:
+            return f"killed by marlspec: {self.reason}"
+        return describe_exit(self.exitcode)
+
+
+def _malformed(message: Any, shape: Callable[[Any], str | None] | None) -> str | None:
+    """What is wrong with ``message`` (``None``: nothing)."""
+    if type(message) is not tuple or not message or type(message[0]) is not str:
+        return f"a message that is not a (kind, ...) tuple: a {type(message).__name__}"
+    if shape is None:
+        return None
+    try:
+        return shape(message)
+    except Exception as err:  # the check itself tripped on it: malformed too
+        return f"a malformed {message[0]!r} message ({type(err).__name__})"
 
 
 def describe_exit(code: int | None) -> str:
@@ -332,8 +368,14 @@ class Child:
             _refuse_when_stopping()
             raise ChildDied(self.kill(wait=2.0)) from None
 
-    def receive(self, timeout: float) -> Any:
+    def receive(self, timeout: float, shape: Callable[[Any], str | None] | None = None) -> Any:
         """The next message, waiting at most ``timeout`` seconds.
+
+        Every message is a tuple whose first item is a str (its kind); ``shape``, when given,
+        says what else is wrong with one (``None``: nothing). A message that is not such a
+        tuple, or that ``shape`` refuses, kills the child (:class:`ChildDied` with the reason):
+        what the child sends is the user's code's to make, and the parent never indexes a
+        malformed one.
 
         The wait ends as soon as a message comes or the child process ends, even when a process
         it started still holds the socket open.
@@ -352,10 +394,21 @@ class Child:
             ready = self._wait(conn, deadline - time.monotonic())
             _refuse_when_stopping()
             if ready == "message":
-                try:
-                    return conn.recv()
+                try:  # bounded: the length is the child's to claim
+                    data = conn.recv_bytes(MAX_MESSAGE_BYTES)
                 except (EOFError, OSError):
                     raise ChildDied(self.kill(wait=5.0)) from None
+                try:  # never pickle.loads: what the child sends must not run code here
+                    message = transfer.loads(data)
+                except transfer.ForeignObject as err:
+                    raise ChildDied(self.kill(wait=5.0), str(err)) from None
+                except (Exception, SystemExit, GeneratorExit) as err:  # not one of our pickles
+                    reason = f"it sent bytes that are not a message ({type(err).__name__})"
+                    raise ChildDied(self.kill(wait=5.0), reason) from None
+                why = _malformed(message, shape)
+                if why is not None:
+                    raise ChildDied(self.kill(wait=5.0), f"it sent {why}")
+                return message
             if ready == "exited":
                 raise ChildDied(self.kill(wait=5.0))
             if deadline - time.monotonic() <= 0:

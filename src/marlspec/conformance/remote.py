@@ -35,13 +35,16 @@ from marlspec.contracts.records import AgentId
 from marlspec.envs.base import AdapterBase, IntegrityProbe, ResetOutcome, StepOutcome
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 
-from .child import Child, ChildDied, ChildTimeout, attach, describe_exit
+from .child import Child, ChildDied, ChildTimeout, attach
 from .targets import import_label
 from .transfer import portable_spec, send_transferable
 
 __all__ = ["EnvHost", "RemoteAdapter"]
 
 _STARTUP_TIMEOUT = 60.0
+CHECK_PROBE_DEPTH = 4
+"""Outcomes the env child's TC-7 probe compares at each step: a buffer reused every second or
+third step is seen too (the trainer's strict probe compares one, on every training step)."""
 _BUILDS = frozenset({"make", "make_fresh"})
 """The requests that build an instance (``make_fresh``: the one API-7's probe steps)."""
 BUILD_TIMEOUT = 30.0
@@ -95,7 +98,8 @@ class _Worker:
             env = self._factory()
         except Exception as err:
             raise LoadError(f"the env factory raised {type(err).__name__}: {err}") from err
-        self._adapter = self._adapt(env, self._log, IntegrityProbe(self._log))
+        probe = IntegrityProbe(self._log, depth=CHECK_PROBE_DEPTH)
+        self._adapter = self._adapt(env, self._log, probe)
         self._spec = self._adapter.spec
         return self._spec
 
@@ -214,6 +218,50 @@ def _child_main(argv: list[str]) -> None:
 # -- the parent --------------------------------------------------------------------------
 
 
+_RESULTS: dict[str, type | tuple[type, ...]] = {
+    "make": EnvSpec,
+    "make_fresh": type(None),
+    "step_before_reset": bool,
+    "close_fresh": type(None),
+    "holds_random_generator": bool,
+    "reset": ResetOutcome,
+    "step": StepOutcome,
+    "close": type(None),
+}
+"""What an ``ok`` reply to each request carries."""
+
+
+def _reply_shape(call: str | None) -> Callable[[Any], str | None]:
+    """The check of a reply to ``call`` (``None``: the start-up messages)."""
+
+    def shape(message: tuple[Any, ...]) -> str | None:
+        if len(message) != 3:
+            return f"a reply of {len(message)} parts, not 3"
+        status, payload, findings = message
+        if type(findings) is not list or not all(type(f) is Finding for f in findings):
+            return "a reply whose findings are not a list of findings"
+        if status == "error":
+            fields = ("type", "message", "traceback") if call is not None else ("type", "message")
+            if type(payload) is not dict or not all(type(payload.get(k)) is str for k in fields):
+                return "an error reply without the error's type, message and traceback"
+            notes, refused = payload.get("notes", []), payload.get("findings", [])
+            if type(notes) is not list or not all(type(n) is str for n in notes):
+                return "an error reply whose notes are not strings"
+            if type(refused) is not list or not all(type(f) is Finding for f in refused):
+                return "an error reply whose findings are not findings"
+            return None
+        if call is None:
+            return None if status in ("loading", "ready") else f"a {status!r} message at start-up"
+        if status != "ok":
+            return f"a {status!r} reply to {call}"
+        wanted = _RESULTS.get(call)
+        if wanted is not None and not isinstance(payload, wanted):
+            return f"a {type(payload).__name__} for the result of {call}"
+        return None
+
+    return shape
+
+
 class EnvHost:
     """Hosts env instances in a child process, started on first use and after each loss.
 
@@ -257,6 +305,8 @@ class EnvHost:
             os.close(handle)
             self._factory_file = Path(name)
             how, what = "factory", name
+        self._factory = factory
+        self._env = dict(env or {})
         self._child = Child(
             "marlspec.conformance.remote", [how, what], prefix="marlspec-env-", env=env
         )
@@ -271,6 +321,17 @@ class EnvHost:
     def output_tail(self) -> str:
         """The last lines the env printed."""
         return self._child.output_tail
+
+    def sibling(self, env: Mapping[str, str]) -> EnvHost:
+        """A host of the same target (or factory) with the same bounds, whose child gets these
+        environment variables on top of this one's (another ``PYTHONHASHSEED``, say)."""
+        return EnvHost(
+            self.target,
+            None if self.target is not None else self._factory,
+            timeout=self.timeout,
+            build_timeout=self.build_timeout,
+            env={**self._env, **env},
+        )
 
     def _start(self) -> None:
         """Start the child and load the target in it (bounded: the import by the timeout).
@@ -287,13 +348,11 @@ class EnvHost:
         for bound in (_STARTUP_TIMEOUT, self.timeout):  # our interpreter; then the target
             what = "starting the checker's child process" if status == "" else doing
             try:
-                status, payload, _ = self._child.receive(bound)
+                status, payload, _ = self._child.receive(bound, _reply_shape(None))
             except ChildTimeout:
                 raise LoadError(f"{name}: {what} did not finish within {bound:g} s") from None
             except ChildDied as err:
-                raise LoadError(
-                    f"{name}: {what} killed the child ({describe_exit(err.exitcode)})"
-                ) from None
+                raise LoadError(f"{name}: {what} killed the child ({err.how})") from None
             if status == "error":
                 self.kill()
                 message = str(payload["message"])
@@ -303,11 +362,13 @@ class EnvHost:
 
     def _receive(self, call: str, timeout: float) -> tuple[str, Any, list[Finding]]:
         try:
-            message: tuple[str, Any, list[Finding]] = self._child.receive(timeout)
+            message: tuple[str, Any, list[Finding]] = self._child.receive(
+                timeout, _reply_shape(call)
+            )
         except ChildTimeout as err:
             raise StepTimeout(call, timeout, err.where) from None
         except ChildDied as err:
-            raise EnvCrashed(call, err.exitcode, self.output_tail) from None
+            raise EnvCrashed(call, err.exitcode, self.output_tail, err.how) from None
         return message
 
     def request(self, kind: str, *args: Any) -> tuple[Any, list[Finding]]:
@@ -328,7 +389,7 @@ class EnvHost:
         try:
             self._child.send((kind, args))
         except ChildDied as err:
-            raise EnvCrashed(kind, err.exitcode, self.output_tail) from None
+            raise EnvCrashed(kind, err.exitcode, self.output_tail, err.how) from None
         bound = self.build_timeout if kind in _BUILDS else self.timeout
         status, payload, findings = self._receive(kind, bound)
         self.last_findings = findings
@@ -366,7 +427,10 @@ class EnvHost:
     def closing(self, kind: str) -> None:
         """Send a close request (``close`` or ``close_fresh``): a close() that hangs (TO-1) or
         raises (EXC-1) is kept as :attr:`close_failure` for the next run to report, since it
-        hangs or crashes its user's program at its end."""
+        hangs or crashes its user's program at its end. A crash in ``close()`` (``os._exit``, a
+        segfault) is EXC-1 too; a child already gone (killed after a hang) has nothing to close."""
+        if not self._child.alive:
+            return
         try:
             self.request(kind)
         except StepTimeout as err:
@@ -374,7 +438,9 @@ class EnvHost:
             self.kill()
         except RemoteError as err:
             self.close_failure = Finding("EXC-1", f"env raised {err} in env.close")
-        except (EnvCrashed, ContractViolation):
+        except EnvCrashed as err:
+            self.close_failure = Finding("EXC-1", str(err))
+        except ContractViolation:
             return
 
     def take_close_failure(self) -> Finding | None:

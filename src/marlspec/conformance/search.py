@@ -163,7 +163,10 @@ def search(session: Session, seed: int, progress: Callable[[str], None]) -> list
         findings, script = result.findings, result.script
         bad = session.failing(findings)
         if not bad:
-            if session.passing_script is None:
+            # the determinism runs replay the most varied passing run, not the first (which
+            # Hypothesis draws all zeros): an env random only on some actions shows it there
+            kept = session.passing_script
+            if kept is None or _variety(script) > _variety(kept):
                 session.passing_script = script
             return
         clause_id = bad[0].clause
@@ -241,3 +244,14 @@ def trimmed(script: Reproducer, clause_id: str, findings: tuple[Finding, ...]) -
 
 Failure = _Failed
 """A clause's failure: its findings (of the run it comes from) and its reproducer."""
+
+
+def _variety(script: Reproducer) -> tuple[int, int]:
+    """How varied a script's actions are: distinct (agent, action) pairs, then steps."""
+    pairs: set[tuple[str, str]] = set()
+    steps = 0
+    for episode in script.episodes:
+        steps += len(episode)
+        for joint in episode:
+            pairs.update((agent, repr(action)) for agent, action in joint.items())
+    return len(pairs), steps

@@ -8,6 +8,7 @@ line naming the target and the reason.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import importlib.util
 import inspect
@@ -29,7 +30,10 @@ _T = TypeVar("_T")
 def _import_file(path: Path, target: str) -> ModuleType:
     if not path.is_file():
         raise LoadError(f"{target}: no such file {str(path)!r}")
-    name = f"{_FILE_MODULE_PREFIX}{abs(hash(str(path.resolve())))}"
+    # the same name in every process (hash() of a str is not: it follows PYTHONHASHSEED, and
+    # the name is in every pickle of the file's classes, which the DET checks compare)
+    digest = hashlib.sha256(str(path.resolve()).encode("utf-8", "surrogateescape")).hexdigest()
+    name = f"{_FILE_MODULE_PREFIX}{digest[:16]}"
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.spec_from_file_location(name, path)

@@ -10,21 +10,37 @@ values of the standard containers and of a few known libraries (numpy, gymnasium
 puts an :class:`Unpicklable` naming the type in the place of anything else, keeping the
 structure around it. The env is not blamed: an exception in the env process is EXC-1, and this
 is none.
+
+That pickler runs in the child, next to user code, so it is a courtesy, not the guard: code in the
+child can replace it, or send its own bytes. The guard is :func:`loads`, which the checker's
+process uses for every message of every supervised child (:meth:`.child.Child.receive`): an
+unpickler that resolves only data types of those libraries and the few functions numpy and
+``copyreg`` rebuild their values with. A message naming anything else (``builtins.exec``, a class
+of the user's module, ``numpy.memmap``) raises :class:`ForeignObject` and is never loaded.
 """
 
 from __future__ import annotations
 
+import builtins
+import dataclasses
+import enum
+import hashlib
+import importlib
 import io
 import pickle
+import sys
 import types
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from marlspec.contracts.frozen import ReadOnlyDict
+from marlspec.errors import LoadError
 
 __all__ = [
+    "ForeignObject",
     "Unpicklable",
+    "loads",
     "portable_spec",
     "send_transferable",
     "transferable",
@@ -32,7 +48,18 @@ __all__ = [
 ]
 
 _SAFE_ROOTS = frozenset(
-    {"builtins", "collections", "datetime", "numpy", "gymnasium", "marlspec", "_codecs", "copyreg"}
+    {
+        "builtins",
+        "collections",
+        "datetime",
+        "decimal",
+        "fractions",
+        "numpy",
+        "gymnasium",
+        "marlspec",
+        "_codecs",
+        "copyreg",
+    }
 )
 """Top-level packages whose values may cross: importing them in the checker runs no user code."""
 _MAX_DEPTH = 32
@@ -57,6 +84,10 @@ class Unpicklable:
     """
 
     type_name: str
+    digest: str = ""
+    """A digest of the value's own pickle, made in the env's process (empty when it does not
+    pickle there either): two placeholders of one type are equal only when their values pickle
+    alike, so an info of the env's own class that changes from run to run is still seen (DET-1)."""
 
     def __repr__(self) -> str:
         return f"<unpicklable {self.type_name}>"
@@ -67,11 +98,80 @@ def _type_name(value: Any) -> str:
     return f"{kind.__module__}.{kind.__qualname__}"
 
 
+def _digest(value: Any) -> str:
+    """A digest of what ``value`` holds, the same in every process for an equal value: its
+    attributes, items and array bytes walked in a canonical order (the items of a set and of a
+    mapping sorted, so neither ``PYTHONHASHSEED`` nor insertion order counts), not its pickle (a
+    set pickles in hash order). Empty when nothing of it can be read."""
+    parts: list[str] = []
+    try:
+        _canonical(value, parts, 0)
+    except Exception:  # an attribute or item that raises when read: only the type counts
+        return ""
+    if len(parts) == 1 or parts[1:] == [""]:  # a function, a lock: nothing but its type
+        return ""
+    return hashlib.sha256("\x1f".join(parts).encode("utf-8", "surrogatepass")).hexdigest()[:32]
+
+
+_MAX_PARTS = 20_000
+"""Values walked for one digest at most (a bigger one is compared on its first ones)."""
+
+
+def _canonical(value: Any, parts: list[str], depth: int) -> None:
+    import numpy as np
+
+    if len(parts) > _MAX_PARTS or depth > 24:
+        parts.append("...")
+        return
+    kind = type(value)
+    if value is None or kind in (bool, int, float, complex, str, bytes):
+        parts.append(f"{kind.__name__}:{value!r}")
+    elif isinstance(value, np.ndarray) and not value.dtype.hasobject:
+        data = hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest()
+        parts.append(f"array:{value.dtype.str}:{value.shape}:{data}")
+    elif isinstance(value, np.generic):
+        parts.append(f"{value.dtype.str}:{value.item()!r}")
+    elif isinstance(value, Mapping | set | frozenset):
+        items = value.items() if isinstance(value, Mapping) else ((v, None) for v in value)
+        texts = []
+        for key, item in items:
+            sub: list[str] = []
+            _canonical(key, sub, depth + 1)
+            _canonical(item, sub, depth + 1)
+            texts.append("\x1e".join(sub))
+        parts.append(f"{_type_name(value)}{{{len(texts)}")
+        parts.extend(sorted(texts))
+    elif isinstance(value, list | tuple | np.ndarray):  # (an array here holds objects)
+        parts.append(f"{_type_name(value)}[{len(value)}")
+        for item in value:
+            _canonical(item, parts, depth + 1)
+    else:
+        parts.append(_type_name(value))
+        state = getattr(value, "__dict__", None)
+        fields = dict(state) if isinstance(state, dict) else {}
+        for slots in (getattr(c, "__slots__", ()) for c in kind.__mro__):
+            for name in (slots,) if isinstance(slots, str) else slots:
+                if name not in ("__dict__", "__weakref__") and hasattr(value, name):
+                    fields[name] = getattr(value, name)
+        if fields:
+            _canonical(fields, parts, depth + 1)
+        elif not isinstance(value, _ROUTINES):  # an object of C: what it says of itself,
+            text = repr(value)  # unless that is its address
+            parts.append("" if " at 0x" in text else f"={text}")
+
+
 def _safe(value: Any) -> bool:
-    """Whether unpickling ``value`` imports only modules of :data:`_SAFE_ROOTS`."""
+    """Whether unpickling ``value`` imports only modules of :data:`_SAFE_ROOTS`: its class (or
+    the routine itself) is found under the module and name it claims, so a class that sets its
+    ``__module__`` to ``"builtins"`` is not taken at its word."""
     owner = value if isinstance(value, _ROUTINES) else type(value)
     module = getattr(owner, "__module__", None)
-    return isinstance(module, str) and module.partition(".")[0] in _SAFE_ROOTS
+    if not isinstance(module, str) or module.partition(".")[0] not in _SAFE_ROOTS:
+        return False
+    found: Any = sys.modules.get(module)
+    for part in str(getattr(owner, "__qualname__", "")).split("."):
+        found = getattr(found, part, None)
+    return found is owner
 
 
 class _Pickler(pickle.Pickler):
@@ -80,7 +180,188 @@ class _Pickler(pickle.Pickler):
     def reducer_override(self, obj: Any) -> Any:
         if _safe(obj):
             return NotImplemented
-        return (Unpicklable, (_type_name(obj),))
+        return (Unpicklable, (_type_name(obj), _digest(obj)))
+
+
+# -- the checker's side: what it loads -------------------------------------------------------
+
+
+class ForeignObject(pickle.UnpicklingError):
+    """A message named a global that the checker's process does not load.
+
+    Attributes:
+        name: ``module.name`` as the message gave it.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        super().__init__(
+            f"it sent an object naming {name}, which marlspec does not load outside the child "
+            "(only data types of the standard library, numpy, gymnasium and marlspec cross)"
+        )
+
+
+_REBUILDERS = frozenset(
+    {
+        ("copyreg", "_reconstructor"),
+        ("_codecs", "encode"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy._core.numeric", "_frombuffer"),
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy.core.numeric", "_frombuffer"),
+        ("numpy.random._pickle", "__bit_generator_ctor"),
+        ("numpy.random._pickle", "__generator_ctor"),
+        ("numpy.random._pickle", "__randomstate_ctor"),
+        ("numpy.random.bit_generator", "__pyx_unpickle_SeedSequence"),
+        ("marlspec.contracts.extras", "Extras"),
+    }
+)
+"""The functions that are not types but rebuild values of safe types (numpy's arrays, scalars
+and generators; ``copyreg``'s default reduction; bytes of protocol 2), and marlspec's one record
+part that is no dataclass (``Extras``, whose payloads are checked as they are unpickled)."""
+_BUILTINS = frozenset(
+    {"bool", "bytearray", "bytes", "complex", "dict", "float", "frozenset", "int", "list"}
+    | {"range", "set", "slice", "str", "tuple", "Ellipsis", "NotImplemented"}
+)
+_PLAIN_ROOTS = frozenset({"collections", "datetime", "decimal", "fractions"})
+"""Standard modules every type of which is a value type (containers, dates, numbers)."""
+
+
+def _data_type(found: Any) -> bool:
+    """Whether ``found`` is a class that builds plain data when called with any arguments: a
+    dataclass, an enum, an exception, a container or number subclass, a gymnasium space or a
+    numpy array, scalar, dtype or generator (never ``numpy.memmap``, which opens a file)."""
+    import numpy as np
+
+    if not isinstance(found, type):
+        return False
+    if issubclass(found, np.memmap):
+        return False
+    if dataclasses.is_dataclass(found) or issubclass(found, enum.Enum | BaseException):
+        return True
+    if issubclass(found, tuple | list | dict | set | frozenset | int | float | str | bytes):
+        return True
+    if issubclass(found, np.ndarray | np.generic | np.dtype | np.random.BitGenerator):
+        return True
+    if issubclass(found, np.random.Generator | np.random.RandomState | np.random.SeedSequence):
+        return True
+    from gymnasium import spaces
+
+    return issubclass(found, spaces.Space)
+
+
+_IMPORTABLE = frozenset({"collections", "datetime", "decimal", "fractions", "copyreg", "_codecs"})
+"""Modules :func:`loads` may import, with marlspec's own (:func:`_ours`); any other module must
+already be loaded in the checker's process (importing one runs its code: ``numpy.f2py.__main__``
+runs f2py, ``marlspec.__main__`` the CLI)."""
+_CONSTANTS = frozenset({("marlspec.contracts.needs", "NOT_CAPTURED")})
+"""The module-level values of marlspec that pickle by name."""
+
+
+def _ours(module: str) -> bool:
+    """A module of marlspec's own that importing runs nothing but definitions (every one but
+    ``marlspec.__main__``, the CLI)."""
+    parts = module.split(".")
+    return (
+        parts[0] == "marlspec" and "__main__" not in parts and all(p.isidentifier() for p in parts)
+    )
+
+
+def _resolve(module: str, name: str) -> Any:
+    """``module.name`` read from the module's and classes' own dicts: no import (unless
+    :data:`_IMPORTABLE`), no module ``__getattr__``, no descriptor runs."""
+    loaded = sys.modules.get(module)
+    if loaded is None and (module in _IMPORTABLE or _ours(module)):
+        loaded = importlib.import_module(module)
+    if loaded is None:
+        raise ForeignObject(f"{module}.{name}")
+    found: Any = loaded
+    for part in name.split("."):
+        space = vars(found) if isinstance(found, types.ModuleType | type) else None
+        if space is None or part not in space:
+            raise ForeignObject(f"{module}.{name}")
+        found = space[part]
+    return found
+
+
+def _allowed_instance(value: Any) -> bool:
+    """Whether pickle may write state into ``value`` (BUILD) or items into it: an instance of
+    an allowed data type, never a class, module or routine (a class's attributes set by a
+    crafted BUILD would change how the checker's own code runs)."""
+    if isinstance(value, (type, types.ModuleType, *_ROUTINES)):
+        return False
+    kind = type(value)
+    return kind.__module__.partition(".")[0] in _PLAIN_ROOTS or _data_type(kind)
+
+
+def _guarded_load(
+    plain: Callable[[Any], None], opcode: bytes, where: int, marked: bool
+) -> Callable[[Any], None]:
+    """``plain`` (an opcode's load), run only when the object it writes into is an
+    :func:`_allowed_instance` (found ``where`` on the stack, or on the stack below the mark)."""
+
+    def load(self: Any) -> None:
+        stack = self.metastack[-1] if marked else self.stack
+        target = stack[where] if stack else None
+        if not _allowed_instance(target):
+            raise ForeignObject(f"{_type_name(target)} (written into by opcode {opcode!r})")
+        plain(self)
+        if opcode == pickle.BUILD and dataclasses.is_dataclass(target):
+            # state set past __init__: checked as if built (a Finding's clause, its str fields)
+            check = getattr(type(target), "__post_init__", None)
+            if check is not None:
+                check(target)
+
+    return load
+
+
+class _Unpickler(pickle._Unpickler):  # the Python one: its opcodes can be guarded one by one
+    dispatch: ClassVar[dict[int, Callable[[Any], None]]] = dict(pickle._Unpickler.dispatch)
+
+    def find_class(self, module: str, name: str) -> Any:
+        qualified = f"{module}.{name}"
+        root = module.partition(".")[0]
+        if root not in _SAFE_ROOTS:
+            raise ForeignObject(qualified)
+        if module == "builtins":
+            value = vars(builtins).get(name)
+            if name in _BUILTINS or (isinstance(value, type) and issubclass(value, BaseException)):
+                return value
+            raise ForeignObject(qualified)
+        found = _resolve(module, name)
+        if (module, name) in _REBUILDERS or (module, name) in _CONSTANTS:
+            return found
+        if (root in _PLAIN_ROOTS and isinstance(found, type)) or _data_type(found):
+            return found
+        raise ForeignObject(qualified)
+
+    # The opcodes that write into an object already built (its state, its items): only into
+    # instances of data types. A crafted BUILD on a class sets the class's attributes (a
+    # property of the report replaced by True), on a module its globals (this allowlist).
+    for _opcode, _where, _marked in (
+        (pickle.BUILD, -2, False),
+        (pickle.APPEND, -2, False),
+        (pickle.SETITEM, -3, False),
+        (pickle.APPENDS, -1, True),
+        (pickle.SETITEMS, -1, True),
+        (pickle.ADDITEMS, -1, True),
+    ):
+        dispatch[_opcode[0]] = _guarded_load(dispatch[_opcode[0]], _opcode, _where, _marked)
+    del _opcode, _where, _marked
+
+
+def loads(data: bytes) -> Any:
+    """Unpickle a message from a supervised child without loading anything of the user's.
+
+    Raises:
+        ForeignObject: the message names a global outside the data types that may cross, or
+            writes into an object that is not an instance of one.
+        pickle.UnpicklingError, EOFError, ...: the bytes are not a pickle, or build no value
+            (a constructor of an allowed type refused its arguments).
+    """
+    return _Unpickler(io.BytesIO(data)).load()
 
 
 def _dumps(value: Any) -> bytes:
@@ -148,8 +429,6 @@ def _portable_space(space: Any, where: str) -> Any:
     """
     from gymnasium import spaces
 
-    from marlspec.errors import LoadError
-
     if isinstance(space, spaces.Dict):
         parts = {k: _portable_space(v, f"{where}[{k!r}]") for k, v in space.spaces.items()}
         return (
@@ -187,15 +466,21 @@ def portable_spec(spec: Any) -> Any:
     :func:`_portable_space`); ``spec`` itself when all its spaces are gymnasium's own.
 
     Raises:
-        LoadError: a space of the env's own class that marlspec cannot rebuild.
+        LoadError: a space of the env's own class that marlspec cannot rebuild, or a possible
+            agent without an action space.
     """
-    import dataclasses
-
     observation = {
         a: _portable_space(s, f"observation_space({a!r})")
         for a, s in spec.observation_spaces.items()
     }
     action = {a: _portable_space(s, f"action_space({a!r})") for a, s in spec.action_spaces.items()}
+    for agent, space in action.items():
+        if space is None:
+            raise LoadError(
+                f"action_space({agent!r}) returned None: marlspec draws the check's actions from "
+                "each possible agent's action space, so an env must declare one (a gymnasium "
+                "space)"
+            )
     state = _portable_space(spec.state_space, "state_space")
     if (
         state is spec.state_space

@@ -11,6 +11,7 @@ work); lists become tuples.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import sys
 from collections.abc import Iterable, Mapping
@@ -119,7 +120,11 @@ def _freeze_other(value: Any) -> Any:
     if isinstance(value, Mapping):
         return ReadOnlyDict({k: freeze(v) for k, v in value.items()})
     if isinstance(value, list | tuple):
-        return tuple(freeze(v) for v in value)
+        items = tuple(freeze(v) for v in value)
+        if isinstance(value, tuple) and hasattr(value, "_fields"):  # a named tuple stays one
+            with contextlib.suppress(Exception):  # (gymnasium's GraphInstance: Graph spaces)
+                return type(value)(*items)
+        return items
     try:
         return copy.deepcopy(value)
     except Exception:  # cannot be copied (a lock, a generator): kept as it is, shared

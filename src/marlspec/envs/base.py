@@ -10,6 +10,7 @@ transition can be built from them; SHOULD findings go to the finding log.
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Callable, Iterable, Mapping
 from collections.abc import Set as AbstractSet
 from typing import Any, NamedTuple, Protocol, runtime_checkable
@@ -324,20 +325,28 @@ class IntegrityProbe:
 
     The probe keeps the raw objects of the previous outcome and a frozen copy of each; when the
     raw object no longer equals its copy at the next step, the env has rewritten history (a reused
-    buffer). For the joint action it compares the dict the env received with its copy after the
-    call.
+    buffer). With ``depth`` above 1 it keeps that many outcomes and compares each at every step,
+    so a buffer reused every second step (double buffering) is seen too: ``marlspec check``
+    looks four steps back, the trainer's strict validation one (its cost is on every step of
+    training). For the joint action it compares the dict the env received with its copy after
+    the call.
     """
 
-    __slots__ = ("_last_obs", "_log", "_sent")
+    __slots__ = ("_last_obs", "_log", "_older", "_sent")
 
-    def __init__(self, log: FindingLog) -> None:
+    def __init__(self, log: FindingLog, depth: int = 1) -> None:
         self._log = log
         self._last_obs: list[tuple[Any, Any, Any]] = []
+        self._older: collections.deque[list[tuple[Any, Any, Any]]] | None = (
+            collections.deque(maxlen=depth - 1) if depth > 1 else None
+        )
         self._sent: tuple[dict[Any, Any], Mapping[Any, Any]] | None = None  # (handed, copy)
 
     def reset(self) -> None:
         """Forget the previous episode."""
         self._last_obs = []
+        if self._older is not None:
+            self._older.clear()
         self._sent = None
 
     def send(
@@ -373,6 +382,9 @@ class IntegrityProbe:
             if raw is not copy:
                 kept.append((agent, raw, copy))
         self._last_obs = kept
+        older = self._older
+        if older is not None:
+            found += _changed_earlier(older)
         if self._sent is not None:
             sent, copy = self._sent
             self._sent = None
@@ -402,8 +414,35 @@ class IntegrityProbe:
                     agent=str(agent),
                 )
             )
+            if older is not None:  # reported: not compared again
+                last = [entry for entry in last if entry[1] is not raw]
+        if older is not None:
+            older.appendleft(last)
         if found:
             self._log.report(found)
+
+
+def _changed_earlier(older: Iterable[list[tuple[Any, Any, Any]]]) -> list[Finding]:
+    """TC-7 for the outcomes before the previous one (``IntegrityProbe`` with ``depth > 1``)."""
+    found: list[Finding] = []
+    for calls, kept in enumerate(older, start=2):
+        unchanged = []
+        for entry in kept:
+            agent, raw, copy = entry
+            if values_equal(raw, copy):
+                unchanged.append(entry)
+            else:  # reported once: not compared again
+                found.append(
+                    Finding(
+                        "TC-7",
+                        f"the env changed the observation of {agent!r} it returned {calls} "
+                        "calls earlier (a reused buffer); return a fresh array (obs.copy()) "
+                        "each step",
+                        agent=str(agent),
+                    )
+                )
+        kept[:] = unchanged
+    return found
 
 
 _SCALAR_ACTIONS = frozenset({int, float, bool, np.int64, np.int32, np.float64, np.float32})

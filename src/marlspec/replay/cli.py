@@ -119,7 +119,7 @@ def _in_child(
         ReplayError: the bag or mapping is unusable.
     """
     from marlspec.checks.findings import Finding
-    from marlspec.conformance.child import Child, ChildDied, ChildTimeout, describe_exit
+    from marlspec.conformance.child import Child, ChildDied, ChildTimeout
     from marlspec.conformance.loading import receive_loaded
     from marlspec.errors import LoadError
 
@@ -143,7 +143,7 @@ def _in_child(
             who = "the agent acted" if agent else "the mapping's reward function ran"
             finding = Finding(
                 "EXC-2" if agent else "EXC-1",
-                f"the replay's process died ({describe_exit(err.exitcode)}) while {who}"
+                f"the replay's process died ({err.how}) while {who}"
                 + (f"; last output: {tail[0][:200]}" if tail[0] else ""),
             )
             mode = ReplayMode.EVALUATION if agent else ReplayMode.LOGGED
