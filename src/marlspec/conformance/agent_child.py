@@ -14,6 +14,7 @@ from __future__ import annotations
 import sys
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from marlspec.checks.findings import Finding
@@ -44,11 +45,14 @@ def check_one_env(
     episodes: int,
     budget_s: float,
     notify: Callable[[tuple[Any, ...]], None],
+    at_import: tuple[set[threading.Thread], set[int]] = (set(), set()),
 ) -> dict[str, Any]:
     """Run the agent on one env in this (child) process; return what was found.
 
     ``factory`` is what ``agent_target`` names (a class or factory: see ``agent_from``) and
-    ``make_env`` the env's factory, both resolved by :func:`_load` in this process.
+    ``make_env`` the env's factory, both resolved by :func:`_load` in this process;
+    ``at_import``: the threads and child processes importing the agent's target started, which
+    are the agent's (AG-6) though they began before this check.
     """
     from marlspec.checks.findings import FindingLog, Mode
     from marlspec.envs import adapt
@@ -73,8 +77,8 @@ def check_one_env(
         changed.extend(watch.changes("the agent factory", None, None))
         return agent
 
-    threads_before = set(threading.enumerate())
-    children_before = child_processes()
+    threads_before = set(threading.enumerate()) - at_import[0]
+    children_before = child_processes() - at_import[1]
     agent = fresh_agent()
     probe = Probe(agent, notify, env_name, spec.action_spaces, watch)
     enough = EnoughSamples(probe, episodes, budget_s)
@@ -107,8 +111,9 @@ def check_one_env(
     }
     notify(("findings", env_name, findings))  # kept, whatever the checks below do
     changed.clear()
+    refused = frozenset((f.episode, f.step) for f in summary.findings if f.clause == "TC-1")
     findings, not_judged = later_checks(
-        agent, probe, fresh_agent, build, (seed, episodes), env_name, notify, exercised
+        agent, probe, fresh_agent, build, (seed, episodes), env_name, notify, exercised, refused
     )
     for clause_id in ("AG-3", "AG-4"):
         if few and not any(f.clause == clause_id for f in timing):
@@ -122,23 +127,44 @@ def check_one_env(
         "steps": summary.steps,
     }
     if exercised.get("AG-7") and not any(f.clause == "AG-7" for f in findings):
-        # the parent compares it with a second process's (agent_rerun)
-        try:
-            result["trace"] = action_trace(probe.actions, episodes)
-        except Exception as err:  # the agent's action objects: their repr raised
-            exercised["AG-7"] = False
-            not_judged["AG-7"] = (
-                f"not judged: its actions cannot be compared across processes ({err})"
-            )
+        _add_trace(result, probe, episodes, notify)  # the parent compares it (agent_rerun)
     return result
+
+
+def _add_trace(
+    result: dict[str, Any],
+    probe: Probe,
+    episodes: int,
+    notify: Callable[[tuple[Any, ...]], None],
+) -> None:
+    """The trace of the determinism run's episodes, for the parent to compare with a second
+    process's (:mod:`.agent_rerun`); AG-7 not judged when the agent's actions cannot be shown."""
+    notify(("call", "repr() of its actions", None, None))  # the agent's objects: may hang
+    try:
+        result["trace"] = action_trace(probe, episodes)
+    except Exception as err:  # the agent's action objects: their repr raised
+        result["exercised"]["AG-7"] = False
+        result["not_judged"]["AG-7"] = (
+            f"not judged: its actions cannot be compared across processes ({err})"
+        )
+    notify(("done",))
+
+
+def _absolute(target: str) -> str:
+    """``target`` with a relative file path made absolute (a module target as it is)."""
+    location, sep, attr = target.rpartition(":") if ":" in target else (target, "", "")
+    if location.endswith(".py") or "/" in location or "\\" in location:
+        return f"{Path(location).absolute()}{sep}{attr}"
+    return target
 
 
 def _load(
     agent_target: str, envs: list[tuple[str, str]], notify: Callable[[tuple[Any, ...]], None]
-) -> tuple[Any, dict[str, Callable[[], Any]]]:
+) -> tuple[Any, dict[str, Callable[[], Any]], tuple[set[threading.Thread], set[int]]]:
     """Resolve the agent target and each env target here, in the child, telling the parent
     before each import (``("load", target)``, so it bounds each by the timeout) and when all
-    are done (``("loaded",)``).
+    are done (``("loaded",)``). Also returns the threads and child processes that importing
+    the agent's target started (AG-6 counts them as the agent's).
 
     Raises:
         LoadError: a target cannot be loaded (whatever it raised while imported).
@@ -149,14 +175,23 @@ def _load(
 
     from .targets import env_factory, load_in_child, load_target
 
+    # the env paths as the user gave them, relative to the directory the check started in: the
+    # agent's module may change directory when imported
+    located = [(name, target, _absolute(target)) for name, target in envs]
+    threads, children = set(threading.enumerate()), child_processes()
     notify(("load", agent_target))
     factory = load_in_child(agent_target, load_target)
+    started = (set(threading.enumerate()) - threads, child_processes() - children)
     makers: dict[str, Callable[[], Any]] = {}
-    for name, target in envs:
+    for name, target, path in located:
         notify(("load", target))
-        makers[name] = load_in_child(target, env_factory)
+
+        def at_path(_target: str, path: str = path) -> Callable[[], Any]:
+            return env_factory(path)
+
+        makers[name] = load_in_child(target, at_path)
     notify(("loaded",))
-    return factory, makers
+    return factory, makers, started
 
 
 def _rerun_main(conn: Any, rest: list[str]) -> None:
@@ -165,7 +200,7 @@ def _rerun_main(conn: Any, rest: list[str]) -> None:
     agent_target, seed, episodes = rest[0], int(rest[1]), int(rest[2])
     envs = [(name, target) for name, _, target in (item.partition("=") for item in rest[3:])]
     try:
-        factory, makers = _load(agent_target, envs, conn.send)
+        factory, makers, _ = _load(agent_target, envs, conn.send)
     except LoadError as err:
         conn.send(("load-error", str(err)))
         return
@@ -190,7 +225,7 @@ def _child_main(argv: list[str]) -> None:
     agent_target, seed, episodes, budget_s = rest[0], int(rest[1]), int(rest[2]), float(rest[3])
     envs = [(name, target) for name, _, target in (item.partition("=") for item in rest[4:])]
     try:
-        factory, makers = _load(agent_target, envs, conn.send)
+        factory, makers, at_import = _load(agent_target, envs, conn.send)
     except LoadError as err:
         conn.send(("load-error", str(err)))
         return
@@ -198,7 +233,15 @@ def _child_main(argv: list[str]) -> None:
         conn.send(("env", name))
         try:
             result = check_one_env(
-                agent_target, factory, makers[name], name, seed, episodes, budget_s, conn.send
+                agent_target,
+                factory,
+                makers[name],
+                name,
+                seed,
+                episodes,
+                budget_s,
+                conn.send,
+                at_import,
             )
         except LoadError as err:
             conn.send(("load-error", str(err)))

@@ -158,7 +158,7 @@ def raised_findings(probe: Probe, summary: Any, env_name: str) -> list[Finding]:
                 found.append(Finding("AG-2", f"[{env_name}] {message}", f.episode, f.step))
             else:
                 found.append(Finding("EXC-2", f"[{env_name}] {f.message}", f.episode, f.step))
-    for call, episode, step, error in probe.raised:
+    for call, episode, step, error, _ in probe.raised:
         if id(error) in reported:
             continue  # reported above (in the child an interrupt is the agent's too)
         clause = "AG-2" if is_refused_write(error) else "EXC-2"
@@ -306,6 +306,24 @@ def guarded(
         return [Finding(_refusal_or_raise(err), message)], False
 
 
+def _first_difference(
+    env_name: str, mine: tuple[int, int, Any] | None, theirs: tuple[int, int, Any] | None
+) -> Finding:
+    """AG-7 where the first agent's answer and the fresh one's differ (``None``: that run had
+    ended, so a run that stops early differs at its first missing answer)."""
+    ended = "nothing (its run had ended)"
+    first = ended if mine is None else repr(mine[2])
+    fresh = ended if theirs is None else repr(theirs[2])
+    episode, step = (mine or theirs or (None, None))[:2]
+    return Finding(
+        "AG-7",
+        f"[{env_name}] declared deterministic, but a fresh agent chose {fresh} where the first "
+        f"chose {first}",
+        episode,
+        step,
+    )
+
+
 def determinism_findings(
     probe: Probe,
     fresh: Any,
@@ -314,46 +332,54 @@ def determinism_findings(
     episodes: int,
     env_name: str,
     notify: Callable[[tuple[Any, ...]], None],
+    refused: frozenset[tuple[int | None, int | None]] = frozenset(),
 ) -> list[Finding]:
     """AG-7: a fresh agent, same env and seed, same actions.
 
-    What the fresh agent raises that the first did not raise at the same call (EXC-2, AG-2) is
-    reported too: a run that stops early would otherwise compare only the actions before it.
+    The first run's answers in the determinism run's ``episodes`` (the first run may have run
+    more) are compared with the fresh agent's one by one, and a run that ended before the other
+    is a difference at its first missing answer. What the fresh agent raised, and the answers
+    the trainer refused (TC-1), that the first did not at the same call (``refused``: where the
+    first run had TC-1) are reported too (EXC-2, AG-2, TC-1); when such a failure comes no later
+    than the first difference, it explains the difference and AG-7 is not judged.
     """
     from marlspec.trainer.trainer import Trainer
 
     again = Probe(fresh, notify, env_name, probe.action_spaces)
-    Trainer(build, again, validation=None, max_steps=200, recoverable=(ScheduledFault,)).run(
-        episodes=episodes, seed=seed, raise_on_failure=False
-    )
-    found: list[Finding] = []
-    seen = {(call, ep, st, type(err)) for call, ep, st, err in probe.raised}
-    for call, episode, step, error in again.raised:
+    summary = Trainer(
+        build, again, validation=None, max_steps=200, recoverable=(ScheduledFault,)
+    ).run(episodes=episodes, seed=seed, raise_on_failure=False)
+    failures: list[tuple[int, Finding]] = []  # (answers before it, finding)
+    seen = {(call, ep, st, type(err)) for call, ep, st, err, _ in probe.raised}
+    for call, episode, step, error, at in again.raised:
         if (call, episode, step, type(error)) in seen:
             continue
         seen.add((call, episode, step, type(error)))
-        found.append(
-            Finding(
-                _refusal_or_raise(error),
-                f"[{env_name}] in the determinism run (a fresh agent, same seed), agent raised "
-                f"{type(error).__name__}: {error} in {call}",
-                episode,
-                step,
-            )
+        message = (
+            f"[{env_name}] in the determinism run (a fresh agent, same seed), agent raised "
+            f"{type(error).__name__}: {error} in {call}"
         )
-    for (ep, st, first), (_, _, second) in zip(probe.actions, again.actions, strict=False):
-        if not values_equal(first, second):
-            found.append(
-                Finding(
-                    "AG-7",
-                    f"[{env_name}] declared deterministic, but a fresh agent "
-                    f"chose {second!r} where the first chose {first!r}",
-                    ep,
-                    st,
-                )
-            )
-            return found
-    if found:  # the fresh agent raised where the first did not: only a part was compared
+        failures.append((at, Finding(_refusal_or_raise(error), message, episode, step)))
+    answered: list[tuple[int | None, int | None]] = [(ep, st) for ep, st, _ in again.actions]
+    for f in summary.findings:
+        if f.clause != "TC-1" or (f.episode, f.step) in refused:
+            continue
+        at = answered.index((f.episode, f.step)) if (f.episode, f.step) in answered else 0
+        message = f"[{env_name}] in the determinism run (a fresh agent, same seed): {f.message}"
+        failures.append((at, Finding("TC-1", message, f.episode, f.step, f.agent)))
+    found = [f for _, f in failures]
+    explained = min((at for at, _ in failures), default=None)
+    first = [entry for entry in probe.actions if entry[0] < episodes]
+    for index in range(max(len(first), len(again.actions))):
+        mine = first[index] if index < len(first) else None
+        theirs = again.actions[index] if index < len(again.actions) else None
+        if mine is not None and theirs is not None and values_equal(mine[2], theirs[2]):
+            continue
+        if explained is not None and index >= explained:
+            break  # the fresh agent's failure (reported) is where it differs
+        found.append(_first_difference(env_name, mine, theirs))
+        return found
+    if found:  # the fresh agent failed where the first did not: only a part was compared
         raise _Stopped(found)
     return found
 
@@ -416,31 +442,35 @@ def later_checks(
     env_name: str,
     notify: Callable[[tuple[Any, ...]], None],
     exercised: dict[str, bool],
+    refused: frozenset[tuple[int | None, int | None]] = frozenset(),
 ) -> tuple[list[Finding], dict[str, str]]:
-    """AG-7 and AG-8, each guarded (:func:`guarded`); sets ``exercised`` for both.
+    """AG-7 and AG-8, each guarded (:func:`guarded`); sets ``exercised`` for both
+    (``refused``: where the run had TC-1, see :func:`determinism_findings`).
 
     Returns the findings and, for a clause whose check stopped, why it is not judged.
     """
     seed, episodes = run
     found: list[Finding] = []
     not_judged: dict[str, str] = {}
+    notify(("call", "its deterministic attribute", None, None))  # the agent's: it may hang
     exercised["AG-7"] = bool(getattr(agent, "deterministic", False))
+    has_state = callable(getattr(agent, "state_dict", None)) and callable(
+        getattr(agent, "load_state_dict", None)
+    )
+    notify(("done",))
     if exercised["AG-7"]:
         notify(("phase", "determinism"))
         more, judged = guarded(
             "determinism",
             env_name,
             lambda: determinism_findings(
-                probe, fresh_agent(), build, seed, episodes, env_name, notify
+                probe, fresh_agent(), build, seed, episodes, env_name, notify, refused
             ),
         )
         found += more
         exercised["AG-7"] = judged
         if not judged:
-            not_judged["AG-7"] = "not judged: the determinism run stopped (see EXC-2)"
-    has_state = callable(getattr(agent, "state_dict", None)) and callable(
-        getattr(agent, "load_state_dict", None)
-    )
+            not_judged["AG-7"] = "not judged: the determinism run stopped (see EXC-2, TC-1)"
     exercised["AG-8"] = has_state and bool(probe.requests)
     if exercised["AG-8"]:
         notify(("phase", "reload"))

@@ -3,12 +3,14 @@
 :class:`Probe` stands in for the agent in the trainer: it reports each agent call to the parent
 before making it (so the parent can bound it), times ``get_action`` and the step hooks, and checks
 what only a wrapper sees (AG-1 masks, SP-4 before the env sees an action, AG-5 after each flush,
-AG-2 for a space it was handed and changed, through :class:`SpaceWatch`).
+AG-2 for a space it was handed and changed, through :class:`SpaceWatch`, and for observations,
+infos and records it changed in place: each is compared with the probe's own copy after the call).
 :class:`FaultyAdapter` raises one :class:`ScheduledFault` so that every agent gets an exception.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -21,7 +23,7 @@ from marlspec.checks.findings import Finding
 from marlspec.checks.spaces import describe_mismatch
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.events import Event
-from marlspec.contracts.frozen import freeze
+from marlspec.contracts.frozen import ReadOnlyDict, freeze
 from marlspec.envs.base import AdapterBase
 from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback, hook_of
@@ -55,6 +57,106 @@ def _space_state(value: Any, depth: int = 0) -> Any:
             {k: _space_state(v, depth + 1) for k, v in attributes.items() if k != "_np_random"},
         )
     return value
+
+
+_INPUT_FIELDS = {
+    "observations": "observation",
+    "next_observations": "next observation",
+    "infos": "info",
+    "state": "state",
+    "next_state": "next state",
+}
+"""The fields of an ``ActionRequest`` or a hook's record that carry what the env gave, per id
+where they are mappings (the singular names the entry of one id): copied before each call and
+compared after it (AG-2)."""
+
+
+def _snapshot(value: Any, depth: int = 0) -> Any:
+    """The probe's own copy of an input handed to the agent: arrays copied, mappings and
+    sequences rebuilt, anything else (an immutable scalar, mostly) kept as it is.
+
+    Not ``copy.deepcopy``: a ``ReadOnlyDict`` deep-copies to itself, and the guards it copies are
+    what an agent can go around (``dict.__setitem__``, ``ndarray.setflags(write=True)``).
+    """
+    kind = type(value)
+    if kind is np.ndarray and not value.dtype.hasobject:  # the common cases first: no ABC check
+        return value.copy()
+    if kind is dict or kind is ReadOnlyDict:
+        return {k: _snapshot(v, depth + 1) for k, v in value.items()} if depth <= 8 else value
+    if depth > 8:
+        return value
+    if isinstance(value, np.ndarray):
+        if not value.dtype.hasobject:
+            return value.copy()
+        out = np.empty(value.shape, dtype=value.dtype)
+        flat = out.reshape(-1)  # a view of the new (contiguous) array
+        for index, item in enumerate(value.flat):
+            flat[index] = _snapshot(item, depth + 1)
+        return out
+    if isinstance(value, Mapping):
+        return {k: _snapshot(v, depth + 1) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return tuple(_snapshot(v, depth + 1) for v in value)
+    return value
+
+
+def _entry(copied: Any, key: Any) -> Any:
+    """The entry of ``key`` in a copied mapping (``None`` when there is none)."""
+    return copied.get(key) if isinstance(copied, dict) else None
+
+
+def _same(before: Any, now: Any) -> bool:
+    try:
+        return values_equal(before, now)
+    except Exception:  # not comparable (an exotic value's ==): not judged as a change
+        return True
+
+
+class _Handed:
+    """What a record handed to the agent holds before the call: each field's object (a field
+    replaced, ``object.__setattr__`` on the frozen record, is a change) and a copy of each input
+    field (:data:`_INPUT_FIELDS`; a write into one is a change)."""
+
+    __slots__ = ("copies", "fields", "record")
+
+    def __init__(self, record: Any) -> None:
+        self.record = record
+        self.fields: tuple[tuple[str, Any], ...] = (
+            tuple((f.name, getattr(record, f.name)) for f in dataclasses.fields(record))
+            if dataclasses.is_dataclass(record)
+            else ()
+        )
+        self.copies = {
+            name: (value, _snapshot(value))
+            for name, value in self.fields
+            if name in _INPUT_FIELDS and value is not None
+        }
+
+    def copy_of(self, name: str) -> Any:
+        """The probe's copy of the input field ``name`` (``None`` when absent)."""
+        entry = self.copies.get(name)
+        return None if entry is None else entry[1]
+
+    def changes(self) -> list[str]:
+        """What the agent changed since: fields replaced, inputs (per id) written into."""
+        found = [
+            f"the {name} field of the {type(self.record).__name__}"
+            for name, value in self.fields
+            if getattr(self.record, name, None) is not value
+        ]
+        for name, (value, before) in self.copies.items():
+            if not isinstance(before, dict) or not isinstance(value, Mapping):
+                if not _same(before, value):
+                    found.append(f"the {_INPUT_FIELDS[name]}")
+                continue
+            if set(before) != set(value.keys()):
+                found.append(f"the {name} mapping (ids added or removed)")
+            found += [
+                f"the {_INPUT_FIELDS[name]} of {key!r}"
+                for key, item in before.items()
+                if key in value and not _same(item, value[key])
+            ]
+        return found
 
 
 class SpaceWatch:
@@ -152,12 +254,15 @@ class Probe(Callback):
         self.hook_s: list[float] = []
         self._since_act = 0.0
         self.requests: list[ActionRequest] = []
-        self.actions: list[tuple[int, int, dict[str, Any]]] = []
+        self.actions: list[tuple[int, int, Any]] = []
+        """Every answer of ``get_action``, in order: (episode, step, the answer; a copy of a
+        dict, else the object itself, which the trainer reports: TC-1)."""
         self.masks_seen = False
         self.flushes_checked = 0
         self.exceptions_seen = 0
-        self.raised: list[tuple[str, int | None, int | None, BaseException]] = []
-        """What the agent raised: (call, episode, step, exception), reported or not."""
+        self.raised: list[tuple[str, int | None, int | None, BaseException, int]] = []
+        """What the agent raised: (call, episode, step, exception, how many answers came
+        before it in ``actions``), reported or not."""
         self._hooks = {e: hook_of(agent, e) for e in Event}
 
     def _finding(
@@ -171,22 +276,43 @@ class Probe(Callback):
         if sum(f.clause == clause for f in self.findings) < _MAX_PER_CLAUSE:
             self.findings.append(Finding(clause, f"[{self.env}] {message}", episode, step, agent))
 
-    def _space(self, request: ActionRequest, agent_id: Any) -> Any:
-        """The env's own action space of ``agent_id`` (the request's copy when unknown)."""
-        space = self.action_spaces.get(agent_id)
-        return request.action_spaces[agent_id] if space is None else space
-
     def _watch_changes(self, call: str, episode: int | None, step: int | None) -> None:
         for finding in self.watch.changes(call, episode, step):
             if sum(f.clause == "AG-2" for f in self.findings) < _MAX_PER_CLAUSE:
                 self.findings.append(finding)
 
+    def _input_changes(
+        self, handed: _Handed, call: str, episode: int | None, step: int | None
+    ) -> None:
+        """AG-2 for what the agent changed in the record it was handed (one finding a call)."""
+        changed = handed.changes()
+        if changed:
+            shown = ", ".join(changed[:4]) + (
+                f" and {len(changed) - 4} more" if len(changed) > 4 else ""
+            )
+            self._finding(
+                "AG-2",
+                f"the agent changed {shown} it was handed, in {call}, past the read-only "
+                "guards; the same objects are held by the trainer, its records and the other "
+                "agents: copy an input to change it",
+                episode,
+                step,
+            )
+
     def get_action(self, request: ActionRequest) -> Any:
-        self.notify(("call", "get_action", request.episode, request.step))
-        for agent_id in request.agents:
+        # The probe's own view of the request, taken before the agent sees it: the agent may
+        # write into what it is handed (an array made writeable again, dict.__setitem__ on a
+        # ReadOnlyDict) or replace the frozen request's fields (object.__setattr__), and the
+        # checks below must judge what the trainer asked, not what the agent left behind.
+        handed = _Handed(request)
+        episode, step, agents = request.episode, request.step, tuple(request.agents)
+        handed_spaces = request.action_spaces
+        observations, infos = handed.copy_of("observations"), handed.copy_of("infos")
+        masks = {a: action_mask(_entry(observations, a), _entry(infos, a)) for a in agents}
+        self.notify(("call", "get_action", episode, step))
+        for agent_id in agents:
             self.watch.add(
-                f"the action space of {agent_id!r} handed by the trainer",
-                request.action_spaces[agent_id],
+                f"the action space of {agent_id!r} handed by the trainer", handed_spaces[agent_id]
             )
         if self._since_act:
             self.hook_s.append(self._since_act)
@@ -194,45 +320,61 @@ class Probe(Callback):
         start = time.perf_counter()
         try:
             answer = self.agent.get_action(request)
+            if isinstance(answer, Mapping) and type(answer) is not dict:
+                # Read once, inside the timed call, and return that very dict: a Mapping that
+                # computes on its first read spends the agent's time (AG-3), and one whose
+                # values change from read to read would have the env get other actions than
+                # those SP-4 and AG-1 checked (the trainer copies a Mapping into a dict).
+                answer = dict(answer)
         except BaseException as err:
-            self.raised.append(("get_action", request.episode, request.step, err))
+            self.raised.append(("get_action", episode, step, err, len(self.actions)))
             raise
         finally:
             self.act_s.append(time.perf_counter() - start)
             self.notify(("done",))
-            self._watch_changes("get_action", request.episode, request.step)
-        if request.episode >= 1 or len(self.requests) < 256:
+            self._watch_changes("get_action", episode, step)
+            self._input_changes(handed, "get_action", episode, step)
+        if episode >= 1 or len(self.requests) < 256:
             self.requests.append(request)
-        if isinstance(answer, Mapping):
-            self.actions.append((request.episode, request.step, dict(answer)))
-            for agent_id in request.agents:
-                space = self._space(request, agent_id)
-                if agent_id not in answer or not self._in_space(request, agent_id, answer):
-                    continue
-                mask = action_mask(request.observations[agent_id], request.infos.get(agent_id, {}))
-                if mask is None or not hasattr(space, "n"):
-                    continue
-                self.masks_seen = True
-                try:
-                    index = int(answer[agent_id]) - int(getattr(space, "start", 0))
-                    allowed = 0 <= index < len(mask) and bool(mask[index])
-                except (TypeError, ValueError):
-                    continue  # not an index
-                if not allowed:
-                    self._finding(
-                        "AG-1",
-                        f"chose {answer[agent_id]!r} for {agent_id!r}, which "
-                        "its action_mask forbids",
-                        request.episode,
-                        request.step,
-                        str(agent_id),
-                    )
+        # every answer, a wrong one too (TC-1): the determinism runs compare them all (AG-7)
+        self.actions.append((episode, step, dict(answer) if isinstance(answer, dict) else answer))
+        if not isinstance(answer, dict):
+            return answer  # not a mapping: the trainer reports it (TC-1)
+        for agent_id in agents:
+            space = self.action_spaces.get(agent_id)
+            if space is None:
+                space = handed_spaces[agent_id]
+            if agent_id not in answer or not self._in_space(space, agent_id, answer, episode, step):
+                continue
+            mask = masks[agent_id]
+            if mask is None or not hasattr(space, "n"):
+                continue
+            self.masks_seen = True
+            try:
+                index = int(answer[agent_id]) - int(getattr(space, "start", 0))
+                allowed = 0 <= index < len(mask) and bool(mask[index])
+            except (TypeError, ValueError):
+                continue  # not an index
+            if not allowed:
+                self._finding(
+                    "AG-1",
+                    f"chose {answer[agent_id]!r} for {agent_id!r}, which its action_mask forbids",
+                    episode,
+                    step,
+                    str(agent_id),
+                )
         return answer
 
-    def _in_space(self, request: ActionRequest, agent_id: Any, answer: Mapping[Any, Any]) -> bool:
+    def _in_space(
+        self,
+        space: Any,
+        agent_id: Any,
+        answer: Mapping[Any, Any],
+        episode: int | None,
+        step: int | None,
+    ) -> bool:
         """SP-4, checked here, before the env sees the action (an env may raise on it), against
         the env's own space (the agent's copy may have been changed: AG-2)."""
-        space = self._space(request, agent_id)
         try:
             action = freeze(answer[agent_id])
         except Exception:
@@ -245,8 +387,8 @@ class Probe(Callback):
             self._finding(
                 "SP-4",
                 f"the agent's action for {agent_id!r} is {describe_mismatch(space, action)}",
-                request.episode,
-                request.step,
+                episode,
+                step,
                 str(agent_id),
             )
         return inside
@@ -257,19 +399,22 @@ class Probe(Callback):
             return
         if event is Event.TRAIN_START:
             self.watch.add_spec("handed by the trainer", data.env)
-        self.notify(("call", event.value, data.episode, data.step))
+        episode, step = data.episode, data.step
+        handed = _Handed(data)  # before the call, like get_action's request
+        self.notify(("call", event.value, episode, step))
         start = time.perf_counter()
         try:
             hook(data)  # type: ignore[operator]
         except BaseException as err:
-            self.raised.append((event.value, data.episode, data.step, err))
+            self.raised.append((event.value, episode, step, err, len(self.actions)))
             raise
         finally:
             spent = time.perf_counter() - start
             self.notify(("done",))
             if event in (Event.BEFORE_STEP, Event.AFTER_STEP):
                 self._since_act += spent
-            self._watch_changes(event.value, data.episode, data.step)
+            self._watch_changes(event.value, episode, step)
+            self._input_changes(handed, event.value, episode, step)
 
     on_train_start = _forwarding(Event.TRAIN_START)
     on_episode_start = _forwarding(Event.EPISODE_START)
@@ -281,10 +426,12 @@ class Probe(Callback):
 
     def on_flush(self, data: Any) -> None:
         self._call(Event.FLUSH, data)
+        self.notify(("call", "pending_work", data.episode, None))  # the agent's: it may hang
         pending = getattr(self.agent, "pending_work", None)
+        left = pending() if callable(pending) else None
+        self.notify(("done",))
         if callable(pending):
             self.flushes_checked += 1
-            left = pending()
             if left:
                 self._finding(
                     "AG-5",

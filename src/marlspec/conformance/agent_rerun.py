@@ -12,8 +12,7 @@ agent's is unpickled in the parent.
 
 from __future__ import annotations
 
-import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -21,6 +20,7 @@ import numpy as np
 from marlspec.checks.findings import Finding
 
 from .agent_probe import FaultyAdapter, Probe, ScheduledFault
+from .child import HASH_SEED_VAR, hash_seeds  # re-exported: where check-agent found them
 
 __all__ = [
     "HASH_SEED_VAR",
@@ -32,10 +32,10 @@ __all__ = [
     "rerun_one_env",
 ]
 
-HASH_SEED_VAR = "PYTHONHASHSEED"
-
-Trace = list[tuple[int, int, str, str]]
-"""Per ``get_action`` answer: episode, step, fingerprint, a short repr for the report."""
+Trace = list[tuple[int | None, int | None, str, str]]
+"""Per ``get_action`` answer (a wrong one too: TC-1) and per exception the agent raised, in
+the order they came: episode, step, fingerprint, what the report shows ("chose ...", "raised
+...")."""
 
 
 def fingerprint(value: Any) -> str:
@@ -53,21 +53,36 @@ def fingerprint(value: Any) -> str:
     return f"{type(value).__name__}:{value!r}"
 
 
-def action_trace(actions: Sequence[tuple[int, int, Mapping[Any, Any]]], episodes: int) -> Trace:
-    """The fingerprints of the answers of the first ``episodes`` episodes."""
-    return [
-        (episode, step, fingerprint(answer), repr(dict(answer))[:200])
-        for episode, step, answer in actions
+def action_trace(probe: Probe, episodes: int) -> Trace:
+    """What the agent did in the first ``episodes`` episodes: its answers and, where they came,
+    the exceptions it raised (so a run the agent ended early differs from one that went on;
+    both children build their traces here, the same way).
+
+    An exception outside the episodes counts only from ``on_train_start``: one from
+    ``on_train_end`` comes after however many episodes the run had (the check's first run may
+    have more than the determinism run) and is reported as EXC-2 where it happens.
+    """
+    entries: list[tuple[tuple[int, int], tuple[int | None, int | None, str, str]]] = [
+        (
+            (at, 0),
+            (
+                episode,
+                step,
+                f"!raised {type(err).__qualname__} in {call}",
+                f"raised {type(err).__name__} in {call}",
+            ),
+        )
+        for call, episode, step, err, at in probe.raised
+        if (episode is None and call == "on_train_start")
+        or (episode is not None and episode < episodes)
+    ]
+    entries += [
+        ((index, 1), (episode, step, fingerprint(answer), f"chose {repr(answer)[:200]}"))
+        for index, (episode, step, answer) in enumerate(probe.actions)
         if episode < episodes
     ]
-
-
-def hash_seeds(environ: Mapping[str, str] = os.environ) -> tuple[str, str]:
-    """The hash seeds of the check's child and of the rerun child: the one this process was
-    given (``1`` when none or ``random``), and the next one (they always differ)."""
-    given = environ.get(HASH_SEED_VAR, "")
-    first = int(given) if given.isdigit() and int(given) <= 4294967295 else 1
-    return str(first), str((first + 1) % 4294967296)
+    entries.sort(key=lambda entry: entry[0])  # an exception before the answers that followed it
+    return [entry for _, entry in entries]
 
 
 def rerun_one_env(
@@ -98,23 +113,31 @@ def rerun_one_env(
     Trainer(build, probe, validation=None, max_steps=200, recoverable=(ScheduledFault,)).run(
         episodes=episodes, seed=seed, raise_on_failure=False
     )
-    return action_trace(probe.actions, episodes)
+    notify(("call", "repr() of its actions", None, None))  # the agent's objects: it may hang
+    trace = action_trace(probe, episodes)
+    notify(("done",))
+    return trace
 
 
 def compare_traces(env_name: str, first: Trace, second: Trace, hash_seed: str) -> list[Finding]:
-    """AG-7 at the first answer that differs between the two processes."""
-    for (episode, step, mine, shown), (_, _, theirs, shown_again) in zip(
-        first, second, strict=False
-    ):
-        if mine != theirs:
-            return [
-                Finding(
-                    "AG-7",
-                    f"[{env_name}] declared deterministic, but a fresh agent in a second process "
-                    f"(PYTHONHASHSEED={hash_seed}) chose {shown_again} where the first chose "
-                    f"{shown} (do actions depend on hash() of a str, the order of a set, id()?)",
-                    episode,
-                    step,
-                )
-            ]
+    """AG-7 at the first entry that differs between the two processes' traces, or that one of
+    them lacks (its run ended before)."""
+    for index in range(max(len(first), len(second))):
+        mine = first[index] if index < len(first) else None
+        theirs = second[index] if index < len(second) else None
+        if mine is not None and theirs is not None and mine[2] == theirs[2]:
+            continue
+        episode, step = (mine or theirs or (None, None))[:2]
+        shown = "had ended its run" if mine is None else mine[3]
+        shown_again = "ended its run" if theirs is None else theirs[3]
+        return [
+            Finding(
+                "AG-7",
+                f"[{env_name}] declared deterministic, but a fresh agent in a second process "
+                f"(PYTHONHASHSEED={hash_seed}) {shown_again} where the first {shown} (do "
+                "actions depend on hash() of a str, the order of a set, id()?)",
+                episode,
+                step,
+            )
+        ]
     return []
