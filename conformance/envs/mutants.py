@@ -398,7 +398,7 @@ class HangsInReset(ReferenceEnv):
 
 
 HOST_MUTANTS: tuple[type[Any], ...] = (
-    StepsBeforeReset, FreshSpaces, DoubleBuffers, RaisesInReset, ExitsInStep, SegfaultsInStep, CallsSysExit,
-    HangsForeverInStep, HangsInReset,
+    StepsBeforeReset, FreshSpaces, DoubleBuffers, RaisesInReset, ExitsInStep, SegfaultsInStep,
+    CallsSysExit, HangsForeverInStep, HangsInReset,
 )
 """Mutants only ``marlspec check`` (the isolated env host) can run and catch."""
