@@ -17,6 +17,7 @@ import pytest
 
 from marlspec.conformance import check_agent
 from marlspec.conformance.agent_rerun import compare_traces, hash_seeds
+from marlspec.errors import LoadError
 
 GRID = "marlspec.envs.references:MaskedGrid"
 BOX = "marlspec.envs.references:BoxControl"
@@ -256,6 +257,110 @@ class ActionReprHangs(Legal):
 
     def get_action(self, request):
         return {a: Slow(legal(request, a)) for a in request.agents}
+
+
+class HandsOutItsBuffer(Legal):
+    """Box actions from an unseeded generator, written into its own buffer, which it hands out
+    and rewrites at every call: every stored action read as the last one (AG-7 passed)."""
+
+    def __init__(self, spec):
+        super().__init__(spec)
+        self.rng = np.random.default_rng()  # never seeded: not deterministic
+        self.buffers = {}
+
+    def get_action(self, request):
+        out = {}
+        for agent in request.agents:
+            space = request.action_spaces[agent]
+            buffer = self.buffers.setdefault(agent, np.zeros(space.shape, space.dtype))
+            buffer[:] = self.rng.uniform(-0.5, 0.5, space.shape)
+            out[agent] = buffer
+        return out
+
+    def on_episode_end(self, data):
+        for buffer in self.buffers.values():  # so every run ends with the same buffers
+            buffer[:] = 0
+
+
+SHARED = {}
+
+
+class SharesOneBuffer(Legal):
+    """Every instance writes into one module-level buffer; state_dict() restores nothing, so a
+    reloaded agent acts otherwise (AG-8 passed: both answers were the same array)."""
+
+    deterministic = False
+
+    def __init__(self, spec):
+        super().__init__(spec)
+        self.rng = np.random.default_rng()
+
+    def get_action(self, request):
+        out = {}
+        for agent in request.agents:
+            space = request.action_spaces[agent]
+            buffer = SHARED.setdefault(agent, np.zeros(space.shape, space.dtype))
+            buffer[:] = self.rng.uniform(-0.5, 0.5, space.shape)
+            out[agent] = buffer
+        return out
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+
+class LazyValue:
+    """Converts itself to an array only when read: the policy's work, 80 ms (a CUDA tensor's
+    sync is such a read)."""
+
+    def __init__(self, shape, dtype):
+        self.shape, self.dtype = shape, dtype
+
+    def __array__(self, dtype=None, copy=None):
+        time.sleep(0.08)
+        return np.zeros(self.shape, dtype or self.dtype)
+
+
+class ReturnsLazyValues(Legal):
+    def get_action(self, request):
+        spaces = request.action_spaces
+        return {a: LazyValue(spaces[a].shape, spaces[a].dtype) for a in request.agents}
+
+
+class ShiftyArray:
+    """Zeros on its first read, far out of the box on every later one."""
+
+    def __init__(self, shape):
+        self.shape, self.reads = shape, 0
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __array__(self, dtype=None, copy=None):
+        self.reads += 1
+        return np.full(self.shape, 0.0 if self.reads == 1 else 5.0, dtype or np.float32)
+
+
+class StopsAtOnce:
+    """Answers None (TC-1), but stops every run before its first action."""
+
+    deterministic = True
+
+    def __init__(self, spec):
+        pass
+
+    def on_train_start(self, data):
+        data.control.request_stop("not today")
+
+    def get_action(self, request):
+        return None
+
+
+class ReturnsShiftyValues(Legal):
+    def get_action(self, request):
+        return {a: ShiftyArray(request.action_spaces[a].shape) for a in request.agents}
 '''
 
 THREAD_AT_IMPORT = """
@@ -338,7 +443,8 @@ def test_a_mask_unlocked_and_rewritten_before_the_probe_reads_it_still_fails_ag1
 
 
 @pytest.mark.parametrize(
-    ("name", "fails"), [("LegalWhileChecked", False), ("IllegalOnFirstRead", True)]
+    ("name", "fails"),
+    [("LegalWhileChecked", False), ("IllegalOnFirstRead", True), ("ReturnsShiftyValues", False)],
 )
 def test_the_env_gets_the_actions_that_were_checked(agents, tmp_path, name, fails):
     log = tmp_path / "spy.log"
@@ -419,3 +525,40 @@ def test_an_agent_that_changes_directory_at_import_keeps_a_relative_env_path(tmp
     report = check_agent("agent.py:Zeros", env="envs/box.py:SpyBox", episodes=2)
     assert report.verdict == "pass", [f.message for f in report.violations]
     assert Path.cwd() == tmp_path
+
+
+# -- a second red team's cases ------------------------------------------------------------------
+
+
+def test_an_agent_that_hands_out_its_own_buffer_is_still_judged_on_what_it_chose(agents):
+    report = check_agent(f"{agents}:HandsOutItsBuffer", env=BOX, episodes=2)
+    assert "AG-7" in clauses(report)
+
+
+def test_two_agents_sharing_one_output_buffer_are_compared_on_their_own_answers(agents):
+    report = check_agent(f"{agents}:SharesOneBuffer", env=BOX, episodes=2)
+    assert "AG-8" in clauses(report)
+
+
+def test_an_action_that_does_its_work_when_read_spends_the_agents_time(agents):
+    report = check_agent(f"{agents}:ReturnsLazyValues", env=BOX, episodes=2)
+    assert "AG-3" in clauses(report)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{"timeout": float("nan")}, {"action_budget_ms": float("nan")}, {"episodes": 0}],
+    ids=["timeout-nan", "budget-nan", "no-episodes"],
+)
+def test_an_option_that_means_nothing_is_a_load_error_not_a_pass_or_a_hang(agents, options):
+    # the CLI refused these; the API took them: a NaN budget passed a 60 ms agent, a NaN
+    # timeout never ended a wait
+    with pytest.raises(LoadError, match=next(iter(options))):
+        check_agent(f"{agents}:Legal", env=BOX, **options)
+
+
+def test_an_agent_never_asked_for_an_action_is_not_passed_on_the_action_clauses(agents):
+    # it was: TC-1, SP-4, AG-2 and AG-7 "pass" with 0 actions on every env
+    report = check_agent(f"{agents}:StopsAtOnce", env=GRID, episodes=2)
+    for clause_id in ("TC-1", "SP-4", "AG-2", "AG-7"):
+        assert statuses(report)[clause_id] == "skip", clause_id

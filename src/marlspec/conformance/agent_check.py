@@ -22,6 +22,7 @@ from .agent_clauses import GRACE_S
 from .agent_rerun import Trace, compare_traces
 from .child import HASH_SEED_VAR, Child, ChildDied, ChildTimeout, hash_seeds
 from .loading import receive_loaded
+from .options import positive, whole
 from .report import CheckResult, CheckStatus, Report, group_findings
 
 __all__ = ["AGENT_CLAUSES", "AgentReproducer", "check_agent"]
@@ -404,10 +405,13 @@ def check_agent(
                 f"check_agent takes target strings ('module:attr' or 'file.py:attr'), not "
                 f"{what}={given!r}: the targets are imported only in the child process"
             )
+    timeout = positive("timeout", timeout)
+    budget_ms = positive("action_budget_ms", action_budget_ms)
+    seed, episodes = whole("seed", seed), whole("episodes", episodes, 1)
     out = _Outcome()  # the targets are resolved in the child only: no user code runs here
     started = time.perf_counter()
     envs = _envs(env)
-    _supervise(agent, envs, seed, max(2, episodes), action_budget_ms / 1e3, timeout, out)
+    _supervise(agent, envs, seed, max(2, episodes), budget_ms / 1e3, timeout, out)
     _rerun(agent, envs, seed, max(2, episodes), timeout, out)
     failed = {f.clause for f in out.findings}
     checks = []
@@ -438,7 +442,7 @@ def check_agent(
         strict=strict,
         meta={
             "latency_ms": out.latency,
-            "action_budget_ms": action_budget_ms,
+            "action_budget_ms": budget_ms,
             "seconds": round(time.perf_counter() - started, 2),
         },
         reproducers=out.reproducers,

@@ -119,6 +119,13 @@ def check_one_env(
         if few and not any(f.clause == clause_id for f in timing):
             exercised[clause_id] = False  # a p99 from too few calls is no pass
             not_judged.setdefault(clause_id, few)
+    if not probe.act_s:  # the agent stopped the run before its first action: nothing judged
+        for clause_id in ("TC-1", "SP-4", "AG-2", "AG-7"):
+            if not any(f.clause == clause_id for f in findings + probe.findings):
+                exercised[clause_id] = False
+                not_judged.setdefault(
+                    clause_id, "not exercised: get_action was never called on this env"
+                )
     result = {
         "findings": changed + findings,
         "exercised": exercised,

@@ -27,7 +27,7 @@ from marlspec.errors import ReadOnlyError
 from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback
 
-from .agent_probe import Probe, ScheduledFault
+from .agent_probe import Probe, ScheduledFault, kept_answer
 
 __all__ = [
     "GRACE_S",
@@ -406,7 +406,9 @@ def reload_findings(
         for request in requests[-64:]:
             call = ("get_action", request.episode, request.step)
             notify(("call", *call))
-            mine, theirs = dict(agent.get_action(request)), dict(clone.get_action(request))
+            # each frozen before the other acts: two agents may share one output buffer
+            mine = kept_answer(dict(agent.get_action(request)))
+            theirs = kept_answer(dict(clone.get_action(request)))
             if not values_equal(mine, theirs):
                 return [
                     Finding(

@@ -30,7 +30,7 @@ from marlspec.trainer.hooks import Callback, hook_of
 
 from .actions import action_mask
 
-__all__ = ["FaultyAdapter", "Probe", "ScheduledFault", "SpaceWatch"]
+__all__ = ["FaultyAdapter", "Probe", "ScheduledFault", "SpaceWatch", "kept_answer"]
 
 _MAX_PER_CLAUSE = 100
 """Findings the probe keeps per clause and env (like ``FindingLog``)."""
@@ -157,6 +157,32 @@ class _Handed:
                 if key in value and not _same(item, value[key])
             ]
         return found
+
+
+def _materialized(answer: dict[Any, Any]) -> dict[Any, Any]:
+    """``answer`` with every action that converts itself to an array (``__array__``: a torch
+    tensor, a lazy value) converted once, here, inside the timed call: its work is the agent's
+    time (AG-3), and the env gets the very array SP-4 checks, not an object that may read
+    otherwise the next time. ``answer`` itself when there is none."""
+    converted = None
+    for key, value in answer.items():
+        if not isinstance(value, np.ndarray) and hasattr(type(value), "__array__"):
+            if converted is None:
+                converted = dict(answer)
+            converted[key] = np.asarray(value)
+    return answer if converted is None else converted
+
+
+def kept_answer(answer: Mapping[Any, Any]) -> dict[Any, Any]:
+    """A frozen copy of an answer, kept for the determinism and reload comparisons (a value
+    that cannot be frozen is kept as it is)."""
+    kept = {}
+    for key, value in answer.items():
+        try:
+            kept[key] = freeze(value)
+        except Exception:
+            kept[key] = value
+    return kept
 
 
 class SpaceWatch:
@@ -326,6 +352,8 @@ class Probe(Callback):
                 # values change from read to read would have the env get other actions than
                 # those SP-4 and AG-1 checked (the trainer copies a Mapping into a dict).
                 answer = dict(answer)
+            if type(answer) is dict:
+                answer = _materialized(answer)
         except BaseException as err:
             self.raised.append(("get_action", episode, step, err, len(self.actions)))
             raise
@@ -337,7 +365,10 @@ class Probe(Callback):
         if episode >= 1 or len(self.requests) < 256:
             self.requests.append(request)
         # every answer, a wrong one too (TC-1): the determinism runs compare them all (AG-7)
-        self.actions.append((episode, step, dict(answer) if isinstance(answer, dict) else answer))
+        # frozen now: an agent that hands out its own buffer and rewrites it later would make
+        # every stored action its last value (and the determinism runs compare equal)
+        kept = kept_answer(answer) if isinstance(answer, dict) else answer
+        self.actions.append((episode, step, kept))
         if not isinstance(answer, dict):
             return answer  # not a mapping: the trainer reports it (TC-1)
         for agent_id in agents:

@@ -32,6 +32,7 @@ from marlspec.spec.clauses import CLAUSES, Family, Level
 
 from .acting import ScriptAgent
 from .child import HASH_SEED_VAR, hash_seeds
+from .options import positive, whole
 from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report, group_findings
 from .script import Reproducer
@@ -219,6 +220,9 @@ def check_env(
     Raises:
         LoadError: the target cannot be loaded, its factory raises, or it returns no env.
     """
+    timeout, seed = positive("timeout", timeout), whole("seed", seed)
+    if build_timeout is not None:
+        build_timeout = positive("build_timeout", build_timeout)
     chosen = PROFILES[profile] if isinstance(profile, str) else profile
     name = target if isinstance(target, str) else factory_name(target)
     # one hash seed for the env's process (the seed given to marlspec's own, or 1), so a check
