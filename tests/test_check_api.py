@@ -278,3 +278,14 @@ def test_the_env_process_and_import_marlspec_need_no_hypothesis():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{"timeout": float("nan")}, {"timeout": 0}, {"build_timeout": float("inf")}, {"seed": 1.5}],
+    ids=["timeout-nan", "timeout-0", "build-inf", "seed-float"],
+)
+def test_check_env_refuses_an_option_that_means_nothing_in_one_line(options):
+    # the CLI refused these while parsing; the API took them (a NaN bound never ends a wait)
+    with pytest.raises(LoadError, match=next(iter(options))):
+        check_env("marlspec.envs.rendezvous:RendezvousEnv", **options)
