@@ -305,8 +305,6 @@ class EnvHost:
             os.close(handle)
             self._factory_file = Path(name)
             how, what = "factory", name
-        self._factory = factory
-        self._env = dict(env or {})
         self._child = Child(
             "marlspec.conformance.remote", [how, what], prefix="marlspec-env-", env=env
         )
@@ -321,17 +319,6 @@ class EnvHost:
     def output_tail(self) -> str:
         """The last lines the env printed."""
         return self._child.output_tail
-
-    def sibling(self, env: Mapping[str, str]) -> EnvHost:
-        """A host of the same target (or factory) with the same bounds, whose child gets these
-        environment variables on top of this one's (another ``PYTHONHASHSEED``, say)."""
-        return EnvHost(
-            self.target,
-            None if self.target is not None else self._factory,
-            timeout=self.timeout,
-            build_timeout=self.build_timeout,
-            env={**self._env, **env},
-        )
 
     def _start(self) -> None:
         """Start the child and load the target in it (bounded: the import by the timeout).
