@@ -25,6 +25,8 @@ from reference import ReferenceEnv
 
 class HangsInClose(ReferenceEnv):
     def close(self):
+        with open(os.environ.get("CLOSE_LOG", os.devnull), "a") as log:
+            log.write("close\\n")
         time.sleep(3600)
 
 class RaisesInClose(ReferenceEnv):
@@ -53,7 +55,7 @@ def check(tmp_path: Path, name: str, *args: str) -> subprocess.CompletedProcess[
         [sys.executable, "-m", "marlspec", "check", f"{path}:{name}", "--timeout", "2", *args],
         capture_output=True,
         text=True,
-        env={**os.environ, "NO_COLOR": "1"},
+        env={**os.environ, "NO_COLOR": "1", "CLOSE_LOG": str(tmp_path / "closes.log")},
         timeout=120,
         check=False,
     )
@@ -72,6 +74,8 @@ def test_an_env_that_hangs_in_close_fails_to_1_and_replays(tmp_path: Path) -> No
     (violation,) = report["violations"]
     assert "close()" in violation["message"]
     assert 'type="TO-1"' in junit.read_text(encoding="utf-8")
+    # one hanging close() waited for, not one per instance (each costs a whole timeout)
+    assert (tmp_path / "closes.log").read_text(encoding="utf-8").count("close") == 1
     again = check(tmp_path, "HangsInClose", "--replay-repro", str(repro), "--json", "-")
     assert again.returncode == 1, again.stderr
     assert {v["clause"] for v in json.loads(again.stdout)["violations"]} == {"TO-1"}

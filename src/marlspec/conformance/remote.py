@@ -311,6 +311,8 @@ class EnvHost:
         self.last_findings: list[Finding] = []
         """Findings the child sent with its last answer (also when the call failed)."""
         self.spawned = 0
+        self.close_hung = False
+        """Whether a ``close()`` of this host's env has hung (:meth:`closing`)."""
         self.close_failure: Finding | None = None
         """The last ``close()`` of an env instance that hung (TO-1) or raised (EXC-1), until
         :meth:`take_close_failure` takes it."""
@@ -415,13 +417,20 @@ class EnvHost:
         """Send a close request (``close`` or ``close_fresh``): a close() that hangs (TO-1) or
         raises (EXC-1) is kept as :attr:`close_failure` for the next run to report, since it
         hangs or crashes its user's program at its end. A crash in ``close()`` (``os._exit``, a
-        segfault) is EXC-1 too; a child already gone (killed after a hang) has nothing to close."""
+        segfault) is EXC-1 too; a child already gone (killed after a hang) has nothing to close.
+        Once a ``close()`` has hung, later instances are not closed but killed with their child:
+        the hang is reported once, and each further close would cost a whole timeout (a red
+        team's env with one hanging ``close()`` took three timeouts to fail)."""
         if not self._child.alive:
+            return
+        if self.close_hung:
+            self.kill()
             return
         try:
             self.request(kind)
         except StepTimeout as err:
             self.close_failure = Finding("TO-1", str(err))
+            self.close_hung = True
             self.kill()
         except RemoteError as err:
             self.close_failure = Finding("EXC-1", f"env raised {err} in env.close")
