@@ -33,6 +33,7 @@ from marlspec.checks.spaces import membership, space_answers
 from marlspec.checks.validators import default_validators
 from marlspec.contracts import EnvSpec, ReadOnlyDict, freeze
 from marlspec.envs import IntegrityProbe
+from marlspec.envs.base import WindowedIntegrityProbe
 from marlspec.envs.rendezvous import RendezvousEnv
 from marlspec.errors import ContractViolation
 from marlspec.trainer.acting import freeze_actions
@@ -564,7 +565,7 @@ def test_the_probe_sees_a_buffer_reused_within_its_depth_once(depth: int, period
     # the probe compared one outcome back; with depth d it sees a buffer reused within d steps,
     # and reports each rewritten observation once
     log = FindingLog(Mode.COLLECT)
-    probe = IntegrityProbe(log, depth=depth)
+    probe = IntegrityProbe(log) if depth == 1 else WindowedIntegrityProbe(log, depth)
     buffers = [np.zeros(2) for _ in range(period)]
     for t in range(8):
         buffer = buffers[t % period]
@@ -581,7 +582,7 @@ def test_the_probe_sees_a_buffer_reused_within_its_depth_once(depth: int, period
 
 def test_a_fresh_array_each_step_is_no_finding_at_any_depth() -> None:
     log = FindingLog(Mode.COLLECT)
-    probe = IntegrityProbe(log, depth=4)
+    probe = WindowedIntegrityProbe(log, 4)
     for t in range(10):
         fresh = np.full(2, t)
         probe.received({"a": fresh}, {"a": freeze(fresh)})

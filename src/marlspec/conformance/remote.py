@@ -32,7 +32,7 @@ from marlspec.checks.findings import Finding, FindingLog, Mode
 from marlspec.checks.spaces import stability_findings
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.records import AgentId
-from marlspec.envs.base import AdapterBase, IntegrityProbe, ResetOutcome, StepOutcome
+from marlspec.envs.base import AdapterBase, ResetOutcome, StepOutcome, WindowedIntegrityProbe
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 
 from .child import Child, ChildDied, ChildTimeout, attach
@@ -98,7 +98,7 @@ class _Worker:
             env = self._factory()
         except Exception as err:
             raise LoadError(f"the env factory raised {type(err).__name__}: {err}") from err
-        probe = IntegrityProbe(self._log, depth=CHECK_PROBE_DEPTH)
+        probe = WindowedIntegrityProbe(self._log, CHECK_PROBE_DEPTH)
         self._adapter = self._adapt(env, self._log, probe)
         self._spec = self._adapter.spec
         return self._spec

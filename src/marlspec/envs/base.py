@@ -32,6 +32,7 @@ __all__ = [
     "IntegrityProbe",
     "ResetOutcome",
     "StepOutcome",
+    "WindowedIntegrityProbe",
     "offers_state",
     "stepper",
 ]
@@ -325,28 +326,20 @@ class IntegrityProbe:
 
     The probe keeps the raw objects of the previous outcome and a frozen copy of each; when the
     raw object no longer equals its copy at the next step, the env has rewritten history (a reused
-    buffer). With ``depth`` above 1 it keeps that many outcomes and compares each at every step,
-    so a buffer reused every second step (double buffering) is seen too: ``marlspec check``
-    looks four steps back, the trainer's strict validation one (its cost is on every step of
-    training). For the joint action it compares the dict the env received with its copy after
-    the call.
+    buffer). For the joint action it compares the dict the env received with its copy after the
+    call.
     """
 
-    __slots__ = ("_last_obs", "_log", "_older", "_sent")
+    __slots__ = ("_last_obs", "_log", "_sent")
 
-    def __init__(self, log: FindingLog, depth: int = 1) -> None:
+    def __init__(self, log: FindingLog) -> None:
         self._log = log
         self._last_obs: list[tuple[Any, Any, Any]] = []
-        self._older: collections.deque[list[tuple[Any, Any, Any]]] | None = (
-            collections.deque(maxlen=depth - 1) if depth > 1 else None
-        )
         self._sent: tuple[dict[Any, Any], Mapping[Any, Any]] | None = None  # (handed, copy)
 
     def reset(self) -> None:
         """Forget the previous episode."""
         self._last_obs = []
-        if self._older is not None:
-            self._older.clear()
         self._sent = None
 
     def send(
@@ -382,9 +375,6 @@ class IntegrityProbe:
             if raw is not copy:
                 kept.append((agent, raw, copy))
         self._last_obs = kept
-        older = self._older
-        if older is not None:
-            found += _changed_earlier(older)
         if self._sent is not None:
             sent, copy = self._sent
             self._sent = None
@@ -414,16 +404,42 @@ class IntegrityProbe:
                     agent=str(agent),
                 )
             )
-            if older is not None:  # reported: not compared again
-                last = [entry for entry in last if entry[1] is not raw]
-        if older is not None:
-            older.appendleft(last)
         if found:
             self._log.report(found)
 
 
+class WindowedIntegrityProbe(IntegrityProbe):
+    """The probe of ``marlspec check``'s env host: it also keeps the ``depth - 1`` outcomes
+    before the previous one and compares each at every step, so a buffer reused every second to
+    ``depth``-th step (double buffering) is found too, at the step that rewrote it. The
+    trainer's strict validation uses :class:`IntegrityProbe` (one step back): this costs a
+    comparison per kept outcome on every step."""
+
+    __slots__ = ("_older",)
+
+    def __init__(self, log: FindingLog, depth: int) -> None:
+        super().__init__(log)
+        self._older: collections.deque[list[tuple[Any, Any, Any]]] = collections.deque(
+            maxlen=max(depth - 1, 0)
+        )
+
+    def reset(self) -> None:
+        super().reset()
+        self._older.clear()
+
+    def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
+        last = self._last_obs
+        earlier = _changed_earlier(self._older)
+        super().received(raw_observations, frozen)  # compares and reports the previous one
+        # what the previous outcome still holds unchanged is compared again later; a change
+        # just reported is not
+        self._older.appendleft([entry for entry in last if values_equal(entry[1], entry[2])])
+        if earlier:
+            self._log.report(earlier)
+
+
 def _changed_earlier(older: Iterable[list[tuple[Any, Any, Any]]]) -> list[Finding]:
-    """TC-7 for the outcomes before the previous one (``IntegrityProbe`` with ``depth > 1``)."""
+    """TC-7 for the outcomes before the previous one (:class:`WindowedIntegrityProbe`)."""
     found: list[Finding] = []
     for calls, kept in enumerate(older, start=2):
         unchanged = []
