@@ -334,6 +334,16 @@ class DoubleBuffers(ReferenceEnv):
         return buf
 
 
+class NoObservationSpace(ReferenceEnv):
+    """SP-1: observation_space() returns None, so no observation has a space to be in (the
+    checker once took None for "nothing to check")."""
+
+    CLAUSE = "SP-1"
+
+    def observation_space(self, agent):
+        return None
+
+
 class RaisesInReset(ReferenceEnv):
     """EXC-1: reset raises."""
 
@@ -398,7 +408,7 @@ class HangsInReset(ReferenceEnv):
 
 
 HOST_MUTANTS: tuple[type[Any], ...] = (
-    StepsBeforeReset, FreshSpaces, DoubleBuffers, RaisesInReset, ExitsInStep, SegfaultsInStep,
-    CallsSysExit, HangsForeverInStep, HangsInReset,
+    StepsBeforeReset, FreshSpaces, DoubleBuffers, NoObservationSpace, RaisesInReset,
+    ExitsInStep, SegfaultsInStep, CallsSysExit, HangsForeverInStep, HangsInReset,
 )
 """Mutants only ``marlspec check`` (the isolated env host) can run and catch."""
