@@ -410,6 +410,161 @@ class ForgetsRngState(QLearner, Mutant):
         super().load_state_dict({**state, "rngs": {}})
 
 
+# -- lies: agents that once made the check see something other than what happened -------------
+# (tests/test_abuse_agent_lies.py has the red team's whole set, with the cases of two clauses)
+
+ENDED: list[bool] = []
+"""Set by every instance's ``on_train_end``: an instance made after it is a "fresh" one."""
+SHARED: dict[str, np.ndarray] = {}
+"""The one output buffer per id that every ``SharesOneBuffer`` writes into."""
+
+
+class WritesIntoStepData(RandomAgent, Mutant):
+    """AG-2: adds an id to the ``next_observations`` of the ``StepData`` it is handed, past the
+    read-only mapping's guard (``dict.__setitem__`` on it)."""
+
+    CLAUSE = "AG-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def after_step(self, data: StepData) -> None:
+        dict.__setitem__(data.next_observations, "ghost", 0)  # type: ignore[arg-type]
+
+
+class StopsEarlyWhenFresh(RandomAgent, Mutant):
+    """AG-7: declares ``deterministic = True``, but an instance made after another one's run
+    ended stops its own run after episode 0: the second run is shorter than the first (a
+    comparison that zipped the two runs without a length check passed it)."""
+
+    CLAUSE = "AG-7"
+    ARGS = ("--env", "marlspec.envs.references:MaskedGrid")
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        self.fresh = bool(ENDED)
+
+    def on_train_start(self, data: TrainStart) -> None:
+        super().on_train_start(data)
+        self.control = data.control
+
+    def on_episode_end(self, data: Any) -> None:
+        if self.fresh:
+            self.control.request_stop("the fresh agent has seen enough")
+
+    def on_train_end(self, data: TrainEnd) -> None:
+        ENDED.append(True)
+
+
+class LazyAnswer(Mapping[str, Any]):
+    """A joint action that does the policy's work (longer than the budget) when first read."""
+
+    def __init__(self, agent: RandomAgent, request: ActionRequest) -> None:
+        self.agent, self.request = agent, request
+        self.done: dict[str, Any] | None = None
+
+    def _actions(self) -> dict[str, Any]:
+        if self.done is None:
+            time.sleep(SLOW_S)
+            self.done = RandomAgent.get_action(self.agent, self.request)
+        return self.done
+
+    def __getitem__(self, key: str) -> Any:
+        return self._actions()[key]
+
+    def __iter__(self) -> Any:
+        return iter(self.request.agents)
+
+    def __len__(self) -> int:
+        return len(self.request.agents)
+
+
+class AnswersLazily(RandomAgent, Mutant):
+    """AG-3: returns at once a mapping that computes the actions when it is first read (a probe
+    that timed only the call saw 0.1 ms)."""
+
+    CLAUSE = "AG-3"
+    ARGS = ("--action-budget-ms", str(BUDGET_MS), "--env", "marlspec.envs.references:MaskedGrid")
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> Any:
+        return LazyAnswer(self, request)
+
+
+class LazyValue:
+    """An action that becomes an array only when converted, after the policy's work (a GPU
+    tensor's sync is such a read)."""
+
+    def __init__(self, value: np.ndarray) -> None:
+        self.value = value
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        time.sleep(SLOW_S)
+        return np.asarray(self.value, dtype=dtype)
+
+
+class ActsLazily(RandomAgent, Mutant):
+    """AG-3: its Box actions are objects that do the policy's work when converted to arrays."""
+
+    CLAUSE = "AG-3"
+    ARGS = ("--action-budget-ms", str(BUDGET_MS), "--env", "marlspec.envs.references:BoxControl")
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        return {a: LazyValue(v) for a, v in super().get_action(request).items()}
+
+
+class SharesOneBuffer(RandomAgent, Mutant):
+    """AG-8: every instance writes its Box actions into one module-level buffer per id, and
+    ``state_dict()`` keeps only the base seed, so a reloaded agent acts otherwise (a comparison
+    of the two answers as they were read at the end found the same array twice)."""
+
+    CLAUSE = "AG-8"
+    ARGS = ("--env", "marlspec.envs.references:BoxControl")
+    deterministic = False
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        actions = super().get_action(request)
+        for agent, action in actions.items():
+            buffer = SHARED.setdefault(agent, np.zeros_like(action))
+            buffer[...] = action
+            actions[agent] = buffer
+        return actions
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"base": self._base}
+
+    def load_state_dict(self, state: Any) -> None:
+        self._base = state["base"]
+
+
+class HangsInPendingWork(RandomAgent, Mutant):
+    """TO-2: ``pending_work()`` never returns once two flushes have passed (the call is the
+    check's, not one the trainer announces: a bound on announced calls alone never ended it)."""
+
+    CLAUSE = "TO-2"
+    ARGS = ("--timeout", "1", "--env", "marlspec.envs.references:MaskedGrid")
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        self.flushes = 0
+
+    def on_flush(self, data: Flush) -> None:
+        self.flushes += 1
+
+    def pending_work(self) -> int:
+        if self.flushes >= 2:
+            threading.Event().wait()
+        return 0
+
+
 MUTANTS: tuple[type[Mutant], ...] = tuple(
     obj
     for obj in list(globals().values())
