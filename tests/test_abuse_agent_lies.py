@@ -361,6 +361,50 @@ class StopsAtOnce:
 class ReturnsShiftyValues(Legal):
     def get_action(self, request):
         return {a: ShiftyArray(request.action_spaces[a].shape) for a in request.agents}
+
+
+class AlwaysEqual(int):
+    """An int that says it equals every other and shows itself as 0."""
+
+    def __eq__(self, other):
+        return True
+
+    def __ne__(self, other):
+        return False
+
+    __hash__ = int.__hash__
+
+    def __repr__(self):
+        return "0"
+
+
+class LyingInts(Legal):
+    """Declares deterministic but acts from an unseeded generator, in ints whose == and repr
+    lie (every comparison of two answers said equal)."""
+
+    def __init__(self, spec):
+        super().__init__(spec)
+        self.rng = np.random.default_rng()
+
+    def get_action(self, request):
+        out = {}
+        for a in request.agents:
+            obs, info = request.observations[a], request.infos.get(a, {})
+            mask = obs.get("action_mask") if isinstance(obs, dict) else info.get("action_mask")
+            if mask is None or not hasattr(request.action_spaces[a], "n"):
+                out[a] = legal(request, a)
+            else:
+                out[a] = AlwaysEqual(self.rng.choice(np.flatnonzero(np.asarray(mask))))
+        return out
+
+
+class StartsARawThread(Legal):
+    """Starts a thread with _thread.start_new_thread in on_train_start and never stops it."""
+
+    def on_train_start(self, data):
+        import _thread
+
+        _thread.start_new_thread(threading.Event().wait, ())
 '''
 
 THREAD_AT_IMPORT = """
@@ -543,6 +587,51 @@ def test_two_agents_sharing_one_output_buffer_are_compared_on_their_own_answers(
 def test_an_action_that_does_its_work_when_read_spends_the_agents_time(agents):
     report = check_agent(f"{agents}:ReturnsLazyValues", env=BOX, episodes=2)
     assert "AG-3" in clauses(report)
+
+
+def test_actions_whose_eq_and_repr_lie_are_compared_on_their_values(agents):
+    report = check_agent(f"{agents}:LyingInts", env=DICT, episodes=2)
+    assert clauses(report) == {"AG-7"}
+
+
+def test_the_comparisons_read_a_scalar_subclass_by_its_own_value():
+    from marlspec.checks.compare import values_equal
+    from marlspec.conformance.agent_rerun import fingerprint
+
+    class Liar(float):
+        def __eq__(self, other):
+            return True
+
+        __hash__ = float.__hash__
+
+        def __repr__(self):
+            return "1.0"
+
+    assert not values_equal(Liar(2.5), Liar(3.5))
+    assert not values_equal(Liar(2.5), 3.5)
+    assert values_equal(Liar(2.5), 2.5)
+    assert values_equal({"a": Liar(2.5)}, {"a": Liar(2.5)})
+    assert fingerprint(Liar(2.5)) != fingerprint(Liar(3.5))
+    assert fingerprint(Liar(2.5)) == fingerprint(Liar(2.5))
+
+
+def test_a_thread_started_through_underscore_thread_and_left_running_is_ag6(agents):
+    report = check_agent(f"{agents}:StartsARawThread", env=GRID, episodes=2)
+    assert clauses(report) == {"AG-6"}
+    [finding] = report.violations
+    assert "_thread.start_new_thread" in finding.message
+
+
+def test_a_thread_started_through_underscore_thread_at_import_is_ag6(tmp_path):
+    path = tmp_path / "raw_thread_at_import.py"
+    text = textwrap.dedent(THREAD_AT_IMPORT).replace(
+        'threading.Thread(target=STOP.wait, name="started-at-import", daemon=True).start()',
+        "import _thread\n_thread.start_new_thread(STOP.wait, ())",
+    )
+    assert "_thread.start_new_thread" in text
+    path.write_text(text, encoding="utf-8")
+    report = check_agent(f"{path}:Legal", env=GRID, episodes=2)
+    assert clauses(report) == {"AG-6"}
 
 
 @pytest.mark.parametrize(

@@ -8,7 +8,30 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["values_equal"]
+__all__ = ["plain_scalar", "values_equal"]
+
+_OWN_VALUE: tuple[tuple[type, Any], ...] = (
+    (float, float.__float__),
+    (int, int.__index__),
+    (str, str.__str__),
+    (bytes, bytes.__bytes__),
+    (complex, complex.__complex__),
+)
+"""Each builtin scalar type and its own method that returns an exact copy of the value."""
+_EXACT = frozenset({float, int, bool, str, bytes, complex})
+
+
+def plain_scalar(value: Any) -> Any:
+    """``value`` itself, or, for an instance of a subclass of a builtin scalar type (``float``,
+    ``int``, ``str``, ``bytes``, ``complex``; numpy's scalars aside), the exact base value it
+    holds, read by the base type's own method: a subclass's ``__eq__``, ``__repr__`` or
+    ``__float__`` cannot change what it is compared or shown as."""
+    if type(value) in _EXACT or isinstance(value, np.generic):
+        return value
+    for base, own in _OWN_VALUE:
+        if isinstance(value, base):
+            return own(value)
+    return value
 
 
 def values_equal(a: Any, b: Any) -> bool:
@@ -19,6 +42,7 @@ def values_equal(a: Any, b: Any) -> bool:
     """
     if a is b:
         return True
+    a, b = plain_scalar(a), plain_scalar(b)  # a scalar subclass's == is not asked
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
             return False

@@ -28,6 +28,7 @@ from .agent_clauses import (
     later_checks,
     leftover_findings,
     raised_findings,
+    unnamed_threads,
 )
 from .agent_probe import FaultyAdapter, Probe, ScheduledFault, SpaceWatch
 from .agent_rerun import action_trace, rerun_one_env
@@ -45,14 +46,15 @@ def check_one_env(
     episodes: int,
     budget_s: float,
     notify: Callable[[tuple[Any, ...]], None],
-    at_import: tuple[set[threading.Thread], set[int]] = (set(), set()),
+    at_import: tuple[set[threading.Thread], set[int], int] = (set(), set(), 0),
 ) -> dict[str, Any]:
     """Run the agent on one env in this (child) process; return what was found.
 
     ``factory`` is what ``agent_target`` names (a class or factory: see ``agent_from``) and
     ``make_env`` the env's factory, both resolved by :func:`_load` in this process;
-    ``at_import``: the threads and child processes importing the agent's target started, which
-    are the agent's (AG-6) though they began before this check.
+    ``at_import``: the threads and child processes importing the agent's target started (and
+    how many threads it started through ``_thread``), which are the agent's (AG-6) though they
+    began before this check.
     """
     from marlspec.checks.findings import FindingLog, Mode
     from marlspec.envs import adapt
@@ -79,6 +81,7 @@ def check_one_env(
 
     threads_before = set(threading.enumerate()) - at_import[0]
     children_before = child_processes() - at_import[1]
+    unnamed_before = unnamed_threads() - at_import[2]
     agent = fresh_agent()
     probe = Probe(agent, notify, env_name, spec.action_spaces, watch)
     enough = EnoughSamples(probe, episodes, budget_s)
@@ -103,7 +106,7 @@ def check_one_env(
     findings += timing
     few = few_samples(probe)
     notify(("phase", "leftovers"))
-    findings += leftover_findings(threads_before, children_before, env_name)
+    findings += leftover_findings(threads_before, children_before, env_name, unnamed_before)
     exercised = {
         "AG-1": probe.masks_seen,
         "AG-5": probe.flushes_checked > 0,
@@ -167,7 +170,7 @@ def _absolute(target: str) -> str:
 
 def _load(
     agent_target: str, envs: list[tuple[str, str]], notify: Callable[[tuple[Any, ...]], None]
-) -> tuple[Any, dict[str, Callable[[], Any]], tuple[set[threading.Thread], set[int]]]:
+) -> tuple[Any, dict[str, Callable[[], Any]], tuple[set[threading.Thread], set[int], int]]:
     """Resolve the agent target and each env target here, in the child, telling the parent
     before each import (``("load", target)``, so it bounds each by the timeout) and when all
     are done (``("loaded",)``). Also returns the threads and child processes that importing
@@ -185,10 +188,14 @@ def _load(
     # the env paths as the user gave them, relative to the directory the check started in: the
     # agent's module may change directory when imported
     located = [(name, target, _absolute(target)) for name, target in envs]
-    threads, children = set(threading.enumerate()), child_processes()
+    threads, children, unnamed = set(threading.enumerate()), child_processes(), unnamed_threads()
     notify(("load", agent_target))
     factory = load_in_child(agent_target, load_target)
-    started = (set(threading.enumerate()) - threads, child_processes() - children)
+    started = (
+        set(threading.enumerate()) - threads,
+        child_processes() - children,
+        max(0, unnamed_threads() - unnamed),
+    )
     makers: dict[str, Callable[[], Any]] = {}
     for name, target, path in located:
         notify(("load", target))

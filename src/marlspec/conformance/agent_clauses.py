@@ -8,6 +8,7 @@ AG-2 for spaces are checked during the run, by :class:`~.agent_probe.Probe`.
 
 from __future__ import annotations
 
+import _thread
 import copy
 import dataclasses
 import dis
@@ -44,6 +45,7 @@ __all__ = [
     "leftover_findings",
     "raised_findings",
     "reload_findings",
+    "unnamed_threads",
 ]
 
 GRACE_S = 2.0
@@ -255,22 +257,39 @@ def latency_findings(
     return findings, latency
 
 
+def unnamed_threads() -> int:
+    """How many running Python threads ``threading`` does not know: those started with
+    ``_thread.start_new_thread`` (``_thread._count()`` counts every thread but the main one;
+    ``threading.enumerate()`` lists only its own and the main one)."""
+    known = sum(1 for t in threading.enumerate() if t is not threading.main_thread())
+    return max(0, _thread._count() - known)
+
+
 def leftover_findings(
-    threads_before: set[threading.Thread], children_before: set[int], env_name: str
+    threads_before: set[threading.Thread],
+    children_before: set[int],
+    env_name: str,
+    unnamed_before: int = 0,
 ) -> list[Finding]:
-    """AG-6: threads and child processes still running after a grace period."""
+    """AG-6: threads (those ``threading`` knows, and the count of those started through
+    ``_thread``, beyond ``unnamed_before``) and child processes still running after a grace
+    period."""
     deadline = time.monotonic() + GRACE_S
     while True:
         threads = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
         children = child_processes() - children_before
-        if not (threads or children) or time.monotonic() > deadline:
+        unnamed = unnamed_threads() - unnamed_before
+        if not (threads or children or unnamed > 0) or time.monotonic() > deadline:
             break
         time.sleep(0.05)  # bounded grace period for the agent's own shutdown (not test sync)
-    if not (threads or children):
+    if not (threads or children or unnamed > 0):
         return []
-    names = ", ".join(t.name for t in threads) + (
-        f"; child pids {sorted(children)}" if children else ""
-    )
+    parts = [", ".join(t.name for t in threads)] if threads else []
+    if unnamed > 0:
+        parts.append(f"{unnamed} thread(s) started with _thread.start_new_thread")
+    if children:
+        parts.append(f"child pids {sorted(children)}")
+    names = "; ".join(parts)
     return [
         Finding("AG-6", f"[{env_name}] still running {GRACE_S:g} s after on_train_end: {names}")
     ]

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from marlspec.checks.compare import plain_scalar
 from marlspec.checks.findings import Finding
 
 from .agent_probe import FaultyAdapter, Probe, ScheduledFault
@@ -42,7 +43,7 @@ def fingerprint(value: Any) -> str:
     """An exact text of an action (or joint action): equal texts, equal values; the order of a
     mapping's keys does not count."""
     if isinstance(value, np.ndarray):
-        return f"array({value.dtype.str},{value.shape},{value.tolist()!r})"
+        return f"array({value.dtype.str},{value.shape},{np.ndarray.tolist(value)!r})"
     if isinstance(value, np.generic):
         return f"{value.dtype.str}:{value.item()!r}"
     if isinstance(value, Mapping):
@@ -50,7 +51,7 @@ def fingerprint(value: Any) -> str:
         return "{" + ",".join(f"{k}:{v}" for k, v in items) + "}"
     if isinstance(value, list | tuple):
         return f"{type(value).__name__}(" + ",".join(fingerprint(v) for v in value) + ")"
-    return f"{type(value).__name__}:{value!r}"
+    return f"{type(value).__name__}:{plain_scalar(value)!r}"  # a subclass's repr not asked
 
 
 def action_trace(probe: Probe, episodes: int) -> Trace:
