@@ -516,11 +516,48 @@ class Child:
         self.kill()
 
 
+PARENT_POLL_S = 0.5
+"""How often a child looks whether its parent is gone, where it cannot wait on a pidfd."""
+
+
+def _watch_parent() -> None:
+    """Kill this child and everything below it once its parent is gone (a daemon thread).
+
+    The child runs in a session of its own, so nothing else ends it when the process that
+    checks dies without cleaning up (SIGKILL, or a caller of the Python API killed by a signal
+    it has no handler for); it would run the user's code on with nobody to report to. The
+    thread waits on a pidfd of the parent (Linux), else looks at ``os.getppid()`` every
+    :data:`PARENT_POLL_S`.
+    """
+    parent = os.getppid()
+    if parent <= 1:  # already orphaned: nobody to watch
+        return
+
+    def watch() -> None:
+        handle = -1
+        with contextlib.suppress(OSError, AttributeError):
+            handle = os.pidfd_open(parent)
+        try:
+            while os.getppid() == parent:
+                if handle >= 0:
+                    select.select([handle], [], [])  # readable once the parent has exited
+                else:
+                    time.sleep(PARENT_POLL_S)
+        finally:
+            if handle >= 0:
+                os.close(handle)
+        proctree.kill_below(os.getpid())
+        os._exit(128 + signal.SIGHUP)
+
+    threading.Thread(target=watch, name="marlspec-parent-watch", daemon=True).start()
+
+
 def attach(argv: Sequence[str]) -> tuple[Connection, list[str]]:
     """The child's side: stdout and stderr to the log (``-``: they already are, a pipe the
     parent drains), the parent's ``sys.path`` first; return the connection and the remaining
     arguments."""
     proctree.become_subreaper()  # before user code: all it starts stays below this process
+    _watch_parent()
     fd, log_path, rest = int(argv[0]), argv[1], list(argv[2:])
     parent_path = json.loads(os.environ.pop(_SYS_PATH_VAR, "[]"))
     sys.path[:0] = [p for p in parent_path if p not in sys.path]
