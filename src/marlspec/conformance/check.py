@@ -86,9 +86,20 @@ def _determinism(session: Session, script: Reproducer, *, passed: bool = False) 
             session.unexercised["DET-3"] = "the env holds no random generator"
         return held
 
+    # instance A in a second env process with another hash seed: an env whose episodes
+    # depend on hash() of a str (the order of a set of agent names) repeats itself within one
+    # process, and not in its user's next program
+    hash_seed = hash_seeds()[1]
+    other = session.host.sibling({HASH_SEED_VAR: hash_seed})
+    made: list[RemoteAdapter] = []
+
+    def instance() -> RemoteAdapter:
+        made.append(other.make() if not made else session.host.make())
+        return made[-1]
+
     try:
         found = check_determinism(
-            session.host.make,
+            instance,
             lambda: ScriptAgent(script.episodes),
             seed=script.seed,
             episodes=len(script.episodes),
@@ -102,7 +113,15 @@ def _determinism(session: Session, script: Reproducer, *, passed: bool = False) 
         # (DET-3's run, under another seed, is left unjudged by check_determinism instead)
         where = "replaying a passing run in the determinism runs"
         return (call_findings(err, where) if passed else []) + _closing(session)
+    finally:
+        other.close()
     session.seen.add(Coverage.DETERMINISM)
+    note = (
+        f" (the first instance ran in a process of its own with PYTHONHASHSEED={hash_seed}, "
+        f"the second with {hash_seeds()[0]}: do episodes depend on hash() of a str, the "
+        "order of a set, or on how fast the env is stepped, as a timer-driven one's do?)"
+    )
+    found = [replace(f, message=f.message + note) if f.clause == "DET-1" else f for f in found]
     return found + _closing(session)
 
 
@@ -207,7 +226,7 @@ def check_env(
     chosen = PROFILES[profile] if isinstance(profile, str) else profile
     name = target if isinstance(target, str) else factory_name(target)
     # one hash seed for the env's process (the seed given to marlspec's own, or 1), so a check
-    # of an env that depends on it is reproducible
+    # that depends on it is reproducible; the determinism runs start another (_determinism)
     hashed = {HASH_SEED_VAR: hash_seeds()[0]}
     if isinstance(target, str):  # resolved in the child only: user code never runs here
         host = EnvHost(target=target, timeout=timeout, build_timeout=build_timeout, env=hashed)

@@ -18,6 +18,7 @@ child. What the env prints goes to a log file, never to the checker's stdout.
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import pickle
 import sys
@@ -94,6 +95,7 @@ class _Worker:
                 self._adapter.close()
             except BaseException:  # the instance is replaced anyway (in the child, any exit)
                 self._adapter = None
+        gc.unfreeze()  # what earlier instances and the check's records held may go now
         try:
             env = self._factory()
         except Exception as err:
@@ -101,6 +103,11 @@ class _Worker:
         probe = WindowedIntegrityProbe(self._log, CHECK_PROBE_DEPTH)
         self._adapter = self._adapt(env, self._log, probe)
         self._spec = self._adapter.spec
+        # the heap's one full collection now, the rest frozen: the interpreter's own (20-40 ms
+        # in a fresh child) would otherwise fall inside an episode, and a timer-driven env that
+        # misses its tick there differs from run to run through the checker's pause
+        gc.collect()
+        gc.freeze()
         return self._spec
 
     def make_fresh(self) -> None:
@@ -305,6 +312,8 @@ class EnvHost:
             os.close(handle)
             self._factory_file = Path(name)
             how, what = "factory", name
+        self._factory = factory
+        self._env = dict(env or {})
         self._child = Child(
             "marlspec.conformance.remote", [how, what], prefix="marlspec-env-", env=env
         )
@@ -321,6 +330,17 @@ class EnvHost:
     def output_tail(self) -> str:
         """The last lines the env printed."""
         return self._child.output_tail
+
+    def sibling(self, env: Mapping[str, str]) -> EnvHost:
+        """A host of the same target (or factory) with the same bounds, whose child gets these
+        environment variables on top of this one's (another ``PYTHONHASHSEED``, say)."""
+        return EnvHost(
+            self.target,
+            None if self.target is not None else self._factory,
+            timeout=self.timeout,
+            build_timeout=self.build_timeout,
+            env={**self._env, **env},
+        )
 
     def _start(self) -> None:
         """Start the child and load the target in it (bounded: the import by the timeout).
