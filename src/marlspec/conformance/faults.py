@@ -38,7 +38,7 @@ from marlspec.trainer.trainer import Trainer
 from .fault_matrix import CellResult, FaultCell, FaultReproducer, cell_checks, cells_for
 from .remote import EnvHost
 from .report import CheckResult, CheckStatus, Report, group_findings
-from .session import call_findings
+from .session import call_findings, raise_interrupt
 from .targets import factory_name, one_line
 
 __all__ = ["FAULT_CLAUSES", "STEP_TIMEOUT", "check_cells", "check_faults"]
@@ -228,6 +228,7 @@ def _run(
         summary = trainer.run(episodes=2 * len(cells), seed=seed, raise_on_failure=False)
     finally:
         trainer.close()
+    raise_interrupt(summary)
     found: list[list[Finding]] = [[] for _ in cells]
     if not watch.not_ros:
         found[-1] += _after_close(host, seed + 2 * len(cells))

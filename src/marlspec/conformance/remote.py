@@ -395,12 +395,18 @@ class EnvHost:
                     kind, self._child.exitcode(), "the env process is gone; build a new instance"
                 )
             self._start()
+        bound = self.build_timeout if kind in _BUILDS else self.timeout
         try:
             self._child.send((kind, args))
+            status, payload, findings = self._receive(kind, bound)
         except ChildDied as err:
             raise EnvCrashed(kind, err.exitcode, self.output_tail, err.how) from None
-        bound = self.build_timeout if kind in _BUILDS else self.timeout
-        status, payload, findings = self._receive(kind, bound)
+        except BaseException as err:
+            if not isinstance(err, Exception):  # the caller's interrupt (a signal handler's
+                # exception, pytest-timeout's): this request's reply would be read as the next
+                # one's, so the child goes (the next build starts another)
+                self._child.kill()
+            raise
         self.last_findings = findings
         if status == "ok":
             return payload, findings

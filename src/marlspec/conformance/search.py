@@ -63,6 +63,16 @@ class _Budget(BaseException):
     smallest failure seen. A ``BaseException``, so Hypothesis neither shrinks nor replays it."""
 
 
+class _Interrupted(BaseException):
+    """Carries the caller's interrupt out of the search: Hypothesis takes a ``SystemExit``, a
+    ``GeneratorExit`` or pytest's ``Failed`` (pytest-timeout's) raised in a test for a failure,
+    replays it, finds it flaky and goes on, so a check cut short by its caller passed."""
+
+    def __init__(self, error: BaseException) -> None:
+        super().__init__(repr(error))
+        self.error = error
+
+
 def _size(repro: Reproducer) -> tuple[int, int, float]:
     """How big a reproducer is: steps, then episodes, then how far its actions are from 0."""
     return repro.steps, len(repro.episodes), _weight(repro.episodes)
@@ -151,6 +161,9 @@ def search(session: Session, seed: int, progress: Callable[[str], None]) -> list
     )
     @given(st.data())
     def prop(data: st.DataObject) -> None:
+        _carrying_interrupts(run, data, hypothesis.errors.StopTest)
+
+    def run(data: st.DataObject) -> None:
         search.check_budget()
         run_seed = data.draw(st.integers(0, 2**16), label="seed")
         rng_seed = data.draw(st.integers(0, 2**32 - 1), label="rest")
@@ -183,8 +196,31 @@ def search(session: Session, seed: int, progress: Callable[[str], None]) -> list
             replay_crashes = False  # a crash that does not recur: let Hypothesis shrink it
         raise failure
 
+    return _searched(prop, search, session, hypothesis.errors.Flaky)
+
+
+def _carrying_interrupts(
+    run: Callable[[Any], None], data: Any, stop_test: type[BaseException]
+) -> None:
+    """``run(data)``, with an exception that is neither the search's own, nor Hypothesis's
+    ``stop_test``, nor an ``Exception`` (an env's, reported by the run) carried out as
+    :class:`_Interrupted`: nothing here is user code, so it is the caller's interrupt."""
+    try:
+        run(data)
+    except (Exception, _Stopped, _Budget, KeyboardInterrupt, stop_test):
+        raise
+    except BaseException as err:
+        raise _Interrupted(err) from None
+
+
+def _searched(
+    prop: Callable[[], None], search: _Search, session: Session, flaky: type[Exception]
+) -> list[_Failed]:
+    """Run the search ``prop``; the failures it keeps (the caller's interrupt is raised)."""
     try:
         prop()
+    except _Interrupted as interrupted:
+        raise interrupted.error from None
     except _Stopped as stopped:
         clause_id = stopped.failure.clause
         session.hung = clause_id == "TO-1"
@@ -193,10 +229,10 @@ def search(session: Session, seed: int, progress: Callable[[str], None]) -> list
         return search.kept([])
     except _Failed as failure:
         return search.kept([failure])
-    except hypothesis.errors.Flaky:  # the env did not repeat itself (a crash that did not recur)
+    except flaky:  # the env did not repeat itself (a crash that did not recur)
         return search.kept([])
     except BaseExceptionGroup as group:  # several clauses, each shrunk on its own
-        return search.kept(_group_failures(group, hypothesis.errors.Flaky))
+        return search.kept(_group_failures(group, flaky))
     return search.kept([])
 
 
