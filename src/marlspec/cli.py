@@ -538,8 +538,8 @@ def _no_stale_reports(
     inputs = _input_paths(args)
     with contextlib.suppress(OSError):
         if json_path and json_path != "-" and not _is_input(json_path, inputs):
-            Path(json_path).unlink(missing_ok=True)
-        if junit_path and not _is_input(junit_path, inputs):
+            _clear(json_path)
+        if junit_path and not _is_input(junit_path, inputs) and _plain_file(junit_path):
             from marlspec.conformance.junit import load_error_junit
 
             target = next(
@@ -551,11 +551,56 @@ def _no_stale_reports(
             )
 
 
+def _plain_file(path: str) -> bool:
+    """Whether ``path`` is a regular file (through a symlink) or nothing yet: a report
+    placeholder may go there. A device (``/dev/null``), a pipe or a socket keeps nothing stale."""
+    return not os.path.lexists(path) or os.path.isfile(path)
+
+
+def _clear(path: str) -> None:
+    """Leave no earlier report at ``path``: a regular file is removed, the regular file a
+    symlink points to is emptied (the link stays), a device, pipe or socket is left alone (as
+    root, removing ``/dev/null`` and writing a file in its place would break the machine)."""
+    if os.path.islink(path):
+        if os.path.isfile(path):
+            with open(path, "w", encoding="utf-8"):
+                pass
+        return
+    if os.path.isfile(path):
+        os.unlink(path)
+
+
+_OUTPUTS = ("json", "junit", "save_repro", "trace", "csv")
+"""The options that name a file the command writes."""
+
+
+def _output_clash(args: argparse.Namespace) -> str | None:
+    """Why the command's output files cannot be written as given (two options naming one
+    file, or an output that is one of its inputs: the report would overwrite the env's
+    source), or ``None``."""
+    named = [
+        (f"--{key.replace('_', '-')}", path)
+        for key in _OUTPUTS
+        if isinstance(path := getattr(args, key, None), str) and path != "-"
+    ]
+    inputs = _input_paths(args)
+    for index, (option, path) in enumerate(named):
+        if _is_input(path, inputs):
+            return f"{option} {path} is an input of this command: it would be overwritten"
+        for other, other_path in named[:index]:
+            same = os.path.abspath(path) == os.path.abspath(other_path)
+            with contextlib.suppress(OSError):
+                same = same or os.path.samefile(path, other_path)
+            if same:
+                return f"{other} and {option} name the same file ({path}): give each its own"
+    return None
+
+
 def _input_paths(args: argparse.Namespace) -> list[str]:
     """The files the command reads (a file target's path before its ``:NAME``)."""
     found = []
     for key, value in vars(args).items():
-        if key in ("json", "junit") or not isinstance(value, str):
+        if key in _OUTPUTS or key == "command" or not isinstance(value, str):
             continue
         found += [value, value.rpartition(":")[0]] if ":" in value else [value]
     return [p for p in found if p]
@@ -590,6 +635,10 @@ def _keep_hypothesis_out_of_the_cwd() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the exit code (``128 + N`` after signal N: 130 for Ctrl-C)."""
     args = _parser().parse_args(argv)
+    clash = _output_clash(args)
+    if clash is not None:  # before anything is written: a usage error (exit 2)
+        print(f"marlspec {args.command}: {clash}", file=sys.stderr)
+        return ExitCode.USAGE
     if argv is None:  # this process is the CLI's own
         _keep_hypothesis_out_of_the_cwd()
         if args.command in _SUPERVISING:
