@@ -6,7 +6,7 @@ Rich decides on colour: none when the stream is not a terminal or ``NO_COLOR`` i
 from __future__ import annotations
 
 from rich.console import Console
-from rich.markup import escape
+from rich.markup import escape as _markup_escape
 from rich.table import Table
 
 from marlspec.spec.clauses import Family
@@ -21,6 +21,18 @@ __all__ = [
     "stderr_console",
     "verdict_word",
 ]
+
+
+_CONTROLS = {
+    code: f"\\x{code:02x}" for code in (*range(0x20), *range(0x7F, 0xA0)) if chr(code) not in "\n\t"
+}
+"""C0 and C1 control characters (newline and tab aside) as their escapes: an env's message
+with ``ESC[8m`` in it would otherwise hide everything printed after it on a terminal."""
+
+
+def escape(text: str) -> str:
+    """``text`` safe to print in rich markup: no markup of its own, no terminal control."""
+    return _markup_escape(text.translate(_CONTROLS))
 
 
 def stderr_console() -> Console:

@@ -1,0 +1,36 @@
+"""An env's text cannot drive the terminal: control characters in what it raises are shown
+escaped in the table on stderr (a red team's ``ESC[8m`` hid the FAIL line and the reproducer)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from cli_run import marlspec
+
+ROOT = Path(__file__).resolve().parent.parent
+ENVS = ROOT / "conformance" / "envs"
+
+ENV = f"""
+import sys
+sys.path.insert(0, {str(ENVS)!r})
+from reference import ReferenceEnv
+
+
+class Hides(ReferenceEnv):
+    def step(self, actions):
+        raise ValueError("\\x1b[1A\\x1b[2K\\x1b[32mPASS\\x1b[8m")
+"""
+
+
+def test_control_characters_of_an_env_are_escaped_on_stderr(tmp_path: Path):
+    (tmp_path / "hides.py").write_text(ENV, encoding="utf-8")
+    out = marlspec(
+        "check", "hides.py:Hides", "--json", "r.json", cwd=tmp_path, no_color=True, timeout=180
+    )
+    assert out.returncode == 1, out.stderr[-2000:]
+    assert "\x1b" not in out.stderr
+    assert "\\x1b" in out.stderr  # shown (a table cell may wrap it)
+    assert "FAIL" in out.stderr
+    report = json.loads((tmp_path / "r.json").read_text(encoding="utf-8"))
+    assert any("\x1b[8m" in v["message"] for v in report["violations"])  # the JSON keeps it
