@@ -42,6 +42,20 @@ def _gate(run: Callable[[], Report]) -> Report:
     return report
 
 
+def _options(check: Callable[..., Any], target: Any, options: dict[str, Any]) -> None:
+    """Fail the test in one line when ``options`` are not ``check``'s (a typo, an option of
+    the other fixture), not with a ``TypeError`` traceback from inside marlspec."""
+    import inspect
+
+    try:
+        inspect.signature(check).bind(target, **options)
+    except TypeError as err:
+        reason = f"marlspec: {check.__name__}() does not take these options: {err}"
+    else:
+        return
+    pytest.fail(reason, pytrace=False)  # outside the except block: no chained traceback
+
+
 @pytest.fixture
 def marlspec_check_env() -> Callable[..., Report]:
     """``check(target, **options) -> Report``: certify an env, fail the test if it breaks a
@@ -50,6 +64,7 @@ def marlspec_check_env() -> Callable[..., Report]:
     def check(target: str | Callable[[], Any], **options: Any) -> Report:
         from marlspec.conformance.check import check_env
 
+        _options(check_env, target, options)
         return _gate(lambda: check_env(target, **options))
 
     return check
@@ -63,6 +78,7 @@ def marlspec_check_agent() -> Callable[..., Report]:
     def check(agent: str, env: str | None = None, **options: Any) -> Report:
         from marlspec.conformance.agent_check import check_agent
 
+        _options(check_agent, agent, {"env": env, **options})
         return _gate(lambda: check_agent(agent, env=env, **options))
 
     return check

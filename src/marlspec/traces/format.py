@@ -151,7 +151,8 @@ def iter_trace(source: str | Path | IO[str]) -> Iterator[TraceRecord]:
         with Path(source).open("rb") as handle:
             for number, raw in _bounded_lines(handle.readline):
                 try:
-                    text = raw.decode("utf-8")
+                    # a byte order mark opening the file (Windows tools write one) is no text
+                    text = raw.decode("utf-8-sig" if number == 1 else "utf-8")
                 except UnicodeDecodeError as err:
                     raise TraceFormatError(number, f"not UTF-8 text ({err.reason})") from None
                 if text.strip():
@@ -159,7 +160,8 @@ def iter_trace(source: str | Path | IO[str]) -> Iterator[TraceRecord]:
         return
     number = 0
     try:
-        for number, text in _bounded_lines(source.readline):
+        for number, line in _bounded_lines(source.readline):
+            text = line.removeprefix("\ufeff") if number == 1 else line  # a byte order mark
             if text.strip():
                 yield parse_line(text, number)
     except UnicodeDecodeError as err:  # a text stream decodes ahead: the line is approximate

@@ -1,0 +1,67 @@
+"""Inputs of a CI gate written by other tools or by hand: a trace opening with a byte order mark
+(Windows tools write one) is read, not refused with "not valid JSON at column 1"; an option a
+fixture does not take fails the test in one line, not with a TypeError traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+from cli_run import marlspec
+
+ROOT = Path(__file__).resolve().parent.parent
+TRACE = ROOT / "conformance" / "traces" / "pass-episode-exception.jsonl"
+ENVS = ROOT / "conformance" / "envs"
+
+
+def test_a_trace_with_a_byte_order_mark_is_checked(tmp_path: Path):
+    marked = tmp_path / "bom.jsonl"
+    marked.write_bytes(b"\xef\xbb\xbf" + TRACE.read_bytes())
+    out = marlspec("check-trace", str(marked), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    plain = marlspec("check-trace", str(TRACE), cwd=tmp_path)
+    assert plain.returncode == 0, plain.stderr
+
+
+def test_a_byte_order_mark_past_the_first_line_is_still_an_error(tmp_path: Path):
+    lines = TRACE.read_bytes().splitlines(keepends=True)
+    broken = tmp_path / "late-bom.jsonl"
+    broken.write_bytes(lines[0] + b"\xef\xbb\xbf" + b"".join(lines[1:]))
+    out = marlspec("check-trace", str(broken), cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    assert "line 2" in out.stderr
+
+
+GATE = f"""
+import sys
+
+sys.path.insert(0, {str(ENVS)!r})
+
+
+def test_env_with_an_agent_option(marlspec_check_env):
+    marlspec_check_env("reference:ReferenceEnv", episodes=3)
+
+
+def test_agent_with_a_typo(marlspec_check_agent):
+    marlspec_check_agent("marlspec.agents:random_agent", timout=5)
+"""
+
+
+def test_an_option_a_fixture_does_not_take_fails_in_one_line(tmp_path: Path):
+    (tmp_path / "test_gate.py").write_text(textwrap.dedent(GATE), encoding="utf-8")
+    out = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_gate.py"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert out.returncode == 1, out.stdout[-3000:]
+    assert "2 failed" in out.stdout
+    assert out.stdout.count("does not take these options") >= 2, out.stdout[-3000:]
+    assert "Traceback" not in out.stdout
+    assert "site-packages" not in out.stdout
+    assert "src/marlspec" not in out.stdout
