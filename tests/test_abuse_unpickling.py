@@ -343,6 +343,7 @@ from marlspec.envs.references import MaskedGrid
 
 class Env(MaskedGrid):
     def reset(self, seed=None, options=None):
+        gc.unfreeze()  # the child froze its heap after building the env (the conn with it)
         conn = next(o for o in gc.get_objects() if isinstance(o, Connection))
         conn.send_bytes(pickle.dumps({payload}))
         return super().reset(seed, options)
