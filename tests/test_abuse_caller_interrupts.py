@@ -63,6 +63,46 @@ else:
     print("RETURNED", report.verdict)
 """
 
+IN_A_GC_CALLBACK = """
+import gc
+import signal
+import sys
+
+from marlspec.conformance import check_agent, check_env
+
+
+class Alarm(BaseException):
+    pass
+
+
+fired = []
+
+
+def on_alarm(signum, frame):  # lands the interrupt in a collection at once
+    fired.append(True)
+    gc.collect()
+
+
+def during_collection(phase, info):  # where pytest-timeout's exception once landed
+    if fired and phase == "start":
+        fired.clear()
+        raise Alarm("timeout")
+
+
+signal.signal(signal.SIGALRM, on_alarm)
+gc.callbacks.append(during_collection)
+signal.setitimer(signal.ITIMER_REAL, 0.8)
+try:
+    if sys.argv[1] == "env":
+        report = check_env("slow_env.py:SlowOK")
+    else:
+        report = check_agent("marlspec.agents:random_agent", env="slow_env.py:SlowOK", episodes=2)
+except BaseException as err:
+    print("RAISED", type(err).__name__)
+else:
+    print("RETURNED", report.verdict)
+"""
+
 GATE = """
 import pytest
 
@@ -110,3 +150,34 @@ def test_a_gate_whose_timeout_fired_fails(folder: Path):
     assert "1 failed" in out.stdout
     assert "Timeout" in out.stdout
     assert "EXC-1" not in out.stdout  # the env is not blamed for the caller's timeout
+
+
+def test_an_interrupt_python_could_not_raise_is_raised_when_the_block_ends():
+    from marlspec.conformance.child import kept_interrupts
+
+    class Dies:
+        def __init__(self, error: BaseException) -> None:
+            self.error = error
+
+        def __del__(self) -> None:
+            raise self.error  # in __del__: "unraisable", Python prints it and goes on
+
+    with pytest.raises(SystemExit), kept_interrupts():
+        Dies(SystemExit(3))
+    with kept_interrupts():  # an Exception there is a bug of its own, not an interrupt
+        Dies(ValueError("not an interrupt"))
+
+
+@pytest.mark.parametrize("kind", ["env", "agent"])
+def test_an_interrupt_in_a_garbage_collection_callback_stops_the_check(folder: Path, kind: str):
+    caller = folder / "gc_caller.py"
+    caller.write_text(textwrap.dedent(IN_A_GC_CALLBACK), encoding="utf-8")
+    out = subprocess.run(
+        [sys.executable, str(caller), kind],
+        cwd=folder,
+        capture_output=True,
+        check=False,
+        text=True,
+        timeout=120,
+    )
+    assert out.stdout.strip().splitlines()[-1:] == ["RAISED Alarm"], out.stdout + out.stderr

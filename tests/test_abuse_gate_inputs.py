@@ -46,10 +46,14 @@ def test_env_with_an_agent_option(marlspec_check_env):
 
 def test_agent_with_a_typo(marlspec_check_agent):
     marlspec_check_agent("marlspec.agents:random_agent", timout=5)
+
+
+def test_env_with_no_such_profile(marlspec_check_env):
+    marlspec_check_env("reference:ReferenceEnv", profile="ful")
 """
 
 
-def test_an_option_a_fixture_does_not_take_fails_in_one_line(tmp_path: Path):
+def test_an_option_a_fixture_does_not_take_or_a_profile_it_lacks_fails_in_one_line(tmp_path: Path):
     (tmp_path / "test_gate.py").write_text(textwrap.dedent(GATE), encoding="utf-8")
     out = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_gate.py"],
@@ -60,8 +64,9 @@ def test_an_option_a_fixture_does_not_take_fails_in_one_line(tmp_path: Path):
         check=False,
     )
     assert out.returncode == 1, out.stdout[-3000:]
-    assert "2 failed" in out.stdout
+    assert "3 failed" in out.stdout
     assert out.stdout.count("does not take these options") >= 2, out.stdout[-3000:]
+    assert "no profile 'ful': choose one of" in out.stdout
     assert "Traceback" not in out.stdout
     assert "site-packages" not in out.stdout
     assert "src/marlspec" not in out.stdout

@@ -20,7 +20,7 @@ from marlspec.spec.clauses import CLAUSES
 
 from .agent_clauses import GRACE_S
 from .agent_rerun import Trace, compare_traces
-from .child import HASH_SEED_VAR, Child, ChildDied, ChildTimeout, hash_seeds
+from .child import HASH_SEED_VAR, Child, ChildDied, ChildTimeout, hash_seeds, kept_interrupts
 from .loading import receive_loaded
 from .options import positive, whole
 from .report import CheckResult, CheckStatus, Report, group_findings
@@ -411,8 +411,9 @@ def check_agent(
     out = _Outcome()  # the targets are resolved in the child only: no user code runs here
     started = time.perf_counter()
     envs = _envs(env)
-    _supervise(agent, envs, seed, max(2, episodes), budget_ms / 1e3, timeout, out)
-    _rerun(agent, envs, seed, max(2, episodes), timeout, out)
+    with kept_interrupts():  # the caller's, even where Python could not raise it
+        _supervise(agent, envs, seed, max(2, episodes), budget_ms / 1e3, timeout, out)
+        _rerun(agent, envs, seed, max(2, episodes), timeout, out)
     failed = {f.clause for f in out.findings}
     checks = []
     for cid in AGENT_CLAUSES:

@@ -31,7 +31,7 @@ from marlspec.errors import (
 from marlspec.spec.clauses import CLAUSES, Family, Level
 
 from .acting import ScriptAgent
-from .child import HASH_SEED_VAR, hash_seeds
+from .child import HASH_SEED_VAR, hash_seeds, kept_interrupts
 from .options import positive, whole
 from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report, group_findings
@@ -223,6 +223,8 @@ def check_env(
     timeout, seed = positive("timeout", timeout), whole("seed", seed)
     if build_timeout is not None:
         build_timeout = positive("build_timeout", build_timeout)
+    if isinstance(profile, str) and profile not in PROFILES:
+        raise LoadError(f"no profile {profile!r}: choose one of {', '.join(PROFILES)}")
     chosen = PROFILES[profile] if isinstance(profile, str) else profile
     name = target if isinstance(target, str) else factory_name(target)
     # one hash seed for the env's process (the seed given to marlspec's own, or 1), so a check
@@ -234,7 +236,7 @@ def check_env(
         host = EnvHost(factory=target, timeout=timeout, build_timeout=build_timeout, env=hashed)
     started = time.perf_counter()
     note = progress or (lambda _msg: None)
-    with host:
+    with host, kept_interrupts():
         _load(host, name)
         session = Session(host, name, chosen, strict)
         findings = _step_before_reset(host)
