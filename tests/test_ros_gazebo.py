@@ -135,6 +135,43 @@ def test_the_clock_can_be_the_commit_source(domain):
             assert min(observed.values()) >= target
 
 
+def test_an_observation_before_the_first_clock_message_is_not_offered():
+    # it was offered as commit -1, and a stamps_back reset then waited for the clock to go
+    # back below -1 (a CommitTimeout in the fresh-clone CI when odometry matched before /clock)
+    from types import SimpleNamespace
+
+    from marlspec.ros._deps import load_interface
+    from marlspec.ros.board import CommitBoard
+    from marlspec.ros.bridge import Bridge
+    from marlspec.ros.commit import CommitCodec
+    from marlspec.ros.sources import ClockTracker
+
+    config = load_config(EXAMPLE).replace(commit_source="clock")
+    robot = config.robots[0]
+    board = CommitBoard([robot])
+    bridge = SimpleNamespace(  # the parts of a Bridge its reader uses, without a ROS node
+        config=config,
+        codec=CommitCodec.from_seconds(config.commit_period),
+        clock=ClockTracker(),
+        arrivals=None,
+        board=board,
+        joins=None,
+        _sink=None,
+        _observation_type=None,
+    )
+    on_observation = Bridge._reader(bridge, robot, "odom")
+    odometry = load_interface(config.observation_type)()
+    on_observation(odometry)
+    with pytest.raises(RuntimeError, match="none yet"):
+        board.epoch_restart()  # nothing was offered
+    clock = load_interface("rosgraph_msgs/msg/Clock")()
+    clock.clock.sec = 2
+    bridge.clock.on_clock(clock)
+    on_observation(odometry)
+    board.epoch_restart()  # the robot has a message now, of the clock's commit
+    assert board.restart_note() == ""
+
+
 @pytest.mark.parametrize(
     ("sim", "changes"),
     [

@@ -269,10 +269,16 @@ class Bridge:
         commit_of = commit_reader(self.config, self.codec, robot, self.clock, self.arrivals)
         offer = self.board.offer
         joins = self.joins
+        clocked = self.clock is not None
 
         def on_observation(message: Any) -> None:
+            commit = commit_of(message)
+            if clocked and commit < 0:  # before the first /clock message: no commit to give it
+                # (offered as commit -1, a stamps_back reset then waited for the clock to go
+                # back below -1: a CommitTimeout when odometry was discovered before /clock)
+                return
             sample = Sample(
-                commit_of(message),
+                commit,
                 float(x_of(message)),
                 float(y_of(message)),
                 _yaw(q_of(message)),
