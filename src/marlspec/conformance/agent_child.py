@@ -46,7 +46,7 @@ def check_one_env(
     episodes: int,
     budget_s: float,
     notify: Callable[[tuple[Any, ...]], None],
-    at_import: tuple[set[threading.Thread], set[int], int] = (set(), set(), 0),
+    at_import: tuple[set[threading.Thread], set[int], set[int]] = (set(), set(), set()),
 ) -> dict[str, Any]:
     """Run the agent on one env in this (child) process; return what was found.
 
@@ -170,7 +170,7 @@ def _absolute(target: str) -> str:
 
 def _load(
     agent_target: str, envs: list[tuple[str, str]], notify: Callable[[tuple[Any, ...]], None]
-) -> tuple[Any, dict[str, Callable[[], Any]], tuple[set[threading.Thread], set[int], int]]:
+) -> tuple[Any, dict[str, Callable[[], Any]], tuple[set[threading.Thread], set[int], set[int]]]:
     """Resolve the agent target and each env target here, in the child, telling the parent
     before each import (``("load", target)``, so it bounds each by the timeout) and when all
     are done (``("loaded",)``). Also returns the threads and child processes that importing
@@ -194,7 +194,7 @@ def _load(
     started = (
         set(threading.enumerate()) - threads,
         child_processes() - children,
-        max(0, unnamed_threads() - unnamed),
+        unnamed_threads() - unnamed,
     )
     makers: dict[str, Callable[[], Any]] = {}
     for name, target, path in located:

@@ -8,11 +8,11 @@ AG-2 for spaces are checked during the run, by :class:`~.agent_probe.Probe`.
 
 from __future__ import annotations
 
-import _thread
 import copy
 import dataclasses
 import dis
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -257,36 +257,40 @@ def latency_findings(
     return findings, latency
 
 
-def unnamed_threads() -> int:
-    """How many running Python threads ``threading`` does not know: those started with
-    ``_thread.start_new_thread`` (``_thread._count()`` counts every thread but the main one;
-    ``threading.enumerate()`` lists only its own and the main one)."""
-    known = sum(1 for t in threading.enumerate() if t is not threading.main_thread())
-    return max(0, _thread._count() - known)
+def unnamed_threads() -> set[int]:
+    """The idents of running Python threads ``threading`` does not list: those started with
+    ``_thread.start_new_thread`` (``sys._current_frames()`` has a frame of every thread).
+
+    Idents, not counts: a ``threading.Thread`` that is ending leaves ``threading``'s list a
+    moment before the interpreter forgets it, so a count taken then is one too high, and a
+    baseline taken then hid a thread started later (the fresh-clone CI showed it).
+    """
+    known = {t.ident for t in threading.enumerate()}
+    return set(sys._current_frames()) - known
 
 
 def leftover_findings(
     threads_before: set[threading.Thread],
     children_before: set[int],
     env_name: str,
-    unnamed_before: int = 0,
+    unnamed_before: frozenset[int] | set[int] = frozenset(),
 ) -> list[Finding]:
-    """AG-6: threads (those ``threading`` knows, and the count of those started through
-    ``_thread``, beyond ``unnamed_before``) and child processes still running after a grace
-    period."""
+    """AG-6: threads (those ``threading`` knows, and those started through ``_thread``
+    (:func:`unnamed_threads`) but ``unnamed_before``) and child processes still running after a
+    grace period."""
     deadline = time.monotonic() + GRACE_S
     while True:
         threads = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
         children = child_processes() - children_before
         unnamed = unnamed_threads() - unnamed_before
-        if not (threads or children or unnamed > 0) or time.monotonic() > deadline:
+        if not (threads or children or unnamed) or time.monotonic() > deadline:
             break
         time.sleep(0.05)  # bounded grace period for the agent's own shutdown (not test sync)
-    if not (threads or children or unnamed > 0):
+    if not (threads or children or unnamed):
         return []
     parts = [", ".join(t.name for t in threads)] if threads else []
-    if unnamed > 0:
-        parts.append(f"{unnamed} thread(s) started with _thread.start_new_thread")
+    if unnamed:
+        parts.append(f"{len(unnamed)} thread(s) started with _thread.start_new_thread")
     if children:
         parts.append(f"child pids {sorted(children)}")
     names = "; ".join(parts)
