@@ -542,8 +542,8 @@ def kept_interrupts() -> Iterator[None]:
     finally:
         if sys.unraisablehook is hook:
             sys.unraisablehook = previous
-    if kept:
-        raise kept[0]
+    if kept:  # its traceback is of the callback it came in (pytest could not render one)
+        raise kept[0].with_traceback(None) from None
 
 
 PARENT_POLL_S = 0.5
