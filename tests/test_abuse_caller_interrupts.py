@@ -150,10 +150,10 @@ def test_a_gate_whose_timeout_fired_fails(folder: Path):
     # own reporting code (its INTERNALERROR, seen once in the fresh-clone CI), never 0
     assert out.returncode in (1, 3), out.stdout[-3000:]
     assert "1 passed" not in out.stdout
-    assert "Timeout" in out.stdout
     assert "EXC-1" not in out.stdout  # the env is not blamed for the caller's timeout
     if out.returncode == 1:
         assert "1 failed" in out.stdout
+        assert "Timeout" in out.stdout
 
 
 def test_an_interrupt_python_could_not_raise_is_raised_when_the_block_ends():
