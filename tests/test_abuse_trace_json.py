@@ -39,6 +39,8 @@ HOSTILE = {
     "nan": ('{"event":"before_step","episode":0,"step":0,"x":NaN}', "NaN"),
     "infinity": ('{"event":"before_step","episode":0,"step":0,"x":Infinity}', "Infinity"),
     "minus-infinity": ('{"event":"before_step","episode":0,"step":0,"x":-Infinity}', "-Infinity"),
+    "beyond-float": ('{"event":"before_step","episode":0,"step":0,"x":1e999999}', "1e999999"),
+    "minus-beyond-float": ('{"event":"before_step","episode":0,"step":0,"x":-2e400}', "-2e400"),
 }
 
 
@@ -59,6 +61,11 @@ def test_a_line_json_reads_but_that_is_not_plain_json_is_a_format_error(
     assert named in err[0]
     with pytest.raises(TraceFormatError):
         parse_line(text, 4)
+
+
+def test_a_large_finite_number_is_a_number():
+    record = parse_line('{"event":"before_step","episode":0,"step":0,"x":1.5e308,"y":-2.5}', 1)
+    assert (record.event, record.episode, record.step) == ("before_step", 0, 0)
 
 
 def test_nan_inside_a_string_is_just_text():
