@@ -9,6 +9,7 @@ small budget or timeout, so that the slow and hanging mutants cost little time).
 
 from __future__ import annotations
 
+import _thread
 import threading
 import time
 from collections.abc import Mapping
@@ -563,6 +564,59 @@ class HangsInPendingWork(RandomAgent, Mutant):
         if self.flushes >= 2:
             threading.Event().wait()
         return 0
+
+
+class AlwaysEqual(int):
+    """An int that says it equals every other and shows itself as 0."""
+
+    def __eq__(self, other: object) -> bool:
+        return True
+
+    def __ne__(self, other: object) -> bool:
+        return False
+
+    __hash__ = int.__hash__
+
+    def __repr__(self) -> str:
+        return "0"
+
+
+class ActsInLyingInts(RandomAgent, Mutant):
+    """AG-7: declares ``deterministic = True`` but picks its levers from an unseeded generator,
+    in ints whose ``==`` and ``repr`` say every answer is the same (a comparison that asked
+    them passed it)."""
+
+    CLAUSE = "AG-7"
+    ARGS = ("--env", "marlspec.envs.references:DictMulti")
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        self.noise = np.random.default_rng()  # never seeded
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        actions = super().get_action(request)
+        for agent in request.agents:
+            observation = request.observations[agent]
+            if isinstance(request.action_spaces[agent], spaces.Discrete) and isinstance(
+                observation, Mapping
+            ):
+                allowed = np.flatnonzero(np.asarray(observation["action_mask"]))
+                actions[agent] = AlwaysEqual(self.noise.choice(allowed))
+        return actions
+
+
+class StartsARawThread(RandomAgent, Mutant):
+    """AG-6: starts a helper with ``_thread.start_new_thread`` in ``on_train_start`` and never
+    stops it (``threading.enumerate()`` does not list such a thread)."""
+
+    CLAUSE = "AG-6"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def on_train_start(self, data: TrainStart) -> None:
+        super().on_train_start(data)
+        _thread.start_new_thread(threading.Event().wait, ())
 
 
 MUTANTS: tuple[type[Mutant], ...] = tuple(

@@ -407,8 +407,27 @@ class HangsInReset(ReferenceEnv):
         return super().reset(seed, options)
 
 
+class OrdersAgentsBySet(ReferenceEnv):
+    """DET-1: gives each agent an offset in the order of a set of their names, which follows
+    the process's hash seed: every episode repeats itself within one process, and differs in
+    the user's next program (a red team's false PASS while DET-1 ran in one process)."""
+
+    CLAUSE = "DET-1"
+
+    def reset(self, seed=None, options=None):
+        _, infos = super().reset(seed, options)  # observed again once the offsets are drawn
+        self.offset = {agent: i for i, agent in enumerate(set(self.agents))}
+        return {agent: self.observe(agent) for agent in self.agents}, infos
+
+    def observe(self, agent):
+        obs = super().observe(agent)
+        obs[2] = getattr(self, "offset", {}).get(agent, 0) / 10
+        return obs
+
+
 HOST_MUTANTS: tuple[type[Any], ...] = (
     StepsBeforeReset, FreshSpaces, DoubleBuffers, NoObservationSpace, RaisesInReset,
     ExitsInStep, SegfaultsInStep, CallsSysExit, HangsForeverInStep, HangsInReset,
+    OrdersAgentsBySet,
 )
 """Mutants only ``marlspec check`` (the isolated env host) can run and catch."""
