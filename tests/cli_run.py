@@ -21,3 +21,16 @@ def marlspec(
         timeout=timeout,
         env={**os.environ, "NO_COLOR": "1"} if no_color else None,
     )
+
+
+def python(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    """Run ``python ARGS`` (a script, or ``-m pytest ...``) in a fresh interpreter, as a user's
+    own program runs (output captured as text, no check of the exit code)."""
+    return subprocess.run(
+        [sys.executable, *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        check=False,
+        timeout=timeout,
+    )

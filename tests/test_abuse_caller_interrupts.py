@@ -11,12 +11,11 @@ the caller's: it now propagates, and the child is killed.
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import pytest
+from cli_run import python
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -124,28 +123,14 @@ def folder(tmp_path: Path) -> Path:
 def test_check_env_raises_the_callers_interrupt(folder: Path, raised: str, after_s: float):
     caller = folder / "caller.py"
     caller.write_text(textwrap.dedent(CALLER.format(raised=raised)), encoding="utf-8")
-    out = subprocess.run(
-        [sys.executable, str(caller), str(after_s)],
-        cwd=folder,
-        capture_output=True,
-        check=False,
-        text=True,
-        timeout=120,
-    )
+    out = python(str(caller), str(after_s), cwd=folder)
     expected = raised.partition("(")[0]
     assert out.stdout.strip().splitlines()[-1:] == [f"RAISED {expected}"], out.stdout + out.stderr
 
 
 def test_a_gate_whose_timeout_fired_fails(folder: Path):
     (folder / "test_gate.py").write_text(textwrap.dedent(GATE), encoding="utf-8")
-    out = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_gate.py"],
-        cwd=folder,
-        capture_output=True,
-        check=False,
-        text=True,
-        timeout=120,
-    )
+    out = python("-m", "pytest", "-q", "-p", "no:cacheprovider", "test_gate.py", cwd=folder)
     # red either way: 1 (the test failed), or 3 when the timeout's exception lands in pytest's
     # own reporting code (its INTERNALERROR, seen once in the fresh-clone CI), never 0
     assert out.returncode in (1, 3), out.stdout[-3000:]
@@ -157,7 +142,7 @@ def test_a_gate_whose_timeout_fired_fails(folder: Path):
 
 
 def test_an_interrupt_python_could_not_raise_is_raised_when_the_block_ends():
-    from marlspec.conformance.child import kept_interrupts
+    from marlspec.conformance.interrupts import kept_interrupts
 
     class Dies:
         def __init__(self, error: BaseException) -> None:
@@ -176,12 +161,22 @@ def test_an_interrupt_python_could_not_raise_is_raised_when_the_block_ends():
 def test_an_interrupt_in_a_garbage_collection_callback_stops_the_check(folder: Path, kind: str):
     caller = folder / "gc_caller.py"
     caller.write_text(textwrap.dedent(IN_A_GC_CALLBACK), encoding="utf-8")
-    out = subprocess.run(
-        [sys.executable, str(caller), kind],
-        cwd=folder,
-        capture_output=True,
-        check=False,
-        text=True,
-        timeout=120,
-    )
+    out = python(str(caller), kind, cwd=folder)
     assert out.stdout.strip().splitlines()[-1:] == ["RAISED Alarm"], out.stdout + out.stderr
+
+
+def test_the_fault_search_raises_the_callers_interrupt_not_a_flaky_failure():
+    # Hypothesis's find() replayed the SystemExit, found it flaky and raised FlakyFailure
+    from marlspec.conformance.fault_search import SearchBudget, shrink_schedule
+
+    calls = []
+
+    def fails(schedule) -> bool:
+        calls.append(schedule)
+        if len(calls) == 2:
+            raise SystemExit(143)  # what a SIGTERM handler raises, in the second run
+        return False
+
+    with pytest.raises(SystemExit):
+        shrink_schedule(fails, 0, SearchBudget())
+    assert len(calls) == 2  # not run again

@@ -20,7 +20,8 @@ from marlspec.spec.clauses import CLAUSES
 
 from .agent_clauses import GRACE_S
 from .agent_rerun import Trace, compare_traces
-from .child import HASH_SEED_VAR, Child, ChildDied, ChildTimeout, hash_seeds, kept_interrupts
+from .child import HASH_SEED_VAR, Child, ChildDied, ChildTimeout, hash_seeds
+from .interrupts import kept_interrupts
 from .loading import receive_loaded
 from .options import positive, whole
 from .report import CheckResult, CheckStatus, Report, group_findings

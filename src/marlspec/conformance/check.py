@@ -31,7 +31,8 @@ from marlspec.errors import (
 from marlspec.spec.clauses import CLAUSES, Family, Level
 
 from .acting import ScriptAgent
-from .child import HASH_SEED_VAR, hash_seeds, kept_interrupts
+from .child import HASH_SEED_VAR, hash_seeds
+from .interrupts import kept_interrupts
 from .options import positive, whole
 from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report, group_findings

@@ -29,7 +29,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
@@ -46,7 +46,6 @@ __all__ = [
     "adopt_orphans",
     "attach",
     "hang_site",
-    "kept_interrupts",
     "stop_all",
 ]
 
@@ -515,35 +514,6 @@ class Child:
                 conn.send(quit_message)
                 self._await_exit(2.0)
         self.kill()
-
-
-@contextlib.contextmanager
-def kept_interrupts() -> Iterator[None]:
-    """Raise, once the block is done, the caller's interrupt that Python could not raise.
-
-    A signal handler's exception that comes while a garbage collection callback (Hypothesis
-    keeps one) or a ``__del__`` runs is "unraisable": Python prints it and goes on, and a
-    pytest-timeout that fired there let a check go on and pass. Every unraisable exception that
-    is not an ``Exception`` seen while the block runs is kept (and still handed to the hook that
-    was there), and the first is raised when the block ends without an exception of its own.
-    """
-    kept: list[BaseException] = []
-    previous = sys.unraisablehook
-
-    def hook(unraisable: Any) -> None:
-        error = getattr(unraisable, "exc_value", None)
-        if isinstance(error, BaseException) and not isinstance(error, Exception):
-            kept.append(error)
-        previous(unraisable)
-
-    sys.unraisablehook = hook
-    try:
-        yield
-    finally:
-        if sys.unraisablehook is hook:
-            sys.unraisablehook = previous
-    if kept:  # its traceback is of the callback it came in (pytest could not render one)
-        raise kept[0].with_traceback(None) from None
 
 
 PARENT_POLL_S = 0.5

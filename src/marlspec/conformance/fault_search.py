@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 from marlspec.ros.schedule import FaultRule, FaultSchedule
 
 from .fault_matrix import FaultCell, cell_schedule, rule_for
+from .interrupts import CallerInterrupt, carried
 from .report import Report
 
 if TYPE_CHECKING:
@@ -99,7 +100,7 @@ def shrink_schedule(
     the schedules Hypothesis still proposes count as not failing, so the smallest failure seen
     is kept."""
     from hypothesis import HealthCheck, Phase, find, settings
-    from hypothesis.errors import NoSuchExample
+    from hypothesis.errors import NoSuchExample, StopTest
 
     def condition(schedule: FaultSchedule) -> bool:
         known = budget.verdicts.get(schedule)
@@ -110,7 +111,8 @@ def shrink_schedule(
         if budget.failed_at is None and budget.runs >= budget.examples:
             return False
         budget.runs += 1
-        failed = budget.verdicts[schedule] = fails(schedule)
+        # the caller's interrupt past Hypothesis (it would replay it and find it flaky)
+        failed = budget.verdicts[schedule] = carried(fails, schedule, passing=(StopTest,))
         if failed and budget.failed_at is None:
             budget.failed_at = budget.runs
         return failed
@@ -130,6 +132,8 @@ def shrink_schedule(
         )
     except NoSuchExample:
         return None
+    except CallerInterrupt as interrupted:
+        raise interrupted.error from None
     return found
 
 

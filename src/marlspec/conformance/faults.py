@@ -36,9 +36,10 @@ from marlspec.trainer.hooks import Callback
 from marlspec.trainer.trainer import Trainer
 
 from .fault_matrix import CellResult, FaultCell, FaultReproducer, cell_checks, cells_for
+from .interrupts import raise_interrupt
 from .remote import EnvHost
 from .report import CheckResult, CheckStatus, Report, group_findings
-from .session import call_findings, raise_interrupt
+from .session import call_findings
 from .targets import factory_name, one_line
 
 __all__ = ["FAULT_CLAUSES", "STEP_TIMEOUT", "check_cells", "check_faults"]

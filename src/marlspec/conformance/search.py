@@ -18,6 +18,7 @@ import numpy as np
 from marlspec.checks.findings import Finding
 
 from .acting import DrawingAgent, ScriptAgent
+from .interrupts import CallerInterrupt, carried
 from .script import Reproducer
 from .session import Session
 
@@ -61,16 +62,6 @@ class _Budget(BaseException):
     """The search's budget after its first failure is spent, or every clause found failing
     already has a reproducer that cannot get shorter: stops the search, each clause keeping the
     smallest failure seen. A ``BaseException``, so Hypothesis neither shrinks nor replays it."""
-
-
-class _Interrupted(BaseException):
-    """Carries the caller's interrupt out of the search: Hypothesis takes a ``SystemExit``, a
-    ``GeneratorExit`` or pytest's ``Failed`` (pytest-timeout's) raised in a test for a failure,
-    replays it, finds it flaky and goes on, so a check cut short by its caller passed."""
-
-    def __init__(self, error: BaseException) -> None:
-        super().__init__(repr(error))
-        self.error = error
 
 
 def _size(repro: Reproducer) -> tuple[int, int, float]:
@@ -161,7 +152,7 @@ def search(session: Session, seed: int, progress: Callable[[str], None]) -> list
     )
     @given(st.data())
     def prop(data: st.DataObject) -> None:
-        _carrying_interrupts(run, data, hypothesis.errors.StopTest)
+        carried(run, data, passing=(_Stopped, _Budget, hypothesis.errors.StopTest))
 
     def run(data: st.DataObject) -> None:
         search.check_budget()
@@ -199,27 +190,13 @@ def search(session: Session, seed: int, progress: Callable[[str], None]) -> list
     return _searched(prop, search, session, hypothesis.errors.Flaky)
 
 
-def _carrying_interrupts(
-    run: Callable[[Any], None], data: Any, stop_test: type[BaseException]
-) -> None:
-    """``run(data)``, with an exception that is neither the search's own, nor Hypothesis's
-    ``stop_test``, nor an ``Exception`` (an env's, reported by the run) carried out as
-    :class:`_Interrupted`: nothing here is user code, so it is the caller's interrupt."""
-    try:
-        run(data)
-    except (Exception, _Stopped, _Budget, KeyboardInterrupt, stop_test):
-        raise
-    except BaseException as err:
-        raise _Interrupted(err) from None
-
-
 def _searched(
     prop: Callable[[], None], search: _Search, session: Session, flaky: type[Exception]
 ) -> list[_Failed]:
     """Run the search ``prop``; the failures it keeps (the caller's interrupt is raised)."""
     try:
         prop()
-    except _Interrupted as interrupted:
+    except CallerInterrupt as interrupted:
         raise interrupted.error from None
     except _Stopped as stopped:
         clause_id = stopped.failure.clause

@@ -19,9 +19,9 @@ from marlspec.contracts.records import AgentId, StepData
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 from marlspec.spec.clauses import Level
 from marlspec.trainer.hooks import Callback
-from marlspec.trainer.summary import RunSummary
 from marlspec.trainer.trainer import Trainer
 
+from .interrupts import raise_interrupt
 from .remote import EnvHost
 from .script import Reproducer
 
@@ -35,7 +35,6 @@ __all__ = [
     "StopAtFailure",
     "Watcher",
     "call_findings",
-    "raise_interrupt",
 ]
 
 
@@ -198,18 +197,6 @@ class RunResult:
     crashed: bool
 
 
-def raise_interrupt(summary: RunSummary) -> None:
-    """Raise the first exception of a run in the checker's process that is not an
-    ``Exception`` (a signal handler's ``SystemExit``, pytest-timeout's failure, a
-    ``KeyboardInterrupt``): no user code runs here (the env runs in its child, where its own
-    ``SystemExit`` is a crash the parent sees as ``EnvCrashed``), so it is the caller's
-    interrupt; the check must stop with it, not go on and pass what it cut short.
-    """
-    for error in (*(info.error for info in summary.exceptions), *summary.unreported):
-        if not isinstance(error, Exception):
-            raise error
-
-
 def call_findings(error: BaseException, during: str) -> list[Finding]:
     """The findings of an env call that failed outside a search run (building a fresh instance,
     the API-7 probe, the determinism runs): a hang is TO-1, a crash or an exception EXC-1, a
@@ -291,7 +278,6 @@ class Session:
             summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
         finally:
             trainer.close()
-        raise_interrupt(summary)
         self.runs += 1
         findings = summary.findings if unlike is None else (*summary.findings, unlike)
         failure = self.host.take_close_failure()
@@ -299,6 +285,9 @@ class Session:
             last = summary.episodes - 1 if summary.episodes else None
             findings += (replace(failure, episode=last),)
             self.close_failures.add(failure.message)
+        # the run is counted and its close() taken (also for Hypothesis's StopTest, which the
+        # drawing agent raises when a replay runs out of data), then an interrupt goes on up
+        raise_interrupt(summary)
         given = getattr(agent, "episodes", None)  # the drawing agent keeps failed steps too
         recorded = given if isinstance(given, list) else watcher.episodes
         script = Reproducer(
