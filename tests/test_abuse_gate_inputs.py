@@ -4,12 +4,10 @@ fixture does not take fails the test in one line, not with a TypeError traceback
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
-from cli_run import marlspec
+from cli_run import marlspec, python
 
 ROOT = Path(__file__).resolve().parent.parent
 TRACE = ROOT / "conformance" / "traces" / "pass-episode-exception.jsonl"
@@ -55,14 +53,7 @@ def test_env_with_no_such_profile(marlspec_check_env):
 
 def test_an_option_a_fixture_does_not_take_or_a_profile_it_lacks_fails_in_one_line(tmp_path: Path):
     (tmp_path / "test_gate.py").write_text(textwrap.dedent(GATE), encoding="utf-8")
-    out = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_gate.py"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    out = python("-m", "pytest", "-q", "-p", "no:cacheprovider", "test_gate.py", cwd=tmp_path)
     assert out.returncode == 1, out.stdout[-3000:]
     assert "3 failed" in out.stdout
     assert out.stdout.count("does not take these options") >= 2, out.stdout[-3000:]

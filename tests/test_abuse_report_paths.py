@@ -48,6 +48,16 @@ def test_two_outputs_naming_one_file_are_refused(victim: Path, tmp_path: Path, f
     assert not (tmp_path / "r.out").exists()
 
 
+def test_a_mapping_written_over_its_own_bag_is_refused(tmp_path: Path):
+    bag = tmp_path / "run.mcap"
+    bag.write_bytes(b"not read: refused before")
+    out = marlspec("bag", "mapping", str(bag), "-o", str(bag), cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    assert "--output" in out.stderr
+    assert "is an input of this command" in out.stderr
+    assert bag.read_bytes() == b"not read: refused before"
+
+
 def test_a_report_through_a_symlink_keeps_the_link(victim: Path, tmp_path: Path):
     real = tmp_path / "reports" / "real.json"
     real.parent.mkdir()

@@ -570,7 +570,7 @@ def _clear(path: str) -> None:
         os.unlink(path)
 
 
-_OUTPUTS = ("json", "junit", "save_repro", "trace", "csv")
+_OUTPUTS = ("json", "junit", "save_repro", "trace", "csv", "output")
 """The options that name a file the command writes."""
 
 

@@ -53,8 +53,8 @@ def check_one_env(
     ``factory`` is what ``agent_target`` names (a class or factory: see ``agent_from``) and
     ``make_env`` the env's factory, both resolved by :func:`_load` in this process;
     ``at_import``: the threads and child processes importing the agent's target started (and
-    how many threads it started through ``_thread``), which are the agent's (AG-6) though they
-    began before this check.
+    the idents of those it started through ``_thread``), which are the agent's (AG-6) though
+    they began before this check.
     """
     from marlspec.checks.findings import FindingLog, Mode
     from marlspec.envs import adapt

@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from collections.abc import Set as AbstractSet
 from pathlib import Path
 from types import CodeType, TracebackType
 from typing import Any
@@ -273,7 +274,7 @@ def leftover_findings(
     threads_before: set[threading.Thread],
     children_before: set[int],
     env_name: str,
-    unnamed_before: frozenset[int] | set[int] = frozenset(),
+    unnamed_before: AbstractSet[int] = frozenset(),
 ) -> list[Finding]:
     """AG-6: threads (those ``threading`` knows, and those started through ``_thread``
     (:func:`unnamed_threads`) but ``unnamed_before``) and child processes still running after a

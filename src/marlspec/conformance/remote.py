@@ -103,7 +103,7 @@ class _Worker:
         probe = WindowedIntegrityProbe(self._log, CHECK_PROBE_DEPTH)
         self._adapter = self._adapt(env, self._log, probe)
         self._spec = self._adapter.spec
-        # the heap's one full collection now, the rest frozen: the interpreter's own (20-40 ms
+        # the heap's one full collection now, the rest frozen: the interpreter's own (20-42 ms
         # in a fresh child) would otherwise fall inside an episode, and a timer-driven env that
         # misses its tick there differs from run to run through the checker's pause
         gc.collect()

@@ -18,6 +18,7 @@ than what a reader sees: a key given twice in one object (``{"event": "bogus", "
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,18 +92,18 @@ def _finite(text: str) -> float:
     """A JSON number as a float; one too large for a float (``1e999999``) would read as an
     infinity, which the constants' rule refuses: refused too."""
     value = float(text)
-    if value in (_INF, -_INF):
+    if math.isinf(value):
         raise _NotJson(f"{text[:40]} (beyond a float's range)")
     return value
 
 
-_INF = float("inf")
 _DECODER = json.JSONDecoder(
     object_pairs_hook=_no_duplicates, parse_constant=_no_constant, parse_float=_finite
 )
 """Built once (``json.loads`` with hooks builds a decoder per call). With the pairs hook a million
 trace lines decode in about the time plain ``json.loads`` takes (1.29 s against 1.24 s, measured);
-``parse_constant`` is called only for ``NaN`` and the infinities."""
+``parse_constant`` is called only for ``NaN`` and the infinities, ``parse_float`` only for numbers
+with a fraction or an exponent (the grammar's keys hold none)."""
 
 
 def _index(obj: dict[str, Any], key: str, line: int) -> int | None:
