@@ -42,7 +42,6 @@ def values_equal(a: Any, b: Any) -> bool:
     """
     if a is b:
         return True
-    a, b = plain_scalar(a), plain_scalar(b)  # a scalar subclass's == is not asked
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
             return False
@@ -59,6 +58,9 @@ def values_equal(a: Any, b: Any) -> bool:
         return a.keys() == b.keys() and all(values_equal(a[k], b[k]) for k in a)
     if isinstance(a, list | tuple) and isinstance(b, list | tuple):
         return len(a) == len(b) and all(values_equal(x, y) for x, y in zip(a, b, strict=True))
+    # scalars (no array, mapping or sequence is one): a scalar subclass's == is not asked, and
+    # arrays and observation dicts (the strict probe's TC-7 path, every step) skip the test
+    a, b = plain_scalar(a), plain_scalar(b)
     if isinstance(a, float | np.floating) and isinstance(b, float | np.floating):
         return bool(a == b or (math.isnan(a) and math.isnan(b)))
     try:
