@@ -651,3 +651,52 @@ def test_an_agent_never_asked_for_an_action_is_not_passed_on_the_action_clauses(
     report = check_agent(f"{agents}:StopsAtOnce", env=GRID, episodes=2)
     for clause_id in ("TC-1", "SP-4", "AG-2", "AG-7"):
         assert statuses(report)[clause_id] == "skip", clause_id
+
+
+RAW_THREADS = """
+import _thread
+import time
+
+import numpy as np
+
+HELD = _thread.allocate_lock()
+HELD.acquire()
+if AT_IMPORT:
+    _thread.start_new_thread(HELD.acquire, ())  # C code only: the thread never has a frame
+_thread.start_new_thread(time.sleep, (0.01,))  # ends by itself: not a leftover
+
+
+class Agent:
+    def __init__(self, spec):
+        pass
+
+    def on_train_start(self, data):
+        if IN_RUN:
+            _thread.start_new(HELD.acquire, ())
+        _thread.start_new_thread(time.sleep, (0.01,))
+
+    def get_action(self, request):
+        return {
+            a: int(np.flatnonzero(request.infos[a]["action_mask"])[0]) for a in request.agents
+        }
+"""
+
+
+@pytest.mark.parametrize(
+    ("at_import", "in_run", "expected"),
+    [(True, False, {"AG-6"}), (False, True, {"AG-6"}), (False, False, set())],
+    ids=["at-import", "in-run", "threads-that-end"],
+)
+def test_a_raw_thread_blocked_in_c_code_is_ag6(tmp_path, at_import, in_run, expected):
+    # a thread running only C code (a lock's acquire) is in no list sys._current_frames() or
+    # threading keeps: the check must still see it, deterministically (not by a race with its
+    # start), and a raw thread that ends by itself is no leftover
+    path = tmp_path / "raw_threads.py"
+    text = textwrap.dedent(RAW_THREADS)
+    text = text.replace("AT_IMPORT", repr(at_import)).replace("IN_RUN", repr(in_run))
+    path.write_text(text, encoding="utf-8")
+    report = check_agent(f"{path}:Agent", env=GRID, episodes=2)
+    assert clauses(report) == expected
+    if expected:
+        [finding] = report.violations
+        assert "1 thread(s) started with _thread.start_new_thread" in finding.message

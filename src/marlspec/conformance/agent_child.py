@@ -28,11 +28,11 @@ from .agent_clauses import (
     later_checks,
     leftover_findings,
     raised_findings,
-    unnamed_threads,
 )
 from .agent_probe import FaultyAdapter, Probe, ScheduledFault, SpaceWatch
 from .agent_rerun import action_trace, rerun_one_env
 from .child import attach
+from .raw_threads import unnamed_threads, watch
 
 __all__ = ["check_one_env"]
 
@@ -233,6 +233,7 @@ def _rerun_main(conn: Any, rest: list[str]) -> None:
 
 def _child_main(argv: list[str]) -> None:
     conn, rest = attach(argv)
+    watch()  # before any agent code: raw threads' idents kept from their start (AG-6)
     if rest[:1] == ["--rerun"]:
         _rerun_main(conn, rest[1:])
         return

@@ -12,7 +12,6 @@ import copy
 import dataclasses
 import dis
 import os
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -30,6 +29,7 @@ from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback
 
 from .agent_probe import Probe, ScheduledFault, kept_answer
+from .raw_threads import unnamed_threads
 
 __all__ = [
     "GRACE_S",
@@ -46,7 +46,6 @@ __all__ = [
     "leftover_findings",
     "raised_findings",
     "reload_findings",
-    "unnamed_threads",
 ]
 
 GRACE_S = 2.0
@@ -256,18 +255,6 @@ def latency_findings(
         "actions": len(probe.act_s),
     }
     return findings, latency
-
-
-def unnamed_threads() -> set[int]:
-    """The idents of running Python threads ``threading`` does not list: those started with
-    ``_thread.start_new_thread`` (``sys._current_frames()`` has a frame of every thread).
-
-    Idents, not counts: a ``threading.Thread`` that is ending leaves ``threading``'s list a
-    moment before the interpreter forgets it, so a count taken then is one too high, and a
-    baseline taken then hid a thread started later (the fresh-clone CI showed it).
-    """
-    known = {t.ident for t in threading.enumerate()}
-    return set(sys._current_frames()) - known
 
 
 def leftover_findings(
