@@ -72,7 +72,9 @@ def test_close_leaves_no_thread_process_or_node():
         env.close()  # idempotent
         assert leaked_threads(besides=before) == []
         assert not pid_alive(child)
-        assert wait_until(lambda: not (watcher.names() & (ours | {"marlspec_sim"})), 10.0)
+        # a node that said goodbye goes at once; one whose process was killed after its
+        # grace (a loaded host) goes when its DDS lease (20 s) ends: a leak never does
+        assert wait_until(lambda: not (watcher.names() & (ours | {"marlspec_sim"})), 25.0)
     finally:
         env.close()
         watcher.close()
