@@ -36,12 +36,11 @@ def check_agent(target: str) -> subprocess.Popen[str]:
 
 @pytest.fixture(scope="module")
 def verdicts() -> dict[str, tuple[int, dict]]:
-    runs = {
-        mode: check_agent(f"marlspec.agents.qmix:make_{mode}_demo")
-        for mode in ("async", "process", "sequential")
-    }
+    # one after another: three checks with torch learners at once on two cores (and the other
+    # xdist worker) pushed the process learner's get_action p99 to 109 ms once (AG-3, 50 ms)
     out = {}
-    for mode, proc in runs.items():
+    for mode in ("async", "process", "sequential"):
+        proc = check_agent(f"marlspec.agents.qmix:make_{mode}_demo")
         stdout, stderr = proc.communicate(timeout=200)
         assert stdout, stderr
         out[mode] = (proc.returncode, json.loads(stdout))
