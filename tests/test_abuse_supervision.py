@@ -17,6 +17,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 ENVS = ROOT / "conformance" / "envs"
 
@@ -380,3 +382,43 @@ def test_an_interrupt_python_drops_in_a_gc_callback_is_delivered_again_in_silenc
     )
     assert out.stdout.strip() == "interrupted", out.stdout + out.stderr
     assert out.stderr == ""
+
+
+EARLY_CTRL_C = """
+import sys
+
+class CtrlC:  # Ctrl-C landing while the CLI loads: raised as the import of a module starts
+    def find_spec(self, name, path=None, target=None):
+        if name == "marlspec.conformance.report":
+            raise KeyboardInterrupt
+        return None
+
+def ctrl_c():
+    raise KeyboardInterrupt
+
+if WHILE_LOADING:
+    sys.meta_path.insert(0, CtrlC())
+else:  # Ctrl-C after loading, while the command looks for processes orphaned earlier
+    import marlspec.cli
+    marlspec.cli.adopt_orphans = ctrl_c
+sys.argv = ["marlspec", "check", "reference.py:ReferenceEnv", "--json", "-"]
+from marlspec.__main__ import main
+sys.exit(main())
+"""
+
+
+@pytest.mark.parametrize("loading", [True, False], ids=["loading-the-cli", "before-the-command"])
+def test_ctrl_c_before_the_command_runs_is_one_line_and_exit_130(tmp_path, loading):
+    # a Ctrl-C in the first third of a second (the CLI's imports, its start) printed
+    # KeyboardInterrupt's traceback and died of SIGINT
+    script = EARLY_CTRL_C.replace("WHILE_LOADING", repr(loading))
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        check=False,
+    )
+    assert (out.returncode, out.stdout) == (130, ""), out.stderr
+    assert out.stderr.splitlines() == ["marlspec: interrupted"]

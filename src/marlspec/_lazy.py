@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ast
 import importlib
+import importlib.util
 import sys
 from functools import cache
 from pathlib import Path
@@ -34,18 +35,30 @@ def _table(package: str) -> dict[str, str]:
     return table
 
 
-def resolve(package: str, name: str) -> Any:
-    """The value of ``package.name``, imported now and kept in the package.
+def resolve(package: str, name: str, *, submodules: bool = False) -> Any:
+    """The value of ``package.name``, imported now and kept in the package. With
+    ``submodules``, a name that is none of the package's public names but one of its modules
+    (``marlspec.envs`` after a bare ``import marlspec``) is that module, imported now.
 
     Raises:
-        AttributeError: the package has no such public name.
+        AttributeError: the package has no such public name (or module).
     """
     where = _table(package).get(name)
     if where is None:
+        if submodules and not name.startswith("__") and _is_module(package, name):
+            return importlib.import_module(f".{name}", package)  # import sets the attribute
         raise AttributeError(f"module {package!r} has no attribute {name!r}")
     value = getattr(importlib.import_module(where, package), name)
     setattr(sys.modules[package], name, value)
     return value
+
+
+def _is_module(package: str, name: str) -> bool:
+    """Whether ``package`` has a module or subpackage ``name`` (found, not imported)."""
+    try:
+        return importlib.util.find_spec(f"{package}.{name}") is not None
+    except (ImportError, ValueError):
+        return False
 
 
 def names(package: str) -> list[str]:

@@ -634,15 +634,19 @@ def _keep_hypothesis_out_of_the_cwd() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the exit code (``128 + N`` after signal N: 130 for Ctrl-C)."""
-    args = _parser().parse_args(argv)
-    clash = _output_clash(args)
-    if clash is not None:  # before anything is written: a usage error (exit 2)
-        print(f"marlspec {args.command}: {clash}", file=sys.stderr)
-        return ExitCode.USAGE
-    if argv is None:  # this process is the CLI's own
-        _keep_hypothesis_out_of_the_cwd()
-        if args.command in _SUPERVISING:
-            adopt_orphans()
+    try:  # Ctrl-C before the command's handler is in place: one line, no traceback
+        args = _parser().parse_args(argv)
+        clash = _output_clash(args)
+        if clash is not None:  # before anything is written: a usage error (exit 2)
+            print(f"marlspec {args.command}: {clash}", file=sys.stderr)
+            return ExitCode.USAGE
+        if argv is None:  # this process is the CLI's own
+            _keep_hypothesis_out_of_the_cwd()
+            if args.command in _SUPERVISING:
+                adopt_orphans()
+    except KeyboardInterrupt:
+        print("marlspec: interrupted", file=sys.stderr)
+        return 128 + signal.SIGINT
     with _Stop(args.command) as stop:
         # until the command writes its verdict, its report files say it did not finish
         _no_stale_reports(args, _UNFINISHED, "Unfinished", "run")
