@@ -7,18 +7,28 @@ definitions that win instead: ``.msg`` files (``marlspec replay --types FILE_OR_
 name comes from the path, ``pkg/msg/Name.msg``) and, with ``prefer_typestore``, the typestore's
 (``--prefer-typestore``). Every type whose chosen definition differs from the bag's is reported
 as a BAG-11 warning when a topic using it is read.
+
+:func:`nesting_problem` says why a parsed definition still cannot be used (BAG-3): a type that
+contains itself, or message types nested more than :data:`MAX_NESTING` deep.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .errors import ReplayError
 
-__all__ = ["TypeChoice", "load_msg_files", "used_types"]
+__all__ = ["MAX_NESTING", "TypeChoice", "load_msg_files", "nesting_problem", "used_types"]
+
+MAX_NESTING = 100
+"""The most message types a replayed type may nest, itself included (``A`` holding a ``B``
+holding a ``C``: 3). Decoding takes a few Python frames per level, here and in rosbags; real
+ROS 2 types nest fewer than 10."""
+
+_ARRAY, _SEQUENCE, _NAME = 3, 4, 2  # rosbags Nodetype
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,6 +100,20 @@ def load_msg_files(paths: tuple[Path, ...]) -> dict[str, Any]:
     return types
 
 
+def _nested(fielddefs: Mapping[str, Any], msgtype: str) -> Iterator[str]:
+    """The message types ``msgtype``'s own fields are (or hold arrays and sequences of), in
+    field order; none for a type without a definition."""
+    definition = fielddefs.get(msgtype)
+    if definition is None:
+        return
+    for _, field_node in definition[1]:
+        node = field_node
+        while node[0] in (_ARRAY, _SEQUENCE):  # look at the element type
+            node = node[1][0]
+        if node[0] == _NAME:
+            yield node[1]
+
+
 def used_types(fielddefs: Mapping[str, Any], msgtype: str) -> set[str]:
     """``msgtype`` and every message type its fields use, nested ones included."""
     seen: set[str] = set()
@@ -99,13 +123,44 @@ def used_types(fielddefs: Mapping[str, Any], msgtype: str) -> set[str]:
         if name in seen:
             continue
         seen.add(name)
-        definition = fielddefs.get(name)
-        if definition is None:
-            continue
-        for _, field_node in definition[1]:
-            node = field_node
-            while node[0] in (3, 4):  # ARRAY, SEQUENCE: look at the element type
-                node = node[1][0]
-            if node[0] == 2:  # NAME: a nested message type
-                todo.append(node[1])
+        todo.extend(_nested(fielddefs, name))
     return seen
+
+
+def nesting_problem(fielddefs: Mapping[str, Any], msgtype: str) -> str | None:
+    """Why no message of ``msgtype`` can be decoded although every type it uses is defined:
+    a type that contains itself (directly, or through other types, arrays or sequences: ROS 2
+    has no recursive messages, and rosbags' decoder recurses without end on one), or a nesting
+    deeper than :data:`MAX_NESTING`. ``None`` when neither.
+
+    One depth-first walk over the types, without recursion (a definition may nest thousands of
+    distinct types), each type's subtree height kept once it is done.
+    """
+    height: dict[str, int] = {}  # types done: the most types nested in one, itself included
+    path = [msgtype]  # the types being walked, outermost first
+    below = [0]  # the highest subtree found so far under each type of ``path``
+    todo = [_nested(fielddefs, msgtype)]
+    while todo:
+        child = next(todo[-1], None)
+        if child is None:  # every field of path[-1] walked
+            todo.pop()
+            done = path.pop()
+            height[done] = below.pop() + 1
+            if below:
+                below[-1] = max(below[-1], height[done])
+            continue
+        if child in path:
+            cycle = " -> ".join([*path[path.index(child) :], child])
+            return f"{child} contains itself ({cycle}): ROS 2 messages cannot be recursive"
+        if child in height:
+            below[-1] = max(below[-1], height[child])
+        else:
+            path.append(child)
+            below.append(0)
+            todo.append(_nested(fielddefs, child))
+        if len(path) + below[-1] > MAX_NESTING:
+            return (
+                f"{msgtype} nests message types more than {MAX_NESTING} deep "
+                f"({' -> '.join(path[:3])} -> ...): marlspec decodes at most {MAX_NESTING}"
+            )
+    return None
