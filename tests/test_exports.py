@@ -83,3 +83,28 @@ def test_import_marlspec_agents_does_not_import_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def test_every_module_imports_first_with_nothing_of_marlspec_loaded():
+    # an import cycle shows only when its modules load in one order: marlspec.envs imported
+    # first (a user's `from marlspec.envs.references import ...`) went envs -> checks ->
+    # trainer -> envs once `import marlspec` stopped loading the trainer first
+    code = (
+        "import importlib, pkgutil, sys\n"
+        "import marlspec\n"
+        "names = [i.name for i in pkgutil.walk_packages(marlspec.__path__, 'marlspec.')\n"
+        "         if not i.name.endswith('__main__')]\n"
+        "for name in names:\n"
+        "    for loaded in [m for m in sys.modules if m.split('.')[0] == 'marlspec']:\n"
+        "        del sys.modules[loaded]\n"
+        "    try:\n"
+        "        importlib.import_module(name)\n"
+        "    except Exception as err:\n"
+        "        print(name, type(err).__name__, err)\n"
+        "print(len(names))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    *failed, count = out.stdout.splitlines()
+    assert failed == []
+    assert int(count) > 100
