@@ -162,19 +162,20 @@ def _supervise(
                 elif kind == "findings":  # an env's findings so far, kept whatever follows
                     out.findings += message[2]
                 elif kind == "result":
+                    _expect(child, remaining, message)  # and the env is done
                     _take_result(out, message[1], message[2])
-                    remaining.pop(0)
                     current, last, bound = None, (), loading
                 elif kind == "error":
+                    _expect(child, remaining, message)  # and the env is done
                     out.findings.append(
                         Finding(
                             "EXC-2", f"[{message[1]}] the check of the agent failed: {message[2]}"
                         )
                     )
-                    remaining.pop(0)
                 elif kind == "load-error":
                     raise LoadError(message[1])
                 elif kind == "finished":
+                    _expect(child, remaining, message)
                     return
         except (ChildTimeout, ChildDied) as err:
             if current is None and remaining:
@@ -302,8 +303,10 @@ def _rerun(
                 bound = timeout
             elif kind == "trace":
                 name = message[1]
+                if name not in pending:
+                    raise ChildDied(child.kill(), f"it sent a trace of {name[:80]!r} unasked")
                 out.findings += compare_traces(name, out.traces[name], message[2], hash_seed)
-                pending.pop(name, None)
+                pending.pop(name)
             elif kind == "error":
                 out.not_judged.setdefault("AG-7", f"[{message[1]}] not judged: {why}: {message[2]}")
             elif kind == "load-error":
@@ -322,9 +325,29 @@ def _rerun(
             out.not_judged.setdefault("AG-7", f"[{name}] not judged: {why}")
 
 
+def _expect(child: Child, remaining: list[tuple[str, str]], message: tuple[Any, ...]) -> None:
+    """The child's result (or error) is for the env it is checking (the first remaining,
+    then taken off), and it finishes only after every env's, or it is killed: a result for
+    another env, a second one, or an early "finished" is not its check's."""
+    if message[0] == "finished":
+        if remaining:
+            names = ", ".join(name for name, _ in remaining)
+            raise ChildDied(child.kill(), f"it said it had finished before the results of {names}")
+        return
+    if not remaining or message[1] != remaining[0][0]:
+        expected = repr(remaining[0][0]) if remaining else "none"
+        why = f"it sent a {message[0]} for {message[1][:80]!r} (expected: {expected})"
+        raise ChildDied(child.kill(), why)
+    remaining.pop(0)
+
+
 def _take_result(out: _Outcome, env_name: str, result: dict[str, Any]) -> None:
     if "trace" in result:
         out.traces[env_name] = result["trace"]
+    elif result["exercised"].get("AG-7") and all(f.clause != "AG-7" for f in result["findings"]):
+        # AG-7 passes only on a second process's comparison, which needs the trace
+        result["exercised"]["AG-7"] = False
+        result["not_judged"].setdefault("AG-7", "not judged: no trace of its determinism run came")
     out.findings += result["findings"]
     out.latency[env_name] = result["latency_ms"]
     for key, value in result["exercised"].items():

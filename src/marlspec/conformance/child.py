@@ -36,7 +36,7 @@ from typing import Any
 from marlspec.errors import frame_site
 from marlspec.ros import shm
 
-from . import proctree, transfer
+from . import proctree, transfer, wire
 
 __all__ = [
     "Child",
@@ -262,6 +262,7 @@ class Child:
         """Variables set in the child's environment on top of this process's."""
         self._process: subprocess.Popen[bytes] | None = None
         self._conn: Connection | None = None
+        self._sock: socket.socket | None = None  # the same socket, read by wire
         self._pidfd: int | None = None
         self._tail: OutputTail | None = None
         self._segments: frozenset[str] | None = None  # Fast DDS's, before the child started
@@ -319,6 +320,7 @@ class Child:
         self.kill()
         _refuse_when_stopping()
         ours, theirs = socket.socketpair()
+        wire.pass_credentials(ours)  # each piece read says which process wrote it
         out_read, out_write = os.pipe()
         command = [sys.executable, "-m", self.module, str(theirs.fileno()), "-", *self.args]
         self._segments = shm.segments()
@@ -345,7 +347,7 @@ class Child:
             os.close(out_write)
         _LIVE.add(self)
         self._tail = OutputTail(out_read)
-        self._conn = Connection(ours.detach())
+        self._conn, self._sock = Connection(os.dup(ours.fileno())), ours
         with contextlib.suppress(AttributeError, OSError):  # Linux >= 5.3; else poll
             self._pidfd = os.pidfd_open(self._process.pid)
         if _STOPPING.is_set():  # stop_all() ran while it started
@@ -386,16 +388,28 @@ class Child:
             KeyboardInterrupt: :func:`stop_all` was called.
         """
         _refuse_when_stopping()
-        conn, process = self._conn, self._process
-        if conn is None or process is None:
+        conn, process, sock = self._conn, self._process, self._sock
+        if conn is None or process is None or sock is None:
             raise ChildDied(self.exitcode())
         deadline = time.monotonic() + timeout
         while True:
             ready = self._wait(conn, deadline - time.monotonic())
             _refuse_when_stopping()
             if ready == "message":
-                try:  # bounded: the length is the child's to claim
-                    data = conn.recv_bytes(MAX_MESSAGE_BYTES)
+                try:  # bounded in length and time, and written by the child alone
+                    data = wire.read_message(sock, process.pid, MAX_MESSAGE_BYTES)
+                except wire.PartialMessage as err:
+                    stacks = self._stacks()
+                    self.kill()
+                    raise ChildTimeout(f"it sent {err} (waited {timeout:g} s)", stacks) from None
+                except wire.TooLong as err:
+                    raise ChildDied(self.kill(wait=5.0), f"it claimed {err}") from None
+                except wire.Intruder as err:
+                    reason = (
+                        f"process {err.pid}, not the checked process {process.pid}, wrote on its "
+                        "channel (a fork of the checked process ran on into marlspec's code)"
+                    )
+                    raise ChildDied(self.kill(), reason) from None
                 except (EOFError, OSError):
                     raise ChildDied(self.kill(wait=5.0)) from None
                 try:  # never pickle.loads: what the child sends must not run code here
@@ -494,12 +508,14 @@ class Child:
                 self._segments = None
         if conn is not None:
             conn.close()
+        if self._sock is not None:
+            self._sock.close()
         if self._pidfd is not None:
             with contextlib.suppress(OSError):
                 os.close(self._pidfd)
         if self._tail is not None:
             self._tail.finish()
-        self._process = self._conn = self._pidfd = None
+        self._process = self._conn = self._sock = self._pidfd = None
         _LIVE.discard(self)
         return code
 
