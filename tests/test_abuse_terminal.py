@@ -34,3 +34,25 @@ def test_control_characters_of_an_env_are_escaped_on_stderr(tmp_path: Path):
     assert "FAIL" in out.stderr
     report = json.loads((tmp_path / "r.json").read_text(encoding="utf-8"))
     assert any("\x1b[8m" in v["message"] for v in report["violations"])  # the JSON keeps it
+
+
+def test_brackets_in_a_skipped_clauses_reason_are_printed_as_they_are():
+    # a not-judged reason names the env by its target in brackets: an absolute path read as a
+    # closing tag raised rich's MarkupError (exit 3, the failing report thrown away), a relative
+    # one vanished from the output
+    import io
+
+    from rich.console import Console
+
+    from marlspec.conformance.render import render_check_details
+    from marlspec.conformance.report import CheckResult, CheckStatus, Report
+
+    reasons = ["[/tmp/envs/bad.py:Env] not judged: x", "[conformance/e.py:E] [bold]y[/bold]"]
+    checks = tuple(CheckResult(f"AG-{i}", CheckStatus.SKIP, r) for i, r in enumerate(reasons))
+    report = Report("agent.py:A", (), checks, meta={"coverage": {"[red]z[/red]": True}})
+    out = io.StringIO()
+    render_check_details(report, Console(file=out, width=200), saved=None)
+    text = out.getvalue()
+    for reason in reasons:
+        assert reason in text
+    assert "[red]z[/red]" in text

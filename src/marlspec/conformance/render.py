@@ -153,12 +153,12 @@ def render_check_details(
     if coverage:
         reached = [k.replace("_", " ") for k, v in coverage.items() if v]
         missed = [k.replace("_", " ") for k, v in coverage.items() if not v]
-        console.print(f"exercised: {', '.join(reached) or 'nothing'}")
+        console.print(f"exercised: {escape(', '.join(reached)) or 'nothing'}")
         if missed:
-            console.print(f"not exercised: {', '.join(missed)}")
+            console.print(f"not exercised: {escape(', '.join(missed))}")
     skipped = [c for c in report.checks if c.status == "skip"]
     for check in skipped:
-        console.print(f"  {check.name}: {check.detail}")
+        console.print(f"  {escape(check.name)}: {escape(check.detail)}")
     for clause_id, repro in report.reproducers.items():
         console.print(
             f"\n[bold]reproducer for {clause_id}[/] (seed {repro.seed}, {repro.steps} step(s)):"
