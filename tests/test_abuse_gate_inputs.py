@@ -61,3 +61,55 @@ def test_an_option_a_fixture_does_not_take_or_a_profile_it_lacks_fails_in_one_li
     assert "Traceback" not in out.stdout
     assert "site-packages" not in out.stdout
     assert "src/marlspec" not in out.stdout
+
+
+ODD_GATE = f"""
+import sys
+
+sys.path.insert(0, {str(ENVS)!r})
+
+from marlspec.conformance import Profile
+
+
+def test_no_episodes(marlspec_check_env):
+    marlspec_check_env(
+        "mutants:NanReward",
+        profile=Profile(examples=8, episodes=0, max_steps=300, drawn_steps=24, det_episodes=2),
+    )
+
+
+def test_no_steps(marlspec_check_env):
+    marlspec_check_env(
+        "mutants:NanReward",
+        profile=Profile(examples=1, episodes=1, max_steps=0, drawn_steps=0, det_episodes=1),
+    )
+
+
+def test_no_profile(marlspec_check_env):
+    marlspec_check_env("mutants:NanReward", profile=None)
+
+
+def test_strict_no(marlspec_check_env):
+    marlspec_check_env("reference:ReferenceEnv", strict="no")
+"""
+
+
+def test_a_profile_that_looks_at_nothing_fails_the_gate_in_one_line(tmp_path: Path):
+    # episodes=0 passed NanReward (every run empty, seven clauses "not exercised"): a green
+    # gate; max_steps=0 and profile=None failed with a traceback, strict="no" was strict
+    (tmp_path / "test_odd.py").write_text(textwrap.dedent(ODD_GATE), encoding="utf-8")
+    out = python("-m", "pytest", "-q", "-p", "no:cacheprovider", "test_odd.py", cwd=tmp_path)
+    assert "4 failed" in out.stdout, out.stdout[-3000:]
+    assert "profile.episodes must be an integer of at least 1, got 0" in out.stdout
+    assert "profile.max_steps must be an integer of at least 1, got 0" in out.stdout
+    assert "profile must be 'quick', 'full' or a Profile, got None" in out.stdout
+    assert "strict must be True or False, got 'no'" in out.stdout
+    assert "Traceback" not in out.stdout
+
+
+def test_replaying_an_empty_list_of_reproducers_is_a_usage_error(tmp_path: Path):
+    # it passed any target, a missing module included: nothing replayed, nothing failed
+    (tmp_path / "none.json").write_text("[]", encoding="utf-8")
+    out = marlspec("check", "nosuch_module:Env", "--replay-repro", "none.json", cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    assert "holds no reproducers" in out.stderr

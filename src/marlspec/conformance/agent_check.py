@@ -430,6 +430,8 @@ def check_agent(
                 f"{what}={given!r}: the targets are imported only in the child process"
             )
     timeout = positive("timeout", timeout)
+    if type(strict) is not bool:  # "no" is truthy: it would be taken as strict
+        raise LoadError(f"strict must be True or False, got {strict!r}")
     budget_ms = positive("action_budget_ms", action_budget_ms)
     seed, episodes = whole("seed", seed), whole("episodes", episodes, 1)
     out = _Outcome()  # the targets are resolved in the child only: no user code runs here

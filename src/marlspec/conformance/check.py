@@ -222,11 +222,13 @@ def check_env(
         LoadError: the target cannot be loaded, its factory raises, or it returns no env.
     """
     timeout, seed = positive("timeout", timeout), whole("seed", seed)
+    if type(strict) is not bool:  # "no" is truthy: it would be taken as strict
+        raise LoadError(f"strict must be True or False, got {strict!r}")
     if build_timeout is not None:
         build_timeout = positive("build_timeout", build_timeout)
     if isinstance(profile, str) and profile not in PROFILES:
         raise LoadError(f"no profile {profile!r}: choose one of {', '.join(PROFILES)}")
-    chosen = PROFILES[profile] if isinstance(profile, str) else profile
+    chosen = PROFILES[profile] if isinstance(profile, str) else _own_profile(profile)
     name = target if isinstance(target, str) else factory_name(target)
     # one hash seed for the env's process (the seed given to marlspec's own, or 1), so a check
     # that depends on it is reproducible; the determinism runs start another (_determinism)
@@ -318,6 +320,26 @@ def _report(
     )
 
 
+def _own_profile(profile: object) -> Profile:
+    """A caller's :class:`Profile`, refused when it would look at nothing (a profile with no
+    episode passed a failing env: every run empty, every clause "not exercised").
+
+    Raises:
+        LoadError: not a Profile, or a field out of its range.
+    """
+    if not isinstance(profile, Profile):
+        raise LoadError(
+            f"profile must be {', '.join(map(repr, PROFILES))} or a Profile, got {profile!r}"
+        )
+    for field, least in (("examples", 1), ("episodes", 1), ("max_steps", 1), ("drawn_steps", 0),
+                         ("det_episodes", 0), ("shrink_runs", 0)):  # fmt: skip
+        whole(f"profile.{field}", getattr(profile, field), least)
+    seconds = profile.shrink_seconds
+    if isinstance(seconds, bool) or not isinstance(seconds, int | float) or not seconds >= 0:
+        raise LoadError(f"profile.shrink_seconds must be a number of at least 0, got {seconds!r}")
+    return profile
+
+
 def replay_reproducer(
     repro: Reproducer,
     *,
@@ -381,7 +403,12 @@ def replay_reproducers(
         strict: as for :func:`replay_reproducer`; by default, strict when any reproducer is of
             a SHOULD clause (the file then comes from a strict check).
         build_timeout: as for :func:`check_env`.
+
+    Raises:
+        LoadError: ``repros`` is empty (a report of nothing replayed would pass).
     """
+    if not repros:
+        raise LoadError("no reproducers to replay")
     if strict is None:
         strict = any(
             (spec := CLAUSES.get(r.clause or "")) is not None and spec.level is Level.SHOULD

@@ -150,7 +150,7 @@ def load_reproducers(path: str | Path) -> list[Reproducer]:
     """Read what :func:`save_reproducers` wrote (a single object is accepted too).
 
     Raises:
-        LoadError: missing file, not JSON, or not reproducers.
+        LoadError: missing file, not JSON, not reproducers, or none.
     """
     source = str(path)
     try:
@@ -160,4 +160,6 @@ def load_reproducers(path: str | Path) -> list[Reproducer]:
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise LoadError(f"{source}: not JSON ({err})") from None
     items = data if isinstance(data, list) else [data]
+    if not items:  # replaying nothing would pass any target: --save-repro never writes []
+        raise LoadError(f"{source}: holds no reproducers (an empty list)")
     return [Reproducer.from_json(item, source=source) for item in items]
