@@ -39,7 +39,7 @@ from .salvage import (
     salvage_mcap,
 )
 from .storage_read import FilesReader, storage_files, storage_messages
-from .typedefs import TypeChoice, load_msg_files, used_types
+from .typedefs import TypeChoice, load_msg_files, nesting_problem, used_types
 
 if TYPE_CHECKING:
     from rosbags.rosbag2 import Reader
@@ -357,6 +357,12 @@ class Bag:
                         f"topic {topic} needs message type {what}, which neither the bag "
                         "nor the typestore defines; record with definitions (mcap does by "
                         "default) or name a typestore that has it (typestore = ...)",
+                    )
+                )
+            elif (problem := nesting_problem(self.typestore.fielddefs, info.msgtype)) is not None:
+                found.append(
+                    Finding(
+                        "BAG-3", f"topic {topic}: no message of {info.msgtype} decodes: {problem}"
                     )
                 )
         return found

@@ -5,7 +5,9 @@ layout for every message, so a whole topic decodes with one ``np.frombuffer`` ov
 structured dtype that places each field where CDR puts it (little-endian, each primitive aligned
 to its size from the start of the payload). The numbers are the very bytes rosbags would decode,
 so the replay is the same either way; any message that does not fit the layout (big-endian,
-another length) makes the topic fall back to rosbags.
+another length) makes the topic fall back to rosbags. A definition no message can fit (a layout
+of :data:`MAX_FIXED_SIZE` bytes or more: a fixed array of billions; one nested deeper than
+:data:`~marlspec.replay.typedefs.MAX_NESTING`, or that contains itself) has no fixed layout.
 """
 
 from __future__ import annotations
@@ -15,7 +17,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SIZES", "fixed_layout", "frombuffer_messages"]
+from .typedefs import MAX_NESTING
+
+__all__ = ["MAX_FIXED_SIZE", "SIZES", "fixed_layout", "frombuffer_messages"]
+
+MAX_FIXED_SIZE = 2**31 - 1
+"""Bytes from which a type has no fixed layout (numpy's dtypes take no array of more elements,
+and no fixed-layout message of that size is ever recorded)."""
 
 SIZES: dict[str, tuple[str, int]] = {
     "byte": ("u1", 1),
@@ -44,15 +52,16 @@ def _place(
     prefix: str,
     offset: int,
     out: list[tuple[str, Any, int]],
+    depth: int = 1,
 ) -> int | None:
     definition = fielddefs.get(msgtype)
-    if definition is None:
+    if definition is None or depth > MAX_NESTING:
         return None
     for name, node in definition[1]:
         path = f"{prefix}{name}"
         kind, desc = node
         if kind == _NAME:
-            end = _place(fielddefs, desc, f"{path}.", offset, out)
+            end = _place(fielddefs, desc, f"{path}.", offset, out, depth + 1)
             if end is None:
                 return None
             offset = end
@@ -73,10 +82,11 @@ def _place(
 
 def fixed_layout(fielddefs: Mapping[str, Any], msgtype: str) -> np.dtype[Any] | None:
     """A structured dtype of ``msgtype``'s CDR payload (fields named by their dotted paths), or
-    ``None`` when the type has no fixed layout. An empty message has none either."""
+    ``None`` when the type has no fixed layout. An empty message has none either, nor one of
+    :data:`MAX_FIXED_SIZE` bytes or more."""
     fields: list[tuple[str, Any, int]] = []
     size = _place(fielddefs, msgtype, "", 0, fields)
-    if size is None or not fields:
+    if size is None or not fields or size >= MAX_FIXED_SIZE:
         return None
     return np.dtype(
         {

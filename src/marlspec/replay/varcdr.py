@@ -20,6 +20,13 @@ Nothing is decoded differently from rosbags, and nothing rosbags refuses is acce
 - anything else (big-endian data, bools, wide strings, more than :data:`MAX_GROUPS` layouts, a
   message that fits no layout) gives ``None``: the topic goes through rosbags, which decodes it
   or raises for the finding.
+
+The walk of a sample does work in proportion to its bytes, never to what it claims: a sequence
+whose count of elements, each at least its minimal CDR size (a ``Point32`` 12 bytes, a string
+5, a sequence its 4-byte count, a message 1 as rosbags counts it), cannot fit in the bytes left
+gives ``None`` before one element is placed (28 bytes claiming 2**31 points would otherwise
+place three fields per point), and so does a fixed array (its count comes from the definition)
+or a nesting deeper than :data:`~marlspec.replay.typedefs.MAX_NESTING`.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .fastcdr import SIZES
+from .typedefs import MAX_NESTING
 
 __all__ = ["MAX_GROUPS", "Group", "layout_groups"]
 
@@ -98,11 +106,19 @@ class _Layout:
 class _Walk:
     """Places every field of a type in one message body (the CDR payload after its header)."""
 
-    def __init__(self, fielddefs: Mapping[str, Any], body: bytes, max_sequence: int) -> None:
+    def __init__(
+        self,
+        fielddefs: Mapping[str, Any],
+        body: bytes,
+        max_sequence: int,
+        least: dict[str, int] | None = None,
+    ) -> None:
         self.fielddefs = fielddefs
         self.body = body
         self.max_sequence = max_sequence
         self.layout = _Layout()
+        self.least = {} if least is None else least  # type -> its fewest bytes (shareable)
+        self.depth = 0
 
     def _u32(self, pos: int) -> int | None:
         if pos + 4 > len(self.body):
@@ -113,14 +129,39 @@ class _Walk:
 
     def message(self, msgtype: str, prefix: str, pos: int) -> int | None:
         definition = self.fielddefs.get(msgtype)
-        if definition is None:
+        if definition is None or self.depth >= MAX_NESTING:
             return None
+        self.depth += 1
         for name, node in definition[1]:
             at = self.node(node, f"{prefix}{name}", pos)
             if at is None:
                 return None
             pos = at
+        self.depth -= 1
         return pos
+
+    def fewest(self, node: Any, depth: int = 0) -> int:
+        """The fewest bytes ``node`` takes in CDR (padding left out): a lower bound on its size
+        in any message rosbags decodes."""
+        kind, desc = node
+        if kind == _BASE:
+            base = desc[0]
+            return SIZES[base][1] if base in SIZES else {"string": 5, "bool": 1}.get(base, 4)
+        if kind == _ARRAY:
+            return int(desc[1]) * self.fewest(desc[0], depth)
+        if kind == _NAME:
+            known = self.least.get(desc)
+            if known is None:
+                self.least[desc] = 0  # while it is summed: 0 bounds any type from below
+                definition = self.fielddefs.get(desc)
+                known = (
+                    0
+                    if definition is None or depth >= MAX_NESTING
+                    else sum(self.fewest(n, depth + 1) for _, n in definition[1])
+                )
+                self.least[desc] = known
+            return known
+        return 4  # a sequence: its count
 
     def node(self, node: Any, path: str, pos: int) -> int | None:
         kind, desc = node
@@ -144,6 +185,8 @@ class _Walk:
                 if found is None or found > self.max_sequence or (count and found > count):
                     return None
                 count, pos = found, pos + 4
+            if count and count * max(1, self.fewest(sub)) > len(self.body) - pos:
+                return None  # more elements than the bytes left can hold: rosbags refuses it
             return self.elements(sub, path, count, pos)
         return None
 
@@ -254,11 +297,12 @@ def layout_groups(
     sizes = np.fromiter((len(data) for data in payloads), dtype=np.int64, count=len(payloads))
     left = np.arange(len(payloads), dtype=np.int64)
     groups: list[Group] = []
+    least: dict[str, int] = {}
     while len(left):
         if len(groups) == MAX_GROUPS:
             return None
         first = int(left[0])
-        walk = _Walk(fielddefs, payloads[first][4:], max_sequence)
+        walk = _Walk(fielddefs, payloads[first][4:], max_sequence, least)
         end = walk.message(msgtype, "", 0)
         layout = walk.layout
         if end is None or not (layout.fields or layout.texts or layout.lengths):

@@ -1,0 +1,212 @@
+"""Hostile payloads, definitions, mapping numbers and log times (a red team's F4, F6, F7, F8):
+each is a BAG finding (exit 1) or a one-line usage error (exit 2), never an internal error (exit
+3) or work that grows with what a message claims instead of what it holds; the honest input next
+to each replays without a finding."""
+
+from __future__ import annotations
+
+import struct
+import tracemalloc
+from pathlib import Path
+from typing import Any
+
+from replay_bags import JAZZY, write_bag
+
+from marlspec.cli import main
+from marlspec.replay import replay_bag
+from marlspec.replay.varcdr import layout_groups
+
+CDR = b"\x00\x01\x00\x00"  # little-endian CDR encapsulation header
+RIHS01 = "RIHS01_" + "0" * 64
+T0 = 1_000_000_000
+DT = 100_000_000
+SEPARATOR = "=" * 80 + "\n"
+
+
+def clauses(result: Any) -> list[str]:
+    return [f.clause for f in result.findings]
+
+
+def mapping(tmp: Path, text: str, name: str = "mapping.toml") -> Path:
+    path = tmp / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def driver_mapping(tmp: Path, topic: str, field: str) -> Path:
+    return mapping(
+        tmp,
+        f'[step]\nrule = "driver"\ntopic = "{topic}"\n[agents.a]\n[[agents.a.observation]]\n'
+        f'topic = "{topic}"\nfields = ["{field}"]\n',
+    )
+
+
+def own_type_bag(
+    path: Path, msgtype: str, msgdef: str, payloads: list[bytes], *, t0: int = T0
+) -> Path:
+    """``/x`` messages of a type only ``msgdef`` (the bag's own definition) defines."""
+    return write_bag(
+        path,
+        [("/x", msgtype, t0 + i * DT, data) for i, data in enumerate(payloads)],
+        msgdefs={"/x": (msgdef, RIHS01)},
+    )
+
+
+# -- F4: a sequence claiming more elements than the message holds -------------------------------
+
+POLYGON = "geometry_msgs/msg/Polygon"
+
+
+def polygon(points: list[tuple[float, float, float]], claimed: int | None = None) -> bytes:
+    """A Polygon's CDR bytes; ``claimed``: the point count its length prefix says instead."""
+    count = len(points) if claimed is None else claimed
+    return CDR + struct.pack("<I", count) + b"".join(struct.pack("<fff", *p) for p in points)
+
+
+def polygon_bag(path: Path, first: bytes) -> Path:
+    messages = [first] + [polygon([(float(i), 0.0, 0.0), (0.0, 1.0, 0.0)]) for i in range(1, 10)]
+    return write_bag(path, [("/poly", POLYGON, T0 + i * DT, m) for i, m in enumerate(messages)])
+
+
+def walk_peak(payloads: list[bytes], msgtype: str = POLYGON) -> tuple[Any, int]:
+    """``layout_groups``' answer for ``payloads`` and the most memory it held meanwhile."""
+    tracemalloc.start()
+    try:
+        groups = layout_groups(
+            payloads, msgtype, JAZZY.fielddefs, JAZZY.deserialize_cdr, JAZZY.max_sequence_length
+        )
+        return groups, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_a_polygon_claiming_more_points_than_its_bytes_is_refused_without_placing_them(
+    tmp_path,
+):
+    claims = 2**14  # 28 bytes that claim 16384 points (12 bytes each)
+    hostile = polygon([(1.0, 0.0, 0.0)], claimed=claims)
+    honest = polygon([(1.0, 0.0, 0.0)])
+    groups, peak = walk_peak([hostile, honest])
+    assert groups is None  # rosbags decodes the topic, and refuses the message
+    assert peak < 1 << 20, f"{peak} bytes to lay out a 28-byte message"  # not per claimed point
+    bag = polygon_bag(tmp_path / "claims", hostile)
+    m = driver_mapping(tmp_path, "/poly", "points[0].x")
+    assert clauses(replay_bag(bag, m)) == ["BAG-1"]
+    assert main(["replay", str(bag), "--mapping", str(m)]) == 1
+
+
+def test_an_honest_polygon_keeps_the_vectorized_layout_and_replays(tmp_path):
+    big = polygon([(float(i), 0.0, 0.0) for i in range(1000)])
+    groups, _ = walk_peak([big, big])
+    assert groups is not None
+    assert len(groups) == 1
+    bag = polygon_bag(tmp_path / "honest", polygon([(0.0, 0.0, 0.0), (1.0, 1.0, 0.0)]))
+    assert clauses(replay_bag(bag, driver_mapping(tmp_path, "/poly", "points[0].x"))) == []
+
+
+SAMPLES = "rt/msg/Samples"
+
+
+def test_a_sequence_of_numbers_claiming_billions_of_elements_is_bag_1(tmp_path):
+    msgdef = "float64 data\nfloat64[] values\n"
+    honest = CDR + struct.pack("<dI4x", 1.0, 2) + struct.pack("<dd", 2.0, 3.0)
+    claims = CDR + struct.pack("<dI", 1.0, 3_000_000_000)  # beyond a numpy dimension too
+    m = driver_mapping(tmp_path, "/x", "data")
+    good = own_type_bag(tmp_path / "good", SAMPLES, msgdef, [honest] * 5)
+    assert clauses(replay_bag(good, m)) == []
+    bad = own_type_bag(tmp_path / "bad", SAMPLES, msgdef, [claims] + [honest] * 4)
+    assert clauses(replay_bag(bad, m)) == ["BAG-1"]
+
+
+def test_a_definition_with_a_fixed_array_of_billions_is_not_a_fixed_layout(tmp_path, capsys):
+    wide = "float64 data\nfloat64[3000000000] values\n"  # 24 GB a message: none fits
+    bag = own_type_bag(tmp_path / "wide", "rt/msg/Wide", wide, [CDR + struct.pack("<d", 1.0)] * 5)
+    assert main(["bag", "info", str(bag)]) == 0
+    assert "fixed" not in capsys.readouterr().out.split("/x", 1)[1].split("\n", 1)[0]
+    assert clauses(replay_bag(bag, driver_mapping(tmp_path, "/x", "data"))) == ["BAG-1"]
+    narrow = own_type_bag(
+        tmp_path / "narrow",
+        "rt/msg/Narrow",
+        "float64 data\nfloat64[2] values\n",
+        [CDR + struct.pack("<ddd", 1.0, 2.0, 3.0)] * 5,
+    )
+    assert clauses(replay_bag(narrow, driver_mapping(tmp_path, "/x", "data"))) == []
+
+
+# -- F6: recursive definitions, and nesting past a bound ----------------------------------------
+
+
+def test_a_type_that_contains_itself_is_bag_3_everywhere(tmp_path, capsys):
+    bag = own_type_bag(
+        tmp_path / "self",
+        "rt/msg/A",
+        "float64 x\nrt/msg/A child\n",
+        [CDR + struct.pack("<d", 1.0)] * 5,
+    )
+    m = driver_mapping(tmp_path, "/x", "x")
+    result = replay_bag(bag, m)
+    assert clauses(result) == ["BAG-3"]
+    assert "rt/msg/A" in result.findings[0].message
+    assert main(["replay", str(bag), "--mapping", str(m)]) == 1
+    assert main(["bag", "info", str(bag)]) == 0
+    assert "BAG-3" in capsys.readouterr().out
+    assert main(["bag", "mapping", str(bag)]) in (0, 2)  # nothing to map: never exit 3
+
+
+def nested_nodes(depth: int) -> bytes:
+    """A ``rt/msg/Node`` (``float64 v``, ``rt/msg/Node[] children``) nested ``depth`` deep."""
+    body = bytearray()
+    for level in range(depth + 1):
+        body += b"\0" * (-len(body) % 8) + struct.pack("<d", float(level))
+        body += struct.pack("<I", 1 if level < depth else 0)
+    return CDR + bytes(body)
+
+
+def test_a_type_that_contains_itself_through_a_sequence_is_bag_3(tmp_path, capsys):
+    bag = own_type_bag(
+        tmp_path / "tree",
+        "rt/msg/Node",
+        "float64 v\nrt/msg/Node[] children\n",
+        [nested_nodes(3000)] + [nested_nodes(2)] * 4,
+    )
+    m = driver_mapping(tmp_path, "/x", "v")
+    assert clauses(replay_bag(bag, m)) == ["BAG-3"]
+    assert main(["bag", "info", str(bag), "--json", "-"]) == 0
+    assert "BAG-3" in capsys.readouterr().out
+
+
+def chain(levels: int) -> tuple[str, bytes]:
+    """A definition of ``levels`` distinct types, each holding a sequence of the next (one
+    element), and a message filling every level."""
+    names = [f"rt/msg/Level{i}" for i in range(levels)]
+    parts = []
+    for i, name in enumerate(names):
+        below = f"{names[i + 1]}[] below\n" if i + 1 < levels else ""
+        text = f"float64 x\n{below}"
+        parts.append(text if i == 0 else f"{SEPARATOR}MSG: {name}\n{text}")
+    body = bytearray()
+    for i in range(levels):
+        body += b"\0" * (-len(body) % 8) + struct.pack("<d", float(i))
+        if i + 1 < levels:
+            body += struct.pack("<I", 1)
+    return "".join(parts), CDR + bytes(body)
+
+
+def test_a_chain_of_1000_distinct_nested_types_is_bag_3(tmp_path, capsys):
+    msgdef, data = chain(1000)
+    far = own_type_bag(tmp_path / "far", "rt/msg/Level0", msgdef, [data] * 2)
+    assert clauses(replay_bag(far, driver_mapping(tmp_path, "/x", "x"))) == ["BAG-3"]
+    assert main(["bag", "info", str(far)]) == 0
+    assert "BAG-3" in capsys.readouterr().out
+
+
+def test_nesting_deeper_than_the_bound_is_bag_3_and_up_to_it_replays(tmp_path):
+    from marlspec.replay.typedefs import MAX_NESTING
+
+    m = driver_mapping(tmp_path, "/x", "x")
+    msgdef, data = chain(MAX_NESTING)
+    deepest = own_type_bag(tmp_path / "deepest", "rt/msg/Level0", msgdef, [data] * 5)
+    assert clauses(replay_bag(deepest, m)) == []
+    msgdef, data = chain(MAX_NESTING + 1)
+    deeper = own_type_bag(tmp_path / "deeper", "rt/msg/Level0", msgdef, [data] * 5)
+    assert clauses(replay_bag(deeper, m)) == ["BAG-3"]
