@@ -10,10 +10,13 @@ import tracemalloc
 from pathlib import Path
 from typing import Any
 
+import pytest
 from replay_bags import JAZZY, write_bag
 
 from marlspec.cli import main
 from marlspec.replay import replay_bag
+from marlspec.replay.errors import ReplayError
+from marlspec.replay.mapping import load_mapping
 from marlspec.replay.varcdr import layout_groups
 
 CDR = b"\x00\x01\x00\x00"  # little-endian CDR encapsulation header
@@ -210,3 +213,57 @@ def test_nesting_deeper_than_the_bound_is_bag_3_and_up_to_it_replays(tmp_path):
     msgdef, data = chain(MAX_NESTING + 1)
     deeper = own_type_bag(tmp_path / "deeper", "rt/msg/Level0", msgdef, [data] * 5)
     assert clauses(replay_bag(deeper, m)) == ["BAG-3"]
+
+
+# -- F7: numbers in a mapping that are not finite where they must be ----------------------------
+
+X_OBSERVATION = '[[agents.a.observation]]\ntopic = "/x"\nfields = ["data"]\n'
+PERIOD = '[step]\nrule = "period"\nperiod = {}\n[agents.a]\n' + X_OBSERVATION
+TARGET = '[step]\nrule = "target"\ntopic = "/x"\nstamp = "data"\nperiod = {}\n[agents.a]\n'
+BOUNDS = '[step]\nrule = "driver"\ntopic = "/x"\n[agents.a]\n{}\n' + X_OBSERVATION
+
+BAD_NUMBERS = {
+    "period-nan": (PERIOD.format("nan"), "period"),
+    "period-inf": (PERIOD.format("inf"), "period"),
+    "period-minus-inf": (PERIOD.format("-inf"), "period"),
+    "period-past-int64-ns": (PERIOD.format("1e300"), "period"),
+    "target-period-nan": (TARGET.format("nan") + X_OBSERVATION, "period"),
+    "low-nan": (BOUNDS.format("low = nan"), "low"),
+    "high-nan": (BOUNDS.format("high = nan"), "high"),
+    "low-inf": (BOUNDS.format("low = inf"), "low"),
+    "high-minus-inf": (BOUNDS.format("high = -inf"), "high"),
+    "low-above-high": (BOUNDS.format("low = 2.0\nhigh = 1.0"), "low"),
+}
+
+
+def float_bag(path: Path, t0: int = T0, n: int = 30) -> Path:
+    return write_bag(
+        path,
+        [("/x", "std_msgs/msg/Float64", t0 + i * DT, CDR + struct.pack("<d", i)) for i in range(n)],
+    )
+
+
+@pytest.mark.parametrize(("text", "key"), BAD_NUMBERS.values(), ids=BAD_NUMBERS.keys())
+def test_a_number_a_mapping_cannot_use_is_one_usage_line_naming_its_key(
+    tmp_path, capsys, text, key
+):
+    path = mapping(tmp_path, text)
+    with pytest.raises(ReplayError, match=key):
+        load_mapping(path)
+    bag = float_bag(tmp_path / "floats")
+    assert main(["replay", str(bag), "--mapping", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert key in err[0]
+
+
+def test_finite_numbers_and_the_open_bounds_still_replay(tmp_path):
+    bag = float_bag(tmp_path / "floats")
+    for text in (
+        PERIOD.format("0.1"),
+        PERIOD.format("1"),
+        BOUNDS.format("low = -inf\nhigh = inf"),
+        BOUNDS.format("low = -1.0\nhigh = 100"),
+        BOUNDS.format("low = 0.0\nhigh = 29.0"),
+    ):
+        assert clauses(replay_bag(bag, load_mapping(mapping(tmp_path, text)))) == [], text

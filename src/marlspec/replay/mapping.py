@@ -46,6 +46,7 @@ _WHERE_PATH = re.compile(
 )
 _ENCODINGS = ("length", "slice", "vocabulary", "hash")
 _TOPIC = re.compile(r"^/?[A-Za-z0-9_~{}/]+$")
+_INT64_MAX = 2**63 - 1
 
 
 class StepRule(enum.StrEnum):
@@ -272,6 +273,26 @@ class _Table:
             raise self.fail(f"unknown key(s) {', '.join(map(repr, extra))} (known here: {known})")
 
 
+def _number(table: _Table, key: str, value: object, *, infinite: tuple[float, ...] = ()) -> float:
+    """``value`` as a float: a TOML or YAML number (not a bool) that is not NaN and is finite
+    unless it is one of the ``infinite`` values the key allows (an open bound). Every float a
+    mapping reads passes here, so none reaches a space, a period or a comparison as NaN."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise table.fail(f"{key} must be a number, got {value!r}")
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond a float's range (YAML and TOML allow them)
+        number = math.inf if value > 0 else -math.inf
+    if math.isnan(number):
+        raise table.fail(f"{key} must be a number, got NaN")
+    if math.isinf(number) and number not in infinite:
+        allowed = " or ".join(repr(v) for v in infinite)
+        raise table.fail(
+            f"{key} must be finite{f' (or {allowed})' if allowed else ''}, got {number!r}"
+        )
+    return number
+
+
 def _count(table: _Table, key: str, value: object, least: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < least:
         raise table.fail(f"{key} must be an integer >= {least}, got {value!r}")
@@ -323,6 +344,8 @@ def _source(table: _Table, lines: _Lines) -> FieldSource:
             where_table.used.add(key)
             if not isinstance(value, str | int | float | bool):
                 raise where_table.fail(f"{key} must be a string, number or boolean")
+            if isinstance(value, float):  # NaN equals nothing: the source would never match
+                _number(where_table, key, value, infinite=(-math.inf, math.inf))
             where.append((where_table.path(key, key, where=True), value))
             where_lines.append(lines.find(key))
     table.done()
@@ -384,10 +407,8 @@ def _reward(table: _Table | None) -> RewardSource:
 
 
 def _bound(table: _Table, key: str, default: float) -> float:
-    value = table.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise table.fail(f"{key} must be a number, got {value!r}")
-    return float(value)
+    """An observation bound: a number, or the open end on its side (``default``)."""
+    return _number(table, key, table.get(key, default), infinite=(default,))
 
 
 def _agent(name: str, table: _Table, lines: _Lines) -> AgentMapping:
@@ -395,14 +416,10 @@ def _agent(name: str, table: _Table, lines: _Lines) -> AgentMapping:
     if not observation:
         raise table.fail("needs at least one [[...observation]] source")
     action = tuple(_source(t, lines) for t in table.tables("action"))
-    agent = AgentMapping(
-        name,
-        observation,
-        action,
-        _reward(table.table("reward")),
-        _bound(table, "low", -math.inf),
-        _bound(table, "high", math.inf),
-    )
+    low, high = _bound(table, "low", -math.inf), _bound(table, "high", math.inf)
+    if low > high:
+        raise table.fail(f"low must be at most high, got low = {low!r}, high = {high!r}")
+    agent = AgentMapping(name, observation, action, _reward(table.table("reward")), low, high)
     table.done()
     return agent
 
@@ -418,17 +435,23 @@ def _step(table: _Table | None, source: str) -> StepBoundary:
         raise table.fail(f"rule must be one of {rules}, got {rule_text!r}") from None
     if rule in (StepRule.PERIOD, StepRule.TARGET):
         period = table.get("period")
-        if isinstance(period, bool) or not isinstance(period, int | float) or period <= 0:
+        if isinstance(period, bool) or not isinstance(period, int | float):
             raise table.fail(f"the {rule} rule needs period = seconds > 0, got {period!r}")
-        if round(period * 1e9) < 1:
+        seconds = _number(table, "period", period)
+        if seconds <= 0:
+            raise table.fail(f"the {rule} rule needs period = seconds > 0, got {period!r}")
+        if seconds * 1e9 > _INT64_MAX:  # log times and stamps are int64 ns
+            raise table.fail(f"period must be at most {_INT64_MAX} ns (292 years), got {period!r}")
+        period_ns = round(seconds * 1e9)
+        if period_ns < 1:
             raise table.fail(f"period must be at least 1 ns, got {period!r}")
         if rule is StepRule.PERIOD:
-            boundary = StepBoundary(rule, period_ns=round(period * 1e9))
+            boundary = StepBoundary(rule, period_ns=period_ns)
         else:
             boundary = StepBoundary(
                 rule,
                 topic=table.topic("topic"),
-                period_ns=round(period * 1e9),
+                period_ns=period_ns,
                 stamp=table.path("stamp", table.get("stamp", "header.stamp")),
             )
     else:
