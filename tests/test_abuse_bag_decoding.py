@@ -267,3 +267,26 @@ def test_finite_numbers_and_the_open_bounds_still_replay(tmp_path):
         BOUNDS.format("low = 0.0\nhigh = 29.0"),
     ):
         assert clauses(replay_bag(bag, load_mapping(mapping(tmp_path, text)))) == [], text
+
+
+# -- F8: log times beyond rosbag2's int64 nanoseconds -------------------------------------------
+
+INT64_MAX = 2**63 - 1
+
+
+def test_log_times_beyond_int64_are_bag_1_and_bag_info_still_lists_them(tmp_path, capsys):
+    bag = float_bag(tmp_path / "u64", t0=2**64 - 10**10)
+    m = driver_mapping(tmp_path, "/x", "data")
+    assert clauses(replay_bag(bag, m)) == ["BAG-1"]
+    assert main(["replay", str(bag), "--mapping", str(m)]) == 1
+    assert "BAG-1" in capsys.readouterr().err
+    period = mapping(tmp_path, PERIOD.format("0.1"), "period.toml")
+    assert clauses(replay_bag(bag, period)) == ["BAG-1"]
+    assert main(["bag", "info", str(bag)]) == 0
+
+
+def test_the_last_log_time_int64_holds_replays(tmp_path):
+    bag = float_bag(tmp_path / "edge", t0=INT64_MAX - 29 * DT, n=30)  # the last at INT64_MAX
+    assert clauses(replay_bag(bag, driver_mapping(tmp_path, "/x", "data"))) == []
+    period = mapping(tmp_path, PERIOD.format("0.1"), "period.toml")
+    assert clauses(replay_bag(bag, period)) == []

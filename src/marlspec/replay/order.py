@@ -9,13 +9,20 @@ the remaining ties and depend on nothing but the data, so a bag, its copy in the
 and a copy that wrote ties in another order replay identically.
 
 A bag without ties in log time is sorted by log time alone, and no stamp is read.
+
+A log time is rosbag2's ``int64`` nanoseconds; one beyond it (an mcap stores a ``uint64``) has
+no place in the order and is a BAG-1 finding.
 """
 
 from __future__ import annotations
 
+import bisect
 import struct
 from collections.abc import Callable, Mapping
 from typing import Any
+
+from marlspec.checks.findings import Finding
+from marlspec.errors import ContractViolation
 
 __all__ = ["StampReader", "chronological", "stamp_reader"]
 
@@ -27,6 +34,7 @@ StampReader = Callable[[bytes], int | None]
 _HEADER = "std_msgs/msg/Header"
 _LE = struct.Struct("<iI")
 _BE = struct.Struct(">iI")
+_INT64 = (-(2**63), 2**63 - 1)  # rosbag2's log times: rcutils_time_point_value_t, ns
 
 
 def _first_field_stamp(data: bytes) -> int | None:
@@ -73,8 +81,13 @@ def chronological(
 
     ``readers`` gives each topic's :class:`StampReader` (``None``, or a topic not in it: the
     type has no header, and the stamp is the log time).
+
+    Raises:
+        ContractViolation: BAG-1 for a log time outside ``int64`` (rosbag2 writes none).
     """
     messages.sort()  # (log time, topic, bytes): the order wherever log times differ
+    if messages and (messages[0][0] < _INT64[0] or messages[-1][0] > _INT64[1]):
+        _refuse_log_times(messages)
     n = len(messages)
     i = 0
     out: list[Message] | None = None
@@ -91,6 +104,24 @@ def chronological(
             out.append(messages[i])
         i = j
     return messages if out is None else out
+
+
+def _refuse_log_times(messages: list[Message]) -> None:
+    """BAG-1 for the log times of sorted ``messages`` that ``int64`` does not hold."""
+    low = bisect.bisect_left(messages, _INT64[0], key=lambda m: m[0])
+    high = bisect.bisect_right(messages, _INT64[1], key=lambda m: m[0])
+    outside = messages[:low] + messages[high:]
+    first = outside[0]
+    raise ContractViolation(
+        [
+            Finding(
+                "BAG-1",
+                f"{len(outside)} message(s) have a log time beyond rosbag2's int64 ns "
+                f"({_INT64[0]} to {_INT64[1]}), the first on {first[1]} at {first[0]} ns: "
+                "a storage rosbag2 does not write (an mcap log time is a uint64)",
+            )
+        ]
+    )
 
 
 def _tie_key(message: Message, readers: Mapping[str, StampReader | None]) -> tuple[int, str, bytes]:
