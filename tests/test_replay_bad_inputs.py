@@ -249,6 +249,54 @@ def tampered_recording(tmp: Path) -> tuple[Path, Path | None]:
     return tampered, None
 
 
+def _recording_without(
+    tmp: Path, name: str, drop: Callable[[list[tuple[int, int]]], list[int]]
+) -> tuple[Path, Path | None]:
+    """A recording copied message by message, leaving out the checkpoints ``drop`` picks from
+    their ``(message index, transitions)`` list, in order."""
+    original = tmp / "run"
+    record_run(original, episodes=3)
+    tampered = tmp / name
+    with (
+        Reader(original) as reader,
+        Writer(tampered, version=9, storage_plugin=StoragePlugin.MCAP) as writer,
+    ):
+        out = {
+            c.topic: writer.add_connection(
+                c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest
+            )
+            for c in reader.connections
+        }
+        messages = list(reader.messages())
+        store = get_typestore(Stores.ROS2_JAZZY)
+        store.register(marlspec_types())
+        checkpoints = [
+            (i, decode(bytes(store.deserialize_cdr(raw, RECORD_TYPE).payload))["steps"])
+            for i, (c, _, raw) in enumerate(messages)
+            if c.topic.endswith("/checkpoint")
+        ]
+        dropped = set(drop(checkpoints))
+        for index, (connection, stamp, raw) in enumerate(messages):
+            if index not in dropped:
+                writer.write(out[connection.topic], stamp, raw)
+    return tampered, None
+
+
+def recording_without_checkpoints(tmp: Path) -> tuple[Path, Path | None]:
+    # replayed with no finding: nothing was left to check its transitions against
+    return _recording_without(tmp, "no-checkpoints", lambda found: [i for i, _ in found])
+
+
+def recording_without_its_last_checkpoint(tmp: Path) -> tuple[Path, Path | None]:
+    # the transitions after the last checkpoint left were never checked (the run's end writes
+    # two with the same count: a chunk at on_flush, another at on_train_end)
+    def last(found: list[tuple[int, int]]) -> list[int]:
+        final = max(steps for _, steps in found)
+        return [i for i, steps in found if steps == final]
+
+    return _recording_without(tmp, "no-last-checkpoint", last)
+
+
 # -- BAG-8 Complete recording -------------------------------------------------------------------
 
 
@@ -322,7 +370,11 @@ BAD: dict[str, list[Case]] = {
     "BAG-4": [empty_bag, where_never_matches, one_boundary_only],
     "BAG-5": [repeated_commit],
     "BAG-6": [commit_gap],
-    "BAG-7": [tampered_recording],
+    "BAG-7": [
+        tampered_recording,
+        recording_without_checkpoints,
+        recording_without_its_last_checkpoint,
+    ],
     "BAG-8": [cut_recording, cut_mcap_with_intact_chunks],
     "BAG-10": [metadata_disagrees_on_qos, split_bag_without_metadata],
     "BAG-11": [stub_definition_typestore_preferred, stub_definition_msg_files_given],

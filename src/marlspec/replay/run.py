@@ -96,6 +96,25 @@ def _checkpoint_findings(
     checkpoints: tuple[tuple[int, str], ...], digest: StepDataDigest
 ) -> list[Finding]:
     found = []
+    last = max((steps for steps, _ in checkpoints), default=None)
+    if last is None:  # a BagRecorder writes one with every chunk: they were taken out
+        found.append(
+            Finding(
+                "BAG-7",
+                f"the recording holds no checkpoint (a BagRecorder writes one with every chunk): "
+                f"its {digest.count} transitions cannot be checked against the digests it was "
+                "written with",
+            )
+        )
+    elif last < digest.count:  # its last chunk ends with one: the transitions after it are new
+        found.append(
+            Finding(
+                "BAG-7",
+                f"the replay made {digest.count} transitions, the recording's last checkpoint "
+                f"is after {last}: the {digest.count - last} after it were never checked (its "
+                "last checkpoint was taken out, or transitions were added)",
+            )
+        )
     for steps, expected in checkpoints:
         got = digest.checkpoints.get(steps)
         if steps == 0:
