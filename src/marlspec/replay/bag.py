@@ -28,12 +28,12 @@ from marlspec.errors import ContractViolation
 
 from ._deps import require_rosbags
 from .errors import ReplayError
+from .mcapcheck import mcap_error
 from .msgs import marlspec_types
 from .order import StampReader, chronological, stamp_reader
 from .salvage import (
     CorruptMcap,
     SalvagedReader,
-    data_section_crc_error,
     listed_files,
     mcap_files,
     salvage_mcap,
@@ -298,19 +298,21 @@ class Bag:
         return found
 
     def check_crcs(self) -> None:
-        """BAG-1 when the data section of an mcap file fails its CRC (rosbags checks only the
-        chunks' CRCs). A file-compressed bag (``NAME.mcap.zstd``) is checked on the files
-        rosbags decompressed when it opened the bag.
+        """BAG-1 when an mcap file fails the CRC of its data section or of its summary (rosbags
+        checks only the chunks' CRCs), or its summary does not describe its data section
+        (rosbags reads the messages through the summary's chunk indexes and channels:
+        :mod:`~marlspec.replay.mcapcheck`). A file-compressed bag (``NAME.mcap.zstd``) is
+        checked on the files rosbags decompressed when it opened the bag.
 
         Raises:
-            ContractViolation: BAG-1 naming the file that fails.
+            ContractViolation: BAG-1 naming the file that fails, and what disagrees.
         """
         if self._crc_checked or self.storage is not Storage.MCAP:
             return
         self._crc_checked = True
         for file, name in self._mcap_files():
             try:
-                error = data_section_crc_error(file, name)
+                error = mcap_error(file, name)
             except OSError as err:
                 raise bag_violation(f"reading {file} failed: {_one_line(err)}") from err
             if error is not None:

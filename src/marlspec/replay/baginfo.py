@@ -195,8 +195,8 @@ def bag_summary(bag: Bag) -> BagSummary:
     """Describe ``bag``, reading each message's log time once.
 
     Raises:
-        ContractViolation: BAG-1 when the storage cannot be read, or an mcap data section fails
-            its CRC (as a replay would).
+        ContractViolation: BAG-1 when the storage cannot be read, an mcap file fails a CRC,
+            or its summary does not describe its data section (as a replay would).
     """
     bag.check_crcs()
     first: dict[str, int] = {}

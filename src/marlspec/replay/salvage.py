@@ -12,8 +12,9 @@ that does not parse although it is complete, or a data section whose CRC (the ``
 record) does not match. A replay that skipped such a chunk would join the steps on either side
 of it into transitions that never happened, so it is a BAG-1 finding (:class:`CorruptMcap`).
 rosbags checks a chunk's CRC itself when it reads the chunk, but not the data section's;
-:func:`data_section_crc_error` does. rosbags' own writer stores no CRC (zero: "not computed"),
-so only bags written by rosbag2 (the C++ ``mcap`` library) or other tools carry them.
+:func:`~marlspec.replay.mcapcheck.mcap_error` does, for a complete file, with its summary's and
+the summary against the data. rosbags' own writer stores no CRC (zero: "not computed"), so only
+bags written by rosbag2 (the C++ ``mcap`` library) or other tools carry them.
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ __all__ = [
     "CorruptMcap",
     "Damage",
     "SalvagedReader",
-    "data_section_crc_error",
     "listed_files",
     "mcap_files",
     "salvage_mcap",
@@ -39,7 +39,6 @@ _MAGIC = b"\x89MCAP0\r\n"
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
-_BLOCK = 1 << 22
 
 
 class CorruptMcap(Exception):
@@ -199,41 +198,6 @@ def _scan(path: Path) -> _FileScan:
         elif op in (0x03, 0x04, 0x05):
             _record(op, body, scan, scan.messages)
         pos += 9 + length
-
-
-def data_section_crc_error(path: Path, name: str | None = None) -> str | None:
-    """Why the data section of the complete mcap file ``path`` (``name`` in the message, its
-    file name by default) fails its CRC check (``None``: it passes, or the file stores no
-    CRC)."""
-    with path.open("rb") as stream:
-        stream.seek(0, 2)
-        size = stream.tell()
-        if size < 8 + 37 + 13:
-            return None
-        stream.seek(size - 37)
-        footer = stream.read(37)
-        if footer[:1] != b"\x02":
-            return None
-        (summary_start,) = _U64.unpack_from(footer, 9)
-        data_end = (summary_start or size - 37) - 13
-        stream.seek(data_end)
-        record = stream.read(13)
-        if record[:1] != b"\x0f" or _U64.unpack_from(record, 1)[0] != 4:
-            return None
-        (crc,) = _U32.unpack_from(record, 9)
-        if not crc:
-            return None
-        stream.seek(0)
-        running, left = 0, data_end
-        while left:
-            block = stream.read(min(_BLOCK, left))
-            if not block:
-                break
-            running = zlib.crc32(block, running)
-            left -= len(block)
-    if running != crc:
-        return f"{name or path.name}: the data section fails its CRC check (the file was altered)"
-    return None
 
 
 def mcap_files(path: Path) -> list[Path]:
