@@ -1,7 +1,8 @@
-"""An mcap summary that lies about its data section: a red team's bags that replayed with exit 0
-and no finding. rosbags finds an mcap file's messages through its summary (chunk indexes,
-channels, schemas), so a summary that disagrees with the data section (or fails its CRC) is
-BAG-1. The honest bag next to each lie passes."""
+"""An mcap summary that lies about its data section, and one type defined twice, differently: a
+red team's bags that replayed with exit 0 and no finding. rosbags finds an mcap file's messages
+through its summary (chunk indexes, channels, schemas), so a summary that disagrees with the data
+section (or fails its CRC) is BAG-1; two definitions of one type are BAG-3. The honest bag next
+to each lie passes."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from replay_bags import T, chunk_records_at, mcap_records, pose2d, store_mcap_crcs, write_bag
+from replay_bags import JAZZY, T, chunk_records_at, mcap_records, pose2d, store_mcap_crcs, write_bag
+from rosbags.rosbag2 import StoragePlugin, Writer
 
 from marlspec.cli import main
 from marlspec.replay import ReplayResult, replay_bag
@@ -289,3 +291,55 @@ def test_a_channel_the_summary_redefines_is_bag1(file, tmp_path, capsys, crcs):
     assert main(["replay", str(file), "--mapping", str(q)]) == 1
     assert main(["bag", "info", str(file)]) == 1
     assert "BAG-1" in capsys.readouterr().err
+
+
+# -- one type, two definitions --------------------------------------------------------------------
+
+FLOAT64 = "std_msgs/msg/Float64"
+STAND_IN = "std_msgs/msg/Float32"  # as long a name as FLOAT64: renamed to it in the file
+
+
+def two_definitions(path: Path, second: str) -> Path:
+    """/x on two connections whose schemas are both named std_msgs/msg/Float64: the first's
+    definition ``float64 data``, the second's ``second``; the messages alternate between them,
+    each encoded by its own connection's definition. Returns the mcap file."""
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        first = writer.add_connection("/x", FLOAT64, typestore=JAZZY)
+        other = writer.add_connection("/x", STAND_IN, msgdef=second, rihs01="RIHS01_" + "0" * 64)
+        for i in range(40):
+            if i % 2 == 0:
+                data = JAZZY.serialize_cdr(T[FLOAT64](data=float(i)), FLOAT64)
+                writer.write(first, T0 + i * DT, data)
+            elif second.startswith("float32"):
+                writer.write(other, T0 + i * DT, b"\0\1\0\0" + struct.pack("<ff", i, 0.0))
+            else:
+                writer.write(other, T0 + i * DT, b"\0\1\0\0" + struct.pack("<d", i))
+    file = path / f"{path.name}.mcap"
+    file.write_bytes(file.read_bytes().replace(STAND_IN.encode(), FLOAT64.encode()))
+    return file
+
+
+def test_one_type_defined_twice_differently_is_bag3_in_replay_and_bag_info(tmp_path, capsys):
+    file = two_definitions(tmp_path / "twice", "float32 data\nfloat32 extra\n")
+    x = mapping(tmp_path, DATA_MAPPING.format(topic="/x"))
+    result = replay_bag(file, x)
+    assert clauses(result) == ["BAG-3"]
+    assert FLOAT64 in result.findings[0].message
+    assert main(["replay", str(file), "--mapping", str(x)]) == 1
+    capsys.readouterr()
+    assert main(["bag", "info", str(file), "--json", "-"]) == 0  # BAG-3 is a replay's finding
+    warnings = json.loads(capsys.readouterr().out)["warnings"]
+    assert len(warnings) == 1
+    assert "BAG-3" in warnings[0]
+
+
+def test_one_type_defined_twice_the_same_way_replays(tmp_path, capsys):
+    file = two_definitions(tmp_path / "same", "float64 data\n")
+    x = mapping(tmp_path, DATA_MAPPING.format(topic="/x"))
+    result = replay_bag(file, x)
+    assert clauses(result) == []
+    assert result.transitions == 39
+    assert main(["replay", str(file), "--mapping", str(x)]) == 0
+    capsys.readouterr()
+    assert main(["bag", "info", str(file), "--json", "-"]) == 0
+    assert json.loads(capsys.readouterr().out)["warnings"] == []

@@ -27,6 +27,7 @@ from marlspec.checks.findings import Finding
 from marlspec.errors import ContractViolation
 
 from ._deps import require_rosbags
+from .bagdefs import bag_definitions
 from .errors import ReplayError
 from .mcapcheck import mcap_error
 from .msgs import marlspec_types
@@ -107,23 +108,6 @@ def _store_name(name: str) -> Any:
         raise ReplayError(f"unknown typestore {name!r} (rosbags knows: {names})") from None
 
 
-def _parse_definition(msgtype: str, fmt: Any, data: str) -> dict[str, Any]:
-    from rosbags.interfaces import MessageDefinitionFormat
-    from rosbags.typesys import get_types_from_idl, get_types_from_msg
-
-    if fmt == MessageDefinitionFormat.MSG:
-        return dict(get_types_from_msg(data, msgtype))
-    types: dict[str, Any] = {}
-    sep = "=" * 80 + "\n"
-    if data.startswith(f"{sep}IDL: "):
-        for part in data.split(sep)[1:]:
-            _, idl = part.split("\n", 1)
-            types.update(get_types_from_idl(idl))
-    else:
-        types.update(get_types_from_idl(data))
-    return types
-
-
 class Bag:
     """An open bag. Use :func:`open_bag` (a context manager) to get one."""
 
@@ -160,6 +144,8 @@ class Bag:
         """Topics recorded with more than one message type."""
         self.overridden: dict[str, str] = {}
         """Types whose bag definition differs from the chosen one: type -> where that is from."""
+        self.conflicting: dict[str, str] = {}
+        """Types the bag defines more than once, differently (BAG-3): type -> how."""
         self.typestore, self.bad_definitions = self._build_typestore(
             typestore_name, types or TypeChoice()
         )
@@ -167,20 +153,13 @@ class Bag:
     def _build_typestore(self, name: str, choice: TypeChoice) -> tuple[Typestore, dict[str, str]]:
         """The named typestore, with the bag's own definitions (which win unless ``choice``
         overrides them: BAG-11) and marlspec's."""
-        from rosbags.interfaces import MessageDefinitionFormat
         from rosbags.typesys import Stores, get_typestore
 
         store_name = _store_name(name)
-        from_bag: dict[str, Any] = {}
-        bad: dict[str, str] = {}
-        for connection in self._reader.connections:
-            msgdef = connection.msgdef
-            if msgdef.format == MessageDefinitionFormat.NONE or not msgdef.data.strip():
-                continue
-            try:
-                from_bag.update(_parse_definition(connection.msgtype, msgdef.format, msgdef.data))
-            except Exception as err:  # rosbags raises several kinds for a bad definition
-                bad[connection.msgtype] = _one_line(err)
+        defined = bag_definitions(self._reader.connections)
+        from_bag: dict[str, Any] = dict(defined.types)
+        bad = {k: _one_line(v) for k, v in defined.unparsed.items()}
+        self.conflicting = defined.conflicting
         for type_name, definition in marlspec_types().items():
             from_bag.setdefault(type_name, definition)
         chosen: dict[str, tuple[Any, str]] = {}
@@ -333,13 +312,22 @@ class Bag:
         return [(f, f.name) for f in files if f.suffix.lower() == ".mcap"]
 
     def require_types(self, topics: Iterable[str]) -> list[Finding]:
-        """BAG-3 findings for topics whose message type has no usable definition."""
+        """BAG-3 findings for topics whose message type has no usable definition: none, one
+        that does not parse, or two that differ (for it or a type it uses)."""
         found = []
         for topic in topics:
             info = self.topics.get(topic)
             if info is None:
                 continue
-            if info.msgtype in self.bad_definitions:
+            used = sorted(used_types(self.typestore.fielddefs, info.msgtype))
+            conflict = next((t for t in used if t in self.conflicting), None)
+            if conflict is not None:
+                found.append(
+                    Finding(
+                        "BAG-3", f"topic {topic} ({info.msgtype}): {self.conflicting[conflict]}"
+                    )
+                )
+            elif info.msgtype in self.bad_definitions:
                 found.append(
                     Finding(
                         "BAG-3",

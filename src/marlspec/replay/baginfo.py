@@ -52,6 +52,8 @@ class TopicSummary:
         defined: the type has a definition (the bag's, or the typestore's).
         fields: numeric field paths (``name[0]``: the first element of a sequence).
         strings: string field paths (for ``where`` conditions).
+        type_problem: why the type has no usable definition (BAG-3 when replayed): none, one
+            that does not parse, two that differ; empty when it has one.
     """
 
     name: str
@@ -66,6 +68,7 @@ class TopicSummary:
     defined: bool
     fields: tuple[str, ...]
     strings: tuple[str, ...] = ()
+    type_problem: str = ""
 
     @property
     def rate_hz(self) -> float | None:
@@ -125,7 +128,9 @@ class BagSummary:
                     f"{t.name}: the metadata lists {t.count} message(s), the storage holds "
                     f"{t.read} (a metadata.yaml that disagrees with its data file: BAG-1)"
                 )
-            if not t.defined:
+            if t.type_problem:
+                out.append(f"{t.type_problem} (BAG-3 if replayed)")
+            elif not t.defined:
                 out.append(f"{t.name}: no definition of {t.msgtype} (BAG-3 if replayed)")
         return tuple(out)
 
@@ -224,7 +229,8 @@ def bag_summary(bag: Bag) -> BagSummary:
         info = bag.topics[name]
         several = bag.ambiguous.get(name)
         msgtype = ", ".join(sorted(several)) if several else info.msgtype
-        defined = not several and not bag.require_types([name])
+        problems = [] if several else bag.require_types([name])
+        defined = not several and not problems
         topics.append(
             TopicSummary(
                 name,
@@ -239,6 +245,7 @@ def bag_summary(bag: Bag) -> BagSummary:
                 defined,
                 tuple(numeric_paths(fielddefs, info.msgtype)) if defined else (),
                 tuple(string_paths(fielddefs, info.msgtype)) if defined else (),
+                problems[0].message if problems else "",
             )
         )
     starts = list(first.values())
@@ -354,7 +361,10 @@ def starting_mapping(summary: BagSummary, agent: str = "robot") -> str:
         if topic is driver:
             continue
         if not topic.defined:
-            lines += [f"# {topic.name}: {topic.msgtype} has no definition (not mappable)", ""]
+            lines += [
+                f"# {topic.name}: {topic.msgtype} has no usable definition (not mappable)",
+                "",
+            ]
         elif not topic.fields and topic.strings:
             lines += [
                 f"# {topic.name}: {topic.msgtype} has no numeric field; its strings map as "
