@@ -290,3 +290,23 @@ def test_the_last_log_time_int64_holds_replays(tmp_path):
     assert clauses(replay_bag(bag, driver_mapping(tmp_path, "/x", "data"))) == []
     period = mapping(tmp_path, PERIOD.format("0.1"), "period.toml")
     assert clauses(replay_bag(bag, period)) == []
+
+
+def test_a_chunk_is_decompressed_to_its_header_size_and_never_past_it():
+    # rosbags decompresses a chunk whole: a 32 kB zstd chunk took 2 GB (and passed); one that
+    # says more than the machine has is refused before anything is decompressed
+    import lz4.frame
+    from backports import zstd
+
+    from marlspec.replay.salvage import CorruptMcap, _decompress
+
+    for name, compress in (("zstd", zstd.compress), ("lz4", lz4.frame.compress)):
+        data = compress(b"\0" * 100_000)
+        with pytest.raises(CorruptMcap, match="decompression bomb"):
+            _decompress(data, name, 1 << 60)
+        with pytest.raises(CorruptMcap, match="more than the 1000 bytes its header says"):
+            _decompress(data, name, 1000)  # the header lies low: stopped at 1001 bytes
+        with pytest.raises(CorruptMcap, match="100000 bytes, not the 100001"):
+            _decompress(data, name, 100_001)
+        assert _decompress(data, name, 100_000) == b"\0" * 100_000
+        assert _decompress(data + data, name, 200_000) == b"\0" * 200_000  # two frames

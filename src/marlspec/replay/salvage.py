@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Collection, Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path, PurePath
 from typing import Any
@@ -131,16 +131,74 @@ def _record(op: int, body: memoryview, scan: _FileScan, out: list[tuple[int, int
 
 
 def _decompress(data: bytes, compression: str, size: int) -> bytes:
+    """A chunk's records, decompressed to the ``size`` its header gives, and never past it.
+
+    rosbags decompresses a whole chunk whatever its header says, so a 32 kB zstd chunk took 2 GB
+    before its size was compared; here the output stops one byte past ``size``, and a ``size``
+    of more than half the memory free here is refused before anything is decompressed.
+
+    Raises:
+        CorruptMcap: an unknown compression, data that does not decompress, or decompresses to
+            another size than the header's, or a header size beyond the free memory.
+    """
     if compression == "":
         return data
+    if compression not in _DECOMPRESSORS:
+        raise CorruptMcap(f"unsupported chunk compression {compression!r}")
+    room = _free_memory()
+    if room is not None and size > room // 2:
+        raise CorruptMcap(
+            f"a chunk of {len(data)} compressed bytes says it decompresses to {size} bytes, "
+            f"more than half the memory free here ({room} bytes): not decompressed (a "
+            "decompression bomb, or a bag for a machine with more memory)"
+        )
+    out = bytearray()
+    rest = data
     try:
-        from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
-
-        return DECOMPRESSORS[compression](data, size)
-    except KeyError:
-        raise CorruptMcap(f"unsupported chunk compression {compression!r}") from None
+        while rest and len(out) <= size:  # frame by frame, as many as the chunk holds
+            decompressor = _DECOMPRESSORS[compression]()
+            out += decompressor.decompress(rest, max_length=size + 1 - len(out))
+            if not decompressor.eof:
+                break  # cut short, or past the size: the length test below says which
+            rest = decompressor.unused_data
     except Exception as err:  # the decompressor's own error for damaged data
         raise CorruptMcap(f"a chunk does not decompress: {err}") from err
+    if len(out) != size:
+        more = "more than" if len(out) > size else f"{len(out)} bytes, not"
+        raise CorruptMcap(f"a chunk decompresses to {more} the {size} bytes its header says")
+    return bytes(out)
+
+
+def _zstd() -> Any:
+    try:  # what rosbags decompresses zstd chunks with: the standard library's from 3.14
+        from compression import zstd  # type: ignore[import-not-found,unused-ignore]
+    except ImportError:
+        from backports import zstd  # type: ignore[no-redef,unused-ignore]
+    return zstd.ZstdDecompressor()
+
+
+def _lz4() -> Any:
+    import lz4.frame  # type: ignore[import-untyped,unused-ignore]  # what rosbags uses
+
+    return lz4.frame.LZ4FrameDecompressor()
+
+
+_DECOMPRESSORS: dict[str, Callable[[], Any]] = {"zstd": _zstd, "lz4": _lz4}
+"""A fresh streaming decompressor (``decompress(data, max_length)``, ``eof``,
+``unused_data``) for each chunk compression mcap names."""
+
+
+def _free_memory() -> int | None:
+    """The memory the kernel says is available (``MemAvailable``), in bytes; ``None`` where
+    it does not say."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
 
 
 def _chunk(view: memoryview, offset: int, scan: _FileScan) -> None:
