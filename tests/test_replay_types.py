@@ -167,3 +167,25 @@ def test_bad_types_paths_exit_2_with_one_line(tmp_path, capsys, name):
     assert code == 2
     assert len(err) == 1, err
     assert err[0].startswith("marlspec replay: --types"), err
+
+
+def test_bag_info_says_a_stub_defined_topic_does_not_deserialize_and_mapping_leaves_it_out(
+    tmp_path, capsys
+):
+    # `bag mapping` on rosbag2's real sqlite3 talker bag wrote a mapping on /rosout's stub
+    # `level` and said it "replays as written"; its replay was BAG-1 at the first message
+    bag = str(stub_log_bag(tmp_path / "talker"))
+    assert main(["bag", "info", bag, "--json", "-"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    [warning] = [w for w in info["warnings"] if "does not deserialize" in w]
+    assert warning.startswith("/rosout: its first message does not deserialize as")
+    assert "--prefer-typestore" in warning
+    assert warning.endswith("(BAG-1 if replayed)")
+    assert info["topics"][0]["numeric_fields"] == []
+    out = tmp_path / "start.toml"
+    assert main(["bag", "mapping", bag, "-o", str(out)]) == 2  # nothing left to step on
+    assert "no topic with a numeric field" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(["bag", "info", bag, "--json", "-", "--prefer-typestore"]) == 0
+    chosen = json.loads(capsys.readouterr().out)
+    assert not any("does not deserialize" in w for w in chosen["warnings"])

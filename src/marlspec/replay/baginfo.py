@@ -10,7 +10,7 @@ commented out.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,6 +54,9 @@ class TopicSummary:
         strings: string field paths (for ``where`` conditions).
         type_problem: why the type has no usable definition (BAG-3 when replayed): none, one
             that does not parse, two that differ; empty when it has one.
+        decode_problem: why its first message does not deserialize with the definition in use
+            (BAG-1 when replayed; a stub definition such as rosbag2's ``talker`` test bag
+            stores); empty when it does. Such a topic offers no field to a mapping.
     """
 
     name: str
@@ -69,6 +72,7 @@ class TopicSummary:
     fields: tuple[str, ...]
     strings: tuple[str, ...] = ()
     type_problem: str = ""
+    decode_problem: str = ""
 
     @property
     def rate_hz(self) -> float | None:
@@ -130,6 +134,8 @@ class BagSummary:
                 )
             if t.type_problem:
                 out.append(f"{t.type_problem} (BAG-3 if replayed)")
+            elif t.decode_problem:
+                out.append(f"{t.decode_problem} (BAG-1 if replayed)")
             elif not t.defined:
                 out.append(f"{t.name}: no definition of {t.msgtype} (BAG-3 if replayed)")
         return tuple(out)
@@ -207,11 +213,13 @@ def bag_summary(bag: Bag) -> BagSummary:
     first: dict[str, int] = {}
     last: dict[str, int] = {}
     read: dict[str, int] = {}
+    sample: dict[str, bytes] = {}  # each topic's first message, decoded once below
     reader = bag.reader
     try:
-        for connection, t, _ in bag.raw_messages():
+        for connection, t, raw in bag.raw_messages():
             topic = connection.topic
             read[topic] = read.get(topic, 0) + 1
+            sample.setdefault(topic, raw)
             if topic not in first or t < first[topic]:
                 first[topic] = t
             if topic not in last or t > last[topic]:
@@ -231,6 +239,7 @@ def bag_summary(bag: Bag) -> BagSummary:
         msgtype = ", ".join(sorted(several)) if several else info.msgtype
         problems = [] if several else bag.require_types([name])
         defined = not several and not problems
+        unreadable = _decode_problem(decode, name, info.msgtype, sample) if defined else ""
         topics.append(
             TopicSummary(
                 name,
@@ -243,9 +252,10 @@ def bag_summary(bag: Bag) -> BagSummary:
                 defined and fixed_layout(fielddefs, info.msgtype) is not None,
                 defined and stamp_reader(fielddefs, info.msgtype, decode) is not None,
                 defined,
-                tuple(numeric_paths(fielddefs, info.msgtype)) if defined else (),
-                tuple(string_paths(fielddefs, info.msgtype)) if defined else (),
+                tuple(numeric_paths(fielddefs, info.msgtype)) if defined and not unreadable else (),
+                tuple(string_paths(fielddefs, info.msgtype)) if defined and not unreadable else (),
                 problems[0].message if problems else "",
+                unreadable,
             )
         )
     starts = list(first.values())
@@ -258,6 +268,26 @@ def bag_summary(bag: Bag) -> BagSummary:
         tuple(topics),
         tuple(f"{f.message} ({f.clause} if replayed)" for f in bag.load_findings(bag.topics)),
     )
+
+
+def _decode_problem(
+    decode: Callable[[bytes, str], Any], topic: str, msgtype: str, sample: Mapping[str, bytes]
+) -> str:
+    """Why ``topic``'s first message does not deserialize as ``msgtype`` (empty: it does, or
+    the topic has none). A mapping built on such a topic fails its replay at the first message
+    (rosbags refuses it: "CDR message size mismatch")."""
+    raw = sample.get(topic)
+    if raw is None:
+        return ""
+    try:
+        decode(raw, msgtype)
+    except Exception as err:  # rosbags' error for bytes its definition does not describe
+        return (
+            f"{topic}: its first message does not deserialize as {msgtype} with the definition "
+            f"in use ({_one_line(err)}); a bag that stores a stub definition needs "
+            "--prefer-typestore or --types"
+        )
+    return ""
 
 
 def _is_command(topic: TopicSummary) -> bool:
