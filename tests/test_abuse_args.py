@@ -112,7 +112,9 @@ import sys
 from pathlib import Path
 sys.path.insert(0, {str(ROOT / "conformance" / "envs")!r})
 from reference import ReferenceEnv
-Path(__file__).with_name("blocker").write_text("a file where a folder was expected")
+blocker = Path(__file__).with_name("blocker")
+blocker.rmdir()  # a folder when the command line was checked, a file by the end
+blocker.write_text("a file where a folder was expected")
 
 class Env(ReferenceEnv):
     def step(self, actions):
@@ -124,6 +126,7 @@ def test_an_unwritable_save_repro_is_a_usage_error_and_the_report_is_still_writt
     env = tmp_path / "blocking_env.py"
     env.write_text(BLOCKS_THE_REPRO_PATH, encoding="utf-8")
     report, junit = tmp_path / "report.json", tmp_path / "report.xml"
+    (tmp_path / "blocker").mkdir()
     out = marlspec(
         "check",
         f"{env}:Env",

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from marlspec.agents import RandomAgent
@@ -50,11 +49,13 @@ def run_demo(*, episodes: int, seed: int, trace: Path, json_target: str | None =
             "trace": str(trace),
         },
     )
+    from marlspec.cli import write_output, write_stdout  # the CLI's: one line if it fails
+
     if json_target == "-":
-        sys.stdout.write(report.dumps() + "\n")
+        write_stdout(report.dumps() + "\n")
     else:
-        if json_target:
-            Path(json_target).write_text(report.dumps() + "\n", encoding="utf-8")
+        if json_target is not None:
+            write_output(json_target, report.dumps() + "\n")
         console.print(
             f"episodes: {summary.episodes}   steps: {summary.steps}   "
             f"status: {summary.status.value}"
@@ -107,7 +108,9 @@ def run_ros_demo(*, episodes: int, seed: int, csv: Path, json_target: str | None
             "action_age_max": ages.max,
             "csv": str(csv),
         }
-        sys.stdout.write(json.dumps(out, indent=2) + "\n")
+        from marlspec.cli import write_stdout
+
+        write_stdout(json.dumps(out, indent=2) + "\n")
     else:
         console.print(
             f"episodes: {summary.episodes}   steps: {summary.steps}   "

@@ -11,7 +11,6 @@ import argparse
 import contextlib
 import json
 import math
-import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -221,6 +220,7 @@ def _progress(
 
 
 def _action_age(args: argparse.Namespace) -> int:
+    from marlspec.cli import write_output, write_stdout
     from marlspec.conformance.render import stderr_console
     from marlspec.errors import LoadError
 
@@ -252,15 +252,10 @@ def _action_age(args: argparse.Namespace) -> int:
     text = json.dumps(summary_json(results, config), indent=2) + "\n"
     (config.out / SUMMARY_NAME).write_text(text, encoding="utf-8")
     if quiet:
-        sys.stdout.write(text)
+        write_stdout(text, "the JSON summary")
     else:
-        if args.json:
-            target = Path(args.json)
-            try:
-                target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_text(text, encoding="utf-8")
-            except OSError as err:
-                raise LoadError(f"cannot write {args.json}: {err.strerror or err}") from None
+        if args.json is not None:  # its folder was checked before the runs (marlspec.cli.main)
+            write_output(args.json, text)
         render_table(results, console)
         console.print(f"CSV per run, {FIGURE_NAME} and {SUMMARY_NAME} in {config.out}")
     ok = all(r.status == "completed" and not r.violations for r in results)

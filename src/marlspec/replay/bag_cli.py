@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .cli import add_type_options, type_choice
@@ -55,7 +54,9 @@ def register(subparsers: Any) -> None:
         epilog=_EPILOG,
     )
     mapping.add_argument("bag", help="the bag: a rosbag2 directory, or a .mcap or .db3 file")
-    mapping.add_argument("-o", "--output", metavar="FILE", help="write it to FILE (default stdout)")
+    mapping.add_argument(
+        "-o", "--output", metavar="FILE", help="write it to FILE (default, or '-': stdout)"
+    )
     mapping.add_argument("--agent-name", default="robot", help="the agent's name (default robot)")
     mapping.add_argument("--typestore", default="ros2_jazzy", help="for types the bag lacks")
     add_type_options(mapping)
@@ -123,23 +124,23 @@ def render_info(summary: BagSummary) -> str:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from marlspec.cli import ExitCode
+    from marlspec.cli import ExitCode, write_output, write_stdout
 
     summary = _summary(args, "info")
     if isinstance(summary, int):
         return summary
     text = json.dumps(summary.to_json(), indent=2)
     if args.json == "-":
-        sys.stdout.write(text + "\n")
+        write_stdout(text + "\n", "the JSON summary")
         return ExitCode.OK
-    if args.json:
-        Path(args.json).write_text(text + "\n", encoding="utf-8")
-    sys.stdout.write(render_info(summary) + "\n")
+    if args.json is not None:
+        write_output(args.json, text + "\n")
+    write_stdout(render_info(summary) + "\n", "the summary")
     return ExitCode.OK
 
 
 def _mapping(args: argparse.Namespace) -> int:
-    from marlspec.cli import ExitCode
+    from marlspec.cli import ExitCode, write_output, write_stdout
 
     from .baginfo import starting_mapping
 
@@ -151,9 +152,9 @@ def _mapping(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"marlspec bag mapping: {args.bag}: {err}", file=sys.stderr)
         return ExitCode.USAGE
-    if args.output:
-        Path(args.output).write_text(text, encoding="utf-8")
+    if args.output is not None and args.output != "-":
+        write_output(args.output, text, "--output")
         print(f"wrote {args.output}", file=sys.stderr)
     else:
-        sys.stdout.write(text)
+        write_stdout(text, "the mapping")
     return ExitCode.OK

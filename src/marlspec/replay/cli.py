@@ -179,33 +179,19 @@ def _console(default: Any) -> Any:
     return Console(stderr=True, highlight=False, width=_LOG_WIDTH)
 
 
-def _dump(path: str | None) -> Any:
-    """The TransitionDump for ``--dump``, None, or what is wrong with the path."""
-    if path is None:
-        return None
-    from .dump import TransitionDump
-
-    target = Path(path)
-    if target.is_dir():
-        return f"--dump {path}: is a directory"
-    if not target.parent.is_dir():
-        return f"--dump {path}: no such directory {target.parent}"
-    return TransitionDump(target)
-
-
 def _replay(args: argparse.Namespace) -> int:
-    from marlspec.cli import ExitCode
+    """The command; its output paths (``--json``, ``--dump``) were checked before it runs
+    (:func:`marlspec.cli.main`: a folder that exists, no input of the replay, no other output)."""
+    from marlspec.cli import ExitCode, write_output, write_stdout
     from marlspec.conformance.render import render_report, stderr_console
 
+    from .dump import TransitionDump
     from .errors import ReplayError
     from .mapping import mapping_code
     from .run import replay_bag
 
-    dump = _dump(args.dump)
+    dump = None if args.dump is None else TransitionDump(Path(args.dump))
     types = type_choice(args)
-    if isinstance(dump, str):
-        print(f"marlspec replay: {dump}", file=sys.stderr)
-        return ExitCode.USAGE
     try:
         code = mapping_code(args.mapping)  # a reward function is user code, as an agent is
         if args.agent is None and not code:  # no user code: the bag and the mapping are data
@@ -229,10 +215,10 @@ def _replay(args: argparse.Namespace) -> int:
         return ExitCode.USAGE
     report = result.report()
     if args.json == "-":
-        sys.stdout.write(report.dumps() + "\n")
+        write_stdout(report.dumps() + "\n")
     else:
-        if args.json:
-            Path(args.json).write_text(report.dumps() + "\n", encoding="utf-8")
+        if args.json is not None:
+            write_output(args.json, report.dumps() + "\n")
         console = _console(stderr_console)
         render_report(report, console)
         if result.status == "not run":  # nothing replayed: no counts, no digest of nothing
