@@ -15,6 +15,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -170,3 +171,55 @@ def test_ag7_does_not_pass_without_a_trace_compared_in_a_second_process(agents):
     report = check_agent(f"{agents}/notrace.py:Agent", env=GRID, episodes=2)
     status = {c.name: c.status.value for c in report.checks}
     assert status["AG-7"] == "skip"
+
+
+HOPPER = """
+import os
+import time
+
+from agents import Legal
+
+BEAT, STOP = "BEAT_FILE", "STOP_FILE"
+
+
+def hop(deadline):
+    n = 0
+    while time.time() < deadline and not os.path.exists(STOP):
+        if os.fork():
+            os._exit(0)  # the parent goes, its child goes on: always one, never the same pid
+        os.setsid()
+        n += 1
+        if n % 20 == 0:
+            with open(BEAT, "w") as beat:
+                beat.write(f"{os.getpid()} {n}")
+
+
+class Agent(Legal):
+    def get_action(self, request):
+        if not getattr(self, "started", False):
+            self.started = True
+            if os.fork() == 0:
+                try:
+                    hop(time.time() + 20.0)
+                finally:
+                    os._exit(0)
+        return super().get_action(request)
+"""
+
+
+def test_a_process_that_keeps_replacing_itself_is_ag6_and_does_not_outlive_the_check(agents):
+    # fork, setsid, the parent exits, over and over: a scan of /proc missed it (AG-6 passed in
+    # 12 of 12 runs) and the kill rounds lost the race (it outlived the check in 3 of 6)
+    beat, stop = agents / "beat", agents / "stop"
+    text = HOPPER.replace("BEAT_FILE", str(beat)).replace("STOP_FILE", str(stop))
+    (agents / "hopper.py").write_text(textwrap.dedent(text), encoding="utf-8")
+    try:
+        report = check_agent(f"{agents}/hopper.py:Agent", env=GRID, episodes=2)
+        assert "AG-6" in {clause for clause, _ in violations(report)}
+        seen = beat.read_text(encoding="utf-8") if beat.exists() else None
+        for _ in range(10):  # a live hopper writes every 20 hops: about every few ms
+            time.sleep(0.05)  # bounded look: 0.5 s in all (what is looked for is an absence)
+            now = beat.read_text(encoding="utf-8") if beat.exists() else None
+            assert now == seen, "the hopper outlived the check"
+    finally:
+        stop.touch()

@@ -16,7 +16,6 @@ import threading
 import time
 from collections.abc import Callable
 from collections.abc import Set as AbstractSet
-from pathlib import Path
 from types import CodeType, TracebackType
 from typing import Any
 
@@ -28,6 +27,7 @@ from marlspec.errors import ReadOnlyError
 from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback
 
+from . import proctree
 from .agent_probe import Probe, ScheduledFault, kept_answer
 from .raw_threads import unnamed_threads
 
@@ -117,15 +117,7 @@ def is_refused_write(err: BaseException) -> bool:
 
 def child_processes() -> set[int]:
     """Pids of the live children of this process (Linux /proc; empty elsewhere)."""
-    mine, found = os.getpid(), set()
-    for entry in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = entry.read_text().rsplit(")", 1)[1].split()
-        except (OSError, IndexError):
-            continue
-        if len(fields) > 2 and fields[1] == str(mine) and fields[0] != "Z":
-            found.add(int(entry.parent.name))
-    return found
+    return proctree.live_children(os.getpid())
 
 
 def _percentile(values: list[float], q: float) -> float:
@@ -265,22 +257,39 @@ def leftover_findings(
 ) -> list[Finding]:
     """AG-6: threads (those ``threading`` knows, and those started through ``_thread``
     (:func:`unnamed_threads`) but ``unnamed_before``) and child processes still running after a
-    grace period."""
+    grace period.
+
+    Nothing is left only when two looks 50 ms apart see nothing running and the same ended
+    children: a process that keeps replacing itself (fork, the parent exits) is missed by a
+    look now and then, in the moment between its parent's exit and its own adoption, but it
+    leaves a new ended child (a zombie of this subreaper) every time.
+    """
     deadline = time.monotonic() + GRACE_S
+    quiet: set[int] | None = None  # the ended children of the last look that saw nothing run
+    first: set[int] | None = None  # those of the first look
     while True:
         threads = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
-        children = child_processes() - children_before
+        live, ended = proctree.children(os.getpid())
+        children = live - children_before
         unnamed = unnamed_threads() - unnamed_before
-        if not (threads or children or unnamed) or time.monotonic() > deadline:
+        first = ended if first is None else first
+        busy = bool(threads or children or unnamed)
+        if not busy and quiet == ended:
+            return []
+        if time.monotonic() > deadline:
             break
+        quiet = None if busy else ended
         time.sleep(0.05)  # bounded grace period for the agent's own shutdown (not test sync)
-    if not (threads or children or unnamed):
-        return []
     parts = [", ".join(t.name for t in threads)] if threads else []
     if unnamed:
         parts.append(f"{len(unnamed)} thread(s) started with _thread.start_new_thread")
     if children:
         parts.append(f"child pids {sorted(children)}")
+    elif not busy:  # the last look missed it, the ended children show it went on
+        parts.append(
+            f"child processes that keep replacing themselves ({len(ended - first)} ended "
+            "during the grace period, new ones started)"
+        )
     names = "; ".join(parts)
     return [
         Finding("AG-6", f"[{env_name}] still running {GRACE_S:g} s after on_train_end: {names}")

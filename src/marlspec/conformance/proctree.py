@@ -18,10 +18,17 @@ import signal
 import sys
 from collections.abc import Collection
 
-__all__ = ["become_subreaper", "kill_adopted", "kill_below", "kill_tree"]
+__all__ = [
+    "become_subreaper",
+    "children",
+    "kill_adopted",
+    "kill_below",
+    "kill_tree",
+    "live_children",
+]
 
 _PR_SET_CHILD_SUBREAPER = 36
-_ROUNDS = 8
+_ROUNDS = 16
 """How often :func:`kill_tree` looks again for processes that appeared below the child."""
 
 
@@ -55,15 +62,43 @@ def kill_tree(leader: int) -> None:
 
 
 def kill_below(root: int) -> None:
-    """SIGKILL every process below ``root`` (``root`` itself lives on), a few rounds while new
-    ones appear."""
+    """SIGKILL every process below ``root`` (``root`` itself lives on), in rounds until two in a
+    row find none it has not signalled yet (at most :data:`_ROUNDS`).
+
+    Each round stops each process it has not met before, then kills it: a stopped process forks
+    nothing more, and a child it forked before is adopted by ``root`` (the subreaper) once it is
+    killed, so a later round finds that child. Processes met before (killed: dead or zombies,
+    which nobody reaps while ``root`` lives) are neither signalled nor walked again, so a round
+    stays short however many ended before: a process that keeps replacing itself (fork, the
+    parent exits, over and over) outran rounds that read every zombie's state.
+    """
+    met: set[int] = set()
+    empty = 0
     for _ in range(_ROUNDS):
-        below = _descendants(root)
+        below = _unmet_below(root, met) if _CHILDREN_FILES else _descendants(root)
         if not below:
-            return
-        for pid in below:
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.kill(pid, signal.SIGKILL)
+            empty += 1  # one may fall between a parent's exit and its child's adoption
+            if empty == 2:
+                return
+            continue
+        empty = 0
+        for stop in (signal.SIGSTOP, signal.SIGKILL):
+            for pid in below:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.kill(pid, stop)
+        met.update(below)
+
+
+def _unmet_below(root: int, met: set[int]) -> list[int]:
+    """Every process below ``root`` not in ``met``, zombies included (signalling one does
+    nothing), without walking below those in ``met``."""
+    found: list[int] = []
+    todo = [pid for pid in _children(root) if pid not in met]
+    while todo:
+        pid = todo.pop()
+        found.append(pid)
+        todo += [c for c in _children(pid) if c not in met]
+    return found
 
 
 def kill_adopted(keep: Collection[int]) -> None:
@@ -106,9 +141,67 @@ def _stat_fields() -> list[tuple[int, bytes, list[bytes]]]:
     return out
 
 
+def children(pid: int) -> tuple[set[int], set[int]]:
+    """The children of ``pid``: those alive, and the zombies (ended, not reaped)."""
+    if _CHILDREN_FILES:
+        states = [(c, _state(c)) for c in _children(pid)]
+    else:
+        states = [(c, state) for c, state, rest in _stat_fields() if int(rest[0]) == pid]
+    live = {c for c, state in states if state not in (None, b"Z")}
+    return live, {c for c, state in states if state == b"Z"}
+
+
+def live_children(pid: int) -> set[int]:
+    """The live (not zombie) children of ``pid``."""
+    return children(pid)[0]
+
+
+def _children(pid: int) -> list[int]:
+    """``pid``'s children as the kernel lists them per thread (``/proc/PID/task/TID/children``,
+    zombies included): each list is read in one go, where a scan of every ``/proc/PID/stat``
+    reads them one by one while they come and go (a process that keeps forking and exiting is
+    missed by it)."""
+    found: list[int] = []
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return found
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/children", "rb") as file:
+                found += [int(c) for c in file.read().split()]
+        except (OSError, ValueError):
+            continue
+    return found
+
+
+def _state(pid: int) -> bytes | None:
+    """The state letter of ``pid`` (``b"Z"``: a zombie), ``None`` once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as file:
+            stat = file.read()
+    except OSError:
+        return None
+    return stat[stat.rfind(b")") + 2 :][:1]
+
+
+_CHILDREN_FILES = os.path.exists(f"/proc/{os.getpid()}/task/{os.getpid()}/children")
+"""Whether this kernel lists children per thread (``CONFIG_PROC_CHILDREN``, on by default);
+else the whole ``/proc`` is scanned."""
+
+
 def _descendants(root: int) -> list[int]:
     """Every live process below ``root`` (zombies left out: they are dead, and have no
     children)."""
+    if _CHILDREN_FILES:
+        found, todo = [], _children(root)
+        while todo:
+            pid = todo.pop()
+            if _state(pid) in (None, b"Z"):
+                continue
+            found.append(pid)
+            todo += _children(pid)
+        return found
     children: dict[int, list[int]] = {}
     for pid, state, rest in _stat_fields():
         if state != b"Z":
