@@ -335,6 +335,18 @@ actions = [[0.0, 0.0], [0.2, 0.0], [0.1, 1.0]]
         ("[task]\nactions = [[0.1]]", "must have 2 items"),
         ("step_timeout = -1", "must be positive"),
         ("robots = []", "distinct"),
+        # a template without {robot} gave every agent robot_0's odometry (and commands), and the
+        # check certified it: the topic exists, the graph check is satisfied
+        ("observation_topic = '/model/robot_0/odometry'", "names one topic for every robot"),
+        ("command_topic = '/cmd_vel'", "command_topic '/cmd_vel' names one topic for every"),
+        (
+            "[[joined_topics]]\ntopic = '/scan'\ntype = 'sensor_msgs/msg/LaserScan'\n"
+            "fields = ['ranges[0]']",
+            r"joined_topics\[0\]\.topic '/scan' names one topic",
+        ),
+        # a rclpy traceback at the first subscription before
+        ("observation_topic = '/model/{Robot}/odometry'", "not a ROS topic name"),
+        ("robots = ['robot_0', 'robot-2']", "stand in a topic name .*, got 'robot-2'"),
     ],
 )
 def test_a_bad_toml_config_names_the_key(tmp_path, text, message):

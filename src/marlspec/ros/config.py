@@ -55,6 +55,8 @@ DEFAULT_ACTIONS: tuple[tuple[float, float], ...] = (
 right, back up."""
 
 _NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_TOPIC = re.compile(r"(/|~/)?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+"""A ROS 2 topic name: absolute, private (``~/``) or relative, tokens between ``/``."""
 """A ROS 2 node name, or a topic name token (no leading digit, no ``/``, ``~`` or space)."""
 _MAX_COMMIT_RATE = 10_000.0
 """Commits per second the sim can be asked for (far past what it keeps up with)."""
@@ -258,7 +260,37 @@ class ConnectorConfig:
             )
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ValueError(f"domain_id must be in 0..232, got {self.domain_id}")
+        self._check_topics()
         self._check_protocols()
+
+    def _check_topics(self) -> None:
+        """Robot names that can stand in a topic name, and per-robot topics that are valid
+        names and differ from robot to robot (a template without ``{robot}`` gave every agent
+        robot_0's odometry, and a certificate: the graph offers the topic, ROS-4 is satisfied)."""
+        for robot in self.robots:
+            if not _NAME_TOKEN.fullmatch(robot):
+                raise ValueError(
+                    "robots must be names that can stand in a topic name (a letter or '_', "
+                    f"then letters, digits or '_'), got {robot!r}"
+                )
+        templates = [("observation_topic", self.observation_topic)]
+        templates.append(("command_topic", self.command_topic))
+        templates += [
+            (f"joined_topics[{i}].topic", j.topic) for i, j in enumerate(self.joined_topics)
+        ]
+        for name, template in templates:
+            topics = [self.topic(template, robot) for robot in self.robots]
+            bad = next((t for t in topics if not _TOPIC.fullmatch(t)), None)
+            if bad is not None:
+                raise ValueError(
+                    f"{name} {template!r} gives {bad!r}, not a ROS topic name (tokens of "
+                    "letters, digits and '_' between '/', no other {substitution} than {robot})"
+                )
+            if len(set(topics)) != len(topics):
+                raise ValueError(
+                    f"{name} {template!r} names one topic for every robot: write {{robot}} "
+                    "where each robot's name goes (as in '/model/{robot}/odometry')"
+                )
 
     def _check_protocols(self) -> None:
         object.__setattr__(self, "reset_request", _flatten(self.reset_request, "reset_request"))
