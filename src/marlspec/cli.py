@@ -9,8 +9,6 @@ import _thread
 import argparse
 import contextlib
 import dataclasses
-import enum
-import errno
 import importlib
 import math
 import os
@@ -26,6 +24,16 @@ from marlspec.conformance.render import render_report, stderr_console
 from marlspec.conformance.report import Report
 from marlspec.conformance.traces import check_trace
 from marlspec.errors import LoadError, TraceFormatError
+from marlspec.outputs import (
+    ExitCode,
+    inputs_of,
+    no_stale_reports,
+    output_clash,
+    output_problem,
+    scan_outputs,
+    write_output,
+    write_stdout,
+)
 from marlspec.version import __version__
 
 __all__ = ["COMMAND_MODULES", "ExitCode", "main", "write_output", "write_stdout"]
@@ -39,15 +47,6 @@ COMMAND_MODULES: tuple[str, ...] = (
 """Modules that add subcommands: each has ``register(subparsers)``, which adds its parser with
 ``set_defaults(handler=fn)`` where ``fn(args) -> int``. They must import optional dependencies
 (rclpy, rosbags, torch) only inside the handler, so ``marlspec --help`` works without them."""
-
-
-class ExitCode(enum.IntEnum):
-    """Process exit codes of every marlspec command."""
-
-    OK = 0
-    VIOLATIONS = 1
-    USAGE = 2
-    INTERNAL = 3
 
 
 class _ArgvError(SystemExit):
@@ -239,51 +238,6 @@ def _emit(report: Report, json_target: str | None, junit: str | None = None) -> 
             write_output(json_target, report.dumps() + "\n")
         render_report(report, stderr_console())
     return ExitCode.OK if report.passed else ExitCode.VIOLATIONS
-
-
-def write_output(path: str, text: str, option: str = "--json") -> None:
-    """Write an output file the command line names (its folder was checked to exist before any
-    work started).
-
-    Raises:
-        LoadError: it cannot be written (a full disk, a device that refuses it): one line
-            naming the option and the path; the command exits 2 and leaves no stale report.
-    """
-    try:
-        with open(path, "w", encoding="utf-8") as file:
-            file.write(text)
-    except OSError as err:
-        raise LoadError(f"cannot write {option} {path}: {err.strerror or err}") from None
-
-
-def write_stdout(text: str, what: str = "the JSON report") -> None:
-    """Write ``what`` to stdout, and flush it (a ``--json -`` report, a command's result).
-
-    Raises:
-        LoadError: stdout is closed (``>&-``) or refuses it (a full disk, ``>/dev/full``): one
-            line; the command exits 2. Whatever stayed in stdout's buffer is dropped, so the
-            interpreter's own flush at exit does not fail a second time.
-    """
-    stream = sys.stdout
-    try:
-        if stream is None:  # started with fd 1 closed
-            raise OSError(errno.EBADF, "stdout is closed")
-        stream.write(text)
-        stream.flush()
-    except (OSError, ValueError) as err:  # ValueError: a closed stream
-        reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
-        if stream is not None:
-            _drop(stream)
-        raise LoadError(f"cannot write {what} to stdout: {reason}") from None
-
-
-def _drop(stream: Any) -> None:
-    """Point ``stream``'s file descriptor at ``/dev/null``: what it still buffers goes nowhere."""
-    with contextlib.suppress(Exception):
-        fd = stream.fileno()
-        null = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(null, fd)
-        os.close(null)
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -529,227 +483,6 @@ class _Stop:
         return 128 + signum
 
 
-def _no_stale_reports(
-    args: argparse.Namespace,
-    message: str,
-    error_type: str = "LoadError",
-    case: str = "load",
-    inputs: list[str] | None = None,
-) -> None:
-    """No report file may still say what an earlier run found once this one cannot give its
-    own verdict (exit 2, 3 or ``128 + N``): the JSON report file is removed and the JUnit file
-    holds one test case in error. Also run as a command starts (:func:`main`), so a run that is
-    killed outright leaves the same, and the verdict, when it comes, replaces it.
-
-    A file that is one of the command's ``inputs`` (default: the parsed ones) is left alone; a
-    JUnit path that another output names too is removed, not given the placeholder (the other
-    option expected something else there). A path given with a trailing separator
-    (``r.json/``) names the file without it, where an earlier version wrote."""
-    json_path = _unslashed(getattr(args, "json", None))
-    junit_path = _unslashed(getattr(args, "junit", None))
-    inputs = _input_paths(args) if inputs is None else inputs
-    with contextlib.suppress(OSError):
-        if json_path and json_path != "-" and not _is_input(json_path, inputs):
-            _clear(json_path)
-        if junit_path and not _is_input(junit_path, inputs):
-            others = [_unslashed(p) for o, p in _named_outputs(args) if o != "--junit"]
-            if any(_same_file(junit_path, p) for p in others if p and p != "-"):
-                _clear(junit_path)
-            elif _plain_file(junit_path):
-                from marlspec.conformance.junit import load_error_junit
-
-                target = next(
-                    (str(v) for k in ("target", "agent", "file") if (v := getattr(args, k, None))),
-                    "",
-                )
-                Path(junit_path).write_text(
-                    load_error_junit(target, message, error_type=error_type, case=case),
-                    encoding="utf-8",
-                )
-
-
-def _unslashed(path: str | None) -> str | None:
-    """``path`` without trailing separators (``None`` for nothing left, or nothing given)."""
-    if not isinstance(path, str):
-        return None
-    stripped = path.rstrip(os.sep + (os.altsep or ""))
-    return stripped or (path if path in ("", "-") else None)
-
-
-def _plain_file(path: str) -> bool:
-    """Whether ``path`` is a regular file (through a symlink) or nothing yet: a report
-    placeholder may go there. A device (``/dev/null``), a pipe or a socket keeps nothing stale."""
-    return not os.path.lexists(path) or os.path.isfile(path)
-
-
-def _clear(path: str) -> None:
-    """Leave no earlier report at ``path``: a regular file is removed, the regular file a
-    symlink points to is emptied (the link stays), a device, pipe or socket is left alone (as
-    root, removing ``/dev/null`` and writing a file in its place would break the machine)."""
-    if os.path.islink(path):
-        if os.path.isfile(path):
-            with open(path, "w", encoding="utf-8"):
-                pass
-        return
-    if os.path.isfile(path):
-        os.unlink(path)
-
-
-_OUTPUTS = ("json", "junit", "save_repro", "trace", "csv", "output", "dump")
-"""The options that name a file the command writes."""
-
-_TO_STDOUT = frozenset({"json", "output"})
-"""The outputs for which ``-`` means stdout; for the others it is refused."""
-
-
-def _named_outputs(args: argparse.Namespace) -> list[tuple[str, str]]:
-    """``(--option, path)`` for every output the command line gives (``-`` and ``""`` too)."""
-    return [
-        (f"--{key.replace('_', '-')}", path)
-        for key in _OUTPUTS
-        if isinstance(path := getattr(args, key, None), str)
-    ]
-
-
-def _output_clash(args: argparse.Namespace) -> str | None:
-    """Why the command's output files cannot be written as given (two options naming one
-    file, or an output that is one of its inputs: the report would overwrite the env's
-    source, a replay's dump the bag or the mapping), or ``None``."""
-    named = [(option, path) for option, path in _named_outputs(args) if path not in ("-", "")]
-    inputs = _input_paths(args)
-    for index, (option, path) in enumerate(named):
-        if _is_input(path, inputs):
-            return f"{option} {path} is an input of this command: it would be overwritten"
-        for other, other_path in named[:index]:
-            if _same_file(path, other_path):
-                return f"{other} and {option} name the same file ({path}): give each its own"
-    return None
-
-
-def _output_problem(args: argparse.Namespace) -> str | None:
-    """Why an output the command line names cannot be written (checked before any work, for
-    every output option of every command: the work would be lost at the end), or ``None``."""
-    for option, path in _named_outputs(args):
-        if path == "-":
-            if option.removeprefix("--").replace("-", "_") in _TO_STDOUT:
-                continue
-            return f"{option} -: '-' (stdout) is not a file here"
-        if not path:
-            return f"{option}: an empty path"
-        if path.endswith(os.sep) or (os.altsep and path.endswith(os.altsep)):
-            return f"{option} {path}: ends in a separator (that is a folder, not a file)"
-        if os.path.isdir(path):
-            return f"{option} {path}: is a directory"
-        folder = os.path.dirname(path) or os.curdir
-        if not os.path.isdir(folder):
-            why = "is not a directory" if os.path.lexists(folder) else "does not exist"
-            return f"{option} {path}: the folder {folder} {why}"
-        if not os.access(path if os.path.exists(path) else folder, os.W_OK):
-            return f"{option} {path}: permission denied"
-    return None
-
-
-def _same_file(path: str, other: str) -> bool:
-    same = os.path.abspath(path) == os.path.abspath(other)
-    with contextlib.suppress(OSError, ValueError):
-        same = same or os.path.samefile(path, other)
-    return same
-
-
-def _input_paths(args: argparse.Namespace) -> list[str]:
-    """The files the command reads (a file target's path before its ``:NAME``; a bag's files)."""
-    words: list[str] = []
-    for key, value in vars(args).items():
-        if key in _OUTPUTS or key == "command":
-            continue
-        if isinstance(value, str):
-            words.append(value)
-        elif isinstance(value, list):
-            words += [v for v in value if isinstance(v, str)]
-    return _inputs_of(words)
-
-
-def _inputs_of(words: list[str]) -> list[str]:
-    """The paths ``words`` may name: each, the part before a ``:NAME``, and for a folder (a
-    rosbag2 bag) its metadata and storage files; for a file, an sqlite3 bag's side files."""
-    found: list[str] = []
-    for word in words:
-        for path in (word, word.rpartition(":")[0]) if ":" in word else (word,):
-            if not path:
-                continue
-            found.append(path)
-            if os.path.isdir(path):
-                with contextlib.suppress(OSError):
-                    found += [
-                        os.path.join(path, name)
-                        for name in os.listdir(path)
-                        if name == "metadata.yaml" or ".mcap" in name or ".db3" in name
-                    ]
-            else:
-                found += [path + side for side in ("-wal", "-shm", "-journal")]
-    return found
-
-
-def _is_input(path: str, inputs: list[str]) -> bool:
-    """Whether ``path`` is one of the command's inputs (never removed or overwritten before it
-    is read: the run's own report refuses it, or overwrites it, as before)."""
-    for other in inputs:
-        with contextlib.suppress(OSError, ValueError):
-            if os.path.samefile(path, other):
-                return True
-    return False
-
-
-def _scan_outputs(
-    parser: argparse.ArgumentParser, words: Sequence[str]
-) -> tuple[argparse.Namespace, list[str]]:
-    """The outputs a command line that did not parse names, and its other words (each a
-    possible input): found leniently, the way argparse would have (``--json PATH``,
-    ``--json=PATH``, an unambiguous prefix ``--jso PATH``, ``-oPATH``), in the subcommand
-    the words reach."""
-    found: dict[str, str] = {}
-    others: list[str] = []
-    current = parser
-    index = 0
-    while index < len(words):
-        word = words[index]
-        index += 1
-        if word == "--":
-            others += words[index:]
-            break
-        if word.startswith("-") and word != "-":
-            if word.startswith("--"):
-                name, equals, value = word.partition("=")
-            else:
-                name, value = word[:2], word[2:]
-                equals = "=" if value else ""
-            action = _option(current, name)
-            if action is not None and action.dest in _OUTPUTS:
-                if not equals:
-                    if index >= len(words):
-                        continue
-                    value, index = words[index], index + 1
-                found[action.dest] = value
-                continue
-        others.append(word)
-        sub = next((a for a in current._actions if isinstance(a, argparse._SubParsersAction)), None)
-        if sub is not None and word in sub.choices:
-            current = sub.choices[word]
-    return argparse.Namespace(**found), others
-
-
-def _option(parser: argparse.ArgumentParser, name: str) -> argparse.Action | None:
-    """The option ``name`` (or the one option it is a prefix of) of ``parser``."""
-    actions = parser._option_string_actions
-    if name in actions:
-        return actions[name]
-    if name.startswith("--") and parser.allow_abbrev:
-        matches = {id(a): a for text, a in actions.items() if text.startswith(name)}
-        if len(matches) == 1:
-            return next(iter(matches.values()))
-    return None
-
-
 _SUPERVISING = frozenset({"check", "check-agent", "replay"})
 """The commands whose only children are supervised ones (:class:`~.conformance.child.Child`):
 the CLI process adopts what those leave behind, to kill it."""
@@ -775,13 +508,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             args = parser.parse_args(words)
         except _ArgvError as err:  # exit 2 as well: no report of an earlier run stays
             with contextlib.suppress(Exception):  # the exit 2 and its one line come first
-                named, others = _scan_outputs(parser, words)
-                _no_stale_reports(named, err.message, inputs=_inputs_of(others))
+                named, others = scan_outputs(parser, words)
+                no_stale_reports(named, err.message, inputs=inputs_of(others))
             raise
-        problem = _output_clash(args) or _output_problem(args)
+        problem = output_clash(args) or output_problem(args)
         if problem is not None:  # before anything is written: a usage error (exit 2)
             print(f"marlspec {args.command}: {problem}", file=sys.stderr)
-            _no_stale_reports(args, problem)
+            no_stale_reports(args, problem)
             return ExitCode.USAGE
         if argv is None:  # this process is the CLI's own
             _keep_hypothesis_out_of_the_cwd()
@@ -792,7 +525,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 128 + signal.SIGINT
     with _Stop(args.command) as stop:
         # until the command writes its verdict, its report files say it did not finish
-        _no_stale_reports(args, _UNFINISHED, "Unfinished", "run")
+        no_stale_reports(args, _UNFINISHED, "Unfinished", "run")
         try:
             code = int(args.handler(args))
         except KeyboardInterrupt:
@@ -801,7 +534,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if stop.signum is not None:
                 return _interrupted(stop, args)
             print(f"marlspec {args.command}: {err}", file=sys.stderr)
-            _no_stale_reports(args, str(err))
+            no_stale_reports(args, str(err))
             return ExitCode.USAGE
         except Exception as err:
             if stop.signum is not None:  # the interrupt, swallowed on the way, broke something
@@ -811,7 +544,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"marlspec {args.command}: {message} (a bug in marlspec; please report it)",
                 file=sys.stderr,
             )
-            _no_stale_reports(args, message, "InternalError", "run")
+            no_stale_reports(args, message, "InternalError", "run")
             return ExitCode.INTERNAL
         return _interrupted(stop, args) if stop.signum is not None else code
 
@@ -823,7 +556,7 @@ def _interrupted(stop: _Stop, args: argparse.Namespace) -> int:
     """Exit ``128 + N`` after signal N, with report files that say so (whatever the run wrote
     before the signal came: the exit code is not its verdict)."""
     code = stop.announce()
-    _no_stale_reports(args, f"interrupted by signal {code - 128}", "Interrupted", "run")
+    no_stale_reports(args, f"interrupted by signal {code - 128}", "Interrupted", "run")
     return code
 
 

@@ -11,6 +11,7 @@ from marlspec.conformance.render import render_report, stderr_console
 from marlspec.conformance.report import Report, clause_checks
 from marlspec.conformance.traces import check_trace
 from marlspec.envs.rendezvous import RendezvousEnv
+from marlspec.outputs import write_output, write_stdout
 from marlspec.spec.clauses import CLAUSES, Family
 from marlspec.traces.recorder import EventDigest, TraceRecorder
 from marlspec.trainer.trainer import Trainer
@@ -49,7 +50,6 @@ def run_demo(*, episodes: int, seed: int, trace: Path, json_target: str | None =
             "trace": str(trace),
         },
     )
-    from marlspec.cli import write_output, write_stdout  # the CLI's: one line if it fails
 
     if json_target == "-":
         write_stdout(report.dumps() + "\n")
@@ -108,7 +108,6 @@ def run_ros_demo(*, episodes: int, seed: int, csv: Path, json_target: str | None
             "action_age_max": ages.max,
             "csv": str(csv),
         }
-        from marlspec.cli import write_stdout
 
         write_stdout(json.dumps(out, indent=2) + "\n")
     else:

@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from marlspec.outputs import write_output, write_stdout
+
 from .action_age import MODES, ExperimentConfig, RunResult
 
 __all__ = ["FIGURE_NAME", "SUMMARY_NAME", "register", "render_table", "summary_json"]
@@ -220,7 +222,6 @@ def _progress(
 
 
 def _action_age(args: argparse.Namespace) -> int:
-    from marlspec.cli import write_output, write_stdout
     from marlspec.conformance.render import stderr_console
     from marlspec.errors import LoadError
 

@@ -12,6 +12,8 @@ import json
 import sys
 from typing import TYPE_CHECKING, Any
 
+from marlspec.outputs import ExitCode, write_output, write_stdout
+
 from .cli import add_type_options, type_choice
 
 if TYPE_CHECKING:
@@ -65,7 +67,6 @@ def register(subparsers: Any) -> None:
 
 def _summary(args: argparse.Namespace, command: str) -> BagSummary | int:
     """The bag's summary, or the exit code after printing one line."""
-    from marlspec.cli import ExitCode
     from marlspec.errors import ContractViolation
 
     from .bag import open_bag
@@ -124,7 +125,6 @@ def render_info(summary: BagSummary) -> str:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from marlspec.cli import ExitCode, write_output, write_stdout
 
     summary = _summary(args, "info")
     if isinstance(summary, int):
@@ -140,7 +140,6 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _mapping(args: argparse.Namespace) -> int:
-    from marlspec.cli import ExitCode, write_output, write_stdout
 
     from .baginfo import starting_mapping
 

@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from marlspec.outputs import ExitCode, write_output, write_stdout
+
 __all__ = ["add_type_options", "register", "type_choice"]
 
 _EPILOG = (
@@ -182,7 +184,6 @@ def _console(default: Any) -> Any:
 def _replay(args: argparse.Namespace) -> int:
     """The command; its output paths (``--json``, ``--dump``) were checked before it runs
     (:func:`marlspec.cli.main`: a folder that exists, no input of the replay, no other output)."""
-    from marlspec.cli import ExitCode, write_output, write_stdout
     from marlspec.conformance.render import render_report, stderr_console
 
     from .dump import TransitionDump
