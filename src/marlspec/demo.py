@@ -98,7 +98,7 @@ def run_ros_demo(*, episodes: int, seed: int, csv: Path, json_target: str | None
         summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
     metrics.close()
     ages = metrics.summary()
-    if quiet:
+    if json_target is not None:  # `--json PATH` wrote nothing before: only `-` was served
         out = report.to_json()
         out["training"] = {
             "episodes": summary.episodes,
@@ -109,8 +109,12 @@ def run_ros_demo(*, episodes: int, seed: int, csv: Path, json_target: str | None
             "csv": str(csv),
         }
 
-        write_stdout(json.dumps(out, indent=2) + "\n")
-    else:
+        text = json.dumps(out, indent=2) + "\n"
+        if quiet:
+            write_stdout(text)
+        else:
+            write_output(json_target, text)
+    if not quiet:
         console.print(
             f"episodes: {summary.episodes}   steps: {summary.steps}   "
             f"status: {summary.status.value}   findings: {len(summary.findings)}"
