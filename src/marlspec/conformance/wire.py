@@ -73,10 +73,17 @@ def read_message(sock: socket.socket, pid: int, limit: int) -> bytes:
 def _read(sock: socket.socket, size: int, pid: int, deadline: float) -> bytes:
     data = bytearray()
     while len(data) < size:
-        left = deadline - time.monotonic()
-        if left <= 0 or not select.select([sock], [], [], left)[0]:
-            raise PartialMessage(f"{len(data)} of {size} bytes of a message, then nothing")
-        piece, ancillary, _flags, _address = sock.recvmsg(min(size - len(data), _PIECE), _ANCILLARY)
+        try:  # what is there already, without waiting (the fd's own flags stay blocking)
+            piece, ancillary, _flags, _address = sock.recvmsg(
+                min(size - len(data), _PIECE), _ANCILLARY, socket.MSG_DONTWAIT
+            )
+        except BlockingIOError:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([sock], [], [], left)[0]:
+                raise PartialMessage(
+                    f"{len(data)} of {size} bytes of a message, then nothing"
+                ) from None
+            continue
         if not piece:
             raise EOFError
         for level, kind, payload in ancillary:
