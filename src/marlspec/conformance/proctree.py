@@ -28,7 +28,7 @@ __all__ = [
 ]
 
 _PR_SET_CHILD_SUBREAPER = 36
-_ROUNDS = 16
+_ROUNDS = 100
 """How often :func:`kill_tree` looks again for processes that appeared below the child."""
 
 
