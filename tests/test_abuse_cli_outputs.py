@@ -330,3 +330,71 @@ def test_a_bag_command_whose_stdout_is_full_is_one_line_exit_2(work, argv):
         )
     one_line(out)  # type: ignore[arg-type]
     assert "stdout" in out.stderr
+
+
+# -- a second pass of the red team -------------------------------------------------------------
+
+
+def test_a_junit_to_stdout_writes_no_file_named_dash(work):
+    # --junit - is refused; its placeholder went to a file named "-"
+    out = marlspec("check-trace", "trace.jsonl", "--junit", "-", cwd=work)
+    one_line(out)
+    assert not (work / "-").exists()
+
+
+def test_a_json_that_cannot_be_cleared_does_not_stop_the_junit_being_cleared(work):
+    # /proc/version cannot be removed: that error skipped the JUnit file, still saying pass
+    _, junit = stale_reports(work)
+    argv = ("check-trace", "no-such.jsonl", "--json", "/proc/version", "--junit", "r.xml")
+    out = marlspec(*argv, cwd=work)
+    one_line(out)
+    assert in_error(junit)
+
+
+def test_the_source_of_a_module_target_is_an_input_not_an_output(work):
+    # `check myenv:Env --json myenv.py` removed myenv.py before the child imported it
+    source = work / "myenv.py"
+    shutil.copy(ROOT / "conformance" / "envs" / "reference.py", source)
+    before = source.read_bytes()
+    path = os.pathsep.join(p for p in (str(work), os.environ.get("PYTHONPATH", "")) if p)
+    env = {**os.environ, "PYTHONPATH": path, "NO_COLOR": "1"}
+    for option in ("--json", "--junit"):
+        out = subprocess.run(
+            [sys.executable, "-m", "marlspec", "check", "myenv:ReferenceEnv", option, "myenv.py"],
+            capture_output=True, text=True, cwd=work, env=env, timeout=120, check=False,
+        )  # fmt: skip
+        one_line(out)
+        assert source.read_bytes() == before
+
+
+CTRL_C_AT_FIRST_CLEARING = """
+import sys
+
+class CtrlC:  # Ctrl-C landing as the command first clears its reports (it loads junit then)
+    fired = False
+
+    def find_spec(self, name, path=None, target=None):
+        if name == "marlspec.conformance.junit" and not CtrlC.fired:
+            CtrlC.fired = True
+            raise KeyboardInterrupt
+        return None
+
+sys.meta_path.insert(0, CtrlC())
+sys.argv = ["marlspec", "check-trace", "trace.jsonl", "--json", "r.json", "--junit", "r.xml"]
+from marlspec.__main__ import main
+sys.exit(main())
+"""
+
+
+def test_ctrl_c_as_the_command_first_clears_its_reports_is_one_line(work):
+    # the clearing sat before the handler's try: KeyboardInterrupt's traceback, exit -2
+    report, junit = stale_reports(work)
+    out = subprocess.run(
+        [sys.executable, "-c", CTRL_C_AT_FIRST_CLEARING],
+        capture_output=True, text=True, cwd=work, timeout=60, check=False,
+    )  # fmt: skip
+    assert out.returncode == 130, out.stderr
+    assert "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines() == ["marlspec check-trace: interrupted"]
+    assert not report.exists()
+    assert in_error(junit)

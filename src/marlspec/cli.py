@@ -501,6 +501,7 @@ def _keep_hypothesis_out_of_the_cwd() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the exit code (``128 + N`` after signal N: 130 for Ctrl-C)."""
+    args: argparse.Namespace | None = None
     try:  # Ctrl-C before the command's handler is in place: one line, no traceback
         parser = _parser()
         words = list(sys.argv[1:] if argv is None else argv)
@@ -522,11 +523,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 adopt_orphans()
     except KeyboardInterrupt:
         print("marlspec: interrupted", file=sys.stderr)
+        if args is not None:  # its reports say so, as after a later Ctrl-C
+            with contextlib.suppress(BaseException):
+                no_stale_reports(args, "interrupted by signal 2", "Interrupted", "run")
         return 128 + signal.SIGINT
     with _Stop(args.command) as stop:
-        # until the command writes its verdict, its report files say it did not finish
-        no_stale_reports(args, _UNFINISHED, "Unfinished", "run")
         try:
+            # until the command writes its verdict, its report files say it did not finish
+            no_stale_reports(args, _UNFINISHED, "Unfinished", "run")
             code = int(args.handler(args))
         except KeyboardInterrupt:
             return _interrupted(stop, args)

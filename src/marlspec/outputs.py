@@ -108,24 +108,27 @@ def no_stale_reports(
     json_path = _unslashed(getattr(args, "json", None))
     junit_path = _unslashed(getattr(args, "junit", None))
     inputs = _input_paths(args) if inputs is None else inputs
-    with contextlib.suppress(OSError):
-        if json_path and json_path != "-" and not _is_input(json_path, inputs):
+    if json_path and json_path != "-" and not _is_input(json_path, inputs):
+        with contextlib.suppress(OSError):  # each on its own: one that fails stops no other
             _clear(json_path)
-        if junit_path and not _is_input(junit_path, inputs):
-            others = [_unslashed(p) for o, p in _named_outputs(args) if o != "--junit"]
-            if any(_same_file(junit_path, p) for p in others if p and p != "-"):
+    if junit_path and junit_path != "-" and not _is_input(junit_path, inputs):
+        others = [_unslashed(p) for o, p in _named_outputs(args) if o != "--junit"]
+        if any(_same_file(junit_path, p) for p in others if p and p != "-"):
+            with contextlib.suppress(OSError):
                 _clear(junit_path)
-            elif _plain_file(junit_path):
-                from marlspec.conformance.junit import load_error_junit
+        elif _plain_file(junit_path):
+            from marlspec.conformance.junit import load_error_junit
 
-                target = next(
-                    (str(v) for k in ("target", "agent", "file") if (v := getattr(args, k, None))),
-                    "",
-                )
-                Path(junit_path).write_text(
-                    load_error_junit(target, message, error_type=error_type, case=case),
-                    encoding="utf-8",
-                )
+            target = next(
+                (str(v) for k in ("target", "agent", "file") if (v := getattr(args, k, None))),
+                "",
+            )
+            text = load_error_junit(target, message, error_type=error_type, case=case)
+            try:
+                Path(junit_path).write_text(text, encoding="utf-8")
+            except OSError:  # a file this user cannot write (another's, in a shared folder)
+                with contextlib.suppress(OSError):
+                    os.unlink(junit_path)  # gone, then: it claims nothing
 
 
 def _unslashed(path: str | None) -> str | None:
@@ -231,9 +234,12 @@ def _input_paths(args: argparse.Namespace) -> list[str]:
 
 def inputs_of(words: list[str]) -> list[str]:
     """The paths ``words`` may name: each, the part before a ``:NAME``, and for a folder (a
-    rosbag2 bag) its metadata and storage files; for a file, an sqlite3 bag's side files."""
+    rosbag2 bag) its metadata and storage files; for a file, an sqlite3 bag's side files; for a
+    ``module:NAME`` target, the files that module would be imported from."""
     found: list[str] = []
     for word in words:
+        if ":" in word:
+            found += _module_files(word.rpartition(":")[0])
         for path in (word, word.rpartition(":")[0]) if ":" in word else (word,):
             if not path:
                 continue
@@ -247,6 +253,21 @@ def inputs_of(words: list[str]) -> list[str]:
                     ]
             else:
                 found += [path + side for side in ("-wal", "-shm", "-journal")]
+    return found
+
+
+def _module_files(module: str) -> list[str]:
+    """The files ``module`` (``pkg.mod``) could be imported from, found on ``sys.path`` without
+    importing anything (no user code runs in the checking process): ``pkg/mod.py`` and
+    ``pkg/mod/__init__.py`` under each entry. A ``--json myenv.py`` for the target
+    ``myenv:Env`` removed the target's source before the child imported it."""
+    parts = module.split(".")
+    if not all(part.isidentifier() for part in parts):
+        return []
+    found: list[str] = []
+    for entry in sys.path:
+        base = os.path.join(entry or os.curdir, *parts)
+        found += [base + ".py", os.path.join(base, "__init__.py")]
     return found
 
 
