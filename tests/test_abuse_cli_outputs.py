@@ -398,3 +398,50 @@ def test_ctrl_c_as_the_command_first_clears_its_reports_is_one_line(work):
     assert out.stderr.strip().splitlines() == ["marlspec check-trace: interrupted"]
     assert not report.exists()
     assert in_error(junit)
+
+
+def test_a_report_through_a_dangling_link_is_refused_before_any_work(work):
+    (work / "dl.json").symlink_to("/nonexistent/folder/x.json")
+    out = marlspec("check-trace", "trace.jsonl", "--json", "dl.json", cwd=work)
+    one_line(out)
+    assert "a link to '/nonexistent/folder/x.json', whose folder does not exist" in out.stderr
+
+
+def test_the_cli_ignores_signals_once_its_command_has_ended():
+    # a second Ctrl-C while unwinding, or one just after the verdict, ended the process by the
+    # signal (exit -2) with reports that said otherwise
+    code = (
+        "import signal\n"
+        "from marlspec.cli import _Stop\n"
+        "with _Stop('check', final=True):\n"
+        "    pass\n"
+        "print(signal.getsignal(signal.SIGINT) is signal.SIG_IGN,"
+        " signal.getsignal(signal.SIGTERM) is signal.SIG_IGN)\n"
+        "with _Stop('check'):\n"
+        "    pass\n"
+        "print(signal.getsignal(signal.SIGINT) is signal.SIG_IGN)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert out.stdout.split() == ["True", "True", "True"], out.stderr
+
+
+def test_a_checking_child_that_cannot_be_started_is_one_line_not_a_bug(work):
+    # a Python this user may not run gave "internal error: PermissionError (a bug in marlspec)"
+    code = (
+        "import sys\n"
+        "from marlspec.conformance import check_env\n"
+        "from marlspec.errors import LoadError\n"
+        "sys.executable = '/nonexistent/python3'\n"
+        "try:\n"
+        "    check_env('marlspec.envs.references:MaskedGrid')\n"
+        "except LoadError as err:\n"
+        "    print('LoadError', err)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert out.stdout.startswith("LoadError "), out.stderr
+    assert "cannot start the checking child" in out.stdout
+    assert "/nonexistent/python3" in out.stdout

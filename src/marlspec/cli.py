@@ -416,8 +416,10 @@ class _Stop:
     silent and has the interrupt delivered again, outside the callback (a second signal that
     lands in a callback too is dropped and delivered again the same way)."""
 
-    def __init__(self, command: str) -> None:
+    def __init__(self, command: str, *, final: bool = False) -> None:
         self.command = command
+        self.final = final
+        """This process exits when the command ends (the CLI's own, not ``main(argv)``)."""
         self.signum: int | None = None
         self._announced = threading.Lock()
         self._timer: threading.Timer | None = None
@@ -436,7 +438,10 @@ class _Stop:
         if self._timer is not None:
             self._timer.cancel()
         for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
+            # the CLI's own process is about to exit with what its reports say (the verdict,
+            # or 128 + N): a signal now (a second Ctrl-C while unwinding, one just after the
+            # verdict) is ignored, not allowed to end it with an exit code they do not say
+            signal.signal(signum, signal.SIG_IGN if self.final else handler)
         if self._previous_hook is not None:
             sys.unraisablehook = self._previous_hook
 
@@ -527,7 +532,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             with contextlib.suppress(BaseException):
                 no_stale_reports(args, "interrupted by signal 2", "Interrupted", "run")
         return 128 + signal.SIGINT
-    with _Stop(args.command) as stop:
+    with _Stop(args.command, final=argv is None) as stop:
         try:
             # until the command writes its verdict, its report files say it did not finish
             no_stale_reports(args, _UNFINISHED, "Unfinished", "run")

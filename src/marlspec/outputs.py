@@ -206,7 +206,14 @@ def output_problem(args: argparse.Namespace) -> str | None:
         folder = os.path.dirname(path) or os.curdir
         if not os.path.isdir(folder):
             why = "is not a directory" if os.path.lexists(folder) else "does not exist"
+            if os.path.islink(folder) and not os.path.exists(folder):
+                why = f"is a link to {os.readlink(folder)!r}, which does not exist"
             return f"{option} {path}: the folder {folder} {why}"
+        if os.path.islink(path) and not os.path.exists(path):  # a dangling link: its target
+            where = os.path.dirname(os.path.realpath(path))  # is what would be written
+            if not os.path.isdir(where):
+                target = os.readlink(path)
+                return f"{option} {path}: a link to {target!r}, whose folder does not exist"
         if not os.access(path if os.path.exists(path) else folder, os.W_OK):
             return f"{option} {path}: permission denied"
     return None

@@ -33,7 +33,7 @@ from collections.abc import Callable, Mapping, Sequence
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
-from marlspec.errors import frame_site
+from marlspec.errors import LoadError, frame_site
 from marlspec.ros import shm
 
 from . import proctree, transfer, wire
@@ -316,6 +316,8 @@ class Child:
 
         Raises:
             KeyboardInterrupt: :func:`stop_all` was called.
+            LoadError: the interpreter cannot be started (one line; it was exit 3, "a bug in
+                marlspec", for a Python this user may not run).
         """
         self.kill()
         _refuse_when_stopping()
@@ -338,9 +340,14 @@ class Child:
                 stderr=out_write,
                 start_new_session=True,
             )
-        except BaseException:
+        except BaseException as err:
             ours.close()
             os.close(out_read)
+            if isinstance(err, OSError):  # this machine's, not marlspec's nor the target's
+                raise LoadError(
+                    f"cannot start the checking child ({command[0]} -m {self.module}): "
+                    f"{err.strerror or err}"
+                ) from None
             raise
         finally:
             theirs.close()
