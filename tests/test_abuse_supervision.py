@@ -422,3 +422,47 @@ def test_ctrl_c_before_the_command_runs_is_one_line_and_exit_130(tmp_path, loadi
     )
     assert (out.returncode, out.stdout) == (130, ""), out.stderr
     assert out.stderr.splitlines() == ["marlspec: interrupted"]
+
+
+EARLY_SIGTERM = """
+import os
+import signal
+import sys
+
+def sigterm(*_):
+    os.kill(os.getpid(), signal.SIGTERM)
+
+class Term:  # SIGTERM landing while the CLI loads
+    def find_spec(self, name, path=None, target=None):
+        if name == "marlspec.conformance.report":
+            sigterm()
+        return None
+
+if WHILE_LOADING:
+    sys.meta_path.insert(0, Term())
+else:  # after loading, while the command looks for processes orphaned earlier
+    import marlspec.cli
+    marlspec.cli.adopt_orphans = sigterm
+sys.argv = ["marlspec", "check", "reference.py:ReferenceEnv", "--json", "r.json"]
+from marlspec.__main__ import main
+sys.exit(main())
+"""
+
+
+@pytest.mark.parametrize("loading", [True, False], ids=["loading-the-cli", "before-the-command"])
+def test_sigterm_before_the_command_runs_is_one_line_and_exit_143(tmp_path, loading):
+    # it was the default action: the process died by the signal without a word, and a report
+    # of an earlier run stayed
+    (tmp_path / "r.json").write_text('{"verdict": "pass"}', encoding="utf-8")
+    script = EARLY_SIGTERM.replace("WHILE_LOADING", repr(loading))
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        check=False,
+    )
+    assert (out.returncode, out.stdout) == (143, ""), out.stderr
+    assert out.stderr.splitlines() == ["marlspec: terminated (SIGTERM)"]
+    assert (tmp_path / "r.json").exists() is loading  # parsed: the stale report is cleared

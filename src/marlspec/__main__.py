@@ -1,18 +1,36 @@
-"""``python -m marlspec`` and the ``marlspec`` command: the CLI, with Ctrl-C while its modules
-load (before :func:`marlspec.cli.main` has its handler) one line and exit 130, no traceback."""
+"""``python -m marlspec`` and the ``marlspec`` command: the CLI, with Ctrl-C or SIGTERM while
+its modules load (before :func:`marlspec.cli.main` has its handlers) one line and exit 130 or
+143, no traceback and no silent death by the signal."""
 
 from __future__ import annotations
 
+import signal
 import sys
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM before the command's own handlers are in place (:func:`main`)."""
+
+    signum = signal.SIGTERM
+
+
+def _terminated(_signum: int, _frame: object) -> None:
+    raise Terminated
 
 
 def main() -> int:
     """Load the CLI and run it; return the exit code."""
+    signal.signal(signal.SIGTERM, _terminated)  # the command's own handlers replace it
     try:
         from marlspec.cli import main as run
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
+        for signum in (signal.SIGINT, signal.SIGTERM):  # exiting: a second one changes nothing
+            signal.signal(signum, signal.SIG_IGN)
+        if isinstance(err, Terminated):
+            print("marlspec: terminated (SIGTERM)", file=sys.stderr)
+            return 128 + signal.SIGTERM
         print("marlspec: interrupted", file=sys.stderr)
-        return 130
+        return 128 + signal.SIGINT
     return run()
 
 

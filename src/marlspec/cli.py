@@ -526,12 +526,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             _keep_hypothesis_out_of_the_cwd()
             if args.command in _SUPERVISING:
                 adopt_orphans()
-    except KeyboardInterrupt:
-        print("marlspec: interrupted", file=sys.stderr)
-        if args is not None:  # its reports say so, as after a later Ctrl-C
+    except KeyboardInterrupt as err:  # SIGTERM too, raised by the entry's handler
+        signum = int(getattr(err, "signum", signal.SIGINT))
+        if argv is None:  # exiting: a second signal changes nothing
+            for each in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(each, signal.SIG_IGN)
+        word = "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted"
+        print(f"marlspec: {word}", file=sys.stderr)
+        if args is not None:  # its reports say so, as after a later signal
             with contextlib.suppress(BaseException):
-                no_stale_reports(args, "interrupted by signal 2", "Interrupted", "run")
-        return 128 + signal.SIGINT
+                no_stale_reports(args, f"interrupted by signal {signum}", "Interrupted", "run")
+        return 128 + signum
     with _Stop(args.command, final=argv is None) as stop:
         try:
             # until the command writes its verdict, its report files say it did not finish
