@@ -31,7 +31,11 @@ def main() -> int:
             return 128 + signal.SIGTERM
         print("marlspec: interrupted", file=sys.stderr)
         return 128 + signal.SIGINT
-    return run()
+    try:
+        return run()
+    except Terminated:  # where the command set no handler of its own (a usage error's exit)
+        print("marlspec: terminated (SIGTERM)", file=sys.stderr)
+        return 128 + signal.SIGTERM
 
 
 if __name__ == "__main__":
