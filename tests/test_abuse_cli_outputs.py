@@ -445,3 +445,10 @@ def test_a_checking_child_that_cannot_be_started_is_one_line_not_a_bug(work):
     assert out.stdout.startswith("LoadError "), out.stderr
     assert "cannot start the checking child" in out.stdout
     assert "/nonexistent/python3" in out.stdout
+
+
+def test_a_demo_trace_to_a_device_is_refused_not_a_failing_demo(work):
+    # demo reads back the trace it wrote: /dev/null failed a correct demo with EV-3, no events
+    out = marlspec("demo", "--episodes", "1", "--trace", "/dev/null", cwd=work)
+    one_line(out)
+    assert "--trace /dev/null: not a regular file" in out.stderr

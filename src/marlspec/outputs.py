@@ -163,6 +163,9 @@ OUTPUTS = ("json", "junit", "save_repro", "trace", "csv", "output", "dump")
 
 _TO_STDOUT = frozenset({"json", "output"})
 """The outputs for which ``-`` means stdout; for the others it is refused."""
+_READ_BACK = {"--trace": "demo checks the trace it wrote by reading it back"}
+"""Outputs the command reads again: a device or pipe keeps nothing to read (`demo --trace
+/dev/null` failed a correct demo with EV-3, "no events")."""
 
 
 def _named_outputs(args: argparse.Namespace) -> list[tuple[str, str]]:
@@ -203,6 +206,8 @@ def output_problem(args: argparse.Namespace) -> str | None:
             return f"{option} {path}: ends in a separator (that is a folder, not a file)"
         if os.path.isdir(path):
             return f"{option} {path}: is a directory"
+        if option in _READ_BACK and os.path.exists(path) and not os.path.isfile(path):
+            return f"{option} {path}: not a regular file ({_READ_BACK[option]})"
         folder = os.path.dirname(path) or os.curdir
         if not os.path.isdir(folder):
             why = "is not a directory" if os.path.lexists(folder) else "does not exist"
