@@ -17,6 +17,7 @@ on SIGINT and SIGTERM.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import faulthandler
 import json
@@ -575,11 +576,21 @@ def _watch_parent() -> None:
     threading.Thread(target=watch, name="marlspec-parent-watch", daemon=True).start()
 
 
+def _kill_below_at_exit(pid: int) -> None:
+    """At this child's own exit, what it started dies first: once it has exited, its orphans
+    go to init, beyond the parent's reach (a process that kept replacing itself outlived a check
+    whose child exited right after its "finished", before the parent's kill). Not in a fork of
+    it that exits: that one's ``pid`` is another."""
+    if os.getpid() == pid:
+        proctree.kill_below(pid)
+
+
 def attach(argv: Sequence[str]) -> tuple[Connection, list[str]]:
     """The child's side: stdout and stderr to the log (``-``: they already are, a pipe the
     parent drains), the parent's ``sys.path`` first; return the connection and the remaining
     arguments."""
     proctree.become_subreaper()  # before user code: all it starts stays below this process
+    atexit.register(_kill_below_at_exit, os.getpid())
     _watch_parent()
     fd, log_path, rest = int(argv[0]), argv[1], list(argv[2:])
     parent_path = json.loads(os.environ.pop(_SYS_PATH_VAR, "[]"))
