@@ -544,6 +544,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             code = int(args.handler(args))
         except KeyboardInterrupt:
             return _interrupted(stop, args)
+        except SystemExit as err:  # never the command's own: its exit code is no verdict
+            if stop.signum is not None:
+                return _interrupted(stop, args)
+            message = f"internal error: SystemExit({err.code!r}) raised in the command"
+            print(f"marlspec {args.command}: {message}", file=sys.stderr)
+            no_stale_reports(args, message, "InternalError", "run")
+            return ExitCode.INTERNAL
         except LoadError as err:
             if stop.signum is not None:
                 return _interrupted(stop, args)

@@ -424,7 +424,10 @@ class Child:
                     message = transfer.loads(data)
                 except transfer.ForeignObject as err:
                     raise ChildDied(self.kill(wait=5.0), str(err)) from None
-                except (Exception, SystemExit, GeneratorExit) as err:  # not one of our pickles
+                except (SystemExit, KeyboardInterrupt):  # the caller's signal handler, which
+                    self.kill()  # ran while loads did: no allowed object raises one
+                    raise
+                except (Exception, GeneratorExit) as err:  # not one of our pickles
                     reason = f"it sent bytes that are not a message ({type(err).__name__})"
                     raise ChildDied(self.kill(wait=5.0), reason) from None
                 why = _malformed(message, shape)
