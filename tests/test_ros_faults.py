@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -61,6 +62,28 @@ def test_a_stalled_sim_times_out_the_step_within_its_bound(domain):
     assert set(error.missing) == {"robot_0", "robot_1", "robot_2"}
     assert "commit >= 3" in str(error)
     assert "newest commit 2" in str(error)
+
+
+def _running_threads(pid: int) -> list[str]:
+    """The threads of ``pid`` that /proc says are not stopped."""
+    running = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        state = (task / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        if state not in "TtZX":
+            running.append(f"{task.name}:{state}")
+    return running
+
+
+def test_a_suspended_sim_has_every_thread_stopped_when_suspend_returns(domain):
+    # SIGSTOP stops a process's threads one by one as each next runs: a suspend that returned
+    # at once left DDS threads running that took the next action and committed it (the stalled-
+    # sim test above then saw no timeout, once in a fresh-clone CI run)
+    with running_sim(SimConfig(robots=3, rate=50), domain) as sim:
+        for _ in range(40):
+            sim.suspend()
+            assert _running_threads(sim.pid) == []
+            sim.resume()
+            assert wait_until(lambda: _running_threads(sim.pid) != [], timeout=5.0)
 
 
 def test_the_trainer_recovers_from_a_stalled_sim_through_its_factory():

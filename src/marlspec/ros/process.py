@@ -309,9 +309,24 @@ class ChildProcess:
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(self._proc.pid, signum)
 
-    def suspend(self) -> None:
-        """Freeze the sim (SIGSTOP to its group): a stalled simulator, for tests."""
+    def suspend(self, timeout: float = 5.0) -> None:
+        """Freeze the sim (SIGSTOP to its group): a stalled simulator, for tests.
+
+        Returns once every thread of the group is stopped: the kernel stops a process's threads
+        one by one as each next runs, so on a busy machine a DDS thread could still take an
+        action and publish its commit just after the signal was sent.
+
+        Raises:
+            TimeoutError: when some thread is still running after ``timeout`` seconds.
+        """
         self._signal(signal.SIGSTOP)
+        if self._proc is None or self._proc.returncode is not None:
+            return
+        deadline = time.monotonic() + timeout
+        while not _group_stopped(self._proc.pid):
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"the sim's group {self._proc.pid} did not stop in {timeout} s")
+            time.sleep(0.005)
 
     def resume(self) -> None:
         """Undo :meth:`suspend`."""
@@ -392,3 +407,23 @@ class SimProcess(ChildProcess):
 
     def _command(self) -> list[str]:
         return [sys.executable, "-m", "marlspec.ros.sim", *self.config.argv()]
+
+
+def _group_stopped(pgid: int) -> bool:
+    """Whether every thread of every process in group ``pgid`` is stopped (or has ended)."""
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/stat", encoding="ascii") as handle:
+                fields = handle.read().rsplit(")", 1)[1].split()
+            if int(fields[2]) != pgid:
+                continue
+            for task in os.scandir(f"/proc/{entry.name}/task"):
+                with open(f"{task.path}/stat", encoding="ascii") as handle:
+                    state = handle.read().rsplit(")", 1)[1].split()[0]
+                if state not in "TtZX":
+                    return False
+        except (OSError, ValueError, IndexError):
+            continue  # the process ended while it was read
+    return True
