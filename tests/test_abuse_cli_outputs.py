@@ -452,3 +452,35 @@ def test_a_demo_trace_to_a_device_is_refused_not_a_failing_demo(work):
     out = marlspec("demo", "--episodes", "1", "--trace", "/dev/null", cwd=work)
     one_line(out)
     assert "--trace /dev/null: not a regular file" in out.stderr
+
+
+@pytest.mark.parametrize("option", ["--json", "--junit"])
+def test_an_output_option_given_twice_is_refused_and_neither_path_keeps_an_earlier_verdict(
+    tmp_path: Path, option: str
+) -> None:
+    # argparse keeps the last path: the first went on saying what an earlier run found
+    suffix = ".json" if option == "--json" else ".xml"
+    first, last = tmp_path / f"a{suffix}", tmp_path / f"b{suffix}"
+    for path in (first, last):
+        path.write_text(STALE_JSON if option == "--json" else STALE_JUNIT, encoding="utf-8")
+    out = marlspec("check-trace", str(TRACE), option, first.name, option, last.name, cwd=tmp_path)
+    one_line(out)
+    assert "given twice" in out.stderr
+    for path in (first, last):
+        assert not path.exists() if option == "--json" else in_error(path), path
+
+
+def test_an_unknown_command_clears_the_reports_it_names(tmp_path: Path) -> None:
+    report, junit = stale_reports(tmp_path)
+    out = marlspec("chek", REFERENCE, "--json", "r.json", "--junit=r.xml", cwd=tmp_path)
+    one_line(out)
+    assert "invalid choice" in out.stderr
+    assert not report.exists()
+    assert in_error(junit)
+
+
+def test_an_unknown_subcommand_of_bag_clears_the_report_it_names(tmp_path: Path) -> None:
+    report, _ = stale_reports(tmp_path)
+    out = marlspec("bag", "inf", "somebag", "--json", "r.json", cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    assert not report.exists()

@@ -28,8 +28,7 @@ from marlspec.outputs import (
     ExitCode,
     inputs_of,
     no_stale_reports,
-    output_clash,
-    output_problem,
+    refused_outputs,
     scan_outputs,
     write_output,
     write_stdout,
@@ -517,10 +516,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 named, others = scan_outputs(parser, words)
                 no_stale_reports(named, err.message, inputs=inputs_of(others))
             raise
-        problem = output_clash(args) or output_problem(args)
-        if problem is not None:  # before anything is written: a usage error (exit 2)
-            print(f"marlspec {args.command}: {problem}", file=sys.stderr)
-            no_stale_reports(args, problem)
+        if refused_outputs(parser, words, args):  # before anything is written: exit 2
             return ExitCode.USAGE
         if argv is None:  # this process is the CLI's own
             _keep_hypothesis_out_of_the_cwd()

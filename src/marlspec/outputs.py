@@ -29,6 +29,8 @@ __all__ = [
     "no_stale_reports",
     "output_clash",
     "output_problem",
+    "refused_outputs",
+    "repeated_output",
     "scan_outputs",
     "write_output",
     "write_stdout",
@@ -177,6 +179,24 @@ def _named_outputs(args: argparse.Namespace) -> list[tuple[str, str]]:
     ]
 
 
+def refused_outputs(
+    parser: argparse.ArgumentParser, words: Sequence[str], args: argparse.Namespace
+) -> bool:
+    """Whether the outputs of a command line that parsed cannot be written as given (an
+    option given twice, :func:`output_clash`, :func:`output_problem`): then the one line is
+    printed and no report file names an earlier run's verdict (the earlier path of an option
+    given twice included)."""
+    repeated = repeated_output(parser, words)
+    problem = repeated[0] if repeated else output_clash(args) or output_problem(args)
+    if problem is None:
+        return False
+    print(f"marlspec {args.command}: {problem}", file=sys.stderr)
+    no_stale_reports(args, problem)
+    for earlier in repeated[1] if repeated else ():
+        no_stale_reports(earlier, problem, inputs=_input_paths(args))
+    return True
+
+
 def output_clash(args: argparse.Namespace) -> str | None:
     """Why the command's output files cannot be written as given (two options naming one
     file, or an output that is one of its inputs: the report would overwrite the env's
@@ -299,10 +319,35 @@ def scan_outputs(
     """The outputs a command line that did not parse names, and its other words (each a
     possible input): found leniently, the way argparse would have (``--json PATH``,
     ``--json=PATH``, an unambiguous prefix ``--jso PATH``, ``-oPATH``), in the subcommand
-    the words reach."""
-    found: dict[str, str] = {}
+    the words reach (in every subcommand, for one that is not known: ``chek --json r.json``)."""
+    named, others = _output_words(parser, words)
+    return argparse.Namespace(**{dest: path for dest, _, path in named}), others
+
+
+def repeated_output(
+    parser: argparse.ArgumentParser, words: Sequence[str]
+) -> tuple[str, list[argparse.Namespace]] | None:
+    """Why a command line that parsed names one output twice (``--json a.json --json
+    b.json``: argparse keeps the last, and ``a.json`` would go on saying what an earlier run
+    found), and the earlier paths, one namespace each, to clear; or ``None``."""
+    named, _ = _output_words(parser, words)
+    last = {dest: (option, path) for dest, option, path in named}
+    earlier = [(dest, path) for dest, _, path in named if last[dest][1] != path]
+    if not earlier:
+        return None
+    dest, path = earlier[0]
+    option, kept = last[dest]
+    message = f"{option} is given twice ({path}, then {kept}): give it once"
+    return message, [argparse.Namespace(**{d: p}) for d, p in earlier]
+
+
+def _output_words(
+    parser: argparse.ArgumentParser, words: Sequence[str]
+) -> tuple[list[tuple[str, str, str]], list[str]]:
+    """``(dest, option, path)`` of each output ``words`` name, in order, and the other words."""
+    named: list[tuple[str, str, str]] = []
     others: list[str] = []
-    current = parser
+    current = [parser]
     index = 0
     while index < len(words):
         word = words[index]
@@ -316,19 +361,34 @@ def scan_outputs(
             else:
                 name, value = word[:2], word[2:]
                 equals = "=" if value else ""
-            action = _option(current, name)
+            action = next(filter(None, (_option(p, name) for p in current)), None)
             if action is not None and action.dest in OUTPUTS:
                 if not equals:
                     if index >= len(words):
                         continue
                     value, index = words[index], index + 1
-                found[action.dest] = value
+                named.append((action.dest, f"--{action.dest.replace('_', '-')}", value))
                 continue
         others.append(word)
-        sub = next((a for a in current._actions if isinstance(a, argparse._SubParsersAction)), None)
-        if sub is not None and word in sub.choices:
-            current = sub.choices[word]
-    return argparse.Namespace(**found), others
+        if len(current) == 1 and (sub := _subcommands(current[0])):
+            current = [sub[word]] if word in sub else _every_command(current[0])
+    return named, others
+
+
+def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    """The subcommands of ``parser`` by name (none: empty)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
+def _every_command(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """Every subcommand below ``parser``, nested ones included (``bag info``)."""
+    found: list[argparse.ArgumentParser] = []
+    for sub in _subcommands(parser).values():
+        found += [sub, *_every_command(sub)]
+    return found
 
 
 def _option(parser: argparse.ArgumentParser, name: str) -> argparse.Action | None:
