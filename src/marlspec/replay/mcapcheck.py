@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
-from .salvage import CorruptMcap, _decompress
+from .salvage import CorruptMcap, _open_chunk
 
 __all__ = ["mcap_error"]
 
@@ -51,7 +51,6 @@ _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _MESSAGE = struct.Struct("<BQHIQ")  # opcode, length, channel, sequence, log time
-_CHUNK = struct.Struct("<QQQI")  # start, end, uncompressed size, CRC
 _CHUNK_INDEX = struct.Struct("<QQQQ")  # start, end, chunk offset, chunk length
 _STATISTICS = struct.Struct("<QHIIIIQQ")
 _ENTRY = struct.Struct("<HQ")
@@ -180,20 +179,8 @@ def _define(op: int, body: bytes, records: _Records) -> None:
 
 def _chunk(body: bytes, offset: int, records: _Records) -> None:
     """A chunk record of the data section: its header, and every record it holds."""
-    start, end, size, crc = _CHUNK.unpack_from(body, 0)
-    name, pos = _text(body, 28)
-    (compressed,) = _U64.unpack_from(body, pos)
-    payload = body[pos + 8 : pos + 8 + compressed]
-    if len(payload) != compressed:
-        raise CorruptMcap(f"the chunk at byte {offset} holds fewer bytes than it says")
-    raw = _decompress(payload, name, size)
-    if len(raw) != size:
-        raise CorruptMcap(f"the chunk at byte {offset} is not the size it says")
-    if crc and zlib.crc32(raw) != crc:
-        raise CorruptMcap(
-            f"the chunk at byte {offset} (log times {start} to {end} ns) fails its CRC check "
-            "(checksum mismatch): its messages were altered"
-        )
+    chunk = _open_chunk(body, offset)
+    raw, size, start, end = chunk.raw, len(chunk.raw), chunk.start, chunk.end
     channels: list[int] = []
     times: list[int] = []
     pos, unpack = 0, _MESSAGE.unpack_from
@@ -221,7 +208,16 @@ def _chunk(body: bytes, offset: int, records: _Records) -> None:
             "those outside"
         )
     records.chunks.append(
-        _ChunkRecord(offset, 9 + len(body), start, end, name, compressed, size, Counter(channels))
+        _ChunkRecord(
+            offset,
+            9 + len(body),
+            start,
+            end,
+            chunk.compression,
+            chunk.compressed,
+            size,
+            Counter(channels),
+        )
     )
 
 

@@ -39,6 +39,7 @@ _MAGIC = b"\x89MCAP0\r\n"
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
+_CHUNK = struct.Struct("<QQQI")  # start, end, uncompressed size, CRC
 
 
 class CorruptMcap(Exception):
@@ -83,7 +84,7 @@ class _FileScan:
     damage: Damage | None = None
 
 
-def _string(view: memoryview, pos: int) -> tuple[str, int]:
+def _string(view: bytes | memoryview, pos: int) -> tuple[str, int]:
     (size,) = _U32.unpack_from(view, pos)
     end = pos + 4 + size
     if end > len(view):
@@ -201,21 +202,52 @@ def _free_memory() -> int | None:
     return None
 
 
-def _chunk(view: memoryview, offset: int, scan: _FileScan) -> None:
-    start, end, size, crc = struct.unpack_from("<QQQI", view, 0)
-    compression, pos = _string(view, 28)
-    (compressed,) = _U64.unpack_from(view, pos)
-    data = bytes(view[pos + 8 : pos + 8 + compressed])
+@dataclass(frozen=True, slots=True)
+class _ChunkContent:
+    """A chunk record's header, and the records it holds, decompressed and CRC checked."""
+
+    start: int
+    end: int
+    """The log times the header gives."""
+    compression: str
+    compressed: int
+    """The size of the records as the chunk stores them (compressed or not)."""
+    raw: bytes
+    """The records, as many bytes as the header's uncompressed size."""
+
+
+def _open_chunk(body: bytes | memoryview, offset: int) -> _ChunkContent:
+    """The chunk record ``body`` (found at byte ``offset`` of its file) opened: its header read,
+    its records decompressed to the size it gives and checked against the CRC it stores.
+
+    Raises:
+        CorruptMcap: the records are cut short, do not decompress, are not the size the header
+            gives, or fail its CRC.
+        struct.error: the header runs past the record.
+        UnicodeDecodeError: the header's compression is no UTF-8.
+    """
+    start, end, size, crc = _CHUNK.unpack_from(body, 0)
+    compression, pos = _string(body, 28)
+    (compressed,) = _U64.unpack_from(body, pos)
+    data = bytes(body[pos + 8 : pos + 8 + compressed])
     if len(data) != compressed:
         raise CorruptMcap(f"the chunk at byte {offset} holds fewer bytes than it says")
+    if not compression and len(data) != size:  # _decompress checks a compressed chunk's size
+        raise CorruptMcap(
+            f"the chunk at byte {offset} holds {len(data)} bytes of records, not the {size} bytes "
+            "its header says"
+        )
     raw = _decompress(data, compression, size)
-    if len(raw) != size:
-        raise CorruptMcap(f"the chunk at byte {offset} is not the size it says")
     if crc and zlib.crc32(raw) != crc:
         raise CorruptMcap(
-            f"the chunk at byte {offset} (log times {start} to {end} ns) fails its CRC check: "
-            "its messages were altered"
+            f"the chunk at byte {offset} (log times {start} to {end} ns) fails its CRC check "
+            "(checksum mismatch): its messages were altered"
         )
+    return _ChunkContent(start, end, compression, compressed, raw)
+
+
+def _chunk(view: memoryview, offset: int, scan: _FileScan) -> None:
+    raw = _open_chunk(view, offset).raw
     messages: list[tuple[int, int, bytes]] = []
     _records(memoryview(raw), scan, messages)
     scan.messages += messages
