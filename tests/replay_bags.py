@@ -249,6 +249,42 @@ def first_message_payload(data: bytes | bytearray) -> tuple[int, int]:
     raise AssertionError("no message in a chunk")
 
 
+def alter_a_message(file: Path) -> None:
+    """The data section's CRC of the mcap ``file`` computed (not its chunks'), then the last
+    byte of its first message changed: only that CRC says so."""
+    store_mcap_crcs(file, chunks=False)
+    offset, length = first_message_payload(file.read_bytes())
+    raw = bytearray(file.read_bytes())
+    raw[offset + length - 1] ^= 0x01
+    file.write_bytes(bytes(raw))
+
+
+def clauses(result: Any) -> list[str]:
+    """The clause of each finding of a replay, in order."""
+    return [f.clause for f in result.findings]
+
+
+def mapping_file(tmp: Path, text: str, name: str = "mapping.toml") -> Path:
+    """The mapping ``text`` written to ``tmp / name``."""
+    path = tmp / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def driver_text(topic: str, *fields: str) -> str:
+    """A mapping of ``topic``: each message a step (the driver rule), its ``fields`` observed by
+    one agent."""
+    return (
+        f'[step]\nrule = "driver"\ntopic = "{topic}"\n[agents.robot]\n'
+        f'[[agents.robot.observation]]\ntopic = "{topic}"\nfields = {list(fields)!r}\n'
+    )
+
+
+POSE_MAPPING = driver_text("/p", "x", "y")
+"""A mapping of ``/p`` (``geometry_msgs/msg/Pose2D``): each message a step, its x and y
+observed."""
+
+
 LOG_TYPE = "rcl_interfaces/msg/Log"
 LOG_MAPPING = """\
 version = 1

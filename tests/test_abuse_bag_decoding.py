@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from replay_bags import JAZZY, write_bag
+from replay_bags import JAZZY, clauses, mapping_file, write_bag
 
 from marlspec.cli import main
 from marlspec.replay import replay_bag
@@ -26,18 +26,8 @@ DT = 100_000_000
 SEPARATOR = "=" * 80 + "\n"
 
 
-def clauses(result: Any) -> list[str]:
-    return [f.clause for f in result.findings]
-
-
-def mapping(tmp: Path, text: str, name: str = "mapping.toml") -> Path:
-    path = tmp / name
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
 def driver_mapping(tmp: Path, topic: str, field: str) -> Path:
-    return mapping(
+    return mapping_file(
         tmp,
         f'[step]\nrule = "driver"\ntopic = "{topic}"\n[agents.a]\n[[agents.a.observation]]\n'
         f'topic = "{topic}"\nfields = ["{field}"]\n',
@@ -247,7 +237,7 @@ def float_bag(path: Path, t0: int = T0, n: int = 30) -> Path:
 def test_a_number_a_mapping_cannot_use_is_one_usage_line_naming_its_key(
     tmp_path, capsys, text, key
 ):
-    path = mapping(tmp_path, text)
+    path = mapping_file(tmp_path, text)
     with pytest.raises(ReplayError, match=key):
         load_mapping(path)
     bag = float_bag(tmp_path / "floats")
@@ -266,7 +256,7 @@ def test_finite_numbers_and_the_open_bounds_still_replay(tmp_path):
         BOUNDS.format("low = -1.0\nhigh = 100"),
         BOUNDS.format("low = 0.0\nhigh = 29.0"),
     ):
-        assert clauses(replay_bag(bag, load_mapping(mapping(tmp_path, text)))) == [], text
+        assert clauses(replay_bag(bag, load_mapping(mapping_file(tmp_path, text)))) == [], text
 
 
 # -- F8: log times beyond rosbag2's int64 nanoseconds -------------------------------------------
@@ -280,7 +270,7 @@ def test_log_times_beyond_int64_are_bag_1_and_bag_info_still_lists_them(tmp_path
     assert clauses(replay_bag(bag, m)) == ["BAG-1"]
     assert main(["replay", str(bag), "--mapping", str(m)]) == 1
     assert "BAG-1" in capsys.readouterr().err
-    period = mapping(tmp_path, PERIOD.format("0.1"), "period.toml")
+    period = mapping_file(tmp_path, PERIOD.format("0.1"), "period.toml")
     assert clauses(replay_bag(bag, period)) == ["BAG-1"]
     assert main(["bag", "info", str(bag)]) == 0
 
@@ -288,7 +278,7 @@ def test_log_times_beyond_int64_are_bag_1_and_bag_info_still_lists_them(tmp_path
 def test_the_last_log_time_int64_holds_replays(tmp_path):
     bag = float_bag(tmp_path / "edge", t0=INT64_MAX - 29 * DT, n=30)  # the last at INT64_MAX
     assert clauses(replay_bag(bag, driver_mapping(tmp_path, "/x", "data"))) == []
-    period = mapping(tmp_path, PERIOD.format("0.1"), "period.toml")
+    period = mapping_file(tmp_path, PERIOD.format("0.1"), "period.toml")
     assert clauses(replay_bag(bag, period)) == []
 
 

@@ -14,8 +14,11 @@ from typing import Any
 import pytest
 from replay_bags import (
     ODOMETRY_MAPPING,
+    POSE_MAPPING,
     T,
-    first_message_payload,
+    alter_a_message,
+    clauses,
+    mapping_file,
     mcap_records,
     pose2d,
     store_mcap_crcs,
@@ -30,16 +33,6 @@ from marlspec.replay.errors import ReplayError
 
 POSE = "geometry_msgs/msg/Pose2D"
 T0 = 1_700_000_000_000_000_000
-
-POSE_MAPPING = """\
-[step]
-rule = "driver"
-topic = "/p"
-[agents.robot]
-[[agents.robot.observation]]
-topic = "/p"
-fields = ["x", "y"]
-"""
 
 COMMIT_MAPPING = """\
 [step]
@@ -63,12 +56,6 @@ fields = ["x"]
 """
 
 
-def mapping(tmp: Path, text: str) -> Path:
-    path = tmp / "mapping.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
 def pose_bag(path: Path, storage: str = "mcap", n: int = 10) -> Path:
     messages = [("/p", POSE, T0 + i * 100_000_000, pose2d(float(i), 0.0)) for i in range(n)]
     return write_bag(path, messages, storage=storage)
@@ -87,10 +74,6 @@ def edit_metadata(bag: Path, change: Callable[[dict[str, Any]], None]) -> None:
         yaml.dump(document, out)
 
 
-def clauses(result: Any) -> list[str]:
-    return [f.clause for f in result.findings]
-
-
 # -- 1a: a storage file listed twice ------------------------------------------------------------
 
 
@@ -105,7 +88,7 @@ def list_twice(info: dict[str, Any]) -> None:
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_a_storage_file_listed_twice_is_bag_1_not_every_message_twice(tmp_path, storage):
     bag = pose_bag(tmp_path / "twice", storage)
-    pose = mapping(tmp_path, POSE_MAPPING)
+    pose = mapping_file(tmp_path, POSE_MAPPING)
     assert clauses(replay_bag(bag, pose)) == []
     edit_metadata(bag, list_twice)  # the counts doubled too: they match what rosbags reads
     result = replay_bag(bag, pose)
@@ -146,7 +129,7 @@ def test_commit_indices_are_compared_exactly_whatever_their_type(
     tmp_path, msgtype, commits, expected
 ):
     bag = commit_bag(tmp_path / "commits", msgtype, commits)
-    result = replay_bag(bag, mapping(tmp_path, COMMIT_MAPPING))
+    result = replay_bag(bag, mapping_file(tmp_path, COMMIT_MAPPING))
     assert sorted(clauses(result)) == sorted(expected), [str(f) for f in result.findings]
     if "BAG-6" in expected:
         gap = next(f for f in result.findings if f.clause == "BAG-6")
@@ -189,12 +172,10 @@ def test_a_file_compressed_mcap_is_mcap_and_its_data_section_crc_is_checked(
     bag = tmp_path / "zodom"
     write_odometry(bag, "mcap", seconds=1.0)
     data = storage_file(bag)
-    store_mcap_crcs(data, chunks=False)  # the data section's CRC only
     if altered:
-        offset, length = first_message_payload(data.read_bytes())
-        raw = bytearray(data.read_bytes())
-        raw[offset + length - 1] ^= 0x01
-        data.write_bytes(bytes(raw))
+        alter_a_message(data)  # the data section's CRC stored, then a message changed
+    else:
+        store_mcap_crcs(data, chunks=False)  # the data section's CRC only
     compress_files(bag)
     result = replay_bag(bag, ODOMETRY_MAPPING)
     assert clauses(result) == (["BAG-1"] if altered else [])
@@ -212,11 +193,7 @@ def test_bag_info_reports_a_data_section_that_fails_its_crc_as_replay_does(tmp_p
     bag = tmp_path / "crc"
     write_odometry(bag, "mcap", seconds=1.0)
     data = storage_file(bag)
-    store_mcap_crcs(data, chunks=False)
-    offset, length = first_message_payload(data.read_bytes())
-    raw = bytearray(data.read_bytes())
-    raw[offset + length - 1] ^= 0x01
-    data.write_bytes(bytes(raw))
+    alter_a_message(data)
     assert clauses(replay_bag(bag, ODOMETRY_MAPPING)) == ["BAG-1"]
     assert main(["bag", "info", str(bag)]) == 1
     assert "BAG-1" in capsys.readouterr().err
@@ -287,7 +264,7 @@ def test_a_sqlite3_row_with_a_text_timestamp_is_bag_1_not_an_internal_error(tmp_
     with sqlite3.connect(lone) as db:
         db.execute("update messages set timestamp = 'abc' where id = 3")
     db.close()
-    pose = mapping(tmp_path, POSE_MAPPING)
+    pose = mapping_file(tmp_path, POSE_MAPPING)
     assert clauses(replay_bag(lone, pose)) == ["BAG-1"]
     assert main(["replay", str(lone), "--mapping", str(pose)]) == 1
     assert "BAG-1" in capsys.readouterr().err
@@ -300,7 +277,7 @@ def test_a_period_over_a_huge_span_of_log_times_is_refused_before_allocating(tmp
     messages = [("/p", POSE, 0, pose2d(0.0, 0.0))]  # a clock that was not set yet
     messages += [("/p", POSE, T0 + i * 100_000_000, pose2d(float(i), 0.0)) for i in range(1, 10)]
     bag = write_bag(tmp_path / "span", messages)
-    period = mapping(tmp_path, PERIOD_MAPPING)
+    period = mapping_file(tmp_path, PERIOD_MAPPING)
     with pytest.raises(ReplayError, match="step boundaries"):
         replay_bag(bag, period)
     assert main(["replay", str(bag), "--mapping", str(period)]) == 2
@@ -337,7 +314,7 @@ def test_a_bag_whose_storage_file_is_a_fifo_is_bag_1(tmp_path, capsys):
     data = storage_file(bag)
     data.unlink()
     os.mkfifo(data)
-    pose = mapping(tmp_path, POSE_MAPPING)
+    pose = mapping_file(tmp_path, POSE_MAPPING)
     result = finishes(lambda: replay_bag(bag, pose))
     assert clauses(result) == ["BAG-1"]
     assert finishes(lambda: main(["bag", "info", str(bag)])) == 1
@@ -355,7 +332,7 @@ def test_a_metadata_yaml_that_cannot_be_read_is_bag_1_not_a_bag_without_one(tmp_
         os.mkfifo(meta)
     else:
         meta.symlink_to(meta if kind == "link-loop" else bag / "nowhere.yaml")
-    result = finishes(lambda: replay_bag(bag, mapping(tmp_path, POSE_MAPPING)))
+    result = finishes(lambda: replay_bag(bag, mapping_file(tmp_path, POSE_MAPPING)))
     assert clauses(result) == ["BAG-1"]
 
 
@@ -364,7 +341,7 @@ def test_a_metadata_yaml_that_cannot_be_read_is_bag_1_not_a_bag_without_one(tmp_
 
 def test_a_replay_usage_error_removes_the_report_an_earlier_run_wrote(tmp_path, capsys):
     bag = pose_bag(tmp_path / "good")
-    pose = mapping(tmp_path, POSE_MAPPING)
+    pose = mapping_file(tmp_path, POSE_MAPPING)
     report = tmp_path / "report.json"
     assert main(["replay", str(bag), "--mapping", str(pose), "--json", str(report)]) == 0
     assert json.loads(report.read_text(encoding="utf-8"))["verdict"] == "pass"

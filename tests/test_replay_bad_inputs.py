@@ -1,7 +1,9 @@
 """Bad bags fail with exactly their BAG clause; bad usage exits 2 with one line; no tracebacks.
 
 Every BAG clause has at least one known-bad case here (a completeness test checks it), and the
-good cases (an ordinary odometry bag, a recording) give no finding at all.
+good cases (an ordinary odometry bag, a recording, an mcap file whose summary tells the truth, one
+type defined twice the same way) give no finding at all. The lying mcap summaries and the type
+defined twice are tests/replay_mcap.py's, which tests/test_abuse_bag_summary.py tries each way.
 """
 
 from __future__ import annotations
@@ -19,15 +21,28 @@ from replay_bags import (
     JAZZY,
     LOG_MAPPING,
     ODOMETRY_MAPPING,
+    POSE_MAPPING,
+    alter_a_message,
     commit_bag,
-    first_message_payload,
+    driver_text,
     log_msg_tree,
+    mapping_file,
     mcap_records,
     record_run,
-    store_mcap_crcs,
     stub_log_bag,
     write_bag,
     write_odometry,
+)
+from replay_mcap import (
+    Mcap,
+    alter_the_summary,
+    chunked_poses,
+    drop_an_index,
+    list_a_chunk_twice,
+    move_an_end_time_back,
+    redefine_poses,
+    rewrite_summary,
+    two_definitions,
 )
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
@@ -39,12 +54,6 @@ from marlspec.replay.msgs import RECORD_TYPE, marlspec_types, record_cdr
 from marlspec.spec.clauses import CLAUSES, Family, Level
 
 Case = Callable[[Path], tuple[Path, Path | None]]
-
-
-def mapping_file(tmp: Path, text: str) -> Path:
-    path = tmp / "mapping.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
 
 
 def odometry(tmp: Path, storage: str = "mcap") -> Path:
@@ -71,12 +80,7 @@ def truncated_mcap(tmp: Path) -> tuple[Path, Path | None]:
 
 def data_section_fails_its_crc(tmp: Path) -> tuple[Path, Path | None]:
     bag = odometry(tmp)
-    data = bag / f"{bag.name}.mcap"
-    store_mcap_crcs(data, chunks=False)
-    offset, length = first_message_payload(data.read_bytes())
-    raw = bytearray(data.read_bytes())
-    raw[offset + length - 1] ^= 0x01
-    data.write_bytes(bytes(raw))
+    alter_a_message(bag / f"{bag.name}.mcap")
     return bag, ODOMETRY_MAPPING
 
 
@@ -109,9 +113,9 @@ def undecodable_message(tmp: Path) -> tuple[Path, Path | None]:
     bag = write_bag(
         tmp / "garbage",
         [
-            ("/pose", "geometry_msgs/msg/Pose2D", 1, good),
-            ("/pose", "geometry_msgs/msg/Pose2D", 2, good),
-            ("/pose", "geometry_msgs/msg/Pose2D", 3, b"\x00\x01\x00\x00\x01"),
+            ("/p", "geometry_msgs/msg/Pose2D", 1, good),
+            ("/p", "geometry_msgs/msg/Pose2D", 2, good),
+            ("/p", "geometry_msgs/msg/Pose2D", 3, b"\x00\x01\x00\x00\x01"),
         ],
     )
     return bag, mapping_file(tmp, POSE_MAPPING)
@@ -123,10 +127,36 @@ def text_named_mcap(tmp: Path) -> tuple[Path, Path | None]:
     return path, ODOMETRY_MAPPING
 
 
-POSE_MAPPING = (
-    "[step]\nrule='driver'\ntopic='/pose'\n[agents.r]\n"
-    "[[agents.r.observation]]\ntopic='/pose'\nfields=['x', 'y']\n"
-)
+def _lying_summary(tmp: Path, lie: Callable[[Mcap], None]) -> Path:
+    """An mcap file of four chunks whose summary tells ``lie``, every CRC computed after it
+    (they vouch for the lie: only the data section disagrees)."""
+    file = chunked_poses(tmp / "bag.mcap")
+    rewrite_summary(file, lie, crcs=True)
+    return file
+
+
+def summary_lists_a_chunk_twice(tmp: Path) -> tuple[Path, Path | None]:
+    return _lying_summary(tmp, list_a_chunk_twice), mapping_file(tmp, POSE_MAPPING)
+
+
+def summary_drops_a_chunk(tmp: Path) -> tuple[Path, Path | None]:
+    return _lying_summary(tmp, drop_an_index), mapping_file(tmp, POSE_MAPPING)
+
+
+def summary_moves_an_end_time_back(tmp: Path) -> tuple[Path, Path | None]:
+    return _lying_summary(tmp, move_an_end_time_back), mapping_file(tmp, POSE_MAPPING)
+
+
+def summary_redefines_a_channel(tmp: Path) -> tuple[Path, Path | None]:
+    q = mapping_file(tmp, driver_text("/q", "x", "y"))
+    return _lying_summary(tmp, redefine_poses), q
+
+
+def summary_fails_its_crc(tmp: Path) -> tuple[Path, Path | None]:
+    file = chunked_poses(tmp / "bag.mcap")
+    alter_the_summary(file)
+    return file, mapping_file(tmp, POSE_MAPPING)
+
 
 # -- BAG-2 Mapped topics and fields exist -------------------------------------------------------
 
@@ -175,6 +205,11 @@ def widget_bag(
     return bag, mapping_file(tmp, text + "topic='/widget'\nfields=['size']\n")
 
 
+def one_type_two_definitions(tmp: Path) -> tuple[Path, Path | None]:
+    file = two_definitions(tmp / "twice", "float32 data\nfloat32 extra\n")
+    return file, mapping_file(tmp, driver_text("/x", "data"))
+
+
 def undefined_type(tmp: Path) -> tuple[Path, Path | None]:
     return widget_bag(tmp, "widgets", "", storage="sqlite3")
 
@@ -205,7 +240,7 @@ def where_never_matches(tmp: Path) -> tuple[Path, Path | None]:
 
 def one_boundary_only(tmp: Path) -> tuple[Path, Path | None]:
     pose = JAZZY.types["geometry_msgs/msg/Pose2D"](x=1.0, y=2.0, theta=0.0)
-    bag = write_bag(tmp / "one", [("/pose", "geometry_msgs/msg/Pose2D", 5, pose)])
+    bag = write_bag(tmp / "one", [("/p", "geometry_msgs/msg/Pose2D", 5, pose)])
     return bag, mapping_file(tmp, POSE_MAPPING)
 
 
@@ -358,6 +393,11 @@ BAD: dict[str, list[Case]] = {
         corrupt_sqlite,
         undecodable_message,
         text_named_mcap,
+        summary_lists_a_chunk_twice,
+        summary_drops_a_chunk,
+        summary_moves_an_end_time_back,
+        summary_redefines_a_channel,
+        summary_fails_its_crc,
     ],
     "BAG-2": [
         absent_topic,
@@ -366,7 +406,12 @@ BAD: dict[str, list[Case]] = {
         message_valued_field,
         not_a_recording_under_the_namespace,
     ],
-    "BAG-3": [undefined_type, definition_with_an_undefined_field_type, unparsable_definition],
+    "BAG-3": [
+        undefined_type,
+        definition_with_an_undefined_field_type,
+        unparsable_definition,
+        one_type_two_definitions,
+    ],
     "BAG-4": [empty_bag, where_never_matches, one_boundary_only],
     "BAG-5": [repeated_commit],
     "BAG-6": [commit_gap],
@@ -406,10 +451,7 @@ def test_a_known_bad_bag_fails_with_exactly_its_clause(tmp_path, clause_id, case
     assert result.report().passed is (CLAUSES[clause_id].level is Level.SHOULD)
 
 
-@pytest.mark.parametrize(
-    ("clause_id", "case"),
-    [pytest.param(c, cases[0], id=c) for c, cases in BAD.items()],
-)
+@pytest.mark.parametrize(("clause_id", "case"), CASES)
 def test_the_cli_reports_a_bad_bag_with_its_clause_and_exit_code(tmp_path, capsys, clause_id, case):
     bag, mapping = case(tmp_path)
     argv = ["replay", str(bag), "--json", "-"]
@@ -433,6 +475,12 @@ def test_good_bags_give_no_finding(tmp_path):
     assert replay_bag(tmp_path / "run").findings == ()
     good_commits = commit_bag(tmp_path / "commits", range(6))
     assert replay_bag(good_commits, mapping_file(tmp_path, COMMIT_MAPPING)).findings == ()
+    honest_summary = chunked_poses(tmp_path / "chunks.mcap")
+    rewrite_summary(honest_summary, None, crcs=True)
+    assert replay_bag(honest_summary, mapping_file(tmp_path, POSE_MAPPING)).findings == ()
+    same_twice = two_definitions(tmp_path / "same", "float64 data\n")
+    x = mapping_file(tmp_path, driver_text("/x", "data"))
+    assert replay_bag(same_twice, x).findings == ()
 
 
 # -- usage and load errors: exit 2, one line ----------------------------------------------------
