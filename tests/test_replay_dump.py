@@ -168,3 +168,69 @@ def test_an_evaluation_replay_dumps_from_its_child(tmp_path, capsys):
     assert code in (0, 1), report
     assert report["transitions"] == summary.steps
     assert len(dump.read_text(encoding="utf-8").splitlines()) == summary.steps
+
+
+def _stale_report(tmp_path: Path) -> Path:
+    report = tmp_path / "r.json"
+    report.write_text('{"verdict": "pass"}', encoding="utf-8")
+    return report
+
+
+def test_a_dump_that_cannot_be_written_is_exit_2_not_a_finding_about_the_bag(
+    tmp_path, capsys, odom_bags
+):
+    # the write failed inside the trainer's after_step: "FAIL bag", EXC-3 "callback raised
+    # OSError", exit 1, as if the bag were at fault for a full disk
+    report = _stale_report(tmp_path)
+    bag = str(odom_bags["mcap"])
+    code = main(["replay", bag, "--mapping", str(ODOMETRY_MAPPING), "--dump", "/dev/full",
+                 "--json", str(report)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.strip().splitlines() == [
+        "marlspec replay: cannot write --dump /dev/full: No space left on device"
+    ]
+    assert not report.exists()
+
+
+def test_a_dump_the_replays_child_cannot_write_is_exit_2(tmp_path, capsys, odom_bags):
+    agent_file = tmp_path / "agents.py"
+    agent_file.write_text(
+        "from marlspec import RandomAgent\n\n\ndef make():\n    return RandomAgent(seed=0)\n"
+    )
+    report = _stale_report(tmp_path)
+    bag, agent = str(odom_bags["mcap"]), f"{agent_file}:make"
+    code = main(["replay", bag, "--mapping", str(ODOMETRY_MAPPING), "--agent", agent,
+                 "--dump", "/dev/full", "--json", str(report)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "cannot write --dump /dev/full" in err
+    assert not report.exists()
+
+
+def test_a_dump_that_fails_mid_run_stops_the_run_and_raises_nothing_into_it():
+    from marlspec import RandomAgent, Trainer
+    from marlspec.envs.rendezvous import RendezvousEnv
+    from marlspec.replay.dump import TransitionDump
+
+    dump = TransitionDump("/dev/full")  # fails when the first buffer's worth is written
+    summary = Trainer(RendezvousEnv(max_cycles=200), RandomAgent(seed=0), [dump]).run(
+        episodes=5, seed=0
+    )
+    assert summary.exceptions == ()
+    assert dump.error == "cannot write --dump /dev/full: No space left on device"
+    assert summary.status.value == "stopped"
+    assert summary.stop_reason == "the --dump file could not be written"
+    assert 0 < dump.count <= summary.steps
+    assert summary.episodes < 5
+
+
+def test_an_npz_dump_that_cannot_be_saved_says_why_and_raises_nothing(tmp_path):
+    from marlspec import RandomAgent, Trainer
+    from marlspec.envs.rendezvous import RendezvousEnv
+    from marlspec.replay.dump import TransitionDump
+
+    dump = TransitionDump(tmp_path / "gone" / "steps.npz")  # saved at the end: no folder
+    summary = Trainer(RendezvousEnv(), RandomAgent(seed=0), [dump]).run(episodes=1, seed=0)
+    assert summary.exceptions == ()
+    assert "No such file or directory" in (dump.error or "")

@@ -60,7 +60,8 @@ def _child_main(argv: list[str]) -> None:
     except Exception as err:  # marlspec's own failure (the trainer catches the agent's)
         conn.send(("internal", f"{type(err).__name__}: {err}"))
         return
-    conn.send(("result", result))
+    error = callbacks[0].error if callbacks else None
+    conn.send(("dump-error", error) if error is not None else ("result", result))
 
 
 if __name__ == "__main__":

@@ -117,7 +117,8 @@ def _in_child(
 
     Raises:
         LoadError: the agent target cannot be loaded (one line: it raised, exited, killed the
-            child or did not finish within ``timeout``).
+            child or did not finish within ``timeout``), or the ``dump`` file could not be
+            written.
         ReplayError: the bag or mapping is unusable.
     """
     from marlspec.checks.findings import Finding
@@ -162,6 +163,8 @@ def _in_child(
         raise LoadError(message[1])
     if kind == "replay-error":
         raise ReplayError(message[1])
+    if kind == "dump-error":
+        raise LoadError(message[1])
     if kind == "internal":
         raise RuntimeError(message[1])
     return message[1]
@@ -185,6 +188,7 @@ def _replay(args: argparse.Namespace) -> int:
     """The command; its output paths (``--json``, ``--dump``) were checked before it runs
     (:func:`marlspec.cli.main`: a folder that exists, no input of the replay, no other output)."""
     from marlspec.conformance.render import render_report, stderr_console
+    from marlspec.errors import LoadError
 
     from .dump import TransitionDump
     from .errors import ReplayError
@@ -214,6 +218,8 @@ def _replay(args: argparse.Namespace) -> int:
     except ReplayError as err:
         print(f"marlspec replay: {err}", file=sys.stderr)
         return ExitCode.USAGE
+    if dump is not None and dump.error is not None:  # the child's raised as a LoadError
+        raise LoadError(dump.error)  # not the bag's fault: exit 2, no report
     report = result.report()
     if args.json == "-":
         write_stdout(report.dumps() + "\n")

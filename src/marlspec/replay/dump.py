@@ -18,15 +18,17 @@ giving those rows.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
 from marlspec.contracts.records import StepData, TrainEnd, TrainStart
+from marlspec.trainer.control import RunControl
 from marlspec.trainer.hooks import Callback
 
 from .env import BagStep
@@ -69,24 +71,34 @@ class TransitionDump(Callback):
     """Writes every ``after_step`` transition to ``path`` (``.npz``: NumPy arrays; else JSONL).
 
     The file is opened at ``on_train_start`` (a replay that never starts writes none) and is
-    complete at ``on_train_end``.
+    complete at ``on_train_end``. A write that fails (a full disk, a device that refuses it)
+    raises nothing into the run, whose findings are about the bag: the dump stops, asks the
+    run to stop, and says why in :attr:`error` (the command's exit 2).
     """
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.count = 0
         """Transitions written."""
+        self.error: str | None = None
+        """Why the dump could not be written (``None``: it was, or is being, written)."""
         self._npz = self.path.suffix.lower() == ".npz"
         self._file: IO[str] | None = None
         self._rows: list[StepData] = []
+        self._control: RunControl | None = None
 
     def on_train_start(self, data: TrainStart) -> None:
         self.count = 0
         self._rows = []
+        self.error = None
+        self._control = data.control
         if not self._npz:
-            self._file = self.path.open("w", encoding="utf-8")
+            with self._writing():
+                self._file = self.path.open("w", encoding="utf-8")
 
     def after_step(self, data: StepData) -> None:
+        if self.error is not None:
+            return
         self.count += 1
         if self._npz:
             self._rows.append(data)
@@ -116,7 +128,8 @@ class TransitionDump(Callback):
                 "logged_actions": jsonable(bag.logged_actions),
             },
         }
-        self._file.write(json.dumps(line, separators=(",", ":")) + "\n")
+        with self._writing():
+            self._file.write(json.dumps(line, separators=(",", ":")) + "\n")
 
     def on_train_end(self, data: TrainEnd) -> None:
         self.close()
@@ -124,12 +137,29 @@ class TransitionDump(Callback):
     def close(self) -> None:
         """Finish the file (idempotent)."""
         if self._file is not None:
-            self._file.close()
+            with self._writing():
+                self._file.close()  # what is still buffered is written here
             self._file = None
-        if self._npz:
+        if self._npz and self.error is None:
             savez: Any = np.savez  # Any: its stubs type **kwds as its allow_pickle flag
-            savez(self.path, **self._arrays())
+            with self._writing():
+                savez(self.path, **self._arrays())
+        self._rows = []
+
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[None]:
+        """Turn a failed write into :attr:`error`, the file dropped and the run asked to stop."""
+        try:
+            yield
+        except OSError as err:
+            self.error = f"cannot write --dump {self.path}: {err.strerror or err}"
+            if self._file is not None:
+                with contextlib.suppress(OSError):
+                    self._file.close()
+                self._file = None
             self._rows = []
+            if self._control is not None:
+                self._control.request_stop("the --dump file could not be written")
 
     def _arrays(self) -> dict[str, np.ndarray]:
         rows = self._rows
