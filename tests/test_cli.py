@@ -78,3 +78,34 @@ def test_the_readme_quickstart_runs_as_written(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["completed", "150", "pass"]
+
+
+SMALL_FILES = """
+import resource, runpy, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails, kills nothing
+resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+sys.argv[0] = "marlspec"
+runpy.run_module("marlspec", run_name="__main__", alter_sys=True)
+"""
+"""``python -c SMALL_FILES ARGS`` is ``python -m marlspec ARGS`` where a file may grow to 4 KB,
+past which a write fails (EFBIG) as on a full disk."""
+
+
+def test_a_demo_trace_that_cannot_be_written_is_exit_2_in_one_line(tmp_path):
+    # the recorder's write failed in the trainer: EXC-3, "FAIL demo", exit 1
+    report = tmp_path / "r.json"
+    report.write_text('{"verdict": "pass"}', encoding="utf-8")
+    args = ["demo", "--episodes", "2", "--trace", "t.jsonl", "--json", "r.json"]
+    out = subprocess.run(
+        [sys.executable, "-c", SMALL_FILES, *args],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        check=False,
+        timeout=120,
+    )
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        "marlspec demo: cannot write --trace t.jsonl: File too large"
+    ]
+    assert not report.exists()

@@ -11,6 +11,7 @@ from marlspec.conformance.render import render_report, stderr_console
 from marlspec.conformance.report import Report, clause_checks
 from marlspec.conformance.traces import check_trace
 from marlspec.envs.rendezvous import RendezvousEnv
+from marlspec.errors import LoadError
 from marlspec.outputs import write_output, write_stdout
 from marlspec.spec.clauses import CLAUSES, Family
 from marlspec.traces.recorder import EventDigest, TraceRecorder
@@ -25,7 +26,11 @@ RUNTIME_CLAUSES: tuple[str, ...] = tuple(
 
 
 def run_demo(*, episodes: int, seed: int, trace: Path, json_target: str | None = None) -> int:
-    """Run, record, check; print a summary. Returns the exit code (0 pass, 1 fail)."""
+    """Run, record, check; print a summary. Returns the exit code (0 pass, 1 fail).
+
+    Raises:
+        LoadError: the trace could not be written (a full disk): the command's exit 2.
+    """
     console = stderr_console()
     digest = EventDigest(data=True)
     with Trainer(
@@ -36,6 +41,10 @@ def run_demo(*, episodes: int, seed: int, trace: Path, json_target: str | None =
         step_timeout=10.0,
     ) as trainer:
         summary = trainer.run(episodes=episodes, seed=seed, raise_on_failure=False)
+    errors = (*(info.error for info in summary.exceptions), *summary.unreported)
+    failed = next((e for e in errors if isinstance(e, OSError)), None)
+    if failed is not None:  # only the recorder writes: a full disk is no finding of the demo's
+        raise LoadError(f"cannot write --trace {trace}: {failed.strerror or failed}")
     trace_report = check_trace(trace)
     findings = summary.findings + trace_report.findings
     report = Report(
