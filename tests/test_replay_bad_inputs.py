@@ -533,6 +533,21 @@ USAGE = [
 ]
 
 
+@pytest.mark.parametrize(
+    ("link_to", "why"),
+    [("loop", "too many levels of symbolic links"), ("gone", "a link to 'gone', which does not")],
+)
+@pytest.mark.parametrize("where", ["bag", "--types"])
+def test_a_link_that_leads_nowhere_says_why_not_no_such_file(tmp_path, capsys, link_to, why, where):
+    link = tmp_path / "loop"
+    link.symlink_to(link_to)  # "loop" -> "loop": a loop; "loop" -> "gone": a dangling link
+    args = [str(link)] if where == "bag" else [str(odometry(tmp_path)), "--types", str(link)]
+    assert main(["replay", *args, "--mapping", str(ODOMETRY_MAPPING)]) == 2
+    err = capsys.readouterr().err
+    assert why in err, err
+    assert "no such file" not in err
+
+
 @pytest.mark.parametrize("case", USAGE, ids=[c.__name__ for c in USAGE])
 def test_a_usage_or_load_error_exits_2_with_one_line(tmp_path, capsys, case):
     code = main(["replay", *case(tmp_path)])

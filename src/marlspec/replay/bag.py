@@ -28,7 +28,7 @@ from marlspec.errors import ContractViolation
 
 from ._deps import require_rosbags
 from .bagdefs import bag_definitions
-from .errors import ReplayError
+from .errors import ReplayError, missing_path
 from .mcapcheck import mcap_error
 from .msgs import marlspec_types
 from .order import StampReader, chronological, stamp_reader
@@ -527,7 +527,7 @@ def open_bag(
 
     bag_path = Path(path)
     if not bag_path.exists():
-        raise ReplayError(f"{bag_path}: no such file or directory")
+        raise missing_path(bag_path)
     if not bag_path.is_dir() and not bag_path.is_file():  # opening a FIFO would block
         raise ReplayError(
             f"{bag_path}: not a regular file or a directory (a FIFO or a device cannot be a "

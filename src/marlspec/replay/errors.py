@@ -9,13 +9,29 @@ a bag at all, an invalid mapping file, rosbags not installed (exit 2).
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 from marlspec.errors import ContractViolation, MarlspecError
 
-__all__ = ["EpisodeCut", "NotARecording", "ReplayError"]
+__all__ = ["EpisodeCut", "NotARecording", "ReplayError", "missing_path"]
 
 
 class ReplayError(MarlspecError):
     """A replay or recording could not start: bad path, bad mapping, missing dependency."""
+
+
+def missing_path(path: Path) -> ReplayError:
+    """The error for a ``path`` that does not exist, saying why: not there, a link whose
+    target is not, a loop of links, a folder this user may not enter."""
+    try:
+        os.stat(path)
+    except OSError as err:
+        why = (err.strerror or "no such file or directory").lower()
+        if os.path.islink(path) and not os.path.lexists(os.path.realpath(path)):
+            why = f"a link to {os.readlink(path)!r}, which does not exist"
+        return ReplayError(f"{path}: {why}")
+    return ReplayError(f"{path}: no such file or directory")  # gone and back: say the usual
 
 
 class EpisodeCut(MarlspecError):

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import ReplayError
+from .errors import ReplayError, missing_path
 
 __all__ = ["MAX_NESTING", "TypeChoice", "load_msg_files", "nesting_problem", "used_types"]
 
@@ -61,7 +61,7 @@ def _type_name(file: Path) -> str:
 
 def _msg_files(path: Path) -> list[Path]:
     if not path.exists():
-        raise ReplayError(f"--types {path}: no such file or directory")
+        raise ReplayError(f"--types {missing_path(path)}")
     if path.is_file():
         return [path]
     files = sorted(p for p in path.rglob("*.msg") if p.is_file())
