@@ -28,6 +28,17 @@ more timing rounds). Two tables:
    The goals: median time to fail <= 2x the median time to pass, and every fail <= 10 s wall.
    ``--only time-to-fail`` runs this table alone.
 
+4. **Reading a child's message** (``--only wire``, ~2 s): ``conformance/wire.py``'s frame reader
+   (``SO_PASSCRED`` on the parent's end, ``recvmsg`` checking each piece's sender, a deadline)
+   against ``multiprocessing.connection.Connection.recv_bytes``, as the checker's parent reads
+   its children: a 300-byte frame sent to an echo child over a socketpair, waited for with
+   ``multiprocessing.connection.wait``, the reply read. Each reader has its own socketpair
+   (``SO_PASSCRED`` only on the wire reader's), both served by one echo child (so that where
+   the scheduler puts the child affects both alike), the two interleaved in ``--wire-rounds``
+   rounds of ``--wire-trips`` round trips (the order rotating); the report gives the median µs
+   a round trip of each and the median of the rounds' differences, which is the cost per
+   message read (one read per round trip differs).
+
 Speed and counts are measured here, never asserted in tests.
 """
 
@@ -38,6 +49,7 @@ import contextlib
 import io
 import json
 import os
+import socket
 import statistics
 import subprocess
 import sys
@@ -48,6 +60,7 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +69,7 @@ from pettingzoo.sisl import multiwalker_v10
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 from pettingzoo.utils.env import ParallelEnv
 
+from marlspec.conformance import wire
 from marlspec.envs.rendezvous import RendezvousEnv
 from marlspec.spec.clauses import CLAUSES, Level
 
@@ -312,6 +326,88 @@ def time_to_fail_table() -> None:
     )
 
 
+WIRE_BYTES = 300
+ECHO = """\
+import select
+import sys
+from multiprocessing.connection import Connection
+conns = [Connection(int(fd)) for fd in sys.argv[1:]]
+while conns:
+    for conn in select.select(conns, [], [])[0]:
+        try:
+            message = conn.recv_bytes()
+        except EOFError:
+            conns.remove(conn)
+            continue
+        conn.send_bytes(message)
+"""
+"""The echo child: each frame it reads on any of its sockets, written back on that socket
+(``Connection`` frames, as a child's)."""
+
+
+def _round_trips(conn: Connection, sock: socket.socket, pid: int, trips: int, reader: str) -> float:
+    """µs a round trip: ``trips`` frames sent on ``conn``, each reply waited for and read by
+    ``reader`` (``"wire"``: :func:`wire.read_message` on ``sock``; else ``recv_bytes``)."""
+    message = bytes(WIRE_BYTES)
+    started = time.perf_counter()
+    if reader == "wire":
+        for _ in range(trips):
+            conn.send_bytes(message)
+            wait([conn], 5.0)
+            wire.read_message(sock, pid, 1 << 20)
+    else:
+        for _ in range(trips):
+            conn.send_bytes(message)
+            wait([conn], 5.0)
+            conn.recv_bytes()
+    return (time.perf_counter() - started) / trips * 1e6
+
+
+def wire_table(rounds: int, trips: int) -> None:
+    labels = {
+        "wire": "wire.read_message (SO_PASSCRED + recvmsg)",
+        "recv_bytes": "Connection.recv_bytes",
+    }
+    pairs = {name: socket.socketpair() for name in labels}
+    wire.pass_credentials(pairs["wire"][0])  # as the checker's parent does; not recv_bytes'
+    theirs = [pair[1].fileno() for pair in pairs.values()]
+    child = subprocess.Popen([sys.executable, "-c", ECHO, *map(str, theirs)], pass_fds=theirs)
+    conns = {name: Connection(os.dup(pair[0].fileno())) for name, pair in pairs.items()}
+    for pair in pairs.values():
+        pair[1].close()
+    times: dict[str, list[float]] = {name: [] for name in labels}
+    try:
+        for name in labels:  # warm-up: the child's start, caches
+            _round_trips(conns[name], pairs[name][0], child.pid, max(1, trips // 10), name)
+        order = list(labels)
+        for i in range(rounds):  # interleaved: each round runs each reader once
+            for name in order[i % 2 :] + order[: i % 2]:
+                times[name].append(
+                    _round_trips(conns[name], pairs[name][0], child.pid, trips, name)
+                )
+    finally:
+        for name in labels:
+            conns[name].close()
+            pairs[name][0].close()
+        child.wait(10)
+    print(
+        f"a {WIRE_BYTES}-byte frame to an echo child and back over a socketpair; {rounds} "
+        f"interleaved rounds of {trips} round trips, median (min..max over rounds)"
+    )
+    for name, values in times.items():
+        print(
+            f"  {labels[name]:<42} {statistics.median(values):6.1f} µs a round trip "
+            f"({min(values):.1f}..{max(values):.1f})"
+        )
+    diffs = [a - b for a, b in zip(times["wire"], times["recv_bytes"], strict=True)]
+    print(
+        f"wire reader: {statistics.median(times['wire']):.1f} against "
+        f"{statistics.median(times['recv_bytes']):.1f} µs a round trip for recv_bytes: "
+        f"{statistics.median(diffs):+.1f} µs a message read (median of the rounds' "
+        f"differences, {min(diffs):+.1f}..{max(diffs):+.1f})"
+    )
+
+
 def _print_table(head: tuple[str, ...], rows: list[tuple[str, ...]]) -> None:
     widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
     for i, line in enumerate((head, *rows)):
@@ -324,8 +420,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=3, help="timing rounds (median)")
     parser.add_argument(
-        "--only", choices=("timing", "mutants", "time-to-fail"), help="run one table only"
+        "--only", choices=("timing", "mutants", "time-to-fail", "wire"), help="run one table only"
     )
+    parser.add_argument("--wire-rounds", type=int, default=200, help="rounds of the wire table")
+    parser.add_argument("--wire-trips", type=int, default=100, help="round trips per round")
     args = parser.parse_args()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
@@ -342,6 +440,9 @@ def main() -> None:
     if args.only in (None, "time-to-fail"):
         print()
         time_to_fail_table()
+    if args.only in (None, "wire"):
+        print()
+        wire_table(max(1, args.wire_rounds), max(1, args.wire_trips))
 
 
 if __name__ == "__main__":

@@ -24,7 +24,12 @@ and times, interleaved round by round (the order rotating), every variant on the
 - ``replay_bag``: what ``marlspec replay`` runs in its process: every validator (collect mode)
   and the StepData digest;
 - ``cli``: ``marlspec replay BAG --mapping FILE --json PATH`` as a child process, interpreter
-  start-up and imports included (real bag only).
+  start-up and imports included (real bag only);
+- ``mcapcheck`` (mcap bags): the summary check alone, ``mcap_error`` on each file of the bag, as
+  written (rosbags leaves every CRC at zero), and ``mcapcheck_crc`` the same on a copy with
+  every CRC stored as rosbag2 stores them (each chunk's, the data section's, the summary's).
+  ``replay_bag`` runs the check before it reads the messages and has no switch to leave it
+  out, so its share is the check's median time over ``replay_bag``'s on the bag as written.
 
 Each replay variant is reported in transitions per second and as a ratio to ``raw+decode`` of
 the same bag: the raw read's time over the variant's time for the whole bag (so the ratio does
@@ -37,16 +42,20 @@ way: speed is measured here, never asserted in tests. It also reports the cost o
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import math
 import os
 import platform
+import shutil
 import statistics
+import struct
 import subprocess
 import sys
 import tempfile
 import time
 import tomllib
+import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import version
@@ -62,6 +71,7 @@ from marlspec import Needs, RandomAgent, Trainer
 from marlspec.envs.rendezvous import RendezvousEnv
 from marlspec.replay import BagRecorder, LoggedActionAgent, RosbagReplayEnv, replay_bag
 from marlspec.replay.mapping import TopicMapping, parse_mapping
+from marlspec.replay.mcapcheck import mcap_error
 from marlspec.trainer.agent import ActionRequest
 
 GOALS = {"env": 0.7, "trainer_obs": 0.4, "trainer": 0.4, "replay_bag": 0.25, "cli": 0.25}
@@ -107,6 +117,8 @@ class BenchBag:
     mapping: TopicMapping
     mapping_file: Path | None
     transitions: int
+    crc_copy: Path | None = None
+    """For an mcap bag: a copy with every CRC stored (:func:`store_crcs`)."""
 
 
 def write_small_bag(path: Path, storage: str, messages: int) -> None:
@@ -205,6 +217,49 @@ def write_real_bag(path: Path, storage: str, odometries: int) -> None:
                 writer.write(goal, log_ns, store.serialize_cdr(target, pose_stamped_t.__msgtype__))
 
 
+def store_crcs(path: Path) -> None:
+    """Write into the mcap file ``path`` the CRCs rosbags' writer leaves at zero ("not
+    computed"): each chunk's (of its uncompressed records), then the data section's (in its
+    ``DataEnd`` record), then the summary's (in the footer), as rosbag2's writer stores them."""
+    raw = bytearray(path.read_bytes())
+    pos = 8
+    while pos + 9 <= len(raw):
+        op, (length,) = raw[pos], struct.unpack_from("<Q", raw, pos + 1)
+        body = pos + 9
+        if op == 0x06:  # chunk: start, end, size, CRC, compression, records length, records
+            (named,) = struct.unpack_from("<I", raw, body + 28)
+            if named:
+                raise SystemExit(f"bench_replay: {path} has compressed chunks")
+            records = body + 32 + named + 8
+            struct.pack_into("<I", raw, body + 24, zlib.crc32(raw[records : body + length]))
+        elif op == 0x0F:  # DataEnd: the CRC of every byte before it
+            struct.pack_into("<I", raw, body, zlib.crc32(raw[:pos]))
+            break
+        pos = body + length
+    footer = len(raw) - 8 - 29
+    (summary,) = struct.unpack_from("<Q", raw, footer + 9)
+    if summary:
+        crc = zlib.crc32(raw[footer : footer + 25], zlib.crc32(raw[summary:footer]))
+        struct.pack_into("<I", raw, footer + 25, crc)
+    path.write_bytes(bytes(raw))
+
+
+def crc_copy(path: Path) -> Path:
+    """A copy of the mcap bag directory ``path`` with every CRC stored."""
+    copy = path.with_name(f"{path.name}_crc")
+    shutil.copytree(path, copy)
+    for file in copy.glob("*.mcap"):
+        store_crcs(file)
+    return copy
+
+
+def _check_mcap(path: Path | None) -> None:
+    for file in sorted(path.glob("*.mcap")) if path is not None else ():
+        error = mcap_error(file)
+        if error is not None:
+            raise SystemExit(f"bench_replay: the mcap check failed on its own bag: {error}")
+
+
 def run_raw(bag: BenchBag) -> int:
     with Reader(bag.path) as reader:
         for _ in reader.messages():
@@ -280,6 +335,16 @@ def run_cli(bag: BenchBag) -> int:
     return bag.transitions
 
 
+def run_mcapcheck(bag: BenchBag) -> int:
+    _check_mcap(bag.path)
+    return bag.transitions
+
+
+def run_mcapcheck_crc(bag: BenchBag) -> int:
+    _check_mcap(bag.crc_copy)
+    return bag.transitions
+
+
 VARIANTS: dict[str, tuple[str, Callable[[BenchBag], int]]] = {
     "raw": ("raw rosbags read (bytes)", run_raw),
     "raw+decode": ("raw rosbags read + deserialize", run_raw_decode),
@@ -288,8 +353,11 @@ VARIANTS: dict[str, tuple[str, Callable[[BenchBag], int]]] = {
     "trainer": ("Trainer(None), undeclared agent", run_trainer),
     "replay_bag": ("replay_bag (validators+digest)", run_replay_bag),
     "cli": ("marlspec replay (child process)", run_cli),
+    "mcapcheck": ("mcap_error alone (the bag as written)", run_mcapcheck),
+    "mcapcheck_crc": ("mcap_error alone (every CRC stored)", run_mcapcheck_crc),
 }
 REPLAY = ("env", "trainer_obs", "trainer", "replay_bag", "cli")
+MCAP_ONLY = ("mcapcheck", "mcapcheck_crc")
 
 
 @dataclass
@@ -369,6 +437,20 @@ def report(tag: str, samples: dict[str, Samples], rounds: int, budget: float) ->
             f"{samples['raw'].median / s.median:.2f}x raw bytes (goal >= {goal}x: "
             f"{verdict(ratio >= goal)})"
         )
+    if "mcapcheck" in samples and "replay_bag" in samples:
+        replay = samples["replay_bag"]
+        parts = []
+        for name, what in (("mcapcheck", "as written"), ("mcapcheck_crc", "every CRC stored")):
+            check = samples[name]
+            shares = [c / r for c, r in zip(check.seconds, replay.seconds, strict=True)]
+            parts.append(
+                f"{check.median * 1e3:.1f} ms {what} = {check.median / replay.median:.1%} "
+                f"({min(shares):.1%}..{max(shares):.1%})"
+            )
+        print(
+            f"[{tag}] mcapcheck: {'; '.join(parts)} of replay_bag's {replay.median:.2f} s "
+            "(the pass alone, over the whole replay)"
+        )
 
 
 def run_only(name: str, kind: str, storage: str, messages: int, runs: int) -> int:
@@ -384,6 +466,8 @@ def run_only(name: str, kind: str, storage: str, messages: int, runs: int) -> in
         else:
             write_small_bag(path, storage, messages)
             bag = BenchBag(f"{kind} {storage}", path, SMALL_MAPPING, None, messages)
+        if storage == "mcap":
+            bag = dataclasses.replace(bag, crc_copy=crc_copy(path))
         for _ in range(runs):
             VARIANTS[name][1](bag)
     return 0
@@ -431,10 +515,13 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     write_small_bag(path, storage, messages)
                     bag = BenchBag(f"{kind} {storage}", path, SMALL_MAPPING, None, messages)
+                if storage == "mcap":
+                    bag = dataclasses.replace(bag, crc_copy=crc_copy(path))
                 names = [
                     n
                     for n in VARIANTS
                     if not (n == "cli" and (args.no_cli or bag.mapping_file is None))
+                    and not (n in MCAP_ONLY and bag.crc_copy is None)
                 ]
                 samples, rounds = measure(
                     bag, names, seconds=seconds, min_rounds=1 if args.quick else 5
