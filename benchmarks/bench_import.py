@@ -16,9 +16,9 @@ wall time the report gives the time the interpreter itself records for ``import 
   lazy, and what a program that uses them all still pays.
 
 ``--before SRC`` adds ``import marlspec`` from another tree's ``src`` (``PYTHONPATH=SRC``), in
-the same rounds, e.g. the tree before lazy loading: ``git archive 9b46827^ src | tar -x -C
-/tmp/before`` then ``--before /tmp/before/src``. The difference to ``pass`` is the import's own
-cost. Speed is measured here, never asserted in tests.
+the same rounds, e.g. the tree before lazy loading: ``mkdir /tmp/before && git archive
+9b46827^ src | tar -x -C /tmp/before`` then ``--before /tmp/before/src``. The difference to
+``pass`` is the import's own cost. Speed is measured here, never asserted in tests.
 """
 
 from __future__ import annotations
