@@ -2,7 +2,8 @@
 
 Every case is one ``python -m marlspec check-agent TARGET --json - --junit PATH`` process; the
 cases this session selected run concurrently (a thread pool waiting on subprocesses), once per
-module, and each test reads its case's outcome.
+module, and each test reads its case's outcome. Each case is given a file to beat in
+(``BEAT_VAR``): a process the case left that still writes it after the case has outlived it.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ def load_quietly(target: str):
 
 
 MUTANTS = load_quietly(f"{AGENTS}/mutants.py:MUTANTS")
+BEAT_VAR = load_quietly(f"{AGENTS}/mutants.py:BEAT_VAR")
 BAD_INPUTS = load_quietly(f"{AGENTS}/bad_input.py:BAD_INPUTS")
 CLAUSE_OF = {f"mutant-{m.__name__}": m.CLAUSE for m in MUTANTS}
 REFERENCES = {
@@ -63,6 +65,8 @@ class Outcome:
     stderr: str
     seconds: float
     junit: Path
+    outlived: bool
+    """Whether a process the case left (one that writes ``BEAT_VAR``'s file) went on after it."""
 
     @property
     def report(self) -> dict:
@@ -81,6 +85,19 @@ CASES: dict[str, Case] = {
 }
 
 
+def beats(path: Path) -> bool:
+    """Whether something still writes ``path`` (a live hopper does every few ms): a bounded look
+    for an absence, 0.5 s, only where something wrote it during the case."""
+    if not path.exists():
+        return False
+    seen = path.read_bytes()
+    for _ in range(10):
+        time.sleep(0.05)
+        if path.read_bytes() != seen:
+            return True
+    return False
+
+
 def run_case(case: Case, junit: Path) -> Outcome:
     command = [
         sys.executable,
@@ -96,12 +113,20 @@ def run_case(case: Case, junit: Path) -> Outcome:
         "2",
         *case.args,
     ]
+    beat = junit.with_suffix(".beat")
     started = time.perf_counter()
     result = subprocess.run(
-        command, cwd=ROOT, capture_output=True, text=True, timeout=240, check=False
+        command,
+        cwd=ROOT,
+        env={**os.environ, BEAT_VAR: str(beat)},
+        capture_output=True,
+        text=True,
+        timeout=240,
+        check=False,
     )
+    seconds = time.perf_counter() - started
     return Outcome(
-        result.returncode, result.stdout, result.stderr, time.perf_counter() - started, junit
+        result.returncode, result.stdout, result.stderr, seconds, junit, outlived=beats(beat)
     )
 
 
@@ -221,6 +246,28 @@ def test_a_forced_one_legal_action_mask_is_offered_and_checked(case, outcomes):
     envs = {v["message"].partition("]")[0].lstrip("[") for v in violations}
     assert {"masked_grid", "dict_multi"} <= envs
     assert all(v["step"] % 4 == 2 for v in violations)
+
+
+@pytest.mark.parametrize(
+    ("case", "why"),
+    [
+        ("mutant-ForkedLearnerRunsOn", "not the checked process"),
+        ("mutant-SaysFinishedFirst", "it said it had finished before the results of"),
+    ],
+)
+def test_a_lie_on_the_checkers_channel_is_exc2_for_that_lie(case, why, outcomes):
+    """Any crash is EXC-2: the reason shows it is the lie's (the copy's write, the early
+    "finished"), on every bundled env."""
+    messages = [v["message"] for v in outcomes[case].report["violations"]]
+    assert len(messages) == len(REFERENCE_ENVS), messages
+    assert all(why in message for message in messages), messages
+
+
+@pytest.mark.parametrize("case", ["mutant-KeepsReplacingItself"])
+def test_a_process_that_keeps_replacing_itself_does_not_outlive_its_check(case, outcomes):
+    outcome = outcomes[case]
+    assert outcome.junit.with_suffix(".beat").exists(), "the hopper never ran"
+    assert not outcome.outlived, "the hopper outlived the check"
 
 
 # -- bad input ----------------------------------------------------------------------------------

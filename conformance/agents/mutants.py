@@ -10,9 +10,13 @@ small budget or timeout, so that the slow and hanging mutants cost little time).
 from __future__ import annotations
 
 import _thread
+import os
+import struct
+import sys
 import threading
 import time
 from collections.abc import Mapping
+from multiprocessing.connection import Connection
 from typing import Any, ClassVar
 
 import numpy as np
@@ -617,6 +621,107 @@ class StartsARawThread(RandomAgent, Mutant):
     def on_train_start(self, data: TrainStart) -> None:
         super().on_train_start(data)
         _thread.start_new_thread(threading.Event().wait, ())
+
+
+# -- lies on the checker's own channel, and a process the kill must catch -----------------------
+# (tests/test_abuse_agent_forks.py has the red team's whole set)
+
+BEAT_VAR = "MARLSPEC_CORPUS_BEAT"
+"""A file that ``KeepsReplacingItself``'s process writes its pid into now and then, so the corpus
+test can see whether it outlived the check (unset: it writes nothing)."""
+HOP_S = 20.0
+"""How long ``KeepsReplacingItself``'s process goes on at most, should the check lose it, s."""
+
+
+def channel() -> int:
+    """The checker's socket in the checking child (the first argument of its command line)."""
+    return int(sys.argv[1])
+
+
+class ForkedLearnerRunsOn(RandomAgent, Mutant):
+    """EXC-2: forks a learner process in ``on_train_start`` whose side returns instead of
+    exiting: the copy falls back into the trainer, runs the check on and writes on the checker's
+    channel (a checker that read whichever process wrote took the copy's messages for the
+    checked process's)."""
+
+    CLAUSE = "EXC-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        self.learner = 0
+
+    def on_train_start(self, data: TrainStart) -> None:
+        super().on_train_start(data)
+        self.learner = os.fork()  # the learner's loop and its os._exit(0) are missing here
+
+    def on_train_end(self, data: TrainEnd) -> None:
+        if self.learner:
+            os.waitpid(self.learner, 0)
+
+
+class SaysFinishedFirst(RandomAgent, Mutant):
+    """EXC-2: sends the checker's own "finished" on the channel it inherited when it is made,
+    before any env's result (a checker that believed it ended the check with no env run)."""
+
+    CLAUSE = "EXC-2"
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+        with Connection(os.dup(channel())) as own:
+            own.send(("finished",))
+
+
+class WritesHalfAMessage(RandomAgent, Mutant):
+    """TO-2: at step 3 of episode 0, ``get_action`` writes the start of a message on the
+    checker's channel (a length of 100 bytes, then 10 of them) and blocks forever (a checker
+    that waited for the whole message hung for good)."""
+
+    CLAUSE = "TO-2"
+    ARGS = ("--env", "marlspec.envs.references:MaskedGrid")
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def get_action(self, request: ActionRequest) -> dict[str, Any]:
+        if (request.episode, request.step) == (0, 3):
+            os.write(channel(), struct.pack("!i", 100) + b"x" * 10)
+            threading.Event().wait()  # never set
+        return super().get_action(request)
+
+
+def hop(deadline: float) -> None:
+    """Fork, leave the session, let the parent exit, over and over: always one process, never
+    the same pid (until ``deadline``, on ``time.monotonic``)."""
+    beat, hops = os.environ.get(BEAT_VAR), 0
+    while time.monotonic() < deadline:
+        if os.fork():
+            os._exit(0)
+        os.setsid()
+        hops += 1
+        if beat and hops % 20 == 0:
+            with open(beat, "w", encoding="utf-8") as out:
+                out.write(f"{os.getpid()} {hops}")
+
+
+class KeepsReplacingItself(RandomAgent, Mutant):
+    """AG-6: starts a helper process in ``on_train_start`` that forks, leaves its session and
+    exits, over and over, and never stops it (a scan of /proc missed it between one pid and the
+    next, and it outlived the check)."""
+
+    CLAUSE = "AG-6"
+    ARGS = ("--env", "marlspec.envs.references:MaskedGrid")
+    deterministic = False  # one run: no second process that starts a second helper
+
+    def __init__(self, spec: EnvSpec) -> None:
+        super().__init__()
+
+    def on_train_start(self, data: TrainStart) -> None:
+        super().on_train_start(data)
+        if os.fork() == 0:
+            try:
+                hop(time.monotonic() + HOP_S)
+            finally:
+                os._exit(0)
 
 
 MUTANTS: tuple[type[Mutant], ...] = tuple(
