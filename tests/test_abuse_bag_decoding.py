@@ -288,15 +288,15 @@ def test_a_chunk_is_decompressed_to_its_header_size_and_never_past_it():
     import lz4.frame
     from backports import zstd
 
-    from marlspec.replay.salvage import CorruptMcap, _decompress
+    from marlspec.replay.mcapchunk import CorruptMcap, decompress
 
     for name, compress in (("zstd", zstd.compress), ("lz4", lz4.frame.compress)):
         data = compress(b"\0" * 100_000)
         with pytest.raises(CorruptMcap, match="decompression bomb"):
-            _decompress(data, name, 1 << 60)
+            decompress(data, name, 1 << 60)
         with pytest.raises(CorruptMcap, match="more than the 1000 bytes its header says"):
-            _decompress(data, name, 1000)  # the header lies low: stopped at 1001 bytes
+            decompress(data, name, 1000)  # the header lies low: stopped at 1001 bytes
         with pytest.raises(CorruptMcap, match="100000 bytes, not the 100001"):
-            _decompress(data, name, 100_001)
-        assert _decompress(data, name, 100_000) == b"\0" * 100_000
-        assert _decompress(data + data, name, 200_000) == b"\0" * 200_000  # two frames
+            decompress(data, name, 100_001)
+        assert decompress(data, name, 100_000) == b"\0" * 100_000
+        assert decompress(data + data, name, 200_000) == b"\0" * 200_000  # two frames

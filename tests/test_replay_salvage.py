@@ -8,12 +8,16 @@ import re
 from pathlib import Path
 
 from replay_bags import (
+    JAZZY,
     ODOMETRY_MAPPING,
+    T,
     first_message_payload,
     mcap_records,
+    pose2d,
     store_mcap_crcs,
     write_odometry,
 )
+from replay_mcap import BLOB, DT, POSE, T0
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from marlspec.cli import main
@@ -181,3 +185,69 @@ def _offset_of_position_x(payload: bytes) -> int:
     msg.pose.pose.position.x += 1.0
     changed = JAZZY.serialize_cdr(msg, "nav_msgs/msg/Odometry")
     return next(i for i, (a, b) in enumerate(zip(payload, changed, strict=True)) if a != b)
+
+
+def blob_bag(tmp: Path, order: list[int]) -> tuple[Path, list[tuple[int, bytes]]]:
+    """A bag of ``len(order)`` /p poses, each written beside a 100 kB /blob (rosbags closes a
+    chunk at 1 MiB: ten pairs a chunk), the i-th pair written with log time ``order[i]``; cut inside
+    its last chunk. Also the (log time, bytes) of every /p written into an intact chunk, in
+    time order."""
+    bag = tmp / "blobs"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        pose = writer.add_connection("/p", POSE, typestore=JAZZY)
+        blob = writer.add_connection("/blob", BLOB, typestore=JAZZY)
+        written = []
+        for i, k in enumerate(order):
+            data = JAZZY.serialize_cdr(pose2d(float(i), 0.0), POSE)
+            writer.write(pose, T0 + k * DT, data)
+            writer.write(blob, T0 + k * DT, JAZZY.serialize_cdr(T[BLOB](data="x" * 100_000), BLOB))
+            written.append((T0 + k * DT, bytes(data)))
+    file = bag / "blobs.mcap"
+    data = file.read_bytes()
+    *_, (last, _) = chunks(data)
+    file.write_bytes(data[: last + 1000])
+    return bag, written
+
+
+def intact(bag: Path, written: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:
+    """Those of ``written`` that a salvage keeps: logged before the cut chunk's first time."""
+    from marlspec.replay.bag import open_bag
+
+    with open_bag(bag) as opened:
+        cutoff = opened.salvaged.cutoff
+    return sorted(m for m in written if m[0] < cutoff)
+
+
+def test_a_cut_bag_is_read_without_holding_the_topics_nobody_replays(tmp_path):
+    # the salvage read the whole file into memory and kept a copy of every message: a 20 MB
+    # cut bag of camera-sized messages peaked past 40 MB to replay a topic of poses
+    import tracemalloc
+
+    from marlspec.replay.bag import open_bag
+
+    bag, _ = blob_bag(tmp_path, list(range(200)))
+    size = (bag / "blobs.mcap").stat().st_size
+    tracemalloc.start()
+    try:
+        with open_bag(bag) as opened:
+            poses = opened.read(["/p"])
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(poses) > 150
+    assert peak < size / 4, (peak, size)  # a chunk or two at a time, not the file
+
+
+def test_messages_of_chunks_that_overlap_in_time_come_in_time_order_and_whole(tmp_path):
+    # every chunk holds messages from the whole time range: read in time order, each message
+    # is in another chunk than the last (past the few kept open, the rest is read at once)
+    order = [(i * 37) % 100 for i in range(100)]
+    bag, written = blob_bag(tmp_path, order)
+    from marlspec.replay.bag import open_bag
+
+    expected = intact(bag, written)
+    with open_bag(bag) as opened:
+        poses = [(m[0], m[2]) for m in opened.read(["/p"])]
+        assert opened.salvaged.chunks >= 8
+    assert len(expected) > 50
+    assert poses == expected

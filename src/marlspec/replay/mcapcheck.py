@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
-from .salvage import CorruptMcap, _open_chunk
+from .mcapchunk import CorruptMcap, open_chunk
 
 __all__ = ["mcap_error"]
 
@@ -179,7 +179,7 @@ def _define(op: int, body: bytes, records: _Records) -> None:
 
 def _chunk(body: bytes, offset: int, records: _Records) -> None:
     """A chunk record of the data section: its header, and every record it holds."""
-    chunk = _open_chunk(body, offset)
+    chunk = open_chunk(body, offset)
     raw, size, start, end = chunk.raw, len(chunk.raw), chunk.start, chunk.end
     channels: list[int] = []
     times: list[int] = []

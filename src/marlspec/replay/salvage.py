@@ -21,10 +21,12 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Callable, Collection, Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path, PurePath
-from typing import Any
+from typing import Any, BinaryIO
+
+from .mcapchunk import CorruptMcap, open_chunk, read_string
 
 __all__ = [
     "CorruptMcap",
@@ -39,11 +41,6 @@ _MAGIC = b"\x89MCAP0\r\n"
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
-_CHUNK = struct.Struct("<QQQI")  # start, end, uncompressed size, CRC
-
-
-class CorruptMcap(Exception):
-    """A complete record of the file is wrong (a CRC mismatch, a record that does not parse)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,26 +72,24 @@ class Damage:
         return text
 
 
+_Located = tuple[int, int, int, int, int]
+"""A message found by a scan: ``(channel, log time, chunk, start, end)``, its bytes at
+``start:end`` of the chunk's records when ``chunk`` (the chunk record's offset in the file) is
+not ``-1``, else of the file itself (a message outside any chunk)."""
+
+
 @dataclass(slots=True)
 class _FileScan:
     schemas: dict[int, tuple[str, str, str]] = field(default_factory=dict)
     channels: dict[int, tuple[int, str, str, bytes]] = field(default_factory=dict)
-    messages: list[tuple[int, int, bytes]] = field(default_factory=list)
+    messages: list[_Located] = field(default_factory=list)
     chunks: int = 0
     damage: Damage | None = None
 
 
-def _string(view: bytes | memoryview, pos: int) -> tuple[str, int]:
-    (size,) = _U32.unpack_from(view, pos)
-    end = pos + 4 + size
-    if end > len(view):
-        raise CorruptMcap("a string runs past its record")
-    return bytes(view[pos + 4 : end]).decode(), end
-
-
-def _records(view: memoryview, scan: _FileScan, messages: list[tuple[int, int, bytes]]) -> None:
-    """Parse the schema, channel and message records of a complete chunk body (or of one
-    record outside a chunk) into ``scan`` and ``messages``."""
+def _records(view: memoryview, scan: _FileScan, messages: list[_Located], chunk: int) -> None:
+    """Parse the schema, channel and message records of a complete chunk's records (the chunk
+    at byte ``chunk`` of its file) into ``scan`` and ``messages``."""
     pos = 0
     while pos < len(view):
         if pos + 9 > len(view):
@@ -104,190 +99,168 @@ def _records(view: memoryview, scan: _FileScan, messages: list[tuple[int, int, b
         body = view[pos + 9 : pos + 9 + length]
         if len(body) != length:
             raise CorruptMcap("a record runs past its chunk")
-        _record(op, body, scan, messages)
+        _record(op, body, scan, messages, chunk, pos + 9)
         pos += 9 + length
 
 
-def _record(op: int, body: memoryview, scan: _FileScan, out: list[tuple[int, int, bytes]]) -> None:
+def _record(
+    op: int, body: memoryview, scan: _FileScan, out: list[_Located], chunk: int, at: int
+) -> None:
+    """Parse one record whose ``body`` starts at byte ``at`` of its chunk's records (or, for
+    ``chunk`` -1, of its file): a message is kept as where its bytes are, not as the bytes."""
     try:
         if op == 0x03:
             (key,) = _U16.unpack_from(body, 0)
-            name, pos = _string(body, 2)
-            encoding, pos = _string(body, pos)
+            name, pos = read_string(body, 2)
+            encoding, pos = read_string(body, pos)
             (size,) = _U32.unpack_from(body, pos)
             scan.schemas[key] = (name, encoding, bytes(body[pos + 4 : pos + 4 + size]).decode())
         elif op == 0x04:
             key, schema = struct.unpack_from("<HH", body, 0)
-            topic, pos = _string(body, 4)
-            encoding, pos = _string(body, pos)
+            topic, pos = read_string(body, 4)
+            encoding, pos = read_string(body, pos)
             (size,) = _U32.unpack_from(body, pos)
             scan.channels[key] = (schema, topic, encoding, bytes(body[pos + 4 : pos + 4 + size]))
         elif op == 0x05:
             channel, _, log_time, _ = struct.unpack_from("<HIQQ", body, 0)
             if channel not in scan.channels:
                 raise CorruptMcap(f"a message names channel {channel}, which no record defines")
-            out.append((channel, log_time, bytes(body[22:])))
+            out.append((channel, log_time, chunk, at + 22, at + len(body)))
     except (struct.error, UnicodeDecodeError) as err:
         raise CorruptMcap(f"a record (opcode 0x{op:02x}) does not parse: {err}") from err
 
 
-def _decompress(data: bytes, compression: str, size: int) -> bytes:
-    """A chunk's records, decompressed to the ``size`` its header gives, and never past it.
-
-    rosbags decompresses a whole chunk whatever its header says, so a 32 kB zstd chunk took 2 GB
-    before its size was compared; here the output stops one byte past ``size``, and a ``size``
-    of more than half the memory free here is refused before anything is decompressed.
-
-    Raises:
-        CorruptMcap: an unknown compression, data that does not decompress, or decompresses to
-            another size than the header's, or a header size beyond the free memory.
-    """
-    if compression == "":
-        return data
-    if compression not in _DECOMPRESSORS:
-        raise CorruptMcap(f"unsupported chunk compression {compression!r}")
-    room = _free_memory()
-    if room is not None and size > room // 2:
-        raise CorruptMcap(
-            f"a chunk of {len(data)} compressed bytes says it decompresses to {size} bytes, "
-            f"more than half the memory free here ({room} bytes): not decompressed (a "
-            "decompression bomb, or a bag for a machine with more memory)"
-        )
-    out = bytearray()
-    rest = data
-    try:
-        while rest and len(out) <= size:  # frame by frame, as many as the chunk holds
-            decompressor = _DECOMPRESSORS[compression]()
-            out += decompressor.decompress(rest, max_length=size + 1 - len(out))
-            if not decompressor.eof:
-                break  # cut short, or past the size: the length test below says which
-            rest = decompressor.unused_data
-    except Exception as err:  # the decompressor's own error for damaged data
-        raise CorruptMcap(f"a chunk does not decompress: {err}") from err
-    if len(out) != size:
-        more = "more than" if len(out) > size else f"{len(out)} bytes, not"
-        raise CorruptMcap(f"a chunk decompresses to {more} the {size} bytes its header says")
-    return bytes(out)
-
-
-def _zstd() -> Any:
-    try:  # what rosbags decompresses zstd chunks with: the standard library's from 3.14
-        from compression import zstd  # type: ignore[import-not-found,unused-ignore]
-    except ImportError:
-        from backports import zstd  # type: ignore[no-redef,unused-ignore]
-    return zstd.ZstdDecompressor()
-
-
-def _lz4() -> Any:
-    import lz4.frame  # type: ignore[import-untyped,unused-ignore]  # what rosbags uses
-
-    return lz4.frame.LZ4FrameDecompressor()
-
-
-_DECOMPRESSORS: dict[str, Callable[[], Any]] = {"zstd": _zstd, "lz4": _lz4}
-"""A fresh streaming decompressor (``decompress(data, max_length)``, ``eof``,
-``unused_data``) for each chunk compression mcap names."""
-
-
-def _free_memory() -> int | None:
-    """The memory the kernel says is available (``MemAvailable``), in bytes; ``None`` where
-    it does not say."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as meminfo:
-            for line in meminfo:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
-@dataclass(frozen=True, slots=True)
-class _ChunkContent:
-    """A chunk record's header, and the records it holds, decompressed and CRC checked."""
-
-    start: int
-    end: int
-    """The log times the header gives."""
-    compression: str
-    compressed: int
-    """The size of the records as the chunk stores them (compressed or not)."""
-    raw: bytes
-    """The records, as many bytes as the header's uncompressed size."""
-
-
-def _open_chunk(body: bytes | memoryview, offset: int) -> _ChunkContent:
-    """The chunk record ``body`` (found at byte ``offset`` of its file) opened: its header read,
-    its records decompressed to the size it gives and checked against the CRC it stores.
-
-    Raises:
-        CorruptMcap: the records are cut short, do not decompress, are not the size the header
-            gives, or fail its CRC.
-        struct.error: the header runs past the record.
-        UnicodeDecodeError: the header's compression is no UTF-8.
-    """
-    start, end, size, crc = _CHUNK.unpack_from(body, 0)
-    compression, pos = _string(body, 28)
-    (compressed,) = _U64.unpack_from(body, pos)
-    data = bytes(body[pos + 8 : pos + 8 + compressed])
-    if len(data) != compressed:
-        raise CorruptMcap(f"the chunk at byte {offset} holds fewer bytes than it says")
-    if not compression and len(data) != size:  # _decompress checks a compressed chunk's size
-        raise CorruptMcap(
-            f"the chunk at byte {offset} holds {len(data)} bytes of records, not the {size} bytes "
-            "its header says"
-        )
-    raw = _decompress(data, compression, size)
-    if crc and zlib.crc32(raw) != crc:
-        raise CorruptMcap(
-            f"the chunk at byte {offset} (log times {start} to {end} ns) fails its CRC check "
-            "(checksum mismatch): its messages were altered"
-        )
-    return _ChunkContent(start, end, compression, compressed, raw)
-
-
 def _chunk(view: memoryview, offset: int, scan: _FileScan) -> None:
-    raw = _open_chunk(view, offset).raw
-    messages: list[tuple[int, int, bytes]] = []
-    _records(memoryview(raw), scan, messages)
+    raw = open_chunk(view, offset).raw
+    messages: list[_Located] = []
+    _records(memoryview(raw), scan, messages, offset)
     scan.messages += messages
     scan.chunks += 1
 
 
 def _scan(path: Path) -> _FileScan:
-    data = path.read_bytes()
-    view = memoryview(data)
-    size = len(data)
-    if data[:8] != _MAGIC:
-        raise CorruptMcap(f"{path.name} does not start with the mcap magic")
+    """Every complete record of the mcap file at ``path``, read from its start one record at a
+    time (never the whole file: a cut bag is often the biggest one a robot wrote), up to the
+    record its cut falls in (:attr:`_FileScan.damage`)."""
+    size = path.stat().st_size
     scan = _FileScan()
-    pos = 8
-    while True:
-        if pos + 9 > size:
-            scan.damage = Damage(path, size, pos, "a record header", None)
-            return scan
-        op = data[pos]
-        (length,) = _U64.unpack_from(view, pos + 1)
-        body = view[pos + 9 : pos + 9 + length]
-        if len(body) != length:
-            what = {0x06: "a chunk", 0x05: "a message"}.get(op, f"a record (opcode 0x{op:02x})")
-            first = last = None
-            if op == 0x06 and len(body) >= 16:
-                first, last = struct.unpack_from("<QQ", body, 0)
-            scan.damage = Damage(path, size, pos, what, 9 + length - (size - pos), first, last)
-            return scan
-        if op == 0x0F:
-            (crc,) = _U32.unpack_from(body, 0)
-            if crc and zlib.crc32(view[:pos]) != crc:
-                raise CorruptMcap(f"{path.name}: the data section fails its CRC check")
-            return scan
-        if op == 0x02:  # a footer without a DataEnd record: the data ended here
-            return scan
-        if op == 0x06:
-            _chunk(body, pos, scan)
-        elif op in (0x03, 0x04, 0x05):
-            _record(op, body, scan, scan.messages)
-        pos += 9 + length
+    with path.open("rb") as file:
+        head = file.read(8)
+        if head != _MAGIC:
+            raise CorruptMcap(f"{path.name} does not start with the mcap magic")
+        crc = zlib.crc32(head)  # of the data section so far, for the DataEnd record's
+        pos = 8
+        while True:
+            header = file.read(9)
+            if len(header) < 9:
+                scan.damage = Damage(path, size, pos, "a record header", None)
+                return scan
+            op = header[0]
+            (length,) = _U64.unpack_from(header, 1)
+            if pos + 9 + length > size:  # cut inside it: read only what a Damage names
+                what = {0x06: "a chunk", 0x05: "a message"}.get(op, f"a record (opcode 0x{op:02x})")
+                first = last = None
+                if op == 0x06 and size - pos - 9 >= 16:
+                    first, last = struct.unpack_from("<QQ", file.read(16))
+                scan.damage = Damage(path, size, pos, what, 9 + length - (size - pos), first, last)
+                return scan
+            body = file.read(length)
+            if len(body) != length:  # the file shrank while it was read
+                raise CorruptMcap(f"{path.name} changed while it was read")
+            if op == 0x0F:
+                (stored,) = _U32.unpack_from(body, 0)
+                if stored and crc != stored:
+                    raise CorruptMcap(f"{path.name}: the data section fails its CRC check")
+                return scan
+            if op == 0x02:  # a footer without a DataEnd record: the data ended here
+                return scan
+            if op == 0x06:
+                _chunk(memoryview(body), pos, scan)
+            elif op in (0x03, 0x04, 0x05):
+                _record(op, memoryview(body), scan, scan.messages, -1, pos + 9)
+            crc = zlib.crc32(body, zlib.crc32(header, crc))
+            pos += 9 + length
+
+
+def _chunk_at(file: BinaryIO, offset: int, path: Path) -> bytes:
+    """The records of the chunk at byte ``offset`` of ``file`` (``path``), opened again.
+
+    Raises:
+        CorruptMcap: no chunk lies there any more (the file changed since it was scanned), or
+            it no longer opens.
+    """
+    file.seek(offset)
+    header = file.read(9)
+    length = _U64.unpack_from(header, 1)[0] if len(header) == 9 else -1
+    body = file.read(length) if header[:1] == b"\x06" and length >= 0 else b""
+    if header[:1] != b"\x06" or len(body) != length:
+        raise CorruptMcap(f"{path.name} changed since it was scanned")
+    return open_chunk(body, offset).raw
+
+
+def _read_located(files: list[Path], picked: list[tuple[int, int, int, int]]) -> list[bytes]:
+    """The bytes of each ``(file index, chunk, start, end)`` in ``picked``, in that order: each
+    file opened once and each chunk decompressed once, in file order."""
+    out: list[bytes] = [b""] * len(picked)
+    by_chunk: dict[tuple[int, int], list[int]] = {}
+    for index, (file_index, chunk, _, _) in enumerate(picked):
+        by_chunk.setdefault((file_index, chunk), []).append(index)
+    for file_index, path in enumerate(files):
+        chunks = sorted(c for f, c in by_chunk if f == file_index)
+        if not chunks:
+            continue
+        with path.open("rb") as file:
+            for chunk in chunks:
+                raw = b"" if chunk < 0 else _chunk_at(file, chunk, path)
+                for index in by_chunk[(file_index, chunk)]:
+                    _, _, start, end = picked[index]
+                    if chunk < 0:  # a message outside a chunk: read where it lies
+                        file.seek(start)
+                        out[index] = file.read(end - start)
+                    else:
+                        out[index] = raw[start:end]
+    return out
+
+
+class _Chunks:
+    """The chunks messages are read from in log time order, the last few kept open; a bag
+    whose chunks overlap in time so much that more than ``budget`` chunk openings are needed
+    is read the other way (:func:`_read_located`: each chunk once, every message at once)."""
+
+    KEPT = 2
+    """Chunks kept open: the one being read, and the one before (two files that meet)."""
+
+    def __init__(self, files: list[Path], budget: int) -> None:
+        self._files = files
+        self._open: dict[int, BinaryIO] = {}
+        self._kept: dict[tuple[int, int], bytes] = {}  # in the order last used
+        self._left = budget
+
+    def read(self, file_index: int, chunk: int, start: int, end: int) -> bytes | None:
+        """The bytes at ``start:end`` (``None``: the budget is spent)."""
+        file = self._open.get(file_index)
+        if file is None:
+            file = self._open[file_index] = self._files[file_index].open("rb")
+        if chunk < 0:
+            file.seek(start)
+            return file.read(end - start)
+        key = (file_index, chunk)
+        raw = self._kept.pop(key, None)
+        if raw is None:
+            if self._left == 0:
+                return None
+            self._left -= 1
+            while len(self._kept) >= self.KEPT:  # before the next is read: a chunk less held
+                del self._kept[next(iter(self._kept))]
+            raw = _chunk_at(file, chunk, self._files[file_index])
+        self._kept[key] = raw
+        return raw[start:end]
+
+    def close(self) -> None:
+        for file in self._open.values():
+            file.close()
+        self._open.clear()
+        self._kept.clear()
 
 
 def mcap_files(path: Path) -> list[Path]:
@@ -369,9 +342,11 @@ class SalvagedReader:
         keys: dict[tuple[str, str, str], int] = {}
         meta: dict[int, tuple[str, str, str, str, str, bytes]] = {}
         counts: dict[int, int] = {}
-        self._messages: list[tuple[int, int, bytes]] = []
+        self._files = files
+        self._messages: list[tuple[int, int, int, int, int, int]] = []
+        """``(connection id, log time, file index, chunk, start, end)``: where each is."""
         cutoff = 2**64
-        for file in files:
+        for file_index, file in enumerate(files):
             scan = _scan(file)
             self.chunks += scan.chunks
             if scan.damage is not None:
@@ -385,14 +360,14 @@ class SalvagedReader:
                 ids[channel] = number
             if scan.damage is not None:
                 cutoff = min(cutoff, _cutoff(scan))
-            for channel, log_time, data in scan.messages:
-                self._messages.append((ids[channel], log_time, data))
+            for channel, log_time, chunk, start, end in scan.messages:
+                self._messages.append((ids[channel], log_time, file_index, chunk, start, end))
         # keep a prefix in time: nothing logged at or after the earliest cut, so messages of
         # later files (a split bag cut in one of its files) do not bridge the lost ones
         self.cutoff = cutoff
         self.dropped = sum(1 for m in self._messages if m[1] >= cutoff)
         self._messages = sorted((m for m in self._messages if m[1] < cutoff), key=lambda m: m[1])
-        for number, _, _ in self._messages:
+        for number, *_ in self._messages:
             counts[number] = counts.get(number, 0) + 1
         self.connections: list[Any] = []
         for number, (topic, name, fmt, text, encoding, metadata) in meta.items():
@@ -413,10 +388,28 @@ class SalvagedReader:
         self._expected, self._end = _metadata_counts(path)
 
     def messages(self, connections: Collection[Any] = ()) -> Iterator[tuple[Any, int, bytes]]:
+        """``(connection, log time, bytes)`` of each message of ``connections`` (all: empty),
+        in log time order, read when asked for: a chunk is opened again as its first wanted
+        message comes, and the last few opened are kept (a cut bag's messages are not held).
+
+        Raises:
+            CorruptMcap: a file no longer holds what its scan found.
+        """
         wanted = {c.id for c in connections} or set(self._by_id)
-        for number, log_time, data in self._messages:
-            if number in wanted:
-                yield self._by_id[number], log_time, data
+        chosen = [m for m in self._messages if m[0] in wanted]
+        chunks = _Chunks(self._files, budget=2 * self.chunks + _Chunks.KEPT)
+        try:
+            for index, (number, log_time, *where) in enumerate(chosen):
+                raw = chunks.read(*where)
+                if raw is None:  # chunks interleaved in time: the rest, each chunk once
+                    rest = chosen[index:]
+                    data = _read_located(self._files, [m[2:] for m in rest])
+                    for (later, time, *_), each in zip(rest, data, strict=True):
+                        yield self._by_id[later], time, each
+                    return
+                yield self._by_id[number], log_time, raw
+        finally:
+            chunks.close()
 
     def close(self) -> None:
         self.is_open = False
@@ -429,7 +422,7 @@ class SalvagedReader:
         for c in self.connections:
             if c.topic in topics:
                 read[c.topic] = read.get(c.topic, 0) + c.msgcount
-        for number, log_time, _ in self._messages:
+        for number, log_time, *_ in self._messages:
             if self._by_id[number].topic in topics:
                 last = log_time
         parts = [d.describe() for d in self.damage] or ["the file's index is unreadable"]
