@@ -194,3 +194,29 @@ def test_a_bag_with_nothing_numeric_gives_no_mapping_and_exits_2(tmp_path, capsy
     bag = write_bag(tmp_path / "text", rows, storage="mcap", typestore=JAZZY)
     assert main(["bag", "mapping", str(bag)]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_bag_info_on_a_topic_recorded_with_two_types_says_so_and_counts_both(
+    tmp_path, capsys, storage
+):
+    # it counted the first type's messages only ("the metadata lists 10, the storage holds 20:
+    # BAG-1") and looked up "a, b" as one type ("no definition of ...: BAG-3")
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
+    pose, text = "geometry_msgs/msg/Pose2D", "std_msgs/msg/String"
+    with Writer(tmp_path / "bag", version=8, storage_plugin=plugin) as writer:
+        first = writer.add_connection("/x", pose, typestore=JAZZY)
+        second = writer.add_connection("/x", text, typestore=JAZZY)
+        for i in range(10):
+            writer.write(first, 1000 + 10 * i, JAZZY.serialize_cdr(T[pose](1.0, 0.0, 0.0), pose))
+            writer.write(second, 1005 + 10 * i, JAZZY.serialize_cdr(T[text](data="a"), text))
+    assert main(["bag", "info", str(tmp_path / "bag"), "--json", "-"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    (topic,) = info["topics"]
+    assert (topic["count"], topic["read"]) == (20, 20)
+    assert info["warnings"] == [
+        f"/x: recorded with several types ({pose}, {text}); a replay needs one type per topic "
+        "(BAG-2 if replayed)"
+    ]

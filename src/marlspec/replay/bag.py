@@ -132,9 +132,9 @@ class Bag:
                 topics[connection.topic] = TopicInfo(
                     connection.topic, connection.msgtype, connection.msgcount
                 )
-            elif known.msgtype != connection.msgtype:
-                several.setdefault(connection.topic, {known.msgtype}).add(connection.msgtype)
-            else:
+            else:  # a topic's count is of every connection, whatever types they have
+                if known.msgtype != connection.msgtype:
+                    several.setdefault(connection.topic, {known.msgtype}).add(connection.msgtype)
                 topics[connection.topic] = TopicInfo(
                     known.name, known.msgtype, known.count + connection.msgcount
                 )

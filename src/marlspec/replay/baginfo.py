@@ -132,7 +132,12 @@ class BagSummary:
                     f"{t.name}: the metadata lists {t.count} message(s), the storage holds "
                     f"{t.read} (a metadata.yaml that disagrees with its data file: BAG-1)"
                 )
-            if t.type_problem:
+            if ", " in t.msgtype:  # recorded with several types: none is "the" definition
+                out.append(
+                    f"{t.name}: recorded with several types ({t.msgtype}); a replay needs one "
+                    "type per topic (BAG-2 if replayed)"
+                )
+            elif t.type_problem:
                 out.append(f"{t.type_problem} (BAG-3 if replayed)")
             elif t.decode_problem:
                 out.append(f"{t.decode_problem} (BAG-1 if replayed)")
