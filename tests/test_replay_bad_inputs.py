@@ -165,6 +165,20 @@ def absent_topic(tmp: Path) -> tuple[Path, Path | None]:
     return odometry(tmp), odometry_mapping_with(tmp, 'topic = "/tf"', 'topic = "/tf2"')
 
 
+def topic_with_two_types(tmp: Path) -> tuple[Path, Path | None]:
+    """/p recorded as Pose2D and as String (two publishers that disagree)."""
+    pose, text = "geometry_msgs/msg/Pose2D", "std_msgs/msg/String"
+    types = JAZZY.types
+    with Writer(tmp / "two_types", version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        first = writer.add_connection("/p", pose, typestore=JAZZY)
+        second = writer.add_connection("/p", text, typestore=JAZZY)
+        for i in range(10):
+            t = 1_700_000_000_000_000_000 + i * 100_000_000
+            writer.write(first, t, JAZZY.serialize_cdr(types[pose](float(i), 0.0, 0.0), pose))
+            writer.write(second, t + 1, JAZZY.serialize_cdr(types[text](data="a"), text))
+    return tmp / "two_types", mapping_file(tmp, POSE_MAPPING)
+
+
 def absent_field(tmp: Path) -> tuple[Path, Path | None]:
     return odometry(tmp), odometry_mapping_with(
         tmp, '"pose.pose.position.y"', '"pose.pose.position.why"'
@@ -401,6 +415,7 @@ BAD: dict[str, list[Case]] = {
     ],
     "BAG-2": [
         absent_topic,
+        topic_with_two_types,
         absent_field,
         non_numeric_field,
         message_valued_field,
