@@ -234,3 +234,32 @@ def test_an_npz_dump_that_cannot_be_saved_says_why_and_raises_nothing(tmp_path):
     summary = Trainer(RendezvousEnv(), RandomAgent(seed=0), [dump]).run(episodes=1, seed=0)
     assert summary.exceptions == ()
     assert "No such file or directory" in (dump.error or "")
+
+
+def test_a_replay_says_how_far_it_is_on_a_terminal(odom_bags):
+    from marlspec.replay import replay_bag
+    from marlspec.replay.dump import ReplayProgress
+
+    said: list[str] = []
+    result = replay_bag(
+        odom_bags["mcap"], ODOMETRY_MAPPING, callbacks=(ReplayProgress(said.append),)
+    )
+    assert said[0] == "replaying"
+    assert said[1] == "replaying episode 0, 0 transition(s) so far"
+    assert said[-1] == f"replayed {result.transitions} transition(s); checking what was replayed"
+
+
+def test_the_status_line_is_drawn_on_a_terminal_only():
+    import io
+
+    from rich.console import Console
+
+    from marlspec.conformance.render import status_line
+
+    out = io.StringIO()
+    with status_line(Console(file=out, force_terminal=True), "marlspec replay", "reading") as note:
+        assert note is not None
+        note("replaying episode 3")
+    assert "marlspec replay: reading" in out.getvalue()
+    with status_line(Console(file=io.StringIO(), force_terminal=False), "x", "y") as note:
+        assert note is None  # a log or a pipe: nothing drawn, nothing to call a step

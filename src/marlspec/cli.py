@@ -15,12 +15,12 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from marlspec.conformance.child import adopt_orphans, stop_all
-from marlspec.conformance.render import render_report, stderr_console
+from marlspec.conformance.render import render_report, status_line, stderr_console
 from marlspec.conformance.report import Report
 from marlspec.conformance.traces import check_trace
 from marlspec.errors import LoadError, TraceFormatError
@@ -259,7 +259,7 @@ def _check(args: argparse.Namespace) -> int:
             build_timeout=args.build_timeout,
         )
         return _emit(report, args.json, args.junit)
-    with _progress(console, enabled=not quiet and console.is_terminal) as note:
+    with status_line(console, "marlspec check", "starting the env", enabled=not quiet) as note:
         report = check_env(
             args.target,
             profile=_profile(args),
@@ -296,7 +296,7 @@ def _check_faults(args: argparse.Namespace, console: Any, *, quiet: bool) -> int
 
     if args.replay_repro:
         raise LoadError("--faults and --replay-repro do not go together (replay: --faults FILE)")
-    with _progress(console, enabled=not quiet and console.is_terminal) as note:
+    with status_line(console, "marlspec check", "starting the env", enabled=not quiet) as note:
         report = check_faults(args.target, args.faults, seed=args.seed, progress=note)
     code = _emit(report, args.json, args.junit)
     failing = [r for r in report.reproducers.values() if isinstance(r, FaultReproducer)]
@@ -351,24 +351,6 @@ def _check_agent(args: argparse.Namespace) -> int:
             )
         render_check_details(report, console, saved=None, replay=False)
     return code
-
-
-@contextlib.contextmanager
-def _progress(console: Any, *, enabled: bool) -> Iterator[Callable[[str], None]]:
-    if not enabled:
-        yield lambda _message: None
-        return
-    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-
-    with Progress(
-        SpinnerColumn(),
-        TextColumn("{task.description}"),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-    ) as bar:
-        task = bar.add_task("marlspec check: starting the env")
-        yield lambda message: bar.update(task, description=f"marlspec check: {message}")
 
 
 def _check_trace(args: argparse.Namespace) -> int:

@@ -5,6 +5,9 @@ Rich decides on colour: none when the stream is not a terminal or ``NO_COLOR`` i
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
+
 from rich.console import Console
 from rich.markup import escape as _markup_escape
 from rich.table import Table
@@ -18,6 +21,7 @@ __all__ = [
     "render_fault_matrix",
     "render_report",
     "render_text",
+    "status_line",
     "stderr_console",
     "verdict_word",
 ]
@@ -38,6 +42,30 @@ def escape(text: str) -> str:
 def stderr_console() -> Console:
     """The console for human output (stderr, so ``--json -`` keeps stdout clean)."""
     return Console(stderr=True, highlight=False)
+
+
+@contextlib.contextmanager
+def status_line(
+    console: Console | None, command: str, first: str, *, enabled: bool = True
+) -> Iterator[Callable[[str], None] | None]:
+    """A spinner with the elapsed time and a line of status (``command: message``) on
+    ``console`` while the block runs, for long work; the function it yields changes the line.
+    Nothing is drawn, and ``None`` yielded, when ``console`` is ``None`` or no terminal (a log,
+    a pipe), or ``enabled`` is false."""
+    if console is None or not enabled or not console.is_terminal:
+        yield None
+        return
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task(f"{command}: {first}")
+        yield lambda message: bar.update(task, description=f"{command}: {message}")
 
 
 def render_report(report: Report, console: Console) -> None:

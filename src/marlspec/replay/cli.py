@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -170,6 +171,14 @@ def _in_child(
     return message[1]
 
 
+def _listeners(note: Callable[[str], None] | None, dump: Any) -> tuple[Any, ...]:
+    """The replay's callbacks: the progress line's (only when it is drawn: no work a step
+    otherwise) and the dump's."""
+    from .dump import ReplayProgress
+
+    return (*(() if note is None else (ReplayProgress(note),)), *(() if dump is None else (dump,)))
+
+
 _LOG_WIDTH = 160
 """Columns of the human report when stderr is no terminal and ``COLUMNS`` is unset (a CI log):
 wide enough that a verdict line is not broken at 80."""
@@ -187,7 +196,7 @@ def _console(default: Any) -> Any:
 def _replay(args: argparse.Namespace) -> int:
     """The command; its output paths (``--json``, ``--dump``) were checked before it runs
     (:func:`marlspec.cli.main`: a folder that exists, no input of the replay, no other output)."""
-    from marlspec.conformance.render import render_report, stderr_console
+    from marlspec.conformance.render import render_report, status_line, stderr_console
     from marlspec.errors import LoadError
 
     from .dump import TransitionDump
@@ -197,24 +206,28 @@ def _replay(args: argparse.Namespace) -> int:
 
     dump = None if args.dump is None else TransitionDump(Path(args.dump))
     types = type_choice(args)
+    shown = _console(stderr_console) if args.json != "-" else None  # a status line, on a terminal
     try:
         code = mapping_code(args.mapping)  # a reward function is user code, as an agent is
         if args.agent is None and not code:  # no user code: the bag and the mapping are data
-            result = replay_bag(
-                args.bag,
-                None if args.mapping is None else Path(args.mapping),
-                callbacks=() if dump is None else (dump,),
-                types=types,
-            )
+            with status_line(shown, "marlspec replay", "reading the bag") as note:
+                result = replay_bag(
+                    args.bag,
+                    None if args.mapping is None else Path(args.mapping),
+                    callbacks=_listeners(note, dump),
+                    types=types,
+                )
         else:  # the child writes the dump: the transitions are there
-            result = _in_child(
-                args.bag,
-                args.mapping,
-                args.agent or "",
-                args.timeout,
-                args.dump if dump else None,
-                types,
-            )
+            first = "in a child process, with " + (args.agent or "the mapping's reward code")
+            with status_line(shown, "marlspec replay", first):
+                result = _in_child(
+                    args.bag,
+                    args.mapping,
+                    args.agent or "",
+                    args.timeout,
+                    args.dump if dump else None,
+                    types,
+                )
     except ReplayError as err:
         print(f"marlspec replay: {err}", file=sys.stderr)
         return ExitCode.USAGE
