@@ -452,6 +452,11 @@ def raises():
 def not_an_env():
     return 42
 
+def wrapped():  # an env the factory adapted itself: it would be used unprobed, as built
+    from marlspec.checks.findings import FindingLog, Mode
+    from marlspec.envs import adapt
+    return adapt(ReferenceEnv(), FindingLog(Mode.COLLECT), checks=False)
+
 NOT_CALLABLE = 3
 """
 
@@ -482,6 +487,7 @@ def assert_one_line_usage_error(run: Run, *names: str) -> None:
         ("{tmp}/envs.py:Missing", "has no attribute 'Missing'"),
         ("{tmp}/envs.py:raises", "ValueError: no simulator licence"),
         ("{tmp}/envs.py:not_an_env", "int is not"),
+        ("{tmp}/envs.py:wrapped", "returned a marlspec adapter (ParallelAdapter), not an env"),
         ("{tmp}/envs.py:NOT_CALLABLE", "not callable"),
     ],
     ids=[
@@ -491,6 +497,7 @@ def assert_one_line_usage_error(run: Run, *names: str) -> None:
         "missing-attribute",
         "factory-raises",
         "not-an-env",
+        "an-adapter",
         "not-callable",
     ],
 )
