@@ -56,3 +56,30 @@ def test_brackets_in_a_skipped_clauses_reason_are_printed_as_they_are():
     for reason in reasons:
         assert reason in text
     assert "[red]z[/red]" in text
+
+
+LOUD = f"""
+import sys
+sys.path.insert(0, {str(ENVS)!r})
+from reference import ReferenceEnv
+
+
+class Loud(ReferenceEnv):
+    def step(self, actions):
+        raise ValueError("x" * 3_000_000)
+"""
+
+
+def test_a_huge_message_is_shortened_in_the_table_and_kept_whole_in_the_json(tmp_path: Path):
+    # rich lays a cell out in time that grows with the square of its length: an env raising a
+    # 24 MB message made the check's table take minutes (6.4 MB: 61 s), the search being done
+    (tmp_path / "loud.py").write_text(LOUD, encoding="utf-8")
+    out = marlspec(
+        "check", "loud.py:Loud", "--json", "r.json", cwd=tmp_path, no_color=True, timeout=180
+    )
+    assert out.returncode == 1, out.stderr[-2000:]
+    folded = "".join(ch for ch in out.stderr if not ch.isspace() and ch not in "│┃")  # one cell
+    assert "morecharacters:theJSONreporthasthemall" in folded
+    assert out.stderr.count("x") < 5_000
+    report = json.loads((tmp_path / "r.json").read_text(encoding="utf-8"))
+    assert any("x" * 3_000_000 in v["message"] for v in report["violations"])

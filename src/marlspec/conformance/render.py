@@ -21,6 +21,7 @@ __all__ = [
     "render_fault_matrix",
     "render_report",
     "render_text",
+    "shorten",
     "status_line",
     "stderr_console",
     "verdict_word",
@@ -68,6 +69,19 @@ def status_line(
         yield lambda message: bar.update(task, description=f"{command}: {message}")
 
 
+SHOWN = 2000
+"""Characters of a message the human report shows: rich lays a table cell out in time that
+grows with the square of its length (a 6 MB exception message: a minute), and nobody reads
+past a screen of it; the JSON report keeps it whole."""
+
+
+def shorten(text: str, limit: int = SHOWN) -> str:
+    """``text``, cut after ``limit`` characters with a note of how many more there are."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text) - limit} more characters: the JSON report has them all)"
+
+
 def render_report(report: Report, console: Console) -> None:
     """Print the report's findings grouped by family, then the verdict line.
 
@@ -91,15 +105,15 @@ def render_report(report: Report, console: Console) -> None:
                 group.spec.family.value,
                 group.clause,
                 group.level.value,
-                escape(where),
+                escape(shorten(where)),
                 *((str(group.count),) if counted else ()),
-                escape(group.message),
+                escape(shorten(group.message)),
             )
         console.print(table)
     grouped = {g.clause for g in report.groups}
     for check in report.checks:
         if check.status == "fail" and check.name not in grouped:
-            console.print(f"  {escape(check.name)} failed: {escape(check.detail)}")
+            console.print(f"  {escape(check.name)} failed: {escape(shorten(check.detail))}")
     ran = len(report.checks)
     failed = sum(1 for c in report.checks if c.status == "fail")
     skipped = sum(1 for c in report.checks if c.status == "skip")
@@ -186,7 +200,7 @@ def render_check_details(
             console.print(f"not exercised: {escape(', '.join(missed))}")
     skipped = [c for c in report.checks if c.status == "skip"]
     for check in skipped:
-        console.print(f"  {escape(check.name)}: {escape(check.detail)}")
+        console.print(f"  {escape(check.name)}: {escape(shorten(check.detail))}")
     for clause_id, repro in report.reproducers.items():
         console.print(
             f"\n[bold]reproducer for {clause_id}[/] (seed {repro.seed}, {repro.steps} step(s)):"
@@ -204,13 +218,13 @@ def render_text(report: Report) -> str:
     """The report as plain text (for pytest failures and logs): verdict, findings, reproducers."""
     lines = [f"marlspec {verdict_word(report)}: {report.target}"]
     for group in report.violation_groups:
-        lines.append(f"  {group}")
+        lines.append(f"  {shorten(str(group))}")
     for group in report.warning_groups:
-        lines.append(f"  (warning) {group}")
+        lines.append(f"  (warning) {shorten(str(group))}")
     grouped = {g.clause for g in report.groups}
     for check in report.checks:
         if check.status == "fail" and check.name not in grouped:
-            lines.append(f"  {check.name} failed: {check.detail}")
+            lines.append(f"  {check.name} failed: {shorten(check.detail)}")
     for clause_id, repro in report.reproducers.items():
         lines.append(f"reproducer for {clause_id} (seed {repro.seed}):")
         lines.extend("    " + line for line in repro.snippet().splitlines())
