@@ -83,23 +83,25 @@ def test_a_failing_schedule_is_saved_and_replays_to_the_same_clause(tmp_path):
 
 
 @pytest.mark.timeout(200)
-def test_a_cell_whose_faults_never_fire_is_not_exercised_never_passed(tmp_path):
+def test_a_schedule_whose_faults_never_fire_gives_no_verdict(tmp_path):
+    # its only cell was "not exercised" and the check exited 0: a CI gate went green on a
+    # schedule that checked nothing (a known-broken connector passed it too)
     never = tmp_path / "never.toml"  # a stall far past any episode's end
     never.write_text(
         'seed = 1\n[[rule]]\ntopic = "*"\nstall = { at = 1000000, duration = 2.0 }\n', "utf-8"
     )
     junit = tmp_path / "report.xml"
+    junit.write_text('<testsuites name="marlspec" tests="1" failures="0"/>\n', "utf-8")
     out = run_cli(
-        "check", "marlspec.ros:demo_env", "--faults", str(never), "--json", "-",
+        "check", "marlspec.ros.mutants:newest_env", "--faults", str(never), "--json", "-",
         "--junit", str(junit), timeout=180, no_color=True,
     )  # fmt: skip
-    assert out.returncode == 0, out.stderr[-3000:]
-    data = json.loads(out.stdout)
-    (row,) = data["fault_matrix"]
-    assert (row["injected"], row["exercised"], row["status"]) == (0, False, "skip")
-    statuses = {c["name"]: c["status"] for c in data["checks"]}
-    assert statuses[f"faults {row['label']}"] == "skip"
-    assert ET.fromstring(junit.read_text(encoding="utf-8")).get("skipped") == "1"
+    assert out.returncode == 2, out.stderr[-3000:]
+    assert out.stdout == ""
+    (line,) = out.stderr.strip().splitlines()
+    assert "no fault fired where a step met it" in line
+    assert "none of its faults fired (the episode ended before them" in line
+    assert ET.fromstring(junit.read_text(encoding="utf-8")).get("errors") == "1"
 
 
 @pytest.mark.timeout(200)

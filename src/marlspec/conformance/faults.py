@@ -374,7 +374,8 @@ def check_cells(
 
     Raises:
         LoadError: a target that cannot be loaded or built, or one that is not a ROS 2
-            connector env.
+            connector env; or no cell was exercised and nothing was found (every fault fired
+            after the steps, or never): a report would pass having checked nothing.
     """
     name = target if isinstance(target, str) else factory_name(target)
     note = progress or (lambda _msg: None)
@@ -392,6 +393,14 @@ def check_cells(
         raise LoadError(
             f"{name}: --faults needs a ROS 2 connector env (a factory returning "
             "marlspec.ros.Ros2ParallelEnv); this env is not one"
+        )
+    if not any(per_cell) and not any(r.exercised for r in results):
+        what = f"--faults {profile}" if profile else "the fault cells"
+        raise LoadError(
+            f"{name}: {what}: no fault fired where a step met it, in any cell "
+            f"({'; '.join(r.summary().rpartition('; not exercised: ')[2] for r in results)}): "
+            "nothing was checked under faults, so there is no verdict (a pass would certify "
+            "nothing)"
         )
     findings: list[Finding] = []
     reproducers: dict[str, FaultReproducer] = {}
