@@ -276,3 +276,38 @@ def test_the_marlspec_faults_command_relays_and_stops_cleanly_on_sigint(domain, 
                 relay.wait(timeout=5)
             log.close()
     assert "/robot_0/odom -> /relay/robot_0/odom" in (tmp_path / "relay.log").read_text()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_the_faults_command_stops_at_a_signal_while_it_waits_for_its_topics(domain, signum):
+    # the signal only set the flag the run loop reads: the topic wait went on to its bound
+    # (and with --ready-timeout inf, which was taken, only SIGKILL ended it)
+    command = [sys.executable, "-m", "marlspec", "faults", "--forward", "/nowhere/odom",
+               "--ready-timeout", "40"]  # fmt: skip
+    relay = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    try:
+        # its DDS participant is up (FastDDS starts its threads): the wait has begun
+        assert wait_until(lambda: len(os.listdir(f"/proc/{relay.pid}/task")) >= 6, timeout=30)
+        start = time.monotonic()
+        relay.send_signal(signum)
+        _, err = relay.communicate(timeout=20)
+        assert time.monotonic() - start < 10, "it waited on for its topics"
+    finally:
+        relay.kill()
+    assert relay.returncode == 128 + signum, err
+    assert err.strip().splitlines()[-1] in ("marlspec faults: interrupted",
+                                            "marlspec faults: terminated (SIGTERM)")  # fmt: skip
+
+
+def test_the_faults_command_refuses_an_endless_topic_wait():
+    out = subprocess.run(
+        [sys.executable, "-m", "marlspec", "faults", "--forward", "/x", "--ready-timeout", "inf"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert out.returncode == 2
+    assert out.stderr.strip() == (
+        "marlspec faults: ready_timeout must be a positive number of seconds, got inf"
+    )

@@ -87,9 +87,16 @@ class RelayNode:
     """
 
     def __init__(
-        self, config: RelayConfig, schedule: FaultSchedule, *, domain_id: int | None = None
+        self,
+        config: RelayConfig,
+        schedule: FaultSchedule,
+        *,
+        domain_id: int | None = None,
+        stopping: threading.Event | None = None,
     ) -> None:
         rclpy = rclpy_module()
+        self._stopping = stopping or threading.Event()
+        """Set (by a signal) to end the start-up wait early."""
         from rclpy.signals import SignalHandlerOptions
 
         self.config = config
@@ -174,6 +181,8 @@ class RelayNode:
             missing += [t for t in (*forward, *backward) if t not in types and t not in missing]
             if not missing and (forward or backward) and settled:
                 break
+            if self._stopping.is_set():
+                raise SimStartError("stopped before the relay was ready")
             if time.monotonic() >= deadline:
                 what = ", ".join(missing) or f"no topic under {config.discover!r}"
                 raise SimStartError(
@@ -405,11 +414,14 @@ def serve(
     """Run the relay in the foreground until SIGINT or SIGTERM (or stdin closing).
 
     Returns:
-        0 after a clean stop, 1 when the executor failed, 2 when a named topic never appeared.
+        0 after a clean stop, 1 when the executor failed, 2 when a named topic never appeared,
+        ``128 + N`` after signal N during the wait for the topics.
     """
     stop = threading.Event()
+    caught: list[int] = []
 
     def on_signal(signum: int, frame: object) -> None:
+        caught.append(signum)
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -418,8 +430,12 @@ def serve(
     relay: RelayNode | None = None
     try:
         try:
-            relay = RelayNode(config, schedule)
+            relay = RelayNode(config, schedule, stopping=stop)
         except SimStartError as err:
+            if caught:  # Ctrl-C or SIGTERM during the topic wait: ended by it, at once
+                word = "terminated (SIGTERM)" if caught[0] == signal.SIGTERM else "interrupted"
+                print(f"marlspec faults: {word}", file=sys.stderr, flush=True)
+                return 128 + caught[0]
             print(f"marlspec faults: {err}", file=sys.stderr, flush=True)
             return 2
         routes = "; ".join(f"{s} -> {t} ({ty})" for s, t, ty in relay.routes)

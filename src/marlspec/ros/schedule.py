@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import fnmatch
 import hashlib
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -339,8 +340,10 @@ class RelayConfig:
             raise ValueError("nothing to relay: name forward or backward topics, or discover")
         if self.depth < 1:
             raise ValueError(f"depth must be >= 1, got {self.depth}")
-        if not self.ready_timeout > 0:
-            raise ValueError(f"ready_timeout must be positive, got {self.ready_timeout!r}")
+        if not 0 < self.ready_timeout < math.inf:  # inf: a wait only SIGKILL ended
+            raise ValueError(
+                f"ready_timeout must be a positive number of seconds, got {self.ready_timeout!r}"
+            )
 
     def relayed(self, topic: str) -> str:
         """The connector-side name of sim topic ``topic``."""
