@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import random
 import subprocess
 import sys
@@ -145,6 +146,14 @@ def test_the_example_schedule_loads(tmp_path):
         ("[[rule]]\npartition = { at = -1 }\n", "partition.at"),
         ("seed = [\n", "not TOML"),
         ("windows_from = 'reset'\n", "windows_from"),
+        # each was taken: inf reached Condition.wait(inf), 1e300 a stamp in nanoseconds
+        ("[[rule]]\ndelay = inf\n", "rule.delay must be a number of seconds from 0 to 1e+06"),
+        ("[[rule]]\nbackwards_by = 1e300\n", "rule.backwards_by"),
+        ("[[rule]]\nstall = { at = 1, duration = inf }\n", "stall.duration"),
+        ("[[rule]]\npartition = { at = 1, duration = nan }\n", "partition.duration"),
+        # a RecursionError: exit 3
+        ("a = " + "[" * 600 + "\n", "nested too deeply"),
+        ("# " + "x" * (1 << 20) + "\n", "larger than 1048576 bytes"),
     ],
 )
 def test_a_bad_schedule_is_a_one_line_usage_error(tmp_path, text, named):
@@ -204,3 +213,31 @@ def test_what_a_running_relay_said_is_read_without_moving_its_output_offset():
         out.write(f"{CRASH_NOTE} 40\n".encode())
         assert relay.said() == 1  # a crash counts one
     relay._stderr = None
+
+
+@pytest.mark.parametrize("device", ["/dev/zero", "fifo"])
+def test_a_schedule_that_is_no_regular_file_is_refused_at_once(tmp_path, device):
+    # /dev/zero was read whole (2.6 GB in 4 s, then MemoryError: exit 3); a FIFO blocked
+    if device == "fifo":
+        device = str(tmp_path / "fifo")
+        os.mkfifo(device)
+    done = subprocess.run(
+        [sys.executable, "-m", "marlspec", "faults", "--forward", "/a", "--schedule", device],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 2, done.stderr
+    assert "not a regular file" in done.stderr
+
+
+def test_a_plan_too_large_for_the_checking_child_is_one_line_naming_the_rules(tmp_path):
+    # past 128 KiB the child did not start: a LoadError naming "<bound method EnvHost.make ...>"
+    from marlspec.conformance.faults import check_faults
+    from marlspec.errors import LoadError
+
+    rules = "".join(f'[[rule]]\ntopic = "/robot_{i}/odom"\ndelay = 0.01\n' for i in range(3000))
+    (tmp_path / "big.toml").write_text(f"seed = 1\n{rules}", encoding="utf-8")
+    with pytest.raises(LoadError, match=r"the fault plan \(3000 rules\) is \d+ bytes, more than"):
+        check_faults("marlspec.ros:demo_env", str(tmp_path / "big.toml"))

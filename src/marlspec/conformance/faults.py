@@ -313,6 +313,12 @@ def _recovery(after: _Episode | None, found: Sequence[Finding]) -> list[Finding]
     ]
 
 
+_MOST_PLAN = 120_000
+"""Bytes of a fault plan's JSON that may go to the checking child (Linux takes at most 128 KiB
+in one environment string; 700 rules, about 25 kB of TOML, failed there as a LoadError that
+named a bound method)."""
+
+
 def check_faults(
     target: str | Callable[[], Any],
     profile: str = "quick",
@@ -381,6 +387,13 @@ def check_cells(
     note = progress or (lambda _msg: None)
     plan = FaultPlan(tuple(c.schedule for c in cells), seed=seed, step_timeout=step_timeout)
     env = {PLAN_VAR: plan.to_json()}
+    if len(env[PLAN_VAR].encode()) > _MOST_PLAN:  # past it, starting the child fails (E2BIG)
+        rules = sum(len(c.schedule.rule) for c in cells)
+        raise LoadError(
+            f"{name}: the fault plan ({rules} rules) is {len(env[PLAN_VAR].encode())} bytes, "
+            f"more than the {_MOST_PLAN} an environment variable carries to the checking child: "
+            'give fewer rules (a pattern such as topic = "/robot_*" covers many topics)'
+        )
     if isinstance(target, str):
         host = _FaultHost(target, None, step_timeout, env)
     else:

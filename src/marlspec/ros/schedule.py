@@ -46,6 +46,19 @@ def keyed_uniform(seed: int, topic: str, seq: int, kind: str) -> float:
     return int.from_bytes(digest, "little") / 2.0**64
 
 
+MOST_SECONDS = 1e6
+"""The longest time a schedule may name (about 11.6 days): far past any check's episodes, and
+short of the values (``inf``, ``1e300``) that no clock, ``Condition.wait`` or stamp in
+nanoseconds can take."""
+
+
+def _seconds(value: float, name: str) -> None:
+    if not 0 <= value <= MOST_SECONDS:  # NaN fails both
+        raise ValueError(
+            f"{name} must be a number of seconds from 0 to {MOST_SECONDS:g}, got {value!r}"
+        )
+
+
 def _probability(value: float, where: str) -> None:
     if not 0.0 <= value <= 1.0:
         raise ValueError(f"{where} must be a probability in [0, 1], got {value!r}")
@@ -77,8 +90,7 @@ class Stall:
     def __post_init__(self) -> None:
         if self.at < 0:
             raise ValueError(f"{self._label}.at must be >= 0, got {self.at}")
-        if not self.duration >= 0:
-            raise ValueError(f"{self._label}.duration must be >= 0 s, got {self.duration!r}")
+        _seconds(self.duration, f"{self._label}.duration")
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,8 +143,7 @@ class FaultRule:
         for name in ("drop", "duplicate", "reorder", "backwards"):
             _probability(getattr(self, name), f"rule.{name}")
         for name in ("delay", "jitter", "reorder_hold", "backwards_by"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"rule.{name} must be >= 0 s, got {getattr(self, name)!r}")
+            _seconds(getattr(self, name), f"rule.{name}")
         if self.start < 0:
             raise ValueError(f"rule.start must be >= 0, got {self.start}")
         if self.reorder_window < 1:
@@ -294,12 +305,29 @@ def load_schedule(path: str | Path) -> FaultSchedule:
     """Read a :class:`FaultSchedule` from a TOML file (``seed`` and ``[[rule]]`` tables).
 
     Raises:
-        ValueError: for an unknown key, a value of the wrong type or out of range, naming it.
+        ValueError: for an unknown key, a value of the wrong type or out of range, naming it;
+            a file that is not a regular one (a FIFO would block, ``/dev/zero`` never ends),
+            larger than :data:`MOST_BYTES`, or nested past what the parser can take.
         OSError, tomllib.TOMLDecodeError: when the file cannot be read or parsed.
     """
-    with Path(path).open("rb") as handle:
-        raw = tomllib.load(handle)
+    file = Path(path)
+    if file.exists() and not file.is_file():
+        raise ValueError("not a regular file (a schedule is a TOML file)")
+    with file.open("rb") as handle:
+        data = handle.read(MOST_BYTES + 1)
+    if len(data) > MOST_BYTES:
+        raise ValueError(f"larger than {MOST_BYTES} bytes: no schedule is (a few rules are)")
+    try:
+        raw = tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError("not UTF-8 text (a schedule is a TOML file)") from None
+    except RecursionError:
+        raise ValueError("nested too deeply to parse (a schedule is a flat TOML file)") from None
     return schedule_from_mapping(raw)
+
+
+MOST_BYTES = 1 << 20
+"""The largest schedule file read (1 MiB)."""
 
 
 @dataclass(frozen=True, slots=True)
