@@ -60,6 +60,10 @@ CRASH_MUTANTS = {
     "ResetRaises",
 }
 
+DETERMINISM_RUN_MUTANTS = {"NanFromFifthReset"}
+"""Mutants whose bug only the determinism runs meet: their reproducer is those runs' whole
+script (replayed as those runs), not a search run's trimmed to its failing step."""
+
 
 @dataclass(frozen=True)
 class Mutant:
@@ -255,7 +259,13 @@ def test_a_failing_check_stays_within_its_shrinking_budget(corpus_runs, mutant):
 
 @pytest.mark.parametrize(
     "mutant",
-    [m for m in MUTANTS if m.clause != "API-7" and CLAUSES[m.clause].family.value != "DET"],
+    [
+        m
+        for m in MUTANTS
+        if m.clause != "API-7"
+        and CLAUSES[m.clause].family.value != "DET"
+        and m.name not in DETERMINISM_RUN_MUTANTS
+    ],
     ids=lambda m: f"{m.clause}-{m.name}",
 )
 def test_a_reproducer_is_no_longer_than_its_failing_step(corpus_runs, mutant):
@@ -314,6 +324,20 @@ def test_a_crashing_env_is_an_exception_finding_with_a_reproducer(corpus_runs, m
 
 def test_the_crash_mutants_are_all_in_the_corpus():
     assert not CRASH_MUTANTS - {m.name for m in MUTANTS}
+
+
+@pytest.mark.parametrize(
+    "mutant", [m for m in MUTANTS if m.name in DETERMINISM_RUN_MUTANTS], ids=lambda m: m.name
+)
+def test_a_bug_only_the_determinism_runs_meet_is_reported_from_there(corpus_runs, mutant):
+    report = corpus_runs.checks[mutant.name].json()
+    row = next(v for v in report["violations"] if v["clause"] == mutant.clause)
+    assert "in the determinism runs" in row["message"]
+    assert len(row["reproducer"]["episodes"]) == QUICK.det_episodes
+
+
+def test_the_determinism_run_mutants_are_all_in_the_corpus():
+    assert not DETERMINISM_RUN_MUTANTS - {m.name for m in MUTANTS}
 
 
 def test_an_env_that_prints_does_not_corrupt_json_on_stdout(corpus_runs):

@@ -431,3 +431,31 @@ HOST_MUTANTS: tuple[type[Any], ...] = (
     OrdersAgentsBySet,
 )
 """Mutants only ``marlspec check`` (the isolated env host) can run and catch."""
+
+
+# -- bugs only the determinism runs meet (they reset one instance more often than a search run,
+# and build instance A in a second process): each fails with its clause, its reproducer the
+# determinism runs' whole script (replayed as those runs)
+
+
+class NanFromFifthReset(ReferenceEnv):
+    """TC-5: NaN rewards from the instance's fifth reset on (an episode counter used as a
+    curriculum's denominator): a search run resets its instance twice, the determinism runs
+    reset instance B six times (a red team's false PASS: those runs had no validators)."""
+
+    CLAUSE = "TC-5"
+    nan_from = 5
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.resets = 0
+
+    def reset(self, seed=None, options=None):
+        self.resets += 1
+        return super().reset(seed, options)
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        if self.resets >= self.nan_from:
+            rewards = {agent: float("nan") for agent in rewards}
+        return obs, rewards, terms, truncs, infos

@@ -32,6 +32,7 @@ from marlspec.spec.clauses import CLAUSES, Family, Level
 
 from .acting import ScriptAgent
 from .child import HASH_SEED_VAR, hash_seeds
+from .det_runs import DetRuns, run_labels
 from .interrupts import kept_interrupts
 from .options import positive, whole
 from .remote import EnvHost, RemoteAdapter
@@ -66,8 +67,16 @@ ENV_CLAUSES: tuple[str, ...] = (
 EXC-2/3 the agent's and callbacks', EV the trainer's)."""
 
 
-def _determinism(session: Session, script: Reproducer, *, passed: bool = False) -> list[Finding]:
-    """The DET findings of replaying ``script`` (its episodes, its seed) four times.
+def _determinism(
+    session: Session,
+    script: Reproducer,
+    *,
+    passed: bool = False,
+    known: frozenset[str] = frozenset(),
+) -> list[Finding]:
+    """The findings of replaying ``script`` (its episodes, its seed) four times: DET, and what
+    the runs' validators and the env's child found (:mod:`.det_runs`), each marked with its run,
+    but for clauses in ``known`` (the search's findings already name them).
 
     When two seeds give identical episodes and the env holds no random generator, DET-3 is
     not exercised: the env has nothing for a seed to change. A hang in these runs is TO-1; when
@@ -92,16 +101,16 @@ def _determinism(session: Session, script: Reproducer, *, passed: bool = False) 
     # process, and not in its user's next program
     hash_seed = hash_seeds()[1]
     other = session.host.sibling({HASH_SEED_VAR: hash_seed})
-    made: list[RemoteAdapter] = []
+    labels = run_labels(script.seed, hash_seed)
+    runs = DetRuns(script.episodes, other.make, session.host.make, labels)
 
-    def instance() -> RemoteAdapter:
-        made.append(other.make() if not made else session.host.make())
-        return made[-1]
+    def seen() -> list[Finding]:
+        return [f for f in runs.findings if f.clause not in known]
 
     try:
         found = check_determinism(
-            instance,
-            lambda: ScriptAgent(script.episodes),
+            runs.instance,
+            runs.agent,
             seed=script.seed,
             episodes=len(script.episodes),
             max_steps=script.max_steps,
@@ -109,11 +118,12 @@ def _determinism(session: Session, script: Reproducer, *, passed: bool = False) 
             unjudged=session.unexercised,
         )
     except StepTimeout as err:  # a hang only these runs met: whatever the input, TO-1
-        return call_findings(err, "in the determinism runs") + _closing(session)
+        return call_findings(err, "in the determinism runs") + seen() + _closing(session)
     except (MarlspecError, RemoteError) as err:  # nothing to compare
         # (DET-3's run, under another seed, is left unjudged by check_determinism instead)
         where = "replaying a passing run in the determinism runs"
-        return (call_findings(err, where) if passed else []) + _closing(session)
+        told = passed and not runs.reported(err)  # (a contract violation's are in seen())
+        return (call_findings(err, where) if told else []) + seen() + _closing(session)
     finally:
         other.close()
     session.seen.add(Coverage.DETERMINISM)
@@ -123,7 +133,7 @@ def _determinism(session: Session, script: Reproducer, *, passed: bool = False) 
         "order of a set, or on how fast the env is stepped, as a timer-driven one's do?)"
     )
     found = [replace(f, message=f.message + note) if f.clause == "DET-1" else f for f in found]
-    return found + _closing(session)
+    return found + seen() + _closing(session)
 
 
 def _closing(session: Session) -> list[Finding]:
@@ -143,8 +153,12 @@ def _det_script(session: Session, script: Reproducer) -> Reproducer:
 
 
 def _det_reproducer(script: Reproducer, finding: Finding) -> Reproducer:
-    """The determinism script, up to where ``finding`` saw the runs differ."""
+    """The determinism script, up to where ``finding`` (of a DET clause) saw the runs differ;
+    whole for a finding of another clause (seen in one of the runs, which may be one that
+    resets an instance again: :func:`replay_reproducer` replays such a one as those runs)."""
     episodes = script.episodes
+    if CLAUSES[finding.clause].family is not Family.DET:
+        return replace(script, clause=finding.clause)
     if finding.episode is not None and finding.episode < len(episodes):
         episodes = episodes[: finding.episode + 1]
         if finding.step is not None:
@@ -256,11 +270,11 @@ def check_env(
         if script is not None and not session.hung and chosen.det_episodes > 0:
             note("determinism")
             det_script = _det_script(session, script)
-            found = _determinism(session, det_script, passed=script is session.passing_script)
-            for finding in found:  # (a hang or crash there has no reproducer: rerun the check)
-                if CLAUSES[finding.clause].family is Family.DET and (
-                    finding.level is Level.MUST or strict
-                ):
+            known = frozenset(f.clause for f in (*findings, *session.warnings.values()))
+            passed = script is session.passing_script
+            found = _determinism(session, det_script, passed=passed, known=known)
+            for finding in found:
+                if finding.level is Level.MUST or strict:
                     reproducers.setdefault(finding.clause, _det_reproducer(det_script, finding))
             findings += found
         findings += session.warnings.values()
@@ -350,7 +364,9 @@ def replay_reproducer(
     """Replay a reproducer exactly (same seed, same joint actions) and report what it finds.
 
     A reproducer of a DET clause re-runs the determinism comparison on its script; one of
-    API-7 steps a fresh instance before any reset; any other replays its run once.
+    API-7 steps a fresh instance before any reset; any other replays its run once, and when
+    that run does not break its clause (nor hangs), the determinism runs on its script too:
+    the check may have seen it only there (an instance reset again, the second process).
 
     Args:
         repro: what ``check_env`` found (``Report.reproducers``, or ``load_reproducers``).
@@ -383,6 +399,8 @@ def replay_reproducer(
         else:
             agent = ScriptAgent(repro.episodes, stop_at_end=True)
             found = session.run(agent, repro.seed, len(repro.episodes)).findings
+            if not {repro.clause, "TO-1"} & {f.clause for f in found}:
+                found = (*found, *_determinism(session, repro))
     return _report(repro.target, list(found), session, {}, strict, 0.0, host.spawned)
 
 

@@ -523,6 +523,12 @@ class RemoteAdapter(AdapterBase):
     def raw(self) -> Any:
         return self._host
 
+    @property
+    def log(self) -> FindingLog:
+        """Where the child's findings about this instance go (the trainer's log, once the
+        trainer has bound it)."""
+        return self._log
+
     def observation_space(self, agent: AgentId) -> Any:
         return self._spec.observation_spaces[agent]
 
