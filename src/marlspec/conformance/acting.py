@@ -12,11 +12,14 @@ import zlib
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
+from gymnasium import spaces as gym_spaces
+
+from marlspec.checks.findings import Finding
 from marlspec.contracts.records import AgentId, StepData
 from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback
 
-from .actions import action_mask, action_strategy, fallback_action
+from .actions import Mask, action_strategy, fallback_action, read_mask
 
 if TYPE_CHECKING:  # hypothesis is imported when a search runs, not by the env's child process
     from hypothesis import strategies as st
@@ -26,8 +29,6 @@ __all__ = ["DrawingAgent", "ScriptAgent", "scalars"]
 
 def scalars(space: Any) -> int:
     """How many scalars one action of ``space`` takes to draw."""
-    from gymnasium import spaces as gym_spaces
-
     if isinstance(space, gym_spaces.Discrete):
         return 1
     try:
@@ -36,7 +37,43 @@ def scalars(space: Any) -> int:
         return 1
 
 
-class DrawingAgent:
+class _MaskReader:
+    """Reads each agent's ``action_mask`` for the request it acts on; keeps the first one that
+    does not fit its action space as an API-9 finding (one per run: the next ones say the same)."""
+
+    def __init__(self) -> None:
+        self.findings: list[Finding] = []
+        """API-9 findings of this run (a SHOULD: warnings unless strict)."""
+
+    def mask(self, request: ActionRequest, agent: AgentId, space: Any) -> Mask:
+        mask = read_mask(request.observations[agent], request.infos.get(agent, {}), space)
+        if mask.problem is not None and not self.findings:
+            self.findings.append(
+                Finding(
+                    "API-9",
+                    f"{mask.problem}: it does not fit the action space {space} of {agent!r}, "
+                    "so marlspec drew this agent's actions without a mask (a move the env "
+                    "then refused, EXC-1, may be one the mask meant to forbid). "
+                    f"{_convention(space)}",
+                    request.episode,
+                    request.step,
+                    str(agent),
+                )
+            )
+        return mask
+
+
+def _convention(space: Any) -> str:
+    """How a mask of ``space`` is given (empty for a space whose masks marlspec does not use)."""
+    where = '"action_mask" in the observation dict or in the info'
+    if isinstance(space, gym_spaces.Discrete):
+        return f"Give an int8 (or bool) array of one 0 or 1 per action as {where} (PettingZoo's)."
+    if isinstance(space, gym_spaces.MultiDiscrete):
+        return f"Give a tuple of one such array per sub-action as {where} (gymnasium's)."
+    return ""
+
+
+class DrawingAgent(_MaskReader):
     """Acts with actions Hypothesis draws (first ``drawn`` steps of an episode), then with
     seeded random actions; masks in observations or infos are honoured."""
 
@@ -45,6 +82,7 @@ class DrawingAgent:
     Hypothesis example (each run discarded mid-episode, the check never ending)."""
 
     def __init__(self, data: st.DataObject | None, drawn: int, seed: int) -> None:
+        super().__init__()
         self._data = data
         self._drawn = drawn
         self._left = self.budget
@@ -63,7 +101,7 @@ class DrawingAgent:
         self.episodes[request.episode].append(actions)
         for agent in request.agents:
             space = request.action_spaces[agent]
-            mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
+            mask = self.mask(request, agent, space).usable
             size = scalars(space)
             if self._data is not None and request.step < self._drawn and size <= self._left:
                 self._left -= size
@@ -78,7 +116,7 @@ class DrawingAgent:
         return actions
 
 
-class ScriptAgent(Callback):
+class ScriptAgent(_MaskReader, Callback):
     """Replays a recorded script; past its end, deterministic seeded actions.
 
     With ``stop_at_end`` the run stops once the last scripted step is done (a reproducer ends
@@ -88,6 +126,7 @@ class ScriptAgent(Callback):
     def __init__(
         self, episodes: tuple[tuple[Mapping[AgentId, Any], ...], ...], *, stop_at_end: bool = False
     ) -> None:
+        super().__init__()
         self._episodes = episodes
         self._stop_at_end = stop_at_end
         self._control: Any = None
@@ -114,12 +153,13 @@ class ScriptAgent(Callback):
         joint = script[request.step] if request.step < len(script) else {}
         out = {}
         for agent in request.agents:
+            space = request.action_spaces[agent]
+            mask = self.mask(request, agent, space).usable  # read for each: a replay's API-9
             if agent in joint:
                 out[agent] = joint[agent]
             else:
-                mask = action_mask(request.observations[agent], request.infos.get(agent, {}))
                 # crc32, not hash(): str hashes differ between processes, and a replay runs
                 # in another process than the check that saved the reproducer
                 seed = zlib.crc32(repr((request.episode, request.step, agent)).encode())
-                out[agent] = fallback_action(request.action_spaces[agent], seed, mask)
+                out[agent] = fallback_action(space, seed, mask)
         return out

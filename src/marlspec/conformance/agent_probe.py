@@ -334,7 +334,15 @@ class Probe(Callback):
         episode, step, agents = request.episode, request.step, tuple(request.agents)
         handed_spaces = request.action_spaces
         observations, infos = handed.copy_of("observations"), handed.copy_of("infos")
-        masks = {a: action_mask(_entry(observations, a), _entry(infos, a)) for a in agents}
+        own = {a: self.action_spaces.get(a) for a in agents}  # the env's (a mask's judge)
+        masks = {
+            a: action_mask(
+                _entry(observations, a),
+                _entry(infos, a),
+                own[a] if own[a] is not None else handed_spaces.get(a),
+            )
+            for a in agents
+        }
         self.notify(("call", "get_action", episode, step))
         for agent_id in agents:
             self.watch.add(
@@ -378,7 +386,7 @@ class Probe(Callback):
             if agent_id not in answer or not self._in_space(space, agent_id, answer, episode, step):
                 continue
             mask = masks[agent_id]
-            if mask is None or not hasattr(space, "n"):
+            if not isinstance(mask, np.ndarray) or not hasattr(space, "n"):
                 continue
             self.masks_seen = True
             try:

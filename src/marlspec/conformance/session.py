@@ -280,6 +280,7 @@ class Session:
             trainer.close()
         self.runs += 1
         findings = summary.findings if unlike is None else (*summary.findings, unlike)
+        findings += tuple(getattr(agent, "findings", ()))  # the acting agent's own (API-9)
         failure = self.host.take_close_failure()
         if failure is not None:  # TO-1 and EXC-1 cover close(): the trainer closes its env
             last = summary.episodes - 1 if summary.episodes else None

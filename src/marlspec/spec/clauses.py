@@ -101,6 +101,12 @@ _TABLE: Final[tuple[Clause, ...]] = (
     Clause("API-6", _S, "No entries for strangers", _ADAPT),
     Clause("API-7", _S, "Step before reset raises", "conformance.remote (check_env)"),
     Clause("API-8", _M, "No entries for departed agents", _ADAPT),
+    Clause(
+        "API-9",
+        _S,
+        "Action masks fit the action space",
+        "conformance.actions (read_mask), by the agents of marlspec check",
+    ),
     Clause("SP-1", _M, "Observations in space", _SPACE),
     Clause("SP-2", _M, "Stable spaces", _SPACE),
     Clause("SP-3", _M, "Stable state", _SPACE),
