@@ -459,3 +459,19 @@ class NanFromFifthReset(ReferenceEnv):
         if self.resets >= self.nan_from:
             rewards = {agent: float("nan") for agent in rewards}
         return obs, rewards, terms, truncs, infos
+
+
+class ShortActionMask(ReferenceEnv):
+    """API-9 (SHOULD): each info's action_mask has 2 entries for the 3 actions of Discrete(3)
+    (one short: the mask of an older action set)."""
+
+    CLAUSE = "API-9"
+
+    def reset(self, seed=None, options=None):
+        obs, infos = super().reset(seed, options)
+        return obs, {a: {"action_mask": np.ones(2, np.int8)} for a in infos}
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = super().step(actions)
+        return obs, rewards, terms, truncs, {a: {"action_mask": np.ones(2, np.int8)} for a in infos}
+
