@@ -1,11 +1,11 @@
 """The fused per-step guards find exactly what the validators they fuse find.
 
 * Record level: every ``ResetData``/``StepData`` of drawn runs (references and the corpus
-  mutants), with drawn damage (missing keys, NaN and non-float rewards, wrong flags, agents that
-  stay or vanish, actions and observations outside their spaces, broken continuity, repeated
-  ids, changed and re-created spaces, a changing state), is fed to a ``StepChecks`` and to a
-  ``TransitionValidator`` + ``SpaceValidator`` pair: the findings (clause, message, place) and,
-  in strict mode, what each raises are the same.
+  mutants), with drawn damage (missing keys, NaN and non-float rewards, of agents that acted or
+  not, wrong flags, agents that stay or vanish, actions and observations outside their spaces,
+  broken continuity, repeated ids, changed and re-created spaces, a changing state), is fed to
+  a ``StepChecks`` and to a ``TransitionValidator`` + ``SpaceValidator`` pair: the findings
+  (clause, message, place) and, in strict mode, what each raises are the same.
 * Trainer level: a trainer with the fused guards and one with the plain validators give the same
   summary (findings, exceptions, steps, returns) on the same drawn envs, seeds and modes.
 """
@@ -82,6 +82,7 @@ _DAMAGE = [
     "drop_action",
     "extra_action",
     "reward",
+    "waiting_reward",
     "flip_done",
     "stays",
     "vanishes",
@@ -118,6 +119,8 @@ def _damaged(data: StepData, how: str, pick: int, value: Any) -> StepData:
         change["actions"] = ReadOnlyDict({**data.actions, "stranger": 0})
     elif how == "reward":
         change["rewards"] = with_(data.rewards, value)
+    elif how == "waiting_reward":  # a reward for an agent that did not act (AEC's waiting one)
+        change["rewards"] = ReadOnlyDict({**data.rewards, "waiting": value})
     elif how == "flip_done":
         change["terminations"] = with_(data.terminations, not data.terminations[agent])
     elif how == "stays":
@@ -188,7 +191,7 @@ _SWEEP = [
     (how, pick, value, answer)
     for how in _DAMAGE
     for pick in (0, 1, 2)
-    for value in (_REWARDS if how == "reward" else [None])
+    for value in (_REWARDS if how in ("reward", "waiting_reward") else [None])
     for answer in (["same", "copy", "other"] if how == "none" else ["same"])
 ]
 

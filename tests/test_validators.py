@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import functools
+
 import pytest
 from corpus import ENV_MUTANTS, ReferenceEnv, mutants
+from mutants_aec import CumulativeNan, WaitingPlayerNan
 
+import marlspec.trainer.trainer as trainer_module
 from marlspec import RandomAgent, RunStatus, Trainer
 from marlspec.checks import FindingLog, Mode
+from marlspec.checks.validators import default_validators
 from marlspec.errors import ContractViolation
 
 
@@ -96,3 +101,23 @@ def test_with_validation_off_only_the_structural_api_checks_run():
     with Trainer(mutants.FourTuple, RandomAgent(seed=1), validation=None) as trainer:
         summary = trainer.run(episodes=1, seed=0, raise_on_failure=False)
     assert [f.clause for f in summary.findings] == ["API-1"]
+
+
+@pytest.mark.parametrize("fused", [True, False], ids=["fused", "validators"])
+def test_a_nan_reward_of_the_waiting_aec_player_fails_tc5(fused, monkeypatch):
+    # a red team's AEC env gave the waiting player (not the one acting) a NaN reward and was
+    # certified: TC-5 looked at the acting agent's reward only
+    monkeypatch.setattr(
+        trainer_module, "default_validators", functools.partial(default_validators, fused=fused)
+    )
+    summary = run_collect(WaitingPlayerNan, episodes=1)
+    assert {(f.clause, f.agent, f.step) for f in summary.findings} == {("TC-5", "agent_2", 1)}
+
+
+def test_a_nan_reward_that_last_hands_the_aec_player_fails_tc5():
+    # env.rewards finite, _cumulative_rewards (what last() returns, what an AEC loop learns
+    # from) NaN: certified before, as the adapter reads env.rewards
+    summary = run_collect(CumulativeNan, episodes=1)
+    assert {(f.clause, f.agent) for f in summary.findings} == {("TC-5", "agent_2")}
+    with Trainer(CumulativeNan, RandomAgent(seed=1), validation=None) as trainer:
+        assert trainer.run(episodes=1, seed=0).findings == ()  # nothing asks last() then

@@ -6,6 +6,7 @@ per-agent dicts kept as attributes) and a few clauses again through the AEC adap
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -142,3 +143,31 @@ class InfoAfterDeadStep(ReferenceAecEnv):
         super().step(action)
         if self.started and "agent_2" not in self.agents and self.agents:
             self.infos["agent_2"] = {}
+
+
+class WaitingPlayerNan(ReferenceAecEnv):
+    """TC-5: agent_1's first turn gives the waiting player, agent_2, a NaN reward in env.rewards
+    ("the opponent's penalty" computed as 0/0); the acting agent's reward is finite. It is set
+    after the turn's rewards were accumulated, so last() stays finite: only the step's rewards
+    carry it (TC-5 once checked the acting agent's reward alone)."""
+
+    CLAUSE = "TC-5"
+
+    def step(self, action):
+        agent = self.agent_selection
+        super().step(action)
+        if agent == "agent_1" and self.turns == 2 and "agent_2" in self.rewards:
+            self.rewards["agent_2"] = math.nan
+
+
+class CumulativeNan(ReferenceAecEnv):
+    """TC-5: env.rewards stay finite, but the cumulative reward last() hands agent_2 on its turn
+    (its _cumulative_rewards, what a PettingZoo AEC loop learns from) is NaN once agent_1 has
+    played (a running mean over a turn count not yet counted)."""
+
+    CLAUSE = "TC-5"
+
+    def _accumulate_rewards(self):
+        super()._accumulate_rewards()
+        if self.own_turns.get("agent_1", 0) >= 1 and "agent_2" in self._cumulative_rewards:
+            self._cumulative_rewards["agent_2"] = math.nan

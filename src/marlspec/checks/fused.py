@@ -6,7 +6,8 @@ runs a :class:`StepPlan`, compiled once per agent set (the ids of ``data.agents`
 spaces), that decides whether either validator could find anything:
 
 * one loop over the agents: TC-2 (every part present: a missing key ends the loop), TC-5 (a
-  finite float reward), TC-3 (done exactly when it leaves), SP-4 (the action in its space) and
+  finite float reward; the rewards of agents not acting, when the step carries any, in a loop of
+  their own), TC-3 (done exactly when it leaves), SP-4 (the action in its space) and
   SP-1 (the next observation in its space); TC-1 is the loop's keys plus the action count;
 * TC-4 by identity (the trainer hands the previous ``next_observations`` object itself);
 * after that, SP-2/SP-5: the env's spaces asked once per step, each answer the very object
@@ -146,6 +147,11 @@ class StepPlan:
                         return False
         except KeyError:  # a part missing for an agent (TC-1, TC-2)
             return False
+        if len(rewards) != len(agents):  # rewards of other agents too (an AEC env's waiting
+            # player): TC-5 for every reward the step carries
+            for reward in rewards.values():
+                if not (reward - reward == 0.0 if type(reward) is float else _finite(reward)):
+                    return False
         if not every_obs and validator.observation_findings(next_obs):
             return False
         if last is None or last.step + 1 != data.step:

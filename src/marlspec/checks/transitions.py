@@ -4,7 +4,8 @@
 builds a ``StepData`` at all (a transition with holes cannot be built, so these always raise).
 :class:`TransitionValidator` checks, on every ``after_step``, what a well-formed ``StepData`` can
 still get wrong: done agents that stay (TC-3), broken continuity (TC-4), non-finite rewards
-(TC-5), and, for StepData built elsewhere, TC-1 and TC-2 again.
+(TC-5: every reward the step carries, the active agents' and any other agent's, such as an AEC
+env's waiting player), and, for StepData built elsewhere, TC-1 and TC-2 again.
 """
 
 from __future__ import annotations
@@ -97,8 +98,9 @@ def outcome_findings(
     return found
 
 
-def reward_findings(rewards: Mapping[Any, Any]) -> list[Finding]:
-    """TC-5: rewards are finite real numbers."""
+def reward_findings(rewards: Mapping[Any, Any], source: str = "") -> list[Finding]:
+    """TC-5: rewards are finite real numbers. ``source`` says where a reward was read when it is
+    not the step's rewards (``" in last()"``), after the agent in each message."""
     found = []
     for agent, reward in rewards.items():
         if type(reward) is float and reward - reward == 0.0:  # finite (inf and NaN give NaN)
@@ -107,7 +109,7 @@ def reward_findings(rewards: Mapping[Any, Any]) -> list[Finding]:
             found.append(
                 Finding(
                     "TC-5",
-                    f"reward of {agent!r} must be a real number, got "
+                    f"reward of {agent!r}{source} must be a real number, got "
                     f"{type(reward).__name__} {brief(reward)}",
                     agent=str(agent),
                 )
@@ -116,7 +118,7 @@ def reward_findings(rewards: Mapping[Any, Any]) -> list[Finding]:
             found.append(
                 Finding(
                     "TC-5",
-                    f"reward of {agent!r} is {brief(reward)}; rewards must be finite, "
+                    f"reward of {agent!r}{source} is {brief(reward)}; rewards must be finite, "
                     "within a float's range (learners add them as floats)",
                     agent=str(agent),
                 )
@@ -156,7 +158,7 @@ class TransitionValidator(Callback):
             data.next_observations,
         )
         rewards, terms, truncs = data.rewards, data.terminations, data.truncations
-        found += reward_findings({a: rewards[a] for a in data.agents if a in rewards})
+        found += reward_findings(rewards)  # every reward: an AEC env's waiting player's too
         next_live = set(data.next_agents)
         for agent in data.agents:
             if agent not in terms or agent not in truncs:

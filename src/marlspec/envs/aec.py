@@ -5,6 +5,11 @@ step with ``None`` before it leaves) is taken by the adapter itself, so the trai
 agent to act for a finished agent. A step's outcome holds the rewards, terminations and
 truncations the turn produced for every agent (the waiting player can be rewarded too), the
 acting agent's next observation, and the observation and info of the agent that acts next.
+
+When validating (a probe is attached), the adapter also calls ``env.last()`` on every turn, as
+every AEC loop does, and checks its shape (API-1) and its reward (TC-5): the reward the adapter
+hands on is the turn's ``env.rewards``, but the one a PettingZoo loop learns from is ``last()``'s
+(the agent's ``_cumulative_rewards``), and the two can differ.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from marlspec.checks.findings import Finding, FindingLog, brief
+from marlspec.checks.transitions import reward_findings
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
 from marlspec.contracts.frozen import ReadOnlyDict, freeze_infos, freeze_mapping
@@ -36,6 +42,9 @@ from .base import (
 )
 
 __all__ = ["AecAdapter"]
+
+_LAST_REWARD = " from last() (its _cumulative_rewards: what an AEC loop learns from)"
+"""Where a TC-5 finding about the reward of ``env.last()`` says it was read (after the agent)."""
 
 _MAX_DEAD_STEPS = 10_000
 
@@ -133,7 +142,9 @@ class AecAdapter(AdapterBase):
         if agent not in infos:
             raise violation("API-3", f"no info for the agent on turn {agent!r}", agent)
         if self._probe is not None:  # validating: what an AEC loop unpacks from last()
-            _check_last(env, agent)
+            found = reward_findings({agent: _check_last(env, agent)}, _LAST_REWARD)
+            if found:
+                self._log.report(found)
         return (agent,), {agent: env.observe(agent)}, {agent: infos[agent]}
 
     def _state(self) -> Any:
@@ -237,9 +248,10 @@ class AecAdapter(AdapterBase):
         self._env.close()
 
 
-def _check_last(env: Any, agent: AgentId) -> None:
+def _check_last(env: Any, agent: AgentId) -> Any:
     """API-1: ``env.last()`` gives the five values every AEC loop unpacks, while ``agent`` is on
-    turn (``obs, reward, termination, truncation, info = env.last()``)."""
+    turn (``obs, reward, termination, truncation, info = env.last()``); returns its reward (the
+    caller checks TC-5 on it: the adapter itself reads ``env.rewards``)."""
     result = env.last()
     if not isinstance(result, tuple) or len(result) != 5:
         raise violation(
@@ -250,3 +262,4 @@ def _check_last(env: Any, agent: AgentId) -> None:
             + f" on the turn of {agent!r}",
             agent,
         )
+    return result[1]
