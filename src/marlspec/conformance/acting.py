@@ -86,6 +86,7 @@ class DrawingAgent(_MaskReader):
         self._data = data
         self._drawn = drawn
         self._left = self.budget
+        self._numpy = False
         self._rng = random.Random(seed)  # noqa: S311 - reproducible actions, not secrets
         self.episodes: list[list[dict[AgentId, Any]]] = []
         """Every joint action given, per episode (a failed step's included)."""
@@ -97,6 +98,7 @@ class DrawingAgent(_MaskReader):
     def get_action(self, request: ActionRequest) -> dict[AgentId, Any]:
         while len(self.episodes) <= request.episode:
             self.episodes.append([])
+            self._numpy = self._draw_numpy()
         actions: dict[AgentId, Any] = {}
         self.episodes[request.episode].append(actions)
         for agent in request.agents:
@@ -106,7 +108,8 @@ class DrawingAgent(_MaskReader):
             if self._data is not None and request.step < self._drawn and size <= self._left:
                 self._left -= size
                 try:
-                    actions[agent] = self._data.draw(action_strategy(space, mask))
+                    strategy = action_strategy(space, mask, numpy=self._numpy)
+                    actions[agent] = self._data.draw(strategy)
                 except Exception as err:
                     if type(err).__module__.startswith("hypothesis."):
                         self.draw_error = err
@@ -114,6 +117,21 @@ class DrawingAgent(_MaskReader):
             else:
                 actions[agent] = fallback_action(space, self._rng.getrandbits(32), mask)
         return actions
+
+    def _draw_numpy(self) -> bool:
+        """Whether this episode's drawn ``Discrete`` actions are numpy integers (as
+        ``space.sample()`` and numpy policies give) rather than Python ints: drawn per episode,
+        so both are sent and a failure shrinks to the one the env cannot take."""
+        if self._data is None or self._drawn <= 0:
+            return False
+        from hypothesis import strategies as st
+
+        try:
+            return bool(self._data.draw(st.booleans(), label="numpy integer actions"))
+        except Exception as err:
+            if type(err).__module__.startswith("hypothesis."):
+                self.draw_error = err
+            raise
 
 
 class ScriptAgent(_MaskReader, Callback):

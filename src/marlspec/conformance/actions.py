@@ -200,15 +200,21 @@ def _flat_masks(mask: tuple[Any, ...] | None, size: int) -> list[np.ndarray | No
 
 
 def action_strategy(
-    space: Any, mask: np.ndarray | tuple[Any, ...] | None = None
+    space: Any, mask: np.ndarray | tuple[Any, ...] | None = None, *, numpy: bool = False
 ) -> st.SearchStrategy[Any]:
     """A strategy of valid actions for ``space``, honouring ``mask`` (a usable mask of a
-    ``Discrete`` or ``MultiDiscrete`` space, :func:`read_mask`)."""
+    ``Discrete`` or ``MultiDiscrete`` space, :func:`read_mask`).
+
+    A ``Discrete`` action is a Python ``int``, or with ``numpy`` the numpy integer
+    ``space.sample()`` gives (``numpy.int64``), in a ``Dict`` or ``Tuple`` space too; the
+    other spaces' actions are numpy arrays either way, as ``sample()``'s are.
+    """
     from hypothesis import strategies as st
 
     if isinstance(space, spaces.Discrete):
         usable = mask if isinstance(mask, np.ndarray) else None
-        return _choice(int(space.start), int(space.n), usable)
+        choice = _choice(int(space.start), int(space.n), usable)
+        return choice.map(np.dtype(space.dtype).type) if numpy else choice
     if isinstance(space, spaces.MultiDiscrete):
         nvec = np.asarray(space.nvec).reshape(-1)
         starts = np.asarray(space.start).reshape(-1)
@@ -228,9 +234,11 @@ def action_strategy(
     ):
         return _box(space)
     if isinstance(space, spaces.Dict):
-        return st.fixed_dictionaries({k: action_strategy(v) for k, v in space.spaces.items()})
+        return st.fixed_dictionaries(
+            {k: action_strategy(v, numpy=numpy) for k, v in space.spaces.items()}
+        )
     if isinstance(space, spaces.Tuple):
-        return st.tuples(*[action_strategy(s) for s in space.spaces])
+        return st.tuples(*[action_strategy(s, numpy=numpy) for s in space.spaces])
     return st.integers(0, 2**32 - 1).map(lambda seed: fallback_action(space, seed, mask))
 
 
