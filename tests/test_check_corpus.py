@@ -60,7 +60,7 @@ CRASH_MUTANTS = {
     "ResetRaises",
 }
 
-DETERMINISM_RUN_MUTANTS = {"NanFromFifthReset"}
+DETERMINISM_RUN_MUTANTS = {"NanFromFifthReset", "ReleasesInSetOrder", "WaitsInSetOrder"}
 """Mutants whose bug only the determinism runs meet: their reproducer is those runs' whole
 script (replayed as those runs), not a search run's trimmed to its failing step."""
 

@@ -475,3 +475,30 @@ class ShortActionMask(ReferenceEnv):
         obs, rewards, terms, truncs, infos = super().step(actions)
         return obs, rewards, terms, truncs, {a: {"action_mask": np.ones(2, np.int8)} for a in infos}
 
+
+class ReleasesInSetOrder(ReferenceEnv):
+    """EXC-1: close() releases its resources in the order of a set of their names, and raises
+    when "sim" comes before "gpu": an order the hash seed decides (under marlspec's default
+    seeds only instance A's process, PYTHONHASHSEED=2, has it; a red team's false PASS)."""
+
+    CLAUSE = "EXC-1"
+
+    def close(self):
+        released = []
+        for name in {"gpu", "sim", "log"}:  # noqa: PLC0208 - the bug: the hash seed's order
+            if name == "sim" and "gpu" not in released:
+                self.sim_before_gpu()
+            released.append(name)
+
+    def sim_before_gpu(self):
+        raise RuntimeError("sim released while the gpu context still holds it")
+
+
+class WaitsInSetOrder(ReleasesInSetOrder):
+    """TO-1: close() releases its resources in the order of a set of their names (as
+    ReleasesInSetOrder), and waits forever for the gpu context when "sim" comes first."""
+
+    CLAUSE = "TO-1"
+
+    def sim_before_gpu(self):
+        threading.Event().wait()

@@ -107,6 +107,9 @@ def _determinism(
     def seen() -> list[Finding]:
         return [f for f in runs.findings if f.clause not in known]
 
+    def closing() -> list[Finding]:  # instance A's close() in its own process, then B's
+        return _closing(session, other, labels[0]) + _closing(session, session.host, "")
+
     try:
         found = check_determinism(
             runs.instance,
@@ -118,12 +121,12 @@ def _determinism(
             unjudged=session.unexercised,
         )
     except StepTimeout as err:  # a hang only these runs met: whatever the input, TO-1
-        return call_findings(err, "in the determinism runs") + seen() + _closing(session)
+        return call_findings(err, "in the determinism runs") + seen() + closing()
     except (MarlspecError, RemoteError) as err:  # nothing to compare
         # (DET-3's run, under another seed, is left unjudged by check_determinism instead)
         where = "replaying a passing run in the determinism runs"
         told = passed and not runs.reported(err)  # (a contract violation's are in seen())
-        return (call_findings(err, where) if told else []) + seen() + _closing(session)
+        return (call_findings(err, where) if told else []) + seen() + closing()
     finally:
         other.close()
     session.seen.add(Coverage.DETERMINISM)
@@ -133,16 +136,19 @@ def _determinism(
         "order of a set, or on how fast the env is stepped, as a timer-driven one's do?)"
     )
     found = [replace(f, message=f.message + note) if f.clause == "DET-1" else f for f in found]
-    return found + seen() + _closing(session)
+    return found + seen() + closing()
 
 
-def _closing(session: Session) -> list[Finding]:
-    """The ``close()`` of a determinism run's instance that hung (TO-1) or raised (EXC-1), when
-    no run of the search reported the same failure."""
-    failure = session.host.take_close_failure()
+def _closing(session: Session, host: EnvHost, instance: str) -> list[Finding]:
+    """The ``close()`` of a determinism run's instance (``instance``, when named) that hung
+    (TO-1) or raised (EXC-1) in ``host``'s process, when no run of the search reported the same
+    failure: instance A's process is not the search's, and its close() may fail there only (the
+    order of a set of names its resources are released in follows the hash seed)."""
+    failure = host.take_close_failure()
     if failure is None or failure.message in session.close_failures:
         return []
-    return [replace(failure, message=f"{failure.message} (in the determinism runs)")]
+    where = f"in the determinism runs: {instance}" if instance else "in the determinism runs"
+    return [replace(failure, message=f"{failure.message} ({where})")]
 
 
 def _det_script(session: Session, script: Reproducer) -> Reproducer:
