@@ -115,17 +115,41 @@ class Reproducer:
                 tuple({a: decode_action(v) for a, v in joint.items()} for joint in episode)
                 for episode in data["episodes"]
             )
-            return cls(
+            repro = cls(
                 str(data["target"]),
-                int(data["seed"]),
+                data["seed"],
                 episodes,
                 data.get("clause"),
                 data.get("max_steps"),
             )
-        except (KeyError, TypeError, ValueError, AttributeError) as err:
+        except (KeyError, TypeError, ValueError, AttributeError, RecursionError) as err:
             raise LoadError(
                 f"{source}: malformed reproducer ({type(err).__name__}: {err})"
             ) from None
+        problem = repro._problem()
+        if problem is not None:
+            raise LoadError(f"{source}: malformed reproducer ({problem})")
+        return repro
+
+    def _problem(self) -> str | None:
+        """Why this reproducer cannot be replayed as it says, or ``None``: a replay of no
+        episode passed a failing env (every clause "pass", nothing run), a seed or step limit
+        out of range was coerced (``1.9`` ran seed 1, ``-1`` failed a correct env), and a
+        huge count of empty episodes ran for minutes."""
+        from marlspec.spec.clauses import CLAUSES
+
+        if type(self.seed) is not int or self.seed < 0:
+            return f"seed must be a whole number of at least 0, got {self.seed!r}"
+        steps = self.max_steps
+        if steps is not None and (type(steps) is not int or not 1 <= steps <= MOST_STEPS):
+            return f"max_steps must be null or a whole number from 1 to {MOST_STEPS}, got {steps!r}"
+        if self.clause is not None and (type(self.clause) is not str or self.clause not in CLAUSES):
+            return f"clause must be null or a clause ID of the spec, got {self.clause!r}"
+        if not self.episodes and self.clause != "API-7":  # API-7's replay steps a fresh instance
+            return "no episode to replay (a replay of nothing would pass any env)"
+        if len(self.episodes) > MOST_EPISODES:
+            return f"{len(self.episodes)} episodes, more than the {MOST_EPISODES} a check runs"
+        return None
 
     def snippet(self) -> str:
         """A runnable Python snippet that replays this run and prints its findings."""
@@ -139,6 +163,29 @@ class Reproducer:
         )
 
 
+MOST_BYTES = 256 << 20
+"""The largest reproducer file read (256 MiB; a long shrunk run of image actions is MBs)."""
+MOST_EPISODES = 10_000
+"""More episodes than any check runs (its profile's, and the determinism runs')."""
+MOST_STEPS = 10**6
+"""The largest step limit a reproducer may give (a replay without one uses this)."""
+
+
+class _KeyTwice(ValueError):
+    """A JSON object of a reproducer file names a key twice."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object whose keys are unique: with two ``"episodes"`` keys ``json`` keeps the
+    last, and appending ``, "episodes": []`` to a saved reproducer made it replay nothing."""
+    seen: set[str] = set()
+    for key, _ in pairs:
+        if key in seen:
+            raise _KeyTwice(f"the key {key!r} is given twice in one object")
+        seen.add(key)
+    return dict(pairs)
+
+
 def save_reproducers(path: str | Path, reproducers: Sequence[Reproducer]) -> None:
     """Write reproducers as a JSON list."""
     Path(path).write_text(
@@ -150,15 +197,28 @@ def load_reproducers(path: str | Path) -> list[Reproducer]:
     """Read what :func:`save_reproducers` wrote (a single object is accepted too).
 
     Raises:
-        LoadError: missing file, not JSON, not reproducers, or none.
+        LoadError: missing file, not a regular file or too large, not JSON (a key given twice
+            included), not reproducers, or none.
     """
     source = str(path)
+    file = Path(path)
+    if file.exists() and not file.is_file():  # a FIFO blocks, /dev/zero never ends
+        raise LoadError(f"{source}: not a regular file (a reproducer file is JSON)")
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        with file.open("rb") as handle:
+            raw = handle.read(MOST_BYTES + 1)
     except OSError as err:
         raise LoadError(f"{source}: cannot read ({err.strerror or err})") from None
+    if len(raw) > MOST_BYTES:
+        raise LoadError(f"{source}: larger than {MOST_BYTES} bytes: no reproducer is")
+    try:
+        data = json.loads(raw.decode("utf-8"), object_pairs_hook=_unique_keys)
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise LoadError(f"{source}: not JSON ({err})") from None
+    except _KeyTwice as err:
+        raise LoadError(f"{source}: not a reproducer file: {err}") from None
+    except (RecursionError, ValueError) as err:  # nested too deep; an int past the digit limit
+        raise LoadError(f"{source}: not JSON marlspec can read ({type(err).__name__})") from None
     items = data if isinstance(data, list) else [data]
     if not items:  # replaying nothing would pass any target: --save-repro never writes []
         raise LoadError(f"{source}: holds no reproducers (an empty list)")
