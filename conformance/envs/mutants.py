@@ -334,6 +334,39 @@ class DoubleBuffers(ReferenceEnv):
         return buf
 
 
+class NarrowsActionsInPlace(ReferenceEnv):
+    """SP-2: from step 1 on fewer moves are legal, and the env narrows its Discrete(3) action
+    space in place (``n = 2``: the same object, so every answer is the object first seen);
+    reset widens it again, and a move past the range is clamped."""
+
+    CLAUSE = "SP-2"
+
+    def reset(self, seed=None, options=None):
+        for agent in self.possible_agents:
+            self.action_space(agent).n = np.int64(3)
+        return super().reset(seed, options)
+
+    def step(self, actions):
+        if self.t == 1:
+            for agent in self.possible_agents:
+                self.action_space(agent).n = np.int64(2)
+        return super().step({agent: min(int(v), 1) for agent, v in actions.items()})
+
+
+class NarrowsBoundsInPlace(ReferenceEnv):
+    """SP-2: adaptive bounds: every step rewrites its Box observation space's bounds in place
+    (-6..6 for the declared -10..10; the observations stay inside both)."""
+
+    CLAUSE = "SP-2"
+
+    def step(self, actions):
+        for agent in self.possible_agents:
+            space = self.observation_space(agent)
+            space.low[:] = -6.0
+            space.high[:] = 6.0
+        return super().step(actions)
+
+
 class NoObservationSpace(ReferenceEnv):
     """SP-1: observation_space() returns None, so no observation has a space to be in (the
     checker once took None for "nothing to check")."""

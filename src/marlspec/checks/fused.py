@@ -11,7 +11,9 @@ spaces), that decides whether either validator could find anything:
   SP-1 (the next observation in its space); TC-1 is the loop's keys plus the action count;
 * TC-4 by identity (the trainer hands the previous ``next_observations`` object itself);
 * after that, SP-2/SP-5: the env's spaces asked once per step, each answer the very object
-  first seen; SP-3: the state of the first state's shape and dtype, in the state space.
+  first seen (and, when due, those objects compared with their copies as first seen: the space
+  validator's own ``in_place_findings``); SP-3: the state of the first state's shape and dtype,
+  in the state space.
 
 A step that passes is clean by construction of every test (each is the validator's own
 condition, or a stricter one); the plan only keeps the validators' state as they would
@@ -37,7 +39,8 @@ from marlspec.contracts.frozen import ReadOnlyDict
 from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
 
-from .findings import FindingLog
+from .findings import Finding, FindingLog
+from .snapshot import SNAPSHOT_EVERY
 from .spaces import SpaceValidator, _SpaceSource, membership, space_answers
 from .transitions import TransitionValidator
 
@@ -49,6 +52,7 @@ _INT_LIMIT = 2**1000  # ints beyond float range make math.isfinite raise: the va
 _MAX_PLANS = 1024
 _PLAIN = frozenset({dict, ReadOnlyDict})  # subscripts without effects (no __missing__)
 _ndarray = np.ndarray
+_PERIOD_END = SNAPSHOT_EVERY - 1  # the step of a period at which spaces are compared (SP-2)
 
 
 def _finite(reward: Any) -> bool:
@@ -253,19 +257,23 @@ class StepChecks(Callback):
             if not plan.stable(answers):
                 space_checks.check_step(data, answers)
                 return
+        # SP-2 for spaces edited in place, at the steps it is due (the test of in_place_due)
+        found: list[Finding] | tuple[()] = (
+            space_checks.in_place_findings(data)
+            if not data.next_agents or data.step % SNAPSHOT_EVERY == _PERIOD_END
+            else ()
+        )
         state = data.next_state
-        if state is None:
-            return
-        shape = space_checks._state_shape  # SP-3 of a state like the first: nothing to say
-        state_in = self._state_in
-        if (
-            type(state) is _ndarray
-            and shape is not None
-            and state.shape == shape[0]
-            and state.dtype is shape[1]
-            and (state_in is None or state_in(state))
-        ):
-            return
-        found = space_checks.state_findings(state)
+        if state is not None:
+            shape = space_checks._state_shape  # SP-3 of a state like the first: nothing to say
+            state_in = self._state_in
+            if not (
+                type(state) is _ndarray
+                and shape is not None
+                and state.shape == shape[0]
+                and state.dtype is shape[1]
+                and (state_in is None or state_in(state))
+            ):
+                found = [*found, *space_checks.state_findings(state)]
         if found:
             space_checks.log.report(replace(f, episode=data.episode, step=data.step) for f in found)

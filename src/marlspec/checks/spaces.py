@@ -18,10 +18,12 @@ from marlspec.contracts.records import ResetData, StepData
 from marlspec.trainer.hooks import Callback
 
 from .findings import Finding, FindingLog, brief
+from .snapshot import SNAPSHOT_EVERY, first_seen
 
 __all__ = [
     "SpaceValidator",
     "describe_mismatch",
+    "in_place_due",
     "membership",
     "space_answers",
     "stability_findings",
@@ -51,11 +53,19 @@ def stability_findings(
     agents: tuple[str, ...],
     current: EnvSpec | None = None,
     answers: list[tuple[Any, Any]] | None = None,
+    *,
+    in_place: bool = True,
 ) -> list[Finding]:
     """SP-2 when an agent's space now differs from the one in ``spec``; SP-5 (a SHOULD) when it
     is an equal but new object compared with ``current`` (the spec of the env instance asked,
     which differs from ``spec`` after the env was rebuilt; default ``spec``). ``answers``: what
-    :func:`space_answers` got from ``env`` this step (asked here when not given)."""
+    :func:`space_answers` got from ``env`` this step (asked here when not given).
+
+    An answer that is the object first seen passes by identity; ``in_place``: also SP-2 for such
+    an object edited since (``current``'s spaces compared with their copies as first seen,
+    :func:`~marlspec.checks.snapshot.first_seen`), at every call (the env host of ``marlspec
+    check`` calls this after every reset and step). The space validator makes that comparison
+    at chosen steps (:meth:`SpaceValidator.in_place_findings`) and passes ``False``."""
     found = []
     same = current or spec
     if answers is None:
@@ -86,6 +96,8 @@ def stability_findings(
                         agent=agent,
                     )
                 )
+    if in_place:
+        found += first_seen(same).findings("after this call")
     return found
 
 
@@ -268,13 +280,22 @@ def _contains(space: Any, value: Any) -> bool:
     return membership(space)(value)
 
 
+def in_place_due(data: StepData) -> bool:
+    """Whether the step is one at which the space validator compares the env's spaces with
+    their copies as first seen (:meth:`SpaceValidator.in_place_findings`): it ends the episode,
+    or it is an episode's ``SNAPSHOT_EVERY``-th, ``2 * SNAPSHOT_EVERY``-th... step."""
+    return not data.next_agents or data.step % SNAPSHOT_EVERY == SNAPSHOT_EVERY - 1
+
+
 class SpaceValidator(Callback):
     """Checks observations (SP-1), space stability (SP-2), state (SP-3) and actions (SP-4).
 
     Args:
         log: where findings go.
         spec: the spaces read when the env was adapted; later answers must equal them.
-        env: asked for its spaces again at every reset and step (SP-2).
+        env: asked for its spaces again at every reset and step (SP-2); its spaces are also
+            compared with copies of them as first seen, for a space edited in place, at every
+            reset, at the step that ends an episode and every ``SNAPSHOT_EVERY``-th step.
     """
 
     reads = Needs.OBSERVATIONS | Needs.STATE  # SP-1 observations, SP-3 state
@@ -293,7 +314,25 @@ class SpaceValidator(Callback):
     def _stable(
         self, agents: tuple[str, ...], answers: list[tuple[Any, Any]] | None = None
     ) -> list[Finding]:
-        return stability_findings(self.spec, self.env, agents, self.current(), answers)
+        return stability_findings(
+            self.spec, self.env, agents, self.current(), answers, in_place=False
+        )
+
+    def in_place_findings(self, data: StepData | None) -> list[Finding]:
+        """SP-2 for a space of the env instance asked now that was edited in place, when the
+        comparison is due: at a reset (``data`` is ``None``), at the step that ends the episode
+        (no ``next_agents``) and at every ``SNAPSHOT_EVERY``-th step of an episode (the steps
+        ``SNAPSHOT_EVERY - 1``, ``2 * SNAPSHOT_EVERY - 1``...: :func:`in_place_due`); else
+        nothing."""
+        if data is None:
+            when = "at reset"
+        elif not data.next_agents:
+            when = "at the end of the episode"
+        elif in_place_due(data):
+            when = f"at its comparison every {SNAPSHOT_EVERY} steps"
+        else:
+            return []
+        return first_seen(self.current() or self.spec).findings(when)
 
     def observation_findings(self, observations: Mapping[str, Any]) -> list[Finding]:
         """SP-1 for every observation of ``observations`` not in its agent's space (a possible
@@ -342,7 +381,8 @@ class SpaceValidator(Callback):
         return []
 
     def on_reset(self, data: ResetData) -> None:
-        found = self._stable(data.agents) + self.observation_findings(data.observations)
+        found = self._stable(data.agents) + self.in_place_findings(None)
+        found += self.observation_findings(data.observations)
         found += self.state_findings(data.state)
         if found:
             self.log.report(replace(f, episode=data.episode) for f in found)
@@ -352,7 +392,7 @@ class SpaceValidator(Callback):
 
     def check_step(self, data: StepData, answers: list[tuple[Any, Any]] | None = None) -> None:
         """What ``after_step`` checks, with the step's SP-2 ``answers`` when already asked."""
-        found = self._stable(data.agents, answers)
+        found = self._stable(data.agents, answers) + self.in_place_findings(data)
         for agent, action in data.actions.items():
             space = self.spec.action_spaces.get(agent)
             if space is not None and not _contains(space, action):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from marlspec.checks.findings import FindingLog
+from marlspec.checks.snapshot import first_seen
 from marlspec.errors import LoadError
 
 from .aec import AecAdapter
@@ -56,13 +57,21 @@ def adapt(
     env: Any, log: FindingLog, probe: IntegrityProbe | None = None, *, checks: bool = True
 ) -> EnvAdapter:
     """Wrap ``env`` in the adapter for its kind; ``checks=False`` skips the per-step API checks
-    that are not needed to build a transition (a parallel env's hot path)."""
+    that are not needed to build a transition (a parallel env's hot path). With a ``probe``
+    (validating), a copy of each of the env's spaces is taken as the adapter reads them
+    (:func:`~marlspec.checks.snapshot.first_seen`: SP-2 compares them later, for a space edited
+    in place)."""
     if isinstance(env, AdapterBase):
         env.bind_log(log)
         return env  # type: ignore[return-value]
     kind = env_kind(env)
+    adapter: EnvAdapter
     if kind == "aec":
-        return AecAdapter(env, log, probe)
-    if kind == "gymnasium":
-        return GymAdapter(env, log, probe)
-    return ParallelAdapter(env, log, probe, checks=checks)
+        adapter = AecAdapter(env, log, probe)
+    elif kind == "gymnasium":
+        adapter = GymAdapter(env, log, probe)
+    else:
+        adapter = ParallelAdapter(env, log, probe, checks=checks)
+    if probe is not None:  # validating: the spaces as first seen, for SP-2 in place
+        first_seen(adapter.spec)
+    return adapter
