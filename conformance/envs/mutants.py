@@ -367,6 +367,30 @@ class NarrowsBoundsInPlace(ReferenceEnv):
         return super().step(actions)
 
 
+class SmoothsActionsLater(ReferenceEnv):
+    """TC-6: Box actions; the env keeps the last joint action's arrays and smooths them in place
+    at the next step (``old *= 0.5``): an action it was handed is changed one call later (the
+    step that was handed it found it unchanged)."""
+
+    CLAUSE = "TC-6"
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def reset(self, seed=None, options=None):
+        self.previous: dict[str, Any] = {}
+        return super().reset(seed, options)
+
+    def step(self, actions):
+        for old in getattr(self, "previous", {}).values():
+            np.multiply(old, 0.5, out=old)  # in place: the action sent one step earlier
+        self.previous = dict(actions)
+        obs, rewards, terms, truncs, infos = self.outcome(dict.fromkeys(actions, 1))
+        self.agents = [a for a in self.agents if not (terms[a] or truncs[a])]
+        return obs, rewards, terms, truncs, infos
+
+
 class NoObservationSpace(ReferenceEnv):
     """SP-1: observation_space() returns None, so no observation has a space to be in (the
     checker once took None for "nothing to check")."""
@@ -535,3 +559,30 @@ class WaitsInSetOrder(ReleasesInSetOrder):
 
     def sim_before_gpu(self):
         threading.Event().wait()
+
+
+class GlobalRngFixedSeed(ReferenceEnv):
+    """DET-3 (SHOULD): draws its observation noise from numpy's global generator, re-seeded with
+    a constant in every reset: the seed given to reset() changes nothing, and the env holds no
+    generator of its own (a red team's --strict PASS, DET-3 "not exercised")."""
+
+    CLAUSE = "DET-3"
+
+    def __init__(self) -> None:
+        super().__init__()
+        del self.rng
+
+    def reseed(self, seed):
+        np.random.seed(1234)  # the bug: the global generator, a constant seed
+
+    def noise(self):
+        return np.random.uniform(-1, 1)
+
+    def reset(self, seed=None, options=None):
+        self.reseed(seed)
+        self.t = 0
+        self.agents = list(self.possible_agents)
+        return {a: self.observe(a) for a in self.agents}, {a: {} for a in self.agents}
+
+    def observe(self, agent):
+        return np.array([self.t, self.possible_agents.index(agent), self.noise()], np.float32)

@@ -33,6 +33,7 @@ from marlspec.spec.clauses import CLAUSES, Family, Level
 from .acting import ScriptAgent
 from .child import HASH_SEED_VAR, hash_seeds
 from .det_runs import DetRuns, run_labels
+from .global_random import OWN
 from .interrupts import kept_interrupts
 from .options import positive, whole
 from .remote import EnvHost, RemoteAdapter
@@ -78,23 +79,30 @@ def _determinism(
     the runs' validators and the env's child found (:mod:`.det_runs`), each marked with its run,
     but for clauses in ``known`` (the search's findings already name them).
 
-    When two seeds give identical episodes and the env holds no random generator, DET-3 is
-    not exercised: the env has nothing for a seed to change. A hang in these runs is TO-1; when
+    When two seeds give identical episodes and the env holds no random generator, nor drew
+    from numpy's or ``random``'s global one (:mod:`.global_random`), DET-3 is not exercised: the
+    env has nothing for a seed to change. A hang in these runs is TO-1; when
     ``script`` passed in the search (``passed``), an exception or crash replaying it with its
     own seed is a finding too (EXC-1): the env did not repeat a run it had passed.
     """
 
+    generator = ""  # where the env draws from (asked only when two seeds gave the same)
+
     def holds_generator(env: RemoteAdapter) -> bool:
+        nonlocal generator
         try:  # marlspec reading the env's attributes, not an env call: never the env's finding
-            held = env.holds_random_generator()
+            generator = env.random_generator()
         except (MarlspecError, RemoteError) as err:
             session.unexercised["DET-3"] = (
                 f"searching the env for a random generator failed ({one_line(str(err))})"
             )
             return False
-        if not held:
-            session.unexercised["DET-3"] = "the env holds no random generator"
-        return held
+        if not generator:
+            session.unexercised["DET-3"] = (
+                "the env holds no random generator, nor draws from numpy's or the random "
+                "module's global one"
+            )
+        return bool(generator)
 
     # instance A in a second env process with another hash seed: an env whose episodes
     # depend on hash() of a str (the order of a set of agent names) repeats itself within one
@@ -130,12 +138,19 @@ def _determinism(
     finally:
         other.close()
     session.seen.add(Coverage.DETERMINISM)
-    note = (
-        f" (the first instance ran in a process of its own with PYTHONHASHSEED={hash_seed}, "
-        f"the second with {hash_seeds()[0]}: do episodes depend on hash() of a str, the "
-        "order of a set, or on how fast the env is stepped, as a timer-driven one's do?)"
-    )
-    found = [replace(f, message=f.message + note) if f.clause == "DET-1" else f for f in found]
+    notes = {
+        "DET-1": f" (the first instance ran in a process of its own with PYTHONHASHSEED="
+        f"{hash_seed}, the second with {hash_seeds()[0]}: do episodes depend on hash() of a "
+        "str, the order of a set, or on how fast the env is stepped, as a timer-driven one's do?)"
+    }
+    if generator not in ("", OWN):
+        notes["DET-3"] = (
+            f" (it draws from {generator}, which its reset(seed=...) does not seed, or seeds "
+            "with a constant: draw from a generator of its own, np.random.default_rng(seed))"
+        )
+    found = [
+        replace(f, message=f.message + notes[f.clause]) if f.clause in notes else f for f in found
+    ]
     return found + seen() + closing()
 
 

@@ -37,6 +37,7 @@ from marlspec.envs.base import AdapterBase, ResetOutcome, StepOutcome, WindowedI
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 
 from .child import Child, ChildDied, ChildTimeout, attach
+from .global_random import OWN, GlobalDraws
 from .targets import import_label
 from .transfer import portable_spec, send_transferable
 
@@ -98,6 +99,7 @@ class _Worker:
         self._adapter: Any = None
         self._spec: EnvSpec | None = None
         self._fresh: tuple[Any, EnvSpec] | None = None
+        self._draws = GlobalDraws()  # DET-3: whether the env draws from a global generator
 
     def _drain(self) -> list[Finding]:
         found = list(self._log.findings)
@@ -154,18 +156,24 @@ class _Worker:
             with contextlib.suppress(BaseException):
                 fresh[0].close()
 
-    def holds_random_generator(self) -> bool:
-        """Whether the current env instance holds a random generator (for DET-3)."""
+    def random_generator(self) -> str:
+        """Where the current env instance draws its randomness from, for DET-3: ``OWN`` when it
+        holds a generator, else the global generator the env drew from in this process (numpy's
+        or ``random``'s), else ``""``."""
         if self._adapter is None:
             raise RuntimeError("no env instance (make() first)")
-        return holds_random_generator(self._adapter.raw)
+        if holds_random_generator(self._adapter.raw):
+            return OWN
+        return self._draws.look()
 
     def call(self, name: str, args: tuple[Any, ...]) -> Any:
         adapter, spec = self._adapter, self._spec
         if adapter is None or spec is None:
             raise RuntimeError("no env instance (make() first)")
-        if name == "reset":
+        if name == "reset":  # the global generators' draws since the last look, then reset's
+            self._draws.look()
             outcome: ResetOutcome | StepOutcome = adapter.reset(*args)
+            self._draws.look()
         elif name == "step":
             outcome = adapter.step(*args)
         elif name == "close":
@@ -218,8 +226,8 @@ def _serve(conn: Any, target: str | None, factory_bytes: bytes | None) -> None:
             elif kind == "close_fresh":
                 worker.close_fresh()
                 result = None
-            elif kind == "holds_random_generator":
-                result = worker.holds_random_generator()
+            elif kind == "random_generator":
+                result = worker.random_generator()
             else:
                 result = worker.call(kind, args)
             if kind in ("reset", "step"):  # what the env returned: any value, any type
@@ -247,7 +255,7 @@ _RESULTS: dict[str, type | tuple[type, ...]] = {
     "make_fresh": type(None),
     "step_before_reset": bool,
     "close_fresh": type(None),
-    "holds_random_generator": bool,
+    "random_generator": str,
     "reset": ResetOutcome,
     "step": StepOutcome,
     "close": type(None),
@@ -557,10 +565,11 @@ class RemoteAdapter(AdapterBase):
         outcome: StepOutcome = self._call("step", dict(actions))
         return outcome
 
-    def holds_random_generator(self) -> bool:
-        """Whether this env instance holds a random generator (searched in the child, DET-3)."""
-        held = self._call("holds_random_generator")
-        return bool(held)
+    def random_generator(self) -> str:
+        """Where this env instance draws its randomness from (found in the child, for DET-3):
+        a generator of its own, a global one (numpy's or ``random``'s), or ``""``: none seen."""
+        found: str = self._call("random_generator")
+        return found
 
     def close(self) -> None:
         if self._closed:
