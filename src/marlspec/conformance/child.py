@@ -42,6 +42,7 @@ from . import proctree, transfer, wire
 __all__ = [
     "Child",
     "ChildDied",
+    "ChildRefused",
     "ChildTimeout",
     "OutputTail",
     "adopt_orphans",
@@ -144,6 +145,11 @@ class ChildDied(Exception):
         if self.reason is not None:
             return f"killed by marlspec: {self.reason}"
         return describe_exit(self.exitcode)
+
+
+class ChildRefused(ChildDied):
+    """The parent refused a value the child sent (one :func:`.transfer.loads` does not load)
+    and killed the child: the value is not transferable, the child did not die by itself."""
 
 
 def _malformed(message: Any, shape: Callable[[Any], str | None] | None) -> str | None:
@@ -422,8 +428,8 @@ class Child:
                     raise ChildDied(self.kill(wait=5.0)) from None
                 try:  # never pickle.loads: what the child sends must not run code here
                     message = transfer.loads(data)
-                except transfer.ForeignObject as err:
-                    raise ChildDied(self.kill(wait=5.0), str(err)) from None
+                except transfer.ForeignObject as err:  # the child lives on, waiting: no wait
+                    raise ChildRefused(self.kill(), str(err)) from None
                 except (SystemExit, KeyboardInterrupt):  # the caller's signal handler, which
                     self.kill()  # ran while loads did: no allowed object raises one
                     raise

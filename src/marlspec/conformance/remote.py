@@ -36,7 +36,7 @@ from marlspec.contracts.records import AgentId
 from marlspec.envs.base import AdapterBase, ResetOutcome, StepOutcome, WindowedIntegrityProbe
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
 
-from .child import Child, ChildDied, ChildTimeout, attach
+from .child import Child, ChildDied, ChildRefused, ChildTimeout, attach
 from .global_random import OWN, GlobalDraws
 from .targets import import_label
 from .transfer import portable_spec, send_transferable
@@ -294,6 +294,20 @@ def _reply_shape(call: str | None) -> Callable[[Any], str | None]:
     return shape
 
 
+class UntransferableValue(EnvCrashed):
+    """The env's process sent a value the checker's process does not load (one past the
+    child's pickler, which sends any other as a placeholder): it was stopped, and its call
+    failed for that value, not because the process died."""
+
+    def __init__(self, call: str, exitcode: int | None, reason: str) -> None:
+        super().__init__(call, exitcode)
+        self.args = (
+            f"{call}() returned a value that is not transferable to the checker's process "
+            f"({reason.removeprefix('it sent a value that is not transferable: ')}); marlspec "
+            "stopped the env's process",
+        )
+
+
 class EnvHost:
     """Hosts env instances in a child process, started on first use and after each loss.
 
@@ -401,6 +415,8 @@ class EnvHost:
             )
         except ChildTimeout as err:
             raise StepTimeout(call, timeout, err.where) from None
+        except ChildRefused as err:
+            raise UntransferableValue(call, err.exitcode, str(err.reason)) from None
         except ChildDied as err:
             raise EnvCrashed(call, err.exitcode, self.output_tail, err.how) from None
         return message

@@ -6,10 +6,12 @@ env child (:mod:`.remote`) pickles every outcome it sends, and the checker's pro
 that must neither fail (a lock does not pickle) nor import the env's modules there (user code
 runs only in the child, DESIGN.md; unpickling an instance imports its class's module, and a
 ``__reduce__`` could run anything). So an outcome is pickled by a pickler that lets through only
-values of the standard containers and of a few known libraries (numpy, gymnasium, marlspec), and
-puts an :class:`Unpicklable` naming the type in the place of anything else, keeping the
-structure around it. The env is not blamed: an exception in the env process is EXC-1, and this
-is none.
+values of the standard containers and of a few known libraries (numpy, gymnasium, marlspec)
+that the checker's :func:`loads` takes (a value of an unusual type, such as a masked array or a
+``defaultdict``, once its own pickle has loaded through :func:`loads` in the child), and puts an
+:class:`Unpicklable` naming the type in the place of anything else (a ufunc, ``numpy.finfo``),
+keeping the structure around it. The env is not blamed: an exception in the env process is
+EXC-1, and this is none.
 
 That pickler runs in the child, next to user code, so it is a courtesy, not the guard: code in the
 child can replace it, or send its own bytes. The guard is :func:`loads`, which the checker's
@@ -22,6 +24,7 @@ of the user's module, ``numpy.memmap``) raises :class:`ForeignObject` and is nev
 from __future__ import annotations
 
 import builtins
+import collections
 import dataclasses
 import enum
 import hashlib
@@ -160,11 +163,19 @@ def _canonical(value: Any, parts: list[str], depth: int) -> None:
             parts.append("" if " at 0x" in text else f"={text}")
 
 
-def _safe(value: Any) -> bool:
-    """Whether unpickling ``value`` imports only modules of :data:`_SAFE_ROOTS`: its class (or
-    the routine itself) is found under the module and name it claims, so a class that sets its
-    ``__module__`` to ``"builtins"`` is not taken at its word."""
-    owner = value if isinstance(value, _ROUTINES) else type(value)
+def _named(value: Any) -> bool:
+    """Whether pickle writes ``value`` as its module and name (a class, a function; Cython's
+    functions too, such as numpy's ``__pyx_unpickle_SeedSequence``)."""
+    return isinstance(value, _ROUTINES) or type(value).__name__ in _CYTHON_FUNCTIONS
+
+
+_CYTHON_FUNCTIONS = frozenset({"cython_function_or_method", "fused_cython_function"})
+
+
+def _found_as_claimed(owner: Any) -> bool:
+    """Whether ``owner`` (a class or routine) is found under the module and name it claims, in
+    a module of :data:`_SAFE_ROOTS` (a class that sets its ``__module__`` to ``"builtins"`` is
+    not taken at its word)."""
     module = getattr(owner, "__module__", None)
     if not isinstance(module, str) or module.partition(".")[0] not in _SAFE_ROOTS:
         return False
@@ -174,12 +185,123 @@ def _safe(value: Any) -> bool:
     return found is owner
 
 
+def _safe(value: Any) -> bool:
+    """Whether ``value`` crosses as itself: unpickling it in the checker (:func:`loads`) loads
+    it, and imports only modules of :data:`_SAFE_ROOTS`.
+
+    A class or routine must be one :func:`loads` resolves by its name. An instance must be of a
+    class found under the module and name it claims; an instance of a type whose pickles
+    :func:`loads` always takes (arrays, numpy scalars, marlspec's records...) is taken at once,
+    any other (a masked array, a ``Generator``, a ``defaultdict``, a ufunc) only when its own
+    pickle loads there (its parts are vetted the same way as they are pickled): else it is sent
+    as a placeholder, never as bytes the checker refuses."""
+    if _named(value):
+        if _RESOLVED.get(id(value)) is value:
+            return True
+        if not (_found_as_claimed(value) and _loads_by_name(value)):
+            return False
+        _RESOLVED[id(value)] = value
+        return True
+    kind = type(value)
+    usual = _USUAL.get(id(kind))
+    if usual is None or usual[0] is not kind:
+        if not _found_as_claimed(kind):
+            return False
+        usual = _USUAL[id(kind)] = (kind, _usual(kind))
+    return usual[1] or _loads_here(value)
+
+
+_BY_NAME: dict[tuple[str, str], bool] = {}
+"""Per module and name of a class or routine of :data:`_SAFE_ROOTS`: whether :func:`loads`
+resolves it."""
+_RESOLVED: dict[int, Any] = {}
+"""The classes and routines found where they claim to be and resolved by :func:`loads`, by id
+(no user ``__hash__`` runs; they are of :data:`_SAFE_ROOTS`, so few, and kept)."""
+_USUAL: dict[int, tuple[type, bool]] = {}
+"""Per type of :data:`_SAFE_ROOTS` found where it claims to be, by id: whether every value's
+pickle loads (else each value's is tried)."""
+
+
+def _loads_by_name(value: Any) -> bool:
+    """Whether :func:`loads` resolves ``value`` (found where it claims) by its name."""
+    key = (str(value.__module__), str(value.__qualname__))
+    known = _BY_NAME.get(key)
+    if known is None:
+        try:
+            known = _find(*key) is value
+        except ForeignObject:
+            known = False
+        _BY_NAME[key] = known
+    return known
+
+
+def _usual(kind: type) -> bool:
+    """Whether every value of ``kind`` pickles to what :func:`loads` takes, whatever it holds
+    (its parts are vetted on their own): numpy's plain arrays, scalars and dtypes, the value
+    types of the standard library (not a ``defaultdict``: it is rebuilt by calling its
+    factory), marlspec's records and gymnasium's spaces."""
+    import numpy as np
+
+    if kind is np.ndarray or issubclass(kind, np.generic | np.dtype):
+        return True
+    root = kind.__module__.partition(".")[0]
+    if root == "builtins":
+        return kind.__name__ in _BUILTINS or issubclass(kind, BaseException)
+    if root in _PLAIN_ROOTS:
+        return kind is not collections.defaultdict
+    return root in ("marlspec", "gymnasium") and _data_type(kind)
+
+
+_TRIED: list[dict[int, tuple[Any, bool]]] = []
+"""While a message is pickled, one dict: the values tried so far (each kept alive, so that no
+other value takes its id) and whether their pickles load."""
+
+
+def _loads_here(value: Any) -> bool:
+    """Whether ``value``'s own pickle (its parts vetted as they are pickled) loads through
+    :func:`loads`; a value being tried counts as loading (its parts are what is tried)."""
+    if not _TRIED:  # not within a message's pickling: a record of its own
+        _TRIED.append({})
+        try:
+            return _loads_here(value)
+        finally:
+            _TRIED.clear()
+    tried = _TRIED[0]
+    key = id(value)
+    if key in tried:
+        return tried[key][1]
+    tried[key] = (value, True)  # itself, while its own pickle is made and loaded
+    kind = type(value)
+    try:
+        before = _PLACEHOLDERS[0]
+        data = _dumps(value)
+        whole = _PLACEHOLDERS[0] == before  # no part of it was replaced
+        if whole and kind in _LOADED:
+            return True
+        loads(data)
+    except Exception:  # ForeignObject, or a rebuilder that refused a placeholder
+        tried[key] = (value, False)
+        return False
+    if whole:
+        _LOADED.add(kind)
+    return True
+
+
+_PLACEHOLDERS = [0]
+"""How many placeholders this process's pickler has written."""
+_LOADED: set[type] = set()
+"""The types of values whose pickle, with no part replaced, loaded through :func:`loads`:
+another such value is taken without loading it (its names were all resolved as they were
+pickled, its rebuilders are its type's; loading is what costs, about 200 µs a value)."""
+
+
 class _Pickler(pickle.Pickler):
     """Pickles values of safe modules as usual and anything else as an :class:`Unpicklable`."""
 
     def reducer_override(self, obj: Any) -> Any:
         if _safe(obj):
             return NotImplemented
+        _PLACEHOLDERS[0] += 1
         return (Unpicklable, (_type_name(obj), _digest(obj)))
 
 
@@ -196,8 +318,10 @@ class ForeignObject(pickle.UnpicklingError):
     def __init__(self, name: str) -> None:
         self.name = name
         super().__init__(
-            f"it sent an object naming {name}, which marlspec does not load outside the child "
-            "(only data types of the standard library, numpy, gymnasium and marlspec cross)"
+            f"it sent a value that is not transferable: an object naming {name}, which "
+            "marlspec does not load outside the child (only data of the standard library, "
+            "numpy, gymnasium and marlspec crosses; marlspec's pickler in the child sends any "
+            "other value as a placeholder, and this one came past it)"
         )
 
 
@@ -211,6 +335,7 @@ _REBUILDERS = frozenset(
         ("numpy.core.multiarray", "_reconstruct"),
         ("numpy.core.multiarray", "scalar"),
         ("numpy.core.numeric", "_frombuffer"),
+        ("numpy.ma.core", "_mareconstruct"),
         ("numpy.random._pickle", "__bit_generator_ctor"),
         ("numpy.random._pickle", "__generator_ctor"),
         ("numpy.random._pickle", "__randomstate_ctor"),
@@ -218,9 +343,15 @@ _REBUILDERS = frozenset(
         ("marlspec.contracts.extras", "Extras"),
     }
 )
-"""The functions that are not types but rebuild values of safe types (numpy's arrays, scalars
-and generators; ``copyreg``'s default reduction; bytes of protocol 2), and marlspec's one record
-part that is no dataclass (``Extras``, whose payloads are checked as they are unpickled)."""
+"""The functions that are not types but rebuild values of safe types (numpy's arrays, scalars,
+masked arrays and generators; ``copyreg``'s default reduction; bytes of protocol 2), and
+marlspec's one record part that is no dataclass (``Extras``, whose payloads are checked as they
+are unpickled). Each builds data from its arguments and calls nothing it is given but types
+this unpickler resolved: ``_mareconstruct(subtype, baseclass, shape, dtype)`` is
+``ndarray.__new__`` twice and ``subtype.__new__``; numpy's generator constructors look a name up
+in their fixed table of bit generators, or call a class or callable of the message (one this
+unpickler resolved, which the message could call itself); Cython's
+``__pyx_unpickle_SeedSequence`` checks a checksum and calls ``SeedSequence.__new__``."""
 _BUILTINS = frozenset(
     {"bool", "bytearray", "bytes", "complex", "dict", "float", "frozenset", "int", "list"}
     | {"range", "set", "slice", "str", "tuple", "Ellipsis", "NotImplemented"}
@@ -232,7 +363,9 @@ _PLAIN_ROOTS = frozenset({"collections", "datetime", "decimal", "fractions"})
 def _data_type(found: Any) -> bool:
     """Whether ``found`` is a class that builds plain data when called with any arguments: a
     dataclass, an enum, an exception, a container or number subclass, a gymnasium space or a
-    numpy array, scalar, dtype or generator (never ``numpy.memmap``, which opens a file)."""
+    numpy array (a masked one too), scalar, dtype, generator or polynomial (never
+    ``numpy.memmap``, which opens a file, nor ``finfo`` and ``iinfo``, whose class caches a
+    crafted state would rewrite)."""
     import numpy as np
 
     if not isinstance(found, type):
@@ -247,15 +380,24 @@ def _data_type(found: Any) -> bool:
         return True
     if issubclass(found, np.random.Generator | np.random.RandomState | np.random.SeedSequence):
         return True
+    polynomials = sys.modules.get("numpy.polynomial._polybase")
+    if polynomials is not None and issubclass(found, polynomials.ABCPolyBase):
+        return True  # a state of coefficient arrays (its __setstate__ sets the instance's dict)
     from gymnasium import spaces
 
     return issubclass(found, spaces.Space)
 
 
-_IMPORTABLE = frozenset({"collections", "datetime", "decimal", "fractions", "copyreg", "_codecs"})
+_IMPORTABLE = frozenset(
+    {"collections", "datetime", "decimal", "fractions", "copyreg", "_codecs"}
+    | {"numpy.ma", "numpy.ma.core", "numpy.polynomial", "numpy.polynomial._polybase"}
+    | {f"numpy.polynomial.{kind}" for kind in ("polynomial", "chebyshev", "legendre")}
+    | {f"numpy.polynomial.{kind}" for kind in ("laguerre", "hermite", "hermite_e")}
+)
 """Modules :func:`loads` may import, with marlspec's own (:func:`_ours`); any other module must
 already be loaded in the checker's process (importing one runs its code: ``numpy.f2py.__main__``
-runs f2py, ``marlspec.__main__`` the CLI)."""
+runs f2py, ``marlspec.__main__`` the CLI). numpy's masked arrays and polynomials are imported
+the first time a message names them (numpy does not import them itself)."""
 _CONSTANTS = frozenset({("marlspec.contracts.needs", "NOT_CAPTURED")})
 """The module-level values of marlspec that pickle by name."""
 
@@ -317,25 +459,34 @@ def _guarded_load(
     return load
 
 
+def _find(module: str, name: str) -> Any:
+    """The global ``module.name`` a message names, if it is one that may be loaded.
+
+    Raises:
+        ForeignObject: it is not.
+    """
+    qualified = f"{module}.{name}"
+    root = module.partition(".")[0]
+    if root not in _SAFE_ROOTS:
+        raise ForeignObject(qualified)
+    if module == "builtins":
+        value = vars(builtins).get(name)
+        if name in _BUILTINS or (isinstance(value, type) and issubclass(value, BaseException)):
+            return value
+        raise ForeignObject(qualified)
+    found = _resolve(module, name)
+    if (module, name) in _REBUILDERS or (module, name) in _CONSTANTS:
+        return found
+    if (root in _PLAIN_ROOTS and isinstance(found, type)) or _data_type(found):
+        return found
+    raise ForeignObject(qualified)
+
+
 class _Unpickler(pickle._Unpickler):  # the Python one: its opcodes can be guarded one by one
     dispatch: ClassVar[dict[int, Callable[[Any], None]]] = dict(pickle._Unpickler.dispatch)
 
     def find_class(self, module: str, name: str) -> Any:
-        qualified = f"{module}.{name}"
-        root = module.partition(".")[0]
-        if root not in _SAFE_ROOTS:
-            raise ForeignObject(qualified)
-        if module == "builtins":
-            value = vars(builtins).get(name)
-            if name in _BUILTINS or (isinstance(value, type) and issubclass(value, BaseException)):
-                return value
-            raise ForeignObject(qualified)
-        found = _resolve(module, name)
-        if (module, name) in _REBUILDERS or (module, name) in _CONSTANTS:
-            return found
-        if (root in _PLAIN_ROOTS and isinstance(found, type)) or _data_type(found):
-            return found
-        raise ForeignObject(qualified)
+        return _find(module, name)
 
     # The opcodes that write into an object already built (its state, its items): only into
     # instances of data types. A crafted BUILD on a class sets the class's attributes (a
@@ -365,9 +516,16 @@ def loads(data: bytes) -> Any:
 
 
 def _dumps(value: Any) -> bytes:
-    buffer = io.BytesIO()
-    _Pickler(buffer, pickle.HIGHEST_PROTOCOL).dump(value)
-    return buffer.getvalue()
+    outermost = not _TRIED
+    if outermost:
+        _TRIED.append({})
+    try:
+        buffer = io.BytesIO()
+        _Pickler(buffer, pickle.HIGHEST_PROTOCOL).dump(value)
+        return buffer.getvalue()
+    finally:
+        if outermost:
+            _TRIED.clear()
 
 
 def _pickles(value: Any) -> bool:
