@@ -39,6 +39,8 @@ REFERENCES = (
     ("reference_aec.py", "ReferenceAecEnv"),
     ("reference_gym.py", "ReferenceGymEnv"),
     ("chatty.py", "ChattyEnv"),
+    ("reference_values.py", "MaskedMultiDiscreteEnv"),
+    ("reference_values.py", "NumpyInfosEnv"),
 )
 MUTANT_MODULES = ("mutants", "mutants_aec", "mutants_gym", "mutants_long")
 
