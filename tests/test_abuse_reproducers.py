@@ -74,3 +74,38 @@ def test_the_reproducer_as_saved_still_replays_its_failure(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert code == 1
     assert [v["clause"] for v in report["violations"]] == ["TC-5"]
+
+
+def replayed(tmp_path, capsys, target: str, *extra: str, **changes: object) -> tuple[int, dict]:
+    (tmp_path / "r.json").write_text(with_(**changes), encoding="utf-8")
+    code = main(["check", target, "--replay-repro", str(tmp_path / "r.json"), "--json", "-",
+                 *extra])  # fmt: skip
+    return code, json.loads(capsys.readouterr().out)
+
+
+def statuses(report: dict) -> dict[str, str]:
+    return {c["name"]: c["status"] for c in report["checks"]}
+
+
+def test_an_api_7_replay_says_it_checked_nothing_else(tmp_path, capsys):
+    # every other row said "pass": TC-5 passed for an env whose rewards are NaN
+    code, report = replayed(tmp_path, capsys, NAN_REWARD, clause="API-7")
+    rows = statuses(report)
+    assert rows["API-7"] == "pass"
+    assert rows["TC-5"] == "skip"
+    assert {status for name, status in rows.items() if name != "API-7"} == {"skip"}
+    assert code == 0  # API-7 does not reproduce: the answer a replay gives
+
+
+def test_a_run_replay_does_not_pass_api_7_which_only_its_probe_sees(tmp_path, capsys):
+    steps_before_reset = NAN_REWARD.replace("NanReward", "StepsBeforeReset")
+    code, report = replayed(tmp_path, capsys, steps_before_reset, "--strict")
+    assert statuses(report)["API-7"] == "skip"  # it said "pass" for an env that breaks it
+    assert code == 0
+
+
+def test_a_replay_of_a_reset_alone_does_not_pass_what_only_a_step_shows(tmp_path, capsys):
+    reference = f"{ROOT / 'conformance' / 'envs' / 'reference.py'}:ReferenceEnv"
+    _, report = replayed(tmp_path, capsys, reference, episodes=[[]])
+    rows = statuses(report)
+    assert {rows[c] for c in ("TC-1", "TC-2", "TC-5", "TC-6", "API-5")} == {"skip"}

@@ -422,7 +422,24 @@ def replay_reproducer(
             found = session.run(agent, repro.seed, len(repro.episodes)).findings
             if not {repro.clause, "TO-1"} & {f.clause for f in found}:
                 found = (*found, *_determinism(session, repro))
+        _not_replayed(session, repro.clause)
     return _report(repro.target, list(found), session, {}, strict, 0.0, host.spawned)
+
+
+def _not_replayed(session: Session, clause: str | None) -> None:
+    """A replay runs one kind of thing: the clauses it did not look at are "not exercised",
+    never "pass" (an API-7 reproducer's replay steps one fresh instance and passed TC-5 for an
+    env with NaN rewards; any other replay passed API-7, which only the API-7 probe sees)."""
+    if clause == "API-7":
+        for cid in ENV_CLAUSES:
+            if cid != "API-7":
+                session.unexercised.setdefault(
+                    cid, "an API-7 replay only steps a fresh instance, before any reset"
+                )
+    else:
+        session.unexercised.setdefault(
+            "API-7", "only an API-7 reproducer's replay steps a fresh instance before reset"
+        )
 
 
 def replay_reproducers(

@@ -102,6 +102,8 @@ class Coverage(enum.StrEnum):
 
 
 NEEDS: Mapping[str, tuple[Coverage, ...]] = {
+    # what only a step can show (a replay of one reset passed them)
+    **dict.fromkeys(("TC-1", "TC-2", "TC-5", "TC-6", "API-5"), (Coverage.STEP,)),
     "TC-3": (Coverage.DONE,),
     "TC-4": (Coverage.SECOND_STEP,),
     "API-2": (Coverage.DEPARTURE,),
