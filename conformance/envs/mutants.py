@@ -367,6 +367,30 @@ class NarrowsBoundsInPlace(ReferenceEnv):
         return super().step(actions)
 
 
+class SmoothsActionsLater(ReferenceEnv):
+    """TC-6: Box actions; the env keeps the last joint action's arrays and smooths them in place
+    at the next step (``old *= 0.5``): an action it was handed is changed one call later (the
+    step that was handed it found it unchanged)."""
+
+    CLAUSE = "TC-6"
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def reset(self, seed=None, options=None):
+        self.previous: dict[str, Any] = {}
+        return super().reset(seed, options)
+
+    def step(self, actions):
+        for old in getattr(self, "previous", {}).values():
+            np.multiply(old, 0.5, out=old)  # in place: the action sent one step earlier
+        self.previous = dict(actions)
+        obs, rewards, terms, truncs, infos = self.outcome(dict.fromkeys(actions, 1))
+        self.agents = [a for a in self.agents if not (terms[a] or truncs[a])]
+        return obs, rewards, terms, truncs, infos
+
+
 class NoObservationSpace(ReferenceEnv):
     """SP-1: observation_space() returns None, so no observation has a space to be in (the
     checker once took None for "nothing to check")."""

@@ -2,22 +2,20 @@
 
 Adapters parse what an env returns once, at this edge (STYLE: typed records at the untrusted
 boundary): they check the return shapes (API clauses), freeze the values (so nothing downstream
-can be changed by the env later), and, when given an :class:`IntegrityProbe`, look for an env
-that mutates the joint action it was given (TC-6) or rewrites observations it returned before
-(TC-7). Structural violations raise :class:`~marlspec.errors.ContractViolation`, because no
-transition can be built from them; SHOULD findings go to the finding log.
+can be changed by the env later), and, when given an :class:`IntegrityProbe` (``probe.py``),
+look for an env that mutates the joint action it was given (TC-6) or rewrites observations it
+returned before (TC-7). Structural violations raise :class:`~marlspec.errors.ContractViolation`,
+because no transition can be built from them; SHOULD findings go to the finding log.
 """
 
 from __future__ import annotations
 
-import collections
 from collections.abc import Callable, Iterable, Mapping
 from collections.abc import Set as AbstractSet
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from marlspec.checks.compare import values_equal
 from marlspec.checks.findings import Finding, FindingLog, brief
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS, Extras
@@ -25,6 +23,8 @@ from marlspec.contracts.frozen import ReadOnlyDict, freeze
 from marlspec.contracts.needs import Needs
 from marlspec.contracts.records import AgentId
 from marlspec.errors import ContractViolation
+
+from .probe import IntegrityProbe, WindowedIntegrityProbe
 
 __all__ = [
     "AdapterBase",
@@ -319,173 +319,3 @@ def collect_extras(env: Any) -> Extras:
         return EMPTY_EXTRAS
     payloads: Iterable[object] = provider()
     return Extras(payloads)
-
-
-class IntegrityProbe:
-    """Catches an env that mutates what it was given or what it returned (TC-6, TC-7).
-
-    The probe keeps the raw objects of the previous outcome and a frozen copy of each; when the
-    raw object no longer equals its copy at the next step, the env has rewritten history (a reused
-    buffer). For the joint action it compares the dict the env received with its copy after the
-    call.
-    """
-
-    __slots__ = ("_last_obs", "_log", "_sent")
-
-    def __init__(self, log: FindingLog) -> None:
-        self._log = log
-        self._last_obs: list[tuple[Any, Any, Any]] = []
-        self._sent: tuple[dict[Any, Any], Mapping[Any, Any]] | None = None  # (handed, copy)
-
-    def reset(self) -> None:
-        """Forget the previous episode."""
-        self._last_obs = []
-        self._sent = None
-
-    def send(
-        self, actions: Mapping[Any, Any], frozen: Mapping[Any, Any] | None = None
-    ) -> dict[Any, Any]:
-        """The dict to hand the env (``actions`` itself when it is a dict: the adapter's caller
-        hands it over, see :meth:`EnvAdapter.step`); remember a frozen copy of it: ``frozen``
-        when the caller made one before the call, else one of its own."""
-        sent = actions if type(actions) is dict else dict(actions)
-        if frozen is not None:
-            self._sent = (sent, frozen)
-            return sent
-        for value in sent.values():
-            if type(value) is not int and type(value) not in _SCALAR_ACTIONS:
-                self._sent = (sent, {k: freeze(v) for k, v in sent.items()})
-                return sent
-        self._sent = (sent, dict(sent))  # immutable numbers: the probe's own copy keeps them
-        return sent
-
-    def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
-        """Check the previous outcome against its copies, then remember this one.
-
-        An observation whose frozen value is the raw object itself was taken in place
-        (:func:`~marlspec.contracts.frozen.take_mapping`: nothing but the handed-over dict held
-        it, and it is read-only now), so the env has no way to change it: it is not remembered.
-        Every copied one is, with its copy.
-        """
-        found: list[Finding] = []
-        last = self._last_obs
-        kept: list[tuple[Any, Any, Any]] = []
-        for agent, copy in frozen.items():
-            raw = raw_observations[agent]
-            if raw is not copy:
-                kept.append((agent, raw, copy))
-        self._last_obs = kept
-        if self._sent is not None:
-            sent, copy = self._sent
-            self._sent = None
-            # numbers only, equal by ==: what values_equal says too (it is == for them)
-            for value in sent.values():
-                if type(value) is not int and type(value) not in _SCALAR_ACTIONS:
-                    found += _action_findings(sent, copy)
-                    break
-            else:
-                if sent != copy:
-                    found += _action_findings(sent, copy)
-        ndarray = np.ndarray
-        for agent, raw, copy in last:
-            if (  # the case of nearly every observation: a plain array with the same bytes
-                type(raw) is ndarray
-                and type(copy) is ndarray
-                and ((dtype := raw.dtype) is copy.dtype or dtype == copy.dtype)
-                and raw.shape == copy.shape
-                and raw.tobytes() == copy.tobytes()
-            ) or values_equal(raw, copy):
-                continue
-            found.append(
-                Finding(
-                    "TC-7",
-                    f"the env changed the observation of {agent!r} it returned one call "
-                    "earlier (a reused buffer); return a fresh array (obs.copy()) each step",
-                    agent=str(agent),
-                )
-            )
-        if found:
-            self._log.report(found)
-
-
-class WindowedIntegrityProbe(IntegrityProbe):
-    """The probe of ``marlspec check``'s env host: it also keeps the ``depth - 1`` outcomes
-    before the previous one and compares each at every step, so a buffer reused every second to
-    ``depth``-th step (double buffering) is found too, at the step that rewrote it. The
-    trainer's strict validation uses :class:`IntegrityProbe` (one step back): this costs a
-    comparison per kept outcome on every step."""
-
-    __slots__ = ("_older",)
-
-    def __init__(self, log: FindingLog, depth: int) -> None:
-        super().__init__(log)
-        self._older: collections.deque[list[tuple[Any, Any, Any]]] = collections.deque(
-            maxlen=max(depth - 1, 0)
-        )
-
-    def reset(self) -> None:
-        super().reset()
-        self._older.clear()
-
-    def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
-        last = self._last_obs
-        earlier = _changed_earlier(self._older)
-        super().received(raw_observations, frozen)  # compares and reports the previous one
-        # what the previous outcome still holds unchanged is compared again later; a change
-        # just reported is not
-        self._older.appendleft([entry for entry in last if values_equal(entry[1], entry[2])])
-        if earlier:
-            self._log.report(earlier)
-
-
-def _changed_earlier(older: Iterable[list[tuple[Any, Any, Any]]]) -> list[Finding]:
-    """TC-7 for the outcomes before the previous one (:class:`WindowedIntegrityProbe`)."""
-    found: list[Finding] = []
-    for calls, kept in enumerate(older, start=2):
-        unchanged = []
-        for entry in kept:
-            agent, raw, copy = entry
-            if values_equal(raw, copy):
-                unchanged.append(entry)
-            else:  # reported once: not compared again
-                found.append(
-                    Finding(
-                        "TC-7",
-                        f"the env changed the observation of {agent!r} it returned {calls} "
-                        "calls earlier (a reused buffer); return a fresh array (obs.copy()) "
-                        "each step",
-                        agent=str(agent),
-                    )
-                )
-        kept[:] = unchanged
-    return found
-
-
-_SCALAR_ACTIONS = frozenset({int, float, bool, np.int64, np.int32, np.float64, np.float32})
-"""Action types that are immutable and whose ``==`` is :func:`values_equal` (TC-6 fast path)."""
-
-
-def _action_findings(sent: Mapping[Any, Any], copy: Mapping[Any, Any]) -> list[Finding]:
-    """TC-6: how the env changed the joint action it was handed."""
-    found: list[Finding] = []
-    if sent.keys() != copy.keys():
-        found.append(
-            Finding(
-                "TC-6",
-                f"the env changed the keys of the joint action it was given: sent "
-                f"{sorted(map(str, copy))}, found {sorted(map(str, sent))} after step(); "
-                "copy the dict before editing it",
-            )
-        )
-    else:
-        for agent in copy:
-            if not values_equal(sent[agent], copy[agent]):
-                found.append(
-                    Finding(
-                        "TC-6",
-                        f"the env mutated the action of {agent!r} in place during "
-                        f"step(): was {brief(copy[agent])}, now {brief(sent[agent])}",
-                        agent=str(agent),
-                    )
-                )
-    return found

@@ -1,0 +1,315 @@
+"""The integrity probe: an env that mutates what it was given or what it returned (TC-6, TC-7).
+
+The adapters call :meth:`IntegrityProbe.send` with the joint action before the env's step and
+:meth:`IntegrityProbe.received` with the raw and the frozen observations after every reset and
+step. The probe keeps the raw objects and a frozen copy of each, and compares them again later:
+
+* TC-6: the joint action's dict and each action after the step that was handed them; and each
+  mutable action (an array, a dict: not an immutable number) again after each of the next
+  ``depth`` calls, for an env that keeps an action and edits it later (``self.prev *= 0.5``).
+  What it is compared with is its state just before each of those calls (its bytes, for a plain
+  array): a change between two calls, while the env was not running, is not the env's (an agent
+  that reuses its output buffer rewrites the array it answered with, and the env was handed
+  that very array) and is taken as the new state.
+* TC-7: each observation returned (that was copied) at the next call, and with ``depth`` more
+  than one at each of the next ``depth`` calls (:class:`WindowedIntegrityProbe`).
+
+Both are forgotten at a reset (a change made while resetting into the next episode is not seen).
+"""
+
+from __future__ import annotations
+
+import collections
+from collections.abc import Iterable, Mapping
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from marlspec.checks.compare import values_equal
+from marlspec.checks.findings import Finding, FindingLog, brief
+from marlspec.contracts.frozen import freeze
+
+__all__ = ["IntegrityProbe", "WindowedIntegrityProbe"]
+
+_ndarray = np.ndarray
+
+
+class IntegrityProbe:
+    """Catches an env that mutates what it was given or what it returned (TC-6, TC-7).
+
+    The probe keeps the raw objects of the previous outcome and a frozen copy of each; when the
+    raw object no longer equals its copy at the next step, the env has rewritten history (a reused
+    buffer). For the joint action it compares the dict the env received with its copy after the
+    call, and each mutable action again after the next call (an env that keeps the array and
+    edits it one step later).
+    """
+
+    __slots__ = ("_before", "_calls", "_depth", "_handed", "_last_obs", "_log", "_sent")
+
+    def __init__(self, log: FindingLog) -> None:
+        self._log = log
+        self._last_obs: list[tuple[Any, Any, Any]] = []
+        self._sent: tuple[dict[Any, Any], Mapping[Any, Any]] | None = None  # (handed, copy)
+        self._depth = 1
+        """Calls after the one it was handed at which a mutable action is compared again."""
+        self._handed: list[tuple[int, Any, Any]] = []
+        """The mutable actions of earlier calls still compared: ``(call, agent, action)``."""
+        self._before: list[tuple[int, Any, Any, Any]] = []
+        """Those actions with their state just before this call (:func:`_state`)."""
+        self._calls = 0
+        """Calls counted while actions are compared (only the differences matter)."""
+
+    def reset(self) -> None:
+        """Forget the previous episode."""
+        self._last_obs = []
+        self._sent = None
+        self._handed = []
+        self._before = []
+
+    def send(
+        self, actions: Mapping[Any, Any], frozen: Mapping[Any, Any] | None = None
+    ) -> dict[Any, Any]:
+        """The dict to hand the env (``actions`` itself when it is a dict: the adapter's caller
+        hands it over, see :meth:`EnvAdapter.step`); remember a frozen copy of it: ``frozen``
+        when the caller made one before the call, else one of its own."""
+        if self._handed:  # their state now: what changed since the last call, no env call did
+            # loops, not comprehensions, on this path: each comprehension is a call (3.11)
+            before = self._before = []
+            for call, agent, raw in self._handed:
+                state = (  # a plain array's inline (_state: a call costs as much again)
+                    (raw.dtype, raw.shape, raw.tobytes()) if type(raw) is _ndarray else _state(raw)
+                )
+                before.append((call, agent, raw, state))
+            self._handed = []
+        sent = actions if type(actions) is dict else dict(actions)
+        if frozen is not None:
+            self._sent = (sent, frozen)
+            return sent
+        for value in sent.values():
+            if type(value) is not int and type(value) not in _SCALAR_ACTIONS:
+                self._sent = (sent, {k: freeze(v) for k, v in sent.items()})
+                return sent
+        self._sent = (sent, dict(sent))  # immutable numbers: the probe's own copy keeps them
+        return sent
+
+    def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
+        """Check the previous outcome against its copies, then remember this one.
+
+        An observation whose frozen value is the raw object itself was taken in place
+        (:func:`~marlspec.contracts.frozen.take_mapping`: nothing but the handed-over dict held
+        it, and it is read-only now), so the env has no way to change it: it is not remembered.
+        Every copied one is, with its copy.
+        """
+        found: list[Finding] = self._changed_later() if self._before else []
+        last = self._last_obs
+        kept: list[tuple[Any, Any, Any]] = []
+        for agent, copy in frozen.items():
+            raw = raw_observations[agent]
+            if raw is not copy:
+                kept.append((agent, raw, copy))
+        self._last_obs = kept
+        if self._sent is not None:
+            sent, copy = self._sent
+            self._sent = None
+            # numbers only, equal by ==: what values_equal says too (it is == for them)
+            for value in sent.values():
+                if type(value) is not int and type(value) not in _SCALAR_ACTIONS:
+                    now = _action_findings(sent, copy)
+                    found += now
+                    # the mutable actions, compared again after each of the next depth calls
+                    # (but one whose change was just reported, and one the env added)
+                    changed = {f.agent for f in now} if now else ()
+                    handed, call = self._handed, self._calls
+                    for agent, raw in sent.items():
+                        if (
+                            type(raw) is not int
+                            and type(raw) not in _SCALAR_ACTIONS
+                            and raw is not copy.get(agent)
+                            and (not now or (agent in copy and str(agent) not in changed))
+                        ):
+                            handed.append((call, agent, raw))
+                    break
+            else:
+                try:
+                    differ = sent != copy
+                except ValueError:  # an array where a number was handed: ambiguous as a bool
+                    differ = True
+                if differ:
+                    found += _action_findings(sent, copy)
+        ndarray = _ndarray
+        for agent, raw, copy in last:
+            if (  # the case of nearly every observation: a plain array with the same bytes
+                type(raw) is ndarray
+                and type(copy) is ndarray
+                and ((dtype := raw.dtype) is copy.dtype or dtype == copy.dtype)
+                and raw.shape == copy.shape
+                and raw.tobytes() == copy.tobytes()
+            ) or values_equal(raw, copy):
+                continue
+            found.append(
+                Finding(
+                    "TC-7",
+                    f"the env changed the observation of {agent!r} it returned one call "
+                    "earlier (a reused buffer); return a fresh array (obs.copy()) each step",
+                    agent=str(agent),
+                )
+            )
+        if found:
+            self._log.report(found)
+
+    def _changed_later(self) -> list[Finding]:
+        """TC-6 for the actions of earlier calls that this call changed (they differ from their
+        state just before it); those compared ``depth`` calls after theirs, and those reported,
+        are not compared again. An action handed again at this call is left to the comparison
+        of this call's joint action, and each action object is reported once."""
+        self._calls += 1
+        calls, depth = self._calls, self._depth
+        found: list[Finding] = []
+        kept = self._handed  # those this call handed are added after this
+        reported: set[int] = set()
+        ndarray = _ndarray
+        for call, agent, raw, before in self._before:
+            if (  # a plain array's state, inline (_same_state)
+                type(raw) is ndarray
+                and type(before) is tuple
+                and raw.tobytes() == before[2]
+                and raw.dtype is before[0]
+                and raw.shape == before[1]
+            ) or _same_state(raw, before):
+                if calls - call < depth:
+                    kept.append((call, agent, raw))
+                continue
+            handed = self._sent[0].values() if self._sent is not None else ()
+            if id(raw) in reported or any(value is raw for value in handed):
+                continue
+            reported.add(id(raw))
+            ago = calls - call
+            found.append(
+                Finding(
+                    "TC-6",
+                    f"the env changed the action of {agent!r} it was handed "
+                    f"{'one call' if ago == 1 else f'{ago} calls'} earlier, during this call "
+                    f"(it kept the action and edited it in place): was {brief(_shown(before))}, "
+                    f"now {brief(raw)}; copy an action before keeping it (np.array(action))",
+                    agent=str(agent),
+                )
+            )
+        self._before = []
+        return found
+
+
+class WindowedIntegrityProbe(IntegrityProbe):
+    """The probe of ``marlspec check``'s env host: it also keeps the ``depth - 1`` outcomes
+    before the previous one and compares each at every step, so a buffer reused every second to
+    ``depth``-th step (double buffering) is found too, at the step that rewrote it; and it
+    compares each mutable action after each of the ``depth`` calls after the one it was handed
+    (the trainer's strict validation uses :class:`IntegrityProbe`: one call back, for both).
+    This costs a comparison per kept outcome and action on every step."""
+
+    __slots__ = ("_older",)
+
+    def __init__(self, log: FindingLog, depth: int) -> None:
+        super().__init__(log)
+        self._depth = max(depth, 1)
+        self._older: collections.deque[list[tuple[Any, Any, Any]]] = collections.deque(
+            maxlen=max(depth - 1, 0)
+        )
+
+    def reset(self) -> None:
+        super().reset()
+        self._older.clear()
+
+    def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
+        last = self._last_obs
+        earlier = _changed_earlier(self._older)
+        super().received(raw_observations, frozen)  # compares and reports the previous one
+        # what the previous outcome still holds unchanged is compared again later; a change
+        # just reported is not
+        self._older.appendleft([entry for entry in last if values_equal(entry[1], entry[2])])
+        if earlier:
+            self._log.report(earlier)
+
+
+def _state(action: Any) -> Any:
+    """What :func:`_same_state` compares ``action`` with later: a plain array's dtype, shape and
+    bytes, any other value's frozen copy."""
+    if type(action) is _ndarray:
+        return (action.dtype, action.shape, action.tobytes())
+    return _Frozen(freeze(action))
+
+
+class _Frozen(NamedTuple):
+    """The state of an action that is not a plain array: its frozen copy."""
+
+    copy: Any
+
+
+def _same_state(action: Any, state: Any) -> bool:
+    if type(state) is tuple:  # a plain array's (dtype, shape, bytes)
+        return (
+            type(action) is _ndarray
+            and action.tobytes() == state[2]
+            and action.shape == state[1]
+            and (action.dtype is state[0] or action.dtype == state[0])
+        )
+    return bool(values_equal(action, state.copy))
+
+
+def _shown(state: Any) -> Any:
+    """The value a state was taken from (for a finding's message)."""
+    if type(state) is tuple:
+        return np.frombuffer(state[2], dtype=state[0]).reshape(state[1])
+    return state.copy
+
+
+def _changed_earlier(older: Iterable[list[tuple[Any, Any, Any]]]) -> list[Finding]:
+    """TC-7 for the outcomes before the previous one (:class:`WindowedIntegrityProbe`)."""
+    found: list[Finding] = []
+    for calls, kept in enumerate(older, start=2):
+        unchanged = []
+        for entry in kept:
+            agent, raw, copy = entry
+            if values_equal(raw, copy):
+                unchanged.append(entry)
+            else:  # reported once: not compared again
+                found.append(
+                    Finding(
+                        "TC-7",
+                        f"the env changed the observation of {agent!r} it returned {calls} "
+                        "calls earlier (a reused buffer); return a fresh array (obs.copy()) "
+                        "each step",
+                        agent=str(agent),
+                    )
+                )
+        kept[:] = unchanged
+    return found
+
+
+_SCALAR_ACTIONS = frozenset({int, float, bool, np.int64, np.int32, np.float64, np.float32})
+"""Action types that are immutable and whose ``==`` is :func:`values_equal` (TC-6 fast path)."""
+
+
+def _action_findings(sent: Mapping[Any, Any], copy: Mapping[Any, Any]) -> list[Finding]:
+    """TC-6: how the env changed the joint action it was handed."""
+    found: list[Finding] = []
+    if sent.keys() != copy.keys():
+        found.append(
+            Finding(
+                "TC-6",
+                f"the env changed the keys of the joint action it was given: sent "
+                f"{sorted(map(str, copy))}, found {sorted(map(str, sent))} after step(); "
+                "copy the dict before editing it",
+            )
+        )
+    else:
+        for agent in copy:
+            if not values_equal(sent[agent], copy[agent]):
+                found.append(
+                    Finding(
+                        "TC-6",
+                        f"the env mutated the action of {agent!r} in place during "
+                        f"step(): was {brief(copy[agent])}, now {brief(sent[agent])}",
+                        agent=str(agent),
+                    )
+                )
+    return found
