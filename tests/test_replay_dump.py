@@ -238,7 +238,7 @@ def test_an_npz_dump_that_cannot_be_saved_says_why_and_raises_nothing(tmp_path):
 
 def test_a_replay_says_how_far_it_is_on_a_terminal(odom_bags):
     from marlspec.replay import replay_bag
-    from marlspec.replay.dump import ReplayProgress
+    from marlspec.replay.progress import ReplayProgress
 
     said: list[str] = []
     result = replay_bag(

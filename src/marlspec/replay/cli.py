@@ -174,7 +174,7 @@ def _in_child(
 def _listeners(note: Callable[[str], None] | None, dump: Any) -> tuple[Any, ...]:
     """The replay's callbacks: the progress line's (only when it is drawn: no work a step
     otherwise) and the dump's."""
-    from .dump import ReplayProgress
+    from .progress import ReplayProgress
 
     return (*(() if note is None else (ReplayProgress(note),)), *(() if dump is None else (dump,)))
 

@@ -21,19 +21,19 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
-from marlspec.contracts.records import EpisodeStart, StepData, TrainEnd, TrainStart
+from marlspec.contracts.records import StepData, TrainEnd, TrainStart
 from marlspec.trainer.control import RunControl
 from marlspec.trainer.hooks import Callback
 
 from .env import BagStep
 
-__all__ = ["ReplayProgress", "TransitionDump", "jsonable"]
+__all__ = ["TransitionDump", "jsonable"]
 
 _NONFINITE = {math.inf: "Infinity", -math.inf: "-Infinity"}
 
@@ -182,34 +182,3 @@ class TransitionDump(Callback):
                     stacked[:] = values
                     arrays[f"{name}/{agent}"] = stacked
         return arrays
-
-
-class ReplayProgress(Callback):
-    """Says how far a replay is, to ``note`` (a status line): each episode as it starts, and
-    the transitions replayed every :data:`EVERY` of them."""
-
-    EVERY = 512
-
-    def __init__(self, note: Callable[[str], None]) -> None:
-        self._note = note
-        self._episode = 0
-        self._steps = 0
-
-    def on_train_start(self, data: TrainStart) -> None:
-        self._steps = 0
-        self._note("replaying")
-
-    def on_episode_start(self, data: EpisodeStart) -> None:
-        self._episode = data.episode
-        self._tell()
-
-    def after_step(self, data: StepData) -> None:
-        self._steps += 1
-        if not self._steps % self.EVERY:
-            self._tell()
-
-    def on_train_end(self, data: TrainEnd) -> None:
-        self._note(f"replayed {self._steps} transition(s); checking what was replayed")
-
-    def _tell(self) -> None:
-        self._note(f"replaying episode {self._episode}, {self._steps} transition(s) so far")
