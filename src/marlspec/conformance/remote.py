@@ -45,8 +45,10 @@ __all__ = ["EnvHost", "RemoteAdapter"]
 
 _STARTUP_TIMEOUT = 60.0
 CHECK_PROBE_DEPTH = 4
-"""Outcomes the env child's TC-7 probe compares at each step: a buffer reused every second or
-third step is seen too (the trainer's strict probe compares one, on every training step)."""
+"""The env child's integrity window (:class:`WindowedIntegrityProbe`): TC-7 compares this many
+earlier outcomes at each step (a buffer reused every second to fourth step is seen too), and
+TC-6 compares each mutable action again after each of the next this many calls (the trainer's
+strict probe looks one step or call back for both)."""
 _BUILDS = frozenset({"make", "make_fresh"})
 """The requests that build an instance (``make_fresh``: the one API-7's probe steps)."""
 BUILD_TIMEOUT = 30.0
