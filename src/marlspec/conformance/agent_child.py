@@ -56,15 +56,13 @@ def check_one_env(
     the idents of those it started through ``_thread``), which are the agent's (AG-6) though
     they began before this check.
     """
-    from marlspec.checks.findings import FindingLog, Mode
-    from marlspec.envs import adapt
     from marlspec.trainer.agent import agent_view
     from marlspec.trainer.trainer import Trainer
 
-    from .targets import agent_from
+    from .targets import adapted_env, agent_from
 
     def build() -> Any:
-        return FaultyAdapter(adapt(make_env(), FindingLog(Mode.COLLECT)))
+        return FaultyAdapter(adapted_env(make_env, env_name))
 
     spec = build().spec  # the env's own spaces: SP-4 checks against them, agents get copies
     watch = SpaceWatch(env_name)

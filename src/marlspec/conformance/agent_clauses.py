@@ -30,6 +30,7 @@ from marlspec.trainer.hooks import Callback
 from . import proctree
 from .agent_probe import Probe, ScheduledFault, kept_answer
 from .raw_threads import unnamed_threads
+from .targets import EnvFactoryFailed
 
 __all__ = [
     "GRACE_S",
@@ -310,20 +311,25 @@ class _Stopped(Exception):
 
 def guarded(
     phase: str, env_name: str, run: Callable[[], list[Finding]]
-) -> tuple[list[Finding], bool]:
-    """``run()``'s findings and ``True``; or, when it raises, its EXC-2 (AG-2) and ``False``.
+) -> tuple[list[Finding], str | None]:
+    """``run()``'s findings and ``None``; or, when it raises, its findings and why the clause
+    it was for is not judged.
 
     The checks after the run (determinism, reload) call the agent and its factory again: an
-    exception there is the agent's finding, the findings made before it are kept, and the
-    clause the check was for is not judged (``False``).
+    exception there is the agent's finding (EXC-2, or AG-2), and the findings made before it are
+    kept. The env factory failing there (:class:`EnvFactoryFailed`) is the env's: no finding.
     """
     try:
-        return run(), True
+        return run(), None
     except _Stopped as stopped:
-        return stopped.findings, False
+        clauses = sorted({f.clause for f in stopped.findings})
+        return stopped.findings, f"see {', '.join(clauses)}"
+    except EnvFactoryFailed as err:
+        return [], str(err)
     except BaseException as err:  # the agent's (its factory's) exception, whatever it is
         message = f"[{env_name}] the {phase} check stopped: {type(err).__name__}: {err}"
-        return [Finding(_refusal_or_raise(err), message)], False
+        clause = _refusal_or_raise(err)
+        return [Finding(clause, message)], f"see {clause}"
 
 
 def _first_difference(
@@ -482,7 +488,7 @@ def later_checks(
     notify(("done",))
     if exercised["AG-7"]:
         notify(("phase", "determinism"))
-        more, judged = guarded(
+        more, why = guarded(
             "determinism",
             env_name,
             lambda: determinism_findings(
@@ -490,19 +496,19 @@ def later_checks(
             ),
         )
         found += more
-        exercised["AG-7"] = judged
-        if not judged:
-            not_judged["AG-7"] = "not judged: the determinism run stopped (see EXC-2, TC-1)"
+        exercised["AG-7"] = why is None
+        if why is not None:
+            not_judged["AG-7"] = f"not judged: the determinism run stopped ({why})"
     exercised["AG-8"] = has_state and bool(probe.requests)
     if exercised["AG-8"]:
         notify(("phase", "reload"))
-        more, judged = guarded(
+        more, why = guarded(
             "reload",
             env_name,
             lambda: reload_findings(agent, fresh_agent(), probe.requests, env_name, notify),
         )
         found += more
-        exercised["AG-8"] = judged
-        if not judged:
-            not_judged["AG-8"] = "not judged: the reload check stopped (see EXC-2)"
+        exercised["AG-8"] = why is None
+        if why is not None:
+            not_judged["AG-8"] = f"not judged: the reload check stopped ({why})"
     return found, not_judged

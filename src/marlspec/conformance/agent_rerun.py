@@ -96,15 +96,13 @@ def rerun_one_env(
     notify: Callable[[tuple[Any, ...]], None],
 ) -> Trace:
     """In the rerun child: a fresh agent, the env and seed of the determinism run; its trace."""
-    from marlspec.checks.findings import FindingLog, Mode
-    from marlspec.envs import adapt
     from marlspec.trainer.agent import agent_view
     from marlspec.trainer.trainer import Trainer
 
-    from .targets import agent_from
+    from .targets import adapted_env, agent_from
 
     def build() -> Any:
-        return FaultyAdapter(adapt(make_env(), FindingLog(Mode.COLLECT)))
+        return FaultyAdapter(adapted_env(make_env, env_name))
 
     spec = build().spec
     notify(("call", "the agent factory", None, None))

@@ -38,7 +38,7 @@ from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteErro
 
 from .child import Child, ChildDied, ChildRefused, ChildTimeout, attach
 from .global_random import OWN, GlobalDraws
-from .targets import import_label
+from .targets import import_label, refuse_adapter
 from .transfer import portable_spec, send_transferable
 
 __all__ = ["EnvHost", "RemoteAdapter"]
@@ -74,21 +74,6 @@ def _error_payload(err: BaseException) -> dict[str, Any]:
     return payload
 
 
-def _refuse_adapters(env: Any) -> None:
-    """A factory must return the env, not a marlspec adapter: one it wrapped itself would be
-    used as it is, without the check's probe and with whatever checks it was built with
-    (``adapt(env, log, checks=False)``, a subclass of its own): certified unchecked.
-
-    Raises:
-        LoadError: ``env`` is an adapter.
-    """
-    if isinstance(env, AdapterBase):
-        raise LoadError(
-            f"the env factory returned a marlspec adapter ({type(env).__name__}), not an env: "
-            "return the PettingZoo or Gymnasium env itself (marlspec check adapts it)"
-        )
-
-
 class _Worker:
     """Child side: builds env instances and answers requests."""
 
@@ -119,7 +104,7 @@ class _Worker:
             env = self._factory()
         except Exception as err:
             raise LoadError(f"the env factory raised {type(err).__name__}: {err}") from err
-        _refuse_adapters(env)
+        refuse_adapter(env)
         probe = WindowedIntegrityProbe(self._log, CHECK_PROBE_DEPTH)
         self._adapter = self._adapt(env, self._log, probe)
         self._spec = self._adapter.spec
@@ -134,7 +119,7 @@ class _Worker:
         """Build the instance :meth:`step_before_reset` steps (its own request: building is
         bounded as building, the step as a call)."""
         env = self._factory()
-        _refuse_adapters(env)
+        refuse_adapter(env)
         self._fresh = (env, self._adapt(env, FindingLog(Mode.COLLECT)).spec)
 
     def step_before_reset(self) -> bool:

@@ -20,7 +20,7 @@ from typing import Any, TypeVar
 
 from marlspec.errors import LoadError
 
-__all__ = ["env_factory", "load_target"]
+__all__ = ["EnvFactoryFailed", "adapted_env", "env_factory", "load_target", "refuse_adapter"]
 
 _ENV_ATTRS = ("parallel_env", "env")
 _FILE_MODULE_PREFIX = "_marlspec_target_"
@@ -128,6 +128,54 @@ def env_factory(target: str) -> Callable[[], Any]:
             "zero-argument factory)"
         )
     return obj  # type: ignore[no-any-return]
+
+
+def refuse_adapter(env: Any) -> Any:
+    """``env``, which an env factory returned, unless it is a marlspec adapter: one the factory
+    wrapped itself would be used as it is, without the check's probe and with whatever checks it
+    was built with (``adapt(env, log, checks=False)``, a subclass of its own): certified
+    unchecked (``marlspec check``), or the agent checked against an env whose own checks are off
+    (``marlspec check-agent``).
+
+    Raises:
+        LoadError: ``env`` is an adapter.
+    """
+    from marlspec.envs.base import AdapterBase
+
+    if isinstance(env, AdapterBase):
+        raise LoadError(
+            f"the env factory returned a marlspec adapter ({type(env).__name__}), not an env: "
+            "return the PettingZoo or Gymnasium env itself (marlspec adapts it)"
+        )
+    return env
+
+
+class EnvFactoryFailed(LoadError):
+    """The env factory of an agent check could not build an env (:func:`adapted_env`): the
+    env's failure, never the agent's."""
+
+
+def adapted_env(make_env: Callable[[], Any], target: str) -> Any:
+    """The adapter over a new env from ``make_env``, the factory ``target`` names (the agent
+    checks' env: its findings collected, not raised).
+
+    Raises:
+        EnvFactoryFailed: one line naming ``target``: the factory raised, returned a marlspec
+            adapter or no env. The agent is not blamed for an env that cannot be built.
+    """
+    from marlspec.checks.findings import FindingLog, Mode
+    from marlspec.envs import adapt
+
+    try:
+        env = make_env()
+    except Exception as err:
+        raise EnvFactoryFailed(
+            f"{target}: the env factory raised {type(err).__name__}: {one_line(str(err))}"
+        ) from err
+    try:
+        return adapt(refuse_adapter(env), FindingLog(Mode.COLLECT))
+    except LoadError as err:
+        raise EnvFactoryFailed(f"{target}: {err}") from err
 
 
 def load_in_child(target: str, resolve: Callable[[str], _T]) -> _T:

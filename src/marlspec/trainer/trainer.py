@@ -145,7 +145,7 @@ class Trainer:
             raise LoadError("no env factory")
         try:
             return self._guard.call("build", factory)
-        except StepTimeout:
+        except (StepTimeout, LoadError):  # a LoadError says what failed already
             raise
         except Exception as err:
             raise LoadError(f"the env factory {factory!r} raised {err!r}") from err
