@@ -155,3 +155,18 @@ def test_only_values_of_safe_modules_cross_the_rest_as_placeholders():
     assert sent["lock"] == Unpicklable("_thread.lock")
     assert sent["gen"] == Unpicklable("builtins.generator")
     assert repr(sent["lock"]) == "<unpicklable _thread.lock>"
+
+
+def test_two_copies_of_one_generator_are_equal_by_their_state_not_their_identity():
+    """DET-1 compares what two processes sent: a generator in an env's infos arrives as two
+    copies (was: unequal by identity, a correct env failed DET-1 and DET-2)."""
+    rng = np.random.default_rng(7)
+    rng.random()
+    copy = pickle.loads(transferable_bytes(rng))
+    assert copy is not rng
+    assert values_equal({"noise": rng}, {"noise": copy})
+    copy.random()  # one draw on: another state
+    assert not values_equal({"noise": rng}, {"noise": copy})
+    assert not values_equal(np.random.default_rng(7), np.random.default_rng(8))
+    assert not values_equal(np.random.default_rng(7), np.random.Generator(np.random.MT19937(7)))
+    assert not values_equal(np.random.default_rng(7), 7)

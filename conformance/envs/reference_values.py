@@ -2,7 +2,8 @@
 
 ``MaskedMultiDiscreteEnv`` masks its ``MultiDiscrete`` actions with gymnasium's tuple of one mask
 per sub-action and refuses a masked move, as masked games do; ``NumpyInfosEnv`` puts numpy's own
-values in its infos (a masked array, a polynomial, a ufunc).
+values in its infos (a masked array, a polynomial, a ufunc, its own seeded ``Generator``: equal
+across the determinism runs by its state, not its identity).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class NumpyInfosEnv(ReferenceEnv):
             "scan": np.ma.masked_array([1.0, 2.0, float(self.t)], mask=[False, True, False]),
             "fit": np.polynomial.Polynomial([1.0, float(self.t)]),
             "combine": np.add,
+            "noise": self.rng,  # its own seeded generator, as it stands after the step
         }
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):

@@ -64,6 +64,23 @@ def values_equal(a: Any, b: Any) -> bool:
     if isinstance(a, float | np.floating) and isinstance(b, float | np.floating):
         return bool(a == b or (math.isnan(a) and math.isnan(b)))
     try:
-        return bool(a == b)
+        if a == b:
+            return True
     except Exception:  # an exotic type whose == raises is simply "not comparable"
+        return False
+    return _same_state(a, b)
+
+
+def _same_state(a: Any, b: Any) -> bool:
+    """Whether two objects of one type whose ``==`` is identity (``object.__eq__``: numpy's
+    ``Generator`` and bit generators, ``SeedSequence``, a plain class's instances) hold the same
+    state, compared as their pickled form (``__reduce_ex__``) is: two copies of one value (an
+    env's generator in its infos, once from each determinism run's process) are equal, as the
+    same object is. Anything else that ``==`` called unequal stays unequal."""
+    kind = type(a)
+    if kind is not type(b) or kind.__eq__ is not object.__eq__:
+        return False
+    try:
+        return values_equal(a.__reduce_ex__(4), b.__reduce_ex__(4))
+    except (Exception, RecursionError):  # not reducible, or a state that holds itself
         return False
