@@ -13,12 +13,12 @@ from __future__ import annotations
 import textwrap
 
 import pytest
-
 from cli_run import marlspec
+
 from marlspec.conformance import check_agent
 from marlspec.conformance.report import CheckStatus
 
-ENVS = '''
+ENVS = """
 from marlspec.checks.findings import FindingLog, Mode
 from marlspec.envs import adapt
 from marlspec.envs.rendezvous import RendezvousEnv
@@ -50,7 +50,7 @@ def fails_from_the_third_build():
     if len(BUILT) >= 3:
         raise RuntimeError("the licence server went away")
     return RendezvousEnv()
-'''
+"""
 
 
 @pytest.fixture(scope="module")
