@@ -170,3 +170,61 @@ def test_two_copies_of_one_generator_are_equal_by_their_state_not_their_identity
     assert not values_equal(np.random.default_rng(7), np.random.default_rng(8))
     assert not values_equal(np.random.default_rng(7), np.random.Generator(np.random.MT19937(7)))
     assert not values_equal(np.random.default_rng(7), 7)
+
+
+TORCH_ENV = '''
+import gymnasium
+import numpy as np
+import torch
+from gymnasium import spaces
+
+
+class TensorObservations(gymnasium.Env):
+    """A correct env whose observations are fresh float32 torch tensors (VMAS-style)."""
+
+    def __init__(self):
+        self.observation_space = spaces.Box(-100.0, 100.0, (2,), np.float32)
+        self.action_space = spaces.Discrete(3)
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return torch.tensor([0.0, 0.0]), {}
+
+    def step(self, action):
+        self.t += 1
+        return torch.tensor([float(action), float(self.t)]), 0.0, False, self.t >= 4, {}
+'''
+
+
+def test_tensors_cross_as_arrays_and_compare_as_arrays():
+    """A torch tensor crossed as a placeholder (SP-1: "Unpicklable, not in Box") and compared
+    unequal to its own copy (its == is elementwise: TC-7 "a reused buffer")."""
+    torch = pytest.importorskip("torch")
+    tensor = torch.tensor([1.0, float("nan")])
+    assert values_equal(tensor, tensor.clone())
+    assert not values_equal(tensor, torch.tensor([2.0, float("nan")]))
+    assert not values_equal(tensor, np.array([1.0, float("nan")], np.float32))
+    sent = pickle.loads(transferable_bytes({"obs": tensor}))["obs"]
+    assert type(sent) is np.ndarray
+    assert sent.dtype == np.float32
+    assert values_equal(sent, np.array([1.0, float("nan")], np.float32))
+    held = torch.tensor([1.0], requires_grad=True)  # no numpy view of it: a placeholder
+    assert isinstance(pickle.loads(transferable_bytes(held)), Unpicklable)
+
+
+def test_an_env_with_tensor_observations_passes_marlspec_check(tmp_path):
+    pytest.importorskip("torch")
+    path = tmp_path / "tensor_env.py"
+    path.write_text(TORCH_ENV)
+    run = subprocess.run(
+        [sys.executable, "-m", "marlspec", "check", f"{path}:TensorObservations", "--json", "-"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    report = json.loads(run.stdout)
+    assert report["violations"] == [], report["violations"]
+    assert run.returncode == 0, run.stderr

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -63,12 +64,27 @@ def values_equal(a: Any, b: Any) -> bool:
     a, b = plain_scalar(a), plain_scalar(b)
     if isinstance(a, float | np.floating) and isinstance(b, float | np.floating):
         return bool(a == b or (math.isnan(a) and math.isnan(b)))
-    try:
+    # an exotic type whose == raises (a tensor's is elementwise) is compared below, or not
+    with contextlib.suppress(Exception):
         if a == b:
             return True
-    except Exception:  # an exotic type whose == raises is simply "not comparable"
+    return _same_array(a, b) or _same_state(a, b)
+
+
+def _same_array(a: Any, b: Any) -> bool:
+    """Whether two array-likes of one type (a torch tensor: ``__array__``, its ``==``
+    elementwise) hold the same array, compared as arrays are (``np.asarray`` of each)."""
+    kind = type(a)
+    if kind is not type(b) or isinstance(a, type) or not hasattr(kind, "__array__"):
         return False
-    return _same_state(a, b)
+    try:
+        return values_equal(np.asarray(a), np.asarray(b))
+    except Exception:  # not convertible (on a GPU, needing a gradient)
+        return False
+
+
+_IDENTITY_EQ: Any = object.__eq__
+"""``object.__eq__``: the ``==`` of a type that compares by identity."""
 
 
 def _same_state(a: Any, b: Any) -> bool:
@@ -77,8 +93,8 @@ def _same_state(a: Any, b: Any) -> bool:
     state, compared as their pickled form (``__reduce_ex__``) is: two copies of one value (an
     env's generator in its infos, once from each determinism run's process) are equal, as the
     same object is. Anything else that ``==`` called unequal stays unequal."""
-    kind = type(a)
-    if kind is not type(b) or kind.__eq__ is not object.__eq__:
+    kind: Any = type(a)
+    if kind is not type(b) or kind.__eq__ is not _IDENTITY_EQ:
         return False
     try:
         return values_equal(a.__reduce_ex__(4), b.__reduce_ex__(4))

@@ -301,8 +301,32 @@ class _Pickler(pickle.Pickler):
     def reducer_override(self, obj: Any) -> Any:
         if _safe(obj):
             return NotImplemented
+        array = _tensor_as_array(obj)
+        if array is not None:
+            return array.__reduce__()
         _PLACEHOLDERS[0] += 1
         return (Unpicklable, (_type_name(obj), _digest(obj)))
+
+
+def _tensor_as_array(value: Any) -> Any:
+    """A tensor of an array library (torch, jax, cupy: a value with ``__dlpack__`` and
+    ``__array__``, not a class) as the numpy array it converts to, or ``None``.
+
+    gymnasium judges such an observation by ``np.asarray`` of it (``Box.contains``), and an env
+    that returns torch tensors (VMAS-style) is a correct env: sent as a placeholder, SP-1
+    failed it and DET could not compare it. The array crosses as itself (its dtype: a float64
+    tensor for a float32 space is SP-1 here, as a float64 array is). One that does not convert
+    here (on a GPU, or needing a gradient) stays a placeholder."""
+    import numpy as np  # (this module is imported where numpy is, but names no numpy type)
+
+    kind = type(value)
+    if isinstance(value, type) or not (hasattr(kind, "__dlpack__") and hasattr(kind, "__array__")):
+        return None
+    try:
+        array = np.asarray(value)
+    except Exception:  # the library's own refusal: a placeholder, as before
+        return None
+    return None if array.dtype.hasobject else array
 
 
 # -- the checker's side: what it loads -------------------------------------------------------
