@@ -38,6 +38,12 @@ def not_an_env():
     return 3
 
 
+def no_agents():
+    env = RendezvousEnv()
+    env.possible_agents = []
+    return env
+
+
 def fails_from_the_second_build():
     BUILT.append(1)
     if len(BUILT) >= 2:
@@ -66,6 +72,7 @@ def envs(tmp_path_factory):
         ("an_adapter", "the env factory returned a marlspec adapter (ParallelAdapter), not an env"),
         ("raises", "the env factory raised ValueError: no simulator licence"),
         ("not_an_env", "int is not a PettingZoo ParallelEnv or AECEnv nor a gymnasium.Env"),
+        ("no_agents", "API-1: the env has no possible_agents"),
         ("fails_from_the_second_build", "the env factory raised RuntimeError: the licence"),
     ],
 )

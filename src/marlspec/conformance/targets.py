@@ -18,7 +18,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, TypeVar
 
-from marlspec.errors import LoadError
+from marlspec.errors import ContractViolation, LoadError
 
 __all__ = ["EnvFactoryFailed", "adapted_env", "env_factory", "load_target", "refuse_adapter"]
 
@@ -174,8 +174,8 @@ def adapted_env(make_env: Callable[[], Any], target: str) -> Any:
         ) from err
     try:
         return adapt(refuse_adapter(env), FindingLog(Mode.COLLECT))
-    except LoadError as err:
-        raise EnvFactoryFailed(f"{target}: {err}") from err
+    except (LoadError, ContractViolation) as err:  # not an env, or one with no agents
+        raise EnvFactoryFailed(f"{target}: {one_line(str(err))}") from err
 
 
 def load_in_child(target: str, resolve: Callable[[str], _T]) -> _T:
