@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from marlspec.conformance.child import adopt_orphans, stop_all
-from marlspec.conformance.render import render_report, status_line, stderr_console
+from marlspec.conformance.render import escape, render_report, status_line, stderr_console
 from marlspec.conformance.report import Report
 from marlspec.conformance.traces import check_trace
 from marlspec.errors import LoadError, TraceFormatError
@@ -29,6 +29,7 @@ from marlspec.outputs import (
     inputs_of,
     no_stale_reports,
     refused_outputs,
+    say,
     scan_outputs,
     write_output,
     write_stdout,
@@ -49,7 +50,8 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 
 class _ArgvError(SystemExit):
-    """What argparse found wrong with the command line (printed already): exit 2."""
+    """What argparse found wrong with the command line: exit 2, the line printed by :func:`main`
+    once no stale report is left."""
 
     def __init__(self, message: str) -> None:
         super().__init__(ExitCode.USAGE)
@@ -58,7 +60,6 @@ class _ArgvError(SystemExit):
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # type: ignore[override]
-        self._print_message(f"marlspec: error: {message} (see marlspec --help)\n", sys.stderr)
         raise _ArgvError(message)
 
 
@@ -278,10 +279,9 @@ def _check(args: argparse.Namespace) -> int:
                 saved, [r for r in report.reproducers.values() if isinstance(r, Reproducer)]
             )
         except OSError as err:
-            print(
+            say(
                 f"marlspec check: cannot write {saved}: {err.strerror or err} (the report "
-                "was written; the reproducers are in it)",
-                file=sys.stderr,
+                "was written; the reproducers are in it)"
             )
             return ExitCode.USAGE
     if not quiet:
@@ -309,10 +309,9 @@ def _check_faults(args: argparse.Namespace, console: Any, *, quiet: bool) -> int
                 encoding="utf-8",
             )
         except OSError as err:
-            print(
+            say(
                 f"marlspec check: cannot write {args.save_repro}: {err.strerror or err} (the "
-                "report was written; the schedule is in it)",
-                file=sys.stderr,
+                "report was written; the schedule is in it)"
             )
             return ExitCode.USAGE
     if not quiet:
@@ -345,8 +344,8 @@ def _check_agent(args: argparse.Namespace) -> int:
     if args.json != "-":
         console = stderr_console()
         for env, stats in report.meta.get("latency_ms", {}).items():
-            console.print(
-                f"{env}: get_action p50 {stats['get_action_p50']} ms, p99 "
+            console.print(  # the env is the user's target: a path with [/x] in it is no markup
+                f"{escape(env)}: get_action p50 {stats['get_action_p50']} ms, p99 "
                 f"{stats['get_action_p99']} ms; hooks p99 {stats['hooks_p99']} ms"
             )
         render_check_details(report, console, saved=None, replay=False)
@@ -464,8 +463,7 @@ class _Stop:
                 if signum == signal.SIGINT
                 else f"terminated ({signal.Signals(signum).name})"
             )
-            with contextlib.suppress(OSError, ValueError):
-                print(f"marlspec {self.command}: {word}", file=sys.stderr, flush=True)
+            say(f"marlspec {self.command}: {word}")
         return 128 + signum
 
 
@@ -494,9 +492,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             args = parser.parse_args(words)
         except _ArgvError as err:  # exit 2 as well: no report of an earlier run stays
-            with contextlib.suppress(Exception):  # the exit 2 and its one line come first
+            with contextlib.suppress(Exception):  # whatever fails here: exit 2, one line
                 named, others = scan_outputs(parser, words)
                 no_stale_reports(named, err.message, inputs=inputs_of(others))
+            say(f"marlspec: error: {err.message} (see marlspec --help)")
             raise
         if refused_outputs(parser, words, args):  # before anything is written: exit 2
             return ExitCode.USAGE
@@ -509,11 +508,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if argv is None:  # exiting: a second signal changes nothing
             for each in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(each, signal.SIG_IGN)
-        word = "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted"
-        print(f"marlspec: {word}", file=sys.stderr)
         if args is not None:  # its reports say so, as after a later signal
             with contextlib.suppress(BaseException):
                 no_stale_reports(args, f"interrupted by signal {signum}", "Interrupted", "run")
+        say(f"marlspec: {'terminated (SIGTERM)' if signum == signal.SIGTERM else 'interrupted'}")
         return 128 + signum
     with _Stop(args.command, final=argv is None) as stop:
         try:
@@ -526,24 +524,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             if stop.signum is not None:
                 return _interrupted(stop, args)
             message = f"internal error: SystemExit({err.code!r}) raised in the command"
-            print(f"marlspec {args.command}: {message}", file=sys.stderr)
             no_stale_reports(args, message, "InternalError", "run")
+            say(f"marlspec {args.command}: {message}")
             return ExitCode.INTERNAL
         except LoadError as err:
             if stop.signum is not None:
                 return _interrupted(stop, args)
-            print(f"marlspec {args.command}: {err}", file=sys.stderr)
             no_stale_reports(args, str(err))
+            say(f"marlspec {args.command}: {err}")
             return ExitCode.USAGE
         except Exception as err:
             if stop.signum is not None:  # the interrupt, swallowed on the way, broke something
                 return _interrupted(stop, args)
             message = f"internal error: {type(err).__name__}: {err}"
-            print(
-                f"marlspec {args.command}: {message} (a bug in marlspec; please report it)",
-                file=sys.stderr,
-            )
             no_stale_reports(args, message, "InternalError", "run")
+            say(f"marlspec {args.command}: {message} (a bug in marlspec; please report it)")
             return ExitCode.INTERNAL
         return _interrupted(stop, args) if stop.signum is not None else code
 
@@ -554,9 +549,9 @@ _UNFINISHED = "the run did not finish (it was killed, or is still running)"
 def _interrupted(stop: _Stop, args: argparse.Namespace) -> int:
     """Exit ``128 + N`` after signal N, with report files that say so (whatever the run wrote
     before the signal came: the exit code is not its verdict)."""
-    code = stop.announce()
-    no_stale_reports(args, f"interrupted by signal {code - 128}", "Interrupted", "run")
-    return code
+    signum = stop.signum or signal.SIGINT
+    no_stale_reports(args, f"interrupted by signal {signum}", "Interrupted", "run")
+    return stop.announce()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -6,6 +6,8 @@ Every output option a command line names (:data:`OUTPUTS`) is checked before any
 and exit 2 when the write fails at the end (:func:`write_output`, :func:`write_stdout`), and
 cleared when the command cannot give its own verdict (:func:`no_stale_reports`), found even on
 a command line that did not parse (:func:`scan_outputs`). The exit codes are :class:`ExitCode`.
+What a command tells a person goes to stderr best-effort (:data:`HUMAN_STDERR`, :func:`say`): a
+broken stderr loses those lines, never the exit code the verdict gives.
 """
 
 from __future__ import annotations
@@ -23,14 +25,18 @@ from typing import Any
 from marlspec.errors import LoadError
 
 __all__ = [
+    "HUMAN_STDERR",
     "OUTPUTS",
     "ExitCode",
+    "HumanStderr",
     "inputs_of",
     "no_stale_reports",
     "output_clash",
     "output_problem",
+    "printable",
     "refused_outputs",
     "repeated_output",
+    "say",
     "scan_outputs",
     "write_output",
     "write_stdout",
@@ -89,6 +95,81 @@ def _drop(stream: Any) -> None:
         null = os.open(os.devnull, os.O_WRONLY)
         os.dup2(null, fd)
         os.close(null)
+
+
+class HumanStderr:
+    """``sys.stderr`` (looked up at each call), for what a command tells a person: rich's
+    consoles (:func:`~marlspec.conformance.render.stderr_console`) and the one-line messages
+    (:func:`say`). A write or flush that fails (a pipe whose reader is gone, ``2>/dev/full``) is
+    dropped: stderr's descriptor is pointed at ``/dev/null``, with what it still buffers (so the
+    interpreter's own flush at exit does not fail: exit 120), and later lines go nowhere; a
+    closed stream (``2>&-``) takes nothing. Human output is
+    best-effort: when it is printed the verdict was reached and the machine reports written (or
+    cleared), so a broken stderr changes no exit code (docs/ci.md)."""
+
+    @staticmethod
+    def _stream() -> Any:
+        stream = sys.stderr
+        return getattr(stream, "rich_proxied_file", stream)  # under a rich Progress: stderr
+
+    def write(self, text: str) -> int:
+        stream = self._stream()
+        try:
+            if stream is not None:
+                stream.write(text)
+        except OSError:
+            _drop(stream)
+        except ValueError:  # a closed stream (nothing to drop), or one that cannot encode it
+            pass
+        return len(text)
+
+    def flush(self) -> None:
+        stream = self._stream()
+        try:
+            if stream is not None:
+                stream.flush()
+        except OSError:
+            _drop(stream)
+        except ValueError:
+            pass
+
+    def isatty(self) -> bool:
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            return bool(self._stream().isatty())
+        return False
+
+    def fileno(self) -> int:
+        stream = self._stream()
+        if stream is None:
+            raise OSError(errno.EBADF, "stderr is closed")
+        return int(stream.fileno())
+
+    @property
+    def encoding(self) -> str:
+        return str(getattr(self._stream(), "encoding", None) or "utf-8")
+
+
+HUMAN_STDERR = HumanStderr()
+"""The one best-effort stderr every human output writes through."""
+
+
+def printable(text: str) -> str:
+    """``text`` with each character that is not printable written as ``repr`` writes it
+    (``\\x1b``, ``\\x00``, ``\\n``, ``\\u2028``, a lone surrogate ``\\udcff``): one line
+    that cannot drive the terminal it is shown on (an exception's NUL or ``ESC[31m``)."""
+    if text.isprintable():
+        return text
+    return "".join(
+        c if c.isprintable() else c.encode("unicode_escape", "backslashreplace").decode("ascii")
+        for c in text
+    )
+
+
+def say(line: str) -> None:
+    """Print ``line`` on stderr as one :func:`printable` line, best-effort (:class:`HumanStderr`):
+    a command's error lines come after its reports were written or cleared."""
+    HUMAN_STDERR.write(printable(line) + "\n")
+    HUMAN_STDERR.flush()
 
 
 def no_stale_reports(
@@ -184,16 +265,16 @@ def refused_outputs(
 ) -> bool:
     """Whether the outputs of a command line that parsed cannot be written as given (an
     option given twice, :func:`output_clash`, :func:`output_problem`): then the one line is
-    printed and no report file names an earlier run's verdict (the earlier path of an option
-    given twice included)."""
+    printed (after the reports are cleared) and no report file names an earlier run's verdict
+    (the earlier path of an option given twice included)."""
     repeated = repeated_output(parser, words)
     problem = repeated[0] if repeated else output_clash(args) or output_problem(args)
     if problem is None:
         return False
-    print(f"marlspec {args.command}: {problem}", file=sys.stderr)
     no_stale_reports(args, problem)
     for earlier in repeated[1] if repeated else ():
         no_stale_reports(earlier, problem, inputs=_input_paths(args))
+    say(f"marlspec {args.command}: {problem}")
     return True
 
 

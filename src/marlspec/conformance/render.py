@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
+from typing import IO, cast
 
 from rich.console import Console
 from rich.markup import escape as _markup_escape
 from rich.table import Table
 
+from marlspec.outputs import HUMAN_STDERR
 from marlspec.spec.clauses import Family
 
 from .report import CELL_ROW, Report
@@ -40,9 +42,12 @@ def escape(text: str) -> str:
     return _markup_escape(text.translate(_CONTROLS))
 
 
-def stderr_console() -> Console:
-    """The console for human output (stderr, so ``--json -`` keeps stdout clean)."""
-    return Console(stderr=True, highlight=False)
+def stderr_console(width: int | None = None) -> Console:
+    """The console for human output: stderr (so ``--json -`` keeps stdout clean), written
+    best-effort (:data:`~marlspec.outputs.HUMAN_STDERR`: a broken stderr loses the table, not
+    the exit code); no highlighting and no emoji codes (a path's ``:smile:`` stays as it is)."""
+    stream = cast("IO[str]", HUMAN_STDERR)  # the file methods rich calls, not all of IO's
+    return Console(file=stream, highlight=False, emoji=False, width=width)
 
 
 @contextlib.contextmanager

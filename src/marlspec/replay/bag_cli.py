@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from typing import TYPE_CHECKING, Any
 
-from marlspec.outputs import ExitCode, write_output, write_stdout
+from marlspec.outputs import ExitCode, say, write_output, write_stdout
 
 from .cli import add_type_options, type_choice
 
@@ -77,11 +76,11 @@ def _summary(args: argparse.Namespace, command: str) -> BagSummary | int:
         with open_bag(args.bag, args.typestore, type_choice(args)) as bag:
             return bag_summary(bag)
     except ReplayError as err:
-        print(f"marlspec bag {command}: {err}", file=sys.stderr)
+        say(f"marlspec bag {command}: {err}")
         return ExitCode.USAGE
     except ContractViolation as err:
         for finding in err.findings:
-            print(f"marlspec bag {command}: {finding.clause}: {finding.message}", file=sys.stderr)
+            say(f"marlspec bag {command}: {finding.clause}: {finding.message}")
         return ExitCode.VIOLATIONS
 
 
@@ -149,11 +148,11 @@ def _mapping(args: argparse.Namespace) -> int:
     try:
         text = starting_mapping(summary, args.agent_name)
     except ValueError as err:
-        print(f"marlspec bag mapping: {args.bag}: {err}", file=sys.stderr)
+        say(f"marlspec bag mapping: {args.bag}: {err}")
         return ExitCode.USAGE
     if args.output is not None and args.output != "-":
         write_output(args.output, text, "--output")
-        print(f"wrote {args.output}", file=sys.stderr)
+        say(f"wrote {args.output}")
     else:
         write_stdout(text, "the mapping")
     return ExitCode.OK

@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from marlspec.outputs import ExitCode, write_output, write_stdout
+from marlspec.outputs import HUMAN_STDERR, ExitCode, say, write_output, write_stdout
 
 __all__ = ["add_type_options", "register", "type_choice"]
 
@@ -184,19 +183,17 @@ _LOG_WIDTH = 160
 wide enough that a verdict line is not broken at 80."""
 
 
-def _console(default: Any) -> Any:
+def _console(default: Callable[..., Any]) -> Any:
     """The terminal's console (rich follows its width, or ``COLUMNS``), else a wide one."""
-    if sys.stderr.isatty() or os.environ.get("COLUMNS", "").isdigit():
+    if HUMAN_STDERR.isatty() or os.environ.get("COLUMNS", "").isdigit():
         return default()
-    from rich.console import Console
-
-    return Console(stderr=True, highlight=False, width=_LOG_WIDTH)
+    return default(width=_LOG_WIDTH)
 
 
 def _replay(args: argparse.Namespace) -> int:
     """The command; its output paths (``--json``, ``--dump``) were checked before it runs
     (:func:`marlspec.cli.main`: a folder that exists, no input of the replay, no other output)."""
-    from marlspec.conformance.render import render_report, status_line, stderr_console
+    from marlspec.conformance.render import escape, render_report, status_line, stderr_console
     from marlspec.errors import LoadError
 
     from .dump import TransitionDump
@@ -229,7 +226,7 @@ def _replay(args: argparse.Namespace) -> int:
                     types,
                 )
     except ReplayError as err:
-        print(f"marlspec replay: {err}", file=sys.stderr)
+        say(f"marlspec replay: {err}")
         return ExitCode.USAGE
     if dump is not None and dump.error is not None:  # the child's raised as a LoadError
         raise LoadError(dump.error)  # not the bag's fault: exit 2, no report
@@ -243,16 +240,16 @@ def _replay(args: argparse.Namespace) -> int:
         render_report(report, console)
         if result.status == "not run":  # nothing replayed: no counts, no digest of nothing
             return ExitCode.OK if report.passed else ExitCode.VIOLATIONS
-        console.print(
+        console.print(  # the storage and the agents' names are the bag's and the mapping's
             f"{result.transitions} transition(s) in {result.episodes} episode(s), "
-            f"{result.mode.value} mode, {result.storage} storage"
+            f"{result.mode.value} mode, {escape(result.storage)} storage"
         )
         console.print(f"StepData digest: {result.digest}", soft_wrap=True)
         for agent_id, agreement in result.agreement.items():
             error = agreement.mean_abs_error
             extra = "" if error is None else f", mean |error| {error:.6g}"
             console.print(
-                f"agreement {agent_id}: {agreement.agreed}/{agreement.steps} steps "
+                f"agreement {escape(agent_id)}: {agreement.agreed}/{agreement.steps} steps "
                 f"({agreement.rate:.1%}){extra}"
             )
     return ExitCode.OK if report.passed else ExitCode.VIOLATIONS
