@@ -200,6 +200,14 @@ def test_brackets_in_check_agents_env_path_are_printed_as_they_are(tmp_path, fol
     assert f"{env}: get_action p50" in out.stderr
 
 
+def test_brackets_in_the_demos_trace_path_are_printed_as_they_are(tmp_path):
+    """``marlspec demo --trace 'b[/x]/t.jsonl'`` printed its trace line as markup: exit 3."""
+    (tmp_path / "b[/x]").mkdir(parents=True)
+    out = marlspec("demo", "--episodes", "1", "--trace", "b[/x]/t.jsonl", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "trace: b[/x]/t.jsonl (" in out.stderr
+
+
 def test_an_emoji_code_in_a_path_is_printed_as_it_is(tmp_path):
     shutil.copy(PASSING, tmp_path / "t:thumbs_up:.jsonl")
     out = marlspec("check-trace", "t:thumbs_up:.jsonl", cwd=tmp_path, no_color=True)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from rich.markup import escape
+
 from marlspec.agents import RandomAgent
 from marlspec.checks.findings import Mode
 from marlspec.conformance.render import render_report, stderr_console
@@ -70,7 +72,7 @@ def run_demo(*, episodes: int, seed: int, trace: Path, json_target: str | None =
             f"status: {summary.status.value}"
         )
         console.print(
-            f"trace: {trace} ({trace_report.meta['events']} events, "
+            f"trace: {escape(str(trace))} ({trace_report.meta['events']} events, "
             f"check-trace verdict: {trace_report.verdict})"
         )
         console.print(f"event digest: {digest.hexdigest[:16]}")
@@ -129,6 +131,6 @@ def run_ros_demo(*, episodes: int, seed: int, csv: Path, json_target: str | None
             f"status: {summary.status.value}   findings: {len(summary.findings)}"
         )
         console.print(str(ages))
-        console.print(f"action_age per agent and step: {csv}")
+        console.print(f"action_age per agent and step: {escape(str(csv))}")
         console.print(f"verdict: marlspec check {report.verdict.upper()}")
     return 0 if report.passed and summary.ok else 1

@@ -258,6 +258,8 @@ def _action_age(args: argparse.Namespace) -> int:
         if args.json is not None:  # its folder was checked before the runs (marlspec.cli.main)
             write_output(args.json, text)
         render_table(results, console)
-        console.print(f"CSV per run, {FIGURE_NAME} and {SUMMARY_NAME} in {config.out}")
+        from rich.markup import escape
+
+        console.print(f"CSV per run, {FIGURE_NAME} and {SUMMARY_NAME} in {escape(str(config.out))}")
     ok = all(r.status == "completed" and not r.violations for r in results)
     return 0 if ok else 1
