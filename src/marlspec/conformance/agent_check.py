@@ -10,7 +10,6 @@ is a TO-2 finding and one that crashes the process an EXC-2 finding; the checker
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,6 +19,7 @@ from marlspec.spec.clauses import CLAUSES
 
 from .agent_clauses import GRACE_S
 from .agent_rerun import Trace, compare_traces
+from .agent_timing import CallTimes, Clock, latency_shape
 from .child import HASH_SEED_VAR, Child, ChildDied, ChildTimeout, hash_seeds
 from .interrupts import kept_interrupts
 from .loading import receive_loaded
@@ -140,6 +140,7 @@ def _supervise(
             prefix="marlspec-agent-",
             env={HASH_SEED_VAR: hash_seeds()[0]},
         )
+        times = CallTimes(budget_s)
         child.start()
         current: str | None = None
         last: tuple[Any, ...] = ()
@@ -148,7 +149,7 @@ def _supervise(
         try:
             while True:
                 message = receive_loaded(child, bound, timeout, shape=_message_shape)
-                kind = message[0]
+                kind = _timed(child, message, times)[0]  # the checker's clock (AG-3, AG-4)
                 if kind == "env":
                     current, last, last_call, bound = message[1], (), (), loading
                 elif kind == "call":
@@ -191,6 +192,16 @@ def _supervise(
                 remaining.pop(0)
         finally:
             child.close()
+
+
+def _timed(child: Child, message: tuple[Any, ...], times: CallTimes) -> tuple[Any, ...]:
+    """``message``, seen by the checker's clock (:class:`CallTimes`: a result gets the
+    checker's AG-3 and AG-4); the child killed when it is a lie (a call's done without its call,
+    a result's impossible figures)."""
+    wrong = times.take(message, Clock.now())
+    if wrong is not None:
+        raise ChildDied(child.kill(), f"it sent {wrong}")
+    return message
 
 
 _OPTIONAL_INT = (int, type(None))
@@ -241,6 +252,7 @@ def _message_shape(message: tuple[Any, ...]) -> str | None:
             return "a result whose not-judged clauses are not (str, str)"
         if "trace" in result and not _is_trace(result["trace"]):
             return "a result whose trace is not a trace"
+        return latency_shape(result["latency_ms"])  # finite times (a NaN passed any budget)
     if kind == "trace" and not _is_trace(parts[1]):
         return "a trace that is not a trace"
     return None
@@ -435,7 +447,7 @@ def check_agent(
     budget_ms = positive("action_budget_ms", action_budget_ms)
     seed, episodes = whole("seed", seed), whole("episodes", episodes, 1)
     out = _Outcome()  # the targets are resolved in the child only: no user code runs here
-    started = time.perf_counter()
+    started = Clock.now()
     envs = _envs(env)
     with kept_interrupts():  # the caller's, even where Python could not raise it
         _supervise(agent, envs, seed, max(2, episodes), budget_ms / 1e3, timeout, out)
@@ -470,7 +482,7 @@ def check_agent(
         meta={
             "latency_ms": out.latency,
             "action_budget_ms": budget_ms,
-            "seconds": round(time.perf_counter() - started, 2),
+            "seconds": round(Clock.now() - started, 2),
         },
         reproducers=out.reproducers,
         groups=group_findings(out.findings),

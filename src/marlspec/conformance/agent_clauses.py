@@ -29,6 +29,7 @@ from marlspec.trainer.hooks import Callback
 
 from . import proctree
 from .agent_probe import Probe, ScheduledFault, kept_answer
+from .agent_timing import percentile
 from .raw_threads import unnamed_threads
 from .targets import EnvFactoryFailed
 
@@ -121,13 +122,6 @@ def child_processes() -> set[int]:
     return proctree.live_children(os.getpid())
 
 
-def _percentile(values: list[float], q: float) -> float:
-    if not values:
-        return 0.0
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
-
-
 def raised_findings(probe: Probe, summary: Any, env_name: str) -> list[Finding]:
     """EXC-2 (or AG-2, for a refused write) for each exception the agent raised.
 
@@ -199,8 +193,8 @@ class EnoughSamples(Callback):
         probe, budget = self.probe, self.budget_s
         if (
             len(probe.act_s) >= MIN_LATENCY_SAMPLES
-            or _percentile(probe.act_s, 0.99) > budget
-            or _percentile(probe.hook_s, 0.99) > budget
+            or percentile(probe.act_s, 0.99) > budget
+            or percentile(probe.hook_s, 0.99) > budget
         ):
             self._control.request_stop("enough get_action calls for the p99 of AG-3 and AG-4")
 
@@ -221,8 +215,8 @@ def latency_findings(
 ) -> tuple[list[Finding], dict[str, Any]]:
     """AG-3 and AG-4 from the probe's timings, and the latencies the report gives (ms)."""
     findings: list[Finding] = []
-    p50, p99 = _percentile(probe.act_s, 0.5), _percentile(probe.act_s, 0.99)
-    h50, h99 = _percentile(probe.hook_s, 0.5), _percentile(probe.hook_s, 0.99)
+    p50, p99 = percentile(probe.act_s, 0.5), percentile(probe.act_s, 0.99)
+    h50, h99 = percentile(probe.hook_s, 0.5), percentile(probe.hook_s, 0.99)
     if probe.act_s and p99 > budget_s:
         findings.append(
             Finding(

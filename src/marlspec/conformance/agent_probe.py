@@ -1,7 +1,8 @@
 """The wrapper around the agent under test, and the env that exercises its ``on_exception``.
 
 :class:`Probe` stands in for the agent in the trainer: it reports each agent call to the parent
-before making it (so the parent can bound it), times ``get_action`` and the step hooks, and checks
+before making it (so the parent can bound it), times ``get_action`` and the step hooks (on the
+:class:`~.agent_timing.Clock` bound before the agent's code is imported), and checks
 what only a wrapper sees (AG-1 masks, SP-4 before the env sees an action, AG-5 after each flush,
 AG-2 for a space it was handed and changed, through :class:`SpaceWatch`, and for observations,
 infos and records it changed in place: each is compared with the probe's own copy after the call).
@@ -11,7 +12,6 @@ infos and records it changed in place: each is compared with the probe's own cop
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -29,6 +29,7 @@ from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback, hook_of
 
 from .actions import action_mask
+from .agent_timing import Clock
 
 __all__ = ["FaultyAdapter", "Probe", "ScheduledFault", "SpaceWatch", "kept_answer"]
 
@@ -351,7 +352,7 @@ class Probe(Callback):
         if self._since_act:
             self.hook_s.append(self._since_act)
             self._since_act = 0.0
-        start = time.perf_counter()
+        start = Clock.now()
         try:
             answer = self.agent.get_action(request)
             if isinstance(answer, Mapping) and type(answer) is not dict:
@@ -366,7 +367,7 @@ class Probe(Callback):
             self.raised.append(("get_action", episode, step, err, len(self.actions)))
             raise
         finally:
-            self.act_s.append(time.perf_counter() - start)
+            self.act_s.append(Clock.now() - start)
             self.notify(("done",))
             self._watch_changes("get_action", episode, step)
             self._input_changes(handed, "get_action", episode, step)
@@ -441,14 +442,14 @@ class Probe(Callback):
         episode, step = data.episode, data.step
         handed = _Handed(data)  # before the call, like get_action's request
         self.notify(("call", event.value, episode, step))
-        start = time.perf_counter()
+        start = Clock.now()
         try:
             hook(data)  # type: ignore[operator]
         except BaseException as err:
             self.raised.append((event.value, episode, step, err, len(self.actions)))
             raise
         finally:
-            spent = time.perf_counter() - start
+            spent = Clock.now() - start
             self.notify(("done",))
             if event in (Event.BEFORE_STEP, Event.AFTER_STEP):
                 self._since_act += spent

@@ -3,7 +3,10 @@
 The JSON schema (documented in ``docs/reading-a-finding.md``) is fixed by DESIGN.md: one object
 with ``verdict``, ``violations`` (objects with ``clause``, ``message`` and, where known,
 ``episode``, ``step``, ``agent``, ``line``, ``reproducer``), ``checks`` (name and status),
-``warnings``, and the marlspec and spec versions.
+``warnings``, and the marlspec and spec versions. The text is strict JSON: a number that is not
+finite (NaN, an infinity) anywhere in it is written as the string ``"NaN"``, ``"Infinity"`` or
+``"-Infinity"``, as the replay's transition dump writes one (``json.dumps``' default ``NaN`` is not
+JSON: a strict reader refuses the whole report).
 
 One source for every face of a report: the verdict, the JSON ``checks``, the table and the
 JUnit failures all read :attr:`Report.checks`, which the report itself reconciles with its
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import enum
 import json
+import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -307,8 +311,22 @@ class Report:
         return out
 
     def dumps(self) -> str:
-        """The JSON text of :meth:`to_json`."""
-        return json.dumps(self.to_json(), indent=2)
+        """The JSON text of :meth:`to_json`, strict (a non-finite number as a string)."""
+        return json.dumps(_strict(self.to_json()), indent=2, allow_nan=False)
+
+
+_NON_FINITE = {math.inf: "Infinity", -math.inf: "-Infinity"}
+
+
+def _strict(value: Any) -> Any:
+    """``value`` with each float that is not finite replaced by its name (JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else _NON_FINITE.get(value, "NaN")
+    if isinstance(value, Mapping):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    return value
 
 
 def _reconcile(
