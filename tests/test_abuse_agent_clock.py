@@ -30,6 +30,7 @@ SLOW_S = 0.04
 BUDGET_MS = 5.0
 
 AGENTS = f'''
+import threading
 import time
 
 from marlspec import RandomAgent
@@ -68,6 +69,21 @@ def liar(spec):
 def nan_liar(spec):
     time.perf_counter = lambda: float("nan")
     return Slow(spec)
+
+
+class LeavesAThreadAndStopsTime(RandomAgent):
+    """Leaves a thread running (AG-6) and makes time.sleep a no-op and time stand still, so
+    that a grace loop reading them never waits and never ends."""
+
+    deterministic = False
+
+    def __init__(self, spec):
+        super().__init__()
+        stop = threading.Event()
+        threading.Thread(target=stop.wait, name="left-running", daemon=True).start()
+        time.sleep = lambda seconds: None
+        time.monotonic = lambda: 0.0
+        time.perf_counter = lambda: 0.0
 
 
 def forge(clock):
@@ -192,3 +208,14 @@ def test_a_report_writes_non_finite_numbers_as_strings():
     report = Report("agent", (finding,), (), meta=meta)
     data = strict_json(report.dumps())
     assert data["latency_ms"] == {"env": {"p": "NaN", "q": ["Infinity", "-Infinity", 1.5]}}
+
+
+def test_an_agent_that_stops_time_still_leaves_its_thread_found(agents):
+    """AG-6 looked twice, 50 ms apart, with ``time.sleep`` and ``time.monotonic`` as the agent
+    left them: a no-op sleep and a clock that stands still made its grace loop endless."""
+    report = check_agent(
+        f"{agents}/clocks.py:LeavesAThreadAndStopsTime", env=GRID, episodes=2, timeout=20
+    )
+    clauses = {clause for clause, _ in violations(report)}
+    assert "AG-6" in clauses, violations(report)
+    assert any("left-running" in message for _, message in violations(report))

@@ -13,7 +13,6 @@ import dataclasses
 import dis
 import os
 import threading
-import time
 from collections.abc import Callable
 from collections.abc import Set as AbstractSet
 from types import CodeType, TracebackType
@@ -29,7 +28,7 @@ from marlspec.trainer.hooks import Callback
 
 from . import proctree
 from .agent_probe import Probe, ScheduledFault, kept_answer
-from .agent_timing import percentile
+from .agent_timing import Clock, percentile
 from .raw_threads import unnamed_threads
 from .targets import EnvFactoryFailed
 
@@ -259,7 +258,7 @@ def leftover_findings(
     look now and then, in the moment between its parent's exit and its own adoption, but it
     leaves a new ended child (a zombie of this subreaper) every time.
     """
-    deadline = time.monotonic() + GRACE_S
+    deadline = Clock.now() + GRACE_S  # the clocks as marlspec loaded them, not the agent's
     quiet: set[int] | None = None  # the ended children of the last look that saw nothing run
     first: set[int] | None = None  # those of the first look
     while True:
@@ -271,10 +270,10 @@ def leftover_findings(
         busy = bool(threads or children or unnamed)
         if not busy and quiet == ended:
             return []
-        if time.monotonic() > deadline:
+        if Clock.now() > deadline:
             break
         quiet = None if busy else ended
-        time.sleep(0.05)  # bounded grace period for the agent's own shutdown (not test sync)
+        Clock.sleep(0.05)  # bounded grace period for the agent's own shutdown (not test sync)
     parts = [", ".join(t.name for t in threads)] if threads else []
     if unnamed:
         parts.append(f"{len(unnamed)} thread(s) started with _thread.start_new_thread")

@@ -45,6 +45,9 @@ class Clock:
     __slots__ = ()
     now = staticmethod(time.perf_counter)
     """Seconds, for intervals only (``time.perf_counter`` as it was when marlspec loaded)."""
+    sleep = staticmethod(time.sleep)
+    """``time.sleep`` as it was when marlspec loaded (AG-6's two looks 50 ms apart: an agent
+    that makes ``time.sleep`` a no-op would make them back to back)."""
 
 
 def percentile(values: list[float], q: float) -> float:
