@@ -171,3 +171,15 @@ class CumulativeNan(ReferenceAecEnv):
         super()._accumulate_rewards()
         if self.own_turns.get("agent_1", 0) >= 1 and "agent_2" in self._cumulative_rewards:
             self._cumulative_rewards["agent_2"] = math.nan
+
+
+class LastObservationFloat64(ReferenceAecEnv):
+    """SP-1: last(), what every AEC loop reads, gives the observation as float64 (the observe()
+    the adapter reads gives the space's float32): an AEC loop learns from observations outside
+    the space (last() was checked for its length and reward only)."""
+
+    CLAUSE = "SP-1"
+
+    def last(self, observe=True):
+        obs, reward, term, trunc, info = super().last(observe)
+        return (None if obs is None else obs.astype(np.float64)), reward, term, trunc, info

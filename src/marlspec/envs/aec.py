@@ -7,9 +7,10 @@ truncations the turn produced for every agent (the waiting player can be rewarde
 acting agent's next observation, and the observation and info of the agent that acts next.
 
 When validating (a probe is attached), the adapter also calls ``env.last()`` on every turn, as
-every AEC loop does, and checks its shape (API-1) and its reward (TC-5): the reward the adapter
-hands on is the turn's ``env.rewards``, but the one a PettingZoo loop learns from is ``last()``'s
-(the agent's ``_cumulative_rewards``), and the two can differ.
+every AEC loop does, and checks its shape (API-1), its observation (SP-1), reward (TC-5), flags
+(API-5) and info (API-4): the adapter hands on ``observe()``, the turn's ``env.rewards`` and the
+env's dicts, but a PettingZoo loop learns from what ``last()`` gives (the reward is the agent's
+``_cumulative_rewards``), and the two can differ. Without validation ``last()`` is never called.
 """
 
 from __future__ import annotations
@@ -17,7 +18,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from marlspec.checks.findings import Finding, FindingLog, brief
+from marlspec.checks.spaces import describe_mismatch, membership
 from marlspec.checks.transitions import reward_findings
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.extras import EMPTY_EXTRAS
@@ -141,11 +145,14 @@ class AecAdapter(AdapterBase):
         infos = require_dict(getattr(env, "infos", None), "env.infos")
         if agent not in infos:
             raise violation("API-3", f"no info for the agent on turn {agent!r}", agent)
-        if self._probe is not None:  # validating: what an AEC loop unpacks from last()
-            found = reward_findings({agent: _check_last(env, agent)}, _LAST_REWARD)
-            if found:
-                self._log.report(found)
-        return (agent,), {agent: env.observe(agent)}, {agent: infos[agent]}
+        if self._probe is None:
+            return (agent,), {agent: env.observe(agent)}, {agent: infos[agent]}
+        last = _check_last(env, agent)  # validating: what an AEC loop unpacks from last()
+        obs = env.observe(agent)
+        found = _last_findings(last, agent, obs, self._spec.observation_spaces.get(agent))
+        if found:
+            self._log.report(found)
+        return (agent,), {agent: obs}, {agent: infos[agent]}
 
     def _state(self) -> Any:
         if not self._spec.has_state or Needs.STATE not in self._needs:
@@ -248,10 +255,11 @@ class AecAdapter(AdapterBase):
         self._env.close()
 
 
-def _check_last(env: Any, agent: AgentId) -> Any:
+def _check_last(env: Any, agent: AgentId) -> tuple[Any, ...]:
     """API-1: ``env.last()`` gives the five values every AEC loop unpacks, while ``agent`` is on
-    turn (``obs, reward, termination, truncation, info = env.last()``); returns its reward (the
-    caller checks TC-5 on it: the adapter itself reads ``env.rewards``)."""
+    turn (``obs, reward, termination, truncation, info = env.last()``); returns them (the
+    caller checks them with :func:`_last_findings`: the adapter itself reads ``observe()`` and
+    the env's dicts)."""
     result = env.last()
     if not isinstance(result, tuple) or len(result) != 5:
         raise violation(
@@ -262,4 +270,54 @@ def _check_last(env: Any, agent: AgentId) -> Any:
             + f" on the turn of {agent!r}",
             agent,
         )
-    return result[1]
+    return result
+
+
+def _last_findings(
+    last: tuple[Any, ...], agent: AgentId, observed: Any, space: Any
+) -> list[Finding]:
+    """What ``last()`` gave ``agent`` against the spec, as an AEC loop reads it: its observation
+    in the agent's space (SP-1: one that equals ``observe(agent)``'s, which the space validator
+    checks, is not tested again), its reward finite (TC-5), its flags booleans (API-5) and its
+    info a dict (API-4)."""
+    obs, reward, term, trunc, info = last
+    found = reward_findings({agent: reward}, _LAST_REWARD)
+    if not (
+        obs is observed
+        or (
+            type(obs) is np.ndarray
+            and type(observed) is np.ndarray
+            and obs.dtype == observed.dtype
+            and obs.shape == observed.shape
+            and obs.tobytes() == observed.tobytes()
+        )
+        or space is None  # SP-1 says so about observe()'s
+        or membership(space)(obs)
+    ):
+        found.append(
+            Finding(
+                "SP-1",
+                f"observation of {agent!r} in last() is {describe_mismatch(space, obs)}; "
+                f"last() must give the observation observe({agent!r}) gives",
+                agent=str(agent),
+            )
+        )
+    for name, flag in (("termination", term), ("truncation", trunc)):
+        if flag is not True and flag is not False and type(flag) is not np.bool_:
+            found.append(
+                Finding(
+                    "API-5",
+                    f"the {name} of {agent!r} in last() must be a bool, got "
+                    f"{type(flag).__name__} {brief(flag)}",
+                    agent=str(agent),
+                )
+            )
+    if type(info) is not dict and not isinstance(info, Mapping):
+        found.append(
+            Finding(
+                "API-4",
+                f"the info of {agent!r} in last() must be a dict, got {type(info).__name__}",
+                agent=str(agent),
+            )
+        )
+    return found
