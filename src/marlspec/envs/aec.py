@@ -38,6 +38,7 @@ from .base import (
     check_infos,
     collect_extras,
     offers_state,
+    possible_agents,
     read_state,
     report_departed,
     require_dict,
@@ -65,12 +66,7 @@ class AecAdapter(AdapterBase):
         methods below forward to): the validators ask it directly at every step (SP-2)."""
         self._log = log
         self._probe = probe
-        possible = getattr(env, "possible_agents", None)
-        if not possible:
-            raise violation(
-                "API-1", "the env has no possible_agents (a non-empty list of agent ids)"
-            )
-        self._possible = tuple(possible)
+        self._possible = possible_agents(env)
         self._possible_set = frozenset(self._possible)
         self._members: set[AgentId] = set()
         """Agents that were in ``env.agents`` at some point of this episode."""

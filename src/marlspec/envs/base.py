@@ -183,6 +183,31 @@ def violation(clause_id: str, message: str, agent: object = None) -> ContractVio
     )
 
 
+def possible_agents(env: Any) -> tuple[AgentId, ...]:
+    """The env's ``possible_agents`` as a tuple, checked once when it is adapted: a non-empty
+    collection of hashable ids (API-1; a list, a tuple or a numpy array: never its truth value,
+    which numpy refuses).
+
+    Raises:
+        ContractViolation: API-1.
+    """
+    possible = getattr(env, "possible_agents", None)
+    if isinstance(possible, str | bytes):
+        possible = None  # a string is not a list of ids (tuple() would split it)
+    try:
+        agents = () if possible is None else tuple(possible)
+        distinct = frozenset(agents)
+    except TypeError:  # not iterable, or an id that cannot key a dict
+        raise violation(
+            "API-1",
+            "possible_agents must be a non-empty list of hashable agent ids, got "
+            f"{type(possible).__name__} {brief(possible)}",
+        ) from None
+    if not distinct:
+        raise violation("API-1", "the env has no possible_agents (a non-empty list of agent ids)")
+    return agents
+
+
 def require_dict(value: object, what: str) -> Mapping[Any, Any]:
     """``value`` if it is a mapping, else an API-1 violation."""
     if type(value) is dict:

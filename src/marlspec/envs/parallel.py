@@ -30,6 +30,7 @@ from .base import (
     check_outcome_types,
     collect_extras,
     offers_state,
+    possible_agents,
     report_departed,
     require_dict,
     strangers,
@@ -40,13 +41,6 @@ __all__ = ["ParallelAdapter"]
 
 _outcome = tuple.__new__
 """Builds a StepOutcome from all its fields without the NamedTuple's Python-level ``__new__``."""
-
-
-def _possible_agents(env: Any) -> tuple[AgentId, ...]:
-    possible = getattr(env, "possible_agents", None)
-    if not possible:
-        raise violation("API-1", "the env has no possible_agents (a non-empty list of agent ids)")
-    return tuple(possible)
 
 
 class ParallelAdapter(AdapterBase):
@@ -78,7 +72,7 @@ class ParallelAdapter(AdapterBase):
         self._checks = checks
         self._log = log
         self._probe = probe
-        self._possible = _possible_agents(env)
+        self._possible = possible_agents(env)
         self._possible_set = frozenset(self._possible)
         self._left: set[AgentId] = set()
         # possible agents that have not left: keys outside it are strangers or departed
