@@ -1,7 +1,11 @@
-"""Agent ids as the adapters read them: ``possible_agents`` once, when the env is adapted.
+"""Agent ids as the adapters read them: ``possible_agents`` once, when the env is adapted, and
+``env.agents`` whenever it changes.
 
 ``possible_agents`` must be a non-empty collection of hashable ids (API-1; a numpy array of
-ids is one: its truth value, which numpy refuses, is never asked).
+ids is one: its truth value, which numpy refuses, is never asked) with no id twice (API-2), and
+so must ``env.agents``, which is tested for ids listed twice only when it changed since the
+last look (nothing is added to a step whose agents did not change). The corpus mutant
+``ListsAgentTwice`` proves the check's path through the CLI.
 """
 
 from __future__ import annotations
@@ -17,6 +21,61 @@ from marlspec.checks import FindingLog, Mode
 from marlspec.envs import adapt
 from marlspec.envs.base import WindowedIntegrityProbe
 from marlspec.errors import ContractViolation
+
+
+def _violation(env: Any) -> ContractViolation:
+    with (
+        Trainer(env, RandomAgent(seed=0), validation="collect") as trainer,
+        pytest.raises(ContractViolation) as caught,
+    ):
+        trainer.run(episodes=2, seed=0)
+    return caught.value
+
+
+class ParallelTwiceAtReset(ReferenceEnv):
+    def reset(self, seed: int | None = None, options: Any = None) -> Any:
+        obs, infos = super().reset(seed, options)
+        self.agents = ["agent_0", "agent_0", "agent_1", "agent_2"]
+        return obs, infos
+
+
+class ParallelTwiceAtStep(ReferenceEnv):
+    def step(self, actions: Any) -> Any:
+        result = super().step(actions)
+        if self.t == 3:
+            self.agents = [*self.agents, self.agents[0]]
+        return result
+
+
+class AecTwiceAtReset(ReferenceAecEnv):
+    def reset(self, seed: int | None = None, options: Any = None) -> None:
+        super().reset(seed, options)
+        self.agents = ["agent_0", "agent_1", "agent_1", "agent_2"]
+
+
+class AecTwiceAtStep(ReferenceAecEnv):
+    def step(self, action: Any) -> None:
+        super().step(action)
+        if self.turns == 3 and "agent_0" in self.agents:
+            self.agents = [*self.agents, "agent_0"]
+
+
+@pytest.mark.parametrize(
+    ("env", "agent"),
+    [
+        (ParallelTwiceAtReset, "agent_0"),
+        (ParallelTwiceAtStep, "agent_0"),
+        (AecTwiceAtReset, "agent_1"),
+        (AecTwiceAtStep, "agent_0"),
+    ],
+)
+def test_an_agent_listed_twice_in_env_agents_fails_api2(env: Any, agent: str) -> None:
+    # a red team's parallel env passed; the AEC one was an unexplained EXC-1 KeyError (from
+    # PettingZoo's own dead-step code, which removes an agent once)
+    caught = _violation(env)
+    assert caught.clause == "API-2"
+    assert caught.findings[0].message.startswith(f"agent {agent!r} is listed twice in env.agents")
+    assert caught.findings[0].agent == agent
 
 
 def _with_possible(base: type[Any], possible: Any) -> Any:
@@ -35,10 +94,11 @@ def _with_possible(base: type[Any], possible: Any) -> Any:
         ("agent_0", "API-1"),  # a string, not a list of ids
         (3, "API-1"),
         ([["agent_0"]], "API-1"),  # an id that cannot key a dict
+        (["agent_0", "agent_1", "agent_0"], "API-2"),
     ],
-    ids=["empty", "none", "empty-array", "string", "int", "unhashable"],
+    ids=["empty", "none", "empty-array", "string", "int", "unhashable", "twice"],
 )
-def test_possible_agents_that_are_no_list_of_ids_fail_api1_when_adapted(
+def test_possible_agents_that_are_no_list_of_distinct_ids_fail_when_adapted(
     base: type[Any], possible: Any, clause: str
 ) -> None:
     with pytest.raises(ContractViolation) as caught:

@@ -586,3 +586,15 @@ class GlobalRngFixedSeed(ReferenceEnv):
 
     def observe(self, agent):
         return np.array([self.t, self.possible_agents.index(agent), self.noise()], np.float32)
+
+
+class ListsAgentTwice(ReferenceEnv):
+    """API-2: env.agents lists agent_1 twice from reset on (a roster built by concatenating two
+    teams that share a member); every dict has one entry per id, so nothing else is wrong."""
+
+    CLAUSE = "API-2"
+
+    def reset(self, seed=None, options=None):
+        obs, infos = super().reset(seed, options)
+        self.agents = ["agent_0", "agent_1", "agent_1", "agent_2"]
+        return obs, infos

@@ -37,6 +37,7 @@ from .base import (
     check_flags,
     check_infos,
     collect_extras,
+    listed_twice,
     offers_state,
     possible_agents,
     read_state,
@@ -72,6 +73,8 @@ class AecAdapter(AdapterBase):
         """Agents that were in ``env.agents`` at some point of this episode."""
         self._gone: set[AgentId] = set()
         """Agents that were in ``env.agents`` this episode and are no longer (API-8)."""
+        self._listed: list[AgentId] = []
+        """``env.agents`` as last checked for ids listed twice (API-2: again when it changes)."""
         self._spec = EnvSpec(
             possible_agents=self._possible,
             observation_spaces=ReadOnlyDict({a: env.observation_space(a) for a in self._possible}),
@@ -109,8 +112,20 @@ class AecAdapter(AdapterBase):
         return rewards, terms, truncs, infos
 
     def _live(self, terms: Mapping[Any, Any], truncs: Mapping[Any, Any]) -> tuple[AgentId, ...]:
+        agents = self._env.agents
+        # changed (any other type than a list: every time): no id listed twice (API-2)
+        if type(agents) is not list or agents != self._listed:
+            listed = list(agents)
+            if len(set(listed)) != len(listed):
+                twice = listed_twice(listed)
+                raise violation(
+                    "API-2",
+                    f"agent {twice!r} is listed twice in env.agents (each live agent once)",
+                    twice,
+                )
+            self._listed = listed
         live = []
-        for agent in self._env.agents:
+        for agent in agents:
             if agent not in self._possible_set:
                 raise violation(
                     "API-2", f"agent {agent!r} is live but not in possible_agents", agent

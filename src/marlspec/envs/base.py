@@ -186,26 +186,43 @@ def violation(clause_id: str, message: str, agent: object = None) -> ContractVio
 def possible_agents(env: Any) -> tuple[AgentId, ...]:
     """The env's ``possible_agents`` as a tuple, checked once when it is adapted: a non-empty
     collection of hashable ids (API-1; a list, a tuple or a numpy array: never its truth value,
-    which numpy refuses).
+    which numpy refuses), none listed twice (API-2).
 
     Raises:
-        ContractViolation: API-1.
+        ContractViolation: API-1 or API-2.
     """
     possible = getattr(env, "possible_agents", None)
     if isinstance(possible, str | bytes):
         possible = None  # a string is not a list of ids (tuple() would split it)
     try:
         agents = () if possible is None else tuple(possible)
-        distinct = frozenset(agents)
+        distinct = len(set(agents))
     except TypeError:  # not iterable, or an id that cannot key a dict
         raise violation(
             "API-1",
             "possible_agents must be a non-empty list of hashable agent ids, got "
             f"{type(possible).__name__} {brief(possible)}",
         ) from None
-    if not distinct:
+    if not agents:
         raise violation("API-1", "the env has no possible_agents (a non-empty list of agent ids)")
+    if distinct != len(agents):
+        twice = listed_twice(agents)
+        raise violation(
+            "API-2",
+            f"agent {twice!r} is listed twice in possible_agents (each agent id once)",
+            twice,
+        )
     return agents
+
+
+def listed_twice(agents: Iterable[Any]) -> Any:
+    """The first id of ``agents`` seen a second time (``None`` when there is none)."""
+    seen = set()
+    for agent in agents:
+        if agent in seen:
+            return agent
+        seen.add(agent)
+    return None
 
 
 def require_dict(value: object, what: str) -> Mapping[Any, Any]:

@@ -29,6 +29,7 @@ from .base import (
     check_infos,
     check_outcome_types,
     collect_extras,
+    listed_twice,
     offers_state,
     possible_agents,
     report_departed,
@@ -130,6 +131,13 @@ class ParallelAdapter(AdapterBase):
                         agent,
                     )
         if live != self._previous:
+            if len(frozenset(live)) != len(live):
+                twice = listed_twice(live)
+                raise violation(
+                    "API-2",
+                    f"agent {twice!r} is listed twice in env.agents (each live agent once)",
+                    twice,
+                )
             gone = set(self._previous).difference(live)
             if gone:
                 self._left.update(gone)
