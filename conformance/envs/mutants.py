@@ -598,3 +598,23 @@ class ListsAgentTwice(ReferenceEnv):
         obs, infos = super().reset(seed, options)
         self.agents = ["agent_0", "agent_1", "agent_1", "agent_2"]
         return obs, infos
+
+
+class ClearsOnReset(ReferenceEnv):
+    """TC-7: every observation is a fresh array, but the env keeps the last ones it returned and
+    reset() zeroes them in place ("clear the history"), rewriting the previous episode's final
+    observations after they were returned (the probe forgot them at a reset, unseen)."""
+
+    CLAUSE = "TC-7"
+
+    def reset(self, seed=None, options=None):
+        for kept in getattr(self, "returned", {}).values():
+            kept.fill(0.0)
+        obs, infos = super().reset(seed, options)
+        self.returned = dict(obs)
+        return obs, infos
+
+    def step(self, actions):
+        result = super().step(actions)
+        self.returned.update(result[0])
+        return result

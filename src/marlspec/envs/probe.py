@@ -12,9 +12,12 @@ step. The probe keeps the raw objects and a frozen copy of each, and compares th
   that reuses its output buffer rewrites the array it answered with, and the env was handed
   that very array) and is taken as the new state.
 * TC-7: each observation returned (that was copied) at the next call, and with ``depth`` more
-  than one at each of the next ``depth`` calls (:class:`WindowedIntegrityProbe`).
+  than one at each of the next ``depth`` calls (:class:`WindowedIntegrityProbe`); and, at a
+  reset, once the env's ``reset()`` returned (a buffer of the previous episode cleared or
+  rewritten while resetting).
 
-Both are forgotten at a reset (a change made while resetting into the next episode is not seen).
+Both are forgotten at a reset, after that comparison (an action edited while resetting is not
+seen).
 """
 
 from __future__ import annotations
@@ -60,7 +63,17 @@ class IntegrityProbe:
         """Calls counted while actions are compared (only the differences matter)."""
 
     def reset(self) -> None:
-        """Forget the previous episode."""
+        """The env was reset: called once its ``reset()`` returned, before :meth:`received` gets
+        the reset's observations. The previous episode's last observations are compared with
+        their copies first (TC-7: a reset that rewrote a buffer it had returned, such as a frame
+        stack cleared in place), then the episode is forgotten."""
+        found = _rewritten_by_reset([(1, self._last_obs)], set())
+        self._forget()
+        if found:
+            self._log.report(found)
+
+    def _forget(self) -> None:
+        """Forget the previous episode (what :meth:`reset` does once it has compared)."""
         self._last_obs = []
         self._sent = None
         self._handed = []
@@ -216,8 +229,12 @@ class WindowedIntegrityProbe(IntegrityProbe):
         )
 
     def reset(self) -> None:
-        super().reset()
+        window = [(1, self._last_obs), *enumerate(self._older, start=2)]
+        found = _rewritten_by_reset(window, set())
+        self._forget()
         self._older.clear()
+        if found:
+            self._log.report(found)
 
     def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
         last = self._last_obs
@@ -228,6 +245,47 @@ class WindowedIntegrityProbe(IntegrityProbe):
         self._older.appendleft([entry for entry in last if values_equal(entry[1], entry[2])])
         if earlier:
             self._log.report(earlier)
+
+
+def _unchanged(raw: Any, copy: Any) -> bool:
+    """Whether ``raw`` still equals ``copy`` (a plain array's bytes, inline; else
+    :func:`values_equal`)."""
+    return (
+        type(raw) is _ndarray
+        and type(copy) is _ndarray
+        and ((dtype := raw.dtype) is copy.dtype or dtype == copy.dtype)
+        and raw.shape == copy.shape
+        and raw.tobytes() == copy.tobytes()
+    ) or bool(values_equal(raw, copy))
+
+
+def _rewritten(agent: Any, ago: int, during: str) -> Finding:
+    """The TC-7 finding for the observation of ``agent`` returned ``ago`` calls earlier."""
+    when = "one call" if ago == 1 else f"{ago} calls"
+    return Finding(
+        "TC-7",
+        f"the env changed the observation of {agent!r} it returned {when} earlier{during} (a "
+        "reused buffer); "
+        "return a fresh array (obs.copy()) each step",
+        agent=str(agent),
+    )
+
+
+def _rewritten_by_reset(
+    outcomes: Iterable[tuple[int, Iterable[tuple[Any, Any, Any]]]], reported: set[tuple[str, int]]
+) -> list[Finding]:
+    """TC-7 at a reset: each kept ``(agent, raw, copy)`` of ``outcomes`` (``(calls ago,
+    entries)``) that no longer equals its copy, each array reported once per agent (its
+    key added to ``reported``)."""
+    found: list[Finding] = []
+    for ago, kept in outcomes:
+        for agent, raw, copy in kept:
+            key = (str(agent), id(raw))
+            if key in reported or _unchanged(raw, copy):
+                continue
+            reported.add(key)
+            found.append(_rewritten(agent, ago, ", in reset()"))
+    return found
 
 
 def _state(action: Any) -> Any:
