@@ -1,8 +1,11 @@
-"""TC-7 for a buffer the env rewrites while resetting.
+"""TC-7 for a buffer the env rewrites while resetting, and for a ring of more buffers than the
+probe's window.
 
 At a reset (once the env's ``reset()`` returned) the probe compares what the previous episode
-returned before it forgets the episode. The corpus mutant ``ClearsOnReset`` proves the check's
-path through the CLI.
+returned before it forgets the episode; the check's :class:`WindowedIntegrityProbe` also
+remembers the plain arrays of the episode past its window and compares one handed out again
+with its copy from when it was handed out before. The corpus mutant ``ClearsOnReset`` proves
+the check's path through the CLI.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from marlspec.checks import FindingLog, Mode
 from marlspec.contracts.frozen import freeze_mapping
 from marlspec.envs import IntegrityProbe
 from marlspec.envs.base import WindowedIntegrityProbe
+from marlspec.envs.probe import SEEN_PER_AGENT
 from marlspec.errors import ContractViolation
 
 ReferenceGymEnv = importlib.import_module("reference_gym").ReferenceGymEnv  # beside corpus's
@@ -65,6 +69,82 @@ def test_a_reset_that_rewrites_a_buffer_within_the_window_is_found_once() -> Non
     buffer[:] = 7.0
     probe.reset()
     assert len(_tc7(log)) == 1
+
+
+def test_a_reset_that_rewrites_an_array_returned_before_the_window_fails_tc7() -> None:
+    log = FindingLog(Mode.COLLECT)
+    probe = WindowedIntegrityProbe(log, 4)
+    probe.reset()
+    first = np.ones(3)
+    _hand(probe, {"a": first})
+    for t in range(6):
+        _hand(probe, {"a": np.full(3, float(t))})
+    first[:] = 0.0  # rewritten 7 calls after it was returned, by reset()
+    probe.reset()
+    assert _tc7(log) == [
+        "the env changed the observation of 'a' it returned 7 calls earlier, in reset() (a "
+        "reused buffer); return a fresh array (obs.copy()) each step"
+    ]
+
+
+def _ring(probe: IntegrityProbe, size: int, calls: int) -> None:
+    """An env that hands out ``size`` preallocated arrays round-robin, each rewritten in place
+    when its turn comes again."""
+    ring = [np.zeros(3, np.float32) for _ in range(size)]
+    probe.reset()
+    for t in range(calls):
+        buffer = ring[t % size]
+        buffer[:] = [t, 0.0, t * 0.5]
+        _hand(probe, {"a": buffer})
+
+
+@pytest.mark.parametrize("size", [5, 8, 20])
+def test_a_ring_of_more_buffers_than_the_window_fails_tc7_when_a_buffer_comes_back(
+    size: int,
+) -> None:
+    # a red team's 8 preallocated arrays reused round-robin passed: the window compares only
+    # the 4 outcomes before
+    log = FindingLog(Mode.COLLECT)
+    _ring(WindowedIntegrityProbe(log, 4), size, calls=size + 3)
+    found = _tc7(log)
+    assert len(found) == 3  # each buffer handed out again
+    assert all(f"it returned {size} calls earlier: it returned that very array" in m for m in found)
+
+
+@pytest.mark.parametrize("size", [2, 3, 4])
+def test_a_ring_within_the_window_is_found_by_the_window_alone(size: int) -> None:
+    log = FindingLog(Mode.COLLECT)
+    _ring(WindowedIntegrityProbe(log, 4), size, calls=size + 3)
+    found = _tc7(log)
+    assert len(found) == 3
+    assert not any("that very array" in m for m in found)
+
+
+def test_an_array_handed_out_again_unchanged_is_no_finding() -> None:
+    # a correct env may return one constant array each step (a static map it never writes)
+    log = FindingLog(Mode.COLLECT)
+    probe = WindowedIntegrityProbe(log, 4)
+    probe.reset()
+    static = np.arange(3.0)
+    others = [np.full(2, float(t)) for t in range(SEEN_PER_AGENT * 2)]
+    for t, other in enumerate(others):
+        _hand(probe, {"map": static, "b": other} if t % 7 == 0 else {"b": other})
+    probe.reset()
+    assert log.findings == []
+
+
+def test_the_remembered_arrays_are_capped_per_agent_and_forgotten_at_a_reset() -> None:
+    log = FindingLog(Mode.COLLECT)
+    probe = WindowedIntegrityProbe(log, 4)
+    probe.reset()
+    kept = []  # a correct env that keeps every array it returned: all are copied and compared
+    for t in range(SEEN_PER_AGENT * 3):
+        kept.append({"a": np.full(2, float(t)), "b": np.full(2, -float(t))})
+        _hand(probe, kept[-1])
+    assert len(probe._seen) == 2 * SEEN_PER_AGENT
+    probe.reset()
+    assert (probe._seen, probe._seen_bytes) == ({}, 0)
+    assert log.findings == []
 
 
 class ClearsOnReset(ReferenceEnv):

@@ -12,8 +12,9 @@ step. The probe keeps the raw objects and a frozen copy of each, and compares th
   that reuses its output buffer rewrites the array it answered with, and the env was handed
   that very array) and is taken as the new state.
 * TC-7: each observation returned (that was copied) at the next call, and with ``depth`` more
-  than one at each of the next ``depth`` calls (:class:`WindowedIntegrityProbe`); and, at a
-  reset, once the env's ``reset()`` returned (a buffer of the previous episode cleared or
+  than one at each of the next ``depth`` calls (:class:`WindowedIntegrityProbe`, which also
+  remembers the plain arrays of the whole episode, for a ring of more reused buffers); and, at
+  a reset, once the env's ``reset()`` returned (a buffer of the previous episode cleared or
   rewritten while resetting).
 
 Both are forgotten at a reset, after that comparison (an action edited while resetting is not
@@ -217,9 +218,17 @@ class WindowedIntegrityProbe(IntegrityProbe):
     ``depth``-th step (double buffering) is found too, at the step that rewrote it; and it
     compares each mutable action after each of the ``depth`` calls after the one it was handed
     (the trainer's strict validation uses :class:`IntegrityProbe`: one call back, for both).
-    This costs a comparison per kept outcome and action on every step."""
+    This costs a comparison per kept outcome and action on every step.
 
-    __slots__ = ("_older",)
+    Past the window, it remembers the plain arrays the env returned as observations this
+    episode (the latest :data:`SEEN_PER_AGENT` per agent, at most :data:`SEEN_BYTES` of them
+    and their copies): when the env returns one of those very arrays again, its contents are
+    compared with the copy taken when it was first handed out, so a ring of more than ``depth``
+    reused buffers is found at the call that hands a buffer out again; and at a reset every one
+    of them is compared once more. An array is held by the probe while it is remembered (its id
+    cannot be reused by another object meanwhile)."""
+
+    __slots__ = ("_calls_seen", "_older", "_seen", "_seen_agents", "_seen_bytes")
 
     def __init__(self, log: FindingLog, depth: int) -> None:
         super().__init__(log)
@@ -227,24 +236,87 @@ class WindowedIntegrityProbe(IntegrityProbe):
         self._older: collections.deque[list[tuple[Any, Any, Any]]] = collections.deque(
             maxlen=max(depth - 1, 0)
         )
+        self._seen: dict[int, tuple[Any, Any, int, Any]] = {}
+        """``id(array) -> (array, frozen copy, call, agent)``: the arrays returned this episode,
+        least recently handed out first, each with its copy when it was last handed out."""
+        self._seen_agents: set[Any] = set()
+        self._seen_bytes = 0
+        self._calls_seen = 0
+        """Outcomes received this episode (what ``call`` above counts)."""
 
     def reset(self) -> None:
+        calls = self._calls_seen + 1  # the reset is the call after the last one received
+        reported: set[tuple[str, int]] = set()
         window = [(1, self._last_obs), *enumerate(self._older, start=2)]
-        found = _rewritten_by_reset(window, set())
+        found = _rewritten_by_reset(window, reported)
+        past = [  # handed out longer ago than the window looks
+            (calls - call, [(agent, raw, copy)])
+            for raw, copy, call, agent in self._seen.values()
+            if calls - call > self._depth
+        ]
+        found += _rewritten_by_reset(past, reported)
         self._forget()
         self._older.clear()
+        self._seen = {}
+        self._seen_agents = set()
+        self._seen_bytes = 0
+        self._calls_seen = 0
         if found:
             self._log.report(found)
 
     def received(self, raw_observations: Mapping[Any, Any], frozen: Mapping[Any, Any]) -> None:
         last = self._last_obs
-        earlier = _changed_earlier(self._older)
+        earlier, changed = _changed_earlier(self._older)
         super().received(raw_observations, frozen)  # compares and reports the previous one
         # what the previous outcome still holds unchanged is compared again later; a change
         # just reported is not
-        self._older.appendleft([entry for entry in last if values_equal(entry[1], entry[2])])
-        if earlier:
-            self._log.report(earlier)
+        unchanged = []
+        for entry in last:
+            if values_equal(entry[1], entry[2]):
+                unchanged.append(entry)
+            else:
+                changed.append(entry[1])
+        self._older.appendleft(unchanged)
+        self._calls_seen += 1
+        seen = self._seen
+        for raw in changed:  # reported: the arrays are not compared again past the window
+            kept = seen.get(id(raw))
+            if kept is not None and kept[0] is raw:
+                del seen[id(raw)]
+                self._seen_bytes -= 2 * raw.nbytes
+        again = self._remember(self._last_obs)
+        if earlier or again:
+            self._log.report(earlier + again)
+
+    def _remember(self, kept: list[tuple[Any, Any, Any]]) -> list[Finding]:
+        """Remember the plain arrays of this outcome; TC-7 for one handed out again that no
+        longer holds what it held when it was handed out longer ago than the window looks."""
+        found: list[Finding] = []
+        seen, call, depth = self._seen, self._calls_seen, self._depth
+        for agent, raw, copy in kept:
+            if type(raw) is not _ndarray:
+                continue
+            before = seen.pop(id(raw), None)
+            if before is not None:
+                self._seen_bytes -= 2 * before[0].nbytes
+                if before[0] is raw and call - before[2] > depth and not _unchanged(raw, before[1]):
+                    found.append(_rewritten(before[3], call - before[2], "", again=True))
+            seen[id(raw)] = (raw, copy, call, agent)
+            self._seen_bytes += 2 * raw.nbytes
+            self._seen_agents.add(agent)
+        limit = SEEN_PER_AGENT * len(self._seen_agents)
+        while seen and (len(seen) > limit or self._seen_bytes > SEEN_BYTES):
+            oldest = seen.pop(next(iter(seen)))
+            self._seen_bytes -= 2 * oldest[0].nbytes
+        return found
+
+
+SEEN_PER_AGENT = 64
+"""How many of the arrays returned this episode :class:`WindowedIntegrityProbe` remembers past
+its window, per agent."""
+SEEN_BYTES = 32 << 20
+"""At most this many bytes of remembered arrays and their copies (observations of a few MB,
+as images are, are remembered fewer, the window still compares them)."""
 
 
 def _unchanged(raw: Any, copy: Any) -> bool:
@@ -259,13 +331,18 @@ def _unchanged(raw: Any, copy: Any) -> bool:
     ) or bool(values_equal(raw, copy))
 
 
-def _rewritten(agent: Any, ago: int, during: str) -> Finding:
+def _rewritten(agent: Any, ago: int, during: str, *, again: bool = False) -> Finding:
     """The TC-7 finding for the observation of ``agent`` returned ``ago`` calls earlier."""
     when = "one call" if ago == 1 else f"{ago} calls"
+    how = (
+        ": it returned that very array again at this call, holding other values (a ring of "
+        "reused buffers)"
+        if again
+        else f"{during} (a reused buffer)"
+    )
     return Finding(
         "TC-7",
-        f"the env changed the observation of {agent!r} it returned {when} earlier{during} (a "
-        "reused buffer); "
+        f"the env changed the observation of {agent!r} it returned {when} earlier{how}; "
         "return a fresh array (obs.copy()) each step",
         agent=str(agent),
     )
@@ -320,9 +397,13 @@ def _shown(state: Any) -> Any:
     return state.copy
 
 
-def _changed_earlier(older: Iterable[list[tuple[Any, Any, Any]]]) -> list[Finding]:
-    """TC-7 for the outcomes before the previous one (:class:`WindowedIntegrityProbe`)."""
+def _changed_earlier(
+    older: Iterable[list[tuple[Any, Any, Any]]],
+) -> tuple[list[Finding], list[Any]]:
+    """TC-7 for the outcomes before the previous one (:class:`WindowedIntegrityProbe`), and the
+    raw objects found changed."""
     found: list[Finding] = []
+    changed: list[Any] = []
     for calls, kept in enumerate(older, start=2):
         unchanged = []
         for entry in kept:
@@ -330,6 +411,7 @@ def _changed_earlier(older: Iterable[list[tuple[Any, Any, Any]]]) -> list[Findin
             if values_equal(raw, copy):
                 unchanged.append(entry)
             else:  # reported once: not compared again
+                changed.append(raw)
                 found.append(
                     Finding(
                         "TC-7",
@@ -340,7 +422,7 @@ def _changed_earlier(older: Iterable[list[tuple[Any, Any, Any]]]) -> list[Findin
                     )
                 )
         kept[:] = unchanged
-    return found
+    return found, changed
 
 
 _SCALAR_ACTIONS = frozenset({int, float, bool, np.int64, np.int32, np.float64, np.float32})
