@@ -79,6 +79,21 @@ def write_bag(
     return path
 
 
+X_TIMES = [1_000_000_000 + i * 100_000_000 for i in range(20)]
+
+
+def x_bag(path: Path, storage: str, fmt: str = "cdr") -> Path:
+    """20 CDR Float64 messages on /x (``float(i)`` at :data:`X_TIMES`), declared with the
+    serialization format ``fmt``; the single storage file of the bag directory ``path``."""
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    msgtype = "std_msgs/msg/Float64"
+    with Writer(path, version=9, storage_plugin=plugin) as writer:
+        x = writer.add_connection("/x", msgtype, typestore=JAZZY, serialization_format=fmt)
+        for i, t in enumerate(X_TIMES):
+            writer.write(x, t, JAZZY.serialize_cdr(T[msgtype](data=float(i)), msgtype))
+    return next(path.glob("*.mcap" if storage == "mcap" else "*.db3"))
+
+
 def to_storage(src: Path, dst: Path, storage: str) -> Path:
     """Convert a bag into the other storage with rosbags' own converter."""
     convert([src], dst, storage, 9, None, "file", None, None, [], [], [], [])

@@ -57,6 +57,8 @@ differ or whose types have no header; ties between stamped messages go by stamp 
 (:func:`~marlspec.replay.order.chronological`)."""
 
 _SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3"}
+CDR = "cdr"
+"""The one serialization format a replay decodes."""
 
 
 class Storage(enum.StrEnum):
@@ -126,7 +128,9 @@ class Bag:
         self._qos_differs: set[str] = set()
         topics: dict[str, TopicInfo] = {}
         several: dict[str, set[str]] = {}
+        formats: dict[str, set[str]] = {}
         for connection in reader.connections:
+            formats.setdefault(connection.topic, set()).add(_serialization(connection))
             known = topics.get(connection.topic)
             if known is None:
                 topics[connection.topic] = TopicInfo(
@@ -142,6 +146,9 @@ class Bag:
         """Every topic of the bag."""
         self.ambiguous: Mapping[str, frozenset[str]] = {t: frozenset(v) for t, v in several.items()}
         """Topics recorded with more than one message type."""
+        self.formats: Mapping[str, frozenset[str]] = {t: frozenset(v) for t, v in formats.items()}
+        """The serialization formats each topic's connections declare (rosbag2 writes
+        ``cdr``; an mcap channel's message encoding)."""
         self.overridden: dict[str, str] = {}
         """Types whose bag definition differs from the chosen one: type -> where that is from."""
         self.conflicting: dict[str, str] = {}
@@ -311,6 +318,27 @@ class Bag:
             return [(f, f"{f.name}.zstd (decompressed)") for f in files if f.suffix == ".mcap"]
         return [(f, f.name) for f in files if f.suffix.lower() == ".mcap"]
 
+    def format_findings(self, topics: Iterable[str]) -> list[Finding]:
+        """BAG-1 findings for topics whose connections declare a serialization format other
+        than CDR: their bytes are not what a CDR decoder reads (rosbag2 keeps such a bag,
+        ``wrong_rmw_test``, to check that ``ros2 bag play`` refuses it), and decoded as CDR
+        they give numbers that were never sent."""
+        found = []
+        for topic in topics:
+            other = sorted(f for f in self.formats.get(topic, ()) if f != CDR)
+            if other:
+                named = ", ".join(repr(f) for f in other)
+                found.append(
+                    Finding(
+                        "BAG-1",
+                        f"topic {topic} is recorded with serialization format {named}, not "
+                        f"{CDR!r}: marlspec decodes CDR only (what rosbag2 writes with the "
+                        "default rmw), and ros2 bag play refuses the topic too; convert the "
+                        "bag to CDR, or leave the topic out of the mapping",
+                    )
+                )
+        return found
+
     def require_types(self, topics: Iterable[str]) -> list[Finding]:
         """BAG-3 findings for topics whose message type has no usable definition: none, one
         that does not parse, or two that differ (for it or a type it uses)."""
@@ -434,6 +462,12 @@ class Bag:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def _serialization(connection: Any) -> str:
+    """The serialization format a connection declares (``cdr`` when it says none: a
+    connection of a reader other than rosbag2's)."""
+    return str(getattr(connection.ext, "serialization_format", CDR))
 
 
 def _require_int_times(messages: Sequence[Message]) -> None:

@@ -14,7 +14,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .bag import Bag, _one_line, bag_violation
+from .bag import CDR, Bag, _one_line, bag_violation
 from .fastcdr import fixed_layout
 from .order import stamp_reader
 
@@ -57,6 +57,8 @@ class TopicSummary:
         decode_problem: why its first message does not deserialize with the definition in use
             (BAG-1 when replayed; a stub definition such as rosbag2's ``talker`` test bag
             stores); empty when it does. Such a topic offers no field to a mapping.
+        serialization: the serialization formats its connections declare (``cdr``; another
+            is BAG-1 when replayed, and the topic offers no field to a mapping).
     """
 
     name: str
@@ -73,6 +75,7 @@ class TopicSummary:
     strings: tuple[str, ...] = ()
     type_problem: str = ""
     decode_problem: str = ""
+    serialization: str = "cdr"
 
     @property
     def rate_hz(self) -> float | None:
@@ -95,6 +98,7 @@ class TopicSummary:
             "header": self.header,
             "defined": self.defined,
             "numeric_fields": list(self.fields),
+            "serialization_format": self.serialization,
         }
 
 
@@ -131,6 +135,12 @@ class BagSummary:
                 out.append(
                     f"{t.name}: the metadata lists {t.count} message(s), the storage holds "
                     f"{t.read} (a metadata.yaml that disagrees with its data file: BAG-1)"
+                )
+            if t.serialization != CDR:
+                out.append(
+                    f"{t.name}: recorded with serialization format {t.serialization!r}, not "
+                    f"{CDR!r}: its bytes are not CDR, and a replay decodes CDR only (BAG-1 if "
+                    "replayed)"
                 )
             if ", " in t.msgtype:  # recorded with several types: none is "the" definition
                 out.append(
@@ -244,7 +254,14 @@ def bag_summary(bag: Bag) -> BagSummary:
         msgtype = ", ".join(sorted(several)) if several else info.msgtype
         problems = [] if several else bag.require_types([name])
         defined = not several and not problems
-        unreadable = _decode_problem(decode, name, info.msgtype, sample) if defined else ""
+        formats = sorted(bag.formats.get(name, ()))
+        serialization = ", ".join(formats) if formats else CDR
+        unreadable = (
+            _decode_problem(decode, name, info.msgtype, sample)
+            if defined and serialization == CDR
+            else ""
+        )
+        offered = defined and not unreadable and serialization == CDR
         topics.append(
             TopicSummary(
                 name,
@@ -257,10 +274,11 @@ def bag_summary(bag: Bag) -> BagSummary:
                 defined and fixed_layout(fielddefs, info.msgtype) is not None,
                 defined and stamp_reader(fielddefs, info.msgtype, decode) is not None,
                 defined,
-                tuple(numeric_paths(fielddefs, info.msgtype)) if defined and not unreadable else (),
-                tuple(string_paths(fielddefs, info.msgtype)) if defined and not unreadable else (),
+                tuple(numeric_paths(fielddefs, info.msgtype)) if offered else (),
+                tuple(string_paths(fielddefs, info.msgtype)) if offered else (),
                 problems[0].message if problems else "",
                 unreadable,
+                serialization,
             )
         )
     starts = list(first.values())
@@ -395,7 +413,13 @@ def starting_mapping(summary: BagSummary, agent: str = "robot") -> str:
     for topic in summary.topics:
         if topic is driver:
             continue
-        if not topic.defined:
+        if topic.serialization != CDR:
+            lines += [
+                f"# {topic.name}: {topic.msgtype} is recorded as {topic.serialization!r}, not "
+                "CDR (not mappable)",
+                "",
+            ]
+        elif not topic.defined:
             lines += [
                 f"# {topic.name}: {topic.msgtype} has no usable definition (not mappable)",
                 "",

@@ -227,7 +227,7 @@ def load_recorded_replay(bag: Bag, mapping: RecordedRunMapping) -> Replay:
             ]
         )
     present = {k: t for k, t in topics.items() if t in bag.topics}
-    types = bag.require_types(present.values())
+    types = bag.format_findings(present.values()) + bag.require_types(present.values())
     if types:
         raise ContractViolation(types)
     records = _records(bag, bag.read(list(present.values())), present)

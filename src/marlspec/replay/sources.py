@@ -63,6 +63,7 @@ def check_sources(
                     "replay needs one type per topic",
                 )
             )
+    findings += bag.format_findings(t for t in topics if t in bag.topics)
     findings += bag.require_types(t for t in topics if t in bag.topics)
     if findings:
         return {}, findings
