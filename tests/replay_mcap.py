@@ -219,3 +219,118 @@ def two_definitions(path: Path, second: str) -> Path:
     file = path / f"{path.name}.mcap"
     file.write_bytes(file.read_bytes().replace(STAND_IN.encode(), FLOAT64.encode()))
     return file
+
+
+# -- mcap files written record by record, in shapes the MCAP specification allows -----------------
+#
+# rosbag2's writer options (``fastwrite``: no chunks and no summary; ``noMessageIndex``;
+# ``noRepeatedChannels``, ``noRepeatedSchemas``) and other tools' channels (a protobuf schema
+# beside the ROS 2 ones) give files rosbags misreads through its summary; each is written here
+# from its records, /x (std_msgs/msg/Float64, channel 1) holding ``float(i)`` at each log time.
+
+
+def _text(value: str | bytes) -> bytes:
+    data = value.encode() if isinstance(value, str) else value
+    return struct.pack("<I", len(data)) + data
+
+
+def _pairs(entries: list[tuple[int, int]]) -> bytes:
+    body = b"".join(struct.pack("<HQ", k, v) for k, v in entries)
+    return struct.pack("<I", len(body)) + body
+
+
+def float64_cdr(value: float) -> bytes:
+    return b"\x00\x01\x00\x00" + struct.pack("<d", value)
+
+
+@dataclass(frozen=True)
+class Shape:
+    """How a file is written: which records it has (every one, by default, as rosbags and
+    rosbag2's default preset write them)."""
+
+    chunk: int | None = 7
+    """Messages per chunk (``None``: no chunk, the messages in the data section itself)."""
+    summary: bool = True
+    chunk_indexes: bool = True
+    message_indexes: bool = True
+    """Message index records after each chunk, and their offsets in its chunk index."""
+    repeat_channels: bool = True
+    repeat_schemas: bool = True
+    statistics: bool = True
+    profile: str = "ros2"
+    message_encoding: str = "cdr"
+    foreign: str | None = None
+    """A second channel, /foreign, of a schema in this encoding, with one JSON message."""
+
+
+def shaped_mcap(file: Path, times: list[int], shape: Shape = Shape()) -> Path:
+    """The mcap file ``file``: /x's messages at ``times`` (in that order), written as
+    ``shape`` says."""
+    schemas = [(1, FLOAT64, "ros2msg", b"float64 data\n")]
+    channels = [(1, 1, "/x", shape.message_encoding)]
+    messages = [(1, t, float64_cdr(float(i))) for i, t in enumerate(times)]
+    if shape.foreign is not None:
+        schemas.append((2, "foo.Bar", shape.foreign, b'{"type": "object"}'))
+        channels.append((2, 2, "/foreign", "json"))
+        messages.insert(len(messages) // 2, (2, times[len(times) // 2] + 1, b'{"a": 1}'))
+    defs = [
+        record(3, struct.pack("<H", k) + _text(n) + _text(e) + _text(d)) for k, n, e, d in schemas
+    ]
+    defs += [
+        record(4, struct.pack("<HH", k, s) + _text(topic) + _text(e) + struct.pack("<I", 0))
+        for k, s, topic, e in channels
+    ]
+    records = [
+        record(5, struct.pack("<HIQQ", c, i, t, t) + data)
+        for i, (c, t, data) in enumerate(messages)
+    ]
+    out = bytearray(MAGIC + record(1, _text(shape.profile) + _text("marlspec tests")))
+    indexes: list[bytes] = []
+    if shape.chunk is None:
+        out += b"".join(defs + records)
+    for first in range(0, len(records) if shape.chunk else 0, shape.chunk or 1):
+        batch = list(range(first, min(first + (shape.chunk or 1), len(records))))
+        inner = bytearray(b"".join(defs) if first == 0 else b"")
+        where: dict[int, list[tuple[int, int]]] = {}
+        for i in batch:
+            where.setdefault(messages[i][0], []).append((messages[i][1], len(inner)))
+            inner += records[i]
+        logged = [messages[i][1] for i in batch]
+        head = struct.pack("<QQQI", min(logged), max(logged), len(inner), zlib.crc32(inner))
+        offset = len(out)
+        out += record(6, head + _text("") + struct.pack("<Q", len(inner)) + inner)
+        length = len(out) - offset
+        offsets = []
+        if shape.message_indexes:
+            for channel, entries in sorted(where.items()):
+                offsets.append((channel, len(out)))
+                body = b"".join(struct.pack("<QQ", t, o) for t, o in entries)
+                out += record(7, struct.pack("<HI", channel, len(body)) + body)
+        index = struct.pack("<QQQQ", min(logged), max(logged), offset, length) + _pairs(offsets)
+        index += struct.pack("<Q", len(out) - offset - length) + _text("")
+        indexes.append(index + struct.pack("<QQ", len(inner), len(inner)))
+    out += record(0x0F, struct.pack("<I", 0))
+    summary_start = len(out)
+    if shape.summary:
+        out += b"".join(defs[: len(schemas)] if shape.repeat_schemas else [])
+        out += b"".join(defs[len(schemas) :] if shape.repeat_channels else [])
+        if shape.statistics:
+            counts = Counter(c for c, _, _ in messages)
+            stats = struct.pack(
+                "<QHIIIIQQ",
+                len(messages),
+                len(schemas),
+                len(channels),
+                0,
+                0,
+                len(indexes),
+                min(times),
+                max(times),
+            )
+            out += record(0x0B, stats + _pairs(sorted(counts.items())))
+        if shape.chunk_indexes:
+            out += b"".join(record(8, index) for index in indexes)
+    start = summary_start if shape.summary else 0
+    out += record(2, struct.pack("<QQI", start, 0, 0)) + MAGIC
+    file.write_bytes(bytes(out))
+    return file

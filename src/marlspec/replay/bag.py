@@ -30,11 +30,13 @@ from ._deps import require_rosbags
 from .bagdefs import bag_definitions
 from .errors import ReplayError, missing_path
 from .mcapcheck import mcap_error
+from .mcapshape import mcap_shape
 from .msgs import marlspec_types
 from .order import StampReader, chronological, stamp_reader
 from .salvage import (
     CorruptMcap,
     SalvagedReader,
+    bag_metadata,
     listed_files,
     mcap_files,
     salvage_mcap,
@@ -227,8 +229,10 @@ class Bag:
 
     @property
     def salvaged(self) -> SalvagedReader | None:
-        """What was read of a damaged (cut) mcap bag; ``None`` for an intact bag."""
-        return self._reader if isinstance(self._reader, SalvagedReader) else None
+        """What was read of a damaged (cut) mcap bag; ``None`` for an intact bag (one read
+        by a scan of its data section too: :mod:`~marlspec.replay.mcapshape`)."""
+        reader = self._reader
+        return reader if isinstance(reader, SalvagedReader) and reader.damage else None
 
     def load_findings(self, topics: Iterable[str]) -> list[Finding]:
         """The warnings about how ``topics`` were read (after :meth:`read`): BAG-8 for a cut
@@ -406,17 +410,27 @@ class Bag:
         counts: dict[str, int] = dict.fromkeys(wanted, 0)
         for _, topic, _ in messages:
             counts[topic] += 1
+        listed = {t: self.topics[t].count for t in wanted if t in self.topics}
+        reader = self._reader
+        if isinstance(reader, SalvagedReader) and not reader.damage and reader.listed:
+            # a complete bag read by a scan of its data: its metadata.yaml's counts
+            listed = {t: reader.listed.get(t, 0) for t in listed}
         wrong = [
-            f"{topic}: the metadata says {self.topics[topic].count}, the data holds {counts[topic]}"
-            for topic in sorted(wanted)
-            if topic in self.topics and counts[topic] != self.topics[topic].count
+            f"{topic}: the metadata says {listed[topic]}, the data holds {counts[topic]}"
+            for topic in sorted(listed)
+            if counts[topic] != listed[topic]
         ]
         if wrong:
+            culprit = (
+                "an mcap summary (its statistics or chunk indexes) that disagrees with its data "
+                "section"
+                if self.path.is_file() and self.storage is Storage.MCAP
+                else "a metadata.yaml that disagrees with its data file (for example on QoS)"
+            )
             raise bag_violation(
                 "message counts disagree with the bag's metadata ("
                 + "; ".join(wrong)
-                + "): a metadata.yaml that disagrees with its data file (for example on QoS) "
-                "hides messages"
+                + f"): {culprit} hides messages"
             )
         return chronological(messages, self.stamp_readers(wanted))
 
@@ -571,6 +585,10 @@ def open_bag(
         raise ReplayError(
             f"{bag_path}: not a rosbag2 bag (expected a bag directory, or a .mcap or .db3 file)"
         )
+    if bag_path.is_file() and _lfs_pointer(bag_path):
+        raise ReplayError(
+            f"{bag_path}: not a rosbag2 bag but a Git LFS pointer to one (fetch it: git lfs pull)"
+        )
     meta = bag_path / "metadata.yaml"
     if bag_path.is_dir() and os.path.lexists(meta) and not meta.is_file():
         # a FIFO, a directory, a dangling or looping link: metadata that cannot be read is
@@ -580,13 +598,14 @@ def open_bag(
         return _without_metadata(bag_path, typestore, types)
     if bag_path.is_dir() and (listing := _listing_error(bag_path)) is not None:
         raise bag_violation(f"cannot open {bag_path} as a rosbag2 bag: {listing}")
-    opened: Reader | SalvagedReader
-    try:
-        opened = Reader(bag_path)
-        opened.open()
-    except Exception as err:
-        failed = f"cannot open {bag_path} as a rosbag2 bag: {_one_line(err)}"
-        opened = _salvage(bag_path, failed)
+    opened: Reader | SalvagedReader | None = _scanned(bag_path)
+    if opened is None:
+        try:
+            opened = Reader(bag_path)
+            opened.open()
+        except Exception as err:
+            failed = f"cannot open {bag_path} as a rosbag2 bag: {_one_line(err)}"
+            opened = _salvage(bag_path, failed)
     try:
         return Bag(bag_path, opened, _storage_of(bag_path), typestore, types)
     except BaseException:
@@ -607,16 +626,80 @@ def _without_metadata(path: Path, typestore: str, types: TypeChoice | None) -> B
             f"{path}: not a rosbag2 bag (the directory has no metadata.yaml and no .mcap or "
             ".db3 file)"
         )
-    reader: FilesReader | SalvagedReader
-    try:
-        reader = FilesReader(path, files)
-    except Exception as err:
-        reader = _salvage(path, f"cannot open {path} file by file: {_one_line(err)}")
+    reader: FilesReader | SalvagedReader | None = _scanned(path)
+    if reader is None:
+        try:
+            reader = FilesReader(path, files)
+        except Exception as err:
+            reader = _salvage(path, f"cannot open {path} file by file: {_one_line(err)}")
     try:
         return Bag(path, reader, _storage_of(path), typestore, types)
     except BaseException:
         reader.close()
         raise
+
+
+def _scanned(path: Path) -> SalvagedReader | None:
+    """The mcap bag at ``path`` read by a scan of its data section, when rosbags would misread
+    one of its complete files through its summary (:mod:`~marlspec.replay.mcapshape`: no index,
+    no message index, channels or schemas not repeated, a schema encoding rosbags does not
+    know); ``None`` when rosbags reads every file (or the bag is not plain mcap).
+
+    Raises:
+        ReplayError: a lone mcap file whose profile is not ``ros2`` (not a rosbag2 bag).
+        ContractViolation: BAG-1 for a file whose summary fails its CRC, a record that is
+            wrong (a chunk's CRC, ...), or a ``metadata.yaml`` rosbags refuses.
+    """
+    listed = listed_files(path)
+    if _compressed(path) or any(not n.lower().endswith(".mcap") for n in listed):
+        return None  # rosbags decompresses a file-compressed bag itself
+    files = mcap_files(path) if path.is_file() or _storage_of(path) is Storage.MCAP else []
+    reasons = []
+    for file in files:
+        try:
+            shape = mcap_shape(file)
+        except OSError as err:
+            raise bag_violation(f"reading {file} failed: {_one_line(err)}") from err
+        if path.is_file() and shape.profile is not None and shape.profile != "ros2":
+            raise ReplayError(
+                f"{path}: not a rosbag2 bag (its mcap profile is {shape.profile!r}, not 'ros2')"
+            )
+        if shape.scan is not None:
+            if shape.summary_crc_fails:
+                raise bag_violation(
+                    f"{file.name}: the summary section fails its CRC check (it was altered "
+                    "after it was written)"
+                )
+            reasons.append(f"{file.name}: {shape.scan}")
+    if not reasons:
+        return None
+    if (problem := _metadata_error(path)) is not None:
+        raise bag_violation(f"cannot open {path} as a rosbag2 bag: {problem}")
+    try:
+        scanned = SalvagedReader(path, files, "; ".join(reasons))
+    except CorruptMcap as err:
+        raise bag_violation(f"reading {path} by a scan of its data failed: {err}") from err
+    if scanned.damage:
+        raise bag_violation(
+            f"reading {path} by a scan of its data failed: "
+            + "; ".join(d.describe() for d in scanned.damage)
+            + " (the footer is intact, so the file is not cut: a record's length is wrong)"
+        )
+    return scanned
+
+
+def _lfs_pointer(path: Path) -> bool:
+    """Whether the file is a Git LFS pointer (a repository's bag not fetched)."""
+    try:
+        with path.open("rb") as file:
+            return file.read(40).startswith(b"version https://git-lfs.github.com/spec/")
+    except OSError:
+        return False  # rosbags reports what cannot be read
+
+
+def _compressed(path: Path) -> bool:
+    """Whether the bag directory's metadata.yaml gives a compression mode."""
+    return bool(bag_metadata(path).get("compression_mode"))
 
 
 def _salvage(path: Path, failed: str) -> SalvagedReader:

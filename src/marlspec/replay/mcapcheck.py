@@ -385,7 +385,7 @@ def _definition_problems(data: _Records, summary: _Records, used: Counter[int]) 
                 f"{used[key]} message(s) of the data section are on channel {key}, which it "
                 "does not define"
             )
-        elif defined and key not in defined:
+        elif key not in defined:  # defining none is no exception (rosbags lists no topic)
             problems.append(
                 f"{used[key]} message(s) of the data section are on channel {key} "
                 f"({data.channels[key][1]}), which the summary does not define: rosbags skips them"

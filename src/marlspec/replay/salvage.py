@@ -285,6 +285,13 @@ def listed_files(path: Path) -> list[str]:
     return [PurePath(str(p)).name for p in listed]
 
 
+def bag_metadata(path: Path) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` of the bag directory ``path`` (empty: none, or it
+    cannot be read)."""
+    meta = path / "metadata.yaml"
+    return _metadata(meta) if path.is_dir() and meta.is_file() else {}
+
+
 def _metadata(meta: Path) -> dict[str, Any]:
     try:
         from ruamel.yaml import YAML
@@ -322,7 +329,7 @@ class SalvagedReader:
     """The intact part of a damaged mcap bag, read like a rosbags ``Reader`` (``connections``,
     ``messages``, ``close``), and an account of what was lost (:meth:`loss`)."""
 
-    def __init__(self, path: Path, files: list[Path]) -> None:
+    def __init__(self, path: Path, files: list[Path], scanned: str | None = None) -> None:
         from rosbags.interfaces import (
             Connection,
             ConnectionExtRosbag2,
@@ -337,6 +344,9 @@ class SalvagedReader:
         }
         self.path = path
         self.is_open = True
+        self.scanned = scanned
+        """Why a complete bag was read by this scan rather than rosbags (``None``: a cut
+        bag, salvaged)."""
         self.damage: list[Damage] = []
         self.chunks = 0
         keys: dict[tuple[str, str, str], int] = {}
@@ -386,6 +396,11 @@ class SalvagedReader:
             )
         self._by_id = {c.id: c for c in self.connections}
         self._expected, self._end = _metadata_counts(path)
+
+    @property
+    def listed(self) -> dict[str, int]:
+        """The message count the bag's metadata.yaml gives each topic (empty: none)."""
+        return dict(self._expected)
 
     def messages(self, connections: Collection[Any] = ()) -> Iterator[tuple[Any, int, bytes]]:
         """``(connection, log time, bytes)`` of each message of ``connections`` (all: empty),
