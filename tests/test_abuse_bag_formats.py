@@ -14,8 +14,8 @@ import pytest
 from replay_bags import clauses, driver_text, mapping_file, x_bag
 
 from marlspec.replay import replay_bag
-from marlspec.replay.bag import open_bag
 from marlspec.replay.baginfo import bag_summary, starting_mapping
+from marlspec.replay.bagopen import open_bag
 
 X_MAPPING = driver_text("/x", "data")
 

@@ -12,8 +12,8 @@ from replay_bags import X_TIMES, clauses, driver_text, mapping_file, x_bag
 from replay_mcap import Shape, shaped_mcap
 
 from marlspec.replay import replay_bag
-from marlspec.replay.bag import open_bag
 from marlspec.replay.baginfo import bag_summary
+from marlspec.replay.bagopen import open_bag
 from marlspec.replay.errors import ReplayError
 
 TIMES = X_TIMES

@@ -21,7 +21,7 @@ from replay_bags import JAZZY, T, write_bag
 
 from marlspec.errors import ContractViolation
 from marlspec.replay import RosbagReplayEnv
-from marlspec.replay.bag import open_bag
+from marlspec.replay.bagopen import open_bag
 from marlspec.replay.mapping import parse_mapping
 from marlspec.replay.sources import Decoded, _fast_series, check_sources, object_series
 

@@ -18,7 +18,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from marlspec.replay import RosbagReplayEnv, replay_bag
-from marlspec.replay.bag import open_bag
+from marlspec.replay.bagopen import open_bag
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 STORE.register(get_types_from_msg("float64 x\nstd_msgs/Header header", "test_msgs/msg/LateHeader"))

@@ -211,7 +211,7 @@ def blob_bag(tmp: Path, order: list[int]) -> tuple[Path, list[tuple[int, bytes]]
 
 def intact(bag: Path, written: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:
     """Those of ``written`` that a salvage keeps: logged before the cut chunk's first time."""
-    from marlspec.replay.bag import open_bag
+    from marlspec.replay.bagopen import open_bag
 
     with open_bag(bag) as opened:
         cutoff = opened.salvaged.cutoff
@@ -223,7 +223,7 @@ def test_a_cut_bag_is_read_without_holding_the_topics_nobody_replays(tmp_path):
     # cut bag of camera-sized messages peaked past 40 MB to replay a topic of poses
     import tracemalloc
 
-    from marlspec.replay.bag import open_bag
+    from marlspec.replay.bagopen import open_bag
 
     bag, _ = blob_bag(tmp_path, list(range(200)))
     size = (bag / "blobs.mcap").stat().st_size
@@ -243,7 +243,7 @@ def test_messages_of_chunks_that_overlap_in_time_come_in_time_order_and_whole(tm
     # is in another chunk than the last (past the few kept open, the rest is read at once)
     order = [(i * 37) % 100 for i in range(100)]
     bag, written = blob_bag(tmp_path, order)
-    from marlspec.replay.bag import open_bag
+    from marlspec.replay.bagopen import open_bag
 
     expected = intact(bag, written)
     with open_bag(bag) as opened:

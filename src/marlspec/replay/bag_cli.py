@@ -68,8 +68,8 @@ def _summary(args: argparse.Namespace, command: str) -> BagSummary | int:
     """The bag's summary, or the exit code after printing one line."""
     from marlspec.errors import ContractViolation
 
-    from .bag import open_bag
     from .baginfo import bag_summary
+    from .bagopen import open_bag
     from .errors import ReplayError
 
     try:

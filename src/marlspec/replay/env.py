@@ -25,7 +25,8 @@ from marlspec.contracts.records import AgentId
 from marlspec.errors import ContractViolation
 from marlspec.trainer.agent import ActionRequest
 
-from .bag import Storage, open_bag
+from .bag import Storage
+from .bagopen import open_bag
 from .errors import EpisodeCut, ReplayError
 from .frames import Episode, Replay, StepFrame
 from .mapping import RecordedRunMapping, ReplayMapping, TopicMapping, load_mapping
