@@ -74,3 +74,63 @@ def test_the_search_starts_at_unwrapped_and_calls_no_property():
     assert not holds_random_generator(tictactoe_v3.env())  # wrappers around a board game
     assert not holds_random_generator(LazyGenerator())
     assert not holds_random_generator(Holder([Holder, np, np.zeros(3)]))
+
+
+# -- seed 0, and state that cycles over resets (DET-2) ------------------------------------
+
+
+class TurnRotates(ReferenceEnv):
+    """Whose turn comes first moves on at every reset, among ``period`` turns (a count kept on
+    the instance, whatever the seed)."""
+
+    period = 2
+
+    def __init__(self):
+        super().__init__()
+        self.first = 0
+
+    def reset(self, seed=None, options=None):
+        self.first = (self.first + 1) % self.period
+        return super().reset(seed, options)
+
+    def observe(self, agent):
+        obs = super().observe(agent)
+        obs[1] = (self.possible_agents.index(agent) + self.first) % 3
+        return obs
+
+
+class TurnRotatesAmongThree(TurnRotates):
+    period = 3
+
+
+class RefusesSeedZero(ReferenceEnv):
+    def reset(self, seed=None, options=None):
+        if seed == 0:
+            raise ValueError("seed 0 is not a seed")
+        return super().reset(seed, options)
+
+
+def test_a_reset_that_takes_seed_0_for_no_seed_fails_det_2_under_any_run_seed():
+    """``if seed:`` skips seed 0; the runs with the script's seed (11 here) never used it."""
+    found = check_determinism(mutants.IgnoresSeedZero, agent, seed=11, episodes=2)
+    assert [f.clause for f in found] == ["DET-2"]
+
+
+@pytest.mark.parametrize(
+    ("env", "episodes"),
+    [(TurnRotates, 2), (TurnRotates, 4), (TurnRotatesAmongThree, 3), (TurnRotatesAmongThree, 6)],
+    ids=["period-2-of-2", "period-2-of-4", "period-3-of-3", "period-3-of-6"],
+)
+def test_state_that_cycles_over_resets_fails_det_2_when_its_period_divides_the_episodes(
+    env, episodes
+):
+    """Instance B's second run comes ``episodes`` resets after its first: a cycle whose period
+    divides it repeats there, and shows between two consecutive resets with seed 0."""
+    found = check_determinism(env, agent, seed=11, episodes=episodes)
+    assert [f.clause for f in found] == ["DET-2"]
+
+
+def test_a_run_with_seed_0_that_raises_leaves_det_2_unjudged_not_passed():
+    unjudged: dict[str, str] = {}
+    assert check_determinism(RefusesSeedZero, agent, seed=11, episodes=2, unjudged=unjudged) == []
+    assert set(unjudged) == {"DET-2"}

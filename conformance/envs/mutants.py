@@ -618,3 +618,43 @@ class ClearsOnReset(ReferenceEnv):
         result = super().step(actions)
         self.returned.update(result[0])
         return result
+
+
+# -- re-seeding bugs the determinism runs' own seed never showed (DET-2): those runs replay the
+# script with its run seed, which Hypothesis draws (never 0), and reset instance B again exactly
+# `det_episodes` resets after its first run; they now also reset B with seed 0 twice in a row
+
+
+class IgnoresSeedZero(ReferenceEnv):
+    """DET-2: reset() re-seeds only ``if seed:``, so seed 0, the most common seed of all, is
+    taken for no seed and the episode goes on from the generator's last state (a red team's
+    false PASS in both profiles: no determinism run used seed 0)."""
+
+    CLAUSE = "DET-2"
+
+    def reset(self, seed=None, options=None):
+        if seed:
+            self.rng = np.random.default_rng(seed)
+        return super().reset(None, options)
+
+
+class AlternatesFirstMover(ReferenceEnv):
+    """DET-2: which agent moves first alternates at every reset, whatever the seed (a count
+    kept on the instance): an instance reset again an even number of resets later repeats
+    itself, as instance B did two resets later in the quick profile (a red team's false PASS;
+    a rotation among three players passed the full profile's three-episode runs so)."""
+
+    CLAUSE = "DET-2"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.first = 0
+
+    def reset(self, seed=None, options=None):
+        self.first = 1 - self.first
+        return super().reset(seed, options)
+
+    def observe(self, agent):
+        obs = super().observe(agent)
+        obs[1] = (self.possible_agents.index(agent) + self.first) % 3
+        return obs

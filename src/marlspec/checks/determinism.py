@@ -12,7 +12,7 @@ from __future__ import annotations
 import random
 import types
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -174,36 +174,42 @@ def check_determinism(
     holds_generator: Callable[[Any], bool] | None = None,
     unjudged: dict[str, str] | None = None,
 ) -> list[Finding]:
-    """Run the env through the trainer four times and compare.
+    """Run the env through the trainer six times and compare.
 
     Runs: a fresh instance A with ``seed``; a fresh instance B with ``seed`` (A vs B: DET-1);
     B again with ``seed`` (DET-2: re-seeding an instance that already ran reproduces); B with
     another seed, which should change something (DET-3, a SHOULD) when B holds a random
     generator: an env with nothing random in it (tic-tac-toe) gives the same episodes under
-    every seed, and that is no finding. ``env_factory`` returns an env (or an adapter);
+    every seed, and that is no finding; then B for one episode with seed 0, twice in a row
+    (DET-2 again: seed 0 is the seed careless code takes for none, ``if seed:``, and two
+    consecutive resets show a state kept over resets whatever its period, such as a first mover
+    that alternates, which B's second run, ``episodes`` resets after its first, misses when
+    the period divides ``episodes``). ``env_factory`` returns an env (or an adapter);
     ``agent_factory`` must return a fresh agent whose actions depend only on what it observes
     and its own seed, so the action script is the same when the env is.
 
     Args:
         env_factory: makes a fresh env instance.
-        agent_factory: makes a fresh agent.
+        agent_factory: makes a fresh agent (one per run, in the order above).
         seed: the run seed of the runs with one seed.
-        episodes: episodes per run.
+        episodes: episodes per run (but the two runs with seed 0, of one episode each).
         max_steps: step limit per episode.
         holds_generator: asked of instance B, only when the two seeds gave identical episodes,
             whether it holds a random generator (DET-3 is reported only if it does). By default
             :func:`holds_random_generator` searches the env (an adapter's ``raw`` env).
         unjudged: filled with ``{"DET-3": why}`` when the run with the other seed raised (an
             agent replaying a fixed script may send actions the other seed's episodes refuse,
-            such as a masked move): DET-3 is then not judged, DET-1 and DET-2 still are.
+            such as a masked move): DET-3 is then not judged, DET-1 and DET-2 still are; and
+            with ``{"DET-2": why}`` when a run with seed 0 raised: DET-2 was then judged for
+            ``seed`` only, and is not passed (a finding of it still fails).
 
     Raises:
-        Whatever a run raises (a crashing env, a ``StepTimeout``): there is then nothing to
-        compare.
+        Whatever a run with ``seed`` raises (a crashing env, a ``StepTimeout``): there is then
+        nothing to compare; a ``StepTimeout`` of any run.
     """
     from marlspec.trainer.trainer import Trainer
 
-    def record(env: Any, run_seed: int) -> Recording:
+    def record(env: Any, run_seed: int, count: int = episodes) -> Recording:
         recorder = EpisodeRecorder()
         trainer = Trainer(
             env,
@@ -213,8 +219,11 @@ def check_determinism(
             max_steps=max_steps,
             recoverable=(),  # a step timeout raises: a run cut short is no run to compare
         )
-        trainer.run(episodes=episodes, seed=run_seed)
+        trainer.run(episodes=count, seed=run_seed)
         return recorder.recording
+
+    def raised(err: BaseException) -> str:
+        return getattr(err, "type_name", type(err).__name__)  # the env's, remotely
 
     first = env_factory()
     try:
@@ -222,6 +231,7 @@ def check_determinism(
     finally:
         first.close()
     second = env_factory()
+    zero: tuple[Recording, Recording] | None = None
     try:
         b = record(second, seed)
         c = record(second, seed)
@@ -232,22 +242,38 @@ def check_determinism(
         except Exception as err:  # the env refused what the other seed's episodes were sent
             d = None
             if unjudged is not None:
-                raised = getattr(err, "type_name", type(err).__name__)  # the env's, remotely
                 unjudged["DET-3"] = (
-                    f"the run with seed {seed + 7919} raised {raised} (the replayed actions "
-                    "need not be valid under another seed)"
+                    f"the run with seed {seed + 7919} raised {raised(err)} (the replayed "
+                    "actions need not be valid under another seed)"
                 )
         seed_blind = (
             d is not None
             and first_difference(b, d) is None
             and (holds_generator or _searched)(second)
         )
+        try:
+            zero = (record(second, 0, 1), record(second, 0, 1))
+        except StepTimeout:
+            raise
+        except Exception as err:
+            if unjudged is not None:
+                unjudged["DET-2"] = (
+                    f"the same instance reset with seed 0 raised {raised(err)}; re-seeding "
+                    f"was judged with seed {seed} only"
+                )
     finally:
         second.close()
     found = compare_recordings(a, b, clause="DET-1", how=f"two fresh instances, seed {seed}")
     found += compare_recordings(
         b, c, clause="DET-2", how=f"the same instance reset again with seed {seed}"
     )
+    if zero is not None and not any(f.clause == "DET-2" for f in found):
+        found += [
+            replace(f, message=f.message + _ZERO_HINT)
+            for f in compare_recordings(
+                *zero, clause="DET-2", how="the same instance reset with seed 0 twice in a row"
+            )
+        ]
     if seed_blind:
         found.append(
             Finding(
@@ -258,3 +284,9 @@ def check_determinism(
             )
         )
     return found
+
+
+_ZERO_HINT = (
+    " (reset(seed=0) must re-seed as any seed does: `if seed:` skips 0, test `seed is not "
+    "None`; and nothing kept over resets, such as whose turn it is, may change an episode)"
+)

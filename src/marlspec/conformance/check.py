@@ -75,7 +75,7 @@ def _determinism(
     passed: bool = False,
     known: frozenset[str] = frozenset(),
 ) -> list[Finding]:
-    """The findings of replaying ``script`` (its episodes, its seed) four times: DET, and what
+    """The findings of the determinism runs on ``script`` (its episodes, its seed): DET, and what
     the runs' validators and the env's child found (:mod:`.det_runs`), each marked with its run,
     but for clauses in ``known`` (the search's findings already name them).
 

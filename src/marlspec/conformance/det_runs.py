@@ -31,16 +31,25 @@ from .remote import RemoteAdapter
 __all__ = ["DetRuns", "WatchingAgent", "run_labels"]
 
 
-def run_labels(seed: int, hash_seed: str) -> tuple[str, str, str, str]:
+def run_labels(seed: int, hash_seed: str) -> tuple[str, ...]:
     """What each run of :func:`~marlspec.checks.determinism.check_determinism` is, in its order
     (instance A with ``seed``, in the process started with ``hash_seed``; then instance B with
-    ``seed``, again with ``seed``, and with another seed)."""
+    ``seed``, again with ``seed``, with another seed, and twice with seed 0)."""
     return (
         f"instance A, seed {seed}, in a process of its own with PYTHONHASHSEED={hash_seed}",
         f"instance B, seed {seed}",
         f"instance B reset again with seed {seed}",
         "instance B with another seed (DET-3's run)",
+        "instance B reset with seed 0",
+        "instance B reset with seed 0 again, at once",
     )
+
+
+_SCRIPTED_RUNS = 4
+"""The runs that replay the script (A's and B's first three); the two runs with seed 0 after
+them act with :class:`~.acting.ScriptAgent`'s seeded actions past a script's end, which honour
+action masks: the script's actions belong to episodes of another seed, where a masked game
+may refuse them (as it may in DET-3's run)."""
 
 
 class WatchingAgent(ScriptAgent):
@@ -100,7 +109,7 @@ class WatchingAgent(ScriptAgent):
 class DetRuns:
     """The instances and agents of one ``check_determinism`` call, and what its runs found.
 
-    ``check_determinism`` builds instance A and runs it, then builds instance B and runs it three
+    ``check_determinism`` builds instance A and runs it, then builds instance B and runs it five
     times; each run asks for its agent after its instance is built (its documented order).
 
     Args:
@@ -141,5 +150,6 @@ class DetRuns:
     def agent(self) -> WatchingAgent:
         """The next run's agent, watching the last instance built."""
         label = self._labels[min(self._runs, len(self._labels) - 1)]
+        episodes = self._episodes if self._runs < _SCRIPTED_RUNS else ()
         self._runs += 1
-        return WatchingAgent(self._episodes, self.made[-1], label, self.findings, self._raised)
+        return WatchingAgent(episodes, self.made[-1], label, self.findings, self._raised)
