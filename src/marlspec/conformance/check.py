@@ -35,7 +35,7 @@ from .child import HASH_SEED_VAR, hash_seeds
 from .det_runs import DetRuns, run_labels
 from .global_random import OWN
 from .interrupts import kept_interrupts
-from .options import positive, whole
+from .options import _shown, positive, whole
 from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report, group_findings
 from .script import Reproducer
@@ -254,13 +254,18 @@ def check_env(
         The report; ``report.reproducers`` maps each failing clause to its shrunk reproducer.
 
     Raises:
-        LoadError: the target cannot be loaded, its factory raises, or it returns no env.
+        LoadError: the target cannot be loaded, its factory raises, or it returns no env; the
+            target is neither a string nor a callable, or an option means nothing (a bound
+            that is not a number of seconds above 0 and at most ``MAX_SECONDS``).
     """
-    timeout, seed = positive("timeout", timeout), whole("seed", seed)
+    if not isinstance(target, str) and not callable(target):
+        raise LoadError(
+            "check_env takes a target string ('module:attr', 'file.py:attr' or a PettingZoo "
+            f"module name) or a zero-argument env factory, not target={_shown(target)}"
+        )
+    (timeout, build_timeout), seed = _bounds(timeout, build_timeout), whole("seed", seed)
     if type(strict) is not bool:  # "no" is truthy: it would be taken as strict
         raise LoadError(f"strict must be True or False, got {strict!r}")
-    if build_timeout is not None:
-        build_timeout = positive("build_timeout", build_timeout)
     if isinstance(profile, str) and profile not in PROFILES:
         raise LoadError(f"no profile {profile!r}: choose one of {', '.join(PROFILES)}")
     chosen = PROFILES[profile] if isinstance(profile, str) else _own_profile(profile)
@@ -355,6 +360,16 @@ def _report(
     )
 
 
+def _bounds(timeout: object, build_timeout: object) -> tuple[float, float | None]:
+    """``timeout`` and ``build_timeout`` (``None``: the default) as the bounds they give.
+
+    Raises:
+        LoadError: one is not a number of seconds above 0 and at most ``MAX_SECONDS``.
+    """
+    bound = positive("timeout", timeout)
+    return bound, None if build_timeout is None else positive("build_timeout", build_timeout)
+
+
 def _own_profile(profile: object) -> Profile:
     """A caller's :class:`Profile`, refused when it would look at nothing (a profile with no
     episode passed a failing env: every run empty, every clause "not exercised").
@@ -397,6 +412,7 @@ def replay_reproducer(
             check: a warning has none).
         build_timeout: as for :func:`check_env`.
     """
+    timeout, build_timeout = _bounds(timeout, build_timeout)
     clause_spec = CLAUSES.get(repro.clause or "")
     if strict is None:
         strict = clause_spec is not None and clause_spec.level is Level.SHOULD
@@ -465,6 +481,7 @@ def replay_reproducers(
     """
     if not repros:
         raise LoadError("no reproducers to replay")
+    timeout, build_timeout = _bounds(timeout, build_timeout)
     if strict is None:
         strict = any(
             (spec := CLAUSES.get(r.clause or "")) is not None and spec.level is Level.SHOULD
