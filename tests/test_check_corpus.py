@@ -483,6 +483,21 @@ def wrapped():  # an env the factory adapted itself: it would be used unprobed, 
     from marlspec.envs import adapt
     return adapt(ReferenceEnv(), FindingLog(Mode.COLLECT), checks=False)
 
+def no_agents():  # refused as built (API-1): nothing can be run
+    env = ReferenceEnv()
+    env.possible_agents = []
+    return env
+
+def no_agents_at_all():
+    env = ReferenceEnv()
+    env.possible_agents = None
+    return env
+
+def an_id_twice():  # refused as built (API-2)
+    env = ReferenceEnv()
+    env.possible_agents = ["agent_0", "agent_1", "agent_1"]
+    return env
+
 NOT_CALLABLE = 3
 """
 
@@ -515,6 +530,9 @@ def assert_one_line_usage_error(run: Run, *names: str) -> None:
         ("{tmp}/envs.py:not_an_env", "int is not"),
         ("{tmp}/envs.py:wrapped", "returned a marlspec adapter (ParallelAdapter), not an env"),
         ("{tmp}/envs.py:NOT_CALLABLE", "not callable"),
+        ("{tmp}/envs.py:no_agents", "the env breaks API-1: the env has no possible_agents"),
+        ("{tmp}/envs.py:no_agents_at_all", "the env breaks API-1"),
+        ("{tmp}/envs.py:an_id_twice", "the env breaks API-2"),
     ],
     ids=[
         "not-importable",
@@ -525,6 +543,9 @@ def assert_one_line_usage_error(run: Run, *names: str) -> None:
         "not-an-env",
         "an-adapter",
         "not-callable",
+        "no-agents",
+        "agents-none",
+        "an-id-twice",
     ],
 )
 def test_a_bad_target_is_one_line_naming_it_and_exit_2(bad_targets, target, reason):

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from marlspec.conformance.child import adopt_orphans, stop_all
+from marlspec.conformance.options import MAX_SECONDS
 from marlspec.conformance.render import escape, render_report, status_line, stderr_console
 from marlspec.conformance.report import Report
 from marlspec.conformance.traces import check_trace
@@ -168,7 +169,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-_MAX_SECONDS = 1e6
+_MAX_SECONDS = MAX_SECONDS
 """The longest bound a ``--timeout`` may give (about 11 days): waits take finite numbers."""
 
 

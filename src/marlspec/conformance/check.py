@@ -214,12 +214,15 @@ def _load(host: EnvHost, name: str) -> None:
 
     Raises:
         LoadError: one line naming the target: it cannot be imported (it raised, exited, killed
-            the child or hung), or building the env failed.
+            the child or hung), building the env failed, or the adapter refused the env as
+            built (API-1, API-2 on its ``possible_agents``: nothing can be run).
     """
     try:
         host.make().close()
     except (StepTimeout, EnvCrashed, RemoteError) as err:
         raise LoadError(f"{name}: building the env failed: {one_line(str(err))}") from err
+    except ContractViolation as err:  # refused as built: no agents, an id listed twice
+        raise LoadError(f"{name}: the env breaks {one_line(str(err))}") from err
     except LoadError as err:
         message = one_line(str(err))
         raise LoadError(
