@@ -1,6 +1,6 @@
 """The determinism runs of ``marlspec check`` are validated like the search's runs.
 
-Those runs reset one instance more often than any run of the search (instance B six times in
+Those runs reset one instance more often than any run of the search (instance B eight times in
 the quick profile, a search run's instance twice), and ran with no validators: a red team's env
 whose rewards go NaN from an instance's fifth reset passed, and from its third reset failed only
 as DET-2, "rewards differ", never saying the reward is NaN. Now every finding of those runs is
