@@ -45,6 +45,19 @@ CASES = {
     "many-episodes": (with_(episodes=[[]] * 20_000), "more than the 10000"),
     "deep": ("[" * 5000 + "]" * 5000, "not JSON marlspec can read"),
     "huge-int": ('{"seed": ' + "9" * 5000 + "}", "not JSON marlspec can read"),
+    # actions edited by hand (the env would be blamed for refusing them, EXC-1)
+    "text-action": (
+        with_(episodes=[[{"agent_0": "left", "agent_1": 1, "agent_2": 2}]]),
+        "episode 0, step 0: the action for 'agent_0' is 'left', not in its action space",
+    ),
+    "action-out-of-range": (
+        with_(episodes=[[{"agent_0": 0, "agent_1": 1, "agent_2": 7}]]),
+        "the action for 'agent_2' is 7, not in its action space Discrete(3)",
+    ),
+    "unknown-agent": (
+        with_(episodes=[[{"agent_0": 0}, {"robot_9": 1}]]),
+        "episode 0, step 1: the action for 'robot_9' names none of the env's agents",
+    ),
 }
 
 
@@ -109,3 +122,63 @@ def test_a_replay_of_a_reset_alone_does_not_pass_what_only_a_step_shows(tmp_path
     _, report = replayed(tmp_path, capsys, reference, episodes=[[]])
     rows = statuses(report)
     assert {rows[c] for c in ("TC-1", "TC-2", "TC-5", "TC-6", "API-5")} == {"skip"}
+
+
+INT_IDS = """
+import functools
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+
+class IntIds(ParallelEnv):
+    \"\"\"Agent ids 0 and 1; a NaN reward when agent 0 plays 3 right after agent 1 played 1.\"\"\"
+
+    metadata = {"name": "int_ids"}
+
+    def __init__(self):
+        self.possible_agents = [0, 1]
+        self.agents = []
+
+    @functools.cache
+    def observation_space(self, agent):
+        return spaces.Box(-1.0, 100.0, (1,), np.float32)
+
+    @functools.cache
+    def action_space(self, agent):
+        return spaces.Discrete(5)
+
+    def reset(self, seed=None, options=None):
+        self.agents, self.t, self.last = list(self.possible_agents), 0, None
+        return {a: np.zeros(1, np.float32) for a in self.agents}, {a: {} for a in self.agents}
+
+    def step(self, actions):
+        self.t += 1
+        bad = self.last == 1 and int(actions[0]) == 3
+        self.last = int(actions[1])
+        obs = {a: np.full(1, self.t, np.float32) for a in self.agents}
+        rewards = {a: float("nan") if bad else 0.0 for a in self.agents}
+        truncs = {a: self.t >= 30 for a in self.agents}
+        out = obs, rewards, {a: False for a in self.agents}, truncs, {a: {} for a in self.agents}
+        if self.t >= 30:
+            self.agents = []
+        return out
+"""
+
+
+def test_a_saved_reproducer_replays_its_actions_on_an_env_whose_ids_are_ints(tmp_path, capsys):
+    """JSON keys are strings: ``"0"`` is not the env's ``0``, and the replay drew other actions
+    than the recorded ones (the finding came at another step, or not at all)."""
+    (tmp_path / "int_ids.py").write_text(INT_IDS, encoding="utf-8")
+    target = f"{tmp_path / 'int_ids.py'}:IntIds"
+    script = [[{"0": 0, "1": 1}, {"0": 3, "1": 0}, {"0": 0, "1": 0}]]
+    repro = {**GOOD, "target": target, "episodes": script}
+    (tmp_path / "r.json").write_text(json.dumps(repro), encoding="utf-8")
+    out = tmp_path / "report.json"
+    code = main(["check", target, "--replay-repro", str(tmp_path / "r.json"), "--json", str(out)])
+    assert code == 1, capsys.readouterr().err
+    report = json.loads(out.read_text(encoding="utf-8"))
+    assert [(v["clause"], v["episode"], v["step"]) for v in report["violations"]] == [
+        ("TC-5", 0, 1)
+    ]

@@ -20,6 +20,7 @@ from typing import Any
 
 from marlspec.checks.determinism import check_determinism
 from marlspec.checks.findings import Finding
+from marlspec.contracts.env_spec import EnvSpec
 from marlspec.errors import (
     ContractViolation,
     EnvCrashed,
@@ -38,7 +39,7 @@ from .interrupts import kept_interrupts
 from .options import _shown, positive, whole
 from .remote import EnvHost, RemoteAdapter
 from .report import CheckResult, CheckStatus, Report, group_findings
-from .script import Reproducer
+from .script import Reproducer, fitted
 from .search import search
 from .session import NEEDS, PROFILES, Coverage, Profile, Session, call_findings
 from .targets import factory_name, one_line
@@ -209,8 +210,9 @@ def _step_before_reset(host: EnvHost) -> list[Finding]:
     ]
 
 
-def _load(host: EnvHost, name: str) -> None:
-    """Start the env's child, load the target there and build one instance (then closed).
+def _load(host: EnvHost, name: str) -> EnvSpec:
+    """Start the env's child, load the target there and build one instance (then closed):
+    its spec.
 
     Raises:
         LoadError: one line naming the target: it cannot be imported (it raised, exited, killed
@@ -218,7 +220,9 @@ def _load(host: EnvHost, name: str) -> None:
             built (API-1, API-2 on its ``possible_agents``: nothing can be run).
     """
     try:
-        host.make().close()
+        adapter = host.make()
+        adapter.close()
+        return adapter.spec
     except (StepTimeout, EnvCrashed, RemoteError) as err:
         raise LoadError(f"{name}: building the env failed: {one_line(str(err))}") from err
     except ContractViolation as err:  # refused as built: no agents, an id listed twice
@@ -430,7 +434,7 @@ def replay_reproducer(
     with EnvHost(
         target=repro.target, timeout=timeout, build_timeout=build_timeout, env=hashed
     ) as host:
-        _load(host, repro.target)
+        repro = fitted(repro, _load(host, repro.target).action_spaces)  # the env's own ids
         session = Session(host, repro.target, profile, strict=strict)
         if repro.clause == "API-7":
             found: list[Finding] | tuple[Finding, ...] = _step_before_reset(host)

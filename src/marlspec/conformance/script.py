@@ -8,6 +8,7 @@ printed as a runnable Python snippet.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -161,6 +162,58 @@ class Reproducer:
             f"'episodes': {episodes}}})\n"
             "print(replay_reproducer(repro).findings)\n"
         )
+
+
+def fitted(repro: Reproducer, action_spaces: Mapping[Any, Any]) -> Reproducer:
+    """``repro`` with each joint action keyed by the env's own agent ids (``action_spaces``'
+    keys), its actions checked against their spaces.
+
+    A saved reproducer's keys are JSON strings: an env whose ids are ints (``0``, ``1``) got
+    none of its recorded actions (``"0"`` is not ``0``) and its replay drew others, a different
+    run. A key that names no agent, or an action a basic space (Discrete, MultiDiscrete,
+    MultiBinary, Box, Text) does not contain, was edited by hand or comes from another env:
+    the env would be blamed for refusing it.
+
+    Raises:
+        LoadError: a key or an action that does not fit the env, naming where.
+    """
+    from gymnasium import spaces
+
+    basic = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box, spaces.Text)
+    by_name = {str(agent): agent for agent in action_spaces}
+    if len(by_name) != len(action_spaces):  # ids whose str() agree (1 and "1"): as saved
+        return repro
+    episodes = []
+    for e, episode in enumerate(repro.episodes):
+        steps = []
+        for s, joint in enumerate(episode):
+            out: dict[Any, Any] = {}
+            for key, action in joint.items():
+                agent = key if key in action_spaces else by_name.get(str(key))
+                where = f"episode {e}, step {s}: the action for {str(key)!r}"
+                if agent is None:
+                    raise LoadError(
+                        f"{repro.target}: the reproducer's {where} names none of the env's "
+                        f"agents ({', '.join(map(repr, by_name))}): it was edited or is of "
+                        "another env"
+                    )
+                space = action_spaces[agent]
+                if isinstance(space, basic) and not _contains(space, action):
+                    raise LoadError(
+                        f"{repro.target}: the reproducer's {where} is {action!r:.80}, not in "
+                        f"its action space {space}: it was edited or is of another env"
+                    )
+                out[agent] = action
+            steps.append(out)
+        episodes.append(tuple(steps))
+    return dataclasses.replace(repro, episodes=tuple(episodes))
+
+
+def _contains(space: Any, action: Any) -> bool:
+    try:
+        return bool(space.contains(action))
+    except Exception:  # an action of a type the space cannot even compare
+        return False
 
 
 MOST_BYTES = 256 << 20
