@@ -575,11 +575,16 @@ def test_the_probe_sees_a_buffer_reused_within_its_depth_once(depth: int, period
         buffer[:] = t
         probe.received({"a": buffer}, {"a": freeze(buffer)})
     tc7 = [f for f in log.findings if f.clause == "TC-7"]
-    if period > depth:
+    calls = "one call" if period == 1 else f"{period} calls"
+    if period > depth == 1:  # the trainer's probe: one call back, no memory of arrays
         assert tc7 == []
+    elif period > depth:  # the check's: a ring past its window, by the array returned again
+        assert len(tc7) == 8 - period
+        assert all(
+            f"returned {calls} earlier: it returned that very array" in f.message for f in tc7
+        )
     else:
         assert len(tc7) == 8 - period  # each rewrite once, at the step that made it
-        calls = "one call" if period == 1 else f"{period} calls"
         assert all(f"returned {calls} earlier" in f.message for f in tc7)
 
 

@@ -246,11 +246,6 @@ def check_determinism(
                     f"the run with seed {seed + 7919} raised {raised(err)} (the replayed "
                     "actions need not be valid under another seed)"
                 )
-        seed_blind = (
-            d is not None
-            and first_difference(b, d) is None
-            and (holds_generator or _searched)(second)
-        )
         try:
             zero = (record(second, 0, 1), record(second, 0, 1))
         except StepTimeout:
@@ -261,6 +256,13 @@ def check_determinism(
                     f"the same instance reset with seed 0 raised {raised(err)}; re-seeding "
                     f"was judged with seed {seed} only"
                 )
+        # the search for a generator last: it reads the env (marlspec's reading, not an env
+        # call), and one that hangs there leaves the instance unusable for env runs
+        seed_blind = (
+            d is not None
+            and first_difference(b, d) is None
+            and (holds_generator or _searched)(second)
+        )
     finally:
         second.close()
     found = compare_recordings(a, b, clause="DET-1", how=f"two fresh instances, seed {seed}")
