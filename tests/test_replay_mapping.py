@@ -125,6 +125,56 @@ def test_a_bad_mapping_is_one_clear_line(tmp_path, text, says):
     assert "mapping.toml" in message
 
 
+YAML_AGENT = "agents:\n  robot:\n    observation:\n      - {topic: /odom, fields: [x]}\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        (  # safe_load kept the last: the first observation dropped, the replay passed
+            "version: 1\nstep: {rule: driver, topic: /odom}\nagents:\n  robot:\n"
+            "    observation:\n      - {topic: /odom, fields: [x]}\n"
+            "    observation:\n      - {topic: /odom, fields: [y]}\n",
+            "the key 'observation' is given twice (at line 7, column 5)",
+        ),
+        (
+            "step: {rule: driver, topic: /odom}\nstep: {rule: driver, topic: /cmd}\n" + YAML_AGENT,
+            "the key 'step' is given twice (at line 2, column 1)",
+        ),
+        (  # agents 1 and True were one agent; None was an agent id
+            "step: {rule: driver, topic: /odom}\nagents:\n  1:\n    observation: []\n",
+            "keys must be strings, got int 1 (at line 3, column 3)",
+        ),
+        (
+            "step: {rule: driver, topic: /odom}\nagents:\n  ~:\n    observation: []\n",
+            "keys must be strings, got NoneType None",
+        ),
+        (  # nested aliases: 553 bytes grew to gigabytes
+            "a: &a [x, x]\nb: &b [*a, *a]\nversion: *b\n",
+            "an alias (*name) is not allowed: write the value out (at line 2, column 8)",
+        ),
+        (
+            "base: &base {rule: driver}\nstep:\n  <<: *base\n  topic: /odom\n" + YAML_AGENT,
+            "is not allowed",
+        ),
+    ],
+    ids=["key-twice", "table-twice", "int-agent", "null-agent", "aliases", "merge-key"],
+)
+def test_a_yaml_mapping_is_held_to_what_toml_allows(tmp_path, text, says):
+    pytest.importorskip("yaml")
+    with pytest.raises(ReplayError) as err:
+        load_mapping(write(tmp_path, text, "mapping.yaml"))
+    message = str(err.value)
+    assert says in message, message
+    assert "\n" not in message
+
+
+def test_a_mapping_that_starts_with_a_bom_loads(tmp_path):
+    text = "\ufeff[step]\nrule = 'driver'\ntopic = '/o'\n" + OBSERVATION
+    mapping = load_mapping(write(tmp_path, text))
+    assert [agent.name for agent in mapping.agents] == ["a"]
+
+
 def test_a_missing_mapping_file_is_a_replay_error(tmp_path):
     with pytest.raises(ReplayError, match="does not exist"):
         load_mapping(tmp_path / "nope.toml")

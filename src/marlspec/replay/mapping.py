@@ -525,6 +525,42 @@ def _yaml_problem(err: Any) -> str:
     return f"{context + ': ' if context else ''}{problem}{where}"
 
 
+def _strict_loader(yaml: Any) -> Any:
+    """PyYAML's ``SafeLoader`` held to what TOML allows: a key given twice (``safe_load`` keeps
+    the last: a mapping whose agent's first ``observation`` was dropped replayed and passed),
+    a key that is no string (``1:``, ``true:`` and ``~:`` named agents ``1``, ``True`` and
+    ``None``; ``1`` and ``true`` were one agent), a merge key (``<<``) and an alias (``*a``: a
+    553-byte file of nested aliases grew to gigabytes) are refused, each at its line."""
+    ComposerError, ConstructorError = yaml.composer.ComposerError, yaml.constructor.ConstructorError
+
+    class StrictLoader(yaml.SafeLoader):  # type: ignore[misc]
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if self.check_event(yaml.AliasEvent):
+                mark = self.peek_event().start_mark
+                raise ComposerError(
+                    None, None, "an alias (*name) is not allowed: write the value out", mark
+                )
+            return super().compose_node(parent, index)
+
+        def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+            seen: set[str] = set()
+            for key_node, _ in node.value:
+                mark = key_node.start_mark
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    raise ConstructorError(None, None, "a merge key (<<) is not allowed", mark)
+                key = self.construct_object(key_node, deep=True)
+                if not isinstance(key, str):
+                    raise ConstructorError(
+                        None, None, f"keys must be strings, got {type(key).__name__} {key!r}", mark
+                    )
+                if key in seen:
+                    raise ConstructorError(None, None, f"the key {key!r} is given twice", mark)
+                seen.add(key)
+            return super().construct_mapping(node, deep=deep)
+
+    return StrictLoader
+
+
 def mapping_code(path: str | Path | None) -> tuple[str, ...]:
     """The user code the mapping file at ``path`` names (``module:attr`` reward functions), to be
     imported only in a supervised child; ``()`` for no mapping.
@@ -548,7 +584,7 @@ def load_mapping(path: str | Path) -> ReplayMapping:
     """
     file = Path(path)
     try:
-        text = file.read_text(encoding="utf-8")
+        text = file.read_text(encoding="utf-8-sig")  # a BOM (some Windows editors) skipped
     except FileNotFoundError:
         raise ReplayError(f"mapping file {str(file)!r} does not exist") from None
     except (OSError, UnicodeDecodeError) as err:
@@ -562,7 +598,7 @@ def load_mapping(path: str | Path) -> ReplayMapping:
                 f"{file}: YAML mappings need PyYAML (pip install pyyaml); or write it as TOML"
             ) from None
         try:
-            data = yaml.safe_load(text)
+            data = yaml.load(text, Loader=_strict_loader(yaml))
         except yaml.YAMLError as err:
             raise ReplayError(f"{file}: invalid YAML: {_yaml_problem(err)}") from err
     else:
