@@ -9,11 +9,13 @@ check's path through the CLI.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
 import pytest
 from corpus import ReferenceAecEnv
+from gymnasium import spaces
 from pettingzoo.classic import tictactoe_v3
 
 from marlspec import RandomAgent, Trainer
@@ -88,7 +90,23 @@ class AsksLastWithoutObserving(ReferenceAecEnv):
             assert self.last(observe=False)[0] is None
 
 
-@pytest.mark.parametrize("env", [ReferenceAecEnv, FreshNoiseOnObserve, AsksLastWithoutObserving])
+class SequenceAsAList(ReferenceAecEnv):
+    """Correct as its parallel form is: a Sequence observation given as a fresh list by
+    observe() and last() alike (gymnasium's contains takes a tuple; the validator judges the
+    frozen copy, a tuple). last()'s was tested raw: SP-1 "last() must give the observation
+    observe() gives", though it did."""
+
+    @functools.cache  # noqa: B019 - one space per agent, as the env's life
+    def observation_space(self, agent: str) -> Any:
+        return spaces.Sequence(spaces.Discrete(100))
+
+    def observe(self, agent: str) -> Any:
+        return list(range(self.turns % 3))
+
+
+@pytest.mark.parametrize(
+    "env", [ReferenceAecEnv, FreshNoiseOnObserve, AsksLastWithoutObserving, SequenceAsAList]
+)
 def test_correct_last_values_are_no_finding(env: Any) -> None:
     assert _clauses(env) == set()
 

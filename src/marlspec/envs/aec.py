@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from marlspec.checks.compare import values_equal
 from marlspec.checks.findings import Finding, FindingLog, brief
 from marlspec.checks.spaces import describe_mismatch, membership
 from marlspec.checks.transitions import reward_findings
@@ -295,13 +296,7 @@ def _last_findings(
     found = reward_findings({agent: reward}, _LAST_REWARD)
     if not (
         obs is observed
-        or (
-            type(obs) is np.ndarray
-            and type(observed) is np.ndarray
-            and obs.dtype == observed.dtype
-            and obs.shape == observed.shape
-            and obs.tobytes() == observed.tobytes()
-        )
+        or values_equal(obs, observed)  # a list for a Sequence space is judged as observe()'s
         or space is None  # SP-1 says so about observe()'s
         or membership(space)(obs)
     ):
