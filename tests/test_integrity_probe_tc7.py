@@ -22,7 +22,7 @@ from marlspec.checks import FindingLog, Mode
 from marlspec.contracts.frozen import freeze_mapping
 from marlspec.envs import IntegrityProbe
 from marlspec.envs.base import WindowedIntegrityProbe
-from marlspec.envs.probe import SEEN_PER_AGENT
+from marlspec.envs.probe import SEEN_BYTES, SEEN_PER_AGENT
 from marlspec.errors import ContractViolation
 
 ReferenceGymEnv = importlib.import_module("reference_gym").ReferenceGymEnv  # beside corpus's
@@ -144,6 +144,26 @@ def test_the_remembered_arrays_are_capped_per_agent_and_forgotten_at_a_reset() -
     assert len(probe._seen) == 2 * SEEN_PER_AGENT
     probe.reset()
     assert (probe._seen, probe._seen_bytes) == ({}, 0)
+    assert log.findings == []
+
+
+def test_views_of_big_arrays_are_remembered_by_the_memory_they_hold() -> None:
+    """A view holds the whole array it looks into: each step's observation ``big[0, :3]`` of a
+    fresh 4 MB array was counted as 24 bytes, and 64 per agent kept 2 GB alive (8 agents, the
+    check 4x slower)."""
+    import weakref
+
+    log = FindingLog(Mode.COLLECT)
+    probe = WindowedIntegrityProbe(log, 4)
+    probe.reset()
+    bases = []
+    for _ in range(40):
+        big = np.zeros((1024, 512))  # 4 MiB
+        bases.append(weakref.ref(big))
+        _hand(probe, {"a": big[0, :3]})
+        del big
+    alive = sum(ref() is not None for ref in bases)
+    assert alive <= SEEN_BYTES // (4 << 20) + 6, alive  # the cap, and the window's four
     assert log.findings == []
 
 

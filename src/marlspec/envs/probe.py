@@ -236,7 +236,7 @@ class WindowedIntegrityProbe(IntegrityProbe):
         self._older: collections.deque[list[tuple[Any, Any, Any]]] = collections.deque(
             maxlen=max(depth - 1, 0)
         )
-        self._seen: dict[int, tuple[Any, Any, int, Any]] = {}
+        self._seen: dict[int, tuple[Any, Any, int, Any, int]] = {}
         """``id(array) -> (array, frozen copy, call, agent)``: the arrays returned this episode,
         least recently handed out first, each with its copy when it was last handed out."""
         self._seen_agents: set[Any] = set()
@@ -251,7 +251,7 @@ class WindowedIntegrityProbe(IntegrityProbe):
         found = _rewritten_by_reset(window, reported)
         past = [  # handed out longer ago than the window looks
             (calls - call, [(agent, raw, copy)])
-            for raw, copy, call, agent in self._seen.values()
+            for raw, copy, call, agent, _held in self._seen.values()
             if calls - call > self._depth
         ]
         found += _rewritten_by_reset(past, reported)
@@ -283,7 +283,7 @@ class WindowedIntegrityProbe(IntegrityProbe):
             kept = seen.get(id(raw))
             if kept is not None and kept[0] is raw:
                 del seen[id(raw)]
-                self._seen_bytes -= 2 * raw.nbytes
+                self._seen_bytes -= kept[4]
         again = self._remember(self._last_obs)
         if earlier or again:
             self._log.report(earlier + again)
@@ -298,16 +298,17 @@ class WindowedIntegrityProbe(IntegrityProbe):
                 continue
             before = seen.pop(id(raw), None)
             if before is not None:
-                self._seen_bytes -= 2 * before[0].nbytes
+                self._seen_bytes -= before[4]
                 if before[0] is raw and call - before[2] > depth and not _unchanged(raw, before[1]):
                     found.append(_rewritten(before[3], call - before[2], "", again=True))
-            seen[id(raw)] = (raw, copy, call, agent)
-            self._seen_bytes += 2 * raw.nbytes
+            held = _held_bytes(raw)
+            seen[id(raw)] = (raw, copy, call, agent, held)
+            self._seen_bytes += held
             self._seen_agents.add(agent)
         limit = SEEN_PER_AGENT * len(self._seen_agents)
         while seen and (len(seen) > limit or self._seen_bytes > SEEN_BYTES):
             oldest = seen.pop(next(iter(seen)))
-            self._seen_bytes -= 2 * oldest[0].nbytes
+            self._seen_bytes -= oldest[4]
         return found
 
 
@@ -317,6 +318,16 @@ its window, per agent."""
 SEEN_BYTES = 32 << 20
 """At most this many bytes of remembered arrays and their copies (observations of a few MB,
 as images are, are remembered fewer, the window still compares them)."""
+
+
+def _held_bytes(raw: Any) -> int:
+    """The memory remembering ``raw`` holds: its copy, and the array that owns its memory (a
+    view of a 4 MB array holds all 4 MB: counting the view's own bytes let 64 views per agent
+    keep gigabytes alive)."""
+    root = raw
+    while isinstance(root.base, _ndarray):
+        root = root.base
+    return int(raw.nbytes + root.nbytes)
 
 
 def _unchanged(raw: Any, copy: Any) -> bool:
