@@ -210,8 +210,15 @@ def test_tensors_cross_as_arrays_and_compare_as_arrays():
     assert type(sent) is np.ndarray
     assert sent.dtype == np.float32
     assert values_equal(sent, np.array([1.0, float("nan")], np.float32))
-    held = torch.tensor([1.0], requires_grad=True)  # no numpy view of it: a placeholder
-    assert isinstance(pickle.loads(transferable_bytes(held)), Unpicklable)
+    # one that needs a gradient refuses np.asarray: detach().cpu() (was a placeholder: SP-1,
+    # and a fresh one each step compared unequal to its copy: TC-7 "a reused buffer")
+    held = torch.tensor([1.0, 2.0], requires_grad=True)
+    assert values_equal(held, held.detach().clone().requires_grad_(True))
+    sent = pickle.loads(transferable_bytes(held))
+    assert type(sent) is np.ndarray
+    assert values_equal(sent, np.array([1.0, 2.0], np.float32))
+    ghost = torch.empty(2, device="meta")  # no data at all: a placeholder
+    assert isinstance(pickle.loads(transferable_bytes(ghost)), Unpicklable)
 
 
 def test_an_env_with_tensor_observations_passes_marlspec_check(tmp_path):

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plain_scalar", "values_equal"]
+__all__ = ["plain_scalar", "tensor_array", "values_equal"]
 
 _OWN_VALUE: tuple[tuple[type, Any], ...] = (
     (float, float.__float__),
@@ -77,10 +77,22 @@ def _same_array(a: Any, b: Any) -> bool:
     kind = type(a)
     if kind is not type(b) or isinstance(a, type) or not hasattr(kind, "__array__"):
         return False
-    try:
-        return values_equal(np.asarray(a), np.asarray(b))
-    except Exception:  # not convertible (on a GPU, needing a gradient)
-        return False
+    first, second = tensor_array(a), tensor_array(b)
+    return first is not None and second is not None and values_equal(first, second)
+
+
+def tensor_array(value: Any) -> Any:
+    """The numpy array an array-like converts to (``np.asarray``), or, for a torch tensor that
+    refuses that (one that needs a gradient, or on a GPU), the array of ``value.detach().cpu()``;
+    ``None`` when neither converts (a ``meta`` tensor, bfloat16: numpy has no such type)."""
+    for convert in (np.asarray, _detached):  # the library's refusal: its own way to the host
+        with contextlib.suppress(Exception):
+            return convert(value)
+    return None
+
+
+def _detached(value: Any) -> Any:
+    return np.asarray(value.detach().cpu())
 
 
 _IDENTITY_EQ: Any = object.__eq__

@@ -316,17 +316,14 @@ def _tensor_as_array(value: Any) -> Any:
     that returns torch tensors (VMAS-style) is a correct env: sent as a placeholder, SP-1
     failed it and DET could not compare it. The array crosses as itself (its dtype: a float64
     tensor for a float32 space is SP-1 here, as a float64 array is). One that does not convert
-    here (on a GPU, or needing a gradient) stays a placeholder."""
-    import numpy as np  # (this module is imported where numpy is, but names no numpy type)
+    (a ``meta`` tensor, bfloat16) stays a placeholder."""
+    from marlspec.checks.compare import tensor_array
 
     kind = type(value)
     if isinstance(value, type) or not (hasattr(kind, "__dlpack__") and hasattr(kind, "__array__")):
         return None
-    try:
-        array = np.asarray(value)
-    except Exception:  # the library's own refusal: a placeholder, as before
-        return None
-    return None if array.dtype.hasobject else array
+    array = tensor_array(value)  # a tensor needing a gradient too: detach().cpu()
+    return None if array is None or array.dtype.hasobject else array
 
 
 # -- the checker's side: what it loads -------------------------------------------------------
