@@ -182,3 +182,58 @@ def test_a_saved_reproducer_replays_its_actions_on_an_env_whose_ids_are_ints(tmp
     assert [(v["clause"], v["episode"], v["step"]) for v in report["violations"]] == [
         ("TC-5", 0, 1)
     ]
+
+
+GRAPH_ACTIONS = """
+import functools
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+
+class GraphActions(ParallelEnv):
+    # Graph actions, read as GraphInstance (action.nodes); a NaN reward at step 2
+
+    metadata = {"name": "graph_actions"}
+
+    def __init__(self):
+        self.possible_agents = ["a", "b"]
+        self.agents = []
+
+    @functools.cache
+    def observation_space(self, agent):
+        return spaces.Box(-1.0, 100.0, (1,), np.float32)
+
+    @functools.cache
+    def action_space(self, agent):
+        return spaces.Graph(node_space=spaces.Box(-1, 1, (2,), np.float32), edge_space=None)
+
+    def reset(self, seed=None, options=None):
+        self.agents, self.t = list(self.possible_agents), 0
+        return {a: np.zeros(1, np.float32) for a in self.agents}, {a: {} for a in self.agents}
+
+    def step(self, actions):
+        self.t += 1
+        sizes = {a: float(actions[a].nodes.shape[0]) for a in self.agents}
+        obs = {a: np.full(1, self.t, np.float32) for a in self.agents}
+        rewards = {a: float("nan") if self.t == 2 else sizes[a] for a in self.agents}
+        truncs = {a: self.t >= 5 for a in self.agents}
+        out = obs, rewards, {a: False for a in self.agents}, truncs, {a: {} for a in self.agents}
+        if self.t >= 5:
+            self.agents = []
+        return out
+"""
+
+
+def test_a_saved_reproducer_of_graph_actions_replays_them_as_graph_instances(tmp_path, capsys):
+    """A GraphInstance was saved as a plain tuple and replayed as one: the env's action.nodes
+    raised (EXC-1 at step 0) where the check had found TC-5 at step 1."""
+    (tmp_path / "graph_actions.py").write_text(GRAPH_ACTIONS, encoding="utf-8")
+    target = f"{tmp_path / 'graph_actions.py'}:GraphActions"
+    saved, out = tmp_path / "r.json", tmp_path / "report.json"
+    assert main(["check", target, "--save-repro", str(saved)]) == 1
+    code = main(["check", target, "--replay-repro", str(saved), "--json", str(out)])
+    assert code == 1, capsys.readouterr().err
+    report = json.loads(out.read_text(encoding="utf-8"))
+    assert {(v["clause"], v["step"]) for v in report["violations"]} == {("TC-5", 1)}

@@ -172,7 +172,8 @@ def fitted(repro: Reproducer, action_spaces: Mapping[Any, Any]) -> Reproducer:
     none of its recorded actions (``"0"`` is not ``0``) and its replay drew others, a different
     run. A key that names no agent, or an action a basic space (Discrete, MultiDiscrete,
     MultiBinary, Box, Text) does not contain, was edited by hand or comes from another env:
-    the env would be blamed for refusing it.
+    the env would be blamed for refusing it. A ``Graph`` action, saved as a plain tuple, is a
+    ``GraphInstance`` again (the env read ``action.nodes``: EXC-1 in the replay).
 
     Raises:
         LoadError: a key or an action that does not fit the env, naming where.
@@ -188,7 +189,7 @@ def fitted(repro: Reproducer, action_spaces: Mapping[Any, Any]) -> Reproducer:
         steps = []
         for s, joint in enumerate(episode):
             out: dict[Any, Any] = {}
-            for key, action in joint.items():
+            for key, saved in joint.items():
                 agent = key if key in action_spaces else by_name.get(str(key))
                 where = f"episode {e}, step {s}: the action for {str(key)!r}"
                 if agent is None:
@@ -198,6 +199,9 @@ def fitted(repro: Reproducer, action_spaces: Mapping[Any, Any]) -> Reproducer:
                         "another env"
                     )
                 space = action_spaces[agent]
+                action = saved
+                if isinstance(space, spaces.Graph) and type(saved) is tuple and len(saved) == 3:
+                    action = spaces.GraphInstance(*saved)  # saved as a plain tuple
                 if isinstance(space, basic) and not _contains(space, action):
                     raise LoadError(
                         f"{repro.target}: the reproducer's {where} is {action!r:.80}, not in "
