@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
 import struct
 import subprocess
 import sys
@@ -130,6 +131,60 @@ def test_each_run_has_a_csv_row_per_reset_and_step_that_agrees_with_the_summary(
         assert {str(k): v for k, v in again["stability"].items()} == row["stability"]
 
 
+def test_a_completed_run_leaves_no_temporary_file(short_run):
+    out, done = short_run
+    assert done.returncode == 0, done.stderr[-2000:]
+    names = {p.name for p in out.iterdir()}
+    csvs = {f"action_age_{mode}_10hz.csv" for mode in ("async", "process", "sequential")}
+    assert names == {*csvs, FIGURE_NAME, SUMMARY_NAME}
+
+
+def test_an_interrupted_experiment_leaves_no_report_that_says_it_completed(tmp_path, domain):
+    """Ctrl-C during a run: the earlier experiment's summary and figure are gone (they were
+    removed before the first run), its CSV is as it was (the interrupted run's rows went to a
+    temporary file, removed), the --json file is gone; exit 130."""
+    pytest.importorskip("torch")
+    pytest.importorskip("rclpy")
+    pytest.importorskip("matplotlib")
+    from marlspec.ros.testing import wait_until
+
+    out = tmp_path / "exp"
+    out.mkdir()
+    earlier = {SUMMARY_NAME: '{"runs": [{"status": "completed"}]}\n', FIGURE_NAME: "png\n"}
+    earlier["action_age_async_10hz.csv"] = "the earlier run's rows\n"
+    for name, text in earlier.items():
+        (out / name).write_text(text, encoding="utf-8")
+    report = tmp_path / "exp.json"
+    report.write_text("{}\n", encoding="utf-8")
+    argv = ["--rates", "10", "--modes", "async", "--robots", "1", "--episodes", "1"]
+    argv += ["--steps", "300", "--batch-size", "1", "--hidden", "4"]
+    argv += ["--out", str(out), "--json", str(report)]
+    run = subprocess.Popen(
+        [sys.executable, "-m", "marlspec", "experiment", "action-age", *argv],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+    def rows_written() -> bool:  # the run has reset its env: its rows are being written
+        return any(
+            "action_age_async" in p.name and len(p.read_bytes().splitlines()) >= 2
+            for p in out.iterdir()
+        )
+
+    try:
+        assert wait_until(rows_written, timeout=60), "the run wrote no row"
+        run.send_signal(signal.SIGINT)
+        _, err = run.communicate(timeout=30)
+    finally:
+        run.kill()
+        run.wait()
+    assert run.returncode == 130, err[-2000:]
+    assert not report.exists()
+    assert sorted(p.name for p in out.iterdir()) == ["action_age_async_10hz.csv"]
+    assert (out / "action_age_async_10hz.csv").read_text() == earlier["action_age_async_10hz.csv"]
+
+
 def test_the_figure_is_a_png_of_one_row_and_a_column_per_mode(short_run):
     out, done = short_run
     assert done.returncode == 0, done.stderr[-2000:]
@@ -214,3 +269,38 @@ def test_the_config_refuses_what_the_cli_refuses():
     ):
         with pytest.raises(ValueError, match=message):
             ExperimentConfig(**bad)
+
+
+def test_rates_that_print_alike_still_get_a_csv_each():
+    config = ExperimentConfig(rates=(10.0, 10.0000001, 1000.0, 1000.0000001), modes=("async",))
+    paths = [config.csv_path("async", rate) for rate in config.rates]
+    assert len(set(paths)) == 4
+    assert paths[0].name == "action_age_async_10hz.csv"  # a short name where it is one rate's
+    assert paths[1].name == "action_age_async_10.0000001hz.csv"
+
+
+def test_a_csv_that_cannot_be_created_is_a_load_error_naming_it(tmp_path):
+    from marlspec.errors import LoadError
+    from marlspec.experiment import StepLog
+
+    (tmp_path / "file").write_text("", encoding="utf-8")
+    with pytest.raises(LoadError, match="file"):
+        StepLog(None, ROBOTS, tmp_path / "file" / "run.csv")
+
+
+def test_a_run_log_takes_its_name_when_finished_and_leaves_the_earlier_file_when_discarded(
+    tmp_path,
+):
+    from marlspec.experiment import StepLog
+
+    path = tmp_path / "run.csv"
+    path.write_text("earlier\n", encoding="utf-8")
+    log = StepLog(None, ROBOTS, path)
+    log.discard()
+    assert path.read_text(encoding="utf-8") == "earlier\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["run.csv"]
+    log = StepLog(None, ROBOTS, path)
+    assert path.read_text(encoding="utf-8") == "earlier\n"  # until the run is over
+    log.finish()
+    assert read_records(path) == []
+    assert [p.name for p in tmp_path.iterdir()] == ["run.csv"]

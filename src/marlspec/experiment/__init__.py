@@ -12,12 +12,16 @@ from __future__ import annotations
 
 from .action_age import (
     CSV_COLUMNS,
+    MAX_RATE,
+    MIN_RATE,
     MODES,
     ExperimentConfig,
     RunResult,
     StepLog,
     StepRecord,
     csv_columns,
+    rate_label,
+    rate_problem,
     run_experiment,
     run_one,
 )
@@ -25,6 +29,8 @@ from .plot import FigureLayout, figure_layout, plot_action_age
 
 __all__ = [
     "CSV_COLUMNS",
+    "MAX_RATE",
+    "MIN_RATE",
     "MODES",
     "ExperimentConfig",
     "FigureLayout",
@@ -34,6 +40,8 @@ __all__ = [
     "csv_columns",
     "figure_layout",
     "plot_action_age",
+    "rate_label",
+    "rate_problem",
     "run_experiment",
     "run_one",
 ]

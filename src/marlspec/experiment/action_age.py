@@ -15,8 +15,10 @@ and reported. Nothing here imports torch, rclpy or matplotlib at import time.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +29,8 @@ import numpy as np
 
 from marlspec.contracts.env_spec import EnvSpec
 from marlspec.contracts.records import AgentId, ResetData, StepData, TrainEnd
+from marlspec.errors import LoadError
+from marlspec.ros.config import _MAX_COMMIT_RATE, ConnectorConfig
 from marlspec.trainer.hooks import Callback
 
 if TYPE_CHECKING:
@@ -34,12 +38,16 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CSV_COLUMNS",
+    "MAX_RATE",
+    "MIN_RATE",
     "MODES",
     "ExperimentConfig",
     "RunResult",
     "StepLog",
     "StepRecord",
     "csv_columns",
+    "rate_label",
+    "rate_problem",
     "read_records",
     "run_experiment",
     "run_one",
@@ -48,6 +56,33 @@ __all__ = [
 
 MODES: tuple[str, ...] = ("async", "sequential", "sync", "process")
 """The learner placements QMIX offers (``QMIXConfig.learner``)."""
+
+MAX_RATE: float = _MAX_COMMIT_RATE
+"""The fastest control rate, Hz: the built-in sim's own bound (``SimConfig.rate``)."""
+MIN_RATE: float = 1.0 / ConnectorConfig(robots=("robot_0",)).step_timeout
+"""Rates must be over this, Hz: a commit period shorter than the connector's step timeout
+(``ConnectorConfig.step_timeout``, 2 s); at a slower rate every step times out."""
+
+
+def rate_problem(rate: float) -> str | None:
+    """Why ``rate`` is no control rate of the experiment (``None``: it is one)."""
+    if math.isfinite(rate) and MIN_RATE < rate <= MAX_RATE:
+        return None
+    return f"a rate must be a number of Hz over {MIN_RATE:g} and at most {MAX_RATE:g}, got {rate!r}"
+
+
+def rate_label(rate: float) -> str:
+    """``rate`` as the CSV names, the table and the figure show it: ``{rate:g}`` (``10``,
+    ``12.5``), or every digit where that would stand for another rate too (``10.0000001``), so
+    that two rates never share a CSV."""
+    short = f"{rate:g}"
+    return short if float(short) == rate else repr(rate)
+
+
+def _partial_path(path: Path) -> Path:
+    """Where the file ``path`` is written until it is complete (then renamed to ``path``)."""
+    return path.with_name(f".{path.name}.partial")
+
 
 CSV_COLUMNS: tuple[str, ...] = (
     "episode",
@@ -76,8 +111,9 @@ class ExperimentConfig:
     """What to run (every rate x mode) and how big the learner is.
 
     Raises:
-        ValueError: for a rate that is not a positive finite number, an unknown mode, fewer
-            than one robot, episode, step or batch, naming the value.
+        ValueError: for a rate that is not over :data:`MIN_RATE` and at most :data:`MAX_RATE`
+            Hz, an unknown mode, fewer than one robot, episode, step or batch, naming the
+            value.
     """
 
     rates: tuple[float, ...] = (10.0, 20.0)
@@ -102,8 +138,8 @@ class ExperimentConfig:
         if not self.rates:
             raise ValueError("--rates needs at least one rate")
         for rate in self.rates:
-            if not (math.isfinite(rate) and rate > 0):
-                raise ValueError(f"a rate must be a positive finite number of Hz, got {rate!r}")
+            if (problem := rate_problem(rate)) is not None:
+                raise ValueError(problem)
         if not self.modes:
             raise ValueError("--modes needs at least one mode")
         for mode in self.modes:
@@ -114,8 +150,9 @@ class ExperimentConfig:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
 
     def csv_path(self, mode: str, rate: float) -> Path:
-        """Where the run of ``mode`` at ``rate`` writes its CSV."""
-        return self.out / f"action_age_{mode}_{rate:g}hz.csv"
+        """Where the run of ``mode`` at ``rate`` writes its CSV (:func:`rate_label`: two rates
+        never share one)."""
+        return self.out / f"action_age_{mode}_{rate_label(rate)}hz.csv"
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,10 +178,18 @@ class StepRecord:
 class StepLog(Callback):
     """Records a :class:`StepRecord` per reset and step and writes them as CSV as they come.
 
+    The rows go to a temporary file next to ``path`` (``.<name>.partial``, flushed at each
+    reset and each ``on_flush``); :meth:`finish`
+    renames it to ``path`` once the run is over, :meth:`discard` removes it (an interrupted or
+    failed run leaves no CSV of its own, and an earlier run's ``path`` untouched).
+
     Args:
         agent: the experiment's QMIX (read for the learner's state at each action).
         robots: the robot names, in column order.
         path: the CSV file.
+
+    Raises:
+        LoadError: the file cannot be created (one line naming it).
     """
 
     def __init__(self, agent: TimedQMIX, robots: Sequence[str], path: Path) -> None:
@@ -153,17 +198,34 @@ class StepLog(Callback):
         self.path = path
         self.records: list[StepRecord] = []
         self._start = time.monotonic()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._handle: IO[str] | None = path.open("w", newline="", encoding="utf-8")
+        self._partial = _partial_path(path)
+        self._error: OSError | None = None
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._handle: IO[str] | None = self._partial.open("w", newline="", encoding="utf-8")
+        except OSError as err:
+            raise LoadError(_cannot_write(path, err)) from None
         self._writer = csv.writer(self._handle)
-        self._writer.writerow(csv_columns(self.robots))
+        self._write(csv_columns(self.robots))
+
+    def _write(self, row: Sequence[object]) -> None:
+        if self._handle is None:
+            return
+        try:
+            self._writer.writerow(row)
+        except OSError as err:  # a full disk: the records go on, the file is given up
+            self._fail(err)
+
+    def _fail(self, err: OSError) -> None:
+        self._error = self._error or err
+        self.close()
 
     def _add(self, record: StepRecord) -> None:
         self.records.append(record)
         mean = record.mean_age
         if self._handle is None:
             return
-        self._writer.writerow(
+        self._write(
             [
                 record.episode,
                 "" if record.step is None else record.step,
@@ -196,6 +258,7 @@ class StepLog(Callback):
                 time.monotonic() - self._start,
             )
         )
+        self.on_flush(data)  # an episode begins: its start is on disk (a run can be watched)
 
     def after_step(self, data: StepData) -> None:
         from marlspec.ros import ActionAge, CommitMilestone
@@ -219,16 +282,48 @@ class StepLog(Callback):
 
     def on_flush(self, data: object) -> None:
         if self._handle is not None:
-            self._handle.flush()
+            try:
+                self._handle.flush()
+            except OSError as err:
+                self._fail(err)
 
     def on_train_end(self, data: TrainEnd) -> None:
         self.close()
 
     def close(self) -> None:
-        """Close the CSV file (idempotent)."""
+        """Close the temporary CSV file (idempotent)."""
         handle, self._handle = self._handle, None
         if handle is not None:
-            handle.close()
+            try:
+                handle.close()
+            except OSError as err:
+                self._error = self._error or err
+
+    def finish(self) -> None:
+        """Close the file and rename it to ``path`` (the run is over).
+
+        Raises:
+            LoadError: a row could not be written, or the file not renamed (one line).
+        """
+        self.close()
+        if self._error is None:
+            try:
+                os.replace(self._partial, self.path)
+                return
+            except OSError as err:
+                self._error = err
+        self.discard()
+        raise LoadError(_cannot_write(self.path, self._error))
+
+    def discard(self) -> None:
+        """Close the file and remove it (the run did not end): ``path`` is left as it was."""
+        self.close()
+        with contextlib.suppress(OSError):
+            self._partial.unlink(missing_ok=True)
+
+
+def _cannot_write(path: Path, err: OSError) -> str:
+    return f"cannot write {path}: {err.strerror or err}"
 
 
 def read_records(path: Path) -> list[StepRecord]:
@@ -388,6 +483,23 @@ def ros_spec(robots: Sequence[str]) -> EnvSpec:
     )
 
 
+class _SimEnv:
+    """The env factory of a run: the connector on a fresh built-in sim (named by its rate in
+    the trainer's messages, not as a lambda at an address)."""
+
+    def __init__(self, sim: Any, steps: int) -> None:
+        self.sim = sim
+        self.steps = steps
+
+    def __call__(self) -> Any:
+        from marlspec.ros import embedded_env
+
+        return embedded_env(self.sim, max_steps=self.steps)
+
+    def __repr__(self) -> str:
+        return f"(the built-in sim at {rate_label(self.sim.rate)} Hz)"
+
+
 def run_one(
     config: ExperimentConfig, rate: float, mode: str, progress: Progress | None = None
 ) -> RunResult:
@@ -395,11 +507,13 @@ def run_one(
 
     Raises:
         RosUnavailable, TorchUnavailable: without rclpy or torch (``LoadError``s).
+        LoadError: the CSV cannot be written (then none is left at its path: an earlier one
+            there stays as it was, as after an interrupted run).
     """
     from marlspec.agents.qmix import QMIXConfig
     from marlspec.agents.qmix_process import ProcessLearner
     from marlspec.checks.findings import Mode
-    from marlspec.ros import RosValidator, SimConfig, embedded_env
+    from marlspec.ros import RosValidator, SimConfig
     from marlspec.trainer.trainer import Trainer
 
     from .agent import TimedQMIX
@@ -420,29 +534,34 @@ def run_one(
         ),
     )
     csv_path = config.csv_path(mode, rate)
-    log = StepLog(agent, robots, csv_path)
+    try:
+        log = StepLog(agent, robots, csv_path)
+    except BaseException:
+        agent.learner.close()
+        raise
     callbacks: list[Callback] = [RosValidator(), log]
     if progress is not None:
         callbacks.append(
-            _Advance(progress(f"{mode} at {rate:g} Hz", config.episodes * config.steps))
+            _Advance(progress(f"{mode} at {rate_label(rate)} Hz", config.episodes * config.steps))
         )
-    if isinstance(agent.learner, ProcessLearner):  # it drops requests until torch is in:
-        agent.learner.launch()  # start it before the run, so that the run's updates are real
-        agent.learner.wait_ready()
     started = time.monotonic()
+    ended = False
     try:
-        with Trainer(
-            lambda: embedded_env(sim, max_steps=config.steps),
-            agent,
-            callbacks,
-            validation=Mode.COLLECT,
-        ) as trainer:
-            summary = trainer.run(
-                episodes=config.episodes, seed=config.seed, raise_on_failure=False
-            )
+        if isinstance(agent.learner, ProcessLearner):  # it drops requests until torch is in:
+            agent.learner.launch()  # start it before the run, so that the run's updates are real
+            agent.learner.wait_ready()
+            started = time.monotonic()
+        with Trainer(_SimEnv(sim, config.steps), agent, callbacks, validation=Mode.COLLECT) as t:
+            summary = t.run(episodes=config.episodes, seed=config.seed, raise_on_failure=False)
+        ended = True
     finally:
-        log.close()
-        agent.learner.close()
+        try:
+            if ended:
+                log.finish()  # the CSV takes its name once the run is over, not before
+            else:
+                log.discard()
+        finally:
+            agent.learner.close()
     figures = summarise(log.records, agent.update_times(), rate)
     return RunResult(
         mode=mode,

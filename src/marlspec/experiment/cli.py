@@ -10,14 +10,23 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
+import os
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from marlspec.errors import LoadError
 from marlspec.outputs import write_output, write_stdout
 
-from .action_age import MODES, ExperimentConfig, RunResult
+from .action_age import (
+    MODES,
+    ExperimentConfig,
+    RunResult,
+    _partial_path,
+    rate_label,
+    rate_problem,
+)
 
 __all__ = ["FIGURE_NAME", "SUMMARY_NAME", "register", "render_table", "summary_json"]
 
@@ -34,8 +43,8 @@ def _rates(text: str) -> tuple[float, ...]:
             rate = float(item)
         except ValueError:
             raise argparse.ArgumentTypeError(f"not a rate in Hz: {item.strip()!r}") from None
-        if not (math.isfinite(rate) and rate > 0):
-            raise argparse.ArgumentTypeError(f"a rate must be positive and finite, got {item!r}")
+        if (problem := rate_problem(rate)) is not None:
+            raise argparse.ArgumentTypeError(problem)
         rates.append(rate)
     return tuple(rates)
 
@@ -165,7 +174,7 @@ def render_table(results: Sequence[RunResult], console: Any) -> None:
         s = r.stability
         table.add_row(
             r.mode,
-            f"{r.rate:g}",
+            rate_label(r.rate),
             str(r.steps),
             _fmt(r.mean_action_age, 3),
             _fmt(r.p95_action_age, 1),
@@ -184,7 +193,9 @@ def render_table(results: Sequence[RunResult], console: Any) -> None:
     )
     for r in results:
         if r.status != "completed" or r.violations:
-            console.print(f"{r.mode} at {r.rate:g} Hz: {r.status}, {r.violations} violation(s)")
+            console.print(
+                f"{r.mode} at {rate_label(r.rate)} Hz: {r.status}, {r.violations} violation(s)"
+            )
 
 
 def _fmt(value: float | None, digits: int) -> str:
@@ -221,9 +232,61 @@ def _progress(
             bar.update(current[0], completed=bar.tasks[current[0]].total)
 
 
+def _outputs(config: ExperimentConfig) -> list[Path]:
+    """Every file the experiment writes under ``--out``: a CSV per run, the figure, the summary."""
+    csvs = [config.csv_path(mode, rate) for rate in config.rates for mode in config.modes]
+    return [*csvs, config.out / FIGURE_NAME, config.out / SUMMARY_NAME]
+
+
+def _check_out(config: ExperimentConfig) -> None:
+    """``--out`` exists (made if need be) and takes every file the experiment writes, before
+    any run starts (a folder that refuses files, ``summary.json`` a directory: exit 2 now, not
+    after the runs).
+
+    Raises:
+        LoadError: naming the folder or the file, and why.
+    """
+    out = config.out
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".marlspec-write-check.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise LoadError(f"cannot write in {out}: {err.strerror or err}") from None
+    for path in _outputs(config):
+        for each in (path, _partial_path(path)):
+            if each.exists() and not each.is_file():
+                raise LoadError(f"cannot write {each}: it exists and is not a file")
+
+
+def _clear_reports(config: ExperimentConfig) -> None:
+    """No summary or figure of an earlier experiment stays next to this one's CSVs: removed
+    before the first run, written again (the summary last) once every run is over. An
+    interrupted or failed experiment leaves no file that says it completed."""
+    for path in (config.out / SUMMARY_NAME, config.out / FIGURE_NAME):
+        try:
+            if path.is_symlink() or path.is_file():
+                path.unlink()
+        except OSError as err:
+            raise LoadError(f"cannot remove the earlier {path}: {err.strerror or err}") from None
+
+
+def _replace(path: Path, write: Callable[[Path], object]) -> None:
+    """``write`` the file at a temporary path, then rename it to ``path`` (one line and exit 2
+    when either fails: no half-written file at ``path``)."""
+    partial = _partial_path(path)
+    try:
+        write(partial)
+        os.replace(partial, path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            partial.unlink(missing_ok=True)
+        raise LoadError(f"cannot write {path}: {err.strerror or err}") from None
+
+
 def _action_age(args: argparse.Namespace) -> int:
     from marlspec.conformance.render import stderr_console
-    from marlspec.errors import LoadError
 
     from .action_age import run_experiment
     from .plot import plot_action_age
@@ -243,15 +306,16 @@ def _action_age(args: argparse.Namespace) -> int:
     )
     quiet = args.json == "-"
     console = stderr_console()
-    try:
-        config.out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise LoadError(f"cannot create {config.out}: {err.strerror or err}") from None
+    _check_out(config)
+    _clear_reports(config)
     with _progress(console, enabled=not quiet and console.is_terminal) as progress:
         results = run_experiment(config, progress)
-    plot_action_age(results, config.rates, config.modes, config.out / FIGURE_NAME)
+    _replace(
+        config.out / FIGURE_NAME,
+        lambda path: plot_action_age(results, config.rates, config.modes, path),
+    )
     text = json.dumps(summary_json(results, config), indent=2) + "\n"
-    (config.out / SUMMARY_NAME).write_text(text, encoding="utf-8")
+    _replace(config.out / SUMMARY_NAME, lambda path: path.write_text(text, encoding="utf-8"))
     if quiet:
         write_stdout(text, "the JSON summary")
     else:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from .action_age import RunResult
+from .action_age import RunResult, rate_label
 
 __all__ = ["DPI", "FigureLayout", "figure_layout", "plot_action_age"]
 
@@ -82,7 +82,7 @@ def plot_action_age(
                 if result is not None:
                     _draw(upper, lower, result, ceiling)
                 lower.set_xlim(-0.5, longest - 0.5)
-                upper.set_title(f"{mode}, {rate:g} Hz", fontsize=10, loc="left")
+                upper.set_title(f"{mode}, {rate_label(rate)} Hz", fontsize=10, loc="left")
                 if col == 0:
                     upper.set_ylabel("mean action_age")
                     lower.set_ylabel("stability")
