@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
-from .mcapchunk import CorruptMcap, open_chunk
+from .mcapchunk import CorruptMcap, open_chunk, read_bytes
 
 __all__ = ["mcap_error"]
 
@@ -119,16 +119,8 @@ class _Stream:
             size -= len(self.read(min(size, _BLOCK)))
 
 
-def _string(body: bytes, pos: int) -> tuple[bytes, int]:
-    (size,) = _U32.unpack_from(body, pos)
-    end = pos + 4 + size
-    if end > len(body):
-        raise struct.error("a string runs past its record")
-    return body[pos + 4 : end], end
-
-
 def _text(body: bytes, pos: int) -> tuple[str, int]:
-    data, end = _string(body, pos)
+    data, end = read_bytes(body, pos)
     return data.decode(), end
 
 
@@ -136,7 +128,7 @@ def _parse_schema(body: bytes) -> tuple[int, tuple[str, str, bytes]]:
     (key,) = _U16.unpack_from(body, 0)
     name, pos = _text(body, 2)
     encoding, pos = _text(body, pos)
-    data, _ = _string(body, pos)
+    data, _ = read_bytes(body, pos)
     return key, (name, encoding, data)
 
 
@@ -144,7 +136,7 @@ def _parse_channel(body: bytes) -> tuple[int, tuple[int, str, str, bytes]]:
     key, schema = struct.unpack_from("<HH", body, 0)
     topic, pos = _text(body, 4)
     encoding, pos = _text(body, pos)
-    metadata, _ = _string(body, pos)
+    metadata, _ = read_bytes(body, pos)
     return key, (schema, topic, encoding, metadata)
 
 
@@ -254,7 +246,7 @@ def _data_section(stream: _Stream, bound: int, records: _Records) -> tuple[int, 
 
 def _chunk_index(body: bytes) -> _ChunkRecord:
     start, end, offset, length = _CHUNK_INDEX.unpack_from(body, 0)
-    entries, pos = _string(body, 32)
+    entries, pos = read_bytes(body, 32)
     offsets = dict(_ENTRY.iter_unpack(entries[: len(entries) // 10 * 10]))
     (index_length,) = _U64.unpack_from(body, pos)
     name, pos = _text(body, pos + 8)
@@ -269,7 +261,7 @@ def _chunk_index(body: bytes) -> _ChunkRecord:
 
 def _statistics(body: bytes) -> tuple[int, dict[int, int]]:
     count = _STATISTICS.unpack_from(body, 0)[0]
-    entries, _ = _string(body, _STATISTICS.size)
+    entries, _ = read_bytes(body, _STATISTICS.size)
     return count, dict(_ENTRY.iter_unpack(entries[: len(entries) // 10 * 10]))
 
 

@@ -24,6 +24,20 @@ class CorruptMcap(Exception):
     """A complete record of the file is wrong (a CRC mismatch, a record that does not parse)."""
 
 
+def read_bytes(view: bytes | memoryview, pos: int) -> tuple[bytes, int]:
+    """The length-prefixed bytes at ``pos`` of a record's body and the position after them.
+
+    Raises:
+        struct.error: the length or the bytes run past the body (what the summary and shape
+            readers catch for a record that is too short).
+    """
+    (size,) = _U32.unpack_from(view, pos)
+    end = pos + 4 + size
+    if end > len(view):
+        raise struct.error("a string runs past its record")
+    return bytes(view[pos + 4 : end]), end
+
+
 def read_string(view: bytes | memoryview, pos: int) -> tuple[str, int]:
     (size,) = _U32.unpack_from(view, pos)
     end = pos + 4 + size

@@ -29,12 +29,13 @@ import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
+from .mcapchunk import read_bytes
+
 __all__ = ["ROSBAGS_SCHEMA_ENCODINGS", "McapShape", "mcap_shape"]
 
 _MAGIC = b"\x89MCAP0\r\n"
 _FOOTER = 9 + 20 + 8
 _U16 = struct.Struct("<H")
-_U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 
 ROSBAGS_SCHEMA_ENCODINGS = frozenset({"ros2msg", "ros2idl", "omgidl", ""})
@@ -54,19 +55,11 @@ class McapShape:
     """The summary section's stored CRC (nonzero) does not match it."""
 
 
-def _string(body: bytes, pos: int) -> tuple[bytes, int]:
-    (size,) = _U32.unpack_from(body, pos)
-    end = pos + 4 + size
-    if end > len(body):
-        raise struct.error("a string runs past its record")
-    return body[pos + 4 : end], end
-
-
 def _profile(head: bytes) -> str | None:
     if head[:8] != _MAGIC or head[8:9] != b"\x01":
         return None
     try:
-        return _string(head, 17)[0].decode(errors="replace")
+        return read_bytes(head, 17)[0].decode(errors="replace")
     except struct.error:
         return None
 
@@ -92,20 +85,20 @@ def _summary(raw: bytes) -> _Summary:
             break
         if op == 0x03:
             (key,) = _U16.unpack_from(body, 0)
-            name, at = _string(body, 2)
-            encoding, _ = _string(body, at)
+            name, at = read_bytes(body, 2)
+            encoding, _ = read_bytes(body, at)
             found.schemas[key] = (name.decode(errors="replace"), encoding.decode(errors="replace"))
         elif op == 0x04:
             key, schema = struct.unpack_from("<HH", body, 0)
             found.channels[key] = schema
         elif op == 0x08:
-            entries, _ = _string(body, 32)
+            entries, _ = read_bytes(body, 32)
             offsets = dict(struct.iter_unpack("<HQ", entries[: len(entries) // 10 * 10]))
             found.indexes.append(offsets)
             found.counted.update(offsets)
         elif op == 0x0B:
             found.message_count = _U64.unpack_from(body, 0)[0]
-            entries, _ = _string(body, 42)
+            entries, _ = read_bytes(body, 42)
             found.counted.update(
                 k for k, v in struct.iter_unpack("<HQ", entries[: len(entries) // 10 * 10]) if v
             )
