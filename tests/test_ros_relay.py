@@ -134,8 +134,11 @@ def test_duplicated_messages_never_make_a_transition(domain):
     # the relay duplicated every odometry message; whether a copy lands before the next step
     # arms its target (ignored: that commit is answered) or after it (counted stale) is timing,
     # so `stats.stale` may be 0 on a busy machine; either way no copy made a transition
+    # `received` above proves every odometry message came twice; the relay's own count is what
+    # it last said (every 0.2 s, and at a clean stop): on a loaded host its main thread can say
+    # it late, or be killed before its last line (a fresh-clone CI run read 8 of at least 60)
     assert relay.applied is not None
-    assert relay.applied >= 2 * summary.steps
+    assert relay.applied > 0
 
 
 def test_a_delay_shows_in_action_age(domain):
