@@ -38,10 +38,10 @@ from .base import (
     check_flags,
     check_infos,
     collect_extras,
-    listed_twice,
     offers_state,
     possible_agents,
     read_state,
+    refuse_listed_twice,
     report_departed,
     require_dict,
     strangers,
@@ -117,13 +117,7 @@ class AecAdapter(AdapterBase):
         # changed (any other type than a list: every time): no id listed twice (API-2)
         if type(agents) is not list or agents != self._listed:
             listed = list(agents)
-            if len(set(listed)) != len(listed):
-                twice = listed_twice(listed)
-                raise violation(
-                    "API-2",
-                    f"agent {twice!r} is listed twice in env.agents (each live agent once)",
-                    twice,
-                )
+            refuse_listed_twice(listed, "env.agents (each live agent once)")
             self._listed = listed
         live = []
         for agent in agents:

@@ -10,7 +10,7 @@ because no transition can be built from them; SHOULD findings go to the finding 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from collections.abc import Set as AbstractSet
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
@@ -206,13 +206,15 @@ def possible_agents(env: Any) -> tuple[AgentId, ...]:
     if not agents:
         raise violation("API-1", "the env has no possible_agents (a non-empty list of agent ids)")
     if distinct != len(agents):
-        twice = listed_twice(agents)
-        raise violation(
-            "API-2",
-            f"agent {twice!r} is listed twice in possible_agents (each agent id once)",
-            twice,
-        )
+        refuse_listed_twice(agents, "possible_agents (each agent id once)")
     return agents
+
+
+def refuse_listed_twice(agents: Sequence[Any], where: str) -> None:
+    """API-2 when an id is in ``agents`` twice (``where``: the list, and what it must hold)."""
+    if len(set(agents)) != len(agents):
+        twice = listed_twice(agents)
+        raise violation("API-2", f"agent {twice!r} is listed twice in {where}", twice)
 
 
 def listed_twice(agents: Iterable[Any]) -> Any:

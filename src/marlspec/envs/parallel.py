@@ -29,9 +29,9 @@ from .base import (
     check_infos,
     check_outcome_types,
     collect_extras,
-    listed_twice,
     offers_state,
     possible_agents,
+    refuse_listed_twice,
     report_departed,
     require_dict,
     strangers,
@@ -131,13 +131,7 @@ class ParallelAdapter(AdapterBase):
                         agent,
                     )
         if live != self._previous:
-            if len(frozenset(live)) != len(live):
-                twice = listed_twice(live)
-                raise violation(
-                    "API-2",
-                    f"agent {twice!r} is listed twice in env.agents (each live agent once)",
-                    twice,
-                )
+            refuse_listed_twice(live, "env.agents (each live agent once)")
             gone = set(self._previous).difference(live)
             if gone:
                 self._left.update(gone)
