@@ -237,3 +237,48 @@ def test_a_saved_reproducer_of_graph_actions_replays_them_as_graph_instances(tmp
     assert code == 1, capsys.readouterr().err
     report = json.loads(out.read_text(encoding="utf-8"))
     assert {(v["clause"], v["step"]) for v in report["violations"]} == {("TC-5", 1)}
+
+
+NESTED_GRAPH_ACTIONS = GRAPH_ACTIONS.replace(
+    "return spaces.Graph(node_space=spaces.Box(-1, 1, (2,), np.float32), edge_space=None)",
+    "return WRAP(spaces.Graph(node_space=spaces.Box(-1, 1, (2,), np.float32), edge_space=None))",
+).replace("actions[a].nodes", "PICK(actions[a]).nodes")
+
+
+@pytest.mark.parametrize(
+    ("wrap", "pick"),
+    [
+        ("lambda g: spaces.Dict({'g': g, 'k': spaces.Discrete(2)})", "lambda act: act['g']"),
+        ("lambda g: spaces.Tuple((spaces.Discrete(2), g))", "lambda act: act[1]"),
+    ],
+    ids=["in-a-dict", "in-a-tuple"],
+)
+def test_a_graph_action_inside_a_dict_or_tuple_replays_as_a_graph_instance(
+    tmp_path, capsys, wrap, pick
+):
+    """Only a top-level Graph action was rebuilt from the plain tuple a reproducer held: one
+    inside a Dict or Tuple action replayed as a tuple (EXC-1, the env's ``.nodes`` raised,
+    where the check had found TC-5 at step 1). The encoding tags a GraphInstance itself."""
+    source = NESTED_GRAPH_ACTIONS.replace("WRAP(", f"({wrap})(").replace("PICK(", f"({pick})(")
+    assert source != GRAPH_ACTIONS
+    (tmp_path / "nested_graph.py").write_text(source, encoding="utf-8")
+    target = f"{tmp_path / 'nested_graph.py'}:GraphActions"
+    saved, out = tmp_path / "r.json", tmp_path / "report.json"
+    assert main(["check", target, "--save-repro", str(saved)]) == 1
+    assert '"__graph__"' in saved.read_text(encoding="utf-8")
+    code = main(["check", target, "--replay-repro", str(saved), "--json", str(out)])
+    assert code == 1, capsys.readouterr().err
+    report = json.loads(out.read_text(encoding="utf-8"))
+    assert {(v["clause"], v["step"]) for v in report["violations"]} == {("TC-5", 1)}
+
+
+@pytest.mark.parametrize(
+    "text",
+    ['{"__graph__": [1, 2]}', '{"__graph__": 5}'],
+    ids=["two-fields", "not-a-list"],
+)
+def test_a_hand_edited_graph_action_is_a_malformed_reproducer(tmp_path, capsys, text):
+    path = tmp_path / "r.json"
+    path.write_text(with_(episodes=[[{"agent_0": json.loads(text)}]]), encoding="utf-8")
+    assert main(["check", NAN_REWARD, "--replay-repro", str(path)]) == 2
+    assert "malformed reproducer" in capsys.readouterr().err

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +41,8 @@ def encode_action(value: Any) -> Any:
         return value
     if isinstance(value, Mapping):
         return {"__dict__": {str(k): encode_action(v) for k, v in value.items()}}
+    if _is_graph(value):  # a NamedTuple: saved as a tuple, it replayed as one (no .nodes)
+        return {"__graph__": [encode_action(v) for v in value]}
     if isinstance(value, tuple | list):
         return {
             "__tuple__" if isinstance(value, tuple) else "__list__": [
@@ -60,9 +63,20 @@ def decode_action(value: Any) -> Any:
             return {k: decode_action(v) for k, v in value["__dict__"].items()}
         if "__tuple__" in value:
             return tuple(decode_action(v) for v in value["__tuple__"])
+        if "__graph__" in value:
+            from gymnasium.spaces import GraphInstance
+
+            return GraphInstance(*(decode_action(v) for v in value["__graph__"]))
         if "__list__" in value:
             return [decode_action(v) for v in value["__list__"]]
     return value
+
+
+def _is_graph(value: Any) -> bool:
+    """Whether ``value`` is a gymnasium ``GraphInstance`` (only looked up when gymnasium is
+    loaded: an action can be one only then)."""
+    spaces = sys.modules.get("gymnasium.spaces")
+    return spaces is not None and isinstance(value, spaces.GraphInstance)
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,7 +186,8 @@ def fitted(repro: Reproducer, action_spaces: Mapping[Any, Any]) -> Reproducer:
     none of its recorded actions (``"0"`` is not ``0``) and its replay drew others, a different
     run. A key that names no agent, or an action a basic space (Discrete, MultiDiscrete,
     MultiBinary, Box, Text) does not contain, was edited by hand or comes from another env:
-    the env would be blamed for refusing it. A ``Graph`` action, saved as a plain tuple, is a
+    the env would be blamed for refusing it. A top-level ``Graph`` action that a file saved
+    before ``GraphInstance`` was tagged (``"__graph__"``) holds as a plain tuple is a
     ``GraphInstance`` again (the env read ``action.nodes``: EXC-1 in the replay).
 
     Raises:
