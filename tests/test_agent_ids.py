@@ -78,6 +78,23 @@ def test_an_agent_listed_twice_in_env_agents_fails_api2(env: Any, agent: str) ->
     assert caught.findings[0].agent == agent
 
 
+class _NamedAlike:
+    """An id object whose ``str()`` is another id's name."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __str__(self) -> str:
+        return self.name
+
+
+class _Nameless:
+    def __str__(self) -> str:
+        raise RuntimeError("no name")
+
+    __repr__ = object.__repr__
+
+
 def _with_possible(base: type[Any], possible: Any) -> Any:
     env = base()
     env.possible_agents = possible
@@ -95,8 +112,20 @@ def _with_possible(base: type[Any], possible: Any) -> Any:
         (3, "API-1"),
         ([["agent_0"]], "API-1"),  # an id that cannot key a dict
         (["agent_0", "agent_1", "agent_0"], "API-2"),
+        ([1, "1", 2], "API-2"),  # two ids, one name: a reproducer kept one's actions
+        ([0, _Nameless(), 2], "API-2"),
     ],
-    ids=["empty", "none", "empty-array", "string", "int", "unhashable", "twice"],
+    ids=[
+        "empty",
+        "none",
+        "empty-array",
+        "string",
+        "int",
+        "unhashable",
+        "twice",
+        "alike-names",
+        "nameless",
+    ],
 )
 def test_possible_agents_that_are_no_list_of_distinct_ids_fail_when_adapted(
     base: type[Any], possible: Any, clause: str
@@ -104,6 +133,29 @@ def test_possible_agents_that_are_no_list_of_distinct_ids_fail_when_adapted(
     with pytest.raises(ContractViolation) as caught:
         adapt(_with_possible(base, possible), FindingLog(Mode.COLLECT))
     assert caught.value.clause == clause
+
+
+@pytest.mark.parametrize(
+    ("possible", "name"),
+    [([1, "1", 2], "1"), (["agent_0", "agent_1", _NamedAlike("agent_1")], "agent_1")],
+    ids=["int-and-str", "object"],
+)
+def test_two_ids_that_print_alike_are_named_in_the_finding(possible: list[Any], name: str) -> None:
+    """Reports, traces and reproducers name an agent by ``str(id)``: ``1`` and ``"1"`` were two
+    agents to the env and one to a saved reproducer (the second's actions replaced the first's),
+    silently."""
+    with pytest.raises(ContractViolation) as caught:
+        adapt(_with_possible(ReferenceEnv, possible), FindingLog(Mode.COLLECT))
+    finding = caught.value.findings[0]
+    assert finding.clause == "API-2"
+    assert "are both named" in finding.message
+    assert "str(id)" in finding.message
+    assert finding.agent == name
+
+
+def test_distinct_int_and_tuple_ids_are_accepted() -> None:
+    adapted = adapt(_with_possible(ReferenceEnv, [0, 1, (2, "x")]), FindingLog(Mode.COLLECT))
+    assert adapted.spec.possible_agents == (0, 1, (2, "x"))
 
 
 class ParallelArrayIds(ReferenceEnv):

@@ -186,7 +186,7 @@ def violation(clause_id: str, message: str, agent: object = None) -> ContractVio
 def possible_agents(env: Any) -> tuple[AgentId, ...]:
     """The env's ``possible_agents`` as a tuple, checked once when it is adapted: a non-empty
     collection of hashable ids (API-1; a list, a tuple or a numpy array: never its truth value,
-    which numpy refuses), none listed twice (API-2).
+    which numpy refuses), none listed twice and no two named alike by ``str()`` (API-2).
 
     Raises:
         ContractViolation: API-1 or API-2.
@@ -207,7 +207,33 @@ def possible_agents(env: Any) -> tuple[AgentId, ...]:
         raise violation("API-1", "the env has no possible_agents (a non-empty list of agent ids)")
     if distinct != len(agents):
         refuse_listed_twice(agents, "possible_agents (each agent id once)")
+    refuse_alike_names(agents)
     return agents
+
+
+def refuse_alike_names(agents: Sequence[Any]) -> None:
+    """API-2 when two ids of ``agents`` have the same ``str()`` (``1`` and ``"1"``), or one has
+    none: reports, traces and reproducers name an agent by ``str(id)`` (JSON keys are strings),
+    so two such agents could not be told apart there (a reproducer kept one's actions)."""
+    names: dict[str, Any] = {}
+    for agent in agents:
+        try:
+            name = str(agent)
+        except Exception as err:  # an id whose __str__ raises
+            raise violation(
+                "API-2",
+                f"an agent id of type {type(agent).__name__} has no name: str() raised "
+                f"{type(err).__name__} (reports, traces and reproducers name agents by str(id))",
+            ) from None
+        other = names.setdefault(name, agent)
+        if other is not agent:
+            raise violation(
+                "API-2",
+                f"agents {brief(other)} and {brief(agent)} of possible_agents are both named "
+                f"{name!r}: reports, traces and reproducers name an agent by str(id), so they "
+                "could not be told apart (give each id its own name)",
+                name,
+            )
 
 
 def refuse_listed_twice(agents: Sequence[Any], where: str) -> None:
