@@ -13,9 +13,9 @@ step. The probe keeps the raw objects and a frozen copy of each, and compares th
   that very array) and is taken as the new state.
 * TC-7: each observation returned (that was copied) at the next call, and with ``depth`` more
   than one at each of the next ``depth`` calls (:class:`WindowedIntegrityProbe`, which also
-  remembers the plain arrays of the whole episode, for a ring of more reused buffers); and, at
-  a reset, once the env's ``reset()`` returned (a buffer of the previous episode cleared or
-  rewritten while resetting).
+  remembers the arrays of the whole episode, plain or in a dict, tuple or list observation,
+  for a ring of more reused buffers); and, at a reset, once the env's ``reset()`` returned (a
+  buffer of the previous episode cleared or rewritten while resetting).
 
 Both are forgotten at a reset, after that comparison (an action edited while resetting is not
 seen).
@@ -32,6 +32,7 @@ import numpy as np
 from marlspec.checks.compare import values_equal
 from marlspec.checks.findings import Finding, FindingLog, brief
 from marlspec.contracts.frozen import freeze
+from marlspec.contracts.nested import NESTED, UNPAIRED, nested_arrays
 
 __all__ = ["IntegrityProbe", "WindowedIntegrityProbe"]
 
@@ -220,15 +221,17 @@ class WindowedIntegrityProbe(IntegrityProbe):
     (the trainer's strict validation uses :class:`IntegrityProbe`: one call back, for both).
     This costs a comparison per kept outcome and action on every step.
 
-    Past the window, it remembers the plain arrays the env returned as observations this
-    episode (the latest :data:`SEEN_PER_AGENT` per agent, at most :data:`SEEN_BYTES` of them
-    and their copies): when the env returns one of those very arrays again, its contents are
-    compared with the copy taken when it was first handed out, so a ring of more than ``depth``
-    reused buffers is found at the call that hands a buffer out again; and at a reset every one
-    of them is compared once more. An array is held by the probe while it is remembered (its id
+    Past the window, it remembers the arrays the env returned as observations this episode:
+    plain arrays, and the arrays in a dict, tuple or list observation (gymnasium ``Dict`` and
+    ``Tuple`` spaces; :func:`_leaves`, each with its place, ``obs['image']``), those of the
+    latest :data:`SEEN_PER_AGENT` observations per agent, at most :data:`SEEN_BYTES` of them and
+    their copies. When the env returns one of those very arrays again, its contents are compared
+    with the copy taken when it was last handed out, so a ring of more than ``depth`` reused
+    buffers is found at the call that hands a buffer out again; and at a reset every one of
+    them is compared once more. An array is held by the probe while it is remembered (its id
     cannot be reused by another object meanwhile)."""
 
-    __slots__ = ("_calls_seen", "_older", "_seen", "_seen_agents", "_seen_bytes")
+    __slots__ = ("_calls_seen", "_older", "_seen", "_seen_bytes", "_seen_limit", "_seen_slots")
 
     def __init__(self, log: FindingLog, depth: int) -> None:
         super().__init__(log)
@@ -236,10 +239,15 @@ class WindowedIntegrityProbe(IntegrityProbe):
         self._older: collections.deque[list[tuple[Any, Any, Any]]] = collections.deque(
             maxlen=max(depth - 1, 0)
         )
-        self._seen: dict[int, tuple[Any, Any, int, Any, int]] = {}
-        """``id(array) -> (array, frozen copy, call, agent)``: the arrays returned this episode,
-        least recently handed out first, each with its copy when it was last handed out."""
-        self._seen_agents: set[Any] = set()
+        self._seen: dict[int, tuple[Any, Any, int, Any, int, tuple[Any, ...]]] = {}
+        """``id(array) -> (array, frozen copy, call, agent, bytes held, path)``: the arrays
+        returned this episode, least recently handed out first, each with its copy when it was
+        last handed out, and its place in the observation (``()``: the observation itself)."""
+        self._seen_slots: dict[Any, int] = {}
+        """Per agent, the most arrays remembered of one of its observations (1 for a plain
+        array): :data:`SEEN_PER_AGENT` observations of it are that many arrays."""
+        self._seen_limit = 0
+        """How many arrays are remembered at most: :data:`SEEN_PER_AGENT` times the slots."""
         self._seen_bytes = 0
         self._calls_seen = 0
         """Outcomes received this episode (what ``call`` above counts)."""
@@ -249,16 +257,16 @@ class WindowedIntegrityProbe(IntegrityProbe):
         reported: set[tuple[str, int]] = set()
         window = [(1, self._last_obs), *enumerate(self._older, start=2)]
         found = _rewritten_by_reset(window, reported)
-        past = [  # handed out longer ago than the window looks
-            (calls - call, [(agent, raw, copy)])
-            for raw, copy, call, agent, _held in self._seen.values()
-            if calls - call > self._depth
-        ]
-        found += _rewritten_by_reset(past, reported)
+        for raw, copy, call, agent, _held, path in self._seen.values():
+            key = (str(agent), id(raw))  # handed out longer ago than the window looks
+            if calls - call > self._depth and key not in reported and not _unchanged(raw, copy):
+                reported.add(key)
+                found.append(_rewritten(agent, calls - call, ", in reset()", path=path))
         self._forget()
         self._older.clear()
         self._seen = {}
-        self._seen_agents = set()
+        self._seen_slots = {}
+        self._seen_limit = 0
         self._seen_bytes = 0
         self._calls_seen = 0
         if found:
@@ -280,44 +288,97 @@ class WindowedIntegrityProbe(IntegrityProbe):
         self._calls_seen += 1
         seen = self._seen
         for raw in changed:  # reported: the arrays are not compared again past the window
-            kept = seen.get(id(raw))
-            if kept is not None and kept[0] is raw:
-                del seen[id(raw)]
-                self._seen_bytes -= kept[4]
+            arrays = [raw] if type(raw) is _ndarray else [leaf for _, leaf, _ in _leaves(raw)]
+            for array in arrays:
+                kept = seen.get(id(array))
+                if kept is not None and kept[0] is array:
+                    del seen[id(array)]
+                    self._seen_bytes -= kept[4]
         again = self._remember(self._last_obs)
         if earlier or again:
             self._log.report(earlier + again)
 
     def _remember(self, kept: list[tuple[Any, Any, Any]]) -> list[Finding]:
-        """Remember the plain arrays of this outcome; TC-7 for one handed out again that no
-        longer holds what it held when it was handed out longer ago than the window looks."""
+        """Remember the arrays of this outcome (plain, or in a dict, tuple or list
+        observation); TC-7 for one handed out again that no longer holds what it held when it
+        was handed out longer ago than the window looks."""
         found: list[Finding] = []
-        seen, call, depth = self._seen, self._calls_seen, self._depth
+        seen, call, depth, slots = self._seen, self._calls_seen, self._depth, self._seen_slots
         for agent, raw, copy in kept:
             if type(raw) is not _ndarray:
+                if isinstance(raw, NESTED):
+                    found += self._remember_leaves(agent, raw, copy)
                 continue
+            # nearly every observation: the array itself, inline (_remember_leaves' loop body;
+            # a call per observation costs as much again)
             before = seen.pop(id(raw), None)
             if before is not None:
                 self._seen_bytes -= before[4]
                 if before[0] is raw and call - before[2] > depth and not _unchanged(raw, before[1]):
                     found.append(_rewritten(before[3], call - before[2], "", again=True))
             held = _held_bytes(raw)
-            seen[id(raw)] = (raw, copy, call, agent, held)
+            seen[id(raw)] = (raw, copy, call, agent, held, _WHOLE)
             self._seen_bytes += held
-            self._seen_agents.add(agent)
-        limit = SEEN_PER_AGENT * len(self._seen_agents)
+            if agent not in slots:
+                slots[agent] = 1
+                self._seen_limit += SEEN_PER_AGENT
+        limit = self._seen_limit
         while seen and (len(seen) > limit or self._seen_bytes > SEEN_BYTES):
             oldest = seen.pop(next(iter(seen)))
             self._seen_bytes -= oldest[4]
         return found
 
+    def _remember_leaves(self, agent: Any, whole: Any, frozen: Any) -> list[Finding]:
+        """:meth:`_remember` for the arrays in a dict, tuple or list observation ``whole`` of
+        ``agent`` (:func:`_leaves`; ``frozen`` its copy), each found by its place in it."""
+        found: list[Finding] = []
+        seen, call, depth = self._seen, self._calls_seen, self._depth
+        arrays = _leaves(whole, frozen)
+        slots = self._seen_slots.get(agent, 0)
+        if slots < len(arrays):  # SEEN_PER_AGENT observations of it: that many arrays each
+            self._seen_limit += SEEN_PER_AGENT * (len(arrays) - slots)
+            self._seen_slots[agent] = len(arrays)
+        for path, raw, copy in arrays:
+            before = seen.pop(id(raw), None)
+            if before is not None:
+                self._seen_bytes -= before[4]
+                if before[0] is raw and call - before[2] > depth and not _unchanged(raw, before[1]):
+                    ago = call - before[2]
+                    found.append(_rewritten(before[3], ago, "", again=True, path=before[5]))
+            held = _held_bytes(raw)
+            seen[id(raw)] = (raw, copy, call, agent, held, path)
+            self._seen_bytes += held
+        return found
+
 
 SEEN_PER_AGENT = 64
-"""How many of the arrays returned this episode :class:`WindowedIntegrityProbe` remembers past
-its window, per agent."""
+"""Of how many observations per agent :class:`WindowedIntegrityProbe` remembers the arrays
+returned this episode past its window (the latest: a plain array each, or as many arrays as
+the agent's largest dict, tuple or list observation had)."""
 SEEN_BYTES = 32 << 20
 """At most this many bytes of remembered arrays and their copies (observations of a few MB,
 as images are, are remembered fewer, the window still compares them)."""
+SEEN_LEAVES = 64
+"""At most this many arrays of one dict, tuple or list observation are remembered (the first
+ones found, breadth first: :func:`_leaves`); the window still compares the whole observation."""
+SEEN_NESTING = 8
+"""Arrays nested deeper than this many dicts, tuples and lists in an observation are not
+remembered."""
+
+_WHOLE: tuple[Any, ...] = ()
+"""The path of an array that is the observation itself."""
+
+
+def _leaves(whole: Any, copy: Any = UNPAIRED) -> list[tuple[tuple[Any, ...], Any, Any]]:
+    """The arrays the probe remembers of a dict, tuple or list observation, each ``(path,
+    array, copy)``: :func:`~marlspec.contracts.nested.nested_arrays` within :data:`SEEN_LEAVES`
+    and :data:`SEEN_NESTING` (``copy`` the observation's frozen copy, or ``UNPAIRED``)."""
+    return nested_arrays(whole, copy, most=SEEN_LEAVES, deepest=SEEN_NESTING)
+
+
+def _where(path: tuple[Any, ...]) -> str:
+    """Where an array is in an observation: ``obs['image']``, ``obs[0]``."""
+    return "obs" + "".join(f"[{brief(key, 40)}]" for key in path)
 
 
 def _held_bytes(raw: Any) -> int:
@@ -342,8 +403,11 @@ def _unchanged(raw: Any, copy: Any) -> bool:
     ) or bool(values_equal(raw, copy))
 
 
-def _rewritten(agent: Any, ago: int, during: str, *, again: bool = False) -> Finding:
-    """The TC-7 finding for the observation of ``agent`` returned ``ago`` calls earlier."""
+def _rewritten(
+    agent: Any, ago: int, during: str, *, again: bool = False, path: tuple[Any, ...] = _WHOLE
+) -> Finding:
+    """The TC-7 finding for the observation of ``agent`` returned ``ago`` calls earlier (for
+    the array at ``path`` in it, when it is not the observation itself)."""
     when = "one call" if ago == 1 else f"{ago} calls"
     how = (
         ": it returned that very array again at this call, holding other values (a ring of "
@@ -351,10 +415,11 @@ def _rewritten(agent: Any, ago: int, during: str, *, again: bool = False) -> Fin
         if again
         else f"{during} (a reused buffer)"
     )
+    where = f" (the array at {_where(path)})" if path else ""
     return Finding(
         "TC-7",
-        f"the env changed the observation of {agent!r} it returned {when} earlier{how}; "
-        "return a fresh array (obs.copy()) each step",
+        f"the env changed the observation of {agent!r}{where} it returned {when} earlier{how}; "
+        f"return a fresh array ({_where(path)}.copy()) each step",
         agent=str(agent),
     )
 
