@@ -19,8 +19,9 @@ from marlspec.spec.clauses import CLAUSES
 
 from .agent_clauses import GRACE_S
 from .agent_rerun import Trace, compare_traces
-from .agent_timing import CallTimes, Clock, latency_shape
+from .agent_timing import CallTimes, latency_shape
 from .child import HASH_SEED_VAR, Child, ChildDied, ChildTimeout, hash_seeds
+from .clock import Clock
 from .interrupts import kept_interrupts
 from .loading import receive_loaded
 from .options import positive, whole

@@ -28,7 +28,8 @@ from marlspec.trainer.hooks import Callback
 
 from . import proctree
 from .agent_probe import Probe, ScheduledFault, kept_answer
-from .agent_timing import Clock, percentile
+from .agent_timing import percentile
+from .clock import Clock
 from .raw_threads import unnamed_threads
 from .targets import EnvFactoryFailed
 

@@ -2,7 +2,7 @@
 
 :class:`Probe` stands in for the agent in the trainer: it reports each agent call to the parent
 before making it (so the parent can bound it), times ``get_action`` and the step hooks (on the
-:class:`~.agent_timing.Clock` bound before the agent's code is imported), and checks
+:class:`~.clock.Clock` bound before the agent's code is imported), and checks
 what only a wrapper sees (AG-1 masks, SP-4 before the env sees an action, AG-5 after each flush,
 AG-2 for a space it was handed and changed, through :class:`SpaceWatch`, and for observations,
 infos and records it changed in place: each is compared with the probe's own copy after the call).
@@ -29,7 +29,7 @@ from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback, hook_of
 
 from .actions import action_mask
-from .agent_timing import Clock
+from .clock import Clock
 
 __all__ = ["FaultyAdapter", "Probe", "ScheduledFault", "SpaceWatch", "kept_answer"]
 

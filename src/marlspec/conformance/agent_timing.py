@@ -3,10 +3,9 @@
 The probe times the agent in the agent's own process, so what it measures is what the agent lets
 it read. Two things keep that honest:
 
-* :class:`Clock` is bound when this module is imported, which the child does before it imports
-  any of the agent's code, and it lives on a class, not as a module attribute: an agent (or a
-  library such as freezegun, which also rebinds module attributes that hold the clock) that
-  replaces ``time.perf_counter`` afterwards leaves the probe's clock alone.
+* The probe reads :class:`~.clock.Clock`, which the child imports (with this module) before any
+  of the agent's code, and which an agent (or a library such as freezegun) that replaces
+  ``time.perf_counter`` leaves alone.
 * :class:`CallTimes`, in the checking process, times each ``get_action`` and step hook of the
   run itself, from the child's message before the call to the one after it, as they come. Its
   p99 is judged against the budget plus :data:`CHECKER_SLACK_S` (AG-3, AG-4: an agent that
@@ -19,12 +18,13 @@ it read. Two things keep that honest:
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 from marlspec.checks.findings import Finding
 
-__all__ = ["CHECKER_SLACK_S", "FIGURES", "CallTimes", "Clock", "latency_shape", "percentile"]
+from .clock import Clock
+
+__all__ = ["CHECKER_SLACK_S", "FIGURES", "CallTimes", "latency_shape", "percentile"]
 
 CHECKER_SLACK_S = 0.025
 """What the checker's own timing of a call may add to it, s: the trip of two messages and the
@@ -37,17 +37,6 @@ FIGURES = ("get_action_p50", "get_action_p99", "hooks_p50", "hooks_p99")
 
 _STEP_HOOKS = frozenset({"before_step", "after_step"})
 """The hooks whose time between two ``get_action`` calls AG-4 judges."""
-
-
-class Clock:
-    """The check's clock, bound at import (see the module's docstring)."""
-
-    __slots__ = ()
-    now = staticmethod(time.perf_counter)
-    """Seconds, for intervals only (``time.perf_counter`` as it was when marlspec loaded)."""
-    sleep = staticmethod(time.sleep)
-    """``time.sleep`` as it was when marlspec loaded (AG-6's two looks 50 ms apart: an agent
-    that makes ``time.sleep`` a no-op would make them back to back)."""
 
 
 def percentile(values: list[float], q: float) -> float:

@@ -13,6 +13,12 @@ may hold the socket open after the child died), and killing a child kills everyt
 it), its process group and any process of its session.
 :func:`stop_all` does that for every live child at once and refuses new ones; the CLI calls it
 on SIGINT and SIGTERM.
+
+Every bound here is kept on :class:`~.clock.Clock` or on none (``poll`` with a timeout), never on
+``time.monotonic`` looked up at the call: the checking process may be the user's own test, and a
+test that freezes time (freezegun, a patched ``time.monotonic``) made a hung env hang the gate for
+good. For the same reason the waits are not ``multiprocessing.connection.wait`` nor
+``Popen.wait(timeout=...)``, whose deadlines read the clock that test stopped.
 """
 
 from __future__ import annotations
@@ -29,15 +35,15 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Callable, Mapping, Sequence
-from multiprocessing.connection import Connection, wait
+from multiprocessing.connection import Connection
 from typing import Any
 
 from marlspec.errors import LoadError, frame_site
 from marlspec.ros import shm
 
 from . import proctree, transfer, wire
+from .clock import Clock
 
 __all__ = [
     "Child",
@@ -188,6 +194,15 @@ def stop_all() -> None:
         child.kill_tree()
 
 
+def _readable(fds: Sequence[int], timeout: float) -> set[int]:
+    """Those of ``fds`` that are readable or closed within ``timeout`` s (``poll``: the kernel
+    keeps the bound, and no descriptor number is too high for it)."""
+    poller = select.poll()
+    for fd in fds:
+        poller.register(fd, select.POLLIN)
+    return {fd for fd, _events in poller.poll(max(0.0, timeout) * 1e3)}
+
+
 def _refuse_when_stopping() -> None:
     if _STOPPING.is_set():
         raise KeyboardInterrupt("marlspec is stopping")
@@ -307,15 +322,15 @@ class Child:
 
     def _await_exit(self, timeout: float) -> int | None:
         """Wait up to ``timeout`` s for the child to end by itself (not reaping it)."""
-        deadline = time.monotonic() + timeout
+        deadline = Clock.now() + timeout
         while (code := self._peek()) is None:
-            left = deadline - time.monotonic()
+            left = deadline - Clock.now()
             if left <= 0:
                 return None
             if self._pidfd is not None:
-                select.select([self._pidfd], [], [], left)
+                _readable([self._pidfd], left)
             else:
-                time.sleep(min(left, 0.02))
+                Clock.sleep(min(left, 0.02))
         return code
 
     def start(self) -> None:
@@ -405,9 +420,9 @@ class Child:
         conn, process, sock = self._conn, self._process, self._sock
         if conn is None or process is None or sock is None:
             raise ChildDied(self.exitcode())
-        deadline = time.monotonic() + timeout
+        deadline = Clock.now() + timeout
         while True:
-            ready = self._wait(conn, deadline - time.monotonic())
+            ready = self._wait(conn, deadline - Clock.now())
             _refuse_when_stopping()
             if ready == "message":
                 try:  # bounded in length and time, and written by the child alone
@@ -442,7 +457,7 @@ class Child:
                 return message
             if ready == "exited":
                 raise ChildDied(self.kill(wait=5.0))
-            if deadline - time.monotonic() <= 0:
+            if deadline - Clock.now() <= 0:
                 stacks = self._stacks()
                 self.kill()
                 raise ChildTimeout(f"no answer within {timeout:g} s", stacks)
@@ -458,12 +473,12 @@ class Child:
             os.kill(process.pid, STACKS_SIGNAL)
         except OSError:
             return ""
-        deadline = time.monotonic() + STACKS_WAIT_S
-        seen, quiet_since = before, time.monotonic()
-        while time.monotonic() < deadline:  # until the dump stops growing for 0.1 s
+        deadline = Clock.now() + STACKS_WAIT_S
+        seen, quiet_since = before, Clock.now()
+        while Clock.now() < deadline:  # until the dump stops growing for 0.1 s
             tail.grew.wait(0.02)
             tail.grew.clear()
-            now = time.monotonic()
+            now = Clock.now()
             if tail.total != seen:
                 seen, quiet_since = tail.total, now
             elif seen > before and now - quiet_since >= 0.1:
@@ -472,15 +487,15 @@ class Child:
 
     def _wait(self, conn: Connection, left: float) -> str:
         """``"message"`` (or the socket closed), ``"exited"``, or ``""`` (time is up)."""
-        waits: list[Any] = [conn]
+        fds = [conn.fileno()]
         if self._pidfd is not None:
-            waits.append(self._pidfd)
+            fds.append(self._pidfd)
         slice_s = max(0.0, left) if self._pidfd is not None else min(max(0.0, left), 0.1)
         try:
-            ready = wait(waits, slice_s)
+            ready = _readable(fds, slice_s)
         except OSError:
             return "message"
-        if conn in ready:
+        if fds[0] in ready:
             return "message"
         if ready or self._peek() is not None:
             try:
@@ -517,8 +532,8 @@ class Child:
             if wait:
                 code = self._await_exit(wait)
             self.kill_tree()  # also when the child has exited: what it started may live on
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                reaped = process.wait(timeout=5)
+            if self._await_exit(5.0) is not None:  # not Popen.wait(timeout=): see the docstring
+                reaped = process.wait()
                 code = reaped if code is None else code
             if self._segments is not None:  # a killed ROS participant leaves its shared memory
                 shm.remove_dead_since(self._segments)
@@ -575,7 +590,7 @@ def _watch_parent() -> None:
                 if handle >= 0:
                     select.select([handle], [], [])  # readable once the parent has exited
                 else:
-                    time.sleep(PARENT_POLL_S)
+                    Clock.sleep(PARENT_POLL_S)
         finally:
             if handle >= 0:
                 os.close(handle)

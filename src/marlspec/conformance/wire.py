@@ -15,7 +15,8 @@ from __future__ import annotations
 import select
 import socket
 import struct
-import time
+
+from .clock import Clock
 
 __all__ = ["Intruder", "PartialMessage", "TooLong", "pass_credentials", "read_message"]
 
@@ -61,7 +62,7 @@ def read_message(sock: socket.socket, pid: int, limit: int) -> bytes:
         Intruder: another process wrote (part of) it.
         OSError: the socket failed.
     """
-    deadline = time.monotonic() + _GRACE_S
+    deadline = Clock.now() + _GRACE_S  # not time.monotonic: the checker's may be stopped
     (size,) = struct.unpack("!i", _read(sock, 4, pid, deadline))
     if size == -1:
         (size,) = struct.unpack("!Q", _read(sock, 8, pid, deadline))
@@ -78,7 +79,7 @@ def _read(sock: socket.socket, size: int, pid: int, deadline: float) -> bytes:
                 min(size - len(data), _PIECE), _ANCILLARY, socket.MSG_DONTWAIT
             )
         except BlockingIOError:
-            left = deadline - time.monotonic()
+            left = deadline - Clock.now()
             if left <= 0 or not select.select([sock], [], [], left)[0]:
                 raise PartialMessage(
                     f"{len(data)} of {size} bytes of a message, then nothing"

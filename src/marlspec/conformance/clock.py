@@ -1,0 +1,38 @@
+"""The check's own clock, which the code it checks cannot stop.
+
+A check runs user code, and user code may replace the clocks of the :mod:`time` module: an agent
+that makes ``time.perf_counter`` read 0.0 (AG-3 would time it at nothing), or a test of the
+user's own that runs the check under freezegun or with ``time.monotonic`` patched (the checking
+process's deadlines would never come, and a hung env would hang the gate). :class:`Clock` is
+what both sides of a check read instead:
+
+* ``now`` reads ``CLOCK_MONOTONIC`` through ``time.clock_gettime``, which neither freezegun nor a
+  patch of ``time.monotonic``, ``time.perf_counter`` or ``time.time`` replaces, so it does not
+  matter whether this module was imported while time was frozen (the pytest plugin imports the
+  check inside the user's test). It is the clock ``time.monotonic`` and ``time.perf_counter``
+  read on Linux.
+* ``sleep`` is ``time.sleep`` as it was when this module was imported: the children import it
+  before any user code, and freezegun leaves ``time.sleep`` alone.
+
+Both live on a class, not as module attributes: freezegun's scan of ``sys.modules``, which
+rebinds every module attribute that is one of the real clocks, does not reach them. Code that
+waits without a clock (``select`` with a timeout, a lock's ``acquire(timeout=...)``) needs none.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+
+__all__ = ["Clock"]
+
+
+class Clock:
+    """The check's clock (see the module's docstring)."""
+
+    __slots__ = ()
+    now = staticmethod(functools.partial(time.clock_gettime, time.CLOCK_MONOTONIC))
+    """Seconds, for intervals and deadlines only (``CLOCK_MONOTONIC``)."""
+    sleep = staticmethod(time.sleep)
+    """``time.sleep`` as it was when marlspec loaded (AG-6's two looks 50 ms apart: an agent
+    that makes ``time.sleep`` a no-op would make them back to back)."""

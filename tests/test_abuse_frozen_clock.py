@@ -1,0 +1,111 @@
+"""A check run by a test that stops time still ends: a hang is TO-1 or TO-2 within its bound.
+
+The pytest plugin and the API run the check in the user's own test process, and a test may
+freeze time: freezegun replaces ``time.monotonic``, ``time.perf_counter`` and ``time.time`` and
+rebinds every module attribute that is one of the real functions (``subprocess``'s and
+``threading``'s ``_time`` among them), or a test patches ``time.monotonic`` itself. The checking
+process computed its deadlines from ``time.monotonic`` looked up at each call, and waited in
+``multiprocessing.connection.wait``, which does too: with time stopped the deadline never came,
+and an env that hung in ``step`` hung the gate for good. Now every bound of the checking process
+is on :class:`marlspec.conformance.clock.Clock` or on none (``poll`` with a timeout).
+
+freezegun is not installed here: :data:`FREEZE` does what it does to the clocks (and more: it
+spares no module, where freezegun leaves ``threading`` and ``multiprocessing`` alone, and its
+clocks read one instant). Each check runs in a child interpreter bounded by :data:`BOUND_S`, so
+that a regression fails the test instead of hanging the suite.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.timeout(240)
+
+ROOT = Path(__file__).resolve().parent.parent
+HANGS_IN_STEP = f"{ROOT}/conformance/envs/mutants.py:HangsForeverInStep"
+HANGS_IN_GET_ACTION = f"{ROOT}/conformance/agents/mutants.py:HangsInGetAction"
+GRID = "marlspec.envs.references:MaskedGrid"
+BOUND_S = 45.0
+"""How long a check with a 1 s timeout may take on a loaded machine (it takes about 2 s)."""
+
+FREEZE = """
+import sys
+import time
+
+
+def frozen(*args):
+    return 1_000_000_000.0
+
+
+def frozen_ns(*args):
+    return 1_000_000_000 * 10**9
+
+
+def freeze():
+    # as freezegun's start(): every module attribute that is a real clock, then the time module
+    for name in ("monotonic", "perf_counter", "time", "monotonic_ns", "perf_counter_ns", "time_ns"):
+        real = getattr(time, name)
+        fake = frozen_ns if name.endswith("_ns") else frozen
+        for module in list(sys.modules.values()):
+            try:
+                attributes = list(vars(module).items())
+            except TypeError:
+                continue
+            for attribute, value in attributes:
+                if value is real:
+                    setattr(module, attribute, fake)
+        setattr(time, name, fake)
+"""
+
+CHECKS = {
+    "env": f"marlspec.conformance.check_env({HANGS_IN_STEP!r}, timeout=1)",
+    "agent": (
+        f"marlspec.conformance.check_agent({HANGS_IN_GET_ACTION!r}, env={GRID!r}, episodes=2, "
+        "timeout=1)"
+    ),
+}
+
+
+def check_with_time_frozen(check: str, *, import_first: bool) -> set[str]:
+    """The clauses of the check's violations, run with time frozen; ``import_first``: marlspec
+    is imported before time stops (a test module's import), else after (the pytest plugin
+    imports the check inside the test)."""
+    script = FREEZE + textwrap.dedent(
+        f"""
+        if {import_first!r}:
+            import marlspec.conformance.agent_check
+            import marlspec.conformance.check
+        freeze()
+        import marlspec.conformance
+
+        report = {CHECKS[check]}
+        print(json.dumps(sorted({{f.clause for f in report.violations}})))
+        """
+    )
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", "import json\n" + script],
+            capture_output=True,
+            text=True,
+            timeout=BOUND_S,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the {check} check did not end within {BOUND_S:g} s with time frozen")
+    assert out.returncode == 0, out.stderr
+    return set(json.loads(out.stdout.splitlines()[-1]))
+
+
+@pytest.mark.parametrize("import_first", [True, False], ids=["imported-before", "imported-after"])
+def test_an_env_that_hangs_in_step_is_to1_while_time_stands_still(import_first: bool) -> None:
+    assert check_with_time_frozen("env", import_first=import_first) == {"TO-1"}
+
+
+def test_an_agent_that_hangs_in_get_action_is_to2_while_time_stands_still() -> None:
+    assert check_with_time_frozen("agent", import_first=False) == {"TO-2"}
