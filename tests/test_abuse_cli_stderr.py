@@ -148,6 +148,42 @@ def test_a_load_error_with_a_broken_stderr_is_exit_2_and_clears_the_reports(tmp_
     assert junit_counts(junit) == (0, 1)
 
 
+@pytest.mark.parametrize("how", ["full", "pipe", "closed"])
+def test_sims_usage_error_with_a_broken_stderr_is_exit_2_with_nothing_on_stdout(tmp_path, how):
+    # /dev/full was exit 3; with stderr closed, print(file=None) wrote the error to stdout
+    with open(tmp_path / "out", "w", encoding="utf-8") as out:
+        assert run("sim", "--rate", "nan", cwd=tmp_path, how=how, stdout=out) == 2
+    assert (tmp_path / "out").read_text(encoding="utf-8") == ""
+
+
+def test_the_sims_banner_on_a_broken_stderr_leaves_a_clean_stop_exit_0(monkeypatch):
+    # marlspec sim 2>/dev/full was exit 3: its banner's print raised once the node had started
+    import signal
+
+    from marlspec.ros import sim
+    from marlspec.ros.simconfig import SimConfig
+
+    class CtrlCOnceStarted:
+        """Stands in for the ROS node: the user stops the sim as soon as it runs."""
+
+        stopped = False
+
+        def __init__(self, config: SimConfig) -> None:
+            pass
+
+        def start(self) -> None:
+            signal.raise_signal(signal.SIGINT)
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(sim, "SimNode", CtrlCOnceStarted)
+    with open("/dev/full", "w", encoding="utf-8") as full:
+        monkeypatch.setattr(sys, "stderr", full)
+        assert sim.serve(SimConfig(robots=1)) == 0
+        monkeypatch.undo()
+
+
 def test_refused_outputs_with_a_broken_stderr_are_exit_2_and_clear_the_report(tmp_path):
     report, _ = stale_reports(tmp_path)
     argv = ("check-trace", PASSING, "--json", "r.json", "--junit", "r.json")

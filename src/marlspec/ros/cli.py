@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from marlspec.outputs import say
+
 from .simconfig import SimConfig, SimFaults
 
 __all__ = ["add_sim_arguments", "register", "sim_config_from_args"]
@@ -103,12 +105,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _run(args: argparse.Namespace) -> int:
-    import sys
-
     try:
         config = sim_config_from_args(args)
     except ValueError as err:
-        print(f"marlspec sim: {err}", file=sys.stderr)
+        say(f"marlspec sim: {err}")
         return 2
     from .sim import serve
 

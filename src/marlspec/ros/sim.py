@@ -39,6 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from marlspec.outputs import say
+
 from ._deps import events_executor, load_interface, qos_profile, rclpy_module
 from .commit import CommitCodec
 from .kinematics import Arena, Pose
@@ -305,7 +307,7 @@ class SimNode:
             except ExternalShutdownException:
                 return
             except Exception as err:  # a broken context: stop the sim rather than spin on it
-                print(f"marlspec sim: executor failed: {err!r}", file=sys.stderr, flush=True)
+                say(f"marlspec sim: executor failed: {err!r}")
                 self._stop.set()
                 return
 
@@ -370,7 +372,7 @@ class SimNode:
         commit = self.commit
         die_at = self.config.faults.die_at
         if die_at is not None and commit >= die_at:
-            print(f"marlspec sim: fault: dying at commit {commit}", file=sys.stderr, flush=True)
+            say(f"marlspec sim: fault: dying at commit {commit}")
             os._exit(3)
         self._arena.step(self._take_commands(commit), self._dt)
         return commit, [self._arena.pose(i) for i in range(self.config.robots)]
@@ -483,13 +485,11 @@ def serve(config: SimConfig, *, announce: bool = False, watch_stdin: bool = Fals
             sys.stdout.write(f"marlspec-sim ready pid={os.getpid()} domain={domain}\n")
             sys.stdout.flush()
         else:
-            print(
+            say(
                 f"marlspec sim: {config.robots} robots, "
                 + (f"{config.rate:g} Hz" if config.rate > 0 else "lockstep")
                 + f", dt {config.period:g} s, node /{config.node_name}, domain {domain} "
-                "(Ctrl-C stops)",
-                file=sys.stderr,
-                flush=True,
+                "(Ctrl-C stops)"
             )
         while not stop.wait(0.2):
             if sim.stopped:
@@ -518,7 +518,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return serve(config, announce=args.announce, watch_stdin=args.watch_stdin)
     except RosUnavailable as err:
-        print(f"marlspec sim: {err}", file=sys.stderr)
+        say(f"marlspec sim: {err}")
         return 2
 
 
