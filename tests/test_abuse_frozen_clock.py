@@ -109,3 +109,38 @@ def test_an_env_that_hangs_in_step_is_to1_while_time_stands_still(import_first: 
 
 def test_an_agent_that_hangs_in_get_action_is_to2_while_time_stands_still() -> None:
     assert check_with_time_frozen("agent", import_first=False) == {"TO-2"}
+
+
+def test_the_fault_checks_step_watch_times_a_slow_step_while_time_stands_still() -> None:
+    """``check --faults`` times each step of the connector in the checking process (TO-1 past
+    its step_timeout + slack, a step that returned late but returned); it read
+    ``time.perf_counter``, which read 0 s for a 0.3 s step with time frozen: no finding."""
+    script = FREEZE + textwrap.dedent(
+        """
+        from types import SimpleNamespace
+
+        from marlspec.checks import FindingLog, Mode
+        from marlspec.conformance.faults import _Watch
+
+        freeze()
+        log = FindingLog(Mode.COLLECT)
+        watch = _Watch(log, 0.05)
+        watch.on_episode_start(SimpleNamespace(episode=0))
+        watch.before_step(SimpleNamespace(episode=0, step=0))
+        time.sleep(0.3)  # a step that returned, late
+        watch.after_step(SimpleNamespace(episode=0, step=0))
+        watch.on_episode_end(SimpleNamespace(episode=0))
+        print(json.dumps([[f.clause for f in log.findings], watch.episodes[0].seconds]))
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", "import json\n" + script],
+        capture_output=True,
+        text=True,
+        timeout=BOUND_S,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    clauses, seconds = json.loads(out.stdout.splitlines()[-1])
+    assert clauses == ["TO-1"]
+    assert seconds >= 0.3

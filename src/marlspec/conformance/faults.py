@@ -21,7 +21,6 @@ the faults.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -35,6 +34,7 @@ from marlspec.spec.clauses import CLAUSES, Level
 from marlspec.trainer.hooks import Callback
 from marlspec.trainer.trainer import Trainer
 
+from .clock import Clock
 from .fault_matrix import CellResult, FaultCell, FaultReproducer, cell_checks, cells_for
 from .interrupts import raise_interrupt
 from .remote import EnvHost
@@ -114,12 +114,12 @@ class _Watch(Callback):
         self._control = data.control
 
     def on_episode_start(self, data: Any) -> None:
-        self.episodes[data.episode] = _Episode(data.episode, began=time.perf_counter())
+        self.episodes[data.episode] = _Episode(data.episode, began=Clock.now())
 
     def on_episode_end(self, data: Any) -> None:
         record = self.episodes.get(data.episode)
         if record is not None:
-            record.seconds = time.perf_counter() - record.began
+            record.seconds = Clock.now() - record.began
 
     def on_reset(self, data: Any) -> None:
         episode = self.episodes[data.episode]
@@ -145,12 +145,12 @@ class _Watch(Callback):
             )
 
     def before_step(self, data: Any) -> None:
-        self._started = time.perf_counter()
+        self._started = Clock.now()
 
     def _timed(self, episode: int, step: int) -> None:
         if self._started is None:
             return
-        took, self._started = time.perf_counter() - self._started, None
+        took, self._started = Clock.now() - self._started, None
         record = self.episodes[episode]
         record.max_step_s = max(record.max_step_s, took)
         if took > self.bound:
@@ -398,7 +398,7 @@ def check_cells(
         host = _FaultHost(target, None, step_timeout, env)
     else:
         host = _FaultHost(None, target, step_timeout, env)
-    started = time.perf_counter()
+    started = Clock.now()
     note(f"faults: {len(cells)} cells ({', '.join(c.label for c in cells)})")
     with host:
         results, per_cell, not_ros = _run(host, cells, seed, step_timeout)
@@ -432,7 +432,7 @@ def check_cells(
         meta={
             "faults": {"profile": profile, "step_timeout": step_timeout, "slack_s": SLACK_S},
             "fault_matrix": [r.to_json() for r in results],
-            "seconds": round(time.perf_counter() - started, 2),
+            "seconds": round(Clock.now() - started, 2),
         },
         reproducers=reproducers,
         groups=group_findings(findings),
