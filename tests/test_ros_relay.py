@@ -92,6 +92,7 @@ def test_a_relay_killed_before_a_clean_stop_still_says_what_its_faults_did(domai
             relay.close()
     assert relay.applied is not None
     assert relay.applied >= 2 * 3  # two robots' odometry, duplicated at each of 3 steps
+    assert not relay.applied_final  # what it said before it was killed: a lower bound
 
 
 def test_a_dropped_odometry_times_the_step_out_within_its_bound(domain):
@@ -134,11 +135,12 @@ def test_duplicated_messages_never_make_a_transition(domain):
     # the relay duplicated every odometry message; whether a copy lands before the next step
     # arms its target (ignored: that commit is answered) or after it (counted stale) is timing,
     # so `stats.stale` may be 0 on a busy machine; either way no copy made a transition
-    # `received` above proves every odometry message came twice; the relay's own count is what
-    # it last said (every 0.2 s, and at a clean stop): on a loaded host its main thread can say
-    # it late, or be killed before its last line (a fresh-clone CI run read 8 of at least 60)
+    # the relay's final count, said once it stopped carrying messages: the parent read what it
+    # had last said, and a relay that never said its final line (a fresh-clone CI run read 8 of
+    # at least 60) gave a count from the start of the run as if it were its last word
+    assert relay.applied_final
     assert relay.applied is not None
-    assert relay.applied > 0
+    assert 2 * relay.applied >= stats.received  # each message it duplicated arrived twice
 
 
 def test_a_delay_shows_in_action_age(domain):

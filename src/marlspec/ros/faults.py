@@ -36,7 +36,12 @@ __all__ = [
 
 
 STATS_PREFIX = "marlspec-faults stats "
-"""The relay's last stderr line after a clean stop: its per-topic counts as JSON."""
+"""A stderr line of the running relay: its per-topic counts so far, as JSON. Said as it becomes
+ready, at once at its first fault (before the faulted message leaves it), then within 0.2 s of
+each change."""
+FINAL_PREFIX = "marlspec-faults final "
+"""The relay's stderr line once it stopped carrying messages (a clean stop, or its executor
+failed): its final per-topic counts, as JSON, said before its node is closed."""
 CRASH_NOTE = "fault: crashing at message"
 """What the relay prints when a ``crash_at`` rule ends it."""
 _SAID_TAIL = 1 << 16
@@ -76,39 +81,44 @@ class FaultRelay(ChildProcess):
         self.schedule = schedule if schedule is not None else FaultSchedule()
 
     applied: int | None = None
-    """After :meth:`close`: how many messages its faults touched (a crash counts one), as it
-    last said: it says so at a clean stop and, while it runs, within 0.2 s of each change, so a
-    relay killed before a clean stop gives a count at most 0.2 s old; ``None`` when it said
-    nothing (it was killed at once, or never started)."""
+    """After :meth:`close`: how many messages its faults touched (a crash counts one). When
+    :attr:`applied_final`, the relay's own final count; otherwise it was killed before it said
+    that, and this is what it last said (a lower bound: the count of at most 0.2 s before, or
+    of its first fault) or ``None`` when it said nothing (it never started)."""
+    applied_final: bool = False
+    """After :meth:`close`: whether :attr:`applied` is the relay's final count (it stopped and
+    said it, or crashed). A count that is not final may be lower than what the faults did: 0
+    then does not say that none fired."""
 
     def close(self) -> None:
         """Stop the relay and read what its faults did (:attr:`applied`) before its output goes."""
         self.stop()
-        self.applied = self._applied()
+        self.applied, self.applied_final = self._counted()
         super().close()
 
     def said(self) -> int | None:
-        """While it runs: how many messages its faults touched as it last said (at most 0.2 s
-        old; a crash counts one); ``None`` before it said anything."""
-        return self._applied(tail=_SAID_TAIL)
+        """While it runs: how many messages its faults touched as it last said (a crash counts
+        one); ``None`` when there is nothing to read (it says 0 before it is ready). The count
+        may be 0.2 s old, but not its first fault: 0 means that none had fired."""
+        return self._counted(tail=_SAID_TAIL)[0]
 
-    def _applied(self, tail: int | None = None) -> int | None:
+    def _counted(self, tail: int | None = None) -> tuple[int | None, bool]:
+        """The count on the relay's last complete counts line, and whether the line is final."""
         text = self._stderr_text(tail)
         if text is None:
-            return None
+            return None, False
         lines = text.splitlines()
         if lines and not text.endswith("\n"):
             lines.pop()  # a line still being written
         if any(CRASH_NOTE in line for line in lines):
-            return 1
+            return 1, True
         for line in reversed(lines):
-            if line.startswith(STATS_PREFIX):
-                try:
-                    stats = json.loads(line[len(STATS_PREFIX) :])
-                    return sum(int(r.get(k, 0)) for r in stats.values() for k in FAULT_COUNTS)
-                except (ValueError, AttributeError, TypeError):
-                    continue
-        return None
+            for prefix, final in ((FINAL_PREFIX, True), (STATS_PREFIX, False)):
+                if line.startswith(prefix):
+                    count = _fault_total(line[len(prefix) :])
+                    if count is not None:
+                        return count, final
+        return None, False
 
     def _command(self) -> list[str]:
         return [
@@ -118,6 +128,15 @@ class FaultRelay(ChildProcess):
             f"--relay-json={json.dumps(dataclasses.asdict(self.config))}",
             f"--schedule-json={json.dumps(dataclasses.asdict(self.schedule))}",
         ]
+
+
+def _fault_total(text: str) -> int | None:
+    """The messages the faults touched, from a counts line's JSON (``None``: not such JSON)."""
+    try:
+        stats = json.loads(text)
+        return sum(int(r.get(k, 0)) for r in stats.values() for k in FAULT_COUNTS)
+    except (ValueError, AttributeError, TypeError):
+        return None
 
 
 def relay_config_for(connector: ConnectorConfig, prefix: str = "/relay") -> RelayConfig:

@@ -118,7 +118,8 @@ class FaultProbe:
     leftovers: tuple[str, ...] = ()
     injected: int | None = None
     """When this reset ends a faulty episode: how many messages that episode's faults touched
-    (0: none fired, the episode ended before them); ``None`` otherwise or when unknown."""
+    by its last step call (0: none fired, the episode ended before them); ``None`` otherwise or
+    when unknown (:func:`_episode_count`)."""
 
 
 class _Process:
@@ -208,7 +209,8 @@ class Injection:
         """Whether the last :meth:`before_reset` replaced the relay (the connector then waits
         for a message of every robot through the new one before it resets the graph)."""
         self._said: int | None = None
-        """What the faulty relay had said it did when the episode's last step call ended."""
+        """What the faulty relay had said it did when the episode's last step call ended
+        (``None``: no step call read it)."""
         self.relay: FaultRelay | None = self._start(None)
         self.config = through_relay(config)
         """The configuration the connector attaches with (the relay's names)."""
@@ -235,9 +237,7 @@ class Injection:
             if old is not None:
                 old.close()
                 if self.cell is not None:  # the faulty episode ends: did its faults fire?
-                    # as the relay had said by the end of the episode's last step: faults on
-                    # the messages that flow on after it until this reset met no step
-                    injected = self._said if self._said is not None else old.applied
+                    injected = _episode_count(self._said, old)
             self.cell = cell
             self.relay = self._start(None if cell is None else self.plan.schedules[cell])
         self._said = None
@@ -260,3 +260,22 @@ class Injection:
         relay, self.relay = self.relay, None
         if relay is not None:
             relay.close()
+
+
+def _episode_count(said: int | None, relay: FaultRelay) -> int | None:
+    """How many messages a faulty episode's faults touched by its last step call, from what
+    its relay had ``said`` by then (:meth:`FaultRelay.said`) or, when no step call read that,
+    from what it counted until it was closed; ``None`` when that is unknown.
+
+    A relay says its first fault at once (before the faulted message leaves it), so a ``said``
+    0 means that no fault had fired when the last step call ended: faults on the messages that
+    flow on after it, until the reset replaces the relay, met no step. The closed relay's count
+    is final only when it said it (:attr:`FaultRelay.applied_final`); a relay killed before
+    that leaves what it said last, a lower bound, which says that the faults fired when it is
+    positive and nothing when it is 0 or missing (``None``, never "none fired").
+    """
+    if said is not None:
+        return said
+    if relay.applied_final or relay.applied:
+        return relay.applied
+    return None

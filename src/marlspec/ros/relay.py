@@ -10,6 +10,11 @@ and durability on the way to the connector, and feeds the sim's subscriptions re
 Messages leave from one sender thread in order of their due time; per topic, order is kept
 (a delay never overtakes) except for the messages the schedule reorders.
 
+Under :class:`~marlspec.ros.faults.FaultRelay` the relay says its counts on stderr, one line
+each: as it becomes ready, at once at its first fault (before the faulted message leaves it),
+within 0.2 s of each later change, and, once it stopped carrying messages, its final counts
+(:data:`~marlspec.ros.faults.FINAL_PREFIX`), before the node is closed.
+
 rclpy is imported inside :class:`RelayNode`, so importing this module needs no ROS.
 """
 
@@ -23,14 +28,16 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
+
+from marlspec.outputs import say
 
 from ._deps import load_interface, qos_profile, rclpy_module, ros_module
 from .config import _build
 from .errors import SimStartError
-from .faults import CRASH_NOTE, STATS_PREFIX
+from .faults import CRASH_NOTE, FAULT_COUNTS, FINAL_PREFIX, STATS_PREFIX
 from .process import watch_stdin as watch_stdin_closing
 from .schedule import FaultSchedule, RelayConfig, TopicFaults, schedule_from_mapping
 
@@ -39,6 +46,46 @@ __all__ = ["RelayNode", "main", "serve"]
 _SPIN_TIMEOUT = 0.05
 _SETTLE = 0.5
 """``discover``: the found topics must stay the same this long, s, before the relay starts."""
+_SAY_EVERY = 0.2
+"""While it runs, the relay says its counts this often (s) when they changed."""
+_POLL = 0.05
+"""How often the run loop looks for a signal, s (stdin closing wakes it at once)."""
+
+
+class _Flag(Protocol):
+    """What ends the start-up wait early (a :class:`threading.Event`, or :class:`_StopRequest`)."""
+
+    def is_set(self) -> bool: ...
+
+
+class _StopRequest:
+    """Why :func:`serve` stops: its stdin closed (:attr:`closed`, set by the watcher thread) or
+    a signal came (:attr:`caught`, noted by :meth:`on_signal`).
+
+    The handler takes no lock: it only appends to a list. A handler runs in the main thread
+    between two bytecodes, and one that set an Event the main thread was waiting on could run
+    while the main thread held that Event's own lock (inside ``wait``, just woken by the stdin
+    watcher's ``set``): it then waited on itself for ever, every later SIGTERM ran it again,
+    and only the SIGKILL 3 s later ended the relay, before it said its final counts (the parent
+    read a count from the start of the run as the relay's last word).
+    """
+
+    def __init__(self) -> None:
+        self.closed = threading.Event()
+        self.caught: list[int] = []
+
+    def on_signal(self, signum: int, frame: object) -> None:
+        """The SIGINT and SIGTERM handler."""
+        self.caught.append(signum)
+
+    def is_set(self) -> bool:
+        """Whether the relay is to stop."""
+        return self.closed.is_set() or bool(self.caught)
+
+    def wait(self, timeout: float) -> bool:
+        """Wait until stdin closes or ``timeout`` passes; whether the relay is to stop."""
+        self.closed.wait(timeout)
+        return self.is_set()
 
 
 @dataclass(slots=True)
@@ -81,6 +128,9 @@ class RelayNode:
         config: what to carry.
         schedule: the faults.
         domain_id: the ROS domain (``None``: ``ROS_DOMAIN_ID``).
+        stopping: set (by a signal, stdin closing) to end the start-up wait early.
+        report: where the counts lines go (:meth:`say_counts`; :func:`serve` gives stderr, for
+            :class:`~marlspec.ros.faults.FaultRelay`); ``None``: nowhere.
 
     Raises:
         SimStartError: when a named topic does not appear within ``config.ready_timeout``.
@@ -92,12 +142,19 @@ class RelayNode:
         schedule: FaultSchedule,
         *,
         domain_id: int | None = None,
-        stopping: threading.Event | None = None,
+        stopping: _Flag | None = None,
+        report: Callable[[str], None] | None = None,
     ) -> None:
         rclpy = rclpy_module()
-        self._stopping = stopping or threading.Event()
-        """Set (by a signal) to end the start-up wait early."""
+        self._stopping: _Flag = stopping or threading.Event()
         from rclpy.signals import SignalHandlerOptions
+
+        self._report = report
+        self._said: dict[str, dict[str, int]] | None = None
+        """The counts the last line said."""
+        self._fired = False
+        """Whether a fault touched a message yet (the first one is said at once)."""
+        self._halted = False
 
         self.config = config
         self.schedule = schedule
@@ -250,60 +307,67 @@ class RelayNode:
 
     def _on_message(self, route: _Route) -> Any:
         def on_message(data: bytes) -> None:
-            now = time.monotonic()
             with self._cond:
-                route.stats["in"] += 1
-                if route.back and route.faults.windows_at is None:  # the first command
-                    # opens every topic's window count (once: then this route's is open too)
-                    for other in self._routes:
-                        other.faults.open_windows()
-                decision = route.faults.next()
-                if decision.crash:
-                    self._crash(route, decision.seq)
-                stall = route.faults.stall_for(decision.window)
-                if stall is not None:
-                    route.stalled_until = now + stall
-                partition = route.faults.partition_for(decision.window)
-                if partition is not None:
-                    self._partitioned_until = now + partition
-                if now < self._partitioned_until:
-                    route.stats["partitioned"] += 1
+                if self._stop.is_set():  # halted: nothing more is carried or counted
                     return
-                if decision.drop:
-                    route.stats["dropped"] += 1
-                    return
-                if decision.backwards:
-                    data = _stamped_back(route.message_type, data, decision.backwards)
-                    route.stats["backdated"] += 1
-                if route.stalled_until > now:
-                    route.stats["stalled"] += 1
-                if decision.hold:
-                    rule = route.faults.rule
-                    hold_for = rule.reorder_hold if rule is not None else 0.0
-                    route.held.append(
-                        [decision.hold, max(now, route.stalled_until) + hold_for, data]
-                    )
-                    route.stats["held"] += 1
-                    self._cond.notify()
-                    return
-                if decision.delay > 0:
-                    route.stats["delayed"] += 1
-                due = max(now + decision.delay, route.last_due, route.stalled_until)
-                route.last_due = due
-                for _ in range(decision.copies):
-                    heapq.heappush(self._heap, (due, next(self._order), route, data))
-                if decision.copies > 1:
-                    route.stats["duplicated"] += 1
+                self._take(route, data, time.monotonic())
+                # the first fault is said before its message can leave (the sender waits for
+                # the lock), so a count of 0 read after a step means no fault had met it
+                self._note_fired(route)
                 self._cond.notify()
 
         return on_message
 
+    def _take(self, route: _Route, data: bytes, now: float) -> None:
+        """Count ``data`` in, decide its faults and queue what is to leave (under the lock)."""
+        route.stats["in"] += 1
+        if route.back and route.faults.windows_at is None:  # the first command
+            # opens every topic's window count (once: then this route's is open too)
+            for other in self._routes:
+                other.faults.open_windows()
+        decision = route.faults.next()
+        if decision.crash:
+            self._crash(route, decision.seq)
+        stall = route.faults.stall_for(decision.window)
+        if stall is not None:
+            route.stalled_until = now + stall
+        partition = route.faults.partition_for(decision.window)
+        if partition is not None:
+            self._partitioned_until = now + partition
+        if now < self._partitioned_until:
+            route.stats["partitioned"] += 1
+            return
+        if decision.drop:
+            route.stats["dropped"] += 1
+            return
+        if decision.backwards:
+            data = _stamped_back(route.message_type, data, decision.backwards)
+            route.stats["backdated"] += 1
+        if route.stalled_until > now:
+            route.stats["stalled"] += 1
+        if decision.hold:
+            rule = route.faults.rule
+            hold_for = rule.reorder_hold if rule is not None else 0.0
+            route.held.append([decision.hold, max(now, route.stalled_until) + hold_for, data])
+            route.stats["held"] += 1
+            return
+        if decision.delay > 0:
+            route.stats["delayed"] += 1
+        due = max(now + decision.delay, route.last_due, route.stalled_until)
+        route.last_due = due
+        for _ in range(decision.copies):
+            heapq.heappush(self._heap, (due, next(self._order), route, data))
+        if decision.copies > 1:
+            route.stats["duplicated"] += 1
+
+    def _note_fired(self, route: _Route) -> None:
+        """At ``route``'s first fault, say the counts at once (under the lock)."""
+        if not self._fired and any(route.stats[k] for k in FAULT_COUNTS):
+            self._fired = True
+            self._say()
+
     def _crash(self, route: _Route, seq: int) -> None:
-        print(
-            f"marlspec faults: {CRASH_NOTE} {seq} of {route.key}",
-            file=sys.stderr,
-            flush=True,
-        )
+        say(f"marlspec faults: {CRASH_NOTE} {seq} of {route.key}")
         os._exit(3)
 
     def _next_event(self) -> float | None:
@@ -336,6 +400,7 @@ class RelayNode:
                 if now < self._partitioned_until:  # what was on its way when it began is lost
                     for route, _ in out:
                         route.stats["partitioned"] += 1
+                        self._note_fired(route)
                     out = []
                 for route, _ in out:
                     route.stats["out"] += 1
@@ -353,7 +418,7 @@ class RelayNode:
             except ExternalShutdownException:
                 return
             except Exception as err:
-                print(f"marlspec faults: executor failed: {err!r}", file=sys.stderr, flush=True)
+                say(f"marlspec faults: executor failed: {err!r}")
                 self._stop.set()
                 return
 
@@ -367,6 +432,33 @@ class RelayNode:
         duplicated, held back, partitioned, delayed, backdated, stalled)."""
         with self._cond:
             return {r.key: dict(r.stats) for r in self._routes}
+
+    def say_counts(self) -> None:
+        """Give ``report`` a line of the counts (:data:`~marlspec.ros.faults.STATS_PREFIX` and
+        the JSON of :meth:`stats`) unless the last line said the same."""
+        with self._cond:
+            self._say()
+
+    def _say(self, *, final: bool = False) -> None:
+        """:meth:`say_counts` under the lock (which keeps the lines in the counts' order)."""
+        if self._report is None:
+            return
+        stats = {r.key: dict(r.stats) for r in self._routes}
+        if final or stats != self._said:
+            self._said = stats
+            self._report((FINAL_PREFIX if final else STATS_PREFIX) + json.dumps(stats))
+
+    def halt(self) -> None:
+        """Stop carrying and counting messages, and give ``report`` the final counts
+        (:data:`~marlspec.ros.faults.FINAL_PREFIX`) at once (idempotent). :meth:`close` then
+        ends the threads and the node, which may take seconds: the final line comes first."""
+        with self._cond:
+            if self._halted:
+                return
+            self._halted = True
+            self._stop.set()
+            self._cond.notify_all()
+            self._say(final=True)
 
     def close(self) -> None:
         """Stop the threads, destroy the node, shut the context down (idempotent)."""
@@ -417,59 +509,44 @@ def serve(
         0 after a clean stop, 1 when the executor failed, 2 when a named topic never appeared,
         ``128 + N`` after signal N during the wait for the topics.
     """
-    stop = threading.Event()
-    caught: list[int] = []
-
-    def on_signal(signum: int, frame: object) -> None:
-        caught.append(signum)
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stopping = _StopRequest()
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, stopping.on_signal) for s in signals}
     if watch_stdin:
-        watch_stdin_closing(stop, "marlspec-relay-stdin")
+        watch_stdin_closing(stopping.closed, "marlspec-relay-stdin")
     relay: RelayNode | None = None
     try:
         try:
-            relay = RelayNode(config, schedule, stopping=stop)
+            relay = RelayNode(config, schedule, stopping=stopping, report=say if announce else None)
         except SimStartError as err:
-            if caught:  # Ctrl-C or SIGTERM during the topic wait: ended by it, at once
-                word = "terminated (SIGTERM)" if caught[0] == signal.SIGTERM else "interrupted"
-                print(f"marlspec faults: {word}", file=sys.stderr, flush=True)
-                return 128 + caught[0]
-            print(f"marlspec faults: {err}", file=sys.stderr, flush=True)
+            if stopping.caught:  # Ctrl-C or SIGTERM during the topic wait: ended by it, at once
+                signum = stopping.caught[0]
+                word = "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted"
+                say(f"marlspec faults: {word}")
+                return 128 + signum
+            say(f"marlspec faults: {err}")
             return 2
         routes = "; ".join(f"{s} -> {t} ({ty})" for s, t, ty in relay.routes)
         if announce:
+            relay.say_counts()  # before the ready line: from then on there is a count to read
             sys.stdout.write(f"marlspec-faults ready pid={os.getpid()} routes={routes}\n")
             sys.stdout.flush()
         else:
-            print(f"marlspec faults: {routes} (Ctrl-C stops)", file=sys.stderr, flush=True)
-        said: dict[str, dict[str, int]] | None = None
-        while not stop.wait(0.2):
+            say(f"marlspec faults: {routes} (Ctrl-C stops)")
+        next_say = time.monotonic() + _SAY_EVERY
+        while not stopping.wait(_POLL):
             if relay.stopped:
                 return 1
-            if announce:  # while it runs too: a relay killed before a clean stop still told
-                said = _say_stats(relay, said)
+            if time.monotonic() >= next_say:  # a relay killed before a clean stop still told
+                relay.say_counts()
+                next_say = time.monotonic() + _SAY_EVERY
         return 0
     finally:
         if relay is not None:
-            if announce:
-                _say_stats(relay, None)  # before close(), which may not end in time
+            relay.halt()  # the final counts, said before close(), which may not end in time
             relay.close()
-            if announce:  # what the faults did, for FaultRelay.applied (after stdout closed)
-                _say_stats(relay, None)
         for signum, handler in previous.items():
             signal.signal(signum, handler)
-
-
-def _say_stats(
-    relay: RelayNode, said: dict[str, dict[str, int]] | None
-) -> dict[str, dict[str, int]]:
-    """Print the relay's counts (for :attr:`FaultRelay.applied`) unless they are ``said``."""
-    stats = relay.stats()
-    if stats != said:
-        print(STATS_PREFIX + json.dumps(stats), file=sys.stderr, flush=True)
-    return stats
 
 
 def decode_arguments(relay_json: str, schedule_json: str) -> tuple[RelayConfig, FaultSchedule]:
@@ -496,12 +573,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config, schedule = relay_arguments(args)
     except (ValueError, OSError) as err:
-        print(f"marlspec faults: {err}", file=sys.stderr)
+        say(f"marlspec faults: {err}")
         return 2
     try:
         return serve(config, schedule, announce=args.announce, watch_stdin=args.watch_stdin)
     except RosUnavailable as err:
-        print(f"marlspec faults: {err}", file=sys.stderr)
+        say(f"marlspec faults: {err}")
         return 2
 
 
