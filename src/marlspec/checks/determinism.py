@@ -10,6 +10,7 @@ that ignores its seed (DET-3) from one with nothing random in it.
 from __future__ import annotations
 
 import random
+import sys
 import types
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -121,6 +122,31 @@ def _children(obj: Any) -> list[Any]:
         return []
 
 
+def _unused_base_generator(obj: Any) -> Any:
+    """The generator ``gymnasium.Env.reset(seed=...)`` put on ``obj`` (``_np_random``) when the
+    env never drew from it since: its state is a fresh one of its own seed (``_np_random_seed``).
+
+    Every Gymnasium env that calls ``super().reset(seed=seed)``, as Gymnasium's docs say, holds
+    one: on a deterministic env (CliffWalking, a grid world) it is no sign of randomness the
+    seed should drive, so it is not counted. One the env drew from (FrozenLake's slippery
+    moves, Taxi's start state) or seeded otherwise, and a generator of the env's own, are.
+    ``None`` when ``obj`` holds no such generator (or gymnasium is not loaded: no env is one).
+    """
+    gymnasium = sys.modules.get("gymnasium")
+    if gymnasium is None or not isinstance(obj, gymnasium.Env):
+        return None
+    try:
+        attributes = vars(obj)
+        generator, seed = attributes.get("_np_random"), attributes.get("_np_random_seed")
+        if type(generator) is not np.random.Generator or type(seed) is not int or seed < 0:
+            return None
+        fresh = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
+        same = fresh.bit_generator.state == generator.bit_generator.state
+    except Exception:  # a generator whose state cannot be read: counted
+        return None
+    return generator if same else None
+
+
 def holds_random_generator(env: Any, depth: int = 3) -> bool:
     """Whether ``env`` holds a ``numpy.random.Generator``, ``RandomState`` or ``random.Random``.
 
@@ -130,7 +156,9 @@ def holds_random_generator(env: Any, depth: int = 3) -> bool:
     instances (not classes, modules, functions, arrays or scalars) and the items of lists,
     tuples and dicts (each one level below its container), ``depth`` levels deep. PettingZoo
     envs keep their ``np_random`` on the env itself (pistonball), on an inner env (multiwalker)
-    or on a wrapped library's env (the rlcard games).
+    or on a wrapped library's env (the rlcard games). The generator that Gymnasium's own
+    ``Env.reset(seed=...)`` puts on an env is not counted while the env never drew from it
+    (:func:`_unused_base_generator`).
 
     Args:
         env: the env (or anything holding one).
@@ -148,8 +176,9 @@ def holds_random_generator(env: Any, depth: int = 3) -> bool:
             if id(obj) in seen or len(seen) >= _OBJECTS:
                 continue
             seen.add(id(obj))
+            unused = _unused_base_generator(obj)
             for value in _children(obj):
-                if isinstance(value, _GENERATORS):
+                if isinstance(value, _GENERATORS) and value is not unused:
                     return True
                 if not isinstance(value, _NOT_FOLLOWED):
                     deeper.append(value)
