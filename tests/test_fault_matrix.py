@@ -98,13 +98,12 @@ def test_a_cell_whose_faults_never_fired_is_skipped_not_passed():
     cells = cells_for("quick", seed=0)
     idle = CellResult(cells[3], steps=40, recovered=True, injected=0)
     fired = CellResult(cells[0], steps=40, recovered=True, injected=12)
-    unknown = CellResult(cells[1], steps=40, recovered=True)  # the relay did not say
-    report = _report([idle, fired, unknown], [])
+    report = _report([idle, fired], [])
     statuses = [c.status for c in report.checks]
-    assert statuses == [CheckStatus.SKIP, CheckStatus.PASS, CheckStatus.PASS]
+    assert statuses == [CheckStatus.SKIP, CheckStatus.PASS]
     assert verdict_word(report) == "PASS (1 fault cell not exercised)"
     rows = report.to_json()["fault_matrix"]
-    assert [r["exercised"] for r in rows] == [False, True, True]
+    assert [r["exercised"] for r in rows] == [False, True]
     assert "not exercised" in report.checks[0].detail
     # a skipped clause row is counted apart from the cells
     rows = (CheckResult("ROS-3", CheckStatus.SKIP, "not reached"), *report.checks)
@@ -112,6 +111,24 @@ def test_a_cell_whose_faults_never_fired_is_skipped_not_passed():
     assert verdict_word(both) == "PASS (1 clause and 1 fault cell not exercised)"
     failing = CellResult(cells[3], steps=4, injected=0, violations={"ROS-1": 1})
     assert failing.status is CheckStatus.FAIL  # a failure counts whether or not faults fired
+
+
+def test_a_cell_whose_count_is_unknown_is_exercised_only_by_what_its_steps_show():
+    # the relay did not say its final count (killed after its SIGTERM grace) and no step read
+    # one: "nothing says they did not fire" passed the cell with no evidence that its faults
+    # met a step
+    cell = cells_for("quick", seed=0)[1]
+    unknown = CellResult(cell, steps=40, recovered=True)
+    assert (unknown.exercised, unknown.status) == (False, CheckStatus.SKIP)
+    assert "the relay did not say how many messages its faults touched" in unknown.summary()
+    assert verdict_word(_report([unknown], [])) == "PASS (1 fault cell not exercised)"
+    for shown in (
+        CellResult(cell, steps=40, timeouts=1, recovered=True),
+        CellResult(cell, steps=40, refusals=2, recovered=True),
+        CellResult(cell, steps=40, incomplete=1, recovered=True),
+    ):
+        assert (shown.exercised, shown.status) == (True, CheckStatus.PASS)
+    assert CellResult(cell, steps=40, violations={"ROS-1": 1}).status is CheckStatus.FAIL
 
 
 def test_the_baseline_cell_is_exercised_by_running_it():

@@ -175,13 +175,16 @@ class CellResult:
         violations: the cell's failing findings, by clause.
         seconds: the cell's wall time.
         injected: messages the cell's faults touched, as the relay counted them (``None``:
-            unknown, such as after the env was rebuilt mid-episode). A cell whose faults never
-            fired (0: its episode ended before a window fault's start) certifies nothing: it is
-            reported not exercised, never passed. So is a cell whose only faults are crashes
-            (the ``crash`` cells; a schedule file of ``crash_at`` rules) when no crash ended a
-            step: after the relay is gone no observation can arrive, so a crash that met a step
-            leaves a timeout, a hang, a refusal, an incomplete step or a finding; with none of
-            them it came after the episode's last step (the relay counts it all the same).
+            unknown, such as after the env was rebuilt mid-episode, or a relay killed before it
+            said its final count). A cell whose faults never fired (0: its episode ended before
+            a window fault's start) certifies nothing: it is reported not exercised, never
+            passed; so is one whose count is unknown unless a step shows a fault's effect (a
+            timeout, a hang, a refusal, an incomplete step). So is a cell whose only faults are
+            crashes (the ``crash`` cells; a schedule file of ``crash_at`` rules) when no crash
+            ended a step: after the relay is gone no observation can arrive, so a crash that met
+            a step leaves a timeout, a hang, a refusal, an incomplete step or a finding; with
+            none of them it came after the episode's last step (the relay counts it all the
+            same).
             The ``none`` baseline has nothing to fire and is exercised by running.
     """
 
@@ -204,12 +207,14 @@ class CellResult:
 
     @property
     def exercised(self) -> bool:
-        """Whether the cell's faults fired (or nothing says they did not) where a step met
-        them; the ``none`` baseline always."""
+        """Whether the cell's faults fired where a step met them (the relay's count says so, or,
+        when it is unknown, a step shows their effect); the ``none`` baseline always."""
         if self.cell.kind == "none":
             return True
         if self.injected == 0:
             return False
+        if self.injected is None:  # no count: only what the steps show is evidence
+            return self._crash_met_a_step()
         return not _crash_only(self.cell.schedule) or self._crash_met_a_step()
 
     def _crash_met_a_step(self) -> bool:
@@ -238,11 +243,16 @@ class CellResult:
                 if self.exercised
                 else "; not exercised: "
                 + (
-                    "its crash ended no step (it came after the episode's last step"
-                    if self.injected
-                    else "none of its faults fired (the episode ended before them"
+                    "the relay did not say how many messages its faults touched, and no step "
+                    "showed them (no timeout, hang, refusal or incomplete step)"
+                    if self.injected is None
+                    else (
+                        "its crash ended no step (it came after the episode's last step"
+                        if self.injected
+                        else "none of its faults fired (the episode ended before them"
+                    )
+                    + ": lengthen episodes or start the faults earlier)"
                 )
-                + ": lengthen episodes or start the faults earlier)"
             )
         )
 
