@@ -282,3 +282,24 @@ def test_a_hand_edited_graph_action_is_a_malformed_reproducer(tmp_path, capsys, 
     path.write_text(with_(episodes=[[{"agent_0": json.loads(text)}]]), encoding="utf-8")
     assert main(["check", NAN_REWARD, "--replay-repro", str(path)]) == 2
     assert "malformed reproducer" in capsys.readouterr().err
+
+
+def test_a_long_reproducer_saved_to_a_file_is_not_printed_too(tmp_path, capsys, monkeypatch):
+    """A determinism reproducer of 600 steps printed a 28 kB snippet in the terminal after the
+    table, also with --save-repro; now the terminal gets where it was saved and its size, and
+    without --save-repro the snippet is printed whole (the only copy: nothing is lost)."""
+    from marlspec.conformance import render
+
+    monkeypatch.setattr(render, "LONGEST_SNIPPET", 10)
+    monkeypatch.chdir(tmp_path)
+    saved = tmp_path / "r.json"
+    assert main(["check", NAN_REWARD, "--save-repro", "r.json"]) == 1
+    out = capsys.readouterr()
+    printed = " ".join((out.out + out.err).split())  # as the terminal's width wrapped it
+    assert "saved to r.json" in printed
+    assert "too long to print" in printed
+    assert "replay_reproducer(repro)" not in printed
+    assert json.loads(saved.read_text(encoding="utf-8"))[0]["clause"] == "TC-5"
+    assert main(["check", NAN_REWARD]) == 1
+    out = capsys.readouterr()
+    assert "replay_reproducer(repro)" in out.out + out.err

@@ -192,6 +192,11 @@ def verdict_word(report: Report) -> str:
     return f"PASS ({' and '.join(parts)} not exercised)" if parts else "PASS"
 
 
+LONGEST_SNIPPET = 4000
+"""A reproducer's snippet longer than this (a determinism reproducer of hundreds of steps is
+tens of kB) is not printed when ``--save-repro`` saved it: the terminal gets where it is."""
+
+
 def render_check_details(
     report: Report, console: Console, *, saved: str | None, replay: bool = True
 ) -> None:
@@ -207,10 +212,18 @@ def render_check_details(
     for check in skipped:
         console.print(f"  {escape(check.name)}: {escape(shorten(check.detail))}")
     for clause_id, repro in report.reproducers.items():
+        snippet = repro.snippet()
+        if saved and len(snippet) > LONGEST_SNIPPET:  # in the file: the terminal gets its size
+            console.print(
+                f"\n[bold]reproducer for {clause_id}[/] (seed {repro.seed}, {repro.steps} "
+                f"step(s)): saved to {escape(saved)} ({len(snippet):,} characters as a snippet, "
+                "too long to print)"
+            )
+            continue
         console.print(
             f"\n[bold]reproducer for {clause_id}[/] (seed {repro.seed}, {repro.steps} step(s)):"
         )
-        console.print(repro.snippet(), markup=False, highlight=False, soft_wrap=True)
+        console.print(snippet, markup=False, highlight=False, soft_wrap=True)
     if report.reproducers and replay:
         where = saved or "PATH"
         hint = "" if saved else " (save it first with --save-repro PATH)"
