@@ -49,13 +49,19 @@ def test_the_relay_says_its_first_fault_at_once_and_its_final_count_when_it_stop
                 for _ in range(3):
                     env.step(dict.fromkeys(env.agents, 0))
                 received = env.stats.received
+                said = relay.said()
         finally:
             relay.close()
     assert relay.applied_final
     # two robots' odometry, duplicated at each of 4 steps (and at the commit of the stop the
-    # env's close sends, when it came before the relay stopped)
-    assert relay.applied >= 2 * 4
-    assert 2 * relay.applied >= received >= 2 * 2 * 4  # every one came twice
+    # env's close sends, when it came before the relay stopped); the final count is never
+    # below what the relay had said before it (an early line taken for the last word was)
+    assert said is not None
+    assert said >= 1  # said at once at the first fault, then every 0.2 s: a lower bound
+    assert relay.applied >= max(said, 2 * 4)
+    # every duplicated one came twice; the messages before the rule's start (the reset's) came
+    # once, and how many of those the connector counted is timing (19 of 8 pairs, once)
+    assert received >= 2 * 2 * 4
 
 
 def test_a_sigterm_alone_stops_the_relay_at_once_with_its_final_count(domain):
@@ -78,10 +84,10 @@ def test_a_sigterm_alone_stops_the_relay_at_once_with_its_final_count(domain):
 
 
 def test_the_relays_signal_handler_takes_no_lock():
-    from marlspec.ros.relay import _StopRequest
+    from marlspec.ros.process import StopRequest
 
     # where the main thread's wait holds its Event's lock (just woken by the stdin watcher)
-    stopping = _StopRequest()
+    stopping = StopRequest()
     handled = threading.Event()
 
     def signalled_while_the_lock_is_held() -> None:

@@ -39,6 +39,7 @@ __all__ = [
     "ChildProcess",
     "DomainLease",
     "SimProcess",
+    "StopRequest",
     "lease_domain",
     "ros_environment",
     "watch_stdin",
@@ -171,6 +172,37 @@ def watch_stdin(stop: threading.Event, name: str) -> threading.Thread:
     thread = threading.Thread(target=_read_until_closed, args=(stop,), name=name, daemon=True)
     thread.start()
     return thread
+
+
+class StopRequest:
+    """Why a child's ``serve`` loop (the relay's, the sim's) stops: its stdin closed
+    (:attr:`closed`, set by the :func:`watch_stdin` thread) or a signal came (:attr:`caught`,
+    noted by :meth:`on_signal`, the SIGINT and SIGTERM handler).
+
+    The handler takes no lock: it only appends to a list. A handler runs in the main thread
+    between two bytecodes, and one that set an Event the main thread was waiting on could run
+    while the main thread held that Event's own lock (inside ``wait``, just woken by the stdin
+    watcher's ``set``): it then waited on itself for ever, every later SIGTERM ran it again,
+    and only the SIGKILL 3 s later ended the relay, before it said its final counts (the parent
+    read a count from the start of the run as the relay's last word).
+    """
+
+    def __init__(self) -> None:
+        self.closed = threading.Event()
+        self.caught: list[int] = []
+
+    def on_signal(self, signum: int, frame: object) -> None:
+        """The SIGINT and SIGTERM handler."""
+        self.caught.append(signum)
+
+    def is_set(self) -> bool:
+        """Whether the loop is to stop."""
+        return self.closed.is_set() or bool(self.caught)
+
+    def wait(self, timeout: float) -> bool:
+        """Wait until stdin closes or ``timeout`` passes; whether the loop is to stop."""
+        self.closed.wait(timeout)
+        return self.is_set()
 
 
 class ChildProcess:

@@ -38,6 +38,7 @@ from ._deps import load_interface, qos_profile, rclpy_module, ros_module
 from .config import _build
 from .errors import SimStartError
 from .faults import CRASH_NOTE, FAULT_COUNTS, FINAL_PREFIX, STATS_PREFIX
+from .process import StopRequest
 from .process import watch_stdin as watch_stdin_closing
 from .schedule import FaultSchedule, RelayConfig, TopicFaults, schedule_from_mapping
 
@@ -53,39 +54,9 @@ _POLL = 0.05
 
 
 class _Flag(Protocol):
-    """What ends the start-up wait early (a :class:`threading.Event`, or :class:`_StopRequest`)."""
+    """What ends the start-up wait early (a :class:`threading.Event`, or :class:`StopRequest`)."""
 
     def is_set(self) -> bool: ...
-
-
-class _StopRequest:
-    """Why :func:`serve` stops: its stdin closed (:attr:`closed`, set by the watcher thread) or
-    a signal came (:attr:`caught`, noted by :meth:`on_signal`).
-
-    The handler takes no lock: it only appends to a list. A handler runs in the main thread
-    between two bytecodes, and one that set an Event the main thread was waiting on could run
-    while the main thread held that Event's own lock (inside ``wait``, just woken by the stdin
-    watcher's ``set``): it then waited on itself for ever, every later SIGTERM ran it again,
-    and only the SIGKILL 3 s later ended the relay, before it said its final counts (the parent
-    read a count from the start of the run as the relay's last word).
-    """
-
-    def __init__(self) -> None:
-        self.closed = threading.Event()
-        self.caught: list[int] = []
-
-    def on_signal(self, signum: int, frame: object) -> None:
-        """The SIGINT and SIGTERM handler."""
-        self.caught.append(signum)
-
-    def is_set(self) -> bool:
-        """Whether the relay is to stop."""
-        return self.closed.is_set() or bool(self.caught)
-
-    def wait(self, timeout: float) -> bool:
-        """Wait until stdin closes or ``timeout`` passes; whether the relay is to stop."""
-        self.closed.wait(timeout)
-        return self.is_set()
 
 
 @dataclass(slots=True)
@@ -509,7 +480,7 @@ def serve(
         0 after a clean stop, 1 when the executor failed, 2 when a named topic never appeared,
         ``128 + N`` after signal N during the wait for the topics.
     """
-    stopping = _StopRequest()
+    stopping = StopRequest()
     signals = (signal.SIGINT, signal.SIGTERM)
     previous = {s: signal.signal(s, stopping.on_signal) for s in signals}
     if watch_stdin:

@@ -44,6 +44,7 @@ from marlspec.outputs import say
 from ._deps import events_executor, load_interface, qos_profile, rclpy_module
 from .commit import CommitCodec
 from .kinematics import Arena, Pose
+from .process import StopRequest
 from .process import watch_stdin as watch_stdin_closing
 from .scan import fill_scan
 from .simconfig import SimConfig
@@ -463,23 +464,23 @@ class SimNode:
         self._context.try_shutdown()
 
 
+_POLL = 0.05
+"""How often :func:`serve` looks for a signal or a stopped executor (s)."""
+
+
 def serve(config: SimConfig, *, announce: bool = False, watch_stdin: bool = False) -> int:
     """Run the sim in the foreground until SIGINT or SIGTERM (or stdin closing).
 
     Returns:
         The exit status: 0 after a clean stop, 1 when the executor failed.
     """
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: object) -> None:
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stopping = StopRequest()  # its handler takes no lock (see StopRequest: a self-deadlock)
+    previous = {s: signal.signal(s, stopping.on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     sim = SimNode(config)
     try:
         sim.start()
         if watch_stdin:  # on the descriptor: see process.watch_stdin (an abort at exit)
-            watch_stdin_closing(stop, "marlspec-sim-stdin")
+            watch_stdin_closing(stopping.closed, "marlspec-sim-stdin")
         domain = os.environ.get("ROS_DOMAIN_ID", "0")
         if announce:
             sys.stdout.write(f"marlspec-sim ready pid={os.getpid()} domain={domain}\n")
@@ -491,7 +492,7 @@ def serve(config: SimConfig, *, announce: bool = False, watch_stdin: bool = Fals
                 + f", dt {config.period:g} s, node /{config.node_name}, domain {domain} "
                 "(Ctrl-C stops)"
             )
-        while not stop.wait(0.2):
+        while not stopping.wait(_POLL):
             if sim.stopped:
                 return 1
         return 0
