@@ -431,8 +431,8 @@ class Child:
                     stacks = self._stacks()
                     self.kill()
                     raise ChildTimeout(f"it sent {err} (waited {timeout:g} s)", stacks) from None
-                except wire.TooLong as err:
-                    raise ChildDied(self.kill(wait=5.0), f"it claimed {err}") from None
+                except wire.TooLong as err:  # the child lives on, waiting: no wait
+                    raise ChildDied(self.kill(), f"it claimed {err}") from None
                 except wire.Intruder as err:
                     reason = (
                         f"process {err.pid}, not the checked process {process.pid}, wrote on its "
@@ -450,10 +450,10 @@ class Child:
                     raise
                 except (Exception, GeneratorExit) as err:  # not one of our pickles
                     reason = f"it sent bytes that are not a message ({type(err).__name__})"
-                    raise ChildDied(self.kill(wait=5.0), reason) from None
+                    raise ChildDied(self.kill(), reason) from None
                 why = _malformed(message, shape)
-                if why is not None:
-                    raise ChildDied(self.kill(wait=5.0), f"it sent {why}")
+                if why is not None:  # user code wrote on the channel: the child lives on
+                    raise ChildDied(self.kill(), f"it sent {why}")
                 return message
             if ready == "exited":
                 raise ChildDied(self.kill(wait=5.0))
