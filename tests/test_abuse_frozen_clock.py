@@ -72,6 +72,18 @@ CHECKS = {
 }
 
 
+def _run_frozen(script: str) -> subprocess.CompletedProcess[str]:
+    """``script`` (with :data:`FREEZE` in it) in a child interpreter, bounded by
+    :data:`BOUND_S` (``subprocess.TimeoutExpired`` past it)."""
+    return subprocess.run(
+        [sys.executable, "-c", "import json\n" + script],
+        capture_output=True,
+        text=True,
+        timeout=BOUND_S,
+        check=False,
+    )
+
+
 def check_with_time_frozen(check: str, *, import_first: bool) -> set[str]:
     """The clauses of the check's violations, run with time frozen; ``import_first``: marlspec
     is imported before time stops (a test module's import), else after (the pytest plugin
@@ -89,13 +101,7 @@ def check_with_time_frozen(check: str, *, import_first: bool) -> set[str]:
         """
     )
     try:
-        out = subprocess.run(
-            [sys.executable, "-c", "import json\n" + script],
-            capture_output=True,
-            text=True,
-            timeout=BOUND_S,
-            check=False,
-        )
+        out = _run_frozen(script)
     except subprocess.TimeoutExpired:
         pytest.fail(f"the {check} check did not end within {BOUND_S:g} s with time frozen")
     assert out.returncode == 0, out.stderr
@@ -133,13 +139,7 @@ def test_the_fault_checks_step_watch_times_a_slow_step_while_time_stands_still()
         print(json.dumps([[f.clause for f in log.findings], watch.episodes[0].seconds]))
         """
     )
-    out = subprocess.run(
-        [sys.executable, "-c", "import json\n" + script],
-        capture_output=True,
-        text=True,
-        timeout=BOUND_S,
-        check=False,
-    )
+    out = _run_frozen(script)
     assert out.returncode == 0, out.stderr
     clauses, seconds = json.loads(out.stdout.splitlines()[-1])
     assert clauses == ["TO-1"]
