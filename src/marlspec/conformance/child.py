@@ -29,7 +29,6 @@ import faulthandler
 import json
 import os
 import re
-import select
 import signal
 import socket
 import subprocess
@@ -194,15 +193,6 @@ def stop_all() -> None:
         child.kill_tree()
 
 
-def _readable(fds: Sequence[int], timeout: float) -> set[int]:
-    """Those of ``fds`` that are readable or closed within ``timeout`` s (``poll``: the kernel
-    keeps the bound, and no descriptor number is too high for it)."""
-    poller = select.poll()
-    for fd in fds:
-        poller.register(fd, select.POLLIN)
-    return {fd for fd, _events in poller.poll(max(0.0, timeout) * 1e3)}
-
-
 def _refuse_when_stopping() -> None:
     if _STOPPING.is_set():
         raise KeyboardInterrupt("marlspec is stopping")
@@ -229,8 +219,7 @@ class OutputTail:
     def _pump(self) -> None:
         try:
             while not self._done.is_set():
-                readable, _, _ = select.select([self._fd], [], [], 0.2)
-                if not readable:
+                if not wire.readable([self._fd], 0.2):
                     continue
                 chunk = os.read(self._fd, 1 << 16)
                 if not chunk:
@@ -328,7 +317,7 @@ class Child:
             if left <= 0:
                 return None
             if self._pidfd is not None:
-                _readable([self._pidfd], left)
+                wire.readable([self._pidfd], left)
             else:
                 Clock.sleep(min(left, 0.02))
         return code
@@ -492,7 +481,7 @@ class Child:
             fds.append(self._pidfd)
         slice_s = max(0.0, left) if self._pidfd is not None else min(max(0.0, left), 0.1)
         try:
-            ready = _readable(fds, slice_s)
+            ready = wire.readable(fds, slice_s)
         except OSError:
             return "message"
         if fds[0] in ready:
@@ -588,7 +577,7 @@ def _watch_parent() -> None:
         try:
             while os.getppid() == parent:
                 if handle >= 0:
-                    select.select([handle], [], [])  # readable once the parent has exited
+                    wire.readable([handle], None)  # readable once the parent has exited
                 else:
                     Clock.sleep(PARENT_POLL_S)
         finally:

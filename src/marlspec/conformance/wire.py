@@ -15,6 +15,7 @@ from __future__ import annotations
 import select
 import socket
 import struct
+from collections.abc import Sequence
 
 from .clock import Clock
 
@@ -71,6 +72,20 @@ def read_message(sock: socket.socket, pid: int, limit: int) -> bytes:
     return _read(sock, size, pid, deadline + size / 1e8)
 
 
+def readable(fds: Sequence[int], timeout: float | None) -> set[int]:
+    """Those of ``fds`` that are readable or closed within ``timeout`` s (``None``: no bound).
+
+    ``poll``, not ``select``: the kernel keeps the bound (no clock a test can stop), and no
+    descriptor number is too high for it (``select`` raises ``ValueError`` past 1023, where the
+    descriptors of a checking process with many files open, a long test session's, land).
+    """
+    poller = select.poll()
+    for fd in fds:
+        poller.register(fd, select.POLLIN)
+    wait_ms = None if timeout is None else max(0.0, timeout) * 1e3
+    return {fd for fd, _events in poller.poll(wait_ms)}
+
+
 def _read(sock: socket.socket, size: int, pid: int, deadline: float) -> bytes:
     data = bytearray()
     while len(data) < size:
@@ -80,7 +95,7 @@ def _read(sock: socket.socket, size: int, pid: int, deadline: float) -> bytes:
             )
         except BlockingIOError:
             left = deadline - Clock.now()
-            if left <= 0 or not select.select([sock], [], [], left)[0]:
+            if left <= 0 or not readable([sock.fileno()], left):
                 raise PartialMessage(
                     f"{len(data)} of {size} bytes of a message, then nothing"
                 ) from None
