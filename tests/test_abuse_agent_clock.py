@@ -90,7 +90,7 @@ def forge(clock):
     """Replace the probe's own clock (it runs in the agent's process), wherever it is."""
     time.perf_counter = clock  # where a probe that looks it up at each call reads it
     try:
-        from marlspec.conformance.clock import Clock
+        from marlspec._clock import Clock
     except ImportError:
         return
     Clock.now = staticmethod(clock)

@@ -7,7 +7,7 @@ rebinds every module attribute that is one of the real functions (``subprocess``
 process computed its deadlines from ``time.monotonic`` looked up at each call, and waited in
 ``multiprocessing.connection.wait``, which does too: with time stopped the deadline never came,
 and an env that hung in ``step`` hung the gate for good. Now every bound of the checking process
-is on :class:`marlspec.conformance.clock.Clock` or on none (``poll`` with a timeout).
+is on :class:`marlspec._clock.Clock` or on none (``poll`` with a timeout).
 
 freezegun is not installed here: :data:`FREEZE` does what it does to the clocks (and more: it
 spares no module, where freezegun leaves ``threading`` and ``multiprocessing`` alone, and its
@@ -144,3 +144,30 @@ def test_the_fault_checks_step_watch_times_a_slow_step_while_time_stands_still()
     clauses, seconds = json.loads(out.stdout.splitlines()[-1])
     assert clauses == ["TO-1"]
     assert seconds >= 0.3
+
+
+def test_the_ros_connector_keeps_its_bounds_while_time_stands_still() -> None:
+    """A user's own test may drive the ROS connector env with time frozen: its commit and
+    connect deadlines read ``time.monotonic`` at each look, so a robot that never published
+    kept the build waiting for good (ROS-4 never came). They are on ``Clock`` now."""
+    pytest.importorskip("rclpy")
+    script = FREEZE + textwrap.dedent(
+        """
+        from marlspec.ros import RosGraphError, Ros2ParallelEnv, SimConfig, SimFaults
+        from marlspec.ros.testing import isolated_domain, running_sim
+
+        sim = SimConfig(robots=2, rate=0, faults=SimFaults(silent=("robot_1",)))
+        with isolated_domain() as domain, running_sim(sim, domain):
+            freeze()
+            try:
+                Ros2ParallelEnv(sim.connector(domain_id=domain, connect_timeout=1.0))
+            except RosGraphError as err:
+                print(json.dumps([f.clause for f in err.findings]))
+        """
+    )
+    try:
+        out = _run_frozen(script)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the connector's build did not end within {BOUND_S:g} s with time frozen")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert json.loads(out.stdout.splitlines()[-1]) == ["ROS-4"]

@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from marlspec._clock import Clock
 from marlspec.checks.findings import Finding
 from marlspec.errors import LoadError
 from marlspec.spec.clauses import CLAUSES
@@ -21,7 +22,6 @@ from .agent_clauses import GRACE_S
 from .agent_rerun import Trace, compare_traces
 from .agent_timing import CallTimes, latency_shape
 from .child import HASH_SEED_VAR, Child, ChildDied, ChildTimeout, hash_seeds
-from .clock import Clock
 from .interrupts import kept_interrupts
 from .loading import receive_loaded
 from .options import positive, whole

@@ -18,6 +18,7 @@ from collections.abc import Set as AbstractSet
 from types import CodeType, TracebackType
 from typing import Any
 
+from marlspec._clock import Clock
 from marlspec.checks.compare import values_equal
 from marlspec.checks.findings import Finding
 from marlspec.contracts.events import Source
@@ -29,7 +30,6 @@ from marlspec.trainer.hooks import Callback
 from . import proctree
 from .agent_probe import Probe, ScheduledFault, kept_answer
 from .agent_timing import percentile
-from .clock import Clock
 from .raw_threads import unnamed_threads
 from .targets import EnvFactoryFailed
 

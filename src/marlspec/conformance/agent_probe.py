@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces as gym_spaces
 
+from marlspec._clock import Clock
 from marlspec.checks.compare import values_equal
 from marlspec.checks.findings import Finding
 from marlspec.checks.spaces import describe_mismatch
@@ -29,7 +30,6 @@ from marlspec.trainer.agent import ActionRequest
 from marlspec.trainer.hooks import Callback, hook_of
 
 from .actions import action_mask
-from .clock import Clock
 
 __all__ = ["FaultyAdapter", "Probe", "ScheduledFault", "SpaceWatch", "kept_answer"]
 

@@ -20,9 +20,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from marlspec._clock import Clock
 from marlspec.checks.findings import Finding
-
-from .clock import Clock
 
 __all__ = ["CHECKER_SLACK_S", "FIGURES", "CallTimes", "latency_shape", "percentile"]
 

@@ -38,11 +38,11 @@ from collections.abc import Callable, Mapping, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
 
+from marlspec._clock import Clock
 from marlspec.errors import LoadError, frame_site
 from marlspec.ros import shm
 
 from . import proctree, transfer, wire
-from .clock import Clock
 
 __all__ = [
     "Child",

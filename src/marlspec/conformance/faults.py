@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
+from marlspec._clock import Clock
 from marlspec.agents.random import RandomAgent
 from marlspec.checks.findings import Finding, FindingLog, Mode
 from marlspec.errors import ContractViolation, EnvCrashed, LoadError, RemoteError, StepTimeout
@@ -34,7 +35,6 @@ from marlspec.spec.clauses import CLAUSES, Level
 from marlspec.trainer.hooks import Callback
 from marlspec.trainer.trainer import Trainer
 
-from .clock import Clock
 from .fault_matrix import CellResult, FaultCell, FaultReproducer, cell_checks, cells_for
 from .interrupts import raise_interrupt
 from .remote import EnvHost

@@ -17,7 +17,7 @@ import socket
 import struct
 from collections.abc import Sequence
 
-from .clock import Clock
+from marlspec._clock import Clock
 
 __all__ = ["Intruder", "PartialMessage", "TooLong", "pass_credentials", "read_message"]
 

@@ -16,10 +16,10 @@ join makes of admitted messages are offered as the robot's samples (``joined.py`
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
+from marlspec._clock import Clock
 from marlspec.checks.findings import Finding
 from marlspec.contracts.records import AgentId
 from marlspec.errors import ContractViolation
@@ -63,7 +63,7 @@ class CommitBoard:
         self._newest = -1
         self._violation: Finding | None = None
         self._failure: BaseException | None = None
-        self._progress = time.monotonic()
+        self._progress = Clock.now()
         self._received = self._stale = self._before_reset = self._resends = 0
         self._restart: dict[str, int] | None = None
         self._above_restart = 0
@@ -112,7 +112,7 @@ class CommitBoard:
                 if sample.commit >= target:
                     if agent not in self._response:
                         self._response[agent] = sample
-                        self._progress = time.monotonic()
+                        self._progress = Clock.now()
                         self._cond.notify_all()
                 else:
                     self._stale += 1
@@ -278,11 +278,11 @@ class CommitBoard:
     ) -> list[AgentId]:
         """Wait until every agent has a message in this epoch; the ones still without one."""
         wanted = tuple(agents)
-        deadline = time.monotonic() + timeout
+        deadline = Clock.now() + timeout
         while True:
             with self._cond:
                 missing = [a for a in wanted if a not in self._latest]
-                now = time.monotonic()
+                now = Clock.now()
                 if self._failure is not None:
                     raise self._failure
                 if not missing or now >= deadline:
@@ -301,12 +301,12 @@ class CommitBoard:
     def _arm(self, target: int) -> None:
         self._target = target
         self._response = {a: s for a, s in self._latest.items() if s.commit >= target}
-        self._progress = time.monotonic()
+        self._progress = Clock.now()
 
     def count_resend(self) -> None:
         with self._cond:
             self._resends += 1
-            self._progress = time.monotonic()
+            self._progress = Clock.now()
 
     def wait(
         self,
@@ -331,7 +331,7 @@ class CommitBoard:
             Exception: the executor thread's failure.
         """
         wanted = tuple(agents)
-        deadline = time.monotonic() + timeout
+        deadline = Clock.now() + timeout
         while True:
             with self._cond:
                 while True:
@@ -341,7 +341,7 @@ class CommitBoard:
                         raise self._failure
                     if all(a in self._response for a in wanted):
                         return {a: self._response[a] for a in wanted}
-                    now = time.monotonic()
+                    now = Clock.now()
                     if now >= deadline:
                         return None
                     if idle is not None and now - self._progress >= idle:
@@ -352,7 +352,7 @@ class CommitBoard:
                 poll()
             if idle is not None and on_idle is not None:
                 with self._cond:
-                    stalled = time.monotonic() - self._progress >= idle
+                    stalled = Clock.now() - self._progress >= idle
                 if stalled:
                     on_idle()
                     self.count_resend()

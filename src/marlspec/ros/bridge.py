@@ -21,12 +21,12 @@ import itertools
 import math
 import os
 import threading
-import time
 import weakref
 from collections.abc import Callable, Mapping
 from operator import attrgetter
 from typing import TYPE_CHECKING, Any
 
+from marlspec._clock import Clock
 from marlspec.checks.findings import Finding
 from marlspec.contracts.records import AgentId
 
@@ -349,7 +349,7 @@ class Bridge:
         when an older one answers first), so a repeated reset reports the reset that counts.
         """
         while not client.service_is_ready():
-            if time.monotonic() >= deadline or self._stop.wait(_SERVICE_POLL):
+            if Clock.now() >= deadline or self._stop.wait(_SERVICE_POLL):
                 return None
         answered = threading.Event()
         futures: list[Any] = []
@@ -358,7 +358,7 @@ class Bridge:
         try:
             while True:
                 answered.clear()  # before looking: an answer from now on wakes the wait below
-                now = time.monotonic()
+                now = Clock.now()
                 if now >= deadline or self._stop.is_set():
                     done = [f for f in futures if f.done()]
                     return done[-1].result() if done else None
@@ -387,7 +387,7 @@ class Bridge:
             CommitTimeout: when a service does not answer within ``timeout``.
             RosGraphError: when the sim refuses the seed or reports a failed reset.
         """
-        deadline = time.monotonic() + timeout
+        deadline = Clock.now() + timeout
         config = self.config
         if self._seed_client is not None:
             msg = ros_module("rcl_interfaces.msg")
@@ -455,7 +455,7 @@ class Bridge:
             raise ValueError(f"no {name} service is configured ([{name}] service and type)")
         service = self._calls[name][0].service
         answer = self._call(
-            self._call_clients[name], self._call_requests[name], time.monotonic() + timeout
+            self._call_clients[name], self._call_requests[name], Clock.now() + timeout
         )
         if answer is None:
             raise CommitTimeout(name, timeout, None, {}, f"the service {service} did not answer")

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import threading
-import time
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -23,6 +22,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv
 
+from marlspec._clock import Clock
 from marlspec.checks.findings import Finding
 from marlspec.contracts.records import AgentId
 
@@ -139,12 +139,12 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
         """The graph check, then (``await_observations``) a first message of every robot, both
         within ``connect_timeout``: a publisher that is visible is not yet one that delivers."""
         bound = self.config.connect_timeout
-        started = time.monotonic()
+        started = Clock.now()
         poll = self._sim_alive("build")
         bridge.await_graph(bound, poll=poll)
         if not self.config.await_observations:
             return
-        left = max(0.0, bound - (time.monotonic() - started))
+        left = max(0.0, bound - (Clock.now() - started))
         missing = self._board.wait_seen(self.possible_agents, left, poll)
         if missing and bridge.joins is not None:
             raise RosGraphError(
@@ -253,10 +253,10 @@ class Ros2ParallelEnv(ParallelEnv[str, np.ndarray, int]):  # type: ignore[misc]
                     self.possible_agents, self.config.reset_timeout, self._sim_alive("reset")
                 )
         timeout = self.config.reset_timeout
-        started = time.monotonic()
+        started = Clock.now()
         self._sim_alive("reset")()
         commit = self._reset_graph(bridge, seed, timeout)
-        left = max(0.0, timeout - (time.monotonic() - started))
+        left = max(0.0, timeout - (Clock.now() - started))
         samples = self._board.wait(self.possible_agents, left, poll=self._sim_alive("reset"))
         if samples is None:
             note = self._board.restart_note()

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from marlspec._clock import Clock
+
 from .config import ConnectorConfig
 from .faults import FaultRelay, relay_config_for, through_relay
 from .schedule import FaultSchedule, schedule_from_mapping
@@ -174,10 +176,10 @@ def _leftovers() -> tuple[str, ...]:
     if _STATE.baseline is None:
         _STATE.baseline = _running()
         return ()
-    deadline = time.monotonic() + _SETTLE_S
+    deadline = Clock.now() + _SETTLE_S
     while True:
         extra = _running() - _STATE.baseline
-        if not extra or time.monotonic() >= deadline:
+        if not extra or Clock.now() >= deadline:
             return tuple(sorted(f"{name} (x{n})" if n > 1 else name for name, n in extra.items()))
         time.sleep(0.05)  # a closed env's threads and processes end on their own
 

@@ -31,6 +31,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, Self
 
+from marlspec._clock import Clock
+
 from . import shm
 from .errors import SimStartError
 from .simconfig import SimConfig
@@ -285,10 +287,10 @@ class ChildProcess:
         proc = self._proc
         if proc is None or proc.stdout is None:  # pragma: no cover - start() made both
             raise RuntimeError("the child has no stdout pipe")
-        deadline = time.monotonic() + self.ready_timeout
+        deadline = Clock.now() + self.ready_timeout
         line = b""
         while not line.endswith(b"\n"):
-            left = deadline - time.monotonic()
+            left = deadline - Clock.now()
             if left <= 0:
                 raise SimStartError(
                     f"{self._what} (pid {proc.pid}) did not report ready within "
@@ -353,9 +355,9 @@ class ChildProcess:
         self._signal(signal.SIGSTOP)
         if self._proc is None or self._proc.returncode is not None:
             return
-        deadline = time.monotonic() + timeout
+        deadline = Clock.now() + timeout
         while not _group_stopped(self._proc.pid):
-            if time.monotonic() >= deadline:
+            if Clock.now() >= deadline:
                 raise TimeoutError(f"the sim's group {self._proc.pid} did not stop in {timeout} s")
             time.sleep(0.005)
 
