@@ -1,4 +1,5 @@
-"""The check's own clock, which the code it checks cannot stop.
+"""The clock marlspec keeps its bounds on, which the code it runs cannot stop: the check's (both
+sides of it) and the ROS connector's (its commit, connect, reset and service bounds).
 
 A check runs user code, and user code may replace the clocks of the :mod:`time` module: an agent
 that makes ``time.perf_counter`` read 0.0 (AG-3 would time it at nothing), or a test of the
