@@ -18,8 +18,11 @@ def test_marlspec_check_certifies_the_embedded_ros2_demo_env():
         check=False,
         timeout=800,
     )
-    assert out.returncode == 0, out.stderr[-2000:]
-    report = json.loads(out.stdout)
+    report = json.loads(out.stdout) if out.stdout.strip() else {}
+    found = [  # what failed, whole: the report's repr was cut before its violations
+        {k: v for k, v in f.items() if k != "reproducer"} for f in report.get("violations", [])
+    ]
+    assert out.returncode == 0, (found, out.stderr[-2000:])
     assert report["verdict"] == "pass"
     assert report["violations"] == []
     statuses = {c["name"]: c["status"] for c in report["checks"]}
