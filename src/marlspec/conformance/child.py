@@ -38,7 +38,7 @@ from collections.abc import Callable, Mapping, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
 
-from marlspec._clock import Clock
+from marlspec._clock import Clock, readable
 from marlspec.errors import LoadError, frame_site
 from marlspec.ros import shm
 
@@ -219,7 +219,7 @@ class OutputTail:
     def _pump(self) -> None:
         try:
             while not self._done.is_set():
-                if not wire.readable([self._fd], 0.2):
+                if not readable([self._fd], 0.2):
                     continue
                 chunk = os.read(self._fd, 1 << 16)
                 if not chunk:
@@ -317,7 +317,7 @@ class Child:
             if left <= 0:
                 return None
             if self._pidfd is not None:
-                wire.readable([self._pidfd], left)
+                readable([self._pidfd], left)
             else:
                 Clock.sleep(min(left, 0.02))
         return code
@@ -481,7 +481,7 @@ class Child:
             fds.append(self._pidfd)
         slice_s = max(0.0, left) if self._pidfd is not None else min(max(0.0, left), 0.1)
         try:
-            ready = wire.readable(fds, slice_s)
+            ready = readable(fds, slice_s)
         except OSError:
             return "message"
         if fds[0] in ready:
@@ -577,7 +577,7 @@ def _watch_parent() -> None:
         try:
             while os.getppid() == parent:
                 if handle >= 0:
-                    wire.readable([handle], None)  # readable once the parent has exited
+                    readable([handle], None)  # readable once the parent has exited
                 else:
                     Clock.sleep(PARENT_POLL_S)
         finally:

@@ -12,12 +12,10 @@ the child is an intruder, never read as the child's.
 
 from __future__ import annotations
 
-import select
 import socket
 import struct
-from collections.abc import Sequence
 
-from marlspec._clock import Clock
+from marlspec._clock import Clock, readable
 
 __all__ = ["Intruder", "PartialMessage", "TooLong", "pass_credentials", "read_message"]
 
@@ -70,20 +68,6 @@ def read_message(sock: socket.socket, pid: int, limit: int) -> bytes:
     if size < 0 or size > limit:
         raise TooLong(f"a message of {size} bytes (at most {limit} are read)")
     return _read(sock, size, pid, deadline + size / 1e8)
-
-
-def readable(fds: Sequence[int], timeout: float | None) -> set[int]:
-    """Those of ``fds`` that are readable or closed within ``timeout`` s (``None``: no bound).
-
-    ``poll``, not ``select``: the kernel keeps the bound (no clock a test can stop), and no
-    descriptor number is too high for it (``select`` raises ``ValueError`` past 1023, where the
-    descriptors of a checking process with many files open, a long test session's, land).
-    """
-    poller = select.poll()
-    for fd in fds:
-        poller.register(fd, select.POLLIN)
-    wait_ms = None if timeout is None else max(0.0, timeout) * 1e3
-    return {fd for fd, _events in poller.poll(wait_ms)}
 
 
 def _read(sock: socket.socket, size: int, pid: int, deadline: float) -> bytes:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
-import select
 import signal
 import subprocess
 import sys
@@ -31,7 +30,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, Self
 
-from marlspec._clock import Clock
+from marlspec._clock import Clock, readable
 
 from . import shm
 from .errors import SimStartError
@@ -296,7 +295,7 @@ class ChildProcess:
                     f"{self._what} (pid {proc.pid}) did not report ready within "
                     f"{self.ready_timeout:g} s{self._tail_note()}"
                 )
-            if _readable(proc.stdout.fileno(), min(left, 0.2)):
+            if readable([proc.stdout.fileno()], min(left, 0.2)):
                 chunk = os.read(proc.stdout.fileno(), 4096)
                 if not chunk:
                     proc.wait(timeout=5)
@@ -440,14 +439,6 @@ class SimProcess(ChildProcess):
 
     def _command(self) -> list[str]:
         return [sys.executable, "-m", "marlspec.ros.sim", *self.config.argv()]
-
-
-def _readable(fd: int, timeout: float) -> bool:
-    """Whether ``fd`` is readable (or closed) within ``timeout`` s: ``poll``, since ``select``
-    raises ``ValueError`` for a descriptor past 1023 (a test session with many files open)."""
-    poller = select.poll()
-    poller.register(fd, select.POLLIN)
-    return bool(poller.poll(max(0.0, timeout) * 1e3))
 
 
 def _group_stopped(pgid: int) -> bool:
