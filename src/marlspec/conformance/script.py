@@ -196,9 +196,7 @@ def fitted(repro: Reproducer, action_spaces: Mapping[Any, Any]) -> Reproducer:
     from gymnasium import spaces
 
     basic = (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary, spaces.Box, spaces.Text)
-    by_name = {str(agent): agent for agent in action_spaces}
-    if len(by_name) != len(action_spaces):  # ids whose str() agree (1 and "1"): as saved
-        return repro
+    by_name = {str(agent): agent for agent in action_spaces}  # one name each (API-2)
     episodes = []
     for e, episode in enumerate(repro.episodes):
         steps = []
